@@ -1,0 +1,1 @@
+"""Sub-commands of ``jaxmocap``; one module each, discovered by :mod:`jaxmocap.cli`."""
