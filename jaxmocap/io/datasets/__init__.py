@@ -1,0 +1,8 @@
+"""Readers that turn public IMU datasets into :class:`jaxmocap.Trial` objects.
+
+One module per dataset (``broad``, ``pyshoe``, ``gaitmap``, ``ipol``, ``xio``, ``imucal``,
+``sunsided``, ``skkinematics``); import the one you need, e.g.
+``from jaxmocap.io.datasets import broad``. Each reader keeps the dataset's units, axes and
+sample counts as its SOURCE documents them and converts to jaxmocap conventions (m/s², rad/s,
+µT, ENU world, wxyz quaternions), putting any reference into ``Trial.reference``.
+"""
