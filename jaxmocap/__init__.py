@@ -5,7 +5,7 @@ The public face only re-exports; implementations live in private modules. Option
 emcee) are never imported from here.
 """
 
-from . import _conventions as conventions
+from . import _conventions as conventions  # noqa: F401  (public: jaxmocap.conventions)
 from ._rotations import euler_to_matrix as euler_to_matrix
 from ._rotations import matrix_to_euler as matrix_to_euler
 from ._rotations import matrix_to_quat as matrix_to_quat

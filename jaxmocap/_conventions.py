@@ -52,7 +52,8 @@ SEGMENTS: tuple[str, ...] = PLACEMENTS
 """Segments of the lower-body model (one sensor per segment), same order as ``PLACEMENTS``."""
 
 JOINTS: tuple[str, ...] = ("hip_l", "knee_l", "ankle_l", "hip_r", "knee_r", "ankle_r")
-"""The six joints, in canonical order; joint ``i`` connects ``JOINT_PARENT[i]`` to ``JOINT_CHILD[i]``."""
+"""The six joints in canonical order; joint ``i`` connects ``JOINT_PARENT[i]`` to
+``JOINT_CHILD[i]``."""
 
 JOINT_PARENT: tuple[str, ...] = ("pelvis", "thigh_l", "shank_l", "pelvis", "thigh_r", "shank_r")
 JOINT_CHILD: tuple[str, ...] = ("thigh_l", "shank_l", "foot_l", "thigh_r", "shank_r", "foot_r")

@@ -137,7 +137,7 @@ def quat_conj(q: ArrayLike) -> Float[Array, "*batch 4"]:
     """Conjugate ``(w, -x, -y, -z)``; the inverse rotation of a unit quaternion."""
     q = _as_float(q)
     _check_last(q, 4, "quat_conj", "q")
-    return q * jnp.asarray([1.0, -1.0, -1.0, -1.0], dtype=q.dtype)
+    return jnp.concatenate([q[..., :1], -q[..., 1:]], axis=-1)
 
 
 def quat_inv(q: ArrayLike) -> Float[Array, "*batch 4"]:
@@ -369,18 +369,23 @@ def validate_quaternions(q, name: str = "q", atol: float = 1e-3) -> np.ndarray:
     if arr.ndim < 1 or arr.shape[-1] != 4:
         raise ValueError(f"{name}: expected quaternions of shape (..., 4), got {arr.shape}")
     flat = arr.reshape(-1, 4)
+
+    def where(i: int) -> str:
+        idx = tuple(int(k) for k in np.unravel_index(i, arr.shape[:-1]))
+        return str(idx[0]) if len(idx) == 1 else str(idx)
+
     bad = ~np.all(np.isfinite(flat), axis=-1)
     if bad.any():
         i = int(np.argmax(bad))
         raise ValueError(
-            f"{name}: non-finite quaternion at sample {np.unravel_index(i, arr.shape[:-1])} "
+            f"{name}: non-finite quaternion at sample {where(i)} "
             f"({flat[i].tolist()}); {int(bad.sum())} such samples"
         )
     dev = np.abs(np.linalg.norm(flat, axis=-1) - 1.0)
     if (dev > atol).any():
         i = int(np.argmax(dev))
         raise ValueError(
-            f"{name}: quaternion at sample {np.unravel_index(i, arr.shape[:-1])} has norm "
+            f"{name}: quaternion at sample {where(i)} has norm "
             f"{np.linalg.norm(flat[i]):.6g}, not 1 (tolerance {atol}); normalise it or check "
             "the column order (jaxmocap uses w, x, y, z)"
         )
@@ -500,4 +505,3 @@ def quat_from_euler(rpy_rad: ArrayLike) -> Float[Array, "*batch 4"]:
 def quat_to_euler(q: ArrayLike) -> Float[Array, "*batch 3"]:
     """Roll, pitch, yaw (rad) of a unit quaternion; see :func:`matrix_to_euler`."""
     return matrix_to_euler(quat_to_matrix(q))
-

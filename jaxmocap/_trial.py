@@ -12,8 +12,8 @@ Reference arrays are keyed by the grouping rule of the trial format
 
 - ``ref_<name>_x_m, ref_<name>_y_m, ref_<name>_z_m`` → ``reference["<name>_m"]`` of shape ``(T, 3)``
   (e.g. ``pelvis_m``, ``foot_r_m``);
-- ``ref_<name>_qw .. ref_<name>_qz`` → ``reference["<name>_q"]`` of shape ``(T, 4)``, ``(w, x, y, z)``
-  (e.g. ``foot_l_q`` = ``q_world_segment``);
+- ``ref_<name>_qw .. ref_<name>_qz`` → ``reference["<name>_q"]`` of shape ``(T, 4)``,
+  ``(w, x, y, z)`` (e.g. ``foot_l_q`` = ``q_world_segment``);
 - any other ``ref_<name>`` → ``reference["<name>"]`` of shape ``(T,)`` (``contact_l``,
   ``hip_l_flexion_deg``, ``zv_shoe`` ...).
 """
