@@ -1,0 +1,503 @@
+"""A VQF-class orientation filter: decoupled inclination and heading, Kalman bias, rest and
+magnetic-disturbance handling, written as a pure JAX ``step``.
+
+The structure follows the method of Laidig & Seel (2023):
+
+1. **Strapdown integration** of the bias-corrected gyroscope gives ``q_I_S``, the orientation of
+   the sensor in an *almost inertial* frame ``I`` that only drifts slowly.
+2. **Inclination**: the specific force is rotated into ``I`` and low-pass filtered there (a
+   second-order Butterworth filter with time constant ``tau_acc``). In ``I`` the motion
+   acceleration averages out while gravity stays fixed, so the filtered vector is a clean
+   gravity direction. A rotation ``q_E6_I`` (no heading component) is updated every sample so
+   that this direction is exactly vertical: ``q_6 = q_E6_I ⊗ q_I_S`` is the 6-axis estimate.
+3. **Heading**: the magnetometer, rotated into the 6-axis world ``E6``, yields a heading
+   disagreement; a first-order filter (``tau_mag``) drives the offset ``δ`` so that
+   ``q_9 = R_z(δ) ⊗ q_6``. The magnetometer thus never changes the inclination.
+4. **Gyroscope bias**: a 3-state Kalman filter. During motion, the inclination correction rate
+   (how fast ``q_E6_I`` has to turn) measures the horizontal part of the world-frame bias
+   drift, with the rotation matrix and the predicted drift low-pass filtered like the
+   accelerometer; at **rest** (low-passed gyroscope and accelerometer inside thresholds for
+   ``rest_min_t``) the low-passed gyroscope measures the bias directly and precisely.
+5. **Magnetic disturbances**: the field's norm and dip angle in ``E6`` are compared with a
+   reference; while they deviate, heading corrections stop (for at most
+   ``mag_max_rejection_time``, then at a reduced gain); a new, steady field seen while turning is
+   adopted as the new reference after ``mag_new_time``.
+
+All gains, time constants and thresholds are traced leaves (differentiable where the maths is
+smooth; thresholds only switch logic); the enabled features are static. Internally the bias
+covariance is kept in (0.01 °/s)² for float32 conditioning. Unlike the reference C++ code every
+step takes its own ``dt`` (filter coefficients are recomputed per sample), so irregular
+sampling is handled.
+
+Reference:
+    D. Laidig, T. Seel, "VQF: Highly accurate IMU orientation estimation with bias estimation and
+    magnetic disturbance rejection", Information Fusion 91, 187-204, 2023,
+    doi:10.1016/j.inffus.2022.10.014.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from .._custom_types import Array, Bool, Float
+from .._rotations import quat_canonical, quat_mul, quat_normalize, quat_to_matrix
+from ._common import (
+    FilterOut,
+    ImuSample,
+    integrate_gyro,
+    quat_from_acc_mag,
+    quat_rotate_fast,
+    quat_z,
+    register_filter,
+    safe_atan2,
+    safe_norm,
+    safe_unit,
+    wrap_pi,
+)
+
+__all__ = ["VqfConfig", "VqfState", "vqf_init", "vqf_step"]
+
+_DEG = jnp.pi / 180.0
+_SCALE = 100.0 / _DEG  # rad/s -> 0.01 °/s, the unit of the bias covariance
+
+
+def _f(default):
+    return eqx.field(default=default, converter=jnp.asarray)
+
+
+class VqfConfig(eqx.Module):
+    """Settings of the VQF-class filter (defaults are those of the paper).
+
+    Attributes:
+        tau_acc: s, time constant of the accelerometer low-pass in the almost-inertial frame.
+        tau_mag: s, time constant of the heading correction.
+        bias_sigma_init: °/s, initial bias standard deviation.
+        bias_forgetting_time: s, time for the bias variance to grow back by (0.1 °/s)².
+        bias_clip: °/s, bound on bias estimate and on bias innovations.
+        bias_sigma_motion: °/s, steady bias uncertainty reached through motion updates.
+        bias_vertical_forgetting: relative weight of the unobservable vertical bias component.
+        bias_sigma_rest: °/s, steady bias uncertainty reached at rest.
+        rest_min_t: s, time inside the thresholds before rest is declared.
+        rest_filter_tau: s, low-pass time constant of the rest detector.
+        rest_th_gyr: °/s, rest threshold on the gyroscope deviation from its low-pass.
+        rest_th_acc: m/s², rest threshold on the accelerometer deviation from its low-pass.
+        mag_current_tau: s, low-pass of the field norm and dip used for disturbance detection.
+        mag_ref_tau: s, adaptation time of the accepted field reference.
+        mag_norm_th: relative norm deviation that flags a disturbance.
+        mag_dip_th: °, dip deviation that flags a disturbance.
+        mag_new_time: s, steady new field (while turning) before it becomes the reference.
+        mag_new_first_time: s, the same for the first reference.
+        mag_new_min_gyr: °/s, minimum turn rate for the new-field timer to run.
+        mag_min_undisturbed_time: s, agreement needed before a disturbance is cleared.
+        mag_max_rejection_time: s, longest full rejection; afterwards the gain is reduced.
+        mag_rejection_factor: gain divisor after the rejection time; also rejection-time
+            recovery rate.
+        use_mag, motion_bias, rest_bias, mag_rejection: static feature switches.
+    """
+
+    tau_acc: Float[Array, ""] = _f(3.0)
+    tau_mag: Float[Array, ""] = _f(9.0)
+    bias_sigma_init: Float[Array, ""] = _f(0.5)
+    bias_forgetting_time: Float[Array, ""] = _f(100.0)
+    bias_clip: Float[Array, ""] = _f(2.0)
+    bias_sigma_motion: Float[Array, ""] = _f(0.1)
+    bias_vertical_forgetting: Float[Array, ""] = _f(1e-4)
+    bias_sigma_rest: Float[Array, ""] = _f(0.03)
+    rest_min_t: Float[Array, ""] = _f(1.5)
+    rest_filter_tau: Float[Array, ""] = _f(0.5)
+    rest_th_gyr: Float[Array, ""] = _f(2.0)
+    rest_th_acc: Float[Array, ""] = _f(0.5)
+    mag_current_tau: Float[Array, ""] = _f(0.05)
+    mag_ref_tau: Float[Array, ""] = _f(20.0)
+    mag_norm_th: Float[Array, ""] = _f(0.1)
+    mag_dip_th: Float[Array, ""] = _f(10.0)
+    mag_new_time: Float[Array, ""] = _f(20.0)
+    mag_new_first_time: Float[Array, ""] = _f(5.0)
+    mag_new_min_gyr: Float[Array, ""] = _f(20.0)
+    mag_min_undisturbed_time: Float[Array, ""] = _f(0.5)
+    mag_max_rejection_time: Float[Array, ""] = _f(60.0)
+    mag_rejection_factor: Float[Array, ""] = _f(2.0)
+    use_mag: bool = eqx.field(static=True, default=True)
+    motion_bias: bool = eqx.field(static=True, default=True)
+    rest_bias: bool = eqx.field(static=True, default=True)
+    mag_rejection: bool = eqx.field(static=True, default=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# second-order Butterworth low-pass with mean initialisation
+# ---------------------------------------------------------------------------------------------
+
+
+class LowPass(NamedTuple):
+    """State of a vector low-pass: direct-form-II-transposed ``z`` ``(2, N)``, and, until
+    ``tau`` has elapsed, the running sum/count/time used to start it at the mean."""
+
+    z: Float[Array, "2 n"]
+    total: Float[Array, " n"]
+    count: Float[Array, ""]
+    elapsed: Float[Array, ""]
+    ready: Bool[Array, ""]
+
+
+def _lp_new(n: int, dtype) -> LowPass:
+    zero = jnp.zeros((), dtype)
+    return LowPass(jnp.zeros((2, n), dtype), jnp.zeros((n,), dtype), zero, zero, jnp.array(False))
+
+
+def _butter(tau: Array, dt: Array) -> tuple[Array, Array, Array, Array, Array]:
+    """Coefficients ``b0, b1, b2, a1, a2`` of a 2nd-order Butterworth low-pass whose
+    non-oscillating step-response part has time constant ``tau`` (cut-off ``√2/(2πτ)``);
+    pass-through when ``tau < dt/2`` (cut-off beyond 90 % of Nyquist, unstable otherwise)."""
+    through = tau < 0.5 * dt
+    tau_s = jnp.where(through, dt, tau)  # keep the unused branch finite under grad
+    c = jnp.tan(jnp.pi * (jnp.sqrt(2.0) / (2.0 * jnp.pi * tau_s)) * dt)
+    d = c * c + jnp.sqrt(2.0) * c + 1.0
+    b0 = c * c / d
+    a1 = 2.0 * (c * c - 1.0) / d
+    a2 = (1.0 - jnp.sqrt(2.0) * c + c * c) / d
+    one, zero = jnp.ones_like(b0), jnp.zeros_like(b0)
+    b0 = jnp.where(through, one, b0)
+    b1 = jnp.where(through, zero, 2.0 * b0)
+    b2 = jnp.where(through, zero, b0)
+    return b0, b1, b2, jnp.where(through, zero, a1), jnp.where(through, zero, a2)
+
+
+def _lp_step(lp: LowPass, x: Array, tau: Array, dt: Array) -> tuple[LowPass, Array]:
+    b0, b1, b2, a1, a2 = _butter(tau, dt)
+    # regular filtering
+    y_reg = b0 * x + lp.z[0]
+    z_reg = jnp.stack([b1 * x - a1 * y_reg + lp.z[1], b2 * x - a2 * y_reg])
+    # start-up: output the running mean for tau seconds, then start the filter in steady state
+    total = lp.total + x
+    count = lp.count + 1.0
+    elapsed = lp.elapsed + dt
+    y_mean = total / count
+    start = elapsed >= tau
+    z_start = jnp.stack([y_mean * (1.0 - b0), y_mean * (b2 - a2)])
+    z_init = jnp.where(start, z_start, lp.z)
+    y = jnp.where(lp.ready, y_reg, y_mean)
+    z = jnp.where(lp.ready, z_reg, z_init)
+    new = LowPass(
+        z=z,
+        total=jnp.where(lp.ready, lp.total, total),
+        count=jnp.where(lp.ready, lp.count, count),
+        elapsed=jnp.where(lp.ready, lp.elapsed, elapsed),
+        ready=lp.ready | start,
+    )
+    return new, y
+
+
+# ---------------------------------------------------------------------------------------------
+# state
+# ---------------------------------------------------------------------------------------------
+
+
+class VqfState(NamedTuple):
+    """The filter state (one sensor). Angles in rad, rates in rad/s, times in s."""
+
+    q_gyr: Float[Array, "4"]  # q_I_S, strapdown integration
+    q_acc: Float[Array, "4"]  # q_E6_I, inclination correction
+    delta: Float[Array, ""]  # heading offset E6 -> E
+    acc_lp: LowPass  # specific force in I
+    bias: Float[Array, "3"]
+    bias_p: Float[Array, "3 3"]  # (0.01 °/s)²
+    r_lp: LowPass  # R(q_6), 9 entries
+    rb_lp: LowPass  # (R b)_xy
+    rest: Bool[Array, ""]
+    rest_t: Float[Array, ""]
+    rest_gyr_lp: LowPass
+    rest_acc_lp: LowPass
+    rest_gyr_mean: Float[Array, "3"]  # latest output of rest_gyr_lp
+    k_mag_init: Float[Array, ""]
+    mag_dist: Bool[Array, ""]
+    mag_ref_norm: Float[Array, ""]
+    mag_ref_dip: Float[Array, ""]
+    mag_undisturbed_t: Float[Array, ""]
+    mag_reject_t: Float[Array, ""]
+    mag_cand_norm: Float[Array, ""]
+    mag_cand_dip: Float[Array, ""]
+    mag_cand_t: Float[Array, ""]
+    mag_nd_lp: LowPass
+
+
+def vqf_init(config: VqfConfig, sample: ImuSample) -> VqfState:
+    """State before the first sample, with tilt (and heading) already set from that sample.
+
+    The first :func:`vqf_step` on the same sample leaves the tilt there and starts the
+    accelerometer and rest low-passes from it.
+    """
+    dtype = sample.acc.dtype
+    z = jnp.zeros((), dtype)
+    q_tilt = quat_from_acc_mag(sample.acc, None).astype(dtype)
+    delta = z
+    if config.use_mag:
+        m_w = quat_rotate_fast(q_tilt, sample.mag.astype(dtype))
+        delta = safe_atan2(m_w[0], m_w[1])
+    p0 = (jnp.asarray(config.bias_sigma_init, dtype) * 100.0) ** 2
+    return VqfState(
+        q_gyr=jnp.zeros((4,), dtype).at[0].set(1.0),
+        q_acc=q_tilt,
+        delta=delta,
+        acc_lp=_lp_new(3, dtype),
+        bias=jnp.zeros((3,), dtype),
+        bias_p=p0 * jnp.eye(3, dtype=dtype),
+        r_lp=_lp_new(9, dtype),
+        rb_lp=_lp_new(2, dtype),
+        rest=jnp.array(False),
+        rest_t=z,
+        rest_gyr_lp=_lp_new(3, dtype),
+        rest_acc_lp=_lp_new(3, dtype),
+        rest_gyr_mean=jnp.zeros((3,), dtype),
+        k_mag_init=jnp.ones((), dtype),
+        mag_dist=jnp.array(True),
+        mag_ref_norm=z,
+        mag_ref_dip=z,
+        mag_undisturbed_t=z,
+        mag_reject_t=jnp.asarray(config.mag_max_rejection_time, dtype),
+        mag_cand_norm=-jnp.ones((), dtype),
+        mag_cand_dip=z,
+        mag_cand_t=z,
+        mag_nd_lp=_lp_new(2, dtype),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# step
+# ---------------------------------------------------------------------------------------------
+
+
+def _gain(tau: Array, dt: Array) -> Array:
+    """First-order filter gain ``1 − exp(−dt/τ)`` (1 for ``τ = 0``, 0 for ``τ < 0``)."""
+    pos = tau > 0
+    k = 1.0 - jnp.exp(-dt / jnp.where(pos, tau, 1.0))
+    return jnp.where(pos, k, jnp.where(tau == 0, 1.0, 0.0))
+
+
+def _inclination_correction(a_e: Array) -> Array:
+    """Smallest rotation (no vertical component) taking unit ``a_e`` to ``+z``."""
+    w2 = 0.5 * (a_e[2] + 1.0)
+    ok = w2 > 1e-12
+    w = jnp.sqrt(jnp.where(ok, w2, 1.0))
+    q = jnp.stack([w, 0.5 * a_e[1] / w, -0.5 * a_e[0] / w, jnp.zeros_like(w)])
+    flip = jnp.zeros_like(q).at[1].set(1.0)  # 180° about x for an exactly downward vector
+    return jnp.where(ok, q, flip)
+
+
+def vqf_step(config: VqfConfig, s: VqfState, sample: ImuSample) -> tuple[VqfState, FilterOut]:
+    """One update: gyroscope prediction, inclination correction, bias update, heading update."""
+    c = config
+    dtype = s.q_gyr.dtype
+    acc, gyr, dt = sample.acc.astype(dtype), sample.gyr.astype(dtype), sample.dt.astype(dtype)
+    cast = lambda v: jnp.asarray(v, dtype)  # noqa: E731
+    bias_clip = cast(c.bias_clip) * _DEG
+    use_rest = c.rest_bias or (c.use_mag and c.mag_rejection)
+
+    # --- rest detection, gyroscope part ------------------------------------------------------
+    rest, rest_t = s.rest, s.rest_t
+    rest_gyr_lp, rest_gyr_mean = s.rest_gyr_lp, s.rest_gyr_mean
+    if use_rest:
+        rest_gyr_lp, rest_gyr_mean = _lp_step(s.rest_gyr_lp, gyr, cast(c.rest_filter_tau), dt)
+        dev = gyr - rest_gyr_mean
+        moving = (jnp.sum(dev * dev) >= (cast(c.rest_th_gyr) * _DEG) ** 2) | (
+            jnp.max(jnp.abs(rest_gyr_mean)) > bias_clip
+        )
+        rest_t = jnp.where(moving, 0.0, rest_t)
+        rest = rest & ~moving
+
+    # --- gyroscope strapdown integration in I --------------------------------------------
+    q_gyr = integrate_gyro(s.q_gyr, gyr - s.bias, dt)
+
+    # --- inclination correction ------------------------------------------------------------
+    acc_ok = jnp.any(acc != 0.0)  # an all-zero sample carries no information: skip it
+    rest_acc_lp = s.rest_acc_lp
+    if c.rest_bias:
+        rest_acc_lp_new, acc_mean = _lp_step(s.rest_acc_lp, acc, cast(c.rest_filter_tau), dt)
+        dev = acc - acc_mean
+        quiet = jnp.sum(dev * dev) < cast(c.rest_th_acc) ** 2
+        rest_t_new = jnp.where(quiet, rest_t + dt, 0.0)
+        rest_new = jnp.where(quiet, rest | (rest_t_new >= cast(c.rest_min_t)), False)
+        rest_acc_lp = _select(acc_ok, rest_acc_lp_new, s.rest_acc_lp)
+        rest_t = jnp.where(acc_ok, rest_t_new, rest_t)
+        rest = jnp.where(acc_ok, rest_new, rest)
+
+    acc_lp_new, a_i = _lp_step(s.acc_lp, quat_rotate_fast(q_gyr, acc), cast(c.tau_acc), dt)
+    a_e, _ = safe_unit(quat_rotate_fast(s.q_acc, a_i))
+    q_acc_new = quat_normalize(quat_mul(_inclination_correction(a_e), s.q_acc))
+    q_acc = jnp.where(acc_ok, q_acc_new, s.q_acc)
+    acc_lp = _select(acc_ok, acc_lp_new, s.acc_lp)
+
+    # --- gyroscope bias (Kalman filter) ----------------------------------------------------
+    bias, bias_p, r_lp, rb_lp = s.bias, s.bias_p, s.r_lp, s.rb_lp
+    if c.motion_bias or c.rest_bias:
+        q6 = quat_mul(q_acc, q_gyr)
+        rot = quat_to_matrix(q6)
+        r_lp_new, r_f = _lp_step(s.r_lp, rot.reshape(9), cast(c.tau_acc), dt)
+        rb_lp_new, rb_f = _lp_step(s.rb_lp, (rot @ bias)[:2], cast(c.tau_acc), dt)
+        r_f = r_f.reshape(3, 3)
+
+        # noise model, in (0.01 °/s)² (the paper's parametrisation by steady-state sigmas)
+        p0 = (cast(c.bias_sigma_init) * 100.0) ** 2
+        v = (0.1 * 100.0) ** 2 * dt / cast(c.bias_forgetting_time)
+        p_motion = (cast(c.bias_sigma_motion) * 100.0) ** 2
+        w_motion = p_motion**2 / v + p_motion
+        w_vert = w_motion / jnp.maximum(cast(c.bias_vertical_forgetting), 1e-10)
+        p_rest = (cast(c.bias_sigma_rest) * 100.0) ** 2
+        w_rest = p_rest**2 / v + p_rest
+
+        # measurement: the inclination-correction rate in E6 plus the predicted bias drift,
+        # modelled as the low-passed rotation times the bias
+        corr = jnp.stack([-a_e[1] / dt + rb_f[0], a_e[0] / dt + rb_f[1], jnp.zeros((), dtype)])
+        e_motion = corr - r_f @ bias
+        e_rest = rest_gyr_mean - bias
+        at_rest = rest if c.rest_bias else jnp.array(False)
+        h = jnp.where(at_rest, jnp.eye(3, dtype=dtype), r_f)
+        e = jnp.where(at_rest, e_rest, e_motion)
+        w = jnp.where(at_rest, w_rest * jnp.ones(3, dtype), jnp.stack([w_motion, w_motion, w_vert]))
+        update = at_rest | c.motion_bias
+
+        diag = jnp.diagonal(s.bias_p)
+        p = s.bias_p + jnp.diag(jnp.where(diag < p0, v, 0.0))
+        e = jnp.clip(e, -bias_clip, bias_clip) * _SCALE
+        hp = h @ p
+        s_mat = jnp.diag(w) + hp @ h.T
+        k_t = jnp.linalg.solve(s_mat, hp)  # K^T = S^-1 H P  (S, P symmetric)
+        bias_upd = jnp.clip(bias + (k_t.T @ e) / _SCALE, -bias_clip, bias_clip)
+        p_upd = p - k_t.T @ hp
+        bias_new = jnp.where(update, bias_upd, bias)
+        p_new = jnp.where(update, p_upd, p)
+
+        bias = jnp.where(acc_ok, bias_new, bias)
+        bias_p = jnp.where(acc_ok, p_new, s.bias_p)
+        r_lp = _select(acc_ok, r_lp_new, s.r_lp)
+        rb_lp = _select(acc_ok, rb_lp_new, s.rb_lp)
+
+    q6 = quat_mul(q_acc, q_gyr)
+
+    # --- heading (magnetometer) ------------------------------------------------------------
+    delta, k_mag_init = s.delta, s.k_mag_init
+    mag_state = (
+        s.mag_dist,
+        s.mag_ref_norm,
+        s.mag_ref_dip,
+        s.mag_undisturbed_t,
+        s.mag_reject_t,
+        s.mag_cand_norm,
+        s.mag_cand_dip,
+        s.mag_cand_t,
+        s.mag_nd_lp,
+    )
+    if c.use_mag:
+        mag = sample.mag.astype(dtype)
+        mag_ok = jnp.any(mag != 0.0)
+        m_e = quat_rotate_fast(q6, mag)
+        new_mag_state = mag_state
+        k = _gain(cast(c.tau_mag), dt)
+        if c.mag_rejection:
+            new_mag_state, k = _mag_disturbance(c, mag_state, m_e, rest_gyr_mean, k, dt, cast)
+        dis = wrap_pi(safe_atan2(m_e[0], m_e[1]) - delta)
+        # fast start: the gain is at least 1/N for the first samples, until tau_mag has passed
+        k = jnp.where(k_mag_init != 0.0, jnp.maximum(k, k_mag_init), k)
+        k_next = k_mag_init / (k_mag_init + 1.0)
+        k_next = jnp.where(k_next * cast(c.tau_mag) < dt, 0.0, k_next)
+        k_mag_init = jnp.where(mag_ok & (k_mag_init != 0.0), k_next, k_mag_init)
+        delta = jnp.where(mag_ok, wrap_pi(delta + k * dis), delta)
+        mag_state = tuple(_select(mag_ok, n, o) for n, o in zip(new_mag_state, mag_state))
+        q_out = quat_mul(quat_z(delta), q6)
+    else:
+        q_out = q6
+
+    new = VqfState(
+        q_gyr=q_gyr,
+        q_acc=q_acc,
+        delta=delta,
+        acc_lp=acc_lp,
+        bias=bias,
+        bias_p=bias_p,
+        r_lp=r_lp,
+        rb_lp=rb_lp,
+        rest=rest,
+        rest_t=rest_t,
+        rest_gyr_lp=rest_gyr_lp,
+        rest_acc_lp=rest_acc_lp,
+        rest_gyr_mean=rest_gyr_mean,
+        k_mag_init=k_mag_init,
+        mag_dist=mag_state[0],
+        mag_ref_norm=mag_state[1],
+        mag_ref_dip=mag_state[2],
+        mag_undisturbed_t=mag_state[3],
+        mag_reject_t=mag_state[4],
+        mag_cand_norm=mag_state[5],
+        mag_cand_dip=mag_state[6],
+        mag_cand_t=mag_state[7],
+        mag_nd_lp=mag_state[8],
+    )
+    out = FilterOut(
+        q_world_sensor=quat_canonical(q_out),
+        bias_rad_s=bias,
+        rest=rest,
+        mag_disturbed=mag_state[0] if c.use_mag else jnp.array(False),
+    )
+    return new, out
+
+
+def _select(pred, new, old):
+    """``new`` where ``pred`` else ``old``, leaf by leaf."""
+    return jax.tree.map(lambda a, b: jnp.where(pred, a, b), new, old)
+
+
+def _mag_disturbance(c: VqfConfig, st, m_e: Array, gyr_lp: Array, k: Array, dt: Array, cast):
+    """Norm/dip disturbance detection, new-field acceptance and the resulting heading gain."""
+    dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t, nd_lp = st
+    norm = safe_norm(m_e)
+    dip = -jnp.arcsin(jnp.clip(m_e[2] / jnp.where(norm > 0, norm, 1.0), -1.0 + 1e-7, 1.0 - 1e-7))
+    nd = jnp.stack([norm, dip])
+    tau_cur = cast(c.mag_current_tau)
+    nd_lp_new, nd_f = _lp_step(nd_lp, nd, tau_cur, dt)
+    use_lp = tau_cur > 0
+    nd = jnp.where(use_lp, nd_f, nd)
+    nd_lp = _select(use_lp, nd_lp_new, nd_lp)
+    k_ref = _gain(cast(c.mag_ref_tau), dt)
+    norm_th, dip_th = cast(c.mag_norm_th), cast(c.mag_dip_th) * _DEG
+
+    # agreement with the accepted reference
+    agree = (jnp.abs(nd[0] - ref_n) < norm_th * ref_n) & (jnp.abs(nd[1] - ref_d) < dip_th)
+    und_t = jnp.where(agree, und_t + dt, 0.0)
+    settled = agree & (und_t >= cast(c.mag_min_undisturbed_time))
+    dist = jnp.where(agree, jnp.where(settled, False, dist), True)
+    ref_n = jnp.where(settled, ref_n + k_ref * (nd[0] - ref_n), ref_n)
+    ref_d = jnp.where(settled, ref_d + k_ref * (nd[1] - ref_d), ref_d)
+
+    # a new steady field, seen while turning, becomes the reference
+    same = (jnp.abs(nd[0] - cand_n) < norm_th * cand_n) & (jnp.abs(nd[1] - cand_d) < dip_th)
+    turning = safe_norm(gyr_lp) >= cast(c.mag_new_min_gyr) * _DEG
+    cand_t = jnp.where(same, cand_t + jnp.where(turning, dt, 0.0), 0.0)
+    cand_n = jnp.where(same, cand_n + k_ref * (nd[0] - cand_n), nd[0])
+    cand_d = jnp.where(same, cand_d + k_ref * (nd[1] - cand_d), nd[1])
+    adopt = (
+        same
+        & dist
+        & (
+            (cand_t >= cast(c.mag_new_time))
+            | ((ref_n == 0.0) & (cand_t >= cast(c.mag_new_first_time)))
+        )
+    )
+    ref_n = jnp.where(adopt, cand_n, ref_n)
+    ref_d = jnp.where(adopt, cand_d, ref_d)
+    dist = jnp.where(adopt, False, dist)
+    und_t = jnp.where(adopt, cast(c.mag_min_undisturbed_time), und_t)
+
+    # rejection: no heading correction while disturbed (for a limited time), then reduced gain
+    reject_full = dist & (rej_t <= cast(c.mag_max_rejection_time))
+    factor = cast(c.mag_rejection_factor)
+    k = jnp.where(dist, jnp.where(reject_full, 0.0, k / factor), k)
+    rej_t = jnp.where(
+        dist, jnp.where(reject_full, rej_t + dt, rej_t), jnp.maximum(rej_t - factor * dt, 0.0)
+    )
+    return (dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t, nd_lp), k
+
+
+register_filter(VqfConfig, vqf_init, vqf_step)
