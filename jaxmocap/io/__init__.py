@@ -1,0 +1,28 @@
+"""Trial files, OpenSim files and dataset readers.
+
+- :func:`read_trial`, :func:`read_trial_with_report`, :func:`write_trial`: the
+  ``jaxmocap-trial/1`` format (CSV or Parquet + JSON sidecar, see ``DESIGN.md``).
+- :mod:`jaxmocap.io.opensim`: OpenSense ``.sto`` orientation tables and ``.mot`` joint angles.
+- :mod:`jaxmocap.io.datasets`: readers for public datasets (imported on demand).
+- :mod:`jaxmocap.io.serial`: serial recording (needs pyserial; never imported from here).
+"""
+
+from ._trialfile import TrialFormatError as TrialFormatError
+from ._trialfile import TrialIssue as TrialIssue
+from ._trialfile import TrialReport as TrialReport
+from ._trialfile import TrialWarning as TrialWarning
+from ._trialfile import read_trial as read_trial
+from ._trialfile import read_trial_with_report as read_trial_with_report
+from ._trialfile import trial_columns as trial_columns
+from ._trialfile import write_trial as write_trial
+
+__all__ = [
+    "TrialFormatError",
+    "TrialIssue",
+    "TrialReport",
+    "TrialWarning",
+    "read_trial",
+    "read_trial_with_report",
+    "trial_columns",
+    "write_trial",
+]
