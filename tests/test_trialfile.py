@@ -11,10 +11,12 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation, Slerp
 
 from jaxmocap._conventions import PLACEMENTS
 from jaxmocap._trial import Trial
 from jaxmocap.io import (
+    TrialFormatError,
     TrialWarning,
     read_trial,
     read_trial_with_report,
@@ -245,3 +247,428 @@ def test_hypothesis_round_trip(tmp_path, trial, fmt):
         warnings.simplefilter("ignore", TrialWarning)  # random data triggers unit/gap notes
         back = read_trial(write_trial(trial, tmp_path / f"h.{fmt}"))
     assert_trials_equal(trial, back)
+
+
+# ------------------------------------------------------------------------------------------
+# Errors name file, column and row
+# ------------------------------------------------------------------------------------------
+
+
+def _raises(path, *needles, **kw):
+    with pytest.raises(TrialFormatError) as info:
+        read_trial(path, **kw)
+    msg = str(info.value)
+    assert str(path) in msg, msg
+    for n in needles:
+        assert n in msg, (n, msg)
+    return msg
+
+
+def test_error_missing_time_suggests(tmp_path):
+    cols = basic_columns()
+    cols[0] = "time"
+    p = write_csv_text(tmp_path / "e.csv", cols, basic_rows())
+    _raises(p, "'time_s'", "did you mean 'time'")
+
+
+@pytest.mark.parametrize(
+    "bad,suggest",
+    [("pelvis_acc_X", "pelvis_acc_x"), ("pelvs_gyr_y", "pelvis_gyr_y"), ("pelvis_acx_z", None)],
+)
+def test_error_misspelt_column_suggests_closest(tmp_path, bad, suggest):
+    cols = basic_columns()
+    idx = {"pelvis_acc_X": 1, "pelvs_gyr_y": 5, "pelvis_acx_z": 3}[bad]
+    cols[idx] = bad
+    p = write_csv_text(tmp_path / "e.csv", cols, basic_rows())
+    msg = _raises(p, repr(bad))
+    if suggest:
+        assert f"did you mean {suggest!r}" in msg
+
+
+def test_error_unknown_placement_and_strict_false(tmp_path):
+    cols = basic_columns("wrist")
+    p = write_csv_text(tmp_path / "e.csv", cols, basic_rows())
+    _raises(p, "'wrist_acc_x'", "unknown placement 'wrist'", "strict=False")
+    trial = read_trial(p, strict=False)
+    assert trial.placements == ("wrist",)
+
+
+def test_unknown_column_ignored_only_when_not_strict(tmp_path):
+    cols = basic_columns() + ["battery_v"]
+    rows = [r + [3.7] for r in basic_rows()]
+    p = write_csv_text(tmp_path / "e.csv", cols, rows)
+    _raises(p, "'battery_v'")
+    trial, rep = read_trial_with_report(p, strict=False)
+    (w,) = rep.of_kind("ignored_column")
+    assert w.column == "battery_v"
+    assert trial.placements == ("pelvis",)
+
+
+def test_error_partial_placement(tmp_path):
+    cols = basic_columns()[:-1]  # no pelvis_gyr_z
+    rows = [r[:-1] for r in basic_rows()]
+    p = write_csv_text(tmp_path / "e.csv", cols, rows)
+    _raises(p, "'pelvis'", "pelvis_gyr_z")
+
+
+def test_error_partial_mag(tmp_path):
+    cols = basic_columns() + ["pelvis_mag_x", "pelvis_mag_y"]
+    rows = [r + [20.0, 30.0] for r in basic_rows()]
+    p = write_csv_text(tmp_path / "e.csv", cols, rows)
+    _raises(p, "pelvis_mag_z")
+
+
+@pytest.mark.parametrize("kind", ["q", "m"])
+def test_error_partial_reference_group(tmp_path, kind):
+    extra = (
+        ["ref_foot_l_qw", "ref_foot_l_qx", "ref_foot_l_qy"]
+        if kind == "q"
+        else ["ref_pelvis_x_m", "ref_pelvis_z_m"]
+    )
+    cols = basic_columns() + extra
+    rows = [r + [0.5] * len(extra) for r in basic_rows()]
+    p = write_csv_text(tmp_path / "e.csv", cols, rows)
+    _raises(p, "ref_foot_l_qz" if kind == "q" else "ref_pelvis_y_m")
+
+
+def test_error_duplicated_column(tmp_path):
+    cols = basic_columns() + ["pelvis_acc_x"]
+    rows = [r + [1.0] for r in basic_rows()]
+    p = write_csv_text(tmp_path / "e.csv", cols, rows)
+    _raises(p, "'pelvis_acc_x'", "twice")
+
+
+@pytest.mark.parametrize("fmt", ["csv", "parquet"])
+def test_error_non_numeric_cell(tmp_path, fmt):
+    rows = basic_rows()
+    rows[7][4] = "0.0l"
+    p = write_csv_text(tmp_path / "e.csv", basic_columns(), rows)
+    if fmt == "parquet":
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        cols = basic_columns()
+        table = pa.table({c: [str(r[i]) for r in rows] for i, c in enumerate(cols)})
+        p = tmp_path / "e.parquet"
+        pq.write_table(table, p)
+    msg = _raises(p, "'pelvis_gyr_x'", "row 7", "'0.0l'")
+    if fmt == "csv":
+        assert "line 9" in msg
+
+
+def test_error_ragged_row(tmp_path):
+    p = write_csv_text(tmp_path / "e.csv", basic_columns(), basic_rows())
+    lines = p.read_text().splitlines()
+    lines[5] = lines[5].rsplit(",", 1)[0]
+    p.write_text("\n".join(lines) + "\n")
+    _raises(p, "row 4", "line 6", "6 fields")
+
+
+@pytest.mark.parametrize("case", ["duplicated", "decreasing", "nan"])
+def test_error_bad_time(tmp_path, case):
+    rows = basic_rows()
+    if case == "duplicated":
+        rows[10][0] = rows[9][0]
+        needles = ("'time_s'", "row 9->10", "duplicated")
+    elif case == "decreasing":
+        rows[10][0] = rows[8][0]
+        needles = ("'time_s'", "row 9->10", "decreasing")
+    else:
+        rows[4][0] = "nan"
+        needles = ("'time_s'", "row 4")
+    p = write_csv_text(tmp_path / "e.csv", basic_columns(), rows)
+    _raises(p, *needles)
+
+
+def test_error_bad_sidecar(tmp_path):
+    p = write_csv_text(tmp_path / "e.csv", basic_columns(), basic_rows())
+    (tmp_path / "e.json").write_text('{"format": "jaxmocap-trial/1",}')
+    with pytest.raises(TrialFormatError, match=r"e\.json.*line 1"):
+        read_trial(p)
+    (tmp_path / "e.json").write_text('{"format": "other/2"}')
+    with pytest.raises(TrialFormatError, match=r"e\.json.*'format'"):
+        read_trial(p)
+
+
+def test_error_bad_valid_column(tmp_path):
+    cols = basic_columns() + ["pelvis_valid"]
+    rows = [r + [1] for r in basic_rows()]
+    rows[3][-1] = 2
+    p = write_csv_text(tmp_path / "e.csv", cols, rows)
+    _raises(p, "'pelvis_valid'", "row 3")
+
+
+def test_error_empty_and_missing(tmp_path):
+    p = write_csv_text(tmp_path / "e.csv", basic_columns(), [])
+    _raises(p, "no data rows")
+    with pytest.raises(FileNotFoundError):
+        read_trial(tmp_path / "nope.csv")
+    with pytest.raises(ValueError, match="suffix"):
+        read_trial(p.rename(tmp_path / "e.txt"))
+
+
+def test_writer_rejects_unrepresentable(tmp_path):
+    t = np.arange(4) * 0.01
+    s = {"pelvis": {"acc": np.zeros((4, 3)), "gyr": np.zeros((4, 3))}}
+    with pytest.raises(ValueError, match="'pos'"):
+        write_trial(
+            Trial.from_arrays(t, s, reference={"pos": np.zeros((4, 3))}), tmp_path / "w.csv"
+        )
+    with pytest.raises(ValueError, match="'foot_x_m'"):
+        write_trial(
+            Trial.from_arrays(t, s, reference={"foot_x_m": np.zeros(4)}), tmp_path / "w.csv"
+        )
+    with pytest.raises(ValueError, match="rows 1->2"):
+        write_trial(Trial.from_arrays(np.array([0, 1, 1, 2.0]), s), tmp_path / "w.csv")
+
+
+# ------------------------------------------------------------------------------------------
+# Data problems: reported, masked, never NaN, never dropped
+# ------------------------------------------------------------------------------------------
+
+
+def test_nonfinite_runs_masked_interpolated_reported(tmp_path):
+    rows = basic_rows(30)
+    for r in range(5, 9):
+        rows[r][2] = ""  # pelvis_acc_y empty
+    rows[20][6] = "inf"  # pelvis_gyr_z
+    rows[0][1] = "nan"  # first row: held from the next finite sample
+    for r in rows:
+        r[2] = r[2] if r[2] == "" else 0.2 + r[0]
+    p = write_csv_text(tmp_path / "n.csv", basic_columns(), rows)
+    with pytest.warns(TrialWarning, match="pelvis_acc_y"):
+        trial = read_trial(p)
+    _, rep = read_trial_with_report(p)
+    runs = {(w.column, w.rows) for w in rep.of_kind("nonfinite")}
+    assert runs == {("pelvis_acc_y", (5, 8)), ("pelvis_gyr_z", (20, 20)), ("pelvis_acc_x", (0, 0))}
+    acc = np.asarray(trial.sensors["pelvis"].acc)
+    assert np.isfinite(acc).all() and np.isfinite(np.asarray(trial.sensors["pelvis"].gyr)).all()
+    np.testing.assert_allclose(acc[5:9, 1], 0.2 + np.arange(5, 9) / 100.0, rtol=1e-12)
+    assert acc[0, 0] == 0.1
+    mask = np.asarray(trial.mask["pelvis"])
+    expect = np.ones(30, bool)
+    expect[[0, 5, 6, 7, 8, 20]] = False
+    np.testing.assert_array_equal(mask, expect)
+    assert trial.n_samples == 30  # nothing dropped
+
+
+def test_nonfinite_mag_interpolated_mask_kept_and_all_nan_mag_dropped(tmp_path):
+    cols = basic_columns("pelvis") + ["pelvis_mag_x", "pelvis_mag_y", "pelvis_mag_z"]
+    cols += basic_columns("foot_l")[1:] + ["foot_l_mag_x", "foot_l_mag_y", "foot_l_mag_z"]
+    rows = []
+    for i in range(20):
+        mag = [20.0 + i, 5.0, -40.0] if i % 4 == 0 else ["", "", ""]
+        rows.append(basic_rows(20)[i] + mag + basic_rows(20)[i][1:] + ["", "", ""])
+    p = write_csv_text(tmp_path / "m.csv", cols, rows)
+    trial, rep = read_trial_with_report(p)
+    np.testing.assert_allclose(
+        np.asarray(trial.sensors["pelvis"].mag)[:17, 0], 20.0 + np.arange(17)
+    )
+    assert np.asarray(trial.mask["pelvis"]).all()
+    assert trial.sensors["foot_l"].mag is None
+    assert any(w.column == "foot_l_mag_*" for w in rep.of_kind("nonfinite"))
+
+
+def test_reference_nan_kept_and_reported(tmp_path):
+    cols = basic_columns() + ["ref_contact_l"]
+    rows = [r + [1] for r in basic_rows()]
+    rows[4][-1] = ""
+    p = write_csv_text(tmp_path / "r.csv", cols, rows)
+    trial, rep = read_trial_with_report(p)
+    c = np.asarray(trial.reference["contact_l"])
+    assert np.isnan(c[4]) and np.isfinite(np.delete(c, 4)).all()
+    (w,) = rep.of_kind("nonfinite")
+    assert w.column == "ref_contact_l" and w.rows == (4, 4)
+
+
+def _gap_file(tmp_path, n=40, gap_at=20, missing=5):
+    t = np.arange(n + missing) / 100.0
+    keep = np.ones(n + missing, bool)
+    keep[gap_at : gap_at + missing] = False
+    t = t[keep]
+    rows = [[ti, 0.1 + ti, 0.0, 9.8, 0.0, 0.0, 1.0] for ti in t]
+    return write_csv_text(tmp_path / "g.csv", basic_columns(), rows), t
+
+
+def test_gap_reported_raise_and_fill(tmp_path):
+    p, t = _gap_file(tmp_path)
+    trial, rep = read_trial_with_report(p)
+    (g,) = rep.of_kind("gap")
+    assert g.rows == (19, 20) and g.column == "time_s" and "5 missing" in g.message
+    assert trial.n_samples == t.size
+    with pytest.raises(TrialFormatError, match=r"rows 19-20"):
+        read_trial(p, on_gap="raise")
+    filled, rep = read_trial_with_report(p, on_gap="fill")
+    assert filled.n_samples == t.size + 5
+    np.testing.assert_allclose(np.diff(np.asarray(filled.time_s)), 0.01, rtol=1e-9)
+    m = np.asarray(filled.mask["pelvis"])
+    assert (~m).sum() == 5 and not m[20:25].any()
+    acc = np.asarray(filled.sensors["pelvis"].acc)
+    np.testing.assert_allclose(acc[:, 0], 0.1 + np.asarray(filled.time_s), rtol=1e-12)
+    assert rep.of_kind("filled")
+
+
+def test_non_uniform_sampling_reported(tmp_path):
+    t = np.arange(50) / 100.0
+    t[10] += 0.003  # 30 % jitter at one sample
+    rows = [[ti, 0.1, 0.2, 9.8, 0.0, 0.0, 0.0] for ti in t]
+    p = write_csv_text(tmp_path / "j.csv", basic_columns(), rows)
+    _, rep = read_trial_with_report(p)
+    (w,) = rep.of_kind("non_uniform")
+    assert w.rows == (9, 11) and "2 sample intervals" in w.message
+    assert not rep.of_kind("gap")
+
+
+def test_sidecar_rate_mismatch_reported(tmp_path):
+    p = write_csv_text(tmp_path / "s.csv", basic_columns(), basic_rows())
+    (tmp_path / "s.json").write_text('{"sampling_rate_hz": 200}')
+    _, rep = read_trial_with_report(p)
+    assert rep.of_kind("sampling_rate")
+
+
+# ------------------------------------------------------------------------------------------
+# Units: detected on synthetic data, converted on request
+# ------------------------------------------------------------------------------------------
+
+
+def _walk_like(n=400, rate=100.0, seed=1):
+    """Rough walking-like signals in SI units: |acc| near g, |gyr| up to ~6 rad/s, |mag| ~48 uT."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / rate
+    acc = np.stack([2 * np.sin(2 * np.pi * t), np.cos(3 * t), 9.81 + 3 * np.sin(2 * np.pi * t)], 1)
+    gyr = np.stack([6 * np.sin(2 * np.pi * t), 0.5 * np.cos(t), 0.3 * np.sin(5 * t)], 1)
+    mag = np.stack([20 + 0 * t, 5 + 0 * t, -43 + 0 * t], 1) + rng.normal(size=(n, 3))
+    return t, acc, gyr, mag
+
+
+def _units_file(tmp_path, acc_f=1.0, gyr_f=1.0, mag_f=1.0, time_f=1.0):
+    t, acc, gyr, mag = _walk_like()
+    tr = Trial.from_arrays(
+        t * time_f, {"shank_l": {"acc": acc * acc_f, "gyr": gyr * gyr_f, "mag": mag * mag_f}}
+    )
+    return write_trial(tr, tmp_path / "u.parquet"), (t, acc, gyr, mag)
+
+
+def test_units_clean_data_no_warning(tmp_path):
+    p, _ = _units_file(tmp_path)
+    _, rep = read_trial_with_report(p)
+    assert rep.warnings == ()
+
+
+@pytest.mark.parametrize(
+    "kind,factor,unit",
+    [
+        ("gyr", 180 / np.pi, "deg/s"),
+        ("acc", 1 / 9.80665, "g"),
+        ("mag", 0.01, "gauss"),
+        ("mag", 1000.0, "nT"),
+        ("time", 1000.0, "ms"),
+    ],
+)
+def test_units_detected_and_fixed(tmp_path, kind, factor, unit):
+    p, (t, acc, gyr, mag) = _units_file(tmp_path, **{f"{kind}_f": factor})
+    _, rep = read_trial_with_report(p)
+    (w,) = rep.of_kind("units")
+    assert w.fix == f"units={{{kind!r}: {unit!r}}}", w
+    assert w.file == str(p) and (kind in w.column or kind == "time")
+    with pytest.warns(TrialWarning, match=unit):
+        read_trial(p)
+    fixed, rep = read_trial_with_report(p, units={kind: unit})
+    assert not rep.of_kind("units")
+    got = {
+        "acc": fixed.sensors["shank_l"].acc,
+        "gyr": fixed.sensors["shank_l"].gyr,
+        "mag": fixed.sensors["shank_l"].mag,
+        "time": fixed.time_s,
+    }[kind]
+    want = {"acc": acc, "gyr": gyr, "mag": mag, "time": t}[kind]
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-12, atol=1e-12)
+
+
+def test_units_per_placement_and_bad_names(tmp_path):
+    p, (_, _, gyr, _) = _units_file(tmp_path, gyr_f=180 / np.pi)
+    fixed = read_trial(p, units={"shank_l_gyr": "deg/s"})
+    np.testing.assert_allclose(np.asarray(fixed.sensors["shank_l"].gyr), gyr, rtol=1e-12)
+    with pytest.raises(ValueError, match="furlong"):
+        read_trial(p, units={"gyr": "furlong/s"})
+    with pytest.raises(ValueError, match="'gyro'"):
+        read_trial(p, units={"gyro": "deg/s"})
+
+
+def test_gyro_spike_is_not_a_unit_problem(tmp_path):
+    t, acc, gyr, mag = _walk_like()
+    gyr = gyr.copy()
+    gyr[100] = [80.0, 0.0, 0.0]  # one glitch sample, not sustained
+    tr = Trial.from_arrays(t, {"shank_l": {"acc": acc, "gyr": gyr}})
+    _, rep = read_trial_with_report(write_trial(tr, tmp_path / "s.csv"))
+    assert not rep.of_kind("units")
+
+
+# ------------------------------------------------------------------------------------------
+# Resampling against analytic signals and SciPy's Slerp
+# ------------------------------------------------------------------------------------------
+
+
+def test_resample_linear_signals_exact_and_quaternions_match_scipy(tmp_path):
+    rng = np.random.default_rng(3)
+    n = 60
+    t = np.cumsum(rng.uniform(0.006, 0.014, n))  # jittery ~100 Hz clock
+    lin = np.stack([1.0 + 2.0 * t, -3.0 * t, 0.5 + 0 * t], 1)
+    key_rots = Rotation.from_rotvec(np.cumsum(rng.normal(scale=0.3, size=(n, 3)), 0))
+    q_wxyz = key_rots.as_quat(scalar_first=True)
+    q_wxyz[::3] *= -1  # sign flips must not matter
+    contact = (np.sin(7 * t) > 0).astype(float)
+    tr = Trial.from_arrays(
+        t,
+        {"foot_r": {"acc": lin, "gyr": 2 * lin, "mag": -lin}},
+        reference={"foot_r_q": q_wxyz, "contact_r": contact, "pelvis_m": lin},
+    )
+    p = write_trial(tr, tmp_path / "r.parquet")
+    with pytest.warns(TrialWarning):  # the jittery clock is reported
+        read_trial(p)
+    out, rep = read_trial_with_report(p, resample_hz=50.0)
+    assert rep.of_kind("resampled")
+    tn = np.asarray(out.time_s)
+    np.testing.assert_allclose(np.diff(tn), 0.02, rtol=1e-9)
+    assert tn[0] == t[0] and tn[-1] <= t[-1]
+    want = np.stack([1.0 + 2.0 * tn, -3.0 * tn, 0.5 + 0 * tn], 1)
+    np.testing.assert_allclose(np.asarray(out.sensors["foot_r"].acc), want, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(out.reference["pelvis_m"]), want, atol=1e-12)
+    ref = Slerp(t, key_rots)(tn).as_quat(scalar_first=True)
+    got = np.asarray(out.reference["foot_r_q"])
+    dots = np.abs(np.sum(ref * got, 1))
+    np.testing.assert_allclose(dots, 1.0, atol=1e-12)
+    # contacts: nearest original sample, still 0/1
+    c = np.asarray(out.reference["contact_r"])
+    nearest = contact[np.abs(t[None, :] - tn[:, None]).argmin(1)]
+    np.testing.assert_array_equal(c, nearest)
+    assert out.meta["sampling_rate_hz"] == 50.0
+    assert np.asarray(out.mask["foot_r"]).all()
+
+
+def test_resample_masks_gaps_and_invalid_neighbours(tmp_path):
+    p, t = _gap_file(tmp_path)
+    out, rep = read_trial_with_report(p, resample_hz=200.0)
+    tn = np.asarray(out.time_s)
+    m = np.asarray(out.mask["pelvis"])
+    in_gap = (tn > t[19] + 1e-12) & (tn < t[20] - 1e-12)
+    np.testing.assert_array_equal(m, ~in_gap)
+    np.testing.assert_allclose(np.asarray(out.sensors["pelvis"].acc)[:, 0], 0.1 + tn, rtol=1e-12)
+    # an invalid original sample invalidates the grid points next to it
+    with pytest.warns(TrialWarning, match="gap"):
+        tr = read_trial(p)
+    mask = np.ones(tr.n_samples, bool)
+    mask[5] = False
+    tr2 = Trial.from_arrays(tr.time_s, tr.sensors, mask={"pelvis": mask})
+    out2, _ = read_trial_with_report(write_trial(tr2, tmp_path / "m.parquet"), resample_hz=200.0)
+    tn2 = np.asarray(out2.time_s)
+    m2 = np.asarray(out2.mask["pelvis"])
+    near = (tn2 > t[4] + 1e-12) & (tn2 < t[6] - 1e-12)
+    assert not m2[near].any()
+    assert m2[~near & ~in_gap].all()
+
+
+def test_resample_rejects_bad_rate(tmp_path):
+    p = write_csv_text(tmp_path / "s.csv", basic_columns(), basic_rows())
+    with pytest.raises(ValueError, match="resample_hz"):
+        read_trial(p, resample_hz=0)
