@@ -1,0 +1,48 @@
+"""Sensor calibration: still periods, gyroscope bias, Ferraris, magnetometer ellipsoid, records.
+
+Typical use::
+
+    from jaxmocap import calibrate
+    res = calibrate.ferraris_from_trial(session)              # 6 poses + 3 rotations
+    fit = calibrate.fit_magnetometer(sweep.sensors["imu"].mag)  # hard/soft iron (optimistix)
+    rec = calibrate.SensorRecord.create("unit-07", acc=res.acc_calibration(),
+                                        gyr=res.gyr_calibration(), mag=fit.calibration)
+    calibrate.write_record("calibration/sensors/unit-07.toml", rec)
+    trial = calibrate.apply_calibration(trial, calibrate.read_records("calibration/sensors"))
+
+Models and the record schema: :mod:`jaxmocap.calibrate._models`, ``calibration/README.md``.
+"""
+
+from ._ferraris import FERRARIS_SECTIONS as FERRARIS_SECTIONS
+from ._ferraris import FerrarisResult as FerrarisResult
+from ._ferraris import acc_six_pose as acc_six_pose
+from ._ferraris import ferraris_calibrate as ferraris_calibrate
+from ._ferraris import ferraris_from_trial as ferraris_from_trial
+from ._ferraris import ferraris_quality as ferraris_quality
+from ._ferraris import section_labels as section_labels
+from ._ferraris import six_pose_labels as six_pose_labels
+from ._magnetometer import MagFit as MagFit
+from ._magnetometer import ellipsoid_fit_algebraic as ellipsoid_fit_algebraic
+from ._magnetometer import field_norm_spread as field_norm_spread
+from ._magnetometer import fit_magnetometer as fit_magnetometer
+from ._magnetometer import mag_residuals as mag_residuals
+from ._models import AccCalibration as AccCalibration
+from ._models import GyrCalibration as GyrCalibration
+from ._models import MagCalibration as MagCalibration
+from ._models import apply_acc as apply_acc
+from ._models import apply_gyr as apply_gyr
+from ._models import apply_mag as apply_mag
+from ._records import RECORD_FORMAT as RECORD_FORMAT
+from ._records import SensorRecord as SensorRecord
+from ._records import apply_calibration as apply_calibration
+from ._records import apply_record as apply_record
+from ._records import read_record as read_record
+from ._records import read_records as read_records
+from ._records import write_record as write_record
+from ._still import GyrBias as GyrBias
+from ._still import detect_still as detect_still
+from ._still import gyro_bias as gyro_bias
+from ._still import gyro_bias_from_still_start as gyro_bias_from_still_start
+from ._still import still_segments as still_segments
+
+__all__ = [name for name in dir() if not name.startswith("_")]
