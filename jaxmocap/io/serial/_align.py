@@ -1,0 +1,166 @@
+"""Interleaved per-sensor samples → one :class:`~jaxmocap.Trial` on a common time grid.
+
+What is done, exactly (no value is interpolated or invented):
+
+1. The sampling rate ``f`` is the configured one, else the median over sensors of each sensor's
+   median interval between accepted samples.
+2. The grid is ``time_s[k] = t0 + k / f``, ``t0`` the earliest accepted sample of any sensor.
+3. Each sensor ``s`` gets a constant phase ``phi_s`` in ``[-0.5, 0.5)`` grid periods: the
+   circular mean of its samples' fractional grid positions (a multiplexed unit samples its
+   sensors one after another within a period). Sample ``i`` goes to slot
+   ``round((t_i - t0) * f - phi_s)``. The offset ``phi_s / f`` (s) is recorded in the sidecar,
+   so ``time_s + offset`` is the sensor's own sampling instant to within jitter.
+4. A slot without a sample has ``mask[s] == False`` and holds the previous valid values (the
+   first valid values before the first sample); a second sample landing in a taken slot
+   (jitter above half a period) is not used and is counted in ``collisions``.
+5. A sensor whose samples never carry a magnetometer reading gets ``mag=None``; samples
+   without a valid reading among others hold the previous valid magnetometer values, and their
+   slot ranges are listed in the sidecar under ``serial.mag_held``.
+
+The sidecar's ``serial`` entry carries the stream counters, per-placement ``missing`` and
+``collisions``, the offsets and the decoder configuration.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from ..._conventions import PLACEMENTS
+from ._types import FrameBatch
+
+__all__ = ["align_batch", "placement_name"]
+
+
+def placement_name(sensor: int, placements: Sequence[str] = PLACEMENTS) -> str:
+    """Sensor id → placement name (``sensor<id>`` past the configured list)."""
+    return placements[sensor] if 0 <= sensor < len(placements) else f"sensor{sensor}"
+
+
+def _hold(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    idx = np.where(valid, np.arange(valid.shape[0]), -1)
+    idx = np.maximum.accumulate(idx)
+    first = int(np.argmax(valid)) if valid.any() else 0
+    idx = np.where(idx < 0, first, idx)
+    return values[idx]
+
+
+def _runs(flags: np.ndarray) -> list[list[int]]:
+    """``[[start, stop), ...]`` of the True runs of a bool vector."""
+    d = np.diff(np.concatenate([[0], flags.astype(np.int8), [0]]))
+    return [[int(a), int(b)] for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1))]
+
+
+def align_batch(
+    batch: FrameBatch,
+    *,
+    placements: Sequence[str] = PLACEMENTS,
+    rate_hz: float | None = None,
+    meta: Mapping[str, Any] | None = None,
+    max_slots_factor: float = 4.0,
+):
+    """Put accepted samples of all sensors onto one time grid and build a ``Trial``.
+
+    Args:
+        batch: accepted samples of a whole recording (:class:`FrameBatch`, any order).
+        placements: sensor id → placement name.
+        rate_hz: grid rate; estimated from the timestamps when ``None``.
+        meta: extra sidecar metadata (merged; the ``serial`` key is extended).
+        max_slots_factor: refuse a grid longer than this times the most samples of one sensor
+            (+1000), which only a corrupt timestamp can cause.
+
+    Returns:
+        A :class:`jaxmocap.Trial` (float64 arrays where x64 is on).
+
+    Raises:
+        ValueError: no samples, fewer than two samples per sensor without ``rate_hz``, a
+            non-positive rate, or a timestamp gap that would blow up the grid (naming it).
+    """
+    from ..._trial import Trial
+
+    if len(batch) == 0:
+        raise ValueError("no samples were received: nothing to put in a trial")
+    sensors = sorted(set(batch.sensor.tolist()))
+    t = batch.time_s
+    per = {s: np.flatnonzero(batch.sensor == s) for s in sensors}
+    for s in sensors:  # arrival order per sensor is time order (the tracker ensures it)
+        per[s] = per[s][np.argsort(t[per[s]], kind="stable")]
+    if rate_hz is None:
+        meds = [np.median(np.diff(t[i])) for i in per.values() if i.size >= 2]
+        meds = [m for m in meds if m > 0]
+        if not meds:
+            raise ValueError(
+                "cannot estimate the sampling rate: need two samples of one sensor; pass rate_hz"
+            )
+        rate_hz = float(1.0 / np.median(meds))
+    rate_hz = float(rate_hz)
+    if not rate_hz > 0:
+        raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+    t0 = float(t.min())
+    slots, phases = {}, {}
+    for s, i in per.items():
+        x = (t[i] - t0) * rate_hz
+        frac = x - np.floor(x)
+        phi = float(np.angle(np.mean(np.exp(2j * np.pi * frac))) / (2 * np.pi))
+        if phi >= 0.5:
+            phi -= 1.0
+        phases[s] = phi
+        slots[s] = np.maximum(np.rint(x - phi).astype(np.int64), 0)
+    n_slots = int(max(v.max() for v in slots.values())) + 1
+    limit = max_slots_factor * max(i.size for i in per.values()) + 1000
+    if n_slots > limit:
+        s_bad = max(slots, key=lambda s: slots[s].max())
+        jumps = np.diff(t[per[s_bad]])
+        j = int(np.argmax(jumps))
+        raise ValueError(
+            f"sensor {placement_name(s_bad, placements)!r}: device time jumps by "
+            f"{jumps[j]:.3f} s after its sample {j} (t={t[per[s_bad]][j]:.6f} s); a grid of "
+            f"{n_slots} slots for {len(batch)} samples is refused (corrupt timestamp?)"
+        )
+    time_s = t0 + np.arange(n_slots) / rate_hz
+    out_sensors, masks = {}, {}
+    missing, collisions, offsets, mag_held = {}, {}, {}, {}
+    for s, i in per.items():
+        name = placement_name(s, placements)
+        sl = slots[s]
+        _, first = np.unique(sl, return_index=True)
+        use = i[np.sort(first)]
+        sl_use = sl[np.sort(first)]
+        collisions[name] = int(i.size - use.size)
+        valid = np.zeros(n_slots, bool)
+        valid[sl_use] = True
+        fields = {}
+        for key in ("acc", "gyr"):
+            v = np.zeros((n_slots, 3))
+            v[sl_use] = getattr(batch, key)[use]
+            fields[key] = _hold(v, valid)
+        mv = batch.mag_valid[use]
+        if mv.any():
+            v = np.zeros((n_slots, 3))
+            mvalid = np.zeros(n_slots, bool)
+            mvalid[sl_use[mv]] = True
+            v[sl_use[mv]] = batch.mag[use[mv]]
+            fields["mag"] = _hold(v, mvalid)
+            held = valid & ~mvalid
+            if held.any():
+                mag_held[name] = _runs(held)
+        else:
+            fields["mag"] = None
+        out_sensors[name] = fields
+        masks[name] = valid
+        missing[name] = int(n_slots - valid.sum())
+        offsets[name] = phases[s] / rate_hz
+    md = dict(meta or {})
+    serial = dict(md.get("serial", {}))
+    serial.update(
+        missing=missing,
+        collisions=collisions,
+        sensor_offset_s=offsets,
+        mag_held=mag_held,
+        sensor_ids={placement_name(s, placements): s for s in sensors},
+    )
+    md["serial"] = serial
+    md["sampling_rate_hz"] = rate_hz
+    return Trial.from_arrays(time_s, out_sensors, mask=masks, meta=md)
