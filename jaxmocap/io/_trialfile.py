@@ -15,7 +15,7 @@ One row per sample, one column per channel (see ``DESIGN.md``, "The trial format
 The sidecar ``<stem>.json`` holds the metadata (``format: "jaxmocap-trial/1"``, rate, subject,
 sensor-to-segment rotations, route); Parquet files also carry it in their schema metadata.
 
-Reading is vectorised (``pyarrow.csv`` / ``pyarrow.parquet`` into one float64 block, NumPy
+Reading is vectorised (``pyarrow.csv`` / ``pyarrow.parquet`` into float64 columns, NumPy
 checks). Structural problems raise :class:`TrialFormatError` naming the file, column and row;
 problems in the data (gaps, jitter, non-finite runs, implausible units) never raise by default:
 they are listed in a :class:`TrialReport`, and :func:`read_trial` emits them as one
@@ -38,6 +38,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
+import jax
 import numpy as np
 
 from .._conventions import GRAVITY_M_S2, PLACEMENTS
@@ -402,7 +403,7 @@ def _locate_csv_parse_error(path: Path, n_fields: int, err: Exception) -> TrialF
     return TrialFormatError(f"{path}: CSV parse error: {err}")
 
 
-def _read_csv(path: Path) -> tuple[list[str], np.ndarray]:
+def _read_csv(path: Path) -> tuple[list[str], _Columns]:
     import pyarrow as pa
     import pyarrow.csv as pacsv
 
@@ -434,39 +435,57 @@ def _read_csv(path: Path) -> tuple[list[str], np.ndarray]:
                     raise e from None
             raise TrialFormatError(f"{path}: {msg}") from None
         raise _locate_csv_parse_error(path, len(names), err) from None
-    return names, _table_to_block(table, str(path), names)
+    return names, _table_to_columns(table, str(path), names)
 
 
-def _table_to_block(table, file: str, names: list[str]) -> np.ndarray:
+class _Columns:
+    """The table as float64 NumPy columns (zero-copy where Arrow allows), indexed like a 2-D
+    block: ``cols[:, i]`` is ``(T,)``, ``cols[:, [i, j, k]]`` a fresh ``(T, 3)``."""
+
+    def __init__(self, arrays: list[np.ndarray], n: int):
+        self.arrays = arrays
+        self.shape = (n, len(arrays))
+
+    def __getitem__(self, key):
+        _, c = key
+        if isinstance(c, list):
+            out = np.empty((self.shape[0], len(c)), dtype=np.float64)
+            for j, i in enumerate(c):
+                out[:, j] = self.arrays[i]
+            return out
+        return self.arrays[c]
+
+
+def _table_to_columns(table, file: str, names: list[str]) -> _Columns:
     import pyarrow as pa
     import pyarrow.compute as pc
 
     n = table.num_rows
-    block = np.empty((n, len(names)), dtype=np.float64, order="F")
+    arrays: list[np.ndarray] = []
     for i, name in enumerate(names):
         col = table.column(i)
         t = col.type
         if pa.types.is_floating(t) or pa.types.is_integer(t) or pa.types.is_boolean(t):
             if not pa.types.is_float64(t):
                 col = pc.cast(col, pa.float64())
-            block[:, i] = col.to_numpy()
+            arrays.append(np.asarray(col.to_numpy(), dtype=np.float64))
         elif pa.types.is_null(t):
-            block[:, i] = np.nan
+            arrays.append(np.full(n, np.nan))
         elif pa.types.is_string(t) or pa.types.is_large_string(t):
             values = col.to_pylist()
             e = _locate_nonnumeric(values, file, name, None)
             if e is not None:
                 raise e
-            block[:, i] = [np.nan if v is None else float(v) for v in values]
+            arrays.append(np.array([np.nan if v is None else float(v) for v in values]))
         else:
             raise TrialFormatError(
                 f"{file}: column {name!r} has type {t}; trial columns are numbers "
                 "(time_s in seconds as a float)"
             )
-    return block
+    return _Columns(arrays, n)
 
 
-def _read_parquet(path: Path) -> tuple[list[str], np.ndarray, dict | None]:
+def _read_parquet(path: Path) -> tuple[list[str], _Columns, dict | None]:
     import pyarrow.parquet as pq
 
     try:
@@ -483,7 +502,7 @@ def _read_parquet(path: Path) -> tuple[list[str], np.ndarray, dict | None]:
             embedded = json.loads(md[TRIAL_FORMAT.encode()])
         except json.JSONDecodeError:
             embedded = None
-    return names, _table_to_block(table, str(path), names), embedded
+    return names, _table_to_columns(table, str(path), names), embedded
 
 
 def _read_sidecar(path: Path) -> dict | None:
@@ -623,7 +642,7 @@ def _detect_units(
 ) -> list[TrialIssue]:
     if ok.sum() < 10:
         return []
-    norm = np.linalg.norm(x, axis=1)
+    norm = np.sqrt(np.einsum("ij,ij->i", x, x))
     col = f"{p}_{kind}_*"
     hint = " (after the units you passed)" if given else ""
     if kind == "gyr":
@@ -649,7 +668,9 @@ def _detect_units(
                 None if given else "units={'gyr': 'deg/s'}",
             )
         ]
-    med = float(np.median(norm[ok]))
+    valid = norm[ok]
+    # A strided subsample is plenty for a median that only has to tell g from m/s² etc.
+    med = float(np.median(valid[:: max(1, valid.size // 20000)]))
     if kind == "acc":
         if 0.5 < med < 2.0:
             msg, fix = "probably in g", "units={'acc': 'g'}"
@@ -785,7 +806,9 @@ def read_trial_with_report(
     n_rows = block.shape[0]
     if n_rows == 0:
         raise TrialFormatError(f"{file}: no data rows")
-    t = block[:, schema.time] * _unit_factor(units, "", "time")
+    t = block[:, schema.time]
+    if (f := _unit_factor(units, "", "time")) != 1.0:
+        t = t * f
     bad_t = ~np.isfinite(t)
     if bad_t.any():
         r = np.flatnonzero(bad_t)
@@ -887,7 +910,9 @@ def read_trial_with_report(
             if k not in kinds:
                 arrays[k] = None
                 continue
-            x = block[:, kinds[k]] * _unit_factor(units, p, k)
+            x = block[:, kinds[k]]
+            if (f := _unit_factor(units, p, k)) != 1.0:
+                x *= f
             fin = np.isfinite(x)
             for a, ci in enumerate(kinds[k]):
                 if not fin[:, a].all():
@@ -1014,11 +1039,13 @@ def read_trial_with_report(
                 )
             )
 
+    # device_put is ~3x faster than jnp.asarray for large host arrays (same dtype rules).
+    put = lambda x: None if x is None else jax.device_put(x)
     trial = Trial.from_arrays(
-        t_out,
-        {p: {k: v for k, v in d.items()} for p, d in sensors.items()},
-        mask=masks,
-        reference=refs,
+        put(t_out),
+        {p: {k: put(v) for k, v in d.items()} for p, d in sensors.items()},
+        mask={p: put(m) for p, m in masks.items()},
+        reference={k: put(v) for k, v in refs.items()},
         meta=meta,
     )
     report = TrialReport(

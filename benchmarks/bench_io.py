@@ -1,0 +1,186 @@
+"""Benchmark: write and load a 30-minute, 7-sensor (acc+gyr+mag), 100 Hz trial.
+
+180 000 rows x 64 columns (``time_s`` + 7 x 9 channels), in CSV and Parquet, with two kinds of
+values: ``full`` (random float64, 17 significant digits per cell: the worst case for CSV) and
+``sensor`` (rounded to 4 decimals, like a real IMU export). For each: :func:`write_trial` and
+:func:`read_trial` (parse + all validation + building the ``Trial``), min of repeats, next to
+the bare ``pyarrow`` read of the same file (the floor) and ``numpy.loadtxt`` (a common peer).
+The first read in a process (imports, pyarrow thread pool start) is reported apart.
+
+Run: ``.venv/bin/python benchmarks/bench_io.py [--repeats 5] [--minutes 30]``. Writes
+``benchmarks/results/bench_io.json`` and ``.md``. Device-agnostic (I/O is CPU work; JAX only
+holds the final arrays).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from functools import partial
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+import pyarrow  # noqa: E402
+import pyarrow.csv as pacsv  # noqa: E402
+import pyarrow.parquet as pq  # noqa: E402
+
+from jaxmocap._conventions import PLACEMENTS  # noqa: E402
+from jaxmocap._trial import Trial  # noqa: E402
+from jaxmocap.io import read_trial, write_trial  # noqa: E402
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def synthetic_trial(minutes: float, rate_hz: float, decimals: int | None, seed: int = 0) -> Trial:
+    n = int(round(minutes * 60 * rate_hz))
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / rate_hz
+    sensors = {}
+    for p in PLACEMENTS:
+        acc = rng.normal(size=(n, 3)) + [0.0, 0.0, 9.81]
+        gyr = rng.normal(size=(n, 3))
+        mag = rng.normal(size=(n, 3)) + [20.0, 5.0, -43.0]
+        if decimals is not None:
+            acc, gyr, mag = (np.round(x, decimals) for x in (acc, gyr, mag))
+        sensors[p] = {"acc": acc, "gyr": gyr, "mag": mag}
+    return Trial.from_arrays(t, sensors, meta={"sampling_rate_hz": rate_hz})
+
+
+def best_of(fn, repeats: int) -> tuple[float, list[float]]:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        if isinstance(out, Trial):
+            jax.block_until_ready(out)
+        times.append(time.perf_counter() - t0)
+    return min(times), times
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--minutes", type=float, default=30.0)
+    ap.add_argument("--rate", type=float, default=100.0)
+    ap.add_argument("--no-loadtxt", action="store_true", help="skip the slow numpy.loadtxt peer")
+    args = ap.parse_args(argv)
+
+    rows = []
+    first_read_s = None
+    with tempfile.TemporaryDirectory() as tmp:
+        for values, decimals in (("full", None), ("sensor", 4)):
+            trial = synthetic_trial(args.minutes, args.rate, decimals)
+            n_rows, n_cols = trial.n_samples, 1 + 9 * len(PLACEMENTS)
+            for fmt in ("csv", "parquet"):
+                path = Path(tmp) / f"trial_{values}.{fmt}"
+                w_best, w_all = best_of(partial(write_trial, trial, path), args.repeats)
+                size_mb = path.stat().st_size / 1e6
+                if first_read_s is None:
+                    t0 = time.perf_counter()
+                    jax.block_until_ready(read_trial(path))
+                    first_read_s = time.perf_counter() - t0
+                r_best, r_all = best_of(partial(read_trial, path), args.repeats)
+                back = read_trial(path)
+                exact = bool(
+                    np.array_equal(
+                        np.asarray(back.sensors["foot_r"].mag),
+                        np.asarray(trial.sensors["foot_r"].mag),
+                    )
+                    and np.array_equal(np.asarray(back.time_s), np.asarray(trial.time_s))
+                )
+                if fmt == "csv":
+                    floor = partial(pacsv.read_csv, path)
+                else:
+                    floor = partial(pq.read_table, path)
+                f_best, _ = best_of(floor, args.repeats)
+                row = {
+                    "values": values,
+                    "format": fmt,
+                    "rows": n_rows,
+                    "columns": n_cols,
+                    "file_mb": round(size_mb, 2),
+                    "write_s": w_best,
+                    "read_trial_s": r_best,
+                    "pyarrow_bare_read_s": f_best,
+                    "round_trip_exact": exact,
+                    "write_all_s": w_all,
+                    "read_all_s": r_all,
+                }
+                if fmt == "csv" and not args.no_loadtxt:
+                    t0 = time.perf_counter()
+                    np.loadtxt(path, delimiter=",", skiprows=1)
+                    row["numpy_loadtxt_s"] = time.perf_counter() - t0  # one run: it is slow
+                rows.append(row)
+                print(
+                    f"{values:6s} {fmt:7s} {size_mb:7.1f} MB  write {w_best:6.3f} s  "
+                    f"read_trial {r_best:6.3f} s  bare pyarrow {f_best:6.3f} s"
+                    + (
+                        f"  loadtxt {row['numpy_loadtxt_s']:6.2f} s"
+                        if "numpy_loadtxt_s" in row
+                        else ""
+                    )
+                    + f"  exact={exact}",
+                    flush=True,
+                )
+
+    result = {
+        "benchmark": "bench_io",
+        "trial": f"{args.minutes:g} min, {len(PLACEMENTS)} sensors (acc+gyr+mag), {args.rate:g} Hz",
+        "repeats": args.repeats,
+        "first_read_in_process_s": first_read_s,
+        "rows": rows,
+        "versions": {
+            "python": sys.version.split()[0],
+            "numpy": np.__version__,
+            "pyarrow": pyarrow.__version__,
+            "jax": jax.__version__,
+        },
+        "device": {
+            "platform": platform.platform(),
+            "processor": platform.processor() or platform.machine(),
+            "cpu_count": os.cpu_count(),
+            "jax_devices": [str(d) for d in jax.devices()],
+        },
+        "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "bench_io.json").write_text(json.dumps(result, indent=2) + "\n")
+    md = [
+        f"# bench_io — {result['trial']}, min of {args.repeats}",
+        "",
+        f"{result['device']['cpu_count']} CPU cores, {result['device']['platform']}; "
+        f"pyarrow {pyarrow.__version__}, numpy {np.__version__}, jax {jax.__version__}. "
+        f"First read in a fresh process: {first_read_s:.3f} s.",
+        "",
+        "| values | format | MB | write_trial s | read_trial s | bare pyarrow read s "
+        "| numpy.loadtxt s | exact |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lt = f"{r['numpy_loadtxt_s']:.2f}" if "numpy_loadtxt_s" in r else "-"
+        md.append(
+            f"| {r['values']} | {r['format']} | {r['file_mb']:.1f} | {r['write_s']:.3f} | "
+            f"{r['read_trial_s']:.3f} | {r['pyarrow_bare_read_s']:.3f} | {lt} | "
+            f"{r['round_trip_exact']} |"
+        )
+    md += [
+        "",
+        "`full`: random float64 written with 17 significant digits (CSV worst case); `sensor`: "
+        "values rounded to 4 decimals as in a device export. `read_trial` includes all "
+        "validation (schema, time, gaps, non-finite runs, unit checks) and building the Trial.",
+    ]
+    (RESULTS / "bench_io.md").write_text("\n".join(md) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
