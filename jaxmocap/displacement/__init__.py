@@ -1,8 +1,16 @@
 """Root (pelvis) and foot displacement: the paper's support-leg method and its successors.
 
+- :mod:`._root`: the paper's support-leg method (Eq. 12-15), a signed version, and 3-D forward
+  kinematics anchored on the stance foot.
 - :mod:`._zupt`: zero-velocity-aided foot INS (per foot).
 """
 
+from ._root import FkTrajectory as FkTrajectory
+from ._root import fk_displacement as fk_displacement
+from ._root import paper_displacement as paper_displacement
+from ._root import pelvis_heading as pelvis_heading
+from ._root import signed_displacement as signed_displacement
+from ._root import support_side as support_side
 from ._zupt import ZuptConfig as ZuptConfig
 from ._zupt import ZuptOutput as ZuptOutput
 from ._zupt import ZuptState as ZuptState
