@@ -7,6 +7,7 @@
 - :mod:`jaxmocap.io.serial`: serial recording (needs pyserial; never imported from here).
 """
 
+from . import opensim as opensim
 from ._trialfile import TrialFormatError as TrialFormatError
 from ._trialfile import TrialIssue as TrialIssue
 from ._trialfile import TrialReport as TrialReport
@@ -17,6 +18,7 @@ from ._trialfile import trial_columns as trial_columns
 from ._trialfile import write_trial as write_trial
 
 __all__ = [
+    "opensim",
     "TrialFormatError",
     "TrialIssue",
     "TrialReport",
