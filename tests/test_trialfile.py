@@ -672,3 +672,56 @@ def test_resample_rejects_bad_rate(tmp_path):
     p = write_csv_text(tmp_path / "s.csv", basic_columns(), basic_rows())
     with pytest.raises(ValueError, match="resample_hz"):
         read_trial(p, resample_hz=0)
+
+
+def test_crlf_quoted_header_and_int_time(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    cols = basic_columns()
+    body = "\r\n".join(",".join(str(v) for v in r) for r in basic_rows(10))
+    p = tmp_path / "w.csv"
+    p.write_bytes(('"' + '","'.join(cols) + '"\r\n' + body + "\r\n").encode())
+    trial = read_trial(p)
+    assert trial.n_samples == 10 and trial.placements == ("pelvis",)
+    table = pa.table({c: ([i for i in range(10)] if c == "time_s" else [5.66] * 10) for c in cols})
+    pq.write_table(table, tmp_path / "i.parquet")
+    with pytest.warns(TrialWarning, match="ms"):  # 1-second period: probably milliseconds
+        tr = read_trial(tmp_path / "i.parquet")
+    np.testing.assert_array_equal(np.asarray(tr.time_s), np.arange(10.0))
+    tr = read_trial(tmp_path / "i.parquet", units={"time": "ms"})
+    np.testing.assert_allclose(np.asarray(tr.time_s), np.arange(10) / 1000.0)
+
+
+def test_resample_at_own_rate_is_identity(tmp_path):
+    trial = make_trial(n=80, masked=False)
+    p = write_trial(trial, tmp_path / "u.parquet")
+    out = read_trial(p, resample_hz=100.0)
+    assert out.n_samples == trial.n_samples
+    for k in ("acc", "gyr", "mag"):
+        a, b = trial.sensors["pelvis"], out.sensors["pelvis"]
+        np.testing.assert_allclose(np.asarray(getattr(b, k)), np.asarray(getattr(a, k)), atol=1e-9)
+    np.testing.assert_array_equal(
+        np.asarray(out.reference["contact_l"]), np.asarray(trial.reference["contact_l"])
+    )
+    np.testing.assert_allclose(
+        np.abs(
+            np.sum(
+                np.asarray(out.reference["foot_l_q"]) * np.asarray(trial.reference["foot_l_q"]), 1
+            )
+        ),
+        1.0,
+        atol=1e-12,
+    )
+
+
+def test_read_trial_warning_lists_every_issue(tmp_path):
+    rows = basic_rows(40)
+    rows[3][1] = ""
+    del rows[20:25]
+    p = write_csv_text(tmp_path / "w.csv", basic_columns(), rows)
+    with pytest.warns(TrialWarning) as rec:
+        read_trial(p)
+    assert len(rec) == 1
+    text = str(rec[0].message)
+    assert "'pelvis_acc_x', row 3" in text and "gap" in text and "rows 19-20" in text

@@ -642,7 +642,8 @@ def _detect_units(
 ) -> list[TrialIssue]:
     if ok.sum() < 10:
         return []
-    norm = np.sqrt(np.einsum("ij,ij->i", x, x))
+    with np.errstate(over="ignore"):  # absurd values give inf norms, which are flagged
+        norm = np.sqrt(np.einsum("ij,ij->i", x, x))
     col = f"{p}_{kind}_*"
     hint = " (after the units you passed)" if given else ""
     if kind == "gyr":
