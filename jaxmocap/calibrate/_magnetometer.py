@@ -236,7 +236,8 @@ def fit_magnetometer(
     Args:
         mag: ``(N, 3)`` readings from a sweep through as many orientations as possible (a
             full sphere; a single plane leaves the out-of-plane axis unobservable), sensor
-            frame, in ``input_unit``. Use float64 (float32 works with looser tolerances).
+            frame, in ``input_unit``. Solved in float64 when x64 is enabled (float32 input
+            is upcast, the results cast back); otherwise in float32 with tolerances 1e-5.
         field_ut: known local field magnitude (µT, e.g. from a geomagnetic model). If
             ``None`` it is fitted and ``det S = 1`` (``|m_cal|`` then stays in input units).
         weights: ``(N,)`` optional non-negative weights (``0`` drops a sample).
@@ -263,7 +264,12 @@ def fit_magnetometer(
     if not isinstance(m, jax.core.Tracer) and not bool(jnp.all(jnp.isfinite(m))):
         bad = int(np.flatnonzero(~np.all(np.isfinite(np.asarray(m)), axis=1))[0])
         raise ValueError(f"mag: non-finite value at sample {bad}")
-    dt = m.dtype
+    out_dt = m.dtype
+    # Solve in the widest enabled float (float64 under x64): LM's termination test needs the
+    # precision (STACK.md), and optimistix mixes its float64 damping state into float32
+    # problems when x64 is on. Results are cast back to the input dtype.
+    dt = jnp.promote_types(out_dt, jnp.result_type(float))
+    m = m.astype(dt)
     tight = 1e-10 if dt == jnp.float64 else 1e-5
     w = jnp.ones(m.shape[:1], dt) if weights is None else jnp.asarray(weights, dt)
     if w.shape != m.shape[:1]:
@@ -284,6 +290,7 @@ def fit_magnetometer(
         tight if atol is None else atol,
     )
     b, s, field, result, steps, inl, rms, c0, s0, b0 = out
+    b, s, field, rms, c0, s0, b0 = (x.astype(out_dt) for x in (b, s, field, rms, c0, s0, b0))
     fit = MagFit(
         calibration=MagCalibration(hard_iron=b, soft_iron=s, field_ut=field, input_unit=input_unit),
         result=result,
