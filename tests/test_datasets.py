@@ -35,6 +35,12 @@ def _acc_norm(trial, placement, rows=slice(0, 100)):
     return float(np.linalg.norm(a, axis=1).mean())
 
 
+def _duration(trial, from_zero=False):
+    # On the host: indexing a device array compiles once per new trial length.
+    t = np.asarray(trial.time_s)
+    return float(t[-1] - (0.0 if from_zero else t[0]))
+
+
 def _gyr_max(trial, placement):
     return float(np.abs(np.asarray(trial.sensors[placement].gyr)).max())
 
@@ -108,7 +114,7 @@ def test_gaitmap_healthy_walk_against_source():
     assert t.placements == ("foot_l", "foot_r")
     assert t.n_samples == 7928  # SOURCE: 7928 samples (38.7 s) at 204.8 Hz
     assert t.sampling_rate_hz == 204.8
-    np.testing.assert_allclose(float(t.time_s[-1]), 7927 / 204.8)
+    np.testing.assert_allclose(_duration(t, from_zero=True), 7927 / 204.8)
     for p in t.placements:
         # At rest in the foot sensor frame (z up) the specific force is +1 g on z.
         assert abs(_acc_norm(t, p) - G) < 0.2
@@ -218,8 +224,8 @@ def test_pyshoe_trials_against_source():
     m = t.meta
     assert t.placements == ("foot_r",)
     assert t.n_samples == 6490
-    assert abs(float(t.time_s[-1] - t.time_s[0]) - 32.4) < 0.1
-    assert abs(t.n_samples / float(t.time_s[-1] - t.time_s[0]) - 200.0) < 1.0
+    assert abs(_duration(t) - 32.4) < 0.1
+    assert abs(t.n_samples / _duration(t) - 200.0) < 1.0
     assert (m["best_detector"], m["best_error_m"]) == ("shoe", 0.032)
     assert (m["experiment"], m["stride_count_manual"]) == (1, 22)
     assert set(m["trial_error_m"]) == set(pyshoe.DETECTORS)
@@ -229,7 +235,7 @@ def test_pyshoe_trials_against_source():
     assert abs(_acc_norm(t, "foot_r") - 9.80) < 0.05
     assert 3.0 < _gyr_max(t, "foot_r") < 30.0
     assert t.reference["foot_r_m"].shape == (6490, 3)
-    assert 0.05 < float(t.reference["foot_r_m"][0, 2]) < 0.2  # SOURCE: ~0.11 m at rest
+    assert 0.05 < float(np.asarray(t.reference["foot_r_m"])[0, 2]) < 0.2  # SOURCE: ~0.11 m at rest
     for d in pyshoe.DETECTORS:
         zv = np.asarray(t.reference[f"zv_{d}"])
         assert zv.shape == (6490,) and set(np.unique(zv)) <= {0, 1}
@@ -246,6 +252,38 @@ def test_pyshoe_trials_against_source():
         "vicon",
         22,
     )
+
+
+def _source_table(path):
+    """Rows of the markdown table in a SOURCE.md whose first header cell is ``exp#``."""
+    rows, on = [], False
+    for line in path.read_text(encoding="utf-8").splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if cells and cells[0] == "exp#":
+            on = True
+            continue
+        if on and line.startswith("|") and not set(cells[0]) <= set("-"):
+            rows.append(cells)
+        elif on and not line.startswith("|"):
+            break
+    return rows
+
+
+def test_pyshoe_all_trials_against_source_table():
+    """Every one of the 34 trials against the SOURCE.md table (read from the table itself,
+    independently of the reader's own stride-count table)."""
+    folder = shared_data("pyshoe-vicon")
+    table = _source_table(folder / "SOURCE.md")
+    assert len(table) == 34
+    for exp, fname, dur, samples, best, rmse, strides, corrected in table:
+        t = pyshoe.read_vicon(folder / "vicon" / "processed" / fname)
+        m = t.meta
+        assert t.n_samples == int(samples), fname
+        assert abs(_duration(t) - float(dur)) < 0.1, fname
+        assert (m["best_detector"], m["best_error_m"]) == (best, float(rmse)), fname
+        assert (m["experiment"], m["stride_count_manual"]) == (int(exp), int(strides)), fname
+        assert m["zv_annotation_corrected_by_llio"] == (corrected == "yes"), fname
+        assert abs(_acc_norm(t, "foot_r", slice(0, 50)) - 9.8) < 0.3, fname
 
 
 def test_pyshoe_round_trip(tmp_path):
@@ -333,6 +371,30 @@ def test_ipol_trial_against_source():
     assert scaled.meta["mag_unit"] == "uT"
 
 
+def test_ipol_all_trials():
+    """All 19 trials: 100 Hz, 14-23 footsteps per foot (SOURCE), events inside the recording
+    and in time order, boundaries ordered, a valid sample wherever the unit recorded."""
+    folder = shared_data("ipol-gait-voisard2023")
+    for tid in ipol.list_trials(folder):
+        t = ipol.read_trial(tid, folder=folder)
+        m = t.meta
+        assert m["sampling_rate_hz"] == 100.0
+        a, u0, u1, b = m["trial_boundaries"][:1] + m["uturn_boundaries"] + m["trial_boundaries"][1:]
+        assert 0 <= a < u0 < u1 < b < t.n_samples, tid
+        for foot in ("foot_l", "foot_r"):
+            ev = m["footsteps"][foot]
+            assert 14 <= len(ev) <= 23, (tid, foot, len(ev))
+            flat = np.asarray(ev).ravel()
+            assert np.all(np.diff(flat) >= 0), (tid, foot)
+        for p in t.placements:
+            ok = np.asarray(t.mask[p])[:a]
+            assert ok.sum() > 50, (tid, p)
+            # Standing before the walk: about 1 g (9.8-10.5 m/s², the units are not perfectly
+            # calibrated); a unit error would be off by a factor of ~10.
+            still = np.linalg.norm(np.asarray(t.sensors[p].acc)[:a][ok], axis=1)
+            assert abs(np.median(still) - G) < 0.8, (tid, p)
+
+
 def test_ipol_counter_offsets_and_repeats():
     """Trial 16-1 (units start at counters 2, 1, 0) and 11-1 (a repeated counter)."""
     folder = shared_data("ipol-gait-voisard2023")
@@ -399,7 +461,7 @@ def test_xio_walks_against_source(name, rows, seconds, length_m):
     assert int(np.asarray(t.mask["foot_r"]).sum()) == rows - m["repeated_rows"]
     assert t.n_samples == rows - m["repeated_rows"] + m["inserted"]
     assert np.all(np.diff(np.asarray(t.time_s)) > 0)
-    assert abs(float(t.time_s[-1]) - seconds) < 0.1
+    assert abs(_duration(t, from_zero=True) - seconds) < 0.1
     # g → m/s²: |a| ≈ 1 g at rest; deg/s → rad/s.
     assert abs(_acc_norm(t, "foot_r", slice(0, 200)) - G) < 0.2
     assert 5.0 < _gyr_max(t, "foot_r") < 25.0
@@ -437,7 +499,7 @@ def test_skkinematics_walking_pair():
     t = skkinematics.read_walking(folder)
     assert t.placements == ("thigh_r", "shank_r")
     assert t.n_samples == 3511 and t.sampling_rate_hz == 120.0  # SOURCE: 3 511 samples (29 s)
-    assert abs(float(t.time_s[-1]) - 29.25) < 0.1
+    assert abs(_duration(t, from_zero=True) - 29.25) < 0.1
     assert t.meta["first_counter"] == 37328 and not t.meta["side_documented"]
     for p in t.placements:
         assert abs(_acc_norm(t, p, slice(0, 50)) - G) < 0.3

@@ -24,6 +24,7 @@ __all__ = [
     "check_finite",
     "fill_gaps_by_counter",
     "fill_gaps_by_time",
+    "make_trial",
     "read_delimited",
 ]
 
@@ -302,3 +303,31 @@ def xsens_columns(
             )
         return None
     return values[:, [list(names).index(k) for k in keys]]
+
+
+def make_trial(time_s, sensors, *, mask=None, reference=None, meta=None):
+    """:meth:`Trial.from_arrays` fed with arrays already on the device.
+
+    Measured with jax 0.10 on CPU: ``jnp.asarray`` of a NumPy array (and ``jnp.ones``) compiles a
+    small program once per new shape (30-150 ms each on 2 loaded cores), so a reader of many
+    trials of different lengths spent most of its time compiling; ``jax.device_put`` only
+    copies. Missing masks are made on the host for the same reason.
+    """
+    import jax
+
+    from ..._trial import Trial
+
+    n = int(np.shape(time_s)[0])
+    masks = {p: np.ones((n,), dtype=bool) for p in sensors}
+    masks.update({p: np.asarray(m, dtype=bool) for p, m in (mask or {}).items()})
+
+    def put(x):
+        return None if x is None else jax.device_put(np.asarray(x))
+
+    return Trial.from_arrays(
+        put(time_s),
+        {p: {k: put(v) for k, v in s.items()} for p, s in sensors.items()},
+        mask={p: put(m) for p, m in masks.items()},
+        reference={k: put(v) for k, v in (reference or {}).items()},
+        meta=meta,
+    )

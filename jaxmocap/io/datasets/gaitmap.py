@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from ..._trial import Trial
-from ._common import DEG_TO_RAD, as_dir, as_file, check_finite, read_delimited
+from ._common import DEG_TO_RAD, as_dir, as_file, check_finite, make_trial, read_delimited
 
 __all__ = ["list_recordings", "read_example", "read_stride_reference"]
 
@@ -321,7 +321,7 @@ def read_example(
             meta["stride_events_file"] = epath.name
             reference, meta["mocap"] = _read_mocap(as_file(d / "mocap_sample.csv", _WHAT), time_s)
         meta["event_index_unit"] = "sample index of this trial (time_s = index / sampling_rate_hz)"
-    return Trial.from_arrays(time_s, sensors, reference=reference, meta=meta)
+    return make_trial(time_s, sensors, reference=reference, meta=meta)
 
 
 def read_stride_reference(folder: str | os.PathLike) -> dict[str, list[dict[str, Any]]]:

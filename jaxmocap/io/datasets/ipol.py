@@ -31,6 +31,7 @@ from ._common import (
     as_file,
     check_finite,
     fill_gaps_by_counter,
+    make_trial,
     read_xsens_text,
     xsens_columns,
 )
@@ -253,4 +254,4 @@ def read_trial(
         "first_packet_counter": first,
         "gaps": gaps,
     }
-    return Trial.from_arrays(time_s, sensors, mask=mask, reference=contact, meta=meta)
+    return make_trial(time_s, sensors, mask=mask, reference=contact, meta=meta)

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..._trial import Trial
-from ._common import as_dir, as_file, check_finite
+from ._common import as_dir, as_file, check_finite, make_trial
 
 __all__ = ["DETECTORS", "STRIDE_COUNTS", "list_trials", "read_vicon"]
 
@@ -186,7 +186,7 @@ def read_vicon(path: str | os.PathLike) -> Trial:
         meta.update(
             experiment=exp, stride_count_manual=strides, zv_annotation_corrected_by_llio=corrected
         )
-    return Trial.from_arrays(
+    return make_trial(
         ts,
         {"foot_r": {"acc": imu[:, 0:3], "gyr": imu[:, 3:6]}},
         reference=reference,

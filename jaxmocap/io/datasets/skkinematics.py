@@ -33,6 +33,7 @@ from ._common import (
     check_finite,
     fill_gaps_by_counter,
     fill_gaps_by_time,
+    make_trial,
     read_delimited,
     read_xsens_text,
     xsens_columns,
@@ -149,7 +150,7 @@ def read_xsens(
         reference[f"{placement}_vendor_q"] = arr["quat"]
         meta["vendor_q"] = "Xsens on-board filter q_world_sensor (not an independent reference)"
     sensors = {placement: {"acc": arr["acc"], "gyr": arr["gyr"], "mag": arr["mag"]}}
-    return Trial.from_arrays(
+    return make_trial(
         time_s, sensors, mask={placement: arr["mask"]}, reference=reference, meta=meta
     )
 
@@ -209,7 +210,7 @@ def read_walking(
         first_counter=ia["first_counter"],
         gaps={k: v[2]["gaps"] for k, v in parts.items()},
     )
-    return Trial.from_arrays(np.arange(n) / rate, sensors, mask=mask, meta=meta)
+    return make_trial(np.arange(n) / rate, sensors, mask=mask, meta=meta)
 
 
 def read_yei(path: str | os.PathLike, *, placement: str = "imu") -> Trial:
@@ -257,7 +258,7 @@ def read_yei(path: str | os.PathLike, *, placement: str = "imu") -> Trial:
         "gaps": {placement: report},
     }
     sensors = {placement: {"acc": data[:, 0:3], "gyr": data[:, 3:6], "mag": data[:, 6:9]}}
-    return Trial.from_arrays(t, sensors, mask={placement: mask}, meta=meta)
+    return make_trial(t, sensors, mask={placement: mask}, meta=meta)
 
 
 _XIMU_RATES = {k: float(2 ** (k - 1)) for k in range(1, 11)}  # register flag -> Hz (1..512)
@@ -359,7 +360,7 @@ def read_ximu(path: str | os.PathLike, *, placement: str = "imu") -> Trial:
         meta["vendor_q"] = (
             "x-IMU AHRS quaternion, conjugated to q_world_sensor, held per packet (not independent)"
         )
-    return Trial.from_arrays(np.arange(n) / rate, sensors, reference=reference, meta=meta)
+    return make_trial(np.arange(n) / rate, sensors, reference=reference, meta=meta)
 
 
 def read_ngimu_session(folder: str | os.PathLike, *, placement: str = "imu") -> Trial:
@@ -409,7 +410,7 @@ def read_ngimu_session(folder: str | os.PathLike, *, placement: str = "imu") -> 
     if reference:
         meta["vendor_q"] = "NGIMU AHRS quaternion, conjugated to q_world_sensor (not independent)"
     sensors = {placement: {"acc": s["acc"], "gyr": s["gyr"], "mag": s["mag"]}}
-    return Trial.from_arrays(t, sensors, mask={placement: mask}, reference=reference, meta=meta)
+    return make_trial(t, sensors, mask={placement: mask}, reference=reference, meta=meta)
 
 
 def _c3d_parameters(buf: bytes, path: Path) -> tuple[dict[tuple[str, str], Any], str]:
@@ -587,6 +588,6 @@ def read_c3d_imu(path: str | os.PathLike, *, placement: str = "foot_l") -> Trial
         },
         "analog_channels": labels[:used],
     }
-    return Trial.from_arrays(
+    return make_trial(
         np.arange(acc.shape[0]) / rate, {placement: {"acc": acc, "gyr": gyr, "mag": mag}}, meta=meta
     )

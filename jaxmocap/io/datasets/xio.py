@@ -26,6 +26,7 @@ from ._common import (
     as_file,
     check_finite,
     fill_gaps_by_time,
+    make_trial,
     read_delimited,
 )
 
@@ -156,4 +157,4 @@ def read_ngimu(
         }
         meta["xio_reference_final_error_m"] = walk["xio_final_error_m"]
     sensors = {placement: {"acc": s["acc"], "gyr": s["gyr"], "mag": s["mag"]}}
-    return Trial.from_arrays(t, sensors, mask={placement: mask}, meta=meta)
+    return make_trial(t, sensors, mask={placement: mask}, meta=meta)
