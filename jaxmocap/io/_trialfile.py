@@ -439,21 +439,26 @@ def _read_csv(path: Path) -> tuple[list[str], _Columns]:
 
 
 class _Columns:
-    """The table as float64 NumPy columns (zero-copy where Arrow allows), indexed like a 2-D
-    block: ``cols[:, i]`` is ``(T,)``, ``cols[:, [i, j, k]]`` a fresh ``(T, 3)``."""
+    """The table as float64 NumPy columns, indexed like a 2-D block: ``cols[:, i]`` is a
+    ``(T,)`` array, ``cols[:, [i, j, k]]`` a fresh ``(T, 3)``. Each column is kept as Arrow's
+    chunks viewed zero-copy, so that stacking channels copies every value exactly once."""
 
-    def __init__(self, arrays: list[np.ndarray], n: int):
-        self.arrays = arrays
-        self.shape = (n, len(arrays))
+    def __init__(self, chunks: list[list[np.ndarray]], n: int):
+        self.chunks = chunks
+        self.shape = (n, len(chunks))
 
     def __getitem__(self, key):
         _, c = key
         if isinstance(c, list):
             out = np.empty((self.shape[0], len(c)), dtype=np.float64)
             for j, i in enumerate(c):
-                out[:, j] = self.arrays[i]
+                r = 0
+                for ch in self.chunks[i]:
+                    out[r : r + ch.size, j] = ch
+                    r += ch.size
             return out
-        return self.arrays[c]
+        parts = self.chunks[c]
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
 def _table_to_columns(table, file: str, names: list[str]) -> _Columns:
@@ -461,28 +466,31 @@ def _table_to_columns(table, file: str, names: list[str]) -> _Columns:
     import pyarrow.compute as pc
 
     n = table.num_rows
-    arrays: list[np.ndarray] = []
+    columns: list[list[np.ndarray]] = []
     for i, name in enumerate(names):
         col = table.column(i)
         t = col.type
         if pa.types.is_floating(t) or pa.types.is_integer(t) or pa.types.is_boolean(t):
             if not pa.types.is_float64(t):
                 col = pc.cast(col, pa.float64())
-            arrays.append(np.asarray(col.to_numpy(), dtype=np.float64))
+            # Chunks with nulls come back as float arrays with NaN there (a copy); the others
+            # are zero-copy views.
+            parts = [ch.to_numpy(zero_copy_only=False) for ch in col.chunks if len(ch)]
+            columns.append(parts or [np.zeros(0)])
         elif pa.types.is_null(t):
-            arrays.append(np.full(n, np.nan))
+            columns.append([np.full(n, np.nan)])
         elif pa.types.is_string(t) or pa.types.is_large_string(t):
             values = col.to_pylist()
             e = _locate_nonnumeric(values, file, name, None)
             if e is not None:
                 raise e
-            arrays.append(np.array([np.nan if v is None else float(v) for v in values]))
+            columns.append([np.array([np.nan if v is None else float(v) for v in values])])
         else:
             raise TrialFormatError(
                 f"{file}: column {name!r} has type {t}; trial columns are numbers "
                 "(time_s in seconds as a float)"
             )
-    return _Columns(arrays, n)
+    return _Columns(columns, n)
 
 
 def _read_parquet(path: Path) -> tuple[list[str], _Columns, dict | None]:
@@ -640,14 +648,15 @@ def _check_units_arg(units: Mapping[str, str] | None, placements: list[str]) -> 
 def _detect_units(
     file: str, p: str, kind: str, x: np.ndarray, ok: np.ndarray, rate_hz: float, given: bool
 ) -> list[TrialIssue]:
-    if ok.sum() < 10:
+    idx = np.flatnonzero(ok)
+    if idx.size < 10:
         return []
-    with np.errstate(over="ignore"):  # absurd values give inf norms, which are flagged
-        norm = np.sqrt(np.einsum("ij,ij->i", x, x))
     col = f"{p}_{kind}_*"
     hint = " (after the units you passed)" if given else ""
     if kind == "gyr":
-        hot = (norm > GYR_DEG_S_THRESHOLD_RAD_S) & ok
+        with np.errstate(over="ignore"):  # absurd values give inf, which is flagged
+            sq = np.einsum("ij,ij->i", x, x)
+        hot = (sq > GYR_DEG_S_THRESHOLD_RAD_S**2) & ok
         runs = _runs(hot)
         if not len(runs):
             return []
@@ -664,14 +673,15 @@ def _detect_units(
                 col,
                 (a, b),
                 f"|angular rate| stays above {GYR_DEG_S_THRESHOLD_RAD_S:g} rad/s for "
-                f"{length[k]} samples (max {norm[ok].max():.4g}){hint}; no human segment turns "
-                "that fast, the gyroscope is probably in deg/s",
+                f"{length[k]} samples (max {np.sqrt(sq[a : b + 1].max()):.4g}){hint}; no human "
+                "segment turns that fast, the gyroscope is probably in deg/s",
                 None if given else "units={'gyr': 'deg/s'}",
             )
         ]
-    valid = norm[ok]
     # A strided subsample is plenty for a median that only has to tell g from m/s² etc.
-    med = float(np.median(valid[:: max(1, valid.size // 20000)]))
+    sub = x[idx[:: max(1, idx.size // 20000)]]
+    with np.errstate(over="ignore"):
+        med = float(np.median(np.sqrt(np.einsum("ij,ij->i", sub, sub))))
     if kind == "acc":
         if 0.5 < med < 2.0:
             msg, fix = "probably in g", "units={'acc': 'g'}"
