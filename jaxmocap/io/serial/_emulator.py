@@ -267,18 +267,26 @@ class PtyPort:
         buf = fcntl.ioctl(self._slave, termios.TIOCINQ, struct.pack("I", 0))
         return int(struct.unpack("I", buf)[0])
 
-    def drain(self, timeout_s: float = 5.0) -> bool:
+    def drain(self, timeout_s: float = 5.0, settle_s: float = 0.05) -> bool:
         """Wait until the reader has taken everything written; ``False`` on timeout.
 
         Closing the master discards unread bytes (Linux), so call this before :meth:`unplug`
-        when the reader should get everything.
+        when the reader should get everything. Bytes written to the master reach the slave's
+        queue asynchronously, so the queue must stay empty for ``settle_s``.
         """
         end = time.monotonic() + timeout_s
-        while self.pending():
-            if time.monotonic() > end:
+        empty_since = None
+        while True:
+            now = time.monotonic()
+            if self.pending():
+                empty_since = None
+            elif empty_since is None:
+                empty_since = now
+            elif now - empty_since >= settle_s:
+                return True
+            if now > end:
                 return False
             time.sleep(0.005)
-        return True
 
     def unplug(self) -> None:
         if self.master is not None:

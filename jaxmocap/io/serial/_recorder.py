@@ -500,7 +500,11 @@ def record(
     if status is not None:
         status(format_status(rec.stats, time.monotonic() - rec.started, placements))
     if rec.stats.frames == 0:
-        log(f"no samples received ({reason}); journal kept at {journal}")
+        if rec.stats.bytes_in == 0:
+            journal.unlink()  # header only: nothing to keep
+            log(f"nothing received ({reason})")
+        else:  # bytes but no sample (wrong --mode or --baud?): keep them to look at
+            log(f"{rec.stats.bytes_in} bytes but no samples ({reason}); journal kept: {journal}")
         return RecordResult(None, None, rec.stats, reason, recovered, journal)
     trial = rec.finish(out_path, keep_journal=keep_journal)
     return RecordResult(out_path, trial, rec.stats, reason, recovered, journal)
