@@ -1182,7 +1182,7 @@ def write_trial(trial: Trial, path: str | Path, *, format: str | None = None) ->
         import pyarrow.parquet as pq
 
         table = table.replace_schema_metadata({TRIAL_FORMAT: json.dumps(meta, sort_keys=True)})
-        pq.write_table(table, path)
+        pq.write_table(table, path, compression="zstd")
     else:
         import pyarrow.csv as pacsv
 
