@@ -159,6 +159,32 @@ def test_gaitmap_heel_marker_matches_per_stride_position():
     assert 1.0 < np.linalg.norm(s["pos_m"][-1, :2]) < 1.8  # SOURCE: mean stride ~1.34 m
 
 
+def test_gaitmap_stride_orientation_timing_matches_gyro():
+    """Per-stride mocap orientation (100 Hz) against the IMU gyro on the trial time base: the
+    rotation rate magnitudes agree once stride k is placed at stride_events start / 204.8 s."""
+    folder = shared_data("gaitmap-example")
+    t = gaitmap.read_example(folder)
+    ref = gaitmap.read_stride_reference(folder)
+    ev = {e["s_id"]: e for e in t.meta["stride_events"]["foot_r"]}
+    gyr = np.asarray(t.sensors["foot_r"].gyr)
+    time = np.asarray(t.time_s)
+    errors = []
+    for s in ref["foot_r"][2:8]:
+        q = jnp.asarray(s["q_wxyz"])
+        dq = np.asarray(quat_mul(quat_conj(q[:-1]), q[1:]))
+        rate = 2 * np.arctan2(np.linalg.norm(dq[:, 1:], axis=1), np.abs(dq[:, 0])) * 100.0
+        tq = ev[s["s_id"]]["start"] / 204.8 + (np.arange(len(rate)) + 0.5) / 100.0
+        g = np.linalg.norm(np.stack([np.interp(tq, time, gyr[:, k]) for k in range(3)], 1), axis=1)
+        moving = g > 1.0
+        errors.append(np.median(np.abs(rate[moving] - g[moving])))
+        # Shifted by 0.1 s the agreement is much worse: the timing is what is tested.
+        g_late = np.linalg.norm(
+            np.stack([np.interp(tq + 0.1, time, gyr[:, k]) for k in range(3)], 1), axis=1
+        )
+        assert np.median(np.abs(rate[moving] - g_late[moving])) > 2 * errors[-1]
+    assert np.median(errors) < 0.6  # measured: 0.2 (left) and 0.45 rad/s (right foot)
+
+
 def test_gaitmap_other_recordings():
     folder = shared_data("gaitmap-example")
     assert gaitmap.list_recordings(folder) == gaitmap.list_recordings()

@@ -112,8 +112,17 @@ def read_delimited(
                 f"{what}: {path}: missing column(s) {missing} on line {header_line + 1}; "
                 f"found {names} (is this a file of another dataset?)"
             )
+    body = lines[header_line + 1 :]
+    try:
+        # Fast path (NumPy's C parser); any irregularity falls through to the line-by-line
+        # parse below, which finds and names the offending line.
+        fast = np.loadtxt(body, delimiter=delimiter, comments=None, ndmin=2, dtype=np.float64)
+    except ValueError:
+        fast = None
+    if fast is not None and fast.shape[1] == len(names) and fast.shape[0] >= min_rows:
+        return names, fast
     rows: list[list[float]] = []
-    for i, line in enumerate(lines[header_line + 1 :], start=header_line + 2):
+    for i, line in enumerate(body, start=header_line + 2):
         if not line.strip():
             continue
         parts = split(line)

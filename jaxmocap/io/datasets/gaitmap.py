@@ -329,7 +329,13 @@ def read_stride_reference(folder: str | os.PathLike) -> dict[str, list[dict[str,
 
     Each stride's reference is in its own frame (axes of the foot sensor frame during stance,
     reset at each stride start, position starting at 0), sampled at 100 Hz: it is not one
-    continuous trajectory, hence not a :attr:`Trial.reference` array.
+    continuous trajectory, hence not a :attr:`Trial.reference` array. Sample ``k`` of stride
+    ``s_id`` is at ``stride_events[s_id]["start"] / 204.8 + k / 100`` seconds of the trial.
+
+    The orientation is that of the mocap foot body, not exactly of the IMU: measured here, the
+    angular-rate magnitude from consecutive quaternions matches ``|gyr|`` (median difference
+    0.2-0.5 rad/s while the foot moves) but the components do not, so a fixed
+    sensor-to-mocap rotation must be estimated before comparing orientations component-wise.
 
     Returns:
         ``{"foot_l": [...], "foot_r": [...]}``, each a list of ``{"s_id": int,
