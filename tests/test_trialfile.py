@@ -725,3 +725,34 @@ def test_read_trial_warning_lists_every_issue(tmp_path):
     assert len(rec) == 1
     text = str(rec[0].message)
     assert "'pelvis_acc_x', row 3" in text and "gap" in text and "rows 19-20" in text
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    dts=st.lists(st.floats(0.005, 0.02), min_size=3, max_size=40),
+    slope=st.floats(-50, 50),
+    offset=st.floats(-100, 100),
+    rate=st.floats(20.0, 300.0),
+)
+def test_hypothesis_resampling_reproduces_linear_signals(dts, slope, offset, rate):
+    import tempfile
+    from pathlib import Path
+
+    t = np.concatenate([[0.0], np.cumsum(dts)])
+    x = offset + slope * t
+    tr = Trial.from_arrays(
+        t, {"pelvis": {"acc": np.stack([x, -x, 2 * x], 1), "gyr": np.zeros((t.size, 3))}}
+    )
+    with tempfile.TemporaryDirectory() as d:
+        out, _ = read_trial_with_report(
+            write_trial(tr, Path(d) / "h.parquet"), resample_hz=rate, strict=True
+        )
+    tn = np.asarray(out.time_s)
+    assert (
+        tn[0] == t[0]
+        and tn[-1] <= t[-1] + 1e-12
+        and tn.size == int(np.floor(t[-1] * rate + 1e-9)) + 1
+    )
+    np.testing.assert_allclose(
+        np.asarray(out.sensors["pelvis"].acc)[:, 0], offset + slope * tn, rtol=1e-9, atol=1e-9
+    )

@@ -851,7 +851,8 @@ def read_trial_with_report(
                 file,
                 "time_s",
                 None,
-                f"median sample period is {med:.4g} s ({rate:.4g} Hz); if time is in milliseconds",
+                f"median sample period is {med:.4g} s ({rate:.4g} Hz), slow for an IMU: "
+                "time_s is probably in milliseconds",
                 "units={'time': 'ms'}",
             )
         )
