@@ -45,8 +45,12 @@ def register(subparsers) -> None:
     )
     p.add_argument("--duration-s", type=float, default=None)
     p.add_argument("--max-frames", type=int, default=None)
-    p.add_argument("--flush-frames", type=int, default=64, help="flush after this many frames")
-    p.add_argument("--flush-interval-s", type=float, default=0.2, help="or after this long")
+    p.add_argument(
+        "--flush-frames", type=int, default=1000, help="flush after this many frames (default 1000)"
+    )
+    p.add_argument(
+        "--flush-interval-s", type=float, default=0.2, help="or after this long (default 0.2)"
+    )
     p.add_argument("--keep-journal", action="store_true", help="keep the journal afterwards")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     p.add_argument("--quiet", action="store_true", help="no status line")

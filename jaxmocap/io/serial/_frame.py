@@ -88,12 +88,29 @@ def crc16_ccitt_false(data: bytes | bytearray | memoryview) -> int:
     return crc
 
 
+def _positional_tables(length: int) -> tuple[np.ndarray, int]:
+    """The CRC is affine in the message over GF(2): for a fixed length ``L``,
+    ``crc(msg) = c0 ^ T[0, msg[0]] ^ ... ^ T[L-1, msg[L-1]]`` with ``c0`` the CRC of ``L``
+    zero bytes (init 0xFFFF) and ``T[j, b]`` the zero-init CRC of byte ``b`` followed by
+    ``L-1-j`` zero bytes. Returns ``(T (L, 256) uint16, c0)``."""
+    T = np.zeros((length, 256), np.uint16)
+    c = _TABLE.copy()  # zero-init CRC of the single byte b
+    for j in range(length - 1, -1, -1):
+        T[j] = c
+        c = (c << np.uint16(8)) ^ _TABLE[c >> np.uint16(8)]  # append one zero byte
+    return T, crc16_ccitt_false(bytes(length))
+
+
+_POS_TABLES: dict[int, tuple[np.ndarray, int]] = {}
+
+
 def _crc16_rows(rows: np.ndarray) -> np.ndarray:
-    """CRC of each row of an ``(m, L)`` uint8 array, vectorised over rows."""
-    crc = np.full(rows.shape[0], 0xFFFF, np.uint16)
-    for j in range(rows.shape[1]):
-        crc = (crc << np.uint16(8)) ^ _TABLE[(crc >> np.uint16(8)) ^ rows[:, j]]
-    return crc
+    """CRC of each row of an ``(m, L)`` uint8 array, vectorised over rows and bytes."""
+    L = rows.shape[1]
+    if L not in _POS_TABLES:
+        _POS_TABLES[L] = _positional_tables(L)
+    T, c0 = _POS_TABLES[L]
+    return np.bitwise_xor.reduce(T[np.arange(L), rows], axis=1) ^ np.uint16(c0)
 
 
 _HEAD = struct.Struct("<2sBHIB")
