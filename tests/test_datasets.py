@@ -412,6 +412,11 @@ def test_ipol_all_trials():
             assert 14 <= len(ev) <= 23, (tid, foot, len(ev))
             flat = np.asarray(ev).ravel()
             assert np.all(np.diff(flat) >= 0), (tid, foot)
+            # The annotated swings are where the foot turns: |gyr| there is > 2x stance.
+            g = np.linalg.norm(np.asarray(t.sensors[foot].gyr), axis=1)
+            ok = np.asarray(t.mask[foot])
+            swing = np.asarray(t.reference[f"contact_{foot[-1]}"]) == 0
+            assert g[swing & ok].mean() > 2.0 * g[~swing & ok].mean(), (tid, foot)
         for p in t.placements:
             ok = np.asarray(t.mask[p])[:a]
             assert ok.sum() > 50, (tid, p)
@@ -431,6 +436,22 @@ def test_ipol_counter_offsets_and_repeats():
     # Published footsteps count from each unit's own first packet: shifted by it.
     raw = json.loads((folder / "GaitData" / "16-1.json").read_text())
     assert t.meta["footsteps"]["foot_l"][0] == [v + 1 for v in raw["LeftFootEvents"][0]]
+    # The events index the packet-counter grid, not file rows: with 239 packets dropped on
+    # the left foot, row indexing would put the swings in the wrong place.
+    rows = np.loadtxt(folder / "GaitData" / "16-1_lf.txt", skiprows=2)
+    g_rows = np.linalg.norm(rows[:, 4:7], axis=1)
+    g = np.linalg.norm(np.asarray(t.sensors["foot_l"].gyr), axis=1)
+    ok = np.asarray(t.mask["foot_l"])
+
+    def ratio(gyr, events, valid):
+        swing = np.zeros(gyr.shape, dtype=bool)
+        for a, b in events:
+            swing[a:b] = True
+        return gyr[swing & valid].mean() / gyr[~swing & valid].mean()
+
+    by_counter = ratio(g, t.meta["footsteps"]["foot_l"], ok)
+    by_row = ratio(g_rows, raw["LeftFootEvents"], np.ones(g_rows.shape, dtype=bool))
+    assert by_counter > 1.5 * by_row
     t11 = ipol.read_trial(folder / "GaitData" / "11-1_lb.txt")
     assert t11.meta["gaps"]["pelvis"]["repeated"] >= 1
 

@@ -13,6 +13,13 @@ boundaries and the annotated footsteps of each foot.
 Time base: the Awinda packet counter, shared by the three units. Packets one unit dropped (and
 samples before a unit's first or after its last packet) are filled with that unit's previous
 sample and masked ``False``; a repeated counter keeps its first packet. ``time_s = counter / 100``.
+
+Event indices: the published indices count 100 Hz samples on the packet-counter grid, from each
+unit's own first packet (this is what the authors' loader does: it re-bases ``PacketCounter``
+per file and interpolates over dropped packets). They are shifted onto the shared grid here.
+Checked: on this grid the foot's ``|gyr|`` inside the annotated swings is more than twice its
+stance value in all 19 trials, while indexing file rows instead fails where packets were
+dropped (trial 16-1). The 0-2 sample re-basing shift itself is too small to verify this way.
 """
 
 from __future__ import annotations
