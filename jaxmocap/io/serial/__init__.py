@@ -10,7 +10,8 @@ Never imported by :mod:`jaxmocap` or :mod:`jaxmocap.io`. Two wire modes:
 Both decoders take any bytes in any chunking and never raise: trouble is counted in
 :class:`StreamStats`. :func:`record` journals what arrives crash-safely and converts it into a
 ``jaxmocap-trial/1`` file (:func:`recover` rebuilds a trial from any journal); :func:`stream`
-yields decoded :class:`Frame` samples for a live filter. :class:`Emulator` and
+yields decoded :class:`Frame` samples and :func:`live_samples` turns them into the
+``ImuSample`` a live orientation filter ``step`` takes. :class:`Emulator` and
 :class:`PtyPort` play data out as a device on a pseudo-terminal.
 """
 
@@ -31,6 +32,7 @@ from ._frame import crc16_ccitt_false as crc16_ccitt_false
 from ._frame import encode_frame as encode_frame
 from ._frame import encode_frames as encode_frames
 from ._journal import read_journal as read_journal
+from ._live import live_samples as live_samples
 from ._recorder import Recorder as Recorder
 from ._recorder import RecordResult as RecordResult
 from ._recorder import find_ports as find_ports
