@@ -294,22 +294,25 @@ def read_xsens_text(path: Path, *, what: str) -> tuple[list[str], np.ndarray, di
 
 
 def xsens_columns(
-    names: Sequence[str],
-    values: np.ndarray,
-    prefix: str,
-    *,
-    what: str,
-    path: Path,
-    required: bool = True,
+    names: Sequence[str], values: np.ndarray, prefix: str, *, what: str, path: Path
+) -> np.ndarray:
+    """Columns ``<prefix>_X, _Y, _Z`` (Xsens naming) as an ``(N, 3)`` array; missing ones raise."""
+    out = xsens_columns_optional(names, values, prefix)
+    if out is None:
+        keys = [f"{prefix}_{a}" for a in "XYZ"]
+        raise ValueError(
+            f"{what}: {path}: missing column(s) {[k for k in keys if k not in names]}; "
+            f"found {list(names)}"
+        )
+    return out
+
+
+def xsens_columns_optional(
+    names: Sequence[str], values: np.ndarray, prefix: str
 ) -> np.ndarray | None:
-    """Columns ``<prefix>_X, _Y, _Z`` (Xsens naming) as an ``(N, 3)`` array, or ``None``."""
+    """Columns ``<prefix>_X, _Y, _Z`` as an ``(N, 3)`` array, or ``None`` where any is absent."""
     keys = [f"{prefix}_{a}" for a in "XYZ"]
     if not all(k in names for k in keys):
-        if required:
-            raise ValueError(
-                f"{what}: {path}: missing column(s) {[k for k in keys if k not in names]}; "
-                f"found {list(names)}"
-            )
         return None
     return values[:, [list(names).index(k) for k in keys]]
 

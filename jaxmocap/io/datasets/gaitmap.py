@@ -182,6 +182,7 @@ def _read_strides(path: Path, columns: tuple[str, ...]) -> dict[str, list[dict[s
         if len(parts) != len(columns):
             raise ValueError(f"{_WHAT}: {path}: line {i}: expected {len(columns)} fields")
         rec: dict[str, Any] = {}
+        foot = ""
         for name, s in zip(columns, parts, strict=True):
             if name == "foot":
                 if s not in _FOOT:

@@ -37,6 +37,7 @@ from ._common import (
     read_delimited,
     read_xsens_text,
     xsens_columns,
+    xsens_columns_optional,
 )
 from .xio import read_ngimu_sensors
 
@@ -69,7 +70,7 @@ def _xsens_arrays(path: Path, mag_field_ut: float | None) -> tuple[dict[str, Any
     c = c + 65536 * wraps
     acc = xsens_columns(names, values, "Acc", what=_WHAT, path=path)
     gyr = xsens_columns(names, values, "Gyr", what=_WHAT, path=path)
-    mag = xsens_columns(names, values, "Mag", what=_WHAT, path=path, required=False)
+    mag = xsens_columns_optional(names, values, "Mag")
     quat_keys = [f"Quat_{k}" for k in "wxyz"]
     quat = (
         values[:, [names.index(k) for k in quat_keys]]
