@@ -571,6 +571,26 @@ def test_skkinematics_xsens_with_orientation():
     assert up[2] > 9.5 and np.linalg.norm(up[:2]) < 0.6
 
 
+def test_skkinematics_read_xsens_other_exports(tmp_path):
+    """read_xsens reads any MT Manager text export: an IPOL file (PacketCounter, 'Acquisition
+    frequency' line, dropped packets) and a renamed-quaternion export (Quat_q0..q3)."""
+    lf = shared_data("ipol-gait-voisard2023", "GaitData", "1-1_lf.txt")
+    t = skkinematics.read_xsens(lf, placement="foot_l")
+    ipol_t = ipol.read_trial(lf)
+    assert t.sampling_rate_hz == 100.0
+    n = t.n_samples  # the unit's own counter range: 0..2998
+    assert n == 2999
+    np.testing.assert_array_equal(t.sensors["foot_l"].acc, ipol_t.sensors["foot_l"].acc[:n])
+    np.testing.assert_array_equal(t.mask["foot_l"], ipol_t.mask["foot_l"][:n])
+    src = shared_data("scikit-kinematics-sensor-samples", "data_xsens.txt").read_text()
+    renamed = src.replace("Quat_w\tQuat_x\tQuat_y\tQuat_z", "Quat_q0\tQuat_q1\tQuat_q2\tQuat_q3")
+    assert renamed != src
+    (tmp_path / "new.txt").write_text(renamed)
+    a = skkinematics.read_xsens(tmp_path / "new.txt")
+    b = skkinematics.read_xsens(shared_data("scikit-kinematics-sensor-samples", "data_xsens.txt"))
+    np.testing.assert_array_equal(a.reference["imu_vendor_q"], b.reference["imu_vendor_q"])
+
+
 def _vendor_rate_error(trial, p):
     """Median |ω_from_quaternions - ω_gyro| in rad/s, with q = q_world_sensor (body rate is
     2·log(q_k* ⊗ q_k+1)/dt)."""

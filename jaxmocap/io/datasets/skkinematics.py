@@ -71,12 +71,12 @@ def _xsens_arrays(path: Path, mag_field_ut: float | None) -> tuple[dict[str, Any
     acc = xsens_columns(names, values, "Acc", what=_WHAT, path=path)
     gyr = xsens_columns(names, values, "Gyr", what=_WHAT, path=path)
     mag = xsens_columns_optional(names, values, "Mag")
-    quat_keys = [f"Quat_{k}" for k in "wxyz"]
-    quat = (
-        values[:, [names.index(k) for k in quat_keys]]
-        if all(k in names for k in quat_keys)
-        else None
-    )
+    quat = None
+    # MT Manager 4 names the quaternion Quat_w..z, later versions Quat_q0..q3 (same order).
+    for quat_keys in ([f"Quat_{k}" for k in "wxyz"], [f"Quat_q{k}" for k in "0123"]):
+        if all(k in names for k in quat_keys):
+            quat = values[:, [names.index(k) for k in quat_keys]]
+            break
     parts = [acc, gyr] + [x for x in (mag, quat) if x is not None]
     grid, mask, report = fill_gaps_by_counter(
         c, np.concatenate(parts, axis=1), int(c[0]), int(c[-1]) + 1, what=f"{_WHAT}: {path}"
