@@ -475,3 +475,32 @@ def test_recorder_rejects_bad_policy(tmp_path):
 def test_no_pyserial_import_from_top_level(procs):
     out, err = procs["proc"]["probe"].communicate(timeout=90)
     assert out.strip() == "False", err  # jaxmocap.io.serial is an optional extra
+
+
+def test_trial_source_roundtrip_mixed_sensors_and_mask():
+    from jaxmocap._trial import Trial
+    from jaxmocap.io.serial import trial_source
+
+    rng = np.random.default_rng(5)
+    n = 40
+    sensors = {
+        "pelvis": {"acc": rng.normal(0, 5, (n, 3)), "gyr": rng.normal(0, 2, (n, 3))},
+        "foot_r": {"acc": rng.normal(0, 5, (n, 3)), "gyr": rng.normal(0, 2, (n, 3))},
+    }
+    sensors["pelvis"]["mag"] = rng.normal(0, 30, (n, 3))
+    mask = {"foot_r": np.arange(n) != 7}
+    trial = Trial.from_arrays(np.arange(n) / 100.0, sensors, mask=mask)
+    emu = Emulator(trial_source(trial), 100.0)
+    back = align_batch(FrameParser().feed_batch(emu.ticks(0, n)), rate_hz=100.0)
+    r = Ranges()
+    assert back.sensors["foot_r"].mag is None
+    assert np.asarray(back.mask["foot_r"]).tolist() == mask["foot_r"].tolist()
+    for p, tol in (("acc", r.acc_m_s2_per_lsb), ("gyr", r.gyr_rad_s_per_lsb)):
+        for name in ("pelvis", "foot_r"):
+            got = np.asarray(getattr(back.sensors[name], p))
+            want = sensors[name][p]
+            keep = np.asarray(back.mask[name])
+            np.testing.assert_allclose(got[keep], want[keep], atol=tol / 2 + 1e-12)
+    np.testing.assert_allclose(
+        np.asarray(back.sensors["pelvis"].mag), sensors["pelvis"]["mag"], atol=r.mag_ut_per_lsb / 2
+    )

@@ -41,6 +41,7 @@ class EmulatorSource:
         sensor_ids: ``(S,)`` wire ids.
         acc, gyr: ``(S, T, 3)`` m/s², rad/s.  mag: ``(S, T, 3)`` µT or ``None``.
         valid: ``(S, T)`` bool; invalid samples are not sent.
+        has_mag: ``(S,)`` which sensors have a magnetometer (``None``: all, if ``mag``).
     """
 
     sensor_ids: tuple[int, ...]
@@ -48,6 +49,14 @@ class EmulatorSource:
     gyr: np.ndarray
     mag: np.ndarray | None
     valid: np.ndarray
+    has_mag: tuple[bool, ...] | None = None
+
+    def sensor_has_mag(self) -> np.ndarray:
+        """``(S,)`` bool: which sensors send a magnetometer reading."""
+        S = self.acc.shape[0]
+        if self.mag is None:
+            return np.zeros(S, bool)
+        return np.ones(S, bool) if self.has_mag is None else np.asarray(self.has_mag, bool)
 
     @property
     def n_samples(self) -> int:
@@ -93,12 +102,17 @@ def trial_source(trial, placements: Sequence[str] = PLACEMENTS) -> EmulatorSourc
     ]
     acc = np.stack([np.asarray(trial.sensors[p].acc, np.float64) for p in names])
     gyr = np.stack([np.asarray(trial.sensors[p].gyr, np.float64) for p in names])
-    has_mag = [trial.sensors[p].mag is not None for p in names]
+    has_mag = tuple(trial.sensors[p].mag is not None for p in names)
     mag = None
-    if all(has_mag):
-        mag = np.stack([np.asarray(trial.sensors[p].mag, np.float64) for p in names])
+    if any(has_mag):  # 6-axis sensors among 9-axis ones send 6-axis frames
+        mag = np.stack(
+            [
+                np.asarray(trial.sensors[p].mag, np.float64) if h else np.zeros(acc.shape[1:])
+                for p, h in zip(names, has_mag)
+            ]
+        )
     valid = np.stack([np.asarray(trial.mask[p], bool) for p in names])
-    return EmulatorSource(tuple(ids), acc, gyr, mag, valid)
+    return EmulatorSource(tuple(ids), acc, gyr, mag, valid, None if all(has_mag) else has_mag)
 
 
 class Emulator:
@@ -180,22 +194,24 @@ class Emulator:
         t_us = self.t0_us + np.rint((kk + self.stagger * ss / S) * period_us).astype(np.int64)
         seq = self.seq0 + kk
         sid, t_us, seq, ss, ii = sid[keep], t_us[keep], seq[keep], ss[keep], ii[keep]
-        if self.mode == "binary" and s.mag is not None:
+        with_mag = s.sensor_has_mag()
+        if self.mode == "binary" and with_mag.all():
             frames = encode_frames(sid, seq, t_us, self._raw[ss, ii])
             n = FRAME_9AXIS_BYTES
             chunks = [frames[j * n : (j + 1) * n] for j in range(sid.size)]
-        elif self.mode == "binary":  # 6-axis frames
+        elif self.mode == "binary":  # some or all sensors without a magnetometer
             raw = self._raw[ss, ii].tolist()
+            hm = with_mag[ss].tolist()
             chunks = [
-                encode_frame(a, b, c, r[:3], r[3:6])
-                for a, b, c, r in zip(sid.tolist(), seq.tolist(), t_us.tolist(), raw)
+                encode_frame(a, b, c, r[:3], r[3:6], r[6:9] if h else None)
+                for a, b, c, r, h in zip(sid.tolist(), seq.tolist(), t_us.tolist(), raw, hm)
             ]
         else:
             si = self._si[ss, ii].tolist()
-            has_mag = s.mag is not None
+            hm = with_mag[ss].tolist()
             chunks = [
-                encode_csv_line(t / 1000.0, a, v[0:3], v[3:6], v[6:9] if has_mag else None)
-                for a, t, v in zip(sid.tolist(), t_us.tolist(), si)
+                encode_csv_line(t / 1000.0, a, v[0:3], v[3:6], v[6:9] if h else None)
+                for a, t, v, h in zip(sid.tolist(), t_us.tolist(), si, hm)
             ]
         self.frames_sent += len(chunks)
         if self.corrupt_prob > 0:
