@@ -299,7 +299,7 @@ def read_example(
         "licence": "MIT (mad-lab-fau/gaitmap example_data)",
         "axes": {p: spec["axes"] for p in sensors},
         "sensor": {
-            p: f"foot-mounted IMU on the {p[-1]} shoe ({k})"
+            p: f"foot-mounted IMU on the {k.split('_')[0]} shoe ({k}; model not stated in SOURCE)"
             for k, p in _SIDES.items()
             if p in sensors
         },
