@@ -4,7 +4,8 @@
 values: ``full`` (random float64, 17 significant digits per cell: the worst case for CSV) and
 ``sensor`` (rounded to 4 decimals, like a real IMU export). For each: :func:`write_trial` and
 :func:`read_trial` (parse + all validation + building the ``Trial``), min of repeats, next to
-the bare ``pyarrow`` read of the same file (the floor) and ``numpy.loadtxt`` (a common peer).
+the bare ``pyarrow`` read of the same file (the floor) and ``numpy.loadtxt`` (a common peer,
+one run, on the ``sensor`` CSV only: it is slow).
 The first read in a process (imports, pyarrow thread pool start) is reported apart.
 
 Run: ``.venv/bin/python benchmarks/bench_io.py [--repeats 5] [--minutes 30]``. Writes
@@ -74,6 +75,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-loadtxt", action="store_true", help="skip the slow numpy.loadtxt peer")
     args = ap.parse_args(argv)
 
+    load_start = os.getloadavg()[0]
     rows = []
     first_read_s = None
     with tempfile.TemporaryDirectory() as tmp:
@@ -115,7 +117,7 @@ def main(argv=None) -> int:
                     "write_all_s": w_all,
                     "read_all_s": r_all,
                 }
-                if fmt == "csv" and not args.no_loadtxt:
+                if fmt == "csv" and values == "sensor" and not args.no_loadtxt:
                     t0 = time.perf_counter()
                     np.loadtxt(path, delimiter=",", skiprows=1)
                     row["numpy_loadtxt_s"] = time.perf_counter() - t0  # one run: it is slow
@@ -148,6 +150,8 @@ def main(argv=None) -> int:
             "platform": platform.platform(),
             "processor": platform.processor() or platform.machine(),
             "cpu_count": os.cpu_count(),
+            # Shared machine: the load at the start and end says how far to trust the times.
+            "loadavg_1min_start_end": [load_start, os.getloadavg()[0]],
             "jax_devices": [str(d) for d in jax.devices()],
         },
         "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
@@ -159,7 +163,9 @@ def main(argv=None) -> int:
         "",
         f"{result['device']['cpu_count']} CPU cores, {result['device']['platform']}; "
         f"pyarrow {pyarrow.__version__}, numpy {np.__version__}, jax {jax.__version__}. "
-        f"First read in a fresh process: {first_read_s:.3f} s.",
+        f"First read in a fresh process: {first_read_s:.3f} s. 1-min load average at start/end: "
+        f"{result['device']['loadavg_1min_start_end'][0]:.1f} / "
+        f"{result['device']['loadavg_1min_start_end'][1]:.1f} (shared machine).",
         "",
         "| values | format | MB | write_trial s | read_trial s | bare pyarrow read s "
         "| numpy.loadtxt s | exact |",

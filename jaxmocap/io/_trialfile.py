@@ -648,15 +648,23 @@ def _check_units_arg(units: Mapping[str, str] | None, placements: list[str]) -> 
 def _detect_units(
     file: str, p: str, kind: str, x: np.ndarray, ok: np.ndarray, rate_hz: float, given: bool
 ) -> list[TrialIssue]:
-    idx = np.flatnonzero(ok)
-    if idx.size < 10:
+    all_ok = bool(ok.all())
+    if not all_ok and ok.sum() < 10 or ok.size < 10:
         return []
     col = f"{p}_{kind}_*"
     hint = " (after the units you passed)" if given else ""
     if kind == "gyr":
+        # A sample over the threshold has a component over threshold/sqrt(3): two cheap
+        # reductions rule out the usual case before any norm is computed.
+        if max(x.max(), -x.min()) <= GYR_DEG_S_THRESHOLD_RAD_S / math.sqrt(3.0):
+            return []
         with np.errstate(over="ignore"):  # absurd values give inf, which is flagged
-            sq = np.einsum("ij,ij->i", x, x)
-        hot = (sq > GYR_DEG_S_THRESHOLD_RAD_S**2) & ok
+            sq = x[:, 0] ** 2 + x[:, 1] ** 2 + x[:, 2] ** 2
+        hot = sq > GYR_DEG_S_THRESHOLD_RAD_S**2
+        if not hot.any():
+            return []
+        if not all_ok:
+            hot &= ok
         runs = _runs(hot)
         if not len(runs):
             return []
@@ -679,7 +687,8 @@ def _detect_units(
             )
         ]
     # A strided subsample is plenty for a median that only has to tell g from m/s² etc.
-    sub = x[idx[:: max(1, idx.size // 20000)]]
+    step = max(1, ok.size // 20000)
+    sub = x[::step] if all_ok else x[np.flatnonzero(ok)[::step]]
     with np.errstate(over="ignore"):
         med = float(np.median(np.sqrt(np.einsum("ij,ij->i", sub, sub))))
     if kind == "acc":
@@ -926,6 +935,9 @@ def read_trial_with_report(
             if (f := _unit_factor(units, p, k)) != 1.0:
                 x *= f
             fin = np.isfinite(x)
+            if fin.all():  # the common case: skip the per-axis work
+                arrays[k] = x
+                continue
             for a, ci in enumerate(kinds[k]):
                 if not fin[:, a].all():
                     what = (
@@ -949,10 +961,8 @@ def read_trial_with_report(
                 )
                 continue
             if k != "mag":
-                mask &= fin.all(axis=1)
-            if not fin.all():
-                x = np.stack([_fill_nonfinite(t, x[:, a]) for a in range(3)], axis=1)
-            arrays[k] = x
+                mask &= fin[:, 0] & fin[:, 1] & fin[:, 2]
+            arrays[k] = np.stack([_fill_nonfinite(t, x[:, a]) for a in range(3)], axis=1)
         if p in schema.valid:
             v = block[:, schema.valid[p]]
             bad = ~(np.isfinite(v) & ((v == 0) | (v == 1)))
