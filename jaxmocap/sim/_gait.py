@@ -1,0 +1,966 @@
+"""Kinematic walking generator: footsteps along a route, non-sliding feet, legs by analytic IK.
+
+The generator builds a walk the way a walker does, from the ground up:
+
+1. **Footsteps.** Footholds are planned along the :class:`~jaxmocap.sim._routes.Route` (arc
+   length from step lengths, lateral offset ``± step_width/2`` along the route normal, foot yaw
+   from the route heading plus toe-out). The walk starts and ends standing with the feet under
+   the hips; the first step is a step (half a stride) of the leading foot, the last one brings
+   the trailing foot beside the other.
+2. **Feet.** Each foot is a rigid body (ankle joint centre, toe tip and heel on the sole, from
+   :class:`jaxmocap._skeleton.Skeleton`). In stance it pivots about the heel after heel strike
+   (pitch ``(1-u)^3`` from the strike angle to flat), lies flat, then pivots about the toe tip
+   before toe off (pitch ``u^3`` to the toe-off angle): the point in contact does not move.
+   In swing the ankle and pitch follow quintic Hermite curves that match position, velocity
+   and acceleration of the stance at toe off and heel strike, plus a ``u^3 (1-u)^3`` lift for
+   toe clearance; yaw turns with a quintic smooth step. Every curve is C2.
+3. **Pelvis.** Its progression along the route is a quintic spline through the middle of each
+   double support (pelvis above the midpoint of the two feet), at rest (zero velocity and
+   acceleration) at both ends; lateral sway toward the stance foot, vertical oscillation
+   (highest in mid single support), obliquity, tilt and rotation are harmonics of a smooth step
+   phase, faded in and out by a C3 envelope. Its height is the standing height lowered, during
+   walking, by the least amount that keeps both legs from straightening beyond
+   ``min_knee_flexion_rad`` (computed from the planned feet, so no leg over-extends).
+4. **Legs.** Hip joint centres from the pelvis pose, ankles from the feet, knees by two-link
+   inverse kinematics (thigh and shank lengths) in the plane through hip and ankle that
+   contains the leg's forward direction (mean of pelvis and foot yaw): the knee is a hinge.
+
+Sagittal targets (Winter, *Biomechanics and Motor Control of Human Movement*, 4th ed., 2009,
+doi:10.1002/9780470549148; Perry & Burnfield, *Gait Analysis*, 2nd ed., 2010): stance ~60 % of
+the stride at normal speed (``stance_fraction``), double support ~10 % each, knee flexion peak
+~60 % in swing, hip flexion/extension range ~40 %, foot–floor angle ~20 ° toes up at heel
+strike, ankle plantarflexion at toe off; pelvis vertical excursion ~4 cm, lateral ~4 cm,
+obliquity and rotation of a few degrees (Perry & Burnfield ch. 8; Saunders, Inman & Eberhart
+1953, doi:10.2106/00004623-195335030-00003). The joint angles are *outputs* of the IK, not
+prescribed curves: they are checked against these ranges in the tests.
+
+Generation runs in NumPy (float64) once per trial at an internal rate (``internal_rate_hz``,
+at least 1 kHz) and is decimated to ``rate_hz``. Velocities and accelerations in the returned
+:class:`Motion` (``pelvis_vel_m_s``, ``pelvis_acc_m_s2``, ``omega_world_rad_s``,
+``alpha_world_rad_s2``) are **fourth-order central finite differences at the internal rate**
+of the C2 trajectories, not analytic.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Any
+
+import numpy as np
+from scipy.interpolate import make_interp_spline
+from scipy.ndimage import minimum_filter1d
+from scipy.spatial.transform import Rotation
+
+from .._conventions import PLACEMENTS
+from .._skeleton import Skeleton, validate_skeleton
+from ._routes import Route
+
+__all__ = ["GaitParams", "Motion", "generate_walk"]
+
+_LEFT, _RIGHT = 0, 1
+_SIDE_SIGN = (1.0, -1.0)  # +y is left in segment and route-normal frames
+_HEIGHT_SMOOTH_S = 0.08  # half width of the pelvis-height smoothing (s)
+# foot pitch rates at toe off and heel strike, in units of (angle / rocker duration): the foot
+# leaves and meets the floor while rotating (no stop), with zero angular acceleration
+_TOE_RATE = 1.0
+# pelvis progression at mid double support, as a fraction of the step from the trailing foot
+_PELVIS_AT_DS = 0.68
+# swing via points (at 1/4, 1/2, 3/4 of the swing time): fraction of the ankle's path covered,
+# early ankle lift in units of the mid-swing clearance, and foot pitch as fractions of the
+# toe-off and heel-strike angles
+_SWING_VIA_X = (0.33, 0.64, 0.92)
+_SWING_EARLY_LIFT = 3.3
+_SWING_EARLY_PITCH = 0.75
+_SWING_LATE_PITCH = 0.6
+# longest allowed crouch of the pelvis below standing height, fraction of that height
+_MAX_LOWERING = 0.12
+# half width of the kernel smoothing the pelvis speed (s)
+_PROGRESSION_SMOOTH_S = 0.25
+_HEEL_RATE = 1.5
+
+
+@dataclasses.dataclass(frozen=True)
+class GaitParams:
+    """Walking parameters (plain numbers; one instance per trial).
+
+    Speed is set by two of ``cadence_steps_min``, ``stride_length_m`` and ``speed_m_s``
+    (``speed = stride_length * cadence / 120``): give the cadence and one of the others (default:
+    a stride length of ``0.8 * height`` is replaced by the explicit default 1.4 m).
+
+    Attributes:
+        cadence_steps_min: steps per minute (two steps per stride); 80–140 is walking.
+        stride_length_m: stride length (one foot's heel strike to its next), metres.
+        speed_m_s: walking speed, m/s; when given, the stride length is derived from it.
+        step_width_m: lateral distance between left and right foot centres while walking.
+        stance_fraction: fraction of the stride a foot is on the floor (0.55–0.7; ~0.6 at
+            normal speed, Perry & Burnfield 2010); double support is ``stance_fraction - 0.5``
+            of the stride on each side.
+        stand_start_s, stand_end_s: quiet standing before the first and after the last step.
+        first_foot: ``"right"`` or ``"left"`` — the foot of the first step.
+        variability: stride-to-stride coefficient of variation of step length and step time
+            (e.g. 0.02); curve-shape knobs (strike and toe-off angles, toe clearance, pelvis
+            amplitudes) vary step to step with twice this CV. 0 = perfectly periodic.
+        seed: seed of the variability (the walk is deterministic given it).
+        toe_out_rad: foot progression angle while walking (outward, both feet; 0 in standing).
+        heel_strike_rad: foot–floor angle at heel strike (toes up), radians.
+        toe_off_rad: foot–floor angle at toe off (heel up), radians.
+        foot_flat_fraction: end of the heel rocker (foot flat), stride fraction after heel strike.
+        heel_rise_fraction: start of the toe rocker (heel off), stride fraction after heel strike.
+        toe_clearance_m: height of the (level) sole above the floor at mid swing, metres.
+        pelvis_lateral_m: half amplitude of the pelvis sway toward the stance foot, metres (its
+            vertical motion is not prescribed: it follows from the legs, see the module doc).
+        pelvis_obliquity_rad, pelvis_tilt_rad, pelvis_rotation_rad: half amplitudes, radians.
+        min_knee_flexion_rad: the legs never straighten beyond this knee flexion.
+        stance_knee_margin_m: the pelvis stays this far below the height at which the
+            stance leg would reach ``min_knee_flexion_rad`` (more margin, more stance knee
+            flexion).
+    """
+
+    cadence_steps_min: float = 110.0
+    stride_length_m: float | None = None
+    speed_m_s: float | None = None
+    step_width_m: float = 0.10
+    stance_fraction: float = 0.60
+    stand_start_s: float = 2.0
+    stand_end_s: float = 2.0
+    first_foot: str = "right"
+    variability: float = 0.0
+    seed: int = 0
+    toe_out_rad: float = 0.10
+    heel_strike_rad: float = 0.35
+    toe_off_rad: float = 0.85
+    foot_flat_fraction: float = 0.10
+    heel_rise_fraction: float = 0.25
+    toe_clearance_m: float = 0.045
+    pelvis_lateral_m: float = 0.02
+    pelvis_obliquity_rad: float = 0.06
+    pelvis_tilt_rad: float = 0.02
+    pelvis_rotation_rad: float = 0.07
+    min_knee_flexion_rad: float = 0.05
+    stance_knee_margin_m: float = 0.001
+
+    def resolved_stride_length_m(self) -> float:
+        """Stride length in metres from ``stride_length_m`` or ``speed_m_s`` (default 1.4 m)."""
+        if self.stride_length_m is not None and self.speed_m_s is not None:
+            raise ValueError("GaitParams: give stride_length_m or speed_m_s, not both")
+        if self.speed_m_s is not None:
+            return float(self.speed_m_s) * 120.0 / float(self.cadence_steps_min)
+        return 1.4 if self.stride_length_m is None else float(self.stride_length_m)
+
+    @property
+    def speed(self) -> float:
+        """Nominal walking speed, m/s."""
+        return self.resolved_stride_length_m() * float(self.cadence_steps_min) / 120.0
+
+    def validate(self) -> GaitParams:
+        """Raise ``ValueError`` naming the parameter for values outside walking ranges."""
+        checks = {
+            "cadence_steps_min": (40.0, 180.0),
+            "step_width_m": (0.0, 0.4),
+            "stance_fraction": (0.52, 0.75),
+            "stand_start_s": (0.0, 600.0),
+            "stand_end_s": (0.0, 600.0),
+            "variability": (0.0, 0.15),
+            "toe_out_rad": (-0.4, 0.5),
+            "heel_strike_rad": (0.0, 0.6),
+            "toe_off_rad": (0.0, 1.3),
+            "foot_flat_fraction": (0.0, 0.25),
+            "heel_rise_fraction": (0.1, 0.5),
+            "toe_clearance_m": (0.0, 0.15),
+            "pelvis_lateral_m": (0.0, 0.08),
+            "pelvis_obliquity_rad": (0.0, 0.25),
+            "pelvis_tilt_rad": (0.0, 0.2),
+            "pelvis_rotation_rad": (0.0, 0.3),
+            "min_knee_flexion_rad": (0.0, 0.5),
+            "stance_knee_margin_m": (0.0, 0.1),
+        }
+        for name, (lo, hi) in checks.items():
+            v = getattr(self, name)
+            try:
+                fv = float(v)
+            except (TypeError, ValueError) as e:
+                raise ValueError(f"GaitParams.{name}: expected a number, got {v!r}") from e
+            if not math.isfinite(fv) or not lo <= fv <= hi:
+                raise ValueError(f"GaitParams.{name}={v!r} outside the walking range [{lo}, {hi}]")
+        stride = self.resolved_stride_length_m()
+        if not math.isfinite(stride) or not 0.2 <= stride <= 2.5:
+            raise ValueError(f"GaitParams: stride length {stride!r} m outside [0.2, 2.5] m")
+        if self.first_foot not in ("left", "right"):
+            raise ValueError(
+                f"GaitParams.first_foot must be 'left' or 'right', got {self.first_foot!r}"
+            )
+        if self.foot_flat_fraction >= self.heel_rise_fraction:
+            raise ValueError("GaitParams: foot_flat_fraction must be below heel_rise_fraction")
+        if self.heel_rise_fraction >= self.stance_fraction - 0.05:
+            raise ValueError("GaitParams: heel_rise_fraction must end >= 0.05 before toe off")
+        if int(self.seed) != self.seed:
+            raise ValueError(f"GaitParams.seed must be an integer, got {self.seed!r}")
+        return self
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Motion:
+    """A generated walk (NumPy float64 arrays, ENU world frame, metres, radians, seconds).
+
+    Attributes:
+        time_s: ``(T,)`` sample times from 0 at ``rate_hz``.
+        pelvis_pos_m: ``(T, 3)`` pelvis origin (midpoint of the hip joint centres), world.
+        q_world_segment: ``(T, 7, 4)`` segment orientations ``(w, x, y, z)`` in ``PLACEMENTS``
+            order; segment frames x forward, y left, z up (towards proximal); continuous in
+            sign over time (not canonicalised).
+        contact: ``(T, 2)`` bool ``[left, right]``, True when the foot is on the floor.
+        events: ``heel_strike_l, heel_strike_r, toe_off_l, toe_off_r`` → ``(n,)`` times in s
+            (the quiet-standing start is not a heel strike).
+        joint_angles_rad: ``(T, 6, 3)`` clinical angles (flexion, adduction, rotation) in
+            ``JOINTS`` order from :func:`jaxmocap._kinematics.joint_angles`.
+        heading_rad: ``(T,)`` pelvis heading (route heading, without the pelvis rotation
+            oscillation), CCW from east, unwrapped.
+        foot_contact_point_m: ``(T, 2, 3)`` the sole point that carries the foot — the heel from
+            heel strike to heel rise, the toe tip from heel rise to toe off (fixed in the world
+            while in contact); in swing, the lower of heel and toe tip.
+        joint_centres_m: ``hip, knee, ankle, toe, heel`` → ``(T, 2, 3)`` world positions.
+        pelvis_vel_m_s, pelvis_acc_m_s2: ``(T, 3)`` pelvis origin velocity and acceleration.
+        omega_world_rad_s, alpha_world_rad_s2: ``(T, 7, 3)`` segment angular velocity and
+            acceleration in the world frame.
+        rate_hz, internal_rate_hz: output and generation rates; derivatives are 4th-order
+            central differences at ``internal_rate_hz``.
+        stance_fraction: ``(2,)`` measured mean stance fraction of full strides per foot.
+        meta: JSON-ready description (params, route, footholds count).
+    """
+
+    time_s: np.ndarray
+    pelvis_pos_m: np.ndarray
+    q_world_segment: np.ndarray
+    contact: np.ndarray
+    events: dict[str, np.ndarray]
+    joint_angles_rad: np.ndarray
+    heading_rad: np.ndarray
+    foot_contact_point_m: np.ndarray
+    joint_centres_m: dict[str, np.ndarray]
+    pelvis_vel_m_s: np.ndarray
+    pelvis_acc_m_s2: np.ndarray
+    omega_world_rad_s: np.ndarray
+    alpha_world_rad_s2: np.ndarray
+    rate_hz: float
+    internal_rate_hz: float
+    stance_fraction: np.ndarray
+    meta: dict[str, Any]
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.time_s.shape[0])
+
+    def standing_mask(self) -> np.ndarray:
+        """``(T,)`` True in the quiet standing at the start and end (pose constant)."""
+        t = self.time_s
+        return (t <= self.meta["walk_start_s"] + 1e-9) | (t >= self.meta["walk_end_s"] - 1e-9)
+
+
+# --------------------------------------------------------------------------------------------
+# small helpers
+# --------------------------------------------------------------------------------------------
+
+
+def _smooth7(x):
+    """C3 step: 0 for x <= 0, 1 for x >= 1 (septic smootherstep)."""
+    x = np.clip(x, 0.0, 1.0)
+    return x**4 * (35.0 - 84.0 * x + 70.0 * x**2 - 20.0 * x**3)
+
+
+def _rocker_out(u):
+    """Toe rocker profile: 0 -> 1 on [0, 1], starting at rest, ending at rate _TOE_RATE."""
+    h4 = -4 * u**3 + 7 * u**4 - 3 * u**5
+    h5 = 10 * u**3 - 15 * u**4 + 6 * u**5
+    return h5 + _TOE_RATE * h4
+
+
+def _rocker_in(u):
+    """Heel rocker profile: 0 -> 1 on [0, 1], starting at rate _HEEL_RATE, ending at rest."""
+    h1 = u - 6 * u**3 + 8 * u**4 - 3 * u**5
+    h5 = 10 * u**3 - 15 * u**4 + 6 * u**5
+    return h5 + _HEEL_RATE * h1
+
+
+def _smooth5(x):
+    x = np.clip(x, 0.0, 1.0)
+    return x**3 * (10.0 - 15.0 * x + 6.0 * x**2)
+
+
+def _hermite5(u, p0, v0, a0, p1, v1, a1, T):
+    """Quintic Hermite on u in [0, 1] over a duration T (values, 1st, 2nd time derivatives)."""
+    u = u[:, None]
+    h0 = 1 - 10 * u**3 + 15 * u**4 - 6 * u**5
+    h1 = u - 6 * u**3 + 8 * u**4 - 3 * u**5
+    h2 = 0.5 * u**2 - 1.5 * u**3 + 1.5 * u**4 - 0.5 * u**5
+    h3 = 0.5 * u**3 - u**4 + 0.5 * u**5
+    h4 = -4 * u**3 + 7 * u**4 - 3 * u**5
+    h5 = 10 * u**3 - 15 * u**4 + 6 * u**5
+    return h0 * p0 + h1 * (v0 * T) + h2 * (a0 * T * T) + h3 * (a1 * T * T) + h4 * (v1 * T) + h5 * p1
+
+
+def _rz(psi):
+    c, s = np.cos(psi), np.sin(psi)
+    o, i = np.zeros_like(psi), np.ones_like(psi)
+    return np.stack(
+        [np.stack([c, -s, o], -1), np.stack([s, c, o], -1), np.stack([o, o, i], -1)], -2
+    )
+
+
+def _ry(th):
+    c, s = np.cos(th), np.sin(th)
+    o, i = np.zeros_like(th), np.ones_like(th)
+    return np.stack(
+        [np.stack([c, o, s], -1), np.stack([o, i, o], -1), np.stack([-s, o, c], -1)], -2
+    )
+
+
+def _rx(ph):
+    c, s = np.cos(ph), np.sin(ph)
+    o, i = np.zeros_like(ph), np.ones_like(ph)
+    return np.stack(
+        [np.stack([i, o, o], -1), np.stack([o, c, -s], -1), np.stack([o, s, c], -1)], -2
+    )
+
+
+def _pivot_state(pivot_w, psi, r_foot, th, dth, ddth):
+    """Ankle position, velocity, acceleration for a foot pitching by th about a fixed pivot.
+
+    ``ankle = pivot + Rz(psi) Ry(th) r_foot`` with ``r_foot`` the pivot→ankle vector in the foot
+    frame; psi constant.
+    """
+    c, s = math.cos(th), math.sin(th)
+    Rz = _rz(np.asarray(psi))
+    r = np.asarray(r_foot)
+    Ry = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    dRy = np.array([[-s, 0, c], [0, 0, 0], [-c, 0, -s]])
+    ddRy = np.array([[-c, 0, -s], [0, 0, 0], [s, 0, -c]])
+    p = pivot_w + Rz @ Ry @ r
+    v = Rz @ (dRy @ r) * dth
+    a = Rz @ (ddRy @ r) * dth**2 + Rz @ (dRy @ r) * ddth
+    return p, v, a
+
+
+def _central_diff(x, h, order):
+    """4th-order central difference along axis 0 (edges: the signal is constant there)."""
+    xp = np.concatenate([x[:1], x[:1], x, x[-1:], x[-1:]], axis=0)
+    m2, m1, p1, p2 = xp[:-4], xp[1:-3], xp[3:-1], xp[4:]
+    c = xp[2:-2]
+    if order == 1:
+        return (m2 - 8 * m1 + 8 * p1 - p2) / (12 * h)
+    return (-m2 + 16 * m1 - 30 * c + 16 * p1 - p2) / (12 * h * h)
+
+
+# --------------------------------------------------------------------------------------------
+# plan
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class _Step:
+    foot: int  # 0 left, 1 right
+    a_m: float  # arc length of the foothold
+    xy: np.ndarray  # ankle ground projection (2,)
+    yaw: float
+    t_hs: float
+    t_to: float  # toe off of the *previous* foothold of this foot (start of this swing)
+    heel_strike_rad: float
+    toe_off_rad: float  # toe-off angle when this foothold is left
+    clearance_m: float
+
+
+def _foothold(route: Route, a: float, side: int, half_width: float, toe_out: float):
+    xy, psi = route.at(np.asarray(a))
+    n = np.array([-math.sin(psi), math.cos(psi)])
+    sgn = _SIDE_SIGN[side]
+    return xy + sgn * half_width * n, float(psi + sgn * toe_out)
+
+
+def _plan(skel: dict, params: GaitParams, route: Route):
+    rng = np.random.default_rng(int(params.seed))
+    cv = float(params.variability)
+    D = route.length_m
+    stride0 = params.resolved_stride_length_m()
+    step0 = stride0 / 2.0
+    n = max(2, int(round(D / step0)))
+    lens = step0 * (1.0 + cv * rng.standard_normal(n))
+    lens = np.clip(lens, 0.3 * step0, 2.0 * step0)
+    lens = lens * (D / lens.sum())
+    a = np.concatenate([[0.0], np.cumsum(lens)])
+    a[-1] = D
+    t_step0 = 60.0 / float(params.cadence_steps_min)
+    tsteps = t_step0 * np.clip(1.0 + cv * rng.standard_normal(n + 1), 0.7, 1.3)
+    shape = np.clip(1.0 + 2 * cv * rng.standard_normal((n + 2, 3)), 0.5, 1.5)
+
+    sf = float(params.stance_fraction)
+    lead = _RIGHT if params.first_foot == "right" else _LEFT
+    trail = 1 - lead
+    hw_stand = skel["hip_width"] / 2.0
+    hw_walk = params.step_width_m / 2.0
+    # the feet and pelvis start moving 2 w after the requested standing, because the height
+    # smoothing (support 2 w) anticipates them: the pose is constant over [0, stand_start_s]
+    t0 = float(params.stand_start_s) + 2.0 * _HEIGHT_SMOOTH_S
+
+    # the foot of step k (k = 1..n lands at a[k]; k = n+1 brings the other foot to a[n])
+    feet = [lead if k % 2 == 1 else trail for k in range(n + 2)]
+    stand_xy, stand_yaw = {}, {}
+    for side in (_LEFT, _RIGHT):
+        stand_xy[side], stand_yaw[side] = _foothold(route, 0.0, side, hw_stand, 0.0)
+    steps: list[_Step] = []
+    stride_scale = []
+    t_prev_hs = None
+    t_roll = (sf - params.heel_rise_fraction) * 2 * t_step0
+    for k in range(1, n + 2):
+        ts = tsteps[k - 1]
+        t_sw = (1.0 - sf) * 2.0 * ts
+        if k == 1:
+            t_to = t0 + t_roll + 0.15 * t_step0
+        else:
+            t_to = t_prev_hs + (2.0 * sf - 1.0) * ts
+        t_hs = t_to + t_sw
+        t_prev_hs = t_hs
+        foot = feet[k]
+        if k < n:
+            xy, yaw = _foothold(route, a[k], foot, hw_walk, params.toe_out_rad)
+            prev_a = a[k - 2] if k >= 2 else 0.0
+            this_stride = a[k] - prev_a
+        elif k == n:
+            # the last full step already lands under its hip: the walk ends in quiet standing
+            xy, yaw = _foothold(route, a[k], foot, hw_stand, 0.0)
+            prev_a = a[k - 2] if k >= 2 else 0.0
+            this_stride = a[k] - prev_a
+        else:
+            xy, yaw = _foothold(route, a[n], foot, hw_stand, 0.0)
+            this_stride = a[n] - a[n - 1]
+        stride_scale.append(np.clip(this_stride / stride0, 0.3, 1.5))
+        steps.append(
+            _Step(
+                foot=foot,
+                a_m=float(a[k] if k <= n else a[n]),
+                xy=xy,
+                yaw=yaw,
+                t_hs=t_hs,
+                t_to=t_to,
+                heel_strike_rad=params.heel_strike_rad * stride_scale[-1] * shape[k, 0],
+                toe_off_rad=0.0,  # filled below: the angle at which this foothold is left
+                clearance_m=params.toe_clearance_m * shape[k, 2],
+            )
+        )
+    # toe-off angle of a foothold is set by the stride of the step that leaves it
+    for i, st in enumerate(steps):
+        nxt = next((s for s in steps[i + 1 :] if s.foot == st.foot), None)
+        if nxt is not None:
+            idx = steps.index(nxt)
+            st.toe_off_rad = params.toe_off_rad * stride_scale[idx] * shape[idx + 1, 1]
+    first_toe_off = {}
+    for side in (_LEFT, _RIGHT):
+        first = next(s for s in steps if s.foot == side)
+        idx = steps.index(first)
+        first_toe_off[side] = params.toe_off_rad * stride_scale[idx] * shape[idx + 1, 1]
+    return dict(
+        steps=steps,
+        a=a,
+        lens=lens,
+        n=n,
+        lead=lead,
+        trail=trail,
+        t0=t0,
+        t_step0=t_step0,
+        tsteps=tsteps,
+        shape=shape,
+        stand_xy=stand_xy,
+        stand_yaw=stand_yaw,
+        first_toe_off=first_toe_off,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# feet
+# --------------------------------------------------------------------------------------------
+
+
+def _foot_track(t, side, plan, skel, params):
+    """Ankle position (T,3), pitch (T,), yaw (T,), contact (T,), contact point (T,3), events."""
+    T = t.shape[0]
+    h = skel["ankle_height"][side]
+    lf = skel["foot"][side]
+    lh = skel["heel"][side]
+    r_heel = np.array([lh, 0.0, h])  # heel -> ankle, foot frame
+    r_toe = np.array([-lf, 0.0, h])  # toe -> ankle
+    tstride = 2.0 * plan["t_step0"]
+    t_hr = params.foot_flat_fraction * tstride
+    t_roll = (params.stance_fraction - params.heel_rise_fraction) * tstride
+
+    ankle = np.zeros((T, 3))
+    pitch = np.zeros(T)
+    yaw = np.zeros(T)
+    contact = np.zeros(T, bool)
+    cpoint = np.zeros((T, 3))
+    mine = [s for s in plan["steps"] if s.foot == side]
+
+    # stance list: (t_start, t_end, xy, yaw, theta_hs (0 = none), theta_to (0 = stays), t_hs_ok)
+    stances = []
+    xy0, yaw0 = plan["stand_xy"][side], plan["stand_yaw"][side]
+    stances.append(
+        dict(
+            t0=-np.inf,
+            t1=mine[0].t_to,
+            xy=xy0,
+            yaw=yaw0,
+            th_hs=0.0,
+            th_to=plan["first_toe_off"][side],
+        )
+    )
+    for i, s in enumerate(mine):
+        t1 = mine[i + 1].t_to if i + 1 < len(mine) else np.inf
+        th_to = s.toe_off_rad if i + 1 < len(mine) else 0.0
+        stances.append(
+            dict(t0=s.t_hs, t1=t1, xy=s.xy, yaw=s.yaw, th_hs=-s.heel_strike_rad, th_to=th_to)
+        )
+
+    def pose_pts(xy, yw):
+        Rz = _rz(np.asarray(yw))
+        heel = np.array([xy[0], xy[1], 0.0]) + Rz @ np.array([-lh, 0.0, 0.0])
+        toe = np.array([xy[0], xy[1], 0.0]) + Rz @ np.array([lf, 0.0, 0.0])
+        return heel, toe
+
+    boundary = []  # per stance: state at start (after heel strike) and at end (toe off)
+    for st in stances:
+        heel_w, toe_w = pose_pts(st["xy"], st["yaw"])
+        st["heel_w"], st["toe_w"] = heel_w, toe_w
+        m = (t >= st["t0"]) & (t < st["t1"])
+        tt = t[m]
+        th = np.zeros(tt.shape)
+        piv = np.tile(heel_w, (tt.size, 1))
+        rr = np.tile(r_heel, (tt.size, 1))
+        if st["th_hs"] != 0.0 and np.isfinite(st["t0"]):
+            u = np.clip((tt - st["t0"]) / t_hr, 0.0, 1.0)
+            th = th + st["th_hs"] * (1.0 - _rocker_in(u))
+        if st["th_to"] != 0.0 and np.isfinite(st["t1"]):
+            t_hr_start = st["t1"] - t_roll
+            u = np.clip((tt - t_hr_start) / t_roll, 0.0, 1.0)
+            th = th + st["th_to"] * _rocker_out(u)
+            on_toe = tt >= t_hr_start
+            piv[on_toe] = toe_w
+            rr[on_toe] = r_toe
+        Rz = _rz(np.full(tt.shape, st["yaw"]))
+        Ry = _ry(th)
+        ankle[m] = piv + np.einsum("tij,tjk,tk->ti", Rz, Ry, rr)
+        pitch[m] = th
+        yaw[m] = st["yaw"]
+        contact[m] = True
+        cpoint[m] = piv
+        boundary.append(st)
+
+    # swings between consecutive stances
+    events_hs, events_to = [], []
+    for i in range(len(stances) - 1):
+        a_st, b_st = stances[i], stances[i + 1]
+        t_to, t_hs = a_st["t1"], b_st["t0"]
+        events_to.append(t_to)
+        events_hs.append(t_hs)
+        w_to = _TOE_RATE * a_st["th_to"] / t_roll
+        al_to = 0.0
+        p0, v0, a0 = _pivot_state(a_st["toe_w"], a_st["yaw"], r_toe, a_st["th_to"], w_to, al_to)
+        th1 = b_st["th_hs"]
+        w_hs = -_HEEL_RATE * th1 / t_hr
+        al_hs = 0.0
+        p1, v1, a1 = _pivot_state(b_st["heel_w"], b_st["yaw"], r_heel, th1, w_hs, al_hs)
+        m = (t >= t_to) & (t < t_hs)
+        dur = t_hs - t_to
+        u = (t[m] - t_to) / dur
+        clear = mine[i].clearance_m if i < len(mine) else params.toe_clearance_m
+        # via points at a quarter, half and three quarters of the swing (after the ankle paths
+        # of normative walking, Winter 2009 ch. 1/4): early swing the ankle is lifted high
+        # behind (knee flexing), at mid swing the foot is level with its sole ``clear`` above
+        # the floor, in terminal swing it slows down, toes up. A quintic spline through them
+        # with the stance's velocity and acceleration at both ends is C2 at toe off and heel
+        # strike (and C4 in between).
+        uk = np.array([0.0, 0.25, 0.5, 0.75, 1.0])
+        frac = np.array([0.0, *_SWING_VIA_X, 1.0])
+        pk = p0[None, :] + frac[:, None] * (p1 - p0)[None, :]
+        pk[1, 2] = max(h + _SWING_EARLY_LIFT * clear, p0[2])
+        pk[2, 2] = h + clear
+        pk[3, 2] = h + clear + lh * math.sin(-_SWING_LATE_PITCH * th1) * 0.5
+        bc = (
+            [(1, v0 * dur), (2, a0 * dur * dur)],
+            [(1, v1 * dur), (2, a1 * dur * dur)],
+        )
+        pos = make_interp_spline(uk, pk, k=5, bc_type=bc)(u)
+        thk = np.array(
+            [a_st["th_to"], _SWING_EARLY_PITCH * a_st["th_to"], 0.0, _SWING_LATE_PITCH * th1, th1]
+        )
+        bct = ([(1, w_to * dur), (2, al_to * dur * dur)], [(1, w_hs * dur), (2, al_hs * dur * dur)])
+        th = make_interp_spline(uk, thk, k=5, bc_type=bct)(u)
+        dyaw = math.remainder(b_st["yaw"] - a_st["yaw"], 2 * math.pi)
+        ankle[m] = pos
+        pitch[m] = th
+        yaw[m] = a_st["yaw"] + dyaw * _smooth5(u)
+        contact[m] = False
+    # contact point in swing: the lower of heel and toe
+    Rf = np.einsum("tij,tjk->tik", _rz(yaw), _ry(pitch))
+    heel_pts = ankle + np.einsum("tij,j->ti", Rf, np.array([-lh, 0.0, -h]))
+    toe_pts = ankle + np.einsum("tij,j->ti", Rf, np.array([lf, 0.0, -h]))
+    sw = ~contact
+    lower_heel = heel_pts[:, 2] <= toe_pts[:, 2]
+    cpoint[sw & lower_heel] = heel_pts[sw & lower_heel]
+    cpoint[sw & ~lower_heel] = toe_pts[sw & ~lower_heel]
+    return dict(
+        ankle=ankle,
+        pitch=pitch,
+        yaw=yaw,
+        contact=contact,
+        cpoint=cpoint,
+        R=Rf,
+        heel=heel_pts,
+        toe=toe_pts,
+        hs=np.asarray(events_hs),
+        to=np.asarray(events_to),
+        stances=stances,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# pelvis and legs
+# --------------------------------------------------------------------------------------------
+
+
+def _pelvis_plan(plan, params, t_end_walk):
+    steps = plan["steps"]
+    n = plan["n"]
+    a = plan["a"]
+    t0 = plan["t0"]
+    # progression knots: the pelvis a fraction _PELVIS_AT_DS of the step ahead of the trailing
+    # foot in the middle of each double support, at rest at both ends. The speed is constant
+    # between knots and then smoothed by a C2 kernel: the progression is monotone, C3, and
+    # reaches the route end exactly (the kernel keeps the integral).
+    kt, ks = [], []
+    for k in range(1, n + 1):
+        st = steps[k - 1]
+        nxt = steps[k]
+        kt.append(0.5 * (st.t_hs + nxt.t_to))
+        ks.append(a[k - 1] + _PELVIS_AT_DS * (a[k] - a[k - 1]))
+    w = min(_PROGRESSION_SMOOTH_S, 0.45 * (kt[0] - t0), 0.45 * (t_end_walk - kt[-1]))
+    kt = np.asarray([t0 + w, *kt, t_end_walk - w])
+    ks = np.asarray([0.0, *ks, a[n]])
+    # step phase: integer k in the middle of single support on the foot of step k (k=0: trail)
+    ct = []
+    for k in range(0, n + 1):
+        st = steps[k]  # the swing of step k+1 happens over [st.t_to, st.t_hs]
+        ct.append(0.5 * (st.t_to + st.t_hs))
+    ct = np.asarray(ct)
+    kk = np.arange(ct.size, dtype=float)
+    v0 = 1.0 / (ct[1] - ct[0])
+    v1 = 1.0 / (ct[-1] - ct[-2])
+    ph_spl = make_interp_spline(ct, kk, k=5, bc_type=([(1, v0), (2, 0.0)], [(1, v1), (2, 0.0)]))
+    return dict(kt=kt, ks=ks, w=w, ph_spl=ph_spl, ct=ct, v0=v0, v1=v1)
+
+
+def _progression(t, pp, length_m, fs):
+    """Arc length of the pelvis along the route at times ``t`` (uniform grid at ``fs``)."""
+    kt, ks = pp["kt"], pp["ks"]
+    speed = np.diff(ks) / np.diff(kt)
+    idx = np.searchsorted(kt, t, side="right") - 1
+    inside = (idx >= 0) & (idx < speed.size)
+    v = np.where(inside, speed[np.clip(idx, 0, speed.size - 1)], 0.0)
+    w = max(1, int(round(pp["w"] * fs)))
+    ker = (1.0 - (np.arange(-w, w + 1) / (w + 1.0)) ** 2) ** 3
+    v = np.convolve(v, ker / ker.sum(), mode="same")
+    s = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]))]) / fs
+    return s * (length_m / s[-1])
+
+
+def _phase(t, pp):
+    ct, v0, v1 = pp["ct"], pp["v0"], pp["v1"]
+    ph = pp["ph_spl"](np.clip(t, ct[0], ct[-1]))
+    ph = np.where(t < ct[0], (t - ct[0]) * v0, ph)
+    ph = np.where(t > ct[-1], ct.size - 1 + (t - ct[-1]) * v1, ph)
+    return ph
+
+
+def _knee_ik(hip, ankle, fwd, l1, l2):
+    """Knee position for a two-link leg in the plane of (ankle - hip) and ``fwd``."""
+    d_vec = ankle - hip
+    d = np.linalg.norm(d_vec, axis=-1)
+    u = d_vec / d[:, None]
+    a = (l1**2 - l2**2 + d**2) / (2.0 * d)
+    b = np.sqrt(np.maximum(l1**2 - a**2, 0.0))
+    v = fwd - np.sum(fwd * u, axis=-1, keepdims=True) * u
+    v = v / np.linalg.norm(v, axis=-1, keepdims=True)
+    return hip + a[:, None] * u + b[:, None] * v, d
+
+
+def _frame_from_z_fwd(z_axis, fwd):
+    """Rotation (T,3,3) with columns x, y, z: z given, x = fwd made orthogonal to z."""
+    z = z_axis / np.linalg.norm(z_axis, axis=-1, keepdims=True)
+    x = fwd - np.sum(fwd * z, axis=-1, keepdims=True) * z
+    x = x / np.linalg.norm(x, axis=-1, keepdims=True)
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=-1)
+
+
+def _quat_continuous(R):
+    q = (
+        Rotation.from_matrix(R.reshape(-1, 3, 3))
+        .as_quat(scalar_first=True)
+        .reshape(R.shape[:-2] + (4,))
+    )
+    # make the sign continuous in time (the simulator differentiates it)
+    d = np.sum(q[1:] * q[:-1], axis=-1)
+    flips = np.cumprod(np.where(d < 0, -1.0, 1.0), axis=0)
+    q[1:] = q[1:] * flips[..., None]
+    return q
+
+
+@functools.cache
+def _joint_angles_jit():
+    import jax
+
+    from .._kinematics import joint_angles
+
+    return jax.jit(joint_angles)
+
+
+def _joint_angles(q):
+    """Clinical angles by :func:`jaxmocap._kinematics.joint_angles` (jitted once per bucket)."""
+    n = q.shape[0]
+    bucket = 4096 * max(1, -(-n // 4096))  # pad so that trials of similar length share a compile
+    qp = np.concatenate([q, np.broadcast_to(q[-1:], (bucket - n,) + q.shape[1:])], axis=0)
+    return np.asarray(_joint_angles_jit()(qp), dtype=np.float64)[:n]
+
+
+def generate_walk(
+    skeleton: Skeleton,
+    params: GaitParams,
+    route: Route,
+    rate_hz: float = 100.0,
+    *,
+    internal_rate_hz: float = 1000.0,
+) -> Motion:
+    """Generate a walk of ``skeleton`` along ``route`` (kinematics, no dynamics).
+
+    Args:
+        skeleton: an unbatched :class:`jaxmocap._skeleton.Skeleton` (lengths in metres).
+        params: :class:`GaitParams`.
+        route: :class:`jaxmocap.sim._routes.Route` (the pelvis path on the floor).
+        rate_hz: output rate, Hz.
+        internal_rate_hz: minimum generation rate (rounded up to a multiple of ``rate_hz``);
+            derivatives are computed at this rate.
+
+    Returns:
+        :class:`Motion`. The walk starts at ``time_s = 0`` with ``params.stand_start_s`` of
+        quiet standing at the route start (facing the route heading, feet under the hips) and
+        ends with ``params.stand_end_s`` standing at the route end.
+
+    Raises:
+        ValueError: bad parameters, an unbatched-skeleton violation, a route too short for two
+            steps, or a plan the legs cannot reach (naming the step and time).
+    """
+    params.validate()
+    if not isinstance(route, Route):
+        raise ValueError(f"generate_walk: route must be a Route, got {type(route).__name__}")
+    validate_skeleton(skeleton)
+    if np.ndim(skeleton.hip_width_m) != 0:
+        raise ValueError("generate_walk: expected an unbatched skeleton")
+    rate = float(rate_hz)
+    if not math.isfinite(rate) or rate <= 0:
+        raise ValueError(f"generate_walk: rate_hz must be positive, got {rate_hz!r}")
+    mult = max(1, int(math.ceil(float(internal_rate_hz) / rate - 1e-9)))
+    fs = rate * mult
+    if route.length_m < 0.5 * params.resolved_stride_length_m():
+        raise ValueError(
+            f"generate_walk: route of {route.length_m:.3f} m is shorter than one step "
+            f"({0.5 * params.resolved_stride_length_m():.3f} m)"
+        )
+    skel = {
+        "thigh": np.asarray(skeleton.thigh_m, np.float64),
+        "shank": np.asarray(skeleton.shank_m, np.float64),
+        "foot": np.asarray(skeleton.foot_m, np.float64),
+        "heel": np.asarray(skeleton.heel_m, np.float64),
+        "ankle_height": np.asarray(skeleton.ankle_height_m, np.float64),
+        "hip_width": float(np.asarray(skeleton.hip_width_m)),
+    }
+    plan = _plan(skel, params, route)
+    steps = plan["steps"]
+    t_settle = 0.6 * plan["t_step0"]
+    t_end_motion = steps[-1].t_hs + t_settle
+    t_end_walk = t_end_motion + 2.0 * _HEIGHT_SMOOTH_S
+    t_total = t_end_walk + float(params.stand_end_s)
+    n_out = int(math.floor(t_total * rate + 1e-9)) + 1
+    t = np.arange((n_out - 1) * mult + 1) / fs
+
+    feet = [_foot_track(t, side, plan, skel, params) for side in (_LEFT, _RIGHT)]
+    pp = _pelvis_plan(plan, params, t_end_motion)
+    t0 = plan["t0"]
+    s_p = _progression(t, pp, route.length_m, fs)
+    if np.any(np.diff(s_p) < -1e-6):
+        i = int(np.argmax(np.diff(s_p) < -1e-6))
+        raise ValueError(f"generate_walk: pelvis progression goes backwards at t={t[i]:.3f} s")
+    ph = _phase(t, pp)
+    ct = pp["ct"]
+    env = _smooth7((t - t0) / (ct[0] - t0)) * _smooth7((t_end_motion - t) / (t_end_motion - ct[-1]))
+    sgn0 = _SIDE_SIGN[plan["trail"]]  # the stance side at phase 0
+    xy_r, heading = route.at(s_p)
+    normal = np.stack([-np.sin(heading), np.cos(heading)], -1)
+    lateral = params.pelvis_lateral_m * env * sgn0 * np.cos(np.pi * ph)
+    pel_xy = xy_r + lateral[:, None] * normal
+    roll = params.pelvis_obliquity_rad * env * sgn0 * np.cos(np.pi * (ph + 0.2))
+    pitch = params.pelvis_tilt_rad * env * np.cos(2 * np.pi * (ph + 0.25))
+    yaw = heading + params.pelvis_rotation_rad * env * sgn0 * np.sin(np.pi * ph)
+    R_p = np.einsum("tij,tjk,tkl->til", _rz(yaw), _ry(pitch), _rx(roll))
+
+    l1, l2 = skel["thigh"], skel["shank"]
+
+    def reach(kappa):
+        return np.sqrt(l1**2 + l2**2 + 2 * l1 * l2 * np.cos(kappa))
+
+    r_max = reach(params.min_knee_flexion_rad)
+    hip_off = np.stack(
+        [
+            np.einsum("tij,j->ti", R_p, np.array([0.0, _SIDE_SIGN[s] * skel["hip_width"] / 2, 0.0]))
+            for s in (0, 1)
+        ],
+        1,
+    )  # (T,2,3)
+    z_bound = np.full(t.shape, np.inf)
+    z_bounds = []
+    for s in (0, 1):
+        dh = np.linalg.norm(pel_xy + hip_off[:, s, :2] - feet[s]["ankle"][:, :2], axis=-1)
+        if np.any(dh >= r_max[s]):
+            i = int(np.argmax(dh >= r_max[s]))
+            raise ValueError(
+                f"generate_walk: the {'left' if s == 0 else 'right'} foot is out of reach of the "
+                f"hip at t={t[i]:.3f} s (horizontal {dh[i]:.3f} m >= leg {r_max[s]:.3f} m); "
+                "shorten the stride"
+            )
+        zb = feet[s]["ankle"][:, 2] - hip_off[:, s, 2] + np.sqrt(r_max[s] ** 2 - dh**2)
+        z_bound = np.minimum(z_bound, zb)
+        z_bounds.append(zb)
+    # walking height: the highest smooth curve below both legs' reach. Erosion (running minimum
+    # over +-w) followed by a kernel of support w stays below the bound everywhere, because each
+    # smoothed value averages minima that are each <= the bound at the centre sample.
+    w = max(1, int(round(_HEIGHT_SMOOTH_S * fs)))
+    z_er = minimum_filter1d(z_bound - params.stance_knee_margin_m, size=2 * w + 1, mode="nearest")
+    ker = (1.0 - (np.arange(-w, w + 1) / (w + 1.0)) ** 2) ** 3
+    ker /= ker.sum()
+    z_walk = np.convolve(np.pad(z_er, w, mode="edge"), ker, mode="valid")
+    # the same rule holds in quiet standing (legs at ``min_knee_flexion_rad`` + margin), so
+    # standing, walking and the transitions are one C2 curve, with no blending to go wrong
+    pel_z = z_walk
+    z_stand = float(pel_z[0])
+    lower = float(z_stand - np.min(pel_z))
+    if lower > _MAX_LOWERING * z_stand:
+        i = int(np.argmin(pel_z))
+        raise ValueError(
+            f"generate_walk: the stride ({params.resolved_stride_length_m():.2f} m) is too long "
+            f"for this skeleton: the pelvis would have to crouch {lower:.3f} m below standing "
+            f"height at t={t[i]:.3f} s; shorten the stride or use a taller skeleton"
+        )
+    pelvis = np.column_stack([pel_xy, pel_z])
+
+    # legs
+    R_seg = np.zeros((t.size, 7, 3, 3))
+    R_seg[:, 0] = R_p
+    hips, knees = np.zeros((t.size, 2, 3)), np.zeros((t.size, 2, 3))
+    for s in (0, 1):
+        hip = pelvis + hip_off[:, s]
+        ank = feet[s]["ankle"]
+        f_yaw = 0.5 * (
+            yaw
+            + np.unwrap(feet[s]["yaw"])
+            + 2 * np.pi * np.round((yaw - np.unwrap(feet[s]["yaw"])) / (2 * np.pi))
+        )
+        fwd = np.stack([np.cos(f_yaw), np.sin(f_yaw), np.zeros_like(f_yaw)], -1)
+        knee, d = _knee_ik(hip, ank, fwd, l1[s], l2[s])
+        R_th = _frame_from_z_fwd(hip - knee, fwd)
+        R_sh = _frame_from_z_fwd(knee - ank, fwd)
+        base = 1 + 3 * s
+        R_seg[:, base] = R_th
+        R_seg[:, base + 1] = R_sh
+        R_seg[:, base + 2] = feet[s]["R"]
+        hips[:, s], knees[:, s] = hip, knee
+    q = _quat_continuous(R_seg)
+
+    # derivatives at the internal rate
+    h = 1.0 / fs
+    vel = _central_diff(pelvis, h, 1)
+    acc = _central_diff(pelvis, h, 2)
+    dq = _central_diff(q, h, 1)
+    ddq = _central_diff(q, h, 2)
+    qc = q * np.array([1.0, -1.0, -1.0, -1.0])
+    omega = 2.0 * _qmul(dq, qc)[..., 1:]
+    # d/dt (2 dq q*) = 2 (ddq q* + dq dq*)
+    alpha = 2.0 * (_qmul(ddq, qc) + _qmul(dq, dq * np.array([1.0, -1.0, -1.0, -1.0])))[..., 1:]
+
+    sel = slice(None, None, mult)
+    t_out = t[sel]
+    q_out = q[sel]
+    contact = np.stack([feet[0]["contact"], feet[1]["contact"]], -1)[sel]
+    events = {
+        "heel_strike_l": feet[0]["hs"],
+        "heel_strike_r": feet[1]["hs"],
+        "toe_off_l": feet[0]["to"],
+        "toe_off_r": feet[1]["to"],
+    }
+    sfr = []
+    for s in (0, 1):
+        hs, to = feet[s]["hs"], feet[s]["to"]
+        # full strides: heel strike k -> toe off k+1 -> heel strike k+1
+        if hs.size >= 2:
+            st = (to[1:] - hs[:-1]) / np.diff(hs)
+            inner = st[1:-1] if st.size > 2 else st
+            sfr.append(float(np.mean(inner)))
+        else:
+            sfr.append(float("nan"))
+    joint_centres = {
+        "hip": hips[sel],
+        "knee": knees[sel],
+        "ankle": np.stack([feet[0]["ankle"], feet[1]["ankle"]], 1)[sel],
+        "toe": np.stack([feet[0]["toe"], feet[1]["toe"]], 1)[sel],
+        "heel": np.stack([feet[0]["heel"], feet[1]["heel"]], 1)[sel],
+    }
+    meta = {
+        "generator": "jaxmocap.sim.generate_walk",
+        "params": dataclasses.asdict(params),
+        "route": route.to_meta(),
+        "n_steps": len(steps),
+        "walk_start_s": float(params.stand_start_s),
+        "walk_end_s": t_end_walk,
+        "pelvis_lowering_m": lower,
+        "standing_pelvis_height_m": z_stand,
+        "placements": list(PLACEMENTS),
+    }
+    return Motion(
+        time_s=t_out,
+        pelvis_pos_m=pelvis[sel],
+        q_world_segment=q_out,
+        contact=contact,
+        events=events,
+        joint_angles_rad=_joint_angles(q_out),
+        heading_rad=heading[sel],
+        foot_contact_point_m=np.stack([feet[0]["cpoint"], feet[1]["cpoint"]], 1)[sel],
+        joint_centres_m=joint_centres,
+        pelvis_vel_m_s=vel[sel],
+        pelvis_acc_m_s2=acc[sel],
+        omega_world_rad_s=omega[sel],
+        alpha_world_rad_s2=alpha[sel],
+        rate_hz=rate,
+        internal_rate_hz=fs,
+        stance_fraction=np.asarray(sfr),
+        meta=meta,
+    )
+
+
+def _qmul(p, q):
+    pw, px, py, pz = np.moveaxis(p, -1, 0)
+    qw, qx, qy, qz = np.moveaxis(q, -1, 0)
+    return np.stack(
+        [
+            pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+        ],
+        -1,
+    )
