@@ -268,11 +268,15 @@ class PtyPort:
     """
 
     def __init__(self):
+        self.master: int | None
+        self._slave: int | None
         self.master, self._slave = os.openpty()
         tty.setraw(self._slave)  # no echo, no line discipline: bytes pass unchanged
         self.name = os.ttyname(self._slave)
 
     def write(self, data: bytes) -> None:
+        if self.master is None:
+            raise ValueError(f"PtyPort {self.name}: unplugged, cannot write")
         view = memoryview(data)
         while view:
             n = os.write(self.master, view)
@@ -280,6 +284,8 @@ class PtyPort:
 
     def pending(self) -> int:
         """Bytes written but not yet read by the other side (``TIOCINQ`` on the slave)."""
+        if self._slave is None:
+            raise ValueError(f"PtyPort {self.name}: closed")
         buf = fcntl.ioctl(self._slave, termios.TIOCINQ, struct.pack("I", 0))
         return int(struct.unpack("I", buf)[0])
 

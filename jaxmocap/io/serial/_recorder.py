@@ -60,9 +60,9 @@ __all__ = [
 def make_parser(
     mode: str = "binary",
     *,
-    ranges: Ranges | Mapping[str, float] | None = None,
-    sensor_ranges: Mapping[int | str, Ranges | Mapping[str, float]] | None = None,
-    units: CsvUnits | Mapping[str, str] | None = None,
+    ranges: Ranges | Mapping[str, Any] | None = None,
+    sensor_ranges: Mapping[Any, Any] | None = None,
+    units: CsvUnits | Mapping[str, Any] | None = None,
     placements: Sequence[str] = PLACEMENTS,
     max_line_bytes: int = 256,
 ) -> FrameParser | CsvLineParser:

@@ -72,7 +72,7 @@ class Ranges:
             ("mag_gauss", MAG_LSB_PER_GAUSS),
         ):
             value = getattr(self, name)
-            if _lookup(table, value) is None:
+            if _find(table, value) is None:
                 raise ValueError(
                     f"Ranges.{name}={value!r} is not a setting of the chip; "
                     f"expected one of {sorted(table)}"
@@ -100,11 +100,18 @@ class Ranges:
         return dataclasses.asdict(self)
 
 
-def _lookup(table: Mapping[float, float], value: float) -> float | None:
+def _find(table: Mapping[float, float], value: float) -> float | None:
     for key, lsb in table.items():
         if math.isclose(float(value), float(key), rel_tol=0, abs_tol=1e-9):
             return lsb
     return None
+
+
+def _lookup(table: Mapping[float, float], value: float) -> float:
+    lsb = _find(table, value)
+    if lsb is None:  # unreachable for a constructed Ranges (validated in __post_init__)
+        raise ValueError(f"{value!r} is not a setting; expected one of {sorted(table)}")
+    return lsb
 
 
 def parse_ranges(specs: str | list[str] | None) -> tuple[Ranges, dict[int, Ranges]]:
