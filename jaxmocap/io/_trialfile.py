@@ -413,7 +413,7 @@ def _read_csv(path: Path) -> tuple[list[str], _Columns]:
         null_values=["", "nan", "NaN", "NAN", "NA", "N/A", "null", "NULL", "None"],
         strings_can_be_null=True,
     )
-    read = pacsv.ReadOptions(use_threads=True, block_size=1 << 24)
+    read = pacsv.ReadOptions(use_threads=True)
     try:
         table = pacsv.read_csv(path, read_options=read, convert_options=convert)
     except pa.ArrowInvalid as err:
