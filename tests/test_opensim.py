@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from jaxmocap.io.opensim import (
@@ -235,3 +237,21 @@ def test_write_mot_rejects_bad_input(tmp_path):
         write_mot(tmp_path / "x.mot", t, {"a": np.zeros(2)})
     with pytest.raises(ValueError, match="unique"):
         write_mot(tmp_path / "x.mot", t, {"time": np.zeros(3)})
+
+
+@settings(max_examples=20, deadline=None)
+@given(n=st.integers(1, 8), k=st.integers(1, 4), seed=st.integers(0, 2**16))
+def test_hypothesis_sto_round_trip(n, k, seed):
+    import tempfile
+    from pathlib import Path
+
+    rng = np.random.default_rng(seed)
+    t = np.cumsum(rng.uniform(0.001, 0.1, n))
+    names = list(OPENSIM_IMU_NAMES)[:k]
+    q = {p: _random_quats(n, seed + i) for i, p in enumerate(names)}
+    with tempfile.TemporaryDirectory() as d:
+        back = read_sto(write_sto(Path(d) / "h.sto", t, q))
+    np.testing.assert_array_equal(back.time_s, t)
+    assert list(back.q_world_sensor) == names
+    for p in names:
+        np.testing.assert_allclose(back.q_world_sensor[p], q[p], atol=2e-16 * 8)

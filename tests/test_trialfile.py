@@ -756,3 +756,14 @@ def test_hypothesis_resampling_reproduces_linear_signals(dts, slope, offset, rat
     np.testing.assert_allclose(
         np.asarray(out.sensors["pelvis"].acc)[:, 0], offset + slope * tn, rtol=1e-9, atol=1e-9
     )
+
+
+def test_error_parquet_column_of_wrong_type(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    cols = basic_columns()
+    data = {c: pa.array([0.5] * 5) for c in cols}
+    data["time_s"] = pa.array(np.arange(5).astype("datetime64[s]"))
+    pq.write_table(pa.table(data), tmp_path / "ts.parquet")
+    _raises(tmp_path / "ts.parquet", "'time_s'", "timestamp")
