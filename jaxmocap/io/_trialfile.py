@@ -1114,7 +1114,8 @@ def _plan_columns(trial: Trial) -> tuple[list[str], list[np.ndarray]]:
             v = getattr(s, k)
             if v is None:
                 continue
-            v = np.asarray(v, dtype=np.float64)
+            # Channel-major copy: each column contiguous, so Arrow takes it without a copy.
+            v = np.ascontiguousarray(np.asarray(v, dtype=np.float64).T).T
             for a, ax in enumerate(_AXES):
                 names.append(f"{p}_{k}_{ax}")
                 cols.append(v[:, a])
