@@ -767,3 +767,10 @@ def test_error_parquet_column_of_wrong_type(tmp_path):
     data["time_s"] = pa.array(np.arange(5).astype("datetime64[s]"))
     pq.write_table(pa.table(data), tmp_path / "ts.parquet")
     _raises(tmp_path / "ts.parquet", "'time_s'", "timestamp")
+
+
+def test_error_misspelt_reference_prefix_suggests(tmp_path):
+    cols = basic_columns() + ["red_contact_l"]
+    rows = [r + [1] for r in basic_rows()]
+    p = write_csv_text(tmp_path / "e.csv", cols, rows)
+    _raises(p, "'red_contact_l'", "did you mean 'ref_contact_l'")

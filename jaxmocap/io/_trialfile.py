@@ -180,8 +180,18 @@ def _canonical_names() -> list[str]:
     return names
 
 
-_CANONICAL = _canonical_names()
-_PREFIX_CANDIDATES = [f"ref_{n}" for n in ("pelvis_x_m", "contact_l", "contact_r")]
+def _reference_names() -> list[str]:
+    from .._conventions import JOINT_ANGLE_NAMES, JOINTS
+
+    names = [f"ref_pelvis_{a}_m" for a in _AXES] + ["ref_contact_l", "ref_contact_r"]
+    names += [f"ref_{p}_{c}" for p in PLACEMENTS for c in _QUAT]
+    names += [f"ref_{j}_{a}_deg" for j in JOINTS for a in JOINT_ANGLE_NAMES]
+    return names
+
+
+# Valid names to suggest from when a column is not recognised (any ref_* is valid, these are
+# the documented ones).
+_CANONICAL = _canonical_names() + _reference_names()
 
 
 def _suggest(name: str, candidates: list[str]) -> str:
