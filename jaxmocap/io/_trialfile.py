@@ -223,7 +223,7 @@ def _parse_schema(names: list[str], file: str, strict: bool) -> _Schema:
         seen[n] = i
     if "time_s" not in seen:
         raise TrialFormatError(
-            f"{file}: no 'time_s' column (seconds){_suggest('time_s', names)}"
+            f"{file}: no 'time_s' column (seconds){_suggest('time_s', names) or '.'}"
             f" Columns are: {', '.join(names[:8])}{' ...' if len(names) > 8 else ''}"
         )
     sensors: dict[str, dict[str, dict[str, int]]] = {}
