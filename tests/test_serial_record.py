@@ -504,3 +504,19 @@ def test_trial_source_roundtrip_mixed_sensors_and_mask():
     np.testing.assert_allclose(
         np.asarray(back.sensors["pelvis"].mag), sensors["pelvis"]["mag"], atol=r.mag_ut_per_lsb / 2
     )
+
+
+def test_cli_argument_errors_are_loud(tmp_path, capsys):
+    out = str(tmp_path / "x.parquet")
+    assert (
+        cli.main(
+            ["record", "--port", "loop://", "--out", out, "--mode", "csv", "--ranges", "acc=8"]
+        )
+        == 2
+    )
+    assert cli.main(["record", "--port", "loop://", "--out", out, "--ranges", "acc=3"]) == 2
+    assert cli.main(["record", "--out", out]) == 2
+    assert cli.main(["emulate"]) == 2
+    err = capsys.readouterr().err
+    assert "--ranges applies to --mode binary" in err and "acc_g=3.0" in err
+    assert "--port and --out are required" in err and "TRIAL file or --synthetic" in err

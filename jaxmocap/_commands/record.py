@@ -81,6 +81,10 @@ def _run(args: argparse.Namespace) -> int:
         return 0
     if not args.port or not args.out:
         raise ValueError("--port and --out are required (or --list-ports)")
+    if args.mode == "csv" and args.ranges:
+        raise ValueError("--ranges applies to --mode binary (raw counts); CSV lines use --units")
+    if args.mode == "binary" and args.units:
+        raise ValueError("--units applies to --mode csv; binary frames use --ranges")
     ranges, per = parse_ranges(args.ranges)
     placements = (
         tuple(p.strip() for p in args.placements.split(",")) if args.placements else PLACEMENTS
