@@ -877,7 +877,7 @@ def read_trial_with_report(
         )
     gap = dt > GAP_FACTOR * med if dt.size else np.zeros(0, bool)
     for i in np.flatnonzero(gap)[:MAX_RUNS_LISTED]:
-        missing = int(round(dt[i] / med)) - 1
+        missing = int(np.round(dt[i] / med)) - 1
         issues.append(
             TrialIssue(
                 "gap",
@@ -983,9 +983,9 @@ def read_trial_with_report(
                 )
             mask &= v == 1
         for k in _KINDS:
-            if arrays[k] is not None:
+            if (xk := arrays[k]) is not None:
                 given = bool(units) and (f"{p}_{k}" in units or k in units)
-                issues += _detect_units(file, p, k, arrays[k], mask, rate, given)
+                issues += _detect_units(file, p, k, xk, mask, rate, given)
         sensors[p] = arrays
         masks[p] = mask
 
@@ -1025,7 +1025,7 @@ def read_trial_with_report(
         else:
             inserts = []
             for i in np.flatnonzero(gap):
-                m = int(round(dt[i] / med)) - 1
+                m = int(np.round(dt[i] / med)) - 1
                 if m > 0:
                     inserts.append(t[i] + (t[i + 1] - t[i]) * np.arange(1, m + 1) / (m + 1))
             t_out = np.sort(np.concatenate([t, *inserts]))
