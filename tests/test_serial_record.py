@@ -520,3 +520,14 @@ def test_cli_argument_errors_are_loud(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--ranges applies to --mode binary" in err and "acc_g=3.0" in err
     assert "--port and --out are required" in err and "TRIAL file or --synthetic" in err
+
+
+def test_unreadable_orphan_is_set_aside_not_deleted(tmp_path):
+    out = tmp_path / "o.parquet"
+    journal_path_for(out).write_bytes(b"JMXJRNL1\xff\xff")  # a header torn by a crash
+    logs = []
+    res = record("loop://", out, stop=_set_event(), log=logs.append)
+    aside = list(tmp_path.glob("o.parquet.journal.unreadable-*"))
+    assert len(aside) == 1 and aside[0].read_bytes() == b"JMXJRNL1\xff\xff"
+    assert res.recovered == [] and "holds no trial" in logs[0]
+    assert not journal_path_for(out).exists()
