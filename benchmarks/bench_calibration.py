@@ -97,13 +97,27 @@ def ferraris_part(write_records: bool):
     auto = cal.six_pose_labels(s2.gyr, s2.acc, 102.4, min_duration_s=2.0)
     a6 = cal.acc_six_pose(s2.acc, auto)
     d6 = float(np.max(np.abs(np.asarray(a6.matrix) - np.asarray(r2.acc_calibration().matrix))))
+    # imucal's stored result assumes clockwise turns (-360 deg); in annotated_session.csv the
+    # turns read positive, so that result has R_g ~ -I (a reflection: every rate sign flipped).
+    # The record written for that unit uses +360 deg (R_g ~ +I); the example session's turns
+    # really are clockwise (R_g ~ +I with -360 deg).
+    ccw = cal.ferraris_from_trial(trial, gravity_m_s2=9.81, expected_angle_rad=2 * math.pi)
+    q_ccw = cal.ferraris_quality(
+        ccw, s.acc, s.gyr, labels, 204.8, gravity_m_s2=9.81, expected_angle_rad=2 * math.pi
+    )
     if write_records:
         dest = REPO / "calibration" / "sensors"
-        for sid, res, q, unit_note in [
-            ("imucal-annotated-session", got, q_ann, "raw counts (a.u.)"),
-            ("imucal-example-session", r2, q2, "m/s^2 and rad/s as the jaxmocap reader gives"),
+        for sid, res, q, unit_note, ang in [
+            ("imucal-annotated-session", ccw, q_ccw, "raw counts (a.u.)", 360.0),
+            (
+                "imucal-example-session",
+                r2,
+                q2,
+                "m/s^2 and rad/s as the jaxmocap reader gives",
+                -360.0,
+            ),
         ]:
-            quality = {"protocol": "ferraris", "expected_angle_deg": -360.0, **q}
+            quality = {"protocol": "ferraris", "expected_angle_deg": ang, **q}
             rec = cal.SensorRecord.create(
                 sid,
                 date="2026-12-13",
@@ -119,6 +133,7 @@ def ferraris_part(write_records: bool):
         "compare_with_imucal_expected": rows,
         "ferraris_time_s": {"first_call": first, "steady": steady},
         "annotated_session_quality": q_ann,
+        "annotated_session_R_g_diag_with_minus_360": np.diag(np.asarray(got.R_g)).tolist(),
         "example_session_quality": q2,
         "six_pose_fallback_vs_ferraris_acc_matrix_max_abs_diff": d6,
     }
@@ -307,7 +322,7 @@ def to_md(res):
         "",
         f"## Magnetometer, sunsided full-sphere ({res['mag']['n_samples']} samples, µT)",
         "",
-        "| method | mean |m| | std/|mean| | max-min |",
+        "| method | mean norm (µT) | std / mean | max - min (µT) |",
         "|---|---|---|---|",
     ]
     for k, v in res["mag"]["spread"].items():
@@ -330,7 +345,7 @@ def to_md(res):
         f"With {res['mag']['with_injected_outliers']['n_outliers']} gross outliers injected "
         "(10-30 µT per axis, seed 0), spread on the clean samples:",
         "",
-        "| method | std/|mean| | max-min |",
+        "| method | std / mean | max - min (µT) |",
         "|---|---|---|",
         *[
             f"| {k} | {v['norm_rel_std']:.4f} | {v['norm_range']:.2f} |"

@@ -121,3 +121,21 @@ def test_sunsided_still_start_bias_and_record(tmp_path):
         trial, cal.read_records(cal.write_record(tmp_path / "r.toml", rec).parent)
     )
     assert float(jnp.max(jnp.abs(jnp.mean(out.sensors["imu"].gyr, axis=0)))) < 1e-3
+
+
+def test_shipped_example_records_calibrate_their_session():
+    from pathlib import Path
+
+    recs = cal.read_records(Path(__file__).resolve().parents[1] / "calibration" / "sensors")
+    assert {"imucal-annotated-session", "imucal-example-session"} <= set(recs)
+    trial = imucal.read_session(
+        shared_data(IMUCAL, "annotated_session.csv"), sensor_id="imucal-annotated-session"
+    )
+    out = cal.apply_calibration(trial, recs)
+    assert out.meta["units"]["imu"] == {"acc": "m/s^2", "gyr": "rad/s", "mag": "uT"}
+    lab = cal.section_labels(trial.n_samples, trial.meta["sections"])
+    a = np.asarray(out.sensors["imu"].acc)
+    np.testing.assert_allclose(np.linalg.norm(a[lab == 4], axis=1).mean(), 9.81, atol=0.05)
+    # z_rot turns counter-clockwise: +2 pi about +z after calibration
+    w = np.asarray(out.sensors["imu"].gyr)
+    np.testing.assert_allclose(w[lab == 8, 2].sum() / 204.8, 2 * math.pi, rtol=1e-9)

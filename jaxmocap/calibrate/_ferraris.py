@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._conventions import GRAVITY_M_S2
-from .._custom_types import Array, Float, Int
+from .._custom_types import Array, ArrayLike, Float, Int
 from ._models import AccCalibration, GyrCalibration
 from ._still import detect_still, still_segments
 
@@ -180,9 +180,9 @@ def _ferraris_core(acc, gyr, labels, rate_hz, gravity, angle):
 
 
 def ferraris_calibrate(
-    acc: Float[Array, "time 3"],
-    gyr: Float[Array, "time 3"],
-    labels: Int[Array, " time"],
+    acc: Float[ArrayLike, "time 3"],
+    gyr: Float[ArrayLike, "time 3"],
+    labels: Int[ArrayLike, " time"],
     rate_hz: float | Float[Array, ""],
     *,
     gravity_m_s2: float | Float[Array, ""] = GRAVITY_M_S2,
@@ -313,8 +313,8 @@ def ferraris_quality(
 
 
 def acc_six_pose(
-    acc: Float[Array, "time 3"],
-    labels: Int[Array, " time"],
+    acc: Float[ArrayLike, "time 3"],
+    labels: Int[ArrayLike, " time"],
     *,
     gravity_m_s2: float | Float[Array, ""] = GRAVITY_M_S2,
     input_unit: str = "m/s^2",

@@ -19,7 +19,7 @@ from __future__ import annotations
 import equinox as eqx
 import jax.numpy as jnp
 
-from .._custom_types import Array, Float
+from .._custom_types import Array, ArrayLike, Float
 
 __all__ = [
     "AccCalibration",
@@ -86,7 +86,7 @@ def _lead(v: Float[Array, "3"], x: Float[Array, "*b 3"]) -> Float[Array, "*b 3"]
     return jnp.broadcast_to(v, x.shape)
 
 
-def apply_acc(cal: AccCalibration, acc: Float[Array, "*b 3"]) -> Float[Array, "*b 3"]:
+def apply_acc(cal: AccCalibration, acc: Float[ArrayLike, "*b 3"]) -> Float[Array, "*b 3"]:
     """Calibrated specific force (m/s², sensor frame) from ``(..., 3)`` readings."""
     acc = jnp.asarray(acc)
     dt = acc.dtype
@@ -94,7 +94,7 @@ def apply_acc(cal: AccCalibration, acc: Float[Array, "*b 3"]) -> Float[Array, "*
 
 
 def apply_gyr(
-    cal: GyrCalibration, gyr: Float[Array, "*b 3"], acc_calibrated: Float[Array, "*b 3"]
+    cal: GyrCalibration, gyr: Float[ArrayLike, "*b 3"], acc_calibrated: Float[ArrayLike, "*b 3"]
 ) -> Float[Array, "*b 3"]:
     """Calibrated angular rate (rad/s, sensor frame) from ``(..., 3)`` readings.
 
@@ -102,11 +102,12 @@ def apply_gyr(
     """
     gyr = jnp.asarray(gyr)
     dt = gyr.dtype
-    u = gyr - _lead(cal.bias.astype(dt), gyr) - _mv(cal.g_sensitivity.astype(dt), acc_calibrated)
+    a = jnp.asarray(acc_calibrated, dt)
+    u = gyr - _lead(cal.bias.astype(dt), gyr) - _mv(cal.g_sensitivity.astype(dt), a)
     return _mv(cal.matrix.astype(dt), u)
 
 
-def apply_mag(cal: MagCalibration, mag: Float[Array, "*b 3"]) -> Float[Array, "*b 3"]:
+def apply_mag(cal: MagCalibration, mag: Float[ArrayLike, "*b 3"]) -> Float[Array, "*b 3"]:
     """Calibrated magnetic field (µT, sensor frame) from ``(..., 3)`` readings."""
     mag = jnp.asarray(mag)
     dt = mag.dtype
