@@ -223,6 +223,40 @@ def test_forward_kinematics_reproduces_feet(straight_walk, circle_walk):
         )
 
 
+def test_no_over_extension_and_normative_angles(straight_walk):
+    m, _ = straight_walk
+    ja = np.degrees(m.joint_angles_rad)
+    walk = ~m.standing_mask()
+    knee = ja[:, [1, 4], 0]
+    assert knee.min() >= math.degrees(GaitParams().min_knee_flexion_rad) - 1e-6
+    hs = m.events["heel_strike_l"]
+    t = m.time_s
+    # steady strides (skip initiation and termination)
+    for a, b in zip(hs[1:-2], hs[2:-1]):
+        sel = (t >= a) & (t < b)
+        k = ja[sel, 1, 0]
+        # Winter 2009 / Perry & Burnfield 2010: peak ~60-65 deg in early swing, near-straight
+        # at heel strike, loading-response flexion ~15-20 deg
+        assert 55.0 <= k.max() <= 70.0, k.max()
+        assert not m.contact[sel, 0][np.argmax(k)], "knee peak not in swing"
+        assert k[0] <= 15.0
+        assert 12.0 <= k[: k.size // 5].max() <= 25.0
+        h = ja[sel, 0, 0]
+        assert 35.0 <= h.max() - h.min() <= 50.0, h.max() - h.min()
+        # hip extension peaks late in stance, flexion in terminal swing
+        assert m.contact[sel, 0][np.argmin(h)] and not m.contact[sel, 0][np.argmax(h)]
+        an = ja[sel, 2, 0]
+        assert -25.0 <= an.min() <= -5.0 and 5.0 <= an.max() <= 25.0, (an.min(), an.max())
+        # plantarflexion peaks around toe off (within 10 % of the cycle)
+        to = m.events["toe_off_l"]
+        t_min = t[sel][np.argmin(an)]
+        assert np.min(np.abs(to - t_min)) < 0.1 * (b - a)
+        # frontal and transverse motion small
+        assert np.abs(ja[sel, 0, 1]).max() < 12.0
+        assert np.abs(ja[sel, 0, 2]).max() < 15.0
+    assert np.abs(ja[walk][:, [1, 4], 1:]).max() < 1e-6  # the knee is a hinge
+
+
 def test_standing_pose(straight_walk):
     m, _ = straight_walk
     stand = m.standing_mask()
@@ -265,6 +299,9 @@ def test_derivatives_consistent():
     w = (r1 * r0.inv()).as_rotvec().reshape(-1, 7, 3) / dt
     w_mid = 0.5 * (m.omega_world_rad_s[1:] + m.omega_world_rad_s[:-1])
     assert np.abs(w - w_mid).max() < 0.02  # O(dt^2) of the midpoint rule at |omega| ~ 10 rad/s
+    # plausible magnitudes: C2 curves, no impacts modelled (pelvis ~0.5 g vertically)
+    assert np.abs(m.pelvis_acc_m_s2).max() < 10.0
+    assert np.abs(m.omega_world_rad_s).max() < 15.0
 
 
 # ------------------------------------------------------------------------------------------

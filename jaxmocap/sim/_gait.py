@@ -66,14 +66,16 @@ _HEIGHT_SMOOTH_S = 0.08  # half width of the pelvis-height smoothing (s)
 # leaves and meets the floor while rotating (no stop), with zero angular acceleration
 _TOE_RATE = 1.0
 # pelvis progression at mid double support, as a fraction of the step from the trailing foot
-_PELVIS_AT_DS = 0.68
-# swing via points (at 1/4, 1/2, 3/4 of the swing time): fraction of the ankle's path covered,
-# early ankle lift in units of the mid-swing clearance, and foot pitch as fractions of the
-# toe-off and heel-strike angles
-_SWING_VIA_X = (0.33, 0.64, 0.92)
-_SWING_EARLY_LIFT = 3.3
-_SWING_EARLY_PITCH = 0.75
+_PELVIS_AT_DS = 0.72
+# swing via points (at 1/4, 1/2, 3/4 of the swing time): fraction of the ankle's path covered;
+# foot pitch early and at mid swing as fractions of the toe-off angle (the foot keeps pointing
+# down after toe off, Winter 2009) and late as a fraction of the heel-strike angle; toe height
+# early, and heel height late, in units of the mid-swing clearance (``toe_clearance_m``)
+_SWING_VIA_X = (0.22, 0.58, 0.88)
+_SWING_PITCH_TO = (0.85, 0.25)
 _SWING_LATE_PITCH = 0.6
+_SWING_EARLY_TOE = 0.8
+_SWING_LATE_HEEL = 1.5
 # longest allowed crouch of the pelvis below standing height, fraction of that height
 _MAX_LOWERING = 0.12
 # half width of the kernel smoothing the pelvis speed (s)
@@ -86,12 +88,13 @@ class GaitParams:
     """Walking parameters (plain numbers; one instance per trial).
 
     Speed is set by two of ``cadence_steps_min``, ``stride_length_m`` and ``speed_m_s``
-    (``speed = stride_length * cadence / 120``): give the cadence and one of the others (default:
-    a stride length of ``0.8 * height`` is replaced by the explicit default 1.4 m).
+    (``speed = stride_length * cadence / 120``): give the cadence and at most one of the others
+    (default: a stride of 1.5 leg lengths, about 0.8 body height, at 110 steps/min).
 
     Attributes:
         cadence_steps_min: steps per minute (two steps per stride); 80–140 is walking.
-        stride_length_m: stride length (one foot's heel strike to its next), metres.
+        stride_length_m: stride length (one foot's heel strike to its next), metres; default
+            ``1.5 ×`` the skeleton's leg length (1.39 m for a 1.75 m default skeleton).
         speed_m_s: walking speed, m/s; when given, the stride length is derived from it.
         step_width_m: lateral distance between left and right foot centres while walking.
         stance_fraction: fraction of the stride a foot is on the floor (0.55–0.7; ~0.6 at
@@ -108,7 +111,7 @@ class GaitParams:
         toe_off_rad: foot–floor angle at toe off (heel up), radians.
         foot_flat_fraction: end of the heel rocker (foot flat), stride fraction after heel strike.
         heel_rise_fraction: start of the toe rocker (heel off), stride fraction after heel strike.
-        toe_clearance_m: height of the (level) sole above the floor at mid swing, metres.
+        toe_clearance_m: height of the lowest sole point above the floor at mid swing, metres.
         pelvis_lateral_m: half amplitude of the pelvis sway toward the stance foot, metres (its
             vertical motion is not prescribed: it follows from the legs, see the module doc).
         pelvis_obliquity_rad, pelvis_tilt_rad, pelvis_rotation_rad: half amplitudes, radians.
@@ -130,10 +133,10 @@ class GaitParams:
     seed: int = 0
     toe_out_rad: float = 0.10
     heel_strike_rad: float = 0.35
-    toe_off_rad: float = 0.85
+    toe_off_rad: float = 1.0
     foot_flat_fraction: float = 0.10
-    heel_rise_fraction: float = 0.25
-    toe_clearance_m: float = 0.045
+    heel_rise_fraction: float = 0.30
+    toe_clearance_m: float = 0.02
     pelvis_lateral_m: float = 0.02
     pelvis_obliquity_rad: float = 0.06
     pelvis_tilt_rad: float = 0.02
@@ -141,18 +144,23 @@ class GaitParams:
     min_knee_flexion_rad: float = 0.05
     stance_knee_margin_m: float = 0.001
 
-    def resolved_stride_length_m(self) -> float:
-        """Stride length in metres from ``stride_length_m`` or ``speed_m_s`` (default 1.4 m)."""
+    def resolved_stride_length_m(self, leg_length_m: float | None = None) -> float:
+        """Stride length in metres: ``stride_length_m``, or from ``speed_m_s`` and the cadence.
+
+        With neither given, ``1.5 * leg_length_m`` (hip joint centre to sole; ~0.8 body height,
+        the usual stride at comfortable speed), or 1.4 m without a leg length.
+        """
         if self.stride_length_m is not None and self.speed_m_s is not None:
             raise ValueError("GaitParams: give stride_length_m or speed_m_s, not both")
         if self.speed_m_s is not None:
             return float(self.speed_m_s) * 120.0 / float(self.cadence_steps_min)
-        return 1.4 if self.stride_length_m is None else float(self.stride_length_m)
+        if self.stride_length_m is not None:
+            return float(self.stride_length_m)
+        return 1.4 if leg_length_m is None else 1.5 * float(leg_length_m)
 
-    @property
-    def speed(self) -> float:
-        """Nominal walking speed, m/s."""
-        return self.resolved_stride_length_m() * float(self.cadence_steps_min) / 120.0
+    def speed_m_s_for(self, leg_length_m: float | None = None) -> float:
+        """Nominal walking speed, m/s (stride length × cadence / 120)."""
+        return self.resolved_stride_length_m(leg_length_m) * float(self.cadence_steps_min) / 120.0
 
     def validate(self) -> GaitParams:
         """Raise ``ValueError`` naming the parameter for values outside walking ranges."""
@@ -381,7 +389,7 @@ def _plan(skel: dict, params: GaitParams, route: Route):
     rng = np.random.default_rng(int(params.seed))
     cv = float(params.variability)
     D = route.length_m
-    stride0 = params.resolved_stride_length_m()
+    stride0 = params.resolved_stride_length_m(skel["leg"])
     step0 = stride0 / 2.0
     n = max(2, int(round(D / step0)))
     lens = step0 * (1.0 + cv * rng.standard_normal(n))
@@ -580,17 +588,20 @@ def _foot_track(t, side, plan, skel, params):
         uk = np.array([0.0, 0.25, 0.5, 0.75, 1.0])
         frac = np.array([0.0, *_SWING_VIA_X, 1.0])
         pk = p0[None, :] + frac[:, None] * (p1 - p0)[None, :]
-        pk[1, 2] = max(h + _SWING_EARLY_LIFT * clear, p0[2])
-        pk[2, 2] = h + clear
-        pk[3, 2] = h + clear + lh * math.sin(-_SWING_LATE_PITCH * th1) * 0.5
+        th_to = a_st["th_to"]
+        thk = np.array([th_to, *(f * th_to for f in _SWING_PITCH_TO), _SWING_LATE_PITCH * th1, th1])
+
+        def sole_to_ankle(theta, point):  # height of the ankle above a sole point at pitch theta
+            return h * math.cos(theta) + (lf if point == "toe" else -lh) * math.sin(theta)
+
+        pk[1, 2] = max(_SWING_EARLY_TOE * clear + sole_to_ankle(thk[1], "toe"), p0[2])
+        pk[2, 2] = clear + max(sole_to_ankle(thk[2], "toe"), sole_to_ankle(thk[2], "heel"))
+        pk[3, 2] = _SWING_LATE_HEEL * clear + sole_to_ankle(thk[3], "heel")
         bc = (
             [(1, v0 * dur), (2, a0 * dur * dur)],
             [(1, v1 * dur), (2, a1 * dur * dur)],
         )
         pos = make_interp_spline(uk, pk, k=5, bc_type=bc)(u)
-        thk = np.array(
-            [a_st["th_to"], _SWING_EARLY_PITCH * a_st["th_to"], 0.0, _SWING_LATE_PITCH * th1, th1]
-        )
         bct = ([(1, w_to * dur), (2, al_to * dur * dur)], [(1, w_hs * dur), (2, al_hs * dur * dur)])
         th = make_interp_spline(uk, thk, k=5, bc_type=bct)(u)
         dyaw = math.remainder(b_st["yaw"] - a_st["yaw"], 2 * math.pi)
@@ -732,7 +743,7 @@ def _joint_angles(q):
 
 def generate_walk(
     skeleton: Skeleton,
-    params: GaitParams,
+    params: GaitParams | None,
     route: Route,
     rate_hz: float = 100.0,
     *,
@@ -742,7 +753,7 @@ def generate_walk(
 
     Args:
         skeleton: an unbatched :class:`jaxmocap._skeleton.Skeleton` (lengths in metres).
-        params: :class:`GaitParams`.
+        params: :class:`GaitParams` (``None``: the defaults).
         route: :class:`jaxmocap.sim._routes.Route` (the pelvis path on the floor).
         rate_hz: output rate, Hz.
         internal_rate_hz: minimum generation rate (rounded up to a multiple of ``rate_hz``);
@@ -757,6 +768,9 @@ def generate_walk(
         ValueError: bad parameters, an unbatched-skeleton violation, a route too short for two
             steps, or a plan the legs cannot reach (naming the step and time).
     """
+    params = GaitParams() if params is None else params
+    if not isinstance(params, GaitParams):
+        raise ValueError(f"generate_walk: params must be GaitParams, got {type(params).__name__}")
     params.validate()
     if not isinstance(route, Route):
         raise ValueError(f"generate_walk: route must be a Route, got {type(route).__name__}")
@@ -768,11 +782,6 @@ def generate_walk(
         raise ValueError(f"generate_walk: rate_hz must be positive, got {rate_hz!r}")
     mult = max(1, int(math.ceil(float(internal_rate_hz) / rate - 1e-9)))
     fs = rate * mult
-    if route.length_m < 0.5 * params.resolved_stride_length_m():
-        raise ValueError(
-            f"generate_walk: route of {route.length_m:.3f} m is shorter than one step "
-            f"({0.5 * params.resolved_stride_length_m():.3f} m)"
-        )
     skel = {
         "thigh": np.asarray(skeleton.thigh_m, np.float64),
         "shank": np.asarray(skeleton.shank_m, np.float64),
@@ -781,6 +790,13 @@ def generate_walk(
         "ankle_height": np.asarray(skeleton.ankle_height_m, np.float64),
         "hip_width": float(np.asarray(skeleton.hip_width_m)),
     }
+    skel["leg"] = float(np.mean(skel["thigh"] + skel["shank"] + skel["ankle_height"]))
+    stride0 = params.resolved_stride_length_m(skel["leg"])
+    if route.length_m < 0.5 * stride0:
+        raise ValueError(
+            f"generate_walk: route of {route.length_m:.3f} m is shorter than one step "
+            f"({0.5 * stride0:.3f} m)"
+        )
     plan = _plan(skel, params, route)
     steps = plan["steps"]
     t_settle = 0.6 * plan["t_step0"]
@@ -853,7 +869,7 @@ def generate_walk(
     if lower > _MAX_LOWERING * z_stand:
         i = int(np.argmin(pel_z))
         raise ValueError(
-            f"generate_walk: the stride ({params.resolved_stride_length_m():.2f} m) is too long "
+            f"generate_walk: the stride ({stride0:.2f} m) is too long "
             f"for this skeleton: the pelvis would have to crouch {lower:.3f} m below standing "
             f"height at t={t[i]:.3f} s; shorten the stride or use a taller skeleton"
         )
