@@ -94,7 +94,8 @@ def align_batch(
             raise ValueError(
                 "cannot estimate the sampling rate: need two samples of one sensor; pass rate_hz"
             )
-        rate_hz = float(1.0 / np.median(meds))
+        # µs timestamps carry ~9 significant digits of rate; drop the float noise beyond them
+        rate_hz = float(f"{1.0 / np.median(meds):.9g}")
     rate_hz = float(rate_hz)
     if not rate_hz > 0:
         raise ValueError(f"rate_hz must be positive, got {rate_hz}")
