@@ -77,8 +77,15 @@ def main(argv=None) -> int:
 
     load_start = os.getloadavg()[0]
     rows = []
-    first_read_s = None
     with tempfile.TemporaryDirectory() as tmp:
+        # One-time costs (pyarrow.csv/parquet imports, thread pools): the first read of a
+        # tiny trial in this process against the next one.
+        tiny = synthetic_trial(10 / 6000, args.rate, 4)
+        tiny_path = write_trial(tiny, Path(tmp) / "tiny.csv")
+        t0 = time.perf_counter()
+        jax.block_until_ready(read_trial(tiny_path))
+        first_read_s = time.perf_counter() - t0
+        warm_tiny_s, _ = best_of(partial(read_trial, tiny_path), args.repeats)
         for values, decimals in (("full", None), ("sensor", 4)):
             trial = synthetic_trial(args.minutes, args.rate, decimals)
             n_rows, n_cols = trial.n_samples, 1 + 9 * len(PLACEMENTS)
@@ -86,10 +93,6 @@ def main(argv=None) -> int:
                 path = Path(tmp) / f"trial_{values}.{fmt}"
                 w_best, w_all = best_of(partial(write_trial, trial, path), args.repeats)
                 size_mb = path.stat().st_size / 1e6
-                if first_read_s is None:
-                    t0 = time.perf_counter()
-                    jax.block_until_ready(read_trial(path))
-                    first_read_s = time.perf_counter() - t0
                 r_best, r_all = best_of(partial(read_trial, path), args.repeats)
                 back = read_trial(path)
                 exact = bool(
@@ -139,6 +142,7 @@ def main(argv=None) -> int:
         "trial": f"{args.minutes:g} min, {len(PLACEMENTS)} sensors (acc+gyr+mag), {args.rate:g} Hz",
         "repeats": args.repeats,
         "first_read_in_process_s": first_read_s,
+        "warm_read_10_row_trial_s": warm_tiny_s,
         "rows": rows,
         "versions": {
             "python": sys.version.split()[0],
@@ -163,7 +167,8 @@ def main(argv=None) -> int:
         "",
         f"{result['device']['cpu_count']} CPU cores, {result['device']['platform']}; "
         f"pyarrow {pyarrow.__version__}, numpy {np.__version__}, jax {jax.__version__}. "
-        f"First read in a fresh process: {first_read_s:.3f} s. 1-min load average at start/end: "
+        f"One-time cost: first read of a 10-row trial in the process {first_read_s:.3f} s, "
+        f"then {warm_tiny_s * 1e3:.1f} ms. 1-min load average at start/end: "
         f"{result['device']['loadavg_1min_start_end'][0]:.1f} / "
         f"{result['device']['loadavg_1min_start_end'][1]:.1f} (shared machine).",
         "",

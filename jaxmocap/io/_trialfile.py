@@ -1071,15 +1071,10 @@ def read_trial_with_report(
                 )
             )
 
-    # device_put is ~3x faster than jnp.asarray for large host arrays (same dtype rules).
-    put = lambda x: None if x is None else jax.device_put(x)
-    trial = Trial.from_arrays(
-        put(t_out),
-        {p: {k: put(v) for k, v in d.items()} for p, d in sensors.items()},
-        mask={p: put(m) for p, m in masks.items()},
-        reference={k: put(v) for k, v in refs.items()},
-        meta=meta,
-    )
+    # One batched device_put of the whole tree: ~3x faster than jnp.asarray per array for
+    # large arrays, and one call instead of ~30 for small trials (same dtype rules).
+    t_dev, sens_dev, mask_dev, ref_dev = jax.device_put((t_out, sensors, masks, refs))
+    trial = Trial.from_arrays(t_dev, sens_dev, mask=mask_dev, reference=ref_dev, meta=meta)
     report = TrialReport(
         file=file, n_rows=n_rows, n_samples=int(t_out.size), warnings=tuple(issues)
     )
