@@ -1073,8 +1073,15 @@ def read_trial_with_report(
 
     # One batched device_put of the whole tree: ~3x faster than jnp.asarray per array for
     # large arrays, and one call instead of ~30 for small trials (same dtype rules).
+    # Pytree flattening sorts dict keys: restore the file's order afterwards.
     t_dev, sens_dev, mask_dev, ref_dev = jax.device_put((t_out, sensors, masks, refs))
-    trial = Trial.from_arrays(t_dev, sens_dev, mask=mask_dev, reference=ref_dev, meta=meta)
+    trial = Trial.from_arrays(
+        t_dev,
+        {p: sens_dev[p] for p in sensors},
+        mask={p: mask_dev[p] for p in masks},
+        reference={k: ref_dev[k] for k in refs},
+        meta=meta,
+    )
     report = TrialReport(
         file=file, n_rows=n_rows, n_samples=int(t_out.size), warnings=tuple(issues)
     )
