@@ -199,6 +199,12 @@ def test_ferraris_with_noise_and_clockwise_turns():
     assert q["gravity_norm_rms_m_s2"] < 0.01
     assert q["rotation_angle_error_deg"] < 0.5
     assert q["gravity_norm_raw_rel_std"] > 0.01  # the raw readings were really distorted
+    assert q["g_sensitivity_max_abs_over_se"] > 3  # K_ga ~ 0.05 is resolved at this noise
+    p0 = {**p, "K_ga": np.zeros((3, 3))}
+    acc0, gyr0, _ = _session(p0, n_static=400, noise=0.5, rng=rng, angle=-2 * math.pi)
+    r0 = cal.ferraris_calibrate(acc0, gyr0, lab, RATE, expected_angle_rad=-2 * math.pi)
+    q0 = cal.ferraris_quality(r0, acc0, gyr0, lab, RATE, expected_angle_rad=-2 * math.pi)
+    assert q0["g_sensitivity_max_abs_over_se"] < 5  # none there: not resolved
 
 
 def test_ferraris_models_invert_the_sensor(dtype):

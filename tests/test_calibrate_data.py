@@ -44,6 +44,7 @@ def test_imucal_continuous_session_calibrates_to_gravity_and_full_turns():
     q = cal.ferraris_quality(res, s.acc, s.gyr, labels, 102.4, expected_angle_rad=-2 * math.pi)
     assert q["gravity_norm_rms_m_s2"] < 0.05
     assert q["rotation_angle_error_deg"] < 1e-9  # the turns define the scale exactly
+    assert q["g_sensitivity_max_abs_over_se"] > 0
     # the sensor is already in SI: the model is near identity (rad/s and m/s^2)
     np.testing.assert_allclose(np.abs(np.diag(res.R_a)), 1.0, atol=0.01)
     np.testing.assert_allclose(np.abs(np.diag(np.asarray(res.K_g))), 1.0, atol=0.1)
@@ -100,6 +101,8 @@ def test_sunsided_full_sphere_magnetometer_fit():
     assert before["norm_rel_std"] > 0.1 and after["norm_rel_std"] < 0.006
     assert after["norm_range"] < 0.1 * before["norm_range"]
     assert 40.0 < float(fit.calibration.field_ut) < 65.0  # µT, plausible Earth field
+    q = cal.magnetometer_quality(fit, mag)
+    assert q["mag_converged"] and q["mag_norm_rel_std_after"] == after["norm_rel_std"]
     # dip: the angle between calibrated field and specific force stays put across the sweep
     trial = sunsided.read_log(path)
     m = np.asarray(cal.apply_mag(fit.calibration, trial.sensors["imu"].mag))

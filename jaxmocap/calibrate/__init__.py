@@ -26,6 +26,7 @@ from ._magnetometer import ellipsoid_fit_algebraic as ellipsoid_fit_algebraic
 from ._magnetometer import field_norm_spread as field_norm_spread
 from ._magnetometer import fit_magnetometer as fit_magnetometer
 from ._magnetometer import mag_residuals as mag_residuals
+from ._magnetometer import magnetometer_quality as magnetometer_quality
 from ._models import AccCalibration as AccCalibration
 from ._models import GyrCalibration as GyrCalibration
 from ._models import MagCalibration as MagCalibration

@@ -287,7 +287,10 @@ def ferraris_quality(
     sample), ``gravity_norm_raw_rms`` (the same for ``|u_a|`` in input units relative to the
     mean raw norm, as a fraction), ``rotation_angle_error_deg`` (max over the three turns of
     the integrated calibrated rate about its axis minus the expected angle), and
-    ``static_rate_rms_rad_s`` (RMS calibrated rate during the statics).
+    ``static_rate_rms_rad_s`` (RMS calibrated rate during the statics), and
+    ``g_sensitivity_max_abs_over_se``: the largest ``|K_ga|`` element over its standard error
+    from the static-section rate noise (white noise assumed; below ~3 the g-sensitivity is not
+    resolved by the session and ``gyr.g_sensitivity`` may be set to zero).
     """
     from ._models import apply_acc, apply_gyr
 
@@ -304,7 +307,17 @@ def ferraris_quality(
     for i in range(3):
         sel = labels == 6 + i
         errs.append(np.degrees(np.sum(w[sel, i]) / rate_hz - angle[i]))
+    # Is the g-sensitivity resolved by the data? Standard error of K_ga = (mean_p - mean_a)/2g
+    # from the rate noise of the static sections (white-noise assumption, so optimistic).
+    se = np.zeros((3, 3))
+    for j in range(3):
+        for lab_i in (2 * j, 2 * j + 1):
+            sel = labels == lab_i
+            se[:, j] += np.var(gyr[sel], axis=0) / max(int(sel.sum()), 1)
+    se = np.sqrt(se) / (2.0 * gravity_m_s2)
+    k_ga = np.asarray(result.K_ga)
     return {
+        "g_sensitivity_max_abs_over_se": float(np.max(np.abs(k_ga) / np.maximum(se, 1e-300))),
         "gravity_norm_rms_m_s2": float(np.sqrt(np.mean(g_err**2))),
         "gravity_norm_raw_rel_std": float(np.std(raw_n) / np.mean(raw_n)),
         "rotation_angle_error_deg": float(np.max(np.abs(errs))),

@@ -32,6 +32,7 @@ __all__ = [
     "ellipsoid_fit_algebraic",
     "field_norm_spread",
     "fit_magnetometer",
+    "magnetometer_quality",
     "mag_residuals",
     "soft_iron_from_params",
 ]
@@ -313,4 +314,24 @@ def field_norm_spread(mag) -> dict[str, float]:
         "norm_std": float(np.std(n)),
         "norm_rel_std": float(np.std(n) / abs(mean)),
         "norm_range": float(np.max(n) - np.min(n)),
+    }
+
+
+def magnetometer_quality(fit: MagFit, mag) -> dict:
+    """A record's ``quality`` entries for a sweep fit (NumPy): spreads before/after, solver."""
+    from ._models import apply_mag
+
+    raw = np.asarray(mag, float)
+    before = field_norm_spread(raw)
+    after = field_norm_spread(np.asarray(apply_mag(fit.calibration, raw)))
+    return {
+        "protocol": "mag_sweep",
+        "mag_n_samples": int(raw.shape[0]),
+        "mag_n_inliers": int(np.sum(np.asarray(fit.inliers))),
+        "mag_norm_rel_std_before": before["norm_rel_std"],
+        "mag_norm_rel_std_after": after["norm_rel_std"],
+        "mag_norm_range_before": before["norm_range"],
+        "mag_norm_range_after": after["norm_range"],
+        "mag_rms_residual": float(fit.rms_residual),
+        "mag_converged": bool(fit.result == optx.RESULTS.successful),
     }
