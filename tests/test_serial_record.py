@@ -531,3 +531,16 @@ def test_unreadable_orphan_is_set_aside_not_deleted(tmp_path):
     assert len(aside) == 1 and aside[0].read_bytes() == b"JMXJRNL1\xff\xff"
     assert res.recovered == [] and "holds no trial" in logs[0]
     assert not journal_path_for(out).exists()
+
+
+def test_rate_mismatch_warns_and_device_rate_is_used_by_default():
+    data = b"".join(encode_frame(0, i, i * 9950, [i, 0, 0], [0] * 3) for i in range(400))
+    forced = align_batch(FrameParser().feed_batch(data), rate_hz=100.0)  # device runs 0.5 % fast
+    meta = forced.meta["serial"]
+    assert meta["collisions"]["pelvis"] == 2 and len(meta["warnings"]) == 2
+    assert "device timestamps say 100.503 Hz" in meta["warnings"][0]
+    auto = align_batch(FrameParser().feed_batch(data))
+    assert auto.meta["sampling_rate_hz"] == pytest.approx(1e6 / 9950, rel=1e-9)
+    assert auto.meta["serial"]["warnings"] == [] and auto.n_samples == 400
+    assert np.asarray(auto.mask["pelvis"]).all()
+    assert _ids(np.asarray(auto.sensors["pelvis"].acc)[:, 0]) == list(range(400))

@@ -126,6 +126,8 @@ def _run(args: argparse.Namespace) -> int:
     if res.trial is not None:
         serial_meta = res.trial.meta.get("serial", {})
         summary["missing"] = serial_meta.get("missing")
+        summary["collisions"] = serial_meta.get("collisions")
+        summary["warnings"] = serial_meta.get("warnings")
         summary["sampling_rate_hz"] = res.trial.meta.get("sampling_rate_hz")
     print(json.dumps(summary))
     return 0 if res.path is not None else 1

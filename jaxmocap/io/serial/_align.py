@@ -18,7 +18,8 @@ What is done, exactly (no value is interpolated or invented):
    slot ranges are listed in the sidecar under ``serial.mag_held``.
 
 The sidecar's ``serial`` entry carries the stream counters, per-placement ``missing`` and
-``collisions``, the offsets and the decoder configuration.
+``collisions``, the offsets, the decoder configuration and ``warnings`` (a configured rate
+more than 0.2 % off the timestamps' rate, any collisions).
 """
 
 from __future__ import annotations
@@ -87,18 +88,26 @@ def align_batch(
     per = {s: np.flatnonzero(batch.sensor == s) for s in sensors}
     for s in sensors:  # arrival order per sensor is time order (the tracker ensures it)
         per[s] = per[s][np.argsort(t[per[s]], kind="stable")]
+    meds = [np.median(np.diff(t[i])) for i in per.values() if i.size >= 2]
+    meds = [m for m in meds if m > 0]
+    # drop the float noise of 1/median (99.99999999999991 Hz) beyond 12 significant digits
+    estimate = float(f"{1.0 / np.median(meds):.12g}") if meds else None
+    warnings: list[str] = []
     if rate_hz is None:
-        meds = [np.median(np.diff(t[i])) for i in per.values() if i.size >= 2]
-        meds = [m for m in meds if m > 0]
-        if not meds:
+        if estimate is None:
             raise ValueError(
                 "cannot estimate the sampling rate: need two samples of one sensor; pass rate_hz"
             )
-        # µs timestamps carry ~9 significant digits of rate; drop the float noise beyond them
-        rate_hz = float(f"{1.0 / np.median(meds):.9g}")
+        rate_hz = estimate
     rate_hz = float(rate_hz)
     if not rate_hz > 0:
         raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+    if estimate is not None and abs(rate_hz / estimate - 1.0) > 0.002:
+        warnings.append(
+            f"rate_hz={rate_hz:g} but the device timestamps say {estimate:.6g} Hz "
+            f"({100 * (rate_hz / estimate - 1):+.2f} %): samples drift across the grid and "
+            "collide (see collisions); record without rate_hz to use the device's rate"
+        )
     t0 = float(t.min())
     slots, phases = {}, {}
     for s, i in per.items():
@@ -153,6 +162,12 @@ def align_batch(
         masks[name] = valid
         missing[name] = int(n_slots - valid.sum())
         offsets[name] = phases[s] / rate_hz
+    n_coll = sum(collisions.values())
+    if n_coll:
+        warnings.append(
+            f"{n_coll} samples fell into a grid slot already taken (timing jitter above half a "
+            "period) and are not in the trial; the journal still holds them"
+        )
     md = dict(meta or {})
     serial = dict(md.get("serial", {}))
     serial.update(
@@ -161,6 +176,8 @@ def align_batch(
         sensor_offset_s=offsets,
         mag_held=mag_held,
         sensor_ids={placement_name(s, placements): s for s in sensors},
+        rate_from_timestamps_hz=estimate,
+        warnings=list(serial.get("warnings", [])) + warnings,
     )
     md["serial"] = serial
     md["sampling_rate_hz"] = rate_hz
