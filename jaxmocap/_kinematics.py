@@ -18,21 +18,21 @@ References:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ._conventions import JOINT_ANGLE_NAMES, JOINT_CHILD, JOINT_PARENT, JOINTS, SEGMENTS
 from ._custom_types import Array, ArrayLike, Float
 from ._rotations import (
-    _safe_atan2,
     _safe_norm,
     matrix_to_euler,
     quat_conj,
     quat_mul,
-    quat_rotate,
     quat_to_matrix,
     validate_quaternions,
 )
@@ -57,12 +57,88 @@ __all__ = [
     "ANCHOR_POINTS",
 ]
 
-_PARENT_IDX = np.array([SEGMENTS.index(s) for s in JOINT_PARENT])
-_CHILD_IDX = np.array([SEGMENTS.index(s) for s in JOINT_CHILD])
+_PARENT_IDX = tuple(SEGMENTS.index(s) for s in JOINT_PARENT)
+_CHILD_IDX = tuple(SEGMENTS.index(s) for s in JOINT_CHILD)
 # per side [left, right]: indices of thigh, shank, foot in SEGMENTS
-_THIGH = np.array([SEGMENTS.index("thigh_l"), SEGMENTS.index("thigh_r")])
-_SHANK = np.array([SEGMENTS.index("shank_l"), SEGMENTS.index("shank_r")])
-_FOOT = np.array([SEGMENTS.index("foot_l"), SEGMENTS.index("foot_r")])
+_LEG = {
+    side: tuple(SEGMENTS.index(f"{seg}_{side}") for seg in ("thigh", "shank", "foot"))
+    for side in ("l", "r")
+}
+
+
+def _take(x: Array, idx: tuple[int, ...], axis: int) -> Array:
+    """``x[..., idx, ...]`` for static ``idx`` by slices and one concatenate.
+
+    XLA lowers fancy indexing to a gather, which on CPU cost more than the whole rotation
+    algebra here (measured: 0.9 vs 3+ M joint rotations/s); contiguous runs become slices.
+    """
+    runs: list[tuple[int, int]] = []
+    for i in idx:
+        if runs and runs[-1][1] == i:
+            runs[-1] = (runs[-1][0], i + 1)
+        else:
+            runs.append((i, i + 1))
+    ax = axis % x.ndim
+    parts = [jax.lax.slice_in_dim(x, a, b, axis=ax) for a, b in runs]
+    return parts[0] if len(parts) == 1 else jnp.concatenate(parts, axis=ax)
+
+
+# Maclaurin coefficients of (atan(u) - u) / u³ = sum_k (-1)^k z^(k-1) / (2k+1), z = u², k >= 1.
+# After reducing |u| <= tan(π/8) (z <= 0.1716) eighteen terms leave a truncation error below
+# 0.1716^18 / 39 ≈ 4e-16 in the series, i.e. < 3e-17 rad in the angle (float64 rounding).
+_ATAN_COEFFS = tuple((-1.0) ** k / (2 * k + 1) for k in range(18, 0, -1))  # Horner order
+_TAN_PI_8 = math.tan(math.pi / 8)
+
+
+@jax.custom_jvp
+def _atan2(y: Array, x: Array) -> Array:
+    """``atan2(y, x)`` from elementwise arithmetic, with the exact derivative.
+
+    XLA's CPU ``atan2`` is a scalar library call (measured ~65-70 ns per element on this
+    machine, ~95% of the joint-angle time); this form is a handful of fused multiply-adds:
+    octant reduction to ``t = min/max ∈ [0, 1]``, then ``atan t = π/4 + atan((t-1)/(t+1))`` for
+    ``t > tan(π/8)``, then the Maclaurin series above. Agrees with ``numpy.arctan2`` to a few ulp
+    (tested), including signed zeros of ``y``. ``atan2(0, 0)`` is 0 with a zero gradient (as
+    ``_safe_atan2``), so it is safe inside double-``where`` branches.
+    """
+    ax, ay = jnp.abs(x), jnp.abs(y)
+    mx, mn = jnp.maximum(ax, ay), jnp.minimum(ax, ay)
+    zero = mx <= 0.0
+    t = mn / jnp.where(zero, 1.0, mx)  # [0, 1]
+    big = t > _TAN_PI_8
+    u = jnp.where(big, (t - 1.0) / (t + 1.0), t)  # |u| <= tan(π/8)
+    z = u * u
+    poly = jnp.full_like(z, _ATAN_COEFFS[0])
+    for c in _ATAN_COEFFS[1:]:
+        poly = poly * z + c
+    r = u + u * z * poly
+    r = jnp.where(big, r + math.pi / 4, r)  # atan(t) ∈ [0, π/4]
+    r = jnp.where(ay > ax, math.pi / 2 - r, r)  # angle of (|x|, |y|) ∈ [0, π/2]
+    r = jnp.where(jnp.signbit(x), math.pi - r, r)  # signbit: atan2(±0, -0) = ±π like numpy
+    return jnp.where(jnp.signbit(y), -r, r)
+
+
+@_atan2.defjvp
+def _atan2_jvp(primals, tangents):
+    y, x = primals
+    dy, dx = tangents
+    d2 = x * x + y * y
+    zero = d2 <= 0.0
+    return _atan2(y, x), jnp.where(zero, 0.0, (x * dy - y * dx) / jnp.where(zero, 1.0, d2))
+
+
+def _columns(q: Array) -> tuple[list[Array], list[Array], list[Array]]:
+    """Columns of the rotation matrix of unit quaternions ``(..., 4)``, each a list of 3
+    component arrays ``(...)``: ``R e_x``, ``R e_y``, ``R e_z`` (elementwise, no 3×3 products)."""
+    w, x, y, z = (q[..., i] for i in range(4))
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    c0 = [1.0 - 2.0 * (yy + zz), 2.0 * (xy + wz), 2.0 * (xz - wy)]
+    c1 = [2.0 * (xy - wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz + wx)]
+    c2 = [2.0 * (xz + wy), 2.0 * (yz - wx), 1.0 - 2.0 * (xx + yy)]
+    return c0, c1, c2
+
 
 ANCHOR_POINTS: tuple[str, ...] = ("hip", "knee", "ankle", "toe", "heel", "sole")
 """Points of a leg that :func:`pelvis_from_anchor` can hold fixed (``sole``: below the ankle)."""
@@ -203,7 +279,7 @@ def joint_rotations(q_world_segment: ArrayLike) -> Float[Array, "*batch 6 4"]:
         ``(..., 6, 4)`` unit quaternions, child → parent frame.
     """
     q = _check_q(q_world_segment, "joint_rotations")
-    return quat_mul(quat_conj(q[..., _PARENT_IDX, :]), q[..., _CHILD_IDX, :])
+    return quat_mul(quat_conj(_take(q, _PARENT_IDX, -2)), _take(q, _CHILD_IDX, -2))
 
 
 def joint_rotation_matrices(q_world_segment: ArrayLike) -> Float[Array, "*batch 6 3 3"]:
@@ -217,8 +293,8 @@ def joint_rotation_matrices(q_world_segment: ArrayLike) -> Float[Array, "*batch 
     """
     q = _check_q(q_world_segment, "joint_rotation_matrices")
     R = quat_to_matrix(q)
-    Rp = R[..., _PARENT_IDX, :, :]
-    Rc = R[..., _CHILD_IDX, :, :]
+    Rp = _take(R, _PARENT_IDX, -3)
+    Rc = _take(R, _CHILD_IDX, -3)
     return jnp.swapaxes(Rp, -1, -2) @ Rc
 
 
@@ -234,7 +310,10 @@ def joint_angles_paper(q_world_segment: ArrayLike) -> Float[Array, "*batch 6 3"]
         ``(..., 6, 3)`` in ``JOINTS`` order.
     """
     q = _check_q(q_world_segment, "joint_angles_paper")
-    return matrix_to_euler(joint_rotation_matrices(q))
+    # R_parent_child from the relative quaternion: the same matrix as Eq. 8 (tested), without
+    # batched 3x3 products, which XLA runs slowly on CPU
+    rel = jax.lax.optimization_barrier(joint_rotations(q))
+    return matrix_to_euler(quat_to_matrix(rel))
 
 
 def cardan_yxz(R: ArrayLike) -> Float[Array, "*batch 3"]:
@@ -256,16 +335,31 @@ def cardan_yxz(R: ArrayLike) -> Float[Array, "*batch 3"]:
     R = _as_float(R)
     if R.ndim < 2 or R.shape[-2:] != (3, 3):
         raise ValueError(f"cardan_yxz: R must have shape (..., 3, 3), got {tuple(R.shape)}")
-    r00, r02 = R[..., 0, 0], R[..., 0, 2]
-    r10, r11, r12 = R[..., 1, 0], R[..., 1, 1], R[..., 1, 2]
-    r20, r22 = R[..., 2, 0], R[..., 2, 2]
-    cos_b = _safe_norm(jnp.stack([r10, r11], axis=-1))
-    lock = cos_b < jnp.sqrt(jnp.finfo(R.dtype).eps)
-    b = _safe_atan2(-r12, cos_b)
-    a_free = _safe_atan2(jnp.where(lock, 0.0, r02), jnp.where(lock, 1.0, r22))
-    a_lock = _safe_atan2(jnp.where(lock, -r20, 0.0), jnp.where(lock, r00, 1.0))
-    a = jnp.where(lock, a_lock, a_free)
-    c = jnp.where(lock, 0.0, _safe_atan2(jnp.where(lock, 0.0, r10), jnp.where(lock, 1.0, r11)))
+    return _cardan_yxz_entries(
+        R[..., 0, 0],
+        R[..., 0, 2],
+        R[..., 1, 0],
+        R[..., 1, 1],
+        R[..., 1, 2],
+        R[..., 2, 0],
+        R[..., 2, 2],
+    )
+
+
+def _cardan_yxz_entries(r00, r02, r10, r11, r12, r20, r22) -> Array:
+    """:func:`cardan_yxz` from the seven matrix entries it needs (each ``(...)``)."""
+    sq = r10 * r10 + r11 * r11
+    # cos b = hypot(R10, R11); sqrt' is infinite at 0 (gimbal lock): evaluate on 1 there
+    zero = sq <= jnp.finfo(sq.dtype).tiny
+    cos_b = jnp.where(zero, 0.0, jnp.sqrt(jnp.where(zero, 1.0, sq)))
+    lock = cos_b < jnp.sqrt(jnp.finfo(sq.dtype).eps)
+    # (-R12, cos b) is a unit vector for a rotation: atan2 never sees (0, 0)
+    b = _atan2(-r12, cos_b)
+    # free: (R02, R22) = cos b (sin a, cos a); at lock (-R20, R00) is a unit vector: one atan2
+    # whose arguments never both vanish
+    a = _atan2(jnp.where(lock, -r20, r02), jnp.where(lock, r00, r22))
+    # (R10, R11) = cos b (sin c, cos c) vanishes at lock: double where keeps the gradient finite
+    c = jnp.where(lock, 0.0, _atan2(jnp.where(lock, 0.0, r10), jnp.where(lock, 1.0, r11)))
     return jnp.stack([a, b, c], axis=-1)
 
 
@@ -316,7 +410,14 @@ def joint_angles(q_world_segment: ArrayLike) -> Float[Array, "*batch 6 3"]:
         :func:`joint_angle_columns` for the flat column names.
     """
     q = _check_q(q_world_segment, "joint_angles")
-    abc = cardan_yxz(joint_rotation_matrices(q))
+    # the entries of R_parent_child straight from the relative quaternion (elementwise; the
+    # same matrix as Eq. 8, tested), not through batched 3x3 products
+    # (the barriers stop XLA from fusing everything into the output loop, which recomputed the
+    # relative quaternion and all three angles for every output element: 2.2x CPU time)
+    rel = jax.lax.optimization_barrier(joint_rotations(q))
+    (r00, r10, r20), (_, r11, _), (r02, r12, r22) = _columns(rel)
+    abc = _cardan_yxz_entries(r00, r02, r10, r11, r12, r20, r22)
+    abc = jnp.stack(jax.lax.optimization_barrier(tuple(abc[..., k] for k in range(3))), axis=-1)
     return abc * jnp.broadcast_to(jnp.asarray(_SIGNS, dtype=abc.dtype), abc.shape)
 
 
@@ -339,45 +440,47 @@ def joint_angle_columns() -> tuple[str, ...]:
 # --------------------------------------------------------------------------------------------
 
 
-def _local_offsets(sk: Skeleton, batch: tuple[int, ...], dtype) -> dict[str, Array]:
-    """Per-side local offset vectors ``(*batch, 2, 3)`` of the chain."""
-
-    def side(x):  # (*b, 2) -> (*batch, 2)
-        return _lift(jnp.asarray(x, dtype), batch, 1)
-
-    thigh, shank = side(sk.thigh_m), side(sk.shank_m)
-    foot, heel, ah = side(sk.foot_m), side(sk.heel_m), side(sk.ankle_height_m)
-    half_w = _lift(jnp.asarray(sk.hip_width_m, dtype), batch, 0) * 0.5  # (*batch,)
-    z = jnp.zeros_like(thigh)
-    sign = jnp.asarray([1.0, -1.0], dtype)  # left hip at +y, right at -y
-    hip_y = half_w[..., None] * jnp.broadcast_to(sign, batch + (2,))
-    return {
-        "hip": jnp.stack([z, hip_y, z], axis=-1),
-        "knee": jnp.stack([z, z, -thigh], axis=-1),
-        "ankle": jnp.stack([z, z, -shank], axis=-1),
-        "toe": jnp.stack([foot, z, -ah], axis=-1),
-        "heel": jnp.stack([-heel, z, -ah], axis=-1),
-        "sole": jnp.stack([z, z, -ah], axis=-1),
-    }
+def _side_length(x: ArrayLike, side: int, batch: tuple[int, ...], dtype) -> Array:
+    """``x[..., side]`` of a ``(*b, 2)`` skeleton leaf, broadcast explicitly to ``batch``."""
+    return _lift(jnp.asarray(x, dtype)[..., side], batch, 0)
 
 
-def _chain(sk: Skeleton, q: Array) -> dict[str, Array]:
-    """Positions relative to the pelvis origin, world frame, ``(..., 2, 3)`` each."""
+def _chain(sk: Skeleton, q: Array, points: tuple[str, ...] = ANCHOR_POINTS) -> dict[str, Array]:
+    """Positions relative to the pelvis origin, world frame, ``(..., 2, 3)`` each.
+
+    Written on components: ``R (0, 0, -L) = -L R e_z`` etc., so every offset is a column of a
+    rotation matrix times a length (elementwise arithmetic that XLA fuses; the quaternion-
+    rotation form with cross products ran ~3x slower on CPU).
+    """
     batch = q.shape[:-2]
-    off = _local_offsets(sk, batch, q.dtype)
-    q_pelvis = jnp.broadcast_to(q[..., None, 0, :], batch + (2, 4))
-    q_thigh, q_shank, q_foot = q[..., _THIGH, :], q[..., _SHANK, :], q[..., _FOOT, :]
-    hip = quat_rotate(q_pelvis, off["hip"])
-    knee = hip + quat_rotate(q_thigh, off["knee"])
-    ankle = knee + quat_rotate(q_shank, off["ankle"])
-    return {
-        "hip": hip,
-        "knee": knee,
-        "ankle": ankle,
-        "toe": ankle + quat_rotate(q_foot, off["toe"]),
-        "heel": ankle + quat_rotate(q_foot, off["heel"]),
-        "sole": ankle + quat_rotate(q_foot, off["sole"]),
-    }
+    dt = q.dtype
+    _, p1, _ = _columns(q[..., 0, :])
+    half_w = _lift(jnp.asarray(sk.hip_width_m, dt), batch, 0) * 0.5
+    out: dict[str, list[list[Array]]] = {k: [] for k in ANCHOR_POINTS}
+    for i, side in enumerate(("l", "r")):
+        it, ish, ift = _LEG[side]
+        thigh = _side_length(sk.thigh_m, i, batch, dt)
+        shank = _side_length(sk.shank_m, i, batch, dt)
+        ah = _side_length(sk.ankle_height_m, i, batch, dt)
+        y = half_w if side == "l" else -half_w  # left hip at +y, right at -y
+        _, _, t2 = _columns(q[..., it, :])
+        _, _, s2 = _columns(q[..., ish, :])
+        f0, _, f2 = _columns(q[..., ift, :])
+        hip = [y * p1[k] for k in range(3)]
+        knee = [hip[k] - thigh * t2[k] for k in range(3)]
+        ankle = [knee[k] - shank * s2[k] for k in range(3)]
+        sole = [ankle[k] - ah * f2[k] for k in range(3)]
+        out["hip"].append(hip)
+        out["knee"].append(knee)
+        out["ankle"].append(ankle)
+        out["sole"].append(sole)
+        if "toe" in points:
+            foot = _side_length(sk.foot_m, i, batch, dt)
+            out["toe"].append([sole[k] + foot * f0[k] for k in range(3)])
+        if "heel" in points:
+            heel = _side_length(sk.heel_m, i, batch, dt)
+            out["heel"].append([sole[k] - heel * f0[k] for k in range(3)])
+    return {k: jnp.stack([jnp.stack(v, axis=-1) for v in out[k]], axis=-2) for k in points}
 
 
 def forward_kinematics(
@@ -415,7 +518,7 @@ def forward_kinematics(
     batch = jnp.broadcast_shapes(q.shape[:-2], p.shape[:-1])
     q = jnp.broadcast_to(q, batch + q.shape[-2:])
     p = jnp.broadcast_to(p, batch + (3,))
-    rel = _chain(skeleton, q)
+    rel = _chain(skeleton, q, JointCentres._fields)
     p2 = jnp.broadcast_to(p[..., None, :], batch + (2, 3))
     return JointCentres(*(p2 + rel[k] for k in JointCentres._fields))
 
@@ -454,7 +557,7 @@ def pelvis_from_anchor(
         raise ValueError(
             f"pelvis_from_anchor: anchor_pos_m must have shape (..., 3), got {tuple(a.shape)}"
         )
-    rel = _chain(skeleton, q)[point]  # (..., 2, 3)
+    rel = _chain(skeleton, q, (point,))[point]  # (..., 2, 3)
     if isinstance(side, str):
         if side not in ("l", "r"):
             raise ValueError(f"pelvis_from_anchor: side must be 'l' or 'r', got {side!r}")
@@ -482,13 +585,19 @@ def pelvis_from_anchor(
 # --------------------------------------------------------------------------------------------
 
 
-def _segment_vectors(skeleton: Skeleton, q: Array) -> Array:
-    """World segment vectors proximal → distal of thigh and shank, ``(..., 2 sides, 2, 3)``."""
-    batch = q.shape[:-2]
-    off = _local_offsets(skeleton, batch, q.dtype)
-    v_thigh = quat_rotate(q[..., _THIGH, :], off["knee"])
-    v_shank = quat_rotate(q[..., _SHANK, :], off["ankle"])
-    return jnp.stack([v_thigh, v_shank], axis=-2)
+def _segment_axes(q: Array) -> Array:
+    """World ``z`` axes (``R e_z``) of thigh and shank, ``(..., 2 sides, 2 [thigh, shank], 3)``.
+
+    The segment vector proximal → distal is ``v = R (0, 0, -L) = -L R e_z``; with ``L > 0`` the
+    angles below depend on its direction only, so the lengths drop out.
+    """
+    axes = []
+    for side in ("l", "r"):
+        it, ish, _ = _LEG[side]
+        axes.append(
+            jnp.stack([jnp.stack(_columns(q[..., i, :])[2], axis=-1) for i in (it, ish)], -2)
+        )
+    return jnp.stack(axes, axis=-3)
 
 
 def vector_plane_angles(
@@ -515,9 +624,9 @@ def vector_plane_angles(
     """
     q = _check_q(q_world_segment, "vector_plane_angles")
     _check_skeleton(skeleton, "vector_plane_angles")
-    v = _segment_vectors(skeleton, q)
-    horiz = _safe_norm(v[..., :2])
-    return _safe_atan2(horiz, -v[..., 2])
+    ez = _segment_axes(q)  # v = -L ez: horizontal |v_h| = L |ez_h|, -v_z = L ez_z
+    horiz = _safe_norm(ez[..., :2])
+    return _atan2(horiz, ez[..., 2])
 
 
 def vector_plane_angles_signed(
@@ -546,8 +655,8 @@ def vector_plane_angles_signed(
     batch = jnp.broadcast_shapes(q.shape[:-2], psi.shape)
     q = jnp.broadcast_to(q, batch + q.shape[-2:])
     psi = jnp.broadcast_to(psi, batch)
-    v = _segment_vectors(skeleton, q)  # (*batch, 2, 2, 3)
-    c = jnp.broadcast_to(jnp.cos(psi)[..., None, None], v.shape[:-1])
-    s = jnp.broadcast_to(jnp.sin(psi)[..., None, None], v.shape[:-1])
-    along = v[..., 0] * c + v[..., 1] * s
-    return _safe_atan2(along, -v[..., 2])
+    ez = _segment_axes(q)  # (*batch, 2, 2, 3); v = -L ez
+    c = jnp.broadcast_to(jnp.cos(psi)[..., None, None], ez.shape[:-1])
+    s = jnp.broadcast_to(jnp.sin(psi)[..., None, None], ez.shape[:-1])
+    along = -(ez[..., 0] * c + ez[..., 1] * s)  # v·h / L
+    return _atan2(along, ez[..., 2])

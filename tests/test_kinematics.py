@@ -762,3 +762,28 @@ def test_property_identical_orientations_give_identity(q):
     np.testing.assert_allclose(np.abs(rel[:, 0]), 1.0, atol=1e-12)
     np.testing.assert_allclose(rel[:, 1:], 0.0, atol=1e-12)
     np.testing.assert_allclose(ja(qs), 0.0, atol=1e-7)
+
+
+def test_fast_atan2_matches_numpy_and_has_exact_derivative(dtype):
+    from jaxmocap._kinematics import _atan2
+
+    rng = np.random.default_rng(14)
+    n = 20000
+    y = (rng.normal(size=n) * np.exp(rng.uniform(-20, 20, n))).astype(dtype)
+    x = (rng.normal(size=n) * np.exp(rng.uniform(-20, 20, n))).astype(dtype)
+    special = np.array([0.0, -0.0, 1.0, -1.0, np.inf, -np.inf], dtype)
+    y = np.concatenate([y, np.repeat(special, 6)])
+    x = np.concatenate([x, np.tile(special, 6)])
+    got = np.asarray(jax.jit(_atan2)(jnp.asarray(y), jnp.asarray(x)))
+    ref = np.arctan2(y, x)
+    assert got.dtype == dtype
+    ulp = np.spacing(np.abs(ref).astype(dtype))
+    both_inf = np.isinf(x) & np.isinf(y)  # (±inf, ±inf) is nan here, ±π/4, ±3π/4 in numpy
+    np.testing.assert_array_less(np.abs(got - ref)[~both_inf], 4 * ulp[~both_inf] + 1e-30)
+    np.testing.assert_array_equal(np.signbit(got[~both_inf]), np.signbit(ref[~both_inf]))
+    g = jax.vmap(jax.grad(_atan2, argnums=(0, 1)))(jnp.asarray(y[:100]), jnp.asarray(x[:100]))
+    d2 = x[:100].astype(np.float64) ** 2 + y[:100].astype(np.float64) ** 2
+    np.testing.assert_allclose(g[0], x[:100] / d2, rtol=1e-5)
+    np.testing.assert_allclose(g[1], -y[:100] / d2, rtol=1e-5)
+    g0 = jax.grad(_atan2, argnums=(0, 1))(jnp.zeros((), dtype), jnp.zeros((), dtype))
+    assert np.all(np.asarray(g0) == 0.0)
