@@ -10,8 +10,11 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import jax
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from jaxmocap._kinematics import forward_kinematics
 from jaxmocap._skeleton import default_skeleton
@@ -43,9 +46,18 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
 
 
-def _fk(m: Motion):
-    jc = forward_kinematics(SK, m.q_world_segment, m.pelvis_pos_m)
-    return {k: np.asarray(getattr(jc, k)) for k in jc._fields}
+_FK = jax.jit(forward_kinematics)
+
+
+def _fk(m: Motion, sk=SK):
+    """Joint centres by forward kinematics (jitted; padded so that walks share compiles)."""
+    q, p = m.q_world_segment, m.pelvis_pos_m
+    n = q.shape[0]
+    pad = 2048 * -(-n // 2048) - n
+    q = np.concatenate([q, np.broadcast_to(q[-1:], (pad, 7, 4))])
+    p = np.concatenate([p, np.broadcast_to(p[-1:], (pad, 3))])
+    jc = _FK(sk, q, p)
+    return {k: np.asarray(getattr(jc, k))[:n] for k in jc._fields}
 
 
 def _check_no_sliding(m: Motion, tol_m: float = 1e-3) -> float:
@@ -360,3 +372,44 @@ def test_bad_inputs():
         generate_walk(SK, GaitParams(), [[0, 0], [1, 0]])
     with pytest.raises(ValueError, match="out of reach|shorten"):
         generate_walk(SK, GaitParams(stride_length_m=2.4), routes.straight(8.0))
+
+
+@settings(max_examples=6, deadline=None, derandomize=True)
+@given(
+    height=st.floats(1.5, 2.0),
+    cadence=st.floats(90.0, 125.0),
+    stride_ratio=st.floats(1.1, 1.6),
+    radius=st.one_of(st.none(), st.floats(1.0, 5.0)),
+    seed=st.integers(0, 1000),
+)
+def test_property_random_walks(height, cadence, stride_ratio, radius, seed):
+    """Any walkable request: no sliding, FK-consistent, no over-extension, ends where asked."""
+    sk = default_skeleton(height)
+    leg = float(np.mean(sk.thigh_m + sk.shank_m + sk.ankle_height_m))
+    p = GaitParams(
+        cadence_steps_min=cadence,
+        stride_length_m=stride_ratio * leg,
+        variability=0.03,
+        seed=seed,
+        stand_start_s=0.3,
+        stand_end_s=0.3,
+    )
+    route = routes.straight(3.0) if radius is None else routes.circle(radius, length_m=3.0)
+    m = generate_walk(sk, p, route, RATE)
+    fk = _fk(m, sk)
+    for k in ("ankle", "toe", "heel"):
+        assert np.abs(fk[k] - m.joint_centres_m[k]).max() < 1e-6
+    for side in (0, 1):
+        cp = m.foot_contact_point_m[:, side]
+        c = m.contact[:, side]
+        near = np.minimum(
+            np.linalg.norm(fk["heel"][:, side] - cp, axis=1),
+            np.linalg.norm(fk["toe"][:, side] - cp, axis=1),
+        )
+        assert near[c].max() < 1e-6  # the reported contact point is a sole point ...
+        moves = np.linalg.norm(np.diff(cp, axis=0), axis=1)[c[1:] & c[:-1]]
+        assert np.all(
+            (moves < 1e-3 / RATE * 100) | (moves > 0.05)
+        )  # ... fixed, or a heel->toe switch
+    assert np.degrees(m.joint_angles_rad[:, [1, 4], 0]).min() >= 2.8
+    assert np.linalg.norm(m.pelvis_pos_m[-1, :2] - route.xy_m[-1]) < 1e-6
