@@ -71,6 +71,37 @@ def _journal_frames(path):
     return FrameParser().feed(data)
 
 
+_RECORDER = (
+    "import sys; from jaxmocap.io.serial import record; "
+    "r = record(sys.argv[1], sys.argv[2], rate_hz=100.0, flush_every_frames=10, "
+    "flush_interval_s=1000.0); print(r.reason, r.stats.frames)"
+)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def procs(tmp_path_factory):
+    """Two recorder processes and an import probe, started together when the module starts
+    (autouse): their imports (seconds each on a loaded machine) overlap with each other and
+    with the in-process tests instead of adding up."""
+    d = tmp_path_factory.mktemp("procs")
+    ptys = {k: PtyPort() for k in ("kill", "int")}
+    out = {"kill": d / "k.parquet", "int": d / "c.parquet"}
+    pipes = dict(stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    started = {
+        k: subprocess.Popen([sys.executable, "-c", _RECORDER, ptys[k].name, str(out[k])], **pipes)
+        for k in ptys
+    }
+    probe = "import sys, jaxmocap, jaxmocap.io; print('serial' in sys.modules)"
+    started["probe"] = subprocess.Popen([sys.executable, "-c", probe], **pipes)
+    yield {"ptys": ptys, "out": out, "proc": started, "dir": d}
+    for pr in started.values():
+        if pr.poll() is None:
+            pr.kill()
+            pr.wait(30)
+    for pty in ptys.values():
+        pty.close()
+
+
 # --- journal ------------------------------------------------------------------------------
 
 
@@ -244,39 +275,6 @@ def test_unplug_mid_stream_keeps_everything_read(tmp_path):
     )
 
 
-_RECORDER = (
-    "import sys; from jaxmocap.io.serial import record; "
-    "r = record(sys.argv[1], sys.argv[2], rate_hz=100.0, flush_every_frames=10, "
-    "flush_interval_s=1000.0); print(r.reason, r.stats.frames)"
-)
-
-
-@pytest.fixture(scope="module")
-def procs(tmp_path_factory):
-    """Two recorder processes and one ``jaxmocap emulate``, started together: their imports
-    (seconds each on a loaded machine) overlap instead of adding up."""
-    d = tmp_path_factory.mktemp("procs")
-    ptys = {k: PtyPort() for k in ("kill", "int")}
-    out = {"kill": d / "k.parquet", "int": d / "c.parquet"}
-    pipes = dict(stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
-    started = {
-        k: subprocess.Popen([sys.executable, "-c", _RECORDER, ptys[k].name, str(out[k])], **pipes)
-        for k in ptys
-    }
-    emu = [sys.executable, "-m", "jaxmocap", "emulate", "--synthetic", "--sensors", "3"]
-    emu += ["--rate-hz", "50", "--duration-s", "60", "--stagger", "0.3"]
-    started["emu"] = subprocess.Popen(emu, **pipes)
-    probe = "import sys, jaxmocap, jaxmocap.io; print('serial' in sys.modules)"
-    started["probe"] = subprocess.Popen([sys.executable, "-c", probe], **pipes)
-    yield {"ptys": ptys, "out": out, "proc": started, "dir": d}
-    for pr in started.values():
-        if pr.poll() is None:
-            pr.kill()
-            pr.wait(30)
-    for pty in ptys.values():
-        pty.close()
-
-
 def test_kill9_loses_only_the_unflushed_block_and_next_start_recovers(procs):
     pty, out, proc = procs["ptys"]["kill"], procs["out"]["kill"], procs["proc"]["kill"]
     journal = journal_path_for(out)
@@ -332,18 +330,25 @@ def test_ctrl_c_flushes_and_converts(procs):
         assert _ids(np.asarray(trial.sensors[p].acc)[:, 0]) == list(range(25))
 
 
-def test_cli_emulate_synthetic_then_record(procs, capsys):
-    emu = procs["proc"]["emu"]
-    out = procs["dir"] / "e.parquet"
-    port = emu.stdout.readline().strip()
+def test_cli_emulate_synthetic_then_record(tmp_path, capsys):
+    """``jaxmocap emulate --synthetic`` (in a thread) → ``jaxmocap record`` from its pty."""
+    out, port_file = tmp_path / "e.parquet", tmp_path / "port.txt"
+    emu_argv = ["emulate", "--synthetic", "--sensors", "3", "--rate-hz", "50"]
+    emu_argv += ["--duration-s", "1", "--stagger", "0.3", "--wait-s", "0.5"]
+    emu_argv += ["--port-file", str(port_file)]
+    box = {}
+    th = threading.Thread(target=lambda: box.update(rc=cli.main(emu_argv)), daemon=True)
+    th.start()
+    _wait(port_file.exists, what="emulator port")
+    port = port_file.read_text().strip()
     assert port.startswith("/dev/")
     argv = ["record", "--port", port, "--out", str(out), "--rate-hz", "50", "--keep-journal"]
-    rc = cli.main(argv + ["--max-frames", "150"])
-    emu.send_signal(signal.SIGINT)
-    _, err = emu.communicate(timeout=60)
-    assert rc == 0 and emu.returncode == 0 and "jaxmocap emulate: sent" in err
+    rc = cli.main(argv)  # ends when the emulator is done and closes its pty (an unplug)
+    th.join(30)
+    assert rc == 0 and box["rc"] == 0
     captured = capsys.readouterr()
-    assert '"reason": "max_frames"' in captured.out and "fr/s" in captured.err
+    assert port in captured.out and '"reason": "disconnected"' in captured.out
+    assert "fr/s" in captured.err and "jaxmocap emulate: sent 150 frames" in captured.err
     trial = read_trial(out)
     assert list(trial.placements) == ["pelvis", "thigh_l", "shank_l"] and trial.n_samples == 50
     for p in trial.placements:
@@ -351,10 +356,12 @@ def test_cli_emulate_synthetic_then_record(procs, capsys):
     offs = trial.meta["serial"]["sensor_offset_s"]
     assert offs["shank_l"] - offs["pelvis"] == pytest.approx(0.3 * 2 / 3 / 50, abs=2e-6)
     # every decoded sample equals the synthetic source at its sequence number, to quantisation
-    src = synthetic_source(50.0, 60.0, 3)
+    src = synthetic_source(50.0, 1.0, 3)
     r = Ranges()
     frames = _journal_frames(journal_path_for(out))
-    assert len(frames) == 150
+    assert sorted((f.sensor, f.seq) for f in frames) == [
+        (s, i) for s in range(3) for i in range(50)
+    ]
     for f in frames:
         np.testing.assert_allclose(f.gyr, src.gyr[f.sensor, f.seq], atol=r.gyr_rad_s_per_lsb / 2)
         np.testing.assert_allclose(f.mag, src.mag[f.sensor, f.seq], atol=r.mag_ut_per_lsb / 2)

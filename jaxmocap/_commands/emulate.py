@@ -30,6 +30,7 @@ def register(subparsers) -> None:
     p.add_argument("--t0-us", type=int, default=0, help="first device timestamp (µs)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--wait-s", type=float, default=0.0, help="wait before streaming")
+    p.add_argument("--port-file", default=None, help="also write the port name to this file")
     p.set_defaults(func=_run)
 
 
@@ -71,6 +72,12 @@ def _run(args: argparse.Namespace) -> int:
         )
     with PtyPort() as port:
         print(port.name, flush=True)
+        if args.port_file:
+            from pathlib import Path
+
+            tmp = Path(args.port_file + ".tmp")
+            tmp.write_text(port.name + "\n")
+            tmp.replace(args.port_file)  # appears complete or not at all
         if args.wait_s:
             time.sleep(args.wait_s)
         try:
