@@ -662,6 +662,7 @@ def _detect_units(
     if not all_ok and ok.sum() < 10 or ok.size < 10:
         return []
     col = f"{p}_{kind}_*"
+    whole = (0, ok.size - 1)  # a median over the whole recording
     hint = " (after the units you passed)" if given else ""
     if kind == "gyr":
         # A sample over the threshold has a component over threshold/sqrt(3): two cheap
@@ -715,7 +716,7 @@ def _detect_units(
                 "units",
                 file,
                 col,
-                None,
+                whole,
                 f"median |specific force| is {med:.4g}{hint}, expected about 9.81 m/s²: {msg}",
                 None if given else fix,
             )
@@ -733,7 +734,7 @@ def _detect_units(
             "units",
             file,
             col,
-            None,
+            whole,
             f"median |magnetic field| is {med:.4g}{hint}, Earth's field is 25-65 µT: {msg}",
             None if given else fix,
         )
@@ -829,7 +830,7 @@ def read_trial_with_report(
     meta = dict(side if side is not None else (embedded or {}))
     meta.setdefault("format", TRIAL_FORMAT)
     issues: list[TrialIssue] = [
-        TrialIssue("ignored_column", file, names[i], None, "not a trial column; skipped")
+        TrialIssue("ignored_column", file, names[i], None, "not a trial column; not read")
         for i in schema.ignored
     ]
 
@@ -869,7 +870,7 @@ def read_trial_with_report(
                 "units",
                 file,
                 "time_s",
-                None,
+                (0, n_rows - 1),
                 f"median sample period is {med:.4g} s ({rate:.4g} Hz), slow for an IMU: "
                 "time_s is probably in milliseconds",
                 "units={'time': 'ms'}",
@@ -926,7 +927,7 @@ def read_trial_with_report(
                 "sampling_rate",
                 file,
                 "time_s",
-                None,
+                (0, n_rows - 1),
                 f"sidecar says sampling_rate_hz={side_rate}, time_s gives {rate:.6g} Hz",
             )
         )
@@ -1053,8 +1054,8 @@ def read_trial_with_report(
                 TrialIssue(
                     "resampled",
                     file,
-                    None,
-                    None,
+                    "time_s",
+                    (0, n_rows - 1),
                     f"resampled from {rate:.6g} Hz ({n_rows} rows) to {resample_hz:g} Hz "
                     f"({t_out.size} samples); {int(in_gap.sum())} samples inside gaps masked",
                 )
@@ -1065,7 +1066,7 @@ def read_trial_with_report(
                     "filled",
                     file,
                     "time_s",
-                    None,
+                    (0, n_rows - 1),
                     f"{t_out.size - n_rows} samples inserted in {int(gap.sum())} gap(s), masked "
                     "invalid",
                 )

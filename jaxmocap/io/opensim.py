@@ -208,7 +208,8 @@ def write_sto(
         world_rotation: ``q_opensim_world`` (wxyz) applied to every orientation; the default
             :data:`Q_OPENSIM_FROM_ENU` takes ENU (z up) to OpenSim ground (Y up). Pass
             ``(1, 0, 0, 0)`` to write the world frame unchanged.
-        data_rate_hz: the ``DataRate`` header; default ``1 / median(diff(time_s))``.
+        data_rate_hz: the ``DataRate`` header; default ``1 / median(diff(time_s))`` (0 for a
+            single-row table such as OpenSense's calibration pose: pass the recording's rate).
         opensim_version: the ``OpenSimVersion`` header.
         digits: significant digits per number (17 = exact float64 round trip).
 
