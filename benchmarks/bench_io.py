@@ -56,14 +56,22 @@ def synthetic_trial(minutes: float, rate_hz: float, decimals: int | None, seed: 
     return Trial.from_arrays(t, sensors, meta={"sampling_rate_hz": rate_hz})
 
 
+CPU_S: dict[int, float] = {}
+
+
 def best_of(fn, repeats: int) -> tuple[float, list[float]]:
-    times = []
+    """Min wall time of ``repeats`` calls (and the min process CPU time, all threads, in
+    ``CPU_S[id(fn)]``: on a shared machine it says how much work a call is, whatever the load).
+    """
+    times, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         out = fn()
         if isinstance(out, Trial):
             jax.block_until_ready(out)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    CPU_S[id(fn)] = min(cpu)
     return min(times), times
 
 
@@ -91,9 +99,11 @@ def main(argv=None) -> int:
             n_rows, n_cols = trial.n_samples, 1 + 9 * len(PLACEMENTS)
             for fmt in ("csv", "parquet"):
                 path = Path(tmp) / f"trial_{values}.{fmt}"
-                w_best, w_all = best_of(partial(write_trial, trial, path), args.repeats)
+                writer = partial(write_trial, trial, path)
+                w_best, w_all = best_of(writer, args.repeats)
                 size_mb = path.stat().st_size / 1e6
-                r_best, r_all = best_of(partial(read_trial, path), args.repeats)
+                reader = partial(read_trial, path)
+                r_best, r_all = best_of(reader, args.repeats)
                 back = read_trial(path)
                 exact = bool(
                     np.array_equal(
@@ -117,6 +127,9 @@ def main(argv=None) -> int:
                     "read_trial_s": r_best,
                     "pyarrow_bare_read_s": f_best,
                     "round_trip_exact": exact,
+                    "write_cpu_s": CPU_S[id(writer)],
+                    "read_trial_cpu_s": CPU_S[id(reader)],
+                    "pyarrow_bare_read_cpu_s": CPU_S[id(floor)],
                     "write_all_s": w_all,
                     "read_all_s": r_all,
                 }
@@ -172,22 +185,25 @@ def main(argv=None) -> int:
         f"{result['device']['loadavg_1min_start_end'][0]:.1f} / "
         f"{result['device']['loadavg_1min_start_end'][1]:.1f} (shared machine).",
         "",
-        "| values | format | MB | write_trial s | read_trial s | bare pyarrow read s "
-        "| numpy.loadtxt s | exact |",
+        "| values | format | MB | write_trial s | read_trial s (CPU s) | bare pyarrow read s "
+        "(CPU s) | numpy.loadtxt s | exact |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lt = f"{r['numpy_loadtxt_s']:.2f}" if "numpy_loadtxt_s" in r else "-"
         md.append(
             f"| {r['values']} | {r['format']} | {r['file_mb']:.1f} | {r['write_s']:.3f} | "
-            f"{r['read_trial_s']:.3f} | {r['pyarrow_bare_read_s']:.3f} | {lt} | "
+            f"{r['read_trial_s']:.3f} ({r['read_trial_cpu_s']:.3f}) | "
+            f"{r['pyarrow_bare_read_s']:.3f} ({r['pyarrow_bare_read_cpu_s']:.3f}) | {lt} | "
             f"{r['round_trip_exact']} |"
         )
     md += [
         "",
         "`full`: random float64 written with 17 significant digits (CSV worst case); `sensor`: "
         "values rounded to 4 decimals as in a device export. `read_trial` includes all "
-        "validation (schema, time, gaps, non-finite runs, unit checks) and building the Trial.",
+        "validation (schema, time, gaps, non-finite runs, unit checks) and building the Trial. "
+        "Wall times are the min over repeats; CPU s is process CPU time summed over threads "
+        "(pyarrow parses on 2 threads), less sensitive to other users of a shared machine.",
     ]
     (RESULTS / "bench_io.md").write_text("\n".join(md) + "\n")
     return 0
