@@ -36,6 +36,11 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    # The command line is an application, not the library: it computes in float64 (the
+    # simulator and the calibration fits need it; the library itself follows input dtypes).
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
     if getattr(args, "func", None) is None:
         parser.print_help()
         return 2

@@ -1,0 +1,493 @@
+"""``process(trial, config) -> Result``: the stages of the data flow chained, nothing else.
+
+load → (calibrate) → orient → align → kinematics → gait → displacement. Each stage is a pure
+function of its own module; this file decides which ones run for the sensors a trial has:
+
+- all seven placements: segment orientations, joint angles, stance from the feet, pelvis
+  trajectory by the chosen method (default: forward kinematics anchored on the stance foot),
+  and each foot's trajectory from the chain;
+- only foot sensors: stance and a zero-velocity-aided trajectory per foot (no pelvis);
+- anything else: orientations only (and joint angles for the joints whose two segments exist).
+
+Columns a trial's sensors cannot give are absent from the result, never filled with zeros.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import equinox as eqx
+import jax
+import numpy as np
+
+from . import gait as _gait
+from ._conventions import JOINT_ANGLE_NAMES, JOINTS, PLACEMENTS
+from ._kinematics import forward_kinematics, joint_angles
+from ._rotations import (
+    quat_canonical,
+    quat_conj,
+    quat_from_two_vectors,
+    quat_mul,
+    quat_normalize,
+    quat_rotate,
+)
+from ._skeleton import Skeleton, default_skeleton, skeleton_from_dict
+from ._trial import Trial
+from .displacement import (
+    ZuptConfig,
+    fk_displacement,
+    paper_displacement,
+    pelvis_heading,
+    signed_displacement,
+    support_side,
+    zupt_run,
+)
+from .orientation import VqfConfig, run_batched
+
+__all__ = ["ProcessConfig", "Result", "process", "result_columns", "write_results", "summary"]
+
+DISPLACEMENT_METHODS = ("fk", "signed", "paper", "paper_abs")
+
+
+class ProcessConfig(eqx.Module):
+    """What :func:`process` runs. Choices are static; gains and thresholds are traced leaves.
+
+    Attributes:
+        orientation: a filter config of :mod:`jaxmocap.orientation` (default: the VQF-class
+            filter with magnetometer if the trial has one).
+        stance: ``"shoe"`` (gyro + accelerometer likelihood ratio, default), ``"paper"`` (the
+            method of record's accelerometer norm) or ``"reference"`` (the trial's
+            ``contact_l/r`` reference columns, for isolating other stages).
+        shoe, paper: detector parameters.
+        displacement: ``"fk"`` (3-D chain from the stance foot), ``"signed"``, ``"paper"``
+            (Eq. 12–15 as printed) or ``"paper_abs"``; every method is also reported in
+            :attr:`Result.displacements` for comparison.
+        alignment: ``"standing"`` (tilt from the standing pose, one shared heading; mounting
+            heading from the sidecar's nominal ``sensor_to_segment``), ``"sidecar"`` (use the
+            sidecar's ``sensor_to_segment`` as is) or ``"none"`` (sensor = segment).
+        standing_s: length of the still standing period at the start (s).
+        flat_ground: level walking (anchors on the floor plane).
+        zupt: foot INS noise parameters (foot-only trials).
+    """
+
+    orientation: Any = VqfConfig()
+    stance: str = eqx.field(static=True, default="shoe")
+    shoe: _gait.ShoeConfig = _gait.ShoeConfig()
+    paper: _gait.PaperStanceConfig = _gait.PaperStanceConfig()
+    displacement: str = eqx.field(static=True, default="fk")
+    alignment: str = eqx.field(static=True, default="standing")
+    standing_s: float = eqx.field(static=True, default=1.0)
+    flat_ground: bool = eqx.field(static=True, default=True)
+    zupt: ZuptConfig = ZuptConfig()
+
+    def __check_init__(self):
+        if self.stance not in ("shoe", "paper", "reference"):
+            raise ValueError(
+                f"ProcessConfig.stance: 'shoe', 'paper' or 'reference', got {self.stance!r}"
+            )
+        if self.displacement not in DISPLACEMENT_METHODS:
+            raise ValueError(
+                f"ProcessConfig.displacement: one of {DISPLACEMENT_METHODS}, got "
+                f"{self.displacement!r}"
+            )
+        if self.alignment not in ("standing", "sidecar", "none"):
+            raise ValueError(
+                f"ProcessConfig.alignment: 'standing', 'sidecar' or 'none', got {self.alignment!r}"
+            )
+
+
+@dataclasses.dataclass(frozen=True)
+class Result:
+    """Per-trial results (NumPy arrays; ``None`` where the trial's sensors cannot give it).
+
+    Attributes:
+        time_s: ``(T,)``.
+        placements: placements with sensors, the order of the orientation arrays.
+        q_world_sensor, q_world_segment: ``(T, P, 4)``.
+        joint_angles_deg: ``(T, 6, 3)`` clinical angles (flexion, adduction, rotation) or None.
+        contact: ``(T, 2)`` bool ``[left, right]`` or None.
+        phase: ``(T,)`` int (see :data:`jaxmocap.gait.PHASE_NAMES`) or None.
+        pelvis_m: ``(T, 3)`` world pelvis trajectory of the chosen method, or None.
+        heading_rad: ``(T,)`` pelvis heading, or None.
+        feet_m: ``(T, 2, 3)`` foot trajectories (ankle from the chain, or foot INS), or None.
+        displacements: method name → ``(T, 2|3)`` trajectories, for comparison.
+        summary: JSON-serialisable summary (distance, final position, strides, cadence, ...).
+        warnings: human-readable warnings.
+    """
+
+    time_s: np.ndarray
+    placements: tuple[str, ...]
+    q_world_sensor: np.ndarray
+    q_world_segment: np.ndarray
+    joint_angles_deg: np.ndarray | None
+    contact: np.ndarray | None
+    phase: np.ndarray | None
+    pelvis_m: np.ndarray | None
+    heading_rad: np.ndarray | None
+    feet_m: np.ndarray | None
+    displacements: dict[str, np.ndarray]
+    summary: dict[str, Any]
+    warnings: tuple[str, ...]
+
+
+# --------------------------------------------------------------------------------------------
+# stages
+# --------------------------------------------------------------------------------------------
+
+
+@eqx.filter_jit
+def _orient(config, acc, gyr, mag, dt):
+    return run_batched(config, acc, gyr, mag, dt)
+
+
+def _skeleton_for(trial: Trial, warnings: list[str]) -> Skeleton:
+    subject = trial.meta.get("subject") or {}
+    lengths = subject.get("segment_lengths_m")
+    height = subject.get("height_m")
+    if lengths:
+        return skeleton_from_dict(lengths, height_m=height)
+    if height:
+        return default_skeleton(float(height))
+    warnings.append(
+        "no subject height or segment lengths in the sidecar: using a 1.75 m default skeleton "
+        "(displacement scales with leg length; give subject.height_m)"
+    )
+    return default_skeleton(1.75)
+
+
+def _standing_alignment(
+    q_ws: np.ndarray, placements: tuple[str, ...], nominal: Mapping[str, Any], n_stand: int
+) -> np.ndarray:
+    """``q_sensor_segment`` per placement ``(P, 4)`` from a standing pose.
+
+    Each segment's z axis is made vertical at standing (the accelerometer-based tilt of the
+    filter), and every segment is given the pelvis heading (one shared heading); the nominal
+    mounting (sidecar ``sensor_to_segment`` = ``q_segment_sensor``, identity if absent) fixes
+    the pelvis heading and the starting guess.
+    """
+    q_stand = np.asarray(
+        quat_normalize(np.mean(q_ws[:n_stand] * np.sign(q_ws[:n_stand, :, :1]), axis=0))
+    )
+    q_gs = np.array([nominal.get(p, [1.0, 0.0, 0.0, 0.0]) for p in placements], dtype=float)
+    q_wg = np.asarray(quat_mul(q_stand, quat_conj(q_gs)))
+    z = np.asarray(quat_rotate(q_wg, np.tile([0.0, 0.0, 1.0], (len(placements), 1))))
+    q_wg = np.asarray(
+        quat_mul(quat_from_two_vectors(z, np.tile([0.0, 0.0, 1.0], (len(placements), 1))), q_wg)
+    )
+    psi = np.asarray(pelvis_heading(q_wg))
+    ref = psi[placements.index("pelvis")] if "pelvis" in placements else None
+    if ref is not None:
+        d = ref - psi
+        q_yaw = np.stack([np.cos(d / 2), 0 * d, 0 * d, np.sin(d / 2)], -1)
+        q_wg = np.asarray(quat_mul(q_yaw, q_wg))
+    return np.asarray(quat_mul(quat_conj(q_stand), q_wg))
+
+
+def _stance(
+    config: ProcessConfig, trial: Trial, rate: float, warnings: list[str]
+) -> np.ndarray | None:
+    feet = ("foot_l", "foot_r")
+    if config.stance == "reference":
+        if all(f"contact_{s}" in trial.reference for s in "lr"):
+            return np.stack([np.asarray(trial.reference[f"contact_{s}"]) > 0.5 for s in "lr"], -1)
+        raise ValueError(
+            "ProcessConfig.stance='reference' but the trial has no ref_contact_l/r columns"
+        )
+    if not all(f in trial.sensors for f in feet):
+        present = [f for f in feet if f in trial.sensors]
+        if not present:
+            return None
+        warnings.append(f"only {present} has a foot sensor: contact of the other foot is unknown")
+    out = []
+    for f in feet:
+        if f not in trial.sensors:
+            out.append(np.zeros(trial.n_samples, dtype=bool))
+            continue
+        s = trial.sensors[f]
+        if config.stance == "shoe":
+            out.append(np.asarray(_gait.shoe_stance(s.acc, s.gyr, rate, config.shoe)))
+        else:
+            out.append(np.asarray(_gait.paper_stance(s.acc, rate, config.paper)))
+    return np.stack(out, -1)
+
+
+def support_contact(stance: np.ndarray) -> np.ndarray:
+    """Ground contact for the anchored chain from zero-velocity stance ``(T, 2)``.
+
+    Zero-velocity detectors (SHOE, the accelerometer norm) find the foot-flat part of stance;
+    a walking foot is on the ground longer (heel strike before, push-off on the toe after).
+    The last foot found still keeps support until the other foot is found still, so some foot
+    always carries the body (no flight in walking), and the chain's heel/toe points roll.
+    """
+    st = np.asarray(stance, dtype=bool)
+    side = np.asarray(support_side(st))
+    onehot = np.stack([side == 0, side == 1], axis=-1)
+    return st | onehot
+
+
+def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
+    """Run the whole chain on one trial (see the module docstring for what runs when).
+
+    Args:
+        trial: a :class:`jaxmocap.Trial` (e.g. from :func:`jaxmocap.io.read_trial`).
+        config: :class:`ProcessConfig`.
+
+    Returns:
+        :class:`Result`. Raises ``ValueError`` naming the problem for unusable input (no
+        sensors, too few samples, non-finite samples outside the masks).
+    """
+    warnings: list[str] = []
+    placements = tuple(p for p in PLACEMENTS if p in trial.sensors)
+    if not placements:
+        raise ValueError(
+            f"trial has no sensors of the lower-body placements {PLACEMENTS}; it has "
+            f"{list(trial.sensors)} (rename them, e.g. with the dataset reader's placement=)"
+        )
+    t = np.asarray(trial.time_s, dtype=float)
+    if t.size < 10:
+        raise ValueError(f"trial has only {t.size} samples")
+    rate = trial.sampling_rate_hz
+    dt = np.diff(t, prepend=t[0] - 1.0 / rate)
+    for p in placements:
+        m = np.asarray(trial.mask[p])
+        if not m.all():
+            warnings.append(f"{p}: {int((~m).sum())} samples masked invalid (held values used)")
+        for k in ("acc", "gyr"):
+            arr = np.asarray(getattr(trial.sensors[p], k))
+            bad = ~np.isfinite(arr).all(axis=1)
+            if bad.any():
+                raise ValueError(f"{p}_{k}: non-finite value at sample {int(np.argmax(bad))}")
+
+    # --- orientation: one batched filter run over all sensors (batch inside the scan carry)
+    acc = np.stack([np.asarray(trial.sensors[p].acc) for p in placements], axis=1)
+    gyr = np.stack([np.asarray(trial.sensors[p].gyr) for p in placements], axis=1)
+    has_mag = all(trial.sensors[p].mag is not None for p in placements)
+    ocfg = config.orientation
+    if getattr(ocfg, "use_mag", False) and not has_mag:
+        ocfg = dataclasses.replace(ocfg, use_mag=False)
+        warnings.append("not every sensor has a magnetometer: 6-axis orientation (heading drifts)")
+    mag = (
+        np.stack([np.asarray(trial.sensors[p].mag) for p in placements], axis=1)
+        if getattr(ocfg, "use_mag", False)
+        else None
+    )
+    q_ws = np.asarray(_orient(ocfg, acc, gyr, mag, dt))  # (T, P, 4)
+
+    # --- alignment
+    n_stand = max(1, min(t.size, int(round(config.standing_s * rate))))
+    nominal = (
+        trial.meta.get("sensor_to_segment_nominal") or trial.meta.get("sensor_to_segment") or {}
+    )
+    if config.alignment == "none":
+        q_sg = np.tile([1.0, 0.0, 0.0, 0.0], (len(placements), 1))
+    elif config.alignment == "sidecar":
+        s2s = trial.meta.get("sensor_to_segment")
+        if not s2s:
+            raise ValueError(
+                "ProcessConfig.alignment='sidecar' but the sidecar has no sensor_to_segment"
+            )
+        q_sg = np.asarray(
+            quat_conj(np.array([s2s.get(p, [1, 0, 0, 0]) for p in placements], float))
+        )
+    else:
+        still = np.max(np.linalg.norm(gyr[:n_stand], axis=-1)) if n_stand > 1 else 0.0
+        if still > 0.5:
+            warnings.append(
+                f"the first {config.standing_s:g} s are not still (|gyr| up to {still:.2f} rad/s): "
+                "the standing alignment may be off"
+            )
+        q_sg = _standing_alignment(q_ws, placements, nominal, n_stand)
+    q_wg = np.asarray(quat_canonical(quat_mul(q_ws, q_sg[None])))
+
+    # --- kinematics (only with all seven segments)
+    full = placements == PLACEMENTS
+    angles = None
+    if full:
+        angles = np.rad2deg(np.asarray(jax.jit(joint_angles)(q_wg)))
+
+    # --- gait
+    contact = _stance(config, trial, rate, warnings)
+    phase = None if contact is None else np.asarray(_gait.gait_phase(contact[:, 0], contact[:, 1]))
+
+    # --- displacement
+    displacements: dict[str, np.ndarray] = {}
+    pelvis = heading = feet = None
+    if full and contact is not None:
+        sk = _skeleton_for(trial, warnings)
+        support = support_contact(contact)
+        fk = fk_displacement(sk, q_wg, support, flat_ground=config.flat_ground)
+        displacements["fk"] = np.asarray(fk.pelvis_m)
+        displacements["signed"] = np.asarray(signed_displacement(sk, q_wg, support))
+        displacements["paper"] = np.asarray(paper_displacement(sk, q_wg, support, mode="printed"))
+        displacements["paper_abs"] = np.asarray(paper_displacement(sk, q_wg, support, mode="abs"))
+        chosen = displacements[config.displacement]
+        if chosen.shape[1] == 2:  # planar methods: height from the chain
+            chosen = np.concatenate([chosen, displacements["fk"][:, 2:]], axis=1)
+        pelvis = chosen
+        heading = np.asarray(pelvis_heading(q_wg[:, 0]))
+        feet = np.asarray(forward_kinematics(sk, q_wg, pelvis).ankle)
+    elif contact is not None:
+        fl = []
+        for i, f in enumerate(("foot_l", "foot_r")):
+            if f not in trial.sensors:
+                continue
+            s = trial.sensors[f]
+            k = placements.index(f)
+            psi0 = float(np.asarray(pelvis_heading(q_wg[0, k])))
+            out = zupt_run(config.zupt, s.acc, s.gyr, contact[:, i], dt, heading_rad=psi0)
+            fl.append((i, np.asarray(out.pos)))
+        feet = np.full((t.size, 2, 3), np.nan)
+        for i, pos in fl:
+            feet[:, i] = pos
+        displacements["zupt"] = feet
+    summ = summary(t, contact, pelvis, feet, warnings)
+    return Result(
+        time_s=t,
+        placements=placements,
+        q_world_sensor=q_ws,
+        q_world_segment=q_wg,
+        joint_angles_deg=angles,
+        contact=contact,
+        phase=phase,
+        pelvis_m=pelvis,
+        heading_rad=heading,
+        feet_m=feet,
+        displacements=displacements,
+        summary=summ,
+        warnings=tuple(warnings),
+    )
+
+
+def _stride_lengths(feet: np.ndarray | None, contact: np.ndarray | None, t: np.ndarray) -> dict:
+    out: dict[str, list[float]] = {}
+    if feet is None or contact is None:
+        return out
+    for i, s in enumerate("lr"):
+        if not np.isfinite(feet[:, i]).all():
+            continue
+        st = _gait.strides(contact[:, i], t)
+        # foot position at the middle of the stance that starts each stride
+        lengths = []
+        for a, b in zip(st.start, st.end):
+            lengths.append(float(np.linalg.norm(feet[b, i, :2] - feet[a, i, :2])))
+        out[s] = lengths
+    return out
+
+
+def summary(t, contact, pelvis, feet, warnings) -> dict[str, Any]:
+    """The JSON summary: distance, final position, strides, cadence, stride lengths, warnings."""
+    out: dict[str, Any] = {"duration_s": float(t[-1] - t[0]), "warnings": list(warnings)}
+    if pelvis is not None:
+        d = np.linalg.norm(np.diff(pelvis[:, :2], axis=0), axis=1)
+        out["distance_m"] = float(np.sum(d))
+        out["final_position_m"] = [float(x) for x in pelvis[-1] - pelvis[0]]
+        out["net_displacement_m"] = float(np.linalg.norm(pelvis[-1, :2] - pelvis[0, :2]))
+    elif feet is not None:
+        for i, s in enumerate("lr"):
+            if np.isfinite(feet[:, i]).all():
+                d = np.linalg.norm(np.diff(feet[:, i, :2], axis=0), axis=1)
+                out[f"foot_{s}_distance_m"] = float(np.sum(d))
+                out[f"foot_{s}_final_position_m"] = [float(x) for x in feet[-1, i] - feet[0, i]]
+    if contact is not None:
+        g = _gait.summarize(contact[:, 0], contact[:, 1], t)
+        out.update(
+            {
+                "strides_l": g.n_strides_l,
+                "strides_r": g.n_strides_r,
+                "cadence_steps_min": _finite(g.cadence_steps_min),
+                "stride_time_s": _finite(g.stride_time_s),
+                "stance_fraction": _finite(g.stance_fraction),
+                "double_support_fraction": _finite(g.double_support_fraction),
+                "stance_to_swing": g.stance_to_swing,
+            }
+        )
+        out["stride_lengths_m"] = _stride_lengths(feet, contact, t)
+    return out
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+# --------------------------------------------------------------------------------------------
+# results out
+# --------------------------------------------------------------------------------------------
+
+
+def result_columns(result: Result) -> dict[str, np.ndarray]:
+    """The result table of ``DESIGN.md`` as ``{column: (T,) array}`` (absent columns omitted)."""
+    cols: dict[str, np.ndarray] = {"time_s": result.time_s}
+    if result.pelvis_m is not None:
+        for k, ax in enumerate("xyz"):
+            cols[f"pelvis_{ax}_m"] = result.pelvis_m[:, k]
+    if result.heading_rad is not None:
+        cols["heading_rad"] = result.heading_rad
+    if result.contact is not None:
+        cols["contact_l"] = result.contact[:, 0].astype(np.int8)
+        cols["contact_r"] = result.contact[:, 1].astype(np.int8)
+        cols["phase"] = result.phase.astype(np.int8)
+    if result.joint_angles_deg is not None:
+        for j, joint in enumerate(JOINTS):
+            name, side = joint.rsplit("_", 1)
+            for a, ang in enumerate(JOINT_ANGLE_NAMES):
+                cols[f"{name}_{side}_{ang}_deg"] = result.joint_angles_deg[:, j, a]
+    for k, p in enumerate(result.placements):
+        for c, comp in enumerate("wxyz"):
+            cols[f"{p}_q{comp}"] = result.q_world_segment[:, k, c]
+    if result.feet_m is not None:
+        for i, s in enumerate("lr"):
+            if np.isfinite(result.feet_m[:, i]).all():
+                for k, ax in enumerate("xyz"):
+                    cols[f"foot_{s}_{ax}_m"] = result.feet_m[:, i, k]
+    return cols
+
+
+def write_results(result: Result, out: str | Path, *, plots: bool = True) -> dict[str, Path]:
+    """Write ``<out>.csv`` (or ``.parquet``), ``<out>.json`` (summary) and PNG plots.
+
+    Args:
+        result: from :func:`process`.
+        out: output path; its suffix picks the table format (``.csv`` default, ``.parquet``).
+        plots: also write ``<stem>_trajectory.png`` and ``<stem>_phases.png`` (needs
+            matplotlib, the ``plot`` extra; skipped with a warning if missing).
+
+    Returns:
+        ``{"table": path, "summary": path, ...}``.
+    """
+    import pyarrow as pa
+
+    out = Path(out)
+    if out.suffix not in (".csv", ".parquet"):
+        out = out.with_suffix(".csv")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cols = result_columns(result)
+    table = pa.table({k: np.asarray(v) for k, v in cols.items()})
+    if out.suffix == ".parquet":
+        import pyarrow.parquet as pq
+
+        pq.write_table(table, out)
+    else:
+        import pyarrow.csv as pacsv
+
+        pacsv.write_csv(table, out)
+    paths = {"table": out}
+    js = out.with_suffix(".json")
+    js.write_text(json.dumps(result.summary, indent=2))
+    paths["summary"] = js
+    if plots:
+        try:
+            from ._plots import plot_phases, plot_trajectory
+        except ImportError:  # pragma: no cover - matplotlib missing
+            result.summary.setdefault("warnings", []).append("matplotlib missing: no plots")
+        else:
+            paths["trajectory_png"] = plot_trajectory(
+                result, out.with_name(out.stem + "_trajectory.png")
+            )
+            if result.contact is not None:
+                paths["phases_png"] = plot_phases(result, out.with_name(out.stem + "_phases.png"))
+    return paths
