@@ -73,9 +73,23 @@ def _journal_frames(path):
 
 _RECORDER = (
     "import sys; from jaxmocap.io.serial import record; "
+    "show = (lambda line: print(line, file=sys.stderr, flush=True)) if sys.argv[3:] else None; "
     "r = record(sys.argv[1], sys.argv[2], rate_hz=100.0, flush_every_frames=10, "
-    "flush_interval_s=1000.0); print(r.reason, r.stats.frames)"
+    "flush_interval_s=1000.0, status=show, status_interval_s=0.0); "
+    "print(r.reason, r.stats.frames)"
 )
+
+
+def _wait_status(proc, n_frames, timeout=60.0):
+    """Read the recorder's status lines until one reports ``n_frames`` decoded frames."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        line = proc.stderr.readline()
+        if not line:
+            raise AssertionError(f"recorder exited early (rc={proc.poll()})")
+        if f" {n_frames} fr |" in line:
+            return
+    raise AssertionError(f"recorder never reported {n_frames} frames")
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -88,7 +102,11 @@ def procs(tmp_path_factory):
     out = {"kill": d / "k.parquet", "int": d / "c.parquet"}
     pipes = dict(stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
     started = {
-        k: subprocess.Popen([sys.executable, "-c", _RECORDER, ptys[k].name, str(out[k])], **pipes)
+        k: subprocess.Popen(
+            [sys.executable, "-c", _RECORDER, ptys[k].name, str(out[k])]
+            + (["status"] if k == "int" else []),
+            **pipes,
+        )
         for k in ptys
     }
     probe = "import sys, jaxmocap, jaxmocap.io; print('serial' in sys.modules)"
@@ -255,11 +273,20 @@ def _record_in_thread(port, out, **kw):
 def test_unplug_mid_stream_keeps_everything_read(tmp_path):
     out = tmp_path / "u.parquet"
     with PtyPort() as pty:
-        th, box = _record_in_thread(pty.name, out, rate_hz=100.0, flush_interval_s=10.0)
+        lines = []
+        th, box = _record_in_thread(
+            pty.name,
+            out,
+            rate_hz=100.0,
+            flush_interval_s=10.0,
+            status=lines.append,
+            status_interval_s=0.0,
+        )
         _wait(journal_path_for(out).exists, what="recorder start")
         for i in range(50):
             pty.write(_frame(i, 0) + _frame(i, 3))
         pty.write(_frame(50, 0)[:12])  # torn by the unplug
+        _wait(lambda: any(" 100 fr |" in x for x in lines[-3:]), what="100 frames decoded")
         assert pty.drain(10.0)
         pty.unplug()  # the cable is pulled: pyserial raises SerialException
         th.join(30)
@@ -280,10 +307,11 @@ def test_kill9_loses_only_the_unflushed_block_and_next_start_recovers(procs):
     journal = journal_path_for(out)
     try:
         _wait(journal.exists, 90, "recorder subprocess start")
-        pty.write(b"".join(_frame(i) for i in range(20)))
-        _wait(lambda: len(_journal_frames(journal)) == 20, 30, "first 20 frames on disk")
+        for k in (10, 20):  # exactly flush_every_frames each time, however the reads split
+            pty.write(b"".join(_frame(i) for i in range(k - 10, k)))
+            _wait(lambda k=k: len(_journal_frames(journal)) == k, 30, f"{k} frames on disk")
         pty.write(b"".join(_frame(i) for i in range(20, 25)))  # < flush_every_frames
-        assert pty.drain(10.0)  # the recorder has read them: they are pending
+        assert pty.drain(10.0)  # the recorder has (very likely) read them: they are pending
         time.sleep(0.2)
     finally:
         proc.send_signal(signal.SIGKILL)
@@ -317,8 +345,7 @@ def test_ctrl_c_flushes_and_converts(procs):
     try:
         _wait(journal_path_for(out).exists, 90, "recorder subprocess start")
         pty.write(b"".join(_frame(i) + _frame(i, 6) for i in range(25)))
-        assert pty.drain(10.0)
-        time.sleep(0.3)
+        _wait_status(proc, 50)  # all 50 decoded (flush_every_frames=10: up to 9 pending)
     finally:
         proc.send_signal(signal.SIGINT)
         stdout, stderr = proc.communicate(timeout=60)
@@ -429,9 +456,13 @@ def test_csv_mode_through_pty_with_emulator_and_wrap(tmp_path):
     src = synthetic_source(100.0, 0.5, 2)
     emu = Emulator(src, 100.0, mode="csv", t0_us=(1 << 32) * 1000 - 200_000)  # millis() wraps
     with PtyPort() as pty:
-        th, box = _record_in_thread(pty.name, out, mode="csv", rate_hz=100.0)
+        lines = []
+        th, box = _record_in_thread(
+            pty.name, out, mode="csv", rate_hz=100.0, status=lines.append, status_interval_s=0.0
+        )
         _wait(journal_path_for(out).exists, what="recorder start")
         emu.run(pty.write, realtime=False)
+        _wait(lambda: any(" 100 fr |" in x for x in lines[-3:]), what="100 lines decoded")
         assert pty.drain(10.0)
         pty.unplug()
         th.join(30)

@@ -82,7 +82,7 @@ def _run(args: argparse.Namespace) -> int:
             time.sleep(args.wait_s)
         try:
             ticks = emu.run(port.write, duration_s=args.duration_s)
-            port.drain(timeout_s=10.0)
+            port.drain(timeout_s=10.0, settle_s=0.25)
         except KeyboardInterrupt:
             ticks = -1
         print(

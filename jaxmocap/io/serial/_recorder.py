@@ -331,6 +331,7 @@ def format_status(stats: StreamStats, elapsed_s: float, placements=PLACEMENTS, n
     rate = stats.frames / elapsed_s if elapsed_s > 0 else 0.0
     parts = [
         f"{elapsed_s:7.1f} s",
+        f"{stats.frames} fr",
         f"{rate:7.0f} fr/s",
         f"drop {stats.dropped}",
         f"dup {stats.duplicates}",
