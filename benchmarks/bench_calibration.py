@@ -283,7 +283,10 @@ def to_md(res):
         "# bench_calibration",
         "",
         f"jax {res['versions']['jax']}, optimistix {res['versions']['optimistix']}, "
-        f"scipy {res['versions']['scipy']}; device {res['device']}; float64.",
+        f"scipy {res['versions']['scipy']}; device {res['device']}; float64. "
+        f"{res['cpu_count']} CPUs, 1-min load average at start "
+        f"{res['load_average_1min_at_start']:.1f} (shared machine: times vary several-fold "
+        "between runs when other jobs run; compare within one run only).",
         "",
         "## Ferraris vs imucal expected result (annotated_session.csv)",
         "",
@@ -302,8 +305,8 @@ def to_md(res):
         f"steady {f['ferraris_time_s']['steady'] * 1e3:.2f} ms.",
         "",
         "| session | gravity-norm RMS after (m/s²) | turn-angle error (°) "
-        "| static rate RMS (rad/s) |",
-        "|---|---|---|---|",
+        "| static rate RMS (rad/s) | max abs K_ga / s.e. |",
+        "|---|---|---|---|---|",
     ]
     for name, q in [
         ("annotated (raw counts)", f["annotated_session_quality"]),
@@ -311,7 +314,8 @@ def to_md(res):
     ]:
         lines.append(
             f"| {name} | {q['gravity_norm_rms_m_s2']:.4f} | "
-            f"{q['rotation_angle_error_deg']:.2e} | {q['static_rate_rms_rad_s']:.4f} |"
+            f"{q['rotation_angle_error_deg']:.2e} | {q['static_rate_rms_rad_s']:.4f} | "
+            f"{q['g_sensitivity_max_abs_over_se']:.1f} |"
         )
     lines += [
         "",
@@ -381,6 +385,8 @@ def main():
         },
         "device": str(jax.devices()[0]),
         "platform": platform.platform(),
+        "load_average_1min_at_start": os.getloadavg()[0],
+        "cpu_count": os.cpu_count(),
     }
     res["ferraris"] = ferraris_part(write_records)
     res["mag"] = mag_part()
