@@ -67,6 +67,8 @@ _HEIGHT_SMOOTH_S = 0.08  # half width of the pelvis-height smoothing (s)
 _TOE_RATE = 1.0
 # pelvis progression at mid double support, as a fraction of the step from the trailing foot
 _PELVIS_AT_DS = 0.72
+_PELVIS_AT_DS_FIRST = 0.62
+_PELVIS_AT_DS_LAST = 0.68
 # swing via points (at 1/4, 1/2, 3/4 of the swing time): fraction of the ankle's path covered;
 # foot pitch early and at mid swing as fractions of the toe-off angle (the foot keeps pointing
 # down after toe off, Winter 2009) and late as a fraction of the heel-strike angle; toe height
@@ -651,7 +653,10 @@ def _pelvis_plan(plan, params, t_end_walk):
         st = steps[k - 1]
         nxt = steps[k]
         kt.append(0.5 * (st.t_hs + nxt.t_to))
-        ks.append(a[k - 1] + _PELVIS_AT_DS * (a[k] - a[k - 1]))
+        # the first and last steps are slower (the walker accelerates / brakes): the pelvis
+        # is further behind at their heel strike, as in gait initiation and termination
+        frac = _PELVIS_AT_DS_FIRST if k == 1 else _PELVIS_AT_DS_LAST if k == n else _PELVIS_AT_DS
+        ks.append(a[k - 1] + frac * (a[k] - a[k - 1]))
     w = min(_PROGRESSION_SMOOTH_S, 0.45 * (kt[0] - t0), 0.45 * (t_end_walk - kt[-1]))
     kt = np.asarray([t0 + w, *kt, t_end_walk - w])
     ks = np.asarray([0.0, *ks, a[n]])
