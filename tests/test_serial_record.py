@@ -446,6 +446,8 @@ def test_port_discovery_is_injectable():
         open_port("auto", lister=lambda: [])
     with pytest.raises(ValueError, match="found 2"):
         open_port("auto", lister=lambda: ["/dev/a", "/dev/b"])
+    with pytest.raises(ValueError, match="cannot open serial port '/dev/nonexistent-tty'"):
+        open_port("/dev/nonexistent-tty")
 
 
 # --- emulator and CLI ---------------------------------------------------------------------

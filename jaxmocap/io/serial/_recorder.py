@@ -309,7 +309,8 @@ def open_port(
     already open serial-like object, returned as is).
 
     Raises:
-        ValueError: ``"auto"`` found no port, or more than one (naming them).
+        ValueError: ``"auto"`` found no port, or more than one (naming them), or the port
+            cannot be opened (naming it and the reason).
     """
     if not isinstance(port, str):
         return port
@@ -322,7 +323,10 @@ def open_port(
                 f"--port auto: found {len(names)} serial ports {names}; name one with --port"
             )
         port = names[0]
-    return serial.serial_for_url(port, baudrate=baud, timeout=read_timeout_s)
+    try:
+        return serial.serial_for_url(port, baudrate=baud, timeout=read_timeout_s)
+    except (serial.SerialException, OSError) as err:
+        raise ValueError(f"cannot open serial port {port!r}: {err}") from err
 
 
 def format_status(stats: StreamStats, elapsed_s: float, placements=PLACEMENTS, now=None) -> str:
