@@ -774,3 +774,27 @@ def test_error_misspelt_reference_prefix_suggests(tmp_path):
     rows = [r + [1] for r in basic_rows()]
     p = write_csv_text(tmp_path / "e.csv", cols, rows)
     _raises(p, "'red_contact_l'", "did you mean 'ref_contact_l'")
+
+
+@pytest.mark.parametrize(
+    "side,key",
+    [
+        ({"sampling_rate_hz": -5}, "sampling_rate_hz"),
+        ({"subject": {"height_m": "tall"}}, "subject.height_m"),
+        ({"subject": {"segment_lengths_m": {"thigh": 45}}}, "subject.segment_lengths_m.thigh"),
+        ({"sensor_to_segment": {"pelvis": [1, 0, 0]}}, "sensor_to_segment.pelvis"),
+        ({"sensor_to_segment": {"pelvis": [2, 0, 0, 0]}}, "sensor_to_segment.pelvis"),
+        ({"route": {"kind": "zigzag"}}, "route.kind"),
+    ],
+)
+def test_error_sidecar_values_name_the_key(tmp_path, side, key):
+    p = write_csv_text(tmp_path / "s.csv", basic_columns(), basic_rows())
+    (tmp_path / "s.json").write_text(json.dumps(side))
+    with pytest.raises(TrialFormatError, match=rf"s\.json: key '{key}'"):
+        read_trial(p)
+
+
+def test_sidecar_unknown_keys_pass_through(tmp_path):
+    p = write_csv_text(tmp_path / "s.csv", basic_columns(), basic_rows())
+    (tmp_path / "s.json").write_text(json.dumps({"device": {"model": "X"}, "axes": "ENU"}))
+    assert read_trial(p).meta["device"] == {"model": "X"}

@@ -540,7 +540,52 @@ def _read_sidecar(path: Path) -> dict | None:
         raise TrialFormatError(
             f"{side}: key 'format' is {fmt!r}; this reader understands {TRIAL_FORMAT!r}"
         )
+    _validate_sidecar(meta, str(side))
     return meta
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _validate_sidecar(meta: dict, side: str) -> None:
+    """Check the documented sidecar keys (all optional); others pass through untouched."""
+
+    def need(ok: bool, key: str, what: str, value: Any) -> None:
+        if not ok:
+            raise TrialFormatError(f"{side}: key {key!r} must be {what}, got {value!r}")
+
+    if (v := meta.get("sampling_rate_hz")) is not None:
+        need(_is_number(v) and v > 0, "sampling_rate_hz", "a positive number (Hz)", v)
+    if (subj := meta.get("subject")) is not None:
+        need(isinstance(subj, dict), "subject", "an object", subj)
+        if (v := subj.get("height_m")) is not None:
+            need(_is_number(v) and 0 < v < 3, "subject.height_m", "a height in metres", v)
+        if (seg := subj.get("segment_lengths_m")) is not None:
+            need(isinstance(seg, dict), "subject.segment_lengths_m", "an object", seg)
+            for k, v in seg.items():
+                need(
+                    _is_number(v) and 0 < v < 2,
+                    f"subject.segment_lengths_m.{k}",
+                    "a length in metres",
+                    v,
+                )
+    if (s2s := meta.get("sensor_to_segment")) is not None:
+        need(isinstance(s2s, dict), "sensor_to_segment", "an object", s2s)
+        for k, q in s2s.items():
+            ok = (
+                isinstance(q, list)
+                and len(q) == 4
+                and all(_is_number(c) for c in q)
+                and abs(math.sqrt(sum(c * c for c in q)) - 1.0) < 1e-3
+            )
+            need(ok, f"sensor_to_segment.{k}", "a unit quaternion [w, x, y, z]", q)
+    if (route := meta.get("route")) is not None:
+        need(isinstance(route, dict), "route", "an object", route)
+        if (v := route.get("kind")) is not None:
+            need(v in ("straight", "circle", "free"), "route.kind", "straight|circle|free", v)
+        if (v := route.get("length_m")) is not None:
+            need(_is_number(v) and v >= 0, "route.length_m", "a length in metres", v)
 
 
 # --------------------------------------------------------------------------------------------
