@@ -5,21 +5,24 @@ the journal and ``fsync``-ed
 
 - as soon as ``flush_every_frames`` decoded frames are pending, and
 - at the first check after ``flush_interval_s`` has passed since the last flush (checked after
-  every read, and a read waits at most ``read_timeout_s``).
+  every read, and a read waits at most ``read_timeout_s``)
 
-So a ``kill -9`` (or a crash, or power loss) loses at most the pending block: fewer than
-``flush_every_frames`` frames plus those of the last read, at most ``flush_interval_s +
-read_timeout_s`` of data. On Ctrl-C (``KeyboardInterrupt``), ``SIGTERM`` (inside
-:func:`record`), a pulled cable (pyserial's ``SerialException`` or ``OSError``), or the end of
-``duration_s`` / ``max_frames``, the pending block is flushed and the journal is converted
-into the trial file: nothing received is lost. Bytes still in the operating system's buffer
-when the cable is pulled never reach the program (Linux discards a hung-up tty's input), as
-with any recorder. Reads take what is waiting (``read(1)`` then ``read(in_waiting)``) so a
-disconnect never throws away bytes already read into pyserial's own buffer.
+(defaults: 1000 frames, 0.2 s, 0.05 s). So a ``kill -9`` (or a crash, or power loss) loses
+at most the pending block: fewer than ``flush_every_frames`` frames plus those of the last
+read, about ``flush_interval_s + read_timeout_s`` of data. On Ctrl-C
+(``KeyboardInterrupt``), ``SIGTERM`` (inside :func:`record`), a pulled cable (pyserial's
+``SerialException`` or ``OSError``), or the end of ``duration_s`` / ``max_frames``, the
+pending block is flushed and the journal is converted into the trial file: nothing received
+is lost. Bytes still in the operating system's buffer when the cable is pulled never reach
+the program (Linux discards a hung-up tty's input), as with any recorder. Reads take what is
+waiting (``read(1)`` then ``read(in_waiting)``) so a disconnect never throws away bytes
+already read into pyserial's own buffer.
 
-The journal is ``<out>.journal`` next to the output. If one is found when recording starts,
-the previous session ended without conversion: it is recovered (:func:`recover`) into
-``<stem>.recovered-<n><suffix>`` before the new recording begins.
+The journal is ``<out>.journal`` next to the output; it is removed after conversion unless
+the trial could not hold every accepted sample (grid collisions, see :mod:`._align`). If a
+journal is found when recording starts, the previous session ended without conversion: it
+is recovered (:func:`recover`) into ``<stem>.recovered-<n><suffix>`` before the new
+recording begins.
 """
 
 from __future__ import annotations
@@ -244,15 +247,17 @@ class Recorder:
     def finish(self, out_path: str | Path, *, keep_journal: bool = False):
         """Flush, close, convert the journal into ``out_path``; returns the trial.
 
-        The journal is deleted only after the trial file is written (``keep_journal`` keeps
-        it). If conversion fails the journal stays, and the error propagates.
+        The journal is deleted only after the trial file is written, and only when the trial
+        holds every accepted sample (no grid collisions); ``keep_journal`` always keeps it. If
+        conversion fails the journal stays, and the error propagates.
         """
         from .. import write_trial
 
         self.close()
         trial = recover(self.journal_path, rate_hz=self.rate_hz)
         write_trial(trial, out_path)
-        if not keep_journal:
+        left_out = sum(trial.meta["serial"].get("collisions", {}).values())
+        if not keep_journal and not left_out:
             self.journal_path.unlink()
         return trial
 
