@@ -798,3 +798,27 @@ def test_sidecar_unknown_keys_pass_through(tmp_path):
     p = write_csv_text(tmp_path / "s.csv", basic_columns(), basic_rows())
     (tmp_path / "s.json").write_text(json.dumps({"device": {"model": "X"}, "axes": "ENU"}))
     assert read_trial(p).meta["device"] == {"model": "X"}
+
+
+def test_write_is_atomic_and_validates_meta(tmp_path):
+    trial = make_trial()
+    write_trial(trial, tmp_path / "a.csv")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.csv", "a.json"]
+    bad = trial.with_meta(subject={"height_m": 175})
+    with pytest.raises(TrialFormatError, match="subject.height_m"):
+        write_trial(bad, tmp_path / "b.csv")
+    assert not (tmp_path / "b.csv").exists()
+    before = (tmp_path / "a.csv").read_bytes()
+    with pytest.raises(ValueError):
+        write_trial(Trial.from_arrays(np.array([0.0, 0.0]), {}), tmp_path / "a.csv")
+    assert (tmp_path / "a.csv").read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.csv", "a.json"]
+
+
+def test_report_as_dicts_is_json_ready(tmp_path):
+    rows = basic_rows(30)
+    rows[3][1] = ""
+    p = write_csv_text(tmp_path / "r.csv", basic_columns(), rows)
+    _, rep = read_trial_with_report(p)
+    d = json.loads(json.dumps(rep.as_dicts()))
+    assert d[0]["column"] == "pelvis_acc_x" and d[0]["rows"] == [3, 3]

@@ -32,6 +32,7 @@ import gzip
 import io
 import json
 import math
+import os
 import re
 import warnings
 from collections.abc import Mapping
@@ -157,6 +158,10 @@ class TrialReport:
 
     def of_kind(self, kind: str) -> tuple[TrialIssue, ...]:
         return tuple(w for w in self.warnings if w.kind == kind)
+
+    def as_dicts(self) -> list[dict[str, Any]]:
+        """The findings as JSON-ready dicts (for result summaries)."""
+        return [dataclasses.asdict(w) for w in self.warnings]
 
     def __str__(self) -> str:
         head = f"{self.file}: {self.n_rows} rows -> {self.n_samples} samples"
@@ -1245,26 +1250,38 @@ def write_trial(trial: Trial, path: str | Path, *, format: str | None = None) ->
         raise ValueError(f"time_s is not strictly increasing at rows {r}->{r + 1}")
     meta = trial.meta
     meta.setdefault("format", TRIAL_FORMAT)
+    side = _stem_path(path).with_suffix(".json")
+    _validate_sidecar(meta, f"{side} (from trial.meta)")
     side_text = json.dumps(meta, indent=2, sort_keys=True)
     table = pa.table(dict(zip(names, cols)))
     path.parent.mkdir(parents=True, exist_ok=True)
-    if fmt == "parquet":
-        import pyarrow.parquet as pq
+    # Write next to the target and rename: a crash (or a recorder killed mid-write) never
+    # leaves a truncated trial under the real name.
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        if fmt == "parquet":
+            import pyarrow.parquet as pq
 
-        table = table.replace_schema_metadata({TRIAL_FORMAT: json.dumps(meta, sort_keys=True)})
-        pq.write_table(table, path, compression="zstd")
-    else:
-        import pyarrow.csv as pacsv
-
-        # The header is written by hand: pyarrow quotes header names whatever the options.
-        opts = pacsv.WriteOptions(include_header=False, quoting_style="none")
-        header = (",".join(names) + "\n").encode()
-        if _is_gz(path):
-            out = pa.CompressedOutputStream(str(path), "gzip")
+            table = table.replace_schema_metadata({TRIAL_FORMAT: json.dumps(meta, sort_keys=True)})
+            pq.write_table(table, tmp, compression="zstd")
         else:
-            out = pa.OSFile(str(path), "wb")
-        with out:
-            out.write(header)
-            pacsv.write_csv(table, out, write_options=opts)
-    _stem_path(path).with_suffix(".json").write_text(side_text + "\n", encoding="utf-8")
+            import pyarrow.csv as pacsv
+
+            # The header is written by hand: pyarrow quotes header names whatever the options.
+            opts = pacsv.WriteOptions(include_header=False, quoting_style="none")
+            header = (",".join(names) + "\n").encode()
+            if _is_gz(path):
+                out = pa.CompressedOutputStream(str(tmp), "gzip")
+            else:
+                out = pa.OSFile(str(tmp), "wb")
+            with out:
+                out.write(header)
+                pacsv.write_csv(table, out, write_options=opts)
+        side_tmp = side.with_name(f".{side.name}.{os.getpid()}.tmp")
+        side_tmp.write_text(side_text + "\n", encoding="utf-8")
+        os.replace(tmp, path)
+        os.replace(side_tmp, side)
+    finally:
+        for leftover in (tmp, side.with_name(f".{side.name}.{os.getpid()}.tmp")):
+            leftover.unlink(missing_ok=True)
     return path
