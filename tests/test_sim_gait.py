@@ -413,3 +413,15 @@ def test_property_random_walks(height, cadence, stride_ratio, radius, seed):
         )  # ... fixed, or a heel->toe switch
     assert np.degrees(m.joint_angles_rad[:, [1, 4], 0]).min() >= 2.8
     assert np.linalg.norm(m.pelvis_pos_m[-1, :2] - route.xy_m[-1]) < 1e-6
+
+
+def test_initiation_shifts_weight_to_stance_foot(straight_walk):
+    """Before the first toe off the pelvis moves only toward the foot that stays (no wrong way)."""
+    m, _ = straight_walk
+    first = GaitParams().first_foot  # "right" steps first: the weight goes onto the left foot
+    to_first = m.events["toe_off_r" if first == "right" else "toe_off_l"][0]
+    sel = m.time_s <= to_first
+    lateral = m.pelvis_pos_m[sel, 1] - m.pelvis_pos_m[0, 1]  # route along +x: y is leftward
+    sign = 1.0 if first == "right" else -1.0
+    assert (sign * lateral).min() > -1e-9
+    assert (sign * lateral).max() > 0.005

@@ -820,7 +820,11 @@ def generate_walk(
         raise ValueError(f"generate_walk: pelvis progression goes backwards at t={t[i]:.3f} s")
     ph = _phase(t, pp)
     ct = pp["ct"]
-    env = _smooth7((t - t0) / (ct[0] - t0)) * _smooth7((t_end_motion - t) / (t_end_motion - ct[-1]))
+    # envelope of the pelvis oscillations: it opens where the sway toward the first stance foot
+    # starts (phase -1/2, so the pelvis never sways the wrong way first) and closes likewise
+    t_a = max(t0, ct[0] - 0.5 / pp["v0"])
+    t_b = min(t_end_motion, ct[-1] + 0.5 / pp["v1"])
+    env = _smooth7((t - t_a) / (ct[0] - t_a)) * _smooth7((t_b - t) / (t_b - ct[-1]))
     sgn0 = _SIDE_SIGN[plan["trail"]]  # the stance side at phase 0
     xy_r, heading = route.at(s_p)
     normal = np.stack([-np.sin(heading), np.cos(heading)], -1)
