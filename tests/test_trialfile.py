@@ -784,7 +784,8 @@ def test_error_misspelt_reference_prefix_suggests(tmp_path):
         ({"subject": {"segment_lengths_m": {"thigh": 45}}}, "subject.segment_lengths_m.thigh"),
         ({"sensor_to_segment": {"pelvis": [1, 0, 0]}}, "sensor_to_segment.pelvis"),
         ({"sensor_to_segment": {"pelvis": [2, 0, 0, 0]}}, "sensor_to_segment.pelvis"),
-        ({"route": {"kind": "zigzag"}}, "route.kind"),
+        ({"route": {"kind": 3}}, "route.kind"),
+        ({"route": {"length_m": -1}}, "route.length_m"),
     ],
 )
 def test_error_sidecar_values_name_the_key(tmp_path, side, key):

@@ -588,7 +588,8 @@ def _validate_sidecar(meta: dict, side: str) -> None:
     if (route := meta.get("route")) is not None:
         need(isinstance(route, dict), "route", "an object", route)
         if (v := route.get("kind")) is not None:
-            need(v in ("straight", "circle", "free"), "route.kind", "straight|circle|free", v)
+            # DESIGN lists straight|circle|free; the simulator adds "waypoints": any name.
+            need(isinstance(v, str) and bool(v), "route.kind", "a name (straight, circle, ...)", v)
         if (v := route.get("length_m")) is not None:
             need(_is_number(v) and v >= 0, "route.length_m", "a length in metres", v)
 
