@@ -385,7 +385,8 @@ def test_cli_emulate_synthetic_then_record(tmp_path, capsys):
     # every decoded sample equals the synthetic source at its sequence number, to quantisation
     src = synthetic_source(50.0, 1.0, 3)
     r = Ranges()
-    frames = _journal_frames(journal_path_for(out))
+    assert not journal_path_for(out).exists()  # kept, but not as an orphan
+    frames = _journal_frames(out.with_name("e.parquet.journal.done"))
     assert sorted((f.sensor, f.seq) for f in frames) == [
         (s, i) for s in range(3) for i in range(50)
     ]
@@ -584,3 +585,14 @@ def test_rate_mismatch_warns_and_device_rate_is_used_by_default():
     assert auto.meta["serial"]["warnings"] == [] and auto.n_samples == 400
     assert np.asarray(auto.mask["pelvis"]).all()
     assert _ids(np.asarray(auto.sensors["pelvis"].acc)[:, 0]) == list(range(400))
+
+
+def test_journal_kept_when_trial_leaves_samples_out(tmp_path):
+    out = tmp_path / "j.parquet"
+    rec = Recorder(journal_path_for(out), FrameParser(), rate_hz=100.0).open()
+    rec.ingest(b"".join(encode_frame(0, i, i * 9950, [i, 0, 0], [0] * 3) for i in range(400)))
+    trial = rec.finish(out)
+    assert trial.meta["serial"]["collisions"]["pelvis"] == 2
+    assert not journal_path_for(out).exists()  # not an orphan: it was converted
+    assert rec.journal_path == out.with_name("j.parquet.journal.done")
+    assert len(_journal_frames(rec.journal_path)) == 400  # the 2 left out are still on disk

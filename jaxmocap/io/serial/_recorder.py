@@ -19,7 +19,8 @@ waiting (``read(1)`` then ``read(in_waiting)``) so a disconnect never throws awa
 already read into pyserial's own buffer.
 
 The journal is ``<out>.journal`` next to the output; it is removed after conversion unless
-the trial could not hold every accepted sample (grid collisions, see :mod:`._align`). If a
+the trial could not hold every accepted sample (grid collisions, see :mod:`._align`) or it is
+to be kept: then it becomes ``<out>.journal.done``. If a
 journal is found when recording starts, the previous session ended without conversion: it
 is recovered (:func:`recover`) into ``<stem>.recovered-<n><suffix>`` before the new
 recording begins.
@@ -248,8 +249,10 @@ class Recorder:
         """Flush, close, convert the journal into ``out_path``; returns the trial.
 
         The journal is deleted only after the trial file is written, and only when the trial
-        holds every accepted sample (no grid collisions); ``keep_journal`` always keeps it. If
-        conversion fails the journal stays, and the error propagates.
+        holds every accepted sample (no grid collisions); otherwise, or with ``keep_journal``,
+        it is renamed ``<journal>.done`` (``.done-2`` ...: :attr:`journal_path` follows) so
+        that it is not taken for an orphan. If conversion fails the journal stays, and the
+        error propagates.
         """
         from .. import write_trial
 
@@ -259,6 +262,14 @@ class Recorder:
         left_out = sum(trial.meta["serial"].get("collisions", {}).values())
         if not keep_journal and not left_out:
             self.journal_path.unlink()
+        else:  # converted: move it out of the way of orphan detection
+            done = self.journal_path.with_name(self.journal_path.name + ".done")
+            n = 1
+            while done.exists():
+                n += 1
+                done = self.journal_path.with_name(f"{self.journal_path.name}.done-{n}")
+            os.replace(self.journal_path, done)
+            self.journal_path = done
         return trial
 
 
@@ -368,7 +379,7 @@ class RecordResult:
         reason: why it stopped: ``"duration"``, ``"max_frames"``, ``"interrupted"``,
             ``"disconnected"``, ``"stopped"``.
         recovered: trial files written from an orphaned journal found at start.
-        journal_path: the journal (deleted after conversion unless kept).
+        journal_path: the journal (deleted after conversion, or renamed ``.done`` if kept).
     """
 
     path: Path | None
@@ -517,7 +528,7 @@ def record(
             log(f"{rec.stats.bytes_in} bytes but no samples ({reason}); journal kept: {journal}")
         return RecordResult(None, None, rec.stats, reason, recovered, journal)
     trial = rec.finish(out_path, keep_journal=keep_journal)
-    return RecordResult(out_path, trial, rec.stats, reason, recovered, journal)
+    return RecordResult(out_path, trial, rec.stats, reason, recovered, rec.journal_path)
 
 
 def stream(
