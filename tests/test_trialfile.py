@@ -823,3 +823,15 @@ def test_report_as_dicts_is_json_ready(tmp_path):
     _, rep = read_trial_with_report(p)
     d = json.loads(json.dumps(rep.as_dicts()))
     assert d[0]["column"] == "pelvis_acc_x" and d[0]["rows"] == [3, 3]
+
+
+def test_precision_issue_when_x64_off():
+    from jaxmocap.io._trialfile import _precision_issue
+
+    t = np.arange(180_000) / 100.0  # 30 min at 100 Hz
+    w = _precision_issue("f.csv", t, 0.01, x64=False)
+    assert (
+        w is not None and w.kind == "precision" and w.column == "time_s" and "float32" in w.message
+    )
+    assert _precision_issue("f.csv", t, 0.01, x64=True) is None
+    assert _precision_issue("f.csv", t[:1000], 0.01, x64=False) is None  # 10 s: fine in float32

@@ -107,7 +107,7 @@ class TrialIssue:
 
     Attributes:
         kind: ``"gap"``, ``"non_uniform"``, ``"nonfinite"``, ``"units"``, ``"sampling_rate"``,
-            ``"resampled"``, ``"filled"`` or ``"ignored_column"``.
+            ``"precision"``, ``"resampled"``, ``"filled"`` or ``"ignored_column"``.
         file: the file it is about.
         column: the column (or column pattern such as ``"pelvis_gyr_*"``), or ``None``.
         rows: ``(first, last)`` data rows (0-based, inclusive) of the original file, or ``None``.
@@ -792,6 +792,25 @@ def _detect_units(
     ]
 
 
+def _precision_issue(file: str, t: np.ndarray, med: float, x64: bool) -> TrialIssue | None:
+    """With ``jax_enable_x64`` off the trial's arrays become float32: say so when the time
+    base then loses more than 0.1 % of a sample period."""
+    if x64 or not np.isfinite(med):
+        return None
+    res = float(np.spacing(np.float32(np.abs(t).max())))
+    if res <= 1e-3 * med:
+        return None
+    return TrialIssue(
+        "precision",
+        file,
+        "time_s",
+        (0, t.size - 1),
+        f"jax_enable_x64 is off, so time_s is held as float32: its resolution at "
+        f"t={np.abs(t).max():.6g} s is {res:.3g} s, {res / med:.2%} of the sample period",
+        "jax.config.update('jax_enable_x64', True) before reading",
+    )
+
+
 def _run_issues(file: str, column: str, runs: np.ndarray, kind: str, what: str) -> list[TrialIssue]:
     out = [
         TrialIssue(kind, file, column, (int(a), int(b)), what) for a, b in runs[:MAX_RUNS_LISTED]
@@ -971,6 +990,8 @@ def read_trial_with_report(
                 "resample_hz=...",
             )
         )
+    if (w := _precision_issue(file, t, med, bool(jax.config.jax_enable_x64))) is not None:
+        issues.append(w)
     side_rate = meta.get("sampling_rate_hz")
     if side_rate and np.isfinite(rate) and abs(float(side_rate) - rate) > 0.01 * rate:
         issues.append(
