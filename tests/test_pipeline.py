@@ -1,0 +1,99 @@
+"""End to end: simulated walks through ``process`` and the command line."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+
+from jaxmocap._evaluate import trajectory_errors  # noqa: E402
+from jaxmocap._skeleton import default_skeleton  # noqa: E402
+from jaxmocap.cli import main  # noqa: E402
+from jaxmocap.io import read_trial, write_trial  # noqa: E402
+from jaxmocap.pipeline import ProcessConfig, process, result_columns, write_results  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def walk():
+    from jaxmocap.sim import simulate_walk
+    from jaxmocap.sim._gait import GaitParams
+    from jaxmocap.sim._routes import straight
+
+    return simulate_walk(default_skeleton(1.75), GaitParams(), straight(10.0), "mpu6050", 50.0, 3)
+
+
+def test_full_chain_on_simulated_walk(walk, tmp_path):
+    r = process(walk, ProcessConfig())
+    ref = np.asarray(walk.reference["pelvis_m"])
+    errs = {m: trajectory_errors(v, ref) for m, v in r.displacements.items()}
+    print({m: {k: round(v, 2) for k, v in e.items()} for m, e in errs.items()})
+    # an uncalibrated magnetometer (the "mpu6050" preset has hard iron and floor dipoles)
+    # rotates the whole path; the shape after the best rotation about the start is the check
+    assert errs["fk"]["final_error_rot_pct"] < 10.0
+    assert abs(errs["fk"]["distance_error_pct"]) < 10.0
+    # Eq. 12-15 as printed loses the sign as the leg passes the vertical: far worse
+    assert errs["paper"]["final_error_rot_pct"] > 3 * errs["fk"]["final_error_rot_pct"]
+    assert errs["signed"]["final_error_rot_pct"] < errs["paper"]["final_error_rot_pct"]
+    # joint angles against the simulator's reference (standing alignment: a few degrees)
+    knee = r.joint_angles_deg[:, 1, 0]
+    ref_knee = np.asarray(walk.reference["knee_l_flexion_deg"])
+    assert np.sqrt(np.mean((knee - ref_knee) ** 2)) < 10.0
+    assert np.corrcoef(knee, ref_knee)[0, 1] > 0.95
+    s = r.summary
+    assert s["strides_l"] >= 4 and s["strides_r"] >= 4
+    assert 80 < s["cadence_steps_min"] < 140
+    assert abs(s["net_displacement_m"] - 10.0) < 1.0
+    cols = result_columns(r)
+    for c in (
+        "pelvis_x_m",
+        "heading_rad",
+        "contact_l",
+        "phase",
+        "knee_r_flexion_deg",
+        "foot_l_qw",
+        "foot_r_z_m",
+    ):
+        assert c in cols and cols[c].shape == r.time_s.shape
+    paths = write_results(r, tmp_path / "walk.csv")
+    assert paths["table"].exists() and paths["summary"].exists()
+    assert paths["trajectory_png"].stat().st_size > 1000
+
+
+def test_foot_only_trial_gives_foot_trajectories_and_no_pelvis(walk):
+    from jaxmocap._trial import Trial
+
+    feet = {k: walk.sensors[k] for k in ("foot_l", "foot_r")}
+    tr = Trial.from_arrays(walk.time_s, feet, meta=walk.meta)
+    r = process(tr, ProcessConfig())
+    assert r.pelvis_m is None and r.joint_angles_deg is None
+    cols = result_columns(r)
+    assert "pelvis_x_m" not in cols and "foot_l_x_m" in cols
+    ref = np.asarray(walk.reference["foot_l_m"])
+    e = trajectory_errors(r.feet_m[:, 0], ref)
+    # plumbing check at 50 Hz with uncalibrated sensors; accuracy lives in benchmarks/
+    assert abs(e["distance_error_pct"]) < 20.0
+    assert e["final_error_rot_pct"] < 20.0
+
+
+def test_process_command_on_a_trial_file(walk, tmp_path, capsys):
+    path = tmp_path / "walk.parquet"
+    write_trial(walk, path)
+    assert read_trial(path).n_samples == walk.n_samples
+    rc = main(["process", str(path), "--no-plots", "--out", str(tmp_path / "res.csv")])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["strides_l"] >= 4
+    assert (tmp_path / "res.csv").exists() and (tmp_path / "res.json").exists()
+
+
+def test_bad_config_and_input_errors(walk):
+    with pytest.raises(ValueError, match="ProcessConfig.stance"):
+        ProcessConfig(stance="magic")
+    from jaxmocap._trial import Trial
+
+    tr = Trial.from_arrays(walk.time_s, {"wrist": walk.sensors["foot_l"]})
+    with pytest.raises(ValueError, match="no sensors of the lower-body placements"):
+        process(tr)
