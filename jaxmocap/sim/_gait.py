@@ -687,6 +687,23 @@ def _progression(t, pp, length_m, fs):
     return s * (length_m / s[-1])
 
 
+def _sway(t, ct, t_start, t_end, sgn0):
+    """Lateral sway in units of its amplitude: one C2 bump toward each stance foot.
+
+    Bump ``k`` (sign of the foot of step ``k``, alternating from ``sgn0``) peaks at ``ct[k]``
+    (mid single support) and falls to zero at the neighbouring centres (at ``t_start`` and
+    ``t_end`` for the first and last), shaped ``1 - smoothstep5``: so the sway starts from the
+    standing pose toward the first stance foot and never the wrong way.
+    """
+    out = np.zeros_like(t)
+    edges = np.concatenate([[t_start], ct, [t_end]])
+    for k in range(ct.size):
+        left, c, right = edges[k], edges[k + 1], edges[k + 2]
+        x = np.where(t < c, (c - t) / (c - left), (t - c) / (right - c))
+        out += sgn0 * (-1.0) ** k * (1.0 - _smooth5(x))
+    return out
+
+
 def _phase(t, pp):
     ct, v0, v1 = pp["ct"], pp["v0"], pp["v1"]
     ph = pp["ph_spl"](np.clip(t, ct[0], ct[-1]))
@@ -828,7 +845,7 @@ def generate_walk(
     sgn0 = _SIDE_SIGN[plan["trail"]]  # the stance side at phase 0
     xy_r, heading = route.at(s_p)
     normal = np.stack([-np.sin(heading), np.cos(heading)], -1)
-    lateral = params.pelvis_lateral_m * env * sgn0 * np.cos(np.pi * ph)
+    lateral = params.pelvis_lateral_m * _sway(t, ct, t0, t_end_motion, sgn0)
     pel_xy = xy_r + lateral[:, None] * normal
     roll = params.pelvis_obliquity_rad * env * sgn0 * np.cos(np.pi * (ph + 0.2))
     pitch = params.pelvis_tilt_rad * env * np.cos(2 * np.pi * (ph + 0.25))
