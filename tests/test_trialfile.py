@@ -835,3 +835,24 @@ def test_precision_issue_when_x64_off():
     )
     assert _precision_issue("f.csv", t, 0.01, x64=True) is None
     assert _precision_issue("f.csv", t[:1000], 0.01, x64=False) is None  # 10 s: fine in float32
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    row=st.integers(0, 14),
+    col=st.integers(0, 6),
+    junk=st.sampled_from(["abc", "1.2.3", "--1", "0x", "1e", "one"]),
+)
+def test_hypothesis_any_non_numeric_cell_is_located(row, col, junk):
+    import tempfile
+    from pathlib import Path
+
+    rows = basic_rows(15)
+    rows[row][col] = junk
+    with tempfile.TemporaryDirectory() as d:
+        p = write_csv_text(Path(d) / "c.csv", basic_columns(), rows)
+        with pytest.raises(TrialFormatError) as info:
+            read_trial(p)
+    msg = str(info.value)
+    assert f"column {basic_columns()[col]!r}, row {row} (line {row + 2})" in msg, msg
+    assert repr(junk) in msg
