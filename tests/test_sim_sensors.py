@@ -274,9 +274,10 @@ def test_simulated_still_trial_and_sidecar():
     )
     assert meta["sampling_rate_hz"] == 100.0
     assert set(meta["sensor_to_segment"]) == set(PLACEMENTS)
-    assert meta["subject"]["segment_lengths_m"]["thigh"] == pytest.approx(
+    assert meta["subject"]["segment_lengths_lr_m"]["thigh"] == pytest.approx(
         [float(x) for x in SK.thigh_m]
     )
+    assert meta["subject"]["segment_lengths_m"]["thigh"] == pytest.approx(float(SK.thigh_m[0]))
     for k in ("pelvis_m", "foot_l_q", "contact_r", "knee_l_flexion_deg", "foot_r_m"):
         assert k in tr.reference
     np.testing.assert_allclose(tr.reference["hip_l_flexion_deg"], 0.0, atol=1e-9)

@@ -93,15 +93,18 @@ def _decimation(internal_hz: float, rate_hz: float) -> int:
 
 def _subject_meta(skeleton, subject: dict | None) -> dict:
     d = skeleton_dims(skeleton)
-    lengths = {
+    per_side = {
         "thigh": list(d.thigh_m),
         "shank": list(d.shank_m),
         "foot": list(d.foot_m),
         "heel": list(d.heel_m),
         "ankle_height": list(d.ankle_height_m),
-        "pelvis_width": d.hip_width_m,
     }
-    out = {"id": "sim-0", "segment_lengths_m": lengths}
+    # The trial format's ``segment_lengths_m`` holds one number per segment: the mean of the
+    # sides; the exact per-side values go in ``segment_lengths_lr_m`` ([left, right]).
+    lengths = {k: float(np.mean(v)) for k, v in per_side.items()}
+    lengths["pelvis_width"] = d.hip_width_m
+    out = {"id": "sim-0", "segment_lengths_m": lengths, "segment_lengths_lr_m": per_side}
     out.update(subject or {})
     return out
 
@@ -274,6 +277,9 @@ def simulate_motion(
     }
     if route is not None:
         meta["route"] = route
+    events = getattr(motion, "events", None)
+    if isinstance(events, dict):
+        meta["events_s"] = {k: np.asarray(v, dtype=float).tolist() for k, v in events.items()}
     foot = np.asarray(ideal["ankle_pos_m"])
     return _assemble(
         time_s=time_s[sel],
@@ -296,6 +302,13 @@ def _mjx_playback_one(mx, layout, qpos, dt_s, k):
 def _mjx_playback_jit(mx, layout, qpos, dt_s, k):
     qvel, qacc = differentiate_qpos(layout, qpos, dt_s)
     return playback_mjx(mx, layout, qpos[::k], qvel[::k], qacc[::k])
+
+
+def _route_meta(motion, route):
+    meta = getattr(motion, "meta", None)
+    if isinstance(meta, dict) and "route" in meta:
+        return meta["route"]
+    return route.to_meta() if hasattr(route, "to_meta") else None
 
 
 def simulate_walk(
@@ -325,7 +338,7 @@ def simulate_walk(
     if int(oversample) < 1:
         raise ValueError(f"oversample must be a positive integer, got {oversample}")
     motion = generate_walk(skeleton, params, route, float(rate_hz) * int(oversample))
-    route_meta = route.to_meta() if hasattr(route, "to_meta") else None
+    route_meta = _route_meta(motion, route)
     return simulate_motion(
         skeleton,
         motion,
@@ -468,7 +481,7 @@ def simulate_cohort(
         def motion_fn(sk, i, fs):
             return generate_walk(sk, params, route, fs)
 
-    route_meta = route.to_meta() if hasattr(route, "to_meta") else route
+    route_meta = route.to_meta() if hasattr(route, "to_meta") else None
     trials: list[Trial] = []
     for start in range(0, n_subjects, batch_size):
         idx = list(range(start, min(start + batch_size, n_subjects)))
@@ -542,6 +555,7 @@ def _cohort_batch(
                 qpos=qpos,
                 key=key,
                 seed=sub_seed,
+                events=getattr(mo, "events", None),
             )
         )
     layout = per[0]["layout"]
@@ -609,6 +623,10 @@ def _cohort_batch(
         }
         if route_meta is not None:
             meta["route"] = route_meta
+        if isinstance(p["events"], dict):
+            meta["events_s"] = {
+                kk: np.asarray(v, dtype=float).tolist() for kk, v in p["events"].items()
+            }
         out.append(
             _assemble(
                 time_s=p["t"][sel],
