@@ -9,30 +9,41 @@ The generator builds a walk the way a walker does, from the ground up:
    the trailing foot beside the other.
 2. **Feet.** Each foot is a rigid body (ankle joint centre, toe tip and heel on the sole, from
    :class:`jaxmocap._skeleton.Skeleton`). In stance it pivots about the heel after heel strike
-   (pitch ``(1-u)^3`` from the strike angle to flat), lies flat, then pivots about the toe tip
-   before toe off (pitch ``u^3`` to the toe-off angle): the point in contact does not move.
-   In swing the ankle and pitch follow quintic Hermite curves that match position, velocity
-   and acceleration of the stance at toe off and heel strike, plus a ``u^3 (1-u)^3`` lift for
-   toe clearance; yaw turns with a quintic smooth step. Every curve is C2.
-3. **Pelvis.** Its progression along the route is a quintic spline through the middle of each
-   double support (pelvis above the midpoint of the two feet), at rest (zero velocity and
-   acceleration) at both ends; lateral sway toward the stance foot, vertical oscillation
-   (highest in mid single support), obliquity, tilt and rotation are harmonics of a smooth step
-   phase, faded in and out by a C3 envelope. Its height is the standing height lowered, during
-   walking, by the least amount that keeps both legs from straightening beyond
-   ``min_knee_flexion_rad`` (computed from the planned feet, so no leg over-extends).
+   (quintic pitch profile from the strike angle to flat, leaving the strike with a finite
+   rate), lies flat, then pivots about the toe tip from heel rise to toe off: the point in
+   contact does not move. In swing the ankle position and the pitch follow quintic splines
+   through three via points (early swing: foot still pointing down, ankle lifted so the toe
+   clears; mid swing: lowest sole point ``toe_clearance_m`` above the floor; terminal swing:
+   toes up, slowing down), matching position, velocity and acceleration of the stance at toe
+   off and heel strike; yaw turns with a quintic smooth step. Every curve is C2.
+3. **Pelvis.** Its progression along the route is monotone and C3: the pelvis is a fixed
+   fraction of the step ahead of the trailing foot in the middle of each double support
+   (less in the first and last steps), at constant speed between those knots, smoothed by a
+   C2 kernel, at rest at both ends. Lateral sway is one C2 bump toward each stance foot;
+   obliquity, tilt and rotation are harmonics of a smooth step phase, faded in and out by a C3
+   envelope. Its **height is not prescribed**: it is the highest smooth curve below the height
+   at which either leg would straighten beyond ``min_knee_flexion_rad`` (minus
+   ``stance_knee_margin_m``), computed from the planned feet by a running minimum and a
+   compact C2 kernel no wider than it — so no leg ever over-extends, the pelvis vaults over
+   the stance leg and drops in double support as in a real walk, and quiet standing follows
+   the same rule (knees ~6 degrees flexed).
 4. **Legs.** Hip joint centres from the pelvis pose, ankles from the feet, knees by two-link
    inverse kinematics (thigh and shank lengths) in the plane through hip and ankle that
    contains the leg's forward direction (mean of pelvis and foot yaw): the knee is a hinge.
 
-Sagittal targets (Winter, *Biomechanics and Motor Control of Human Movement*, 4th ed., 2009,
+Targets (Winter, *Biomechanics and Motor Control of Human Movement*, 4th ed., 2009,
 doi:10.1002/9780470549148; Perry & Burnfield, *Gait Analysis*, 2nd ed., 2010): stance ~60 % of
 the stride at normal speed (``stance_fraction``), double support ~10 % each, knee flexion peak
-~60 % in swing, hip flexion/extension range ~40 %, foot–floor angle ~20 ° toes up at heel
-strike, ankle plantarflexion at toe off; pelvis vertical excursion ~4 cm, lateral ~4 cm,
-obliquity and rotation of a few degrees (Perry & Burnfield ch. 8; Saunders, Inman & Eberhart
-1953, doi:10.2106/00004623-195335030-00003). The joint angles are *outputs* of the IK, not
-prescribed curves: they are checked against these ranges in the tests.
+~60-65 degrees in early swing, hip flexion/extension range ~40-45 degrees, foot–floor angle
+~20 degrees toes up at heel strike, plantarflexion at toe off; pelvis sway ~4 cm, obliquity
+and rotation of a few degrees (Saunders, Inman & Eberhart 1953,
+doi:10.2106/00004623-195335030-00003). The joint angles are *outputs* of the IK, not
+prescribed curves; with the defaults (1.75 m default skeleton, 110 steps/min, 1.39 m stride)
+a steady stride gives: knee 9 deg at heel strike, 17 deg loading-response peak, 67 deg swing
+peak at 73 % of the cycle; hip +32 / -12 deg; ankle -11 deg at toe off, up to +20 deg
+dorsiflexion late in stance (more than the ~10 deg of normative data: the rigid foot pivots
+about the toe tip, not the metatarsal heads); pelvis vertical excursion ~1.2 cm (less than
+the 2.5-5 cm measured in adults). The tests check these ranges.
 
 Generation runs in NumPy (float64) once per trial at an internal rate (``internal_rate_hz``,
 at least 1 kHz) and is decimated to ``rate_hz``. Velocities and accelerations in the returned
@@ -135,7 +146,7 @@ class GaitParams:
     seed: int = 0
     toe_out_rad: float = 0.10
     heel_strike_rad: float = 0.35
-    toe_off_rad: float = 1.0
+    toe_off_rad: float = 1.1
     foot_flat_fraction: float = 0.10
     heel_rise_fraction: float = 0.30
     toe_clearance_m: float = 0.02
