@@ -290,6 +290,10 @@ def main() -> int:
         f"{os.cpu_count()} cores (1-min load {result['device']['load_avg_1min']:.1f}); "
         f"Python {result['versions']['python']}, NumPy {np.__version__}. No JIT in this path.",
         "",
+        "On a shared 2-core machine (load as given) timings move by up to about 2x between runs;",
+        "what matters is the margin over 7000 frames/s. `1 ms` chunks are the worst case of a",
+        "live reader (it reads what is waiting, so a slower loop gets larger chunks).",
+        "",
         "| case | chunk | frames/s | x real time |",
         "|---|---|---:|---:|",
     ]
