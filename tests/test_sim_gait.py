@@ -425,3 +425,18 @@ def test_initiation_shifts_weight_to_stance_foot(straight_walk):
     sign = 1.0 if first == "right" else -1.0
     assert (sign * lateral).min() > -1e-9
     assert (sign * lateral).max() > 0.005
+
+
+def test_steps_shorten_in_bends():
+    p = GaitParams(stand_start_s=0.2, stand_end_s=0.2)
+    r = routes.circle(0.8, length_m=4.0)
+    n_turn = generate_walk(SK, p, r, RATE).meta["n_steps"]
+    n_flat = generate_walk(SK, dataclasses.replace(p, turn_step_shortening=0.0), r, RATE).meta[
+        "n_steps"
+    ]
+    step0 = (
+        p.resolved_stride_length_m(float(np.mean(SK.thigh_m + SK.shank_m + SK.ankle_height_m))) / 2
+    )
+    assert n_flat == round(4.0 / step0) + 1  # + the closing step
+    expected = 4.0 * (1 + 0.5 * step0 / 0.8) / step0
+    assert abs((n_turn - 1) - expected) <= 0.5 + 1e-9

@@ -129,6 +129,9 @@ class GaitParams:
             vertical motion is not prescribed: it follows from the legs, see the module doc).
         pelvis_obliquity_rad, pelvis_tilt_rad, pelvis_rotation_rad: half amplitudes, radians.
         min_knee_flexion_rad: the legs never straighten beyond this knee flexion.
+        turn_step_shortening: in bends steps shrink by ``1 / (1 + c |curvature| step)``
+            (``c`` this value; 0 keeps the straight-walk step length; people shorten and slow
+            their steps to turn, cadence is kept).
         stance_knee_margin_m: the pelvis stays this far below the height at which the
             stance leg would reach ``min_knee_flexion_rad`` (more margin, more stance knee
             flexion).
@@ -156,6 +159,7 @@ class GaitParams:
     pelvis_rotation_rad: float = 0.07
     min_knee_flexion_rad: float = 0.05
     stance_knee_margin_m: float = 0.001
+    turn_step_shortening: float = 0.5
 
     def resolved_stride_length_m(self, leg_length_m: float | None = None) -> float:
         """Stride length in metres: ``stride_length_m``, or from ``speed_m_s`` and the cadence.
@@ -196,6 +200,7 @@ class GaitParams:
             "pelvis_rotation_rad": (0.0, 0.3),
             "min_knee_flexion_rad": (0.0, 0.5),
             "stance_knee_margin_m": (0.0, 0.1),
+            "turn_step_shortening": (0.0, 5.0),
         }
         for name, (lo, hi) in checks.items():
             v = getattr(self, name)
@@ -404,12 +409,17 @@ def _plan(skel: dict, params: GaitParams, route: Route):
     D = route.length_m
     stride0 = params.resolved_stride_length_m(skel["leg"])
     step0 = stride0 / 2.0
-    n = max(2, int(round(D / step0)))
-    lens = step0 * (1.0 + cv * rng.standard_normal(n))
-    lens = np.clip(lens, 0.3 * step0, 2.0 * step0)
-    lens = lens * (D / lens.sum())
-    a = np.concatenate([[0.0], np.cumsum(lens)])
-    a[-1] = D
+    # steps are counted in "step units": a nominal step is 1 on a straight and shrinks in
+    # bends, by 1 / (1 + c |kappa| step0) (people shorten their steps to turn)
+    sg = route.s_m
+    dens = 1.0 + params.turn_step_shortening * np.abs(route.curvature_1_m) * step0
+    units = np.concatenate([[0.0], np.cumsum(0.5 * (dens[1:] + dens[:-1]) * np.diff(sg))]) / step0
+    n = max(2, int(round(units[-1])))
+    inc = np.clip(1.0 + cv * rng.standard_normal(n), 0.3, 2.0)
+    cum = np.concatenate([[0.0], np.cumsum(inc)]) * (units[-1] / inc.sum())
+    a = np.interp(cum, units, sg)
+    a[0], a[-1] = 0.0, D
+    lens = np.diff(a)
     t_step0 = 60.0 / float(params.cadence_steps_min)
     tsteps = t_step0 * np.clip(1.0 + cv * rng.standard_normal(n + 1), 0.7, 1.3)
     shape = np.clip(1.0 + 2 * cv * rng.standard_normal((n + 2, 3)), 0.5, 1.5)
