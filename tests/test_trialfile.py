@@ -856,3 +856,18 @@ def test_hypothesis_any_non_numeric_cell_is_located(row, col, junk):
     msg = str(info.value)
     assert f"column {basic_columns()[col]!r}, row {row} (line {row + 2})" in msg, msg
     assert repr(junk) in msg
+
+
+@pytest.mark.parametrize("sep,label", [(";", "semicolon"), ("\t", "tab")])
+def test_error_wrong_delimiter(tmp_path, sep, label):
+    p = tmp_path / "d.csv"
+    lines = [sep.join(basic_columns())] + [sep.join(map(str, r)) for r in basic_rows(3)]
+    p.write_text("\n".join(lines) + "\n")
+    _raises(p, "line 1", f"{label}-separated")
+
+
+def test_utf8_bom_header(tmp_path):
+    p = tmp_path / "b.csv"
+    lines = [",".join(basic_columns())] + [",".join(map(str, r)) for r in basic_rows(3)]
+    p.write_text("\n".join(lines) + "\n", encoding="utf-8-sig")
+    assert read_trial(p).placements == ("pelvis",)

@@ -423,6 +423,13 @@ def _read_csv(path: Path) -> tuple[list[str], _Columns]:
     import pyarrow.csv as pacsv
 
     names = _csv_header(path)
+    if len(names) == 1:
+        for sep, label in ((";", "semicolon"), ("\t", "tab")):
+            if sep in names[0]:
+                raise TrialFormatError(
+                    f"{path}: the header (line 1) is {label}-separated; jaxmocap-trial/1 CSV "
+                    "files are comma-separated with '.' decimals"
+                )
     convert = pacsv.ConvertOptions(
         column_types={n: pa.float64() for n in names},
         null_values=["", "nan", "NaN", "NAN", "NA", "N/A", "null", "NULL", "None"],
