@@ -596,3 +596,20 @@ def test_journal_kept_when_trial_leaves_samples_out(tmp_path):
     assert not journal_path_for(out).exists()  # not an orphan: it was converted
     assert rec.journal_path == out.with_name("j.parquet.journal.done")
     assert len(_journal_frames(rec.journal_path)) == 400  # the 2 left out are still on disk
+
+
+def test_emulator_skips_ticks_when_the_link_stalls_like_a_device():
+    emu = Emulator(synthetic_source(200.0, 1.0, 1), 200.0)
+    chunks = []
+
+    def write(data):
+        if not chunks:
+            time.sleep(0.4)  # nobody reads: the first write blocks past max_lag_s
+        chunks.append(data)
+
+    ticks = emu.run(write, duration_s=0.6, max_lag_s=0.25)
+    assert ticks == 120 and emu.ticks_skipped >= 40
+    p = FrameParser()
+    frames = p.feed(b"".join(chunks))
+    assert len(frames) == emu.frames_sent == 120 - emu.ticks_skipped
+    assert p.stats.dropped == emu.ticks_skipped  # the reader sees the stall as drops

@@ -87,7 +87,8 @@ def _run(args: argparse.Namespace) -> int:
             ticks = -1
         print(
             f"jaxmocap emulate: sent {emu.frames_sent} frames"
-            f" ({emu.frames_corrupted} corrupted) in {ticks} ticks at {rate:g} Hz",
+            f" ({emu.frames_corrupted} corrupted) in {ticks} ticks at {rate:g} Hz"
+            f" ({emu.ticks_skipped} ticks skipped while the port was not read)",
             file=sys.stderr,
         )
     return 0

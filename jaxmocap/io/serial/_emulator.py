@@ -164,6 +164,7 @@ class Emulator:
         self.clipped = 0
         self.frames_sent = 0
         self.frames_corrupted = 0
+        self.ticks_skipped = 0
         s = source
         S, T = s.acc.shape[:2]
         si = np.concatenate(
@@ -231,11 +232,18 @@ class Emulator:
         duration_s: float | None = None,
         realtime: bool = True,
         block_s: float = 0.01,
+        max_lag_s: float = 0.25,
         should_stop: Callable[[], bool] | None = None,
     ) -> int:
-        """Write ticks through ``write`` (paced in real time unless ``realtime=False``) until
-        the source ends (without ``loop``), ``duration_s`` passed, or ``should_stop()``.
-        Returns the number of ticks played."""
+        """Write ticks through ``write`` until the source ends (without ``loop``),
+        ``duration_s`` of ticks are played, or ``should_stop()``; returns the tick reached.
+
+        With ``realtime`` ticks are paced by the wall clock, like a device: when a write
+        blocked (nobody reading, the pty buffer full) for more than ``max_lag_s``, the ticks
+        that fell due meanwhile are skipped, not sent in a burst (a device keeps sampling and
+        cannot send the past); they are counted in :attr:`ticks_skipped` and the reader sees
+        them as dropped. Without ``realtime`` every tick is written as fast as possible.
+        """
         T = self.source.n_samples
         per_block = max(1, int(round(block_s * self.rate_hz)))
         total = None if self.loop else T
@@ -247,12 +255,19 @@ class Emulator:
         while total is None or k < total:
             if should_stop is not None and should_stop():
                 break
-            stop = k + per_block if total is None else min(k + per_block, total)
-            data = self.ticks(k, stop)
             if realtime:
-                delay = start + k / self.rate_hz - time.monotonic()
+                now = time.monotonic()
+                due = int((now - start) * self.rate_hz)
+                if due - k > max_lag_s * self.rate_hz:
+                    due = due if total is None else min(due, total)
+                    self.ticks_skipped += due - k
+                    k = due
+                    continue
+                delay = start + k / self.rate_hz - now
                 if delay > 0:
                     time.sleep(delay)
+            stop = k + per_block if total is None else min(k + per_block, total)
+            data = self.ticks(k, stop)
             if data:
                 write(data)
             k = stop
