@@ -440,3 +440,16 @@ def test_steps_shorten_in_bends():
     assert n_flat == round(4.0 / step0) + 1  # + the closing step
     expected = 4.0 * (1 + 0.5 * step0 / 0.8) / step0
     assert abs((n_turn - 1) - expected) <= 0.5 + 1e-9
+
+
+def test_pelvis_speed_fluctuates_like_a_pendulum(straight_walk):
+    m, _ = straight_walk
+    t, v = m.time_s, m.pelvis_vel_m_s[:, 0]
+    hs = m.events["heel_strike_l"]
+    for a, b in zip(hs[1:-2], hs[2:-1]):
+        sel = (t >= a) & (t < b)
+        vs, both = v[sel], m.contact[sel].all(axis=1)
+        rel = (vs.max() - vs.min()) / (2 * vs.mean())
+        assert 0.04 <= rel <= 0.15, rel
+        assert both[np.argmax(vs)]  # fastest in double support
+        assert not both[np.argmin(vs)]  # slowest in single support

@@ -127,6 +127,8 @@ class GaitParams:
         toe_clearance_m: height of the lowest sole point above the floor at mid swing, metres.
         pelvis_lateral_m: half amplitude of the pelvis sway toward the stance foot, metres (its
             vertical motion is not prescribed: it follows from the legs, see the module doc).
+        pelvis_speed_fluctuation: forward speed oscillation within a step, fraction of the mean
+            (slowest in mid single support; ~0.05-0.1 in adults, Perry & Burnfield 2010).
         pelvis_obliquity_rad, pelvis_tilt_rad, pelvis_rotation_rad: half amplitudes, radians.
         min_knee_flexion_rad: the legs never straighten beyond this knee flexion.
         turn_step_shortening: in bends steps shrink by ``1 / (1 + c |curvature| step)``
@@ -154,6 +156,7 @@ class GaitParams:
     heel_rise_fraction: float = 0.30
     toe_clearance_m: float = 0.02
     pelvis_lateral_m: float = 0.02
+    pelvis_speed_fluctuation: float = 0.08
     pelvis_obliquity_rad: float = 0.06
     pelvis_tilt_rad: float = 0.02
     pelvis_rotation_rad: float = 0.07
@@ -195,6 +198,7 @@ class GaitParams:
             "heel_rise_fraction": (0.1, 0.5),
             "toe_clearance_m": (0.0, 0.15),
             "pelvis_lateral_m": (0.0, 0.08),
+            "pelvis_speed_fluctuation": (0.0, 0.3),
             "pelvis_obliquity_rad": (0.0, 0.25),
             "pelvis_tilt_rad": (0.0, 0.2),
             "pelvis_rotation_rad": (0.0, 0.3),
@@ -422,7 +426,8 @@ def _plan(skel: dict, params: GaitParams, route: Route):
     lens = np.diff(a)
     t_step0 = 60.0 / float(params.cadence_steps_min)
     tsteps = t_step0 * np.clip(1.0 + cv * rng.standard_normal(n + 1), 0.7, 1.3)
-    shape = np.clip(1.0 + 2 * cv * rng.standard_normal((n + 2, 3)), 0.5, 1.5)
+    # per-step shape factors: heel-strike angle, toe-off angle, clearance, sway amplitude
+    shape = np.clip(1.0 + 2 * cv * rng.standard_normal((n + 2, 4)), 0.5, 1.5)
 
     sf = float(params.stance_fraction)
     lead = _RIGHT if params.first_foot == "right" else _LEFT
@@ -708,7 +713,7 @@ def _progression(t, pp, length_m, fs):
     return s * (length_m / s[-1])
 
 
-def _sway(t, ct, t_start, t_end, sgn0):
+def _sway(t, ct, t_start, t_end, sgn0, gains):
     """Lateral sway in units of its amplitude: one C2 bump toward each stance foot.
 
     Bump ``k`` (sign of the foot of step ``k``, alternating from ``sgn0``) peaks at ``ct[k]``
@@ -721,7 +726,7 @@ def _sway(t, ct, t_start, t_end, sgn0):
     for k in range(ct.size):
         left, c, right = edges[k], edges[k + 1], edges[k + 2]
         x = np.where(t < c, (c - t) / (c - left), (t - c) / (right - c))
-        out += sgn0 * (-1.0) ** k * (1.0 - _smooth5(x))
+        out += gains[k] * sgn0 * (-1.0) ** k * (1.0 - _smooth5(x))
     return out
 
 
@@ -864,9 +869,15 @@ def generate_walk(
     t_b = min(t_end_motion, ct[-1] + 0.5 / pp["v1"])
     env = _smooth7((t - t_a) / (ct[0] - t_a)) * _smooth7((t_b - t) / (t_b - ct[-1]))
     sgn0 = _SIDE_SIGN[plan["trail"]]  # the stance side at phase 0
+    # forward speed dips in mid single support and peaks in double support (inverted
+    # pendulum): +-pelvis_speed_fluctuation of the mean, as a position oscillation
+    step_len = plan["lens"].mean()
+    s_p = s_p - params.pelvis_speed_fluctuation * step_len / (2 * np.pi) * env * np.sin(
+        2 * np.pi * ph
+    )
     xy_r, heading = route.at(s_p)
     normal = np.stack([-np.sin(heading), np.cos(heading)], -1)
-    lateral = params.pelvis_lateral_m * _sway(t, ct, t0, t_end_motion, sgn0)
+    lateral = params.pelvis_lateral_m * _sway(t, ct, t0, t_end_motion, sgn0, plan["shape"][:, 3])
     pel_xy = xy_r + lateral[:, None] * normal
     roll = params.pelvis_obliquity_rad * env * sgn0 * np.cos(np.pi * (ph + 0.2))
     pitch = params.pelvis_tilt_rad * env * np.cos(2 * np.pi * (ph + 0.25))
