@@ -453,3 +453,17 @@ def test_pelvis_speed_fluctuates_like_a_pendulum(straight_walk):
         assert 0.04 <= rel <= 0.15, rel
         assert both[np.argmax(vs)]  # fastest in double support
         assert not both[np.argmin(vs)]  # slowest in single support
+
+
+def test_sample_gait_params_cohort():
+    from jaxmocap.sim._gait import sample_gait_params
+
+    ps = sample_gait_params(4, seed=2)
+    assert ps == sample_gait_params(4, seed=2)
+    assert len({p.cadence_steps_min for p in ps}) == 4 and len({p.seed for p in ps}) == 4
+    r = routes.straight(3.0)
+    for p in ps:
+        m = generate_walk(SK, dataclasses.replace(p, stand_start_s=0.2, stand_end_s=0.2), r, RATE)
+        _check_no_sliding(m)
+    with pytest.raises(ValueError, match="n_subjects"):
+        sample_gait_params(0)

@@ -68,7 +68,7 @@ from .._conventions import PLACEMENTS
 from .._skeleton import Skeleton, validate_skeleton
 from ._routes import Route
 
-__all__ = ["GaitParams", "Motion", "generate_walk"]
+__all__ = ["GaitParams", "Motion", "generate_walk", "sample_gait_params"]
 
 _LEFT, _RIGHT = 0, 1
 _SIDE_SIGN = (1.0, -1.0)  # +y is left in segment and route-normal frames
@@ -109,6 +109,8 @@ class GaitParams:
         stride_length_m: stride length (one foot's heel strike to its next), metres; default
             ``1.5 ×`` the skeleton's leg length (1.39 m for a 1.75 m default skeleton).
         speed_m_s: walking speed, m/s; when given, the stride length is derived from it.
+        stride_scale: factor on the default (leg-length based) stride, when neither
+            ``stride_length_m`` nor ``speed_m_s`` is given (per-subject variation).
         step_width_m: lateral distance between left and right foot centres while walking.
         stance_fraction: fraction of the stride a foot is on the floor (0.55–0.7; ~0.6 at
             normal speed, Perry & Burnfield 2010); double support is ``stance_fraction - 0.5``
@@ -142,6 +144,7 @@ class GaitParams:
     cadence_steps_min: float = 110.0
     stride_length_m: float | None = None
     speed_m_s: float | None = None
+    stride_scale: float = 1.0
     step_width_m: float = 0.10
     stance_fraction: float = 0.60
     stand_start_s: float = 2.0
@@ -176,7 +179,8 @@ class GaitParams:
             return float(self.speed_m_s) * 120.0 / float(self.cadence_steps_min)
         if self.stride_length_m is not None:
             return float(self.stride_length_m)
-        return 1.4 if leg_length_m is None else 1.5 * float(leg_length_m)
+        base = 1.4 if leg_length_m is None else 1.5 * float(leg_length_m)
+        return base * float(self.stride_scale)
 
     def speed_m_s_for(self, leg_length_m: float | None = None) -> float:
         """Nominal walking speed, m/s (stride length × cadence / 120)."""
@@ -186,6 +190,7 @@ class GaitParams:
         """Raise ``ValueError`` naming the parameter for values outside walking ranges."""
         checks = {
             "cadence_steps_min": (40.0, 180.0),
+            "stride_scale": (0.3, 1.6),
             "step_width_m": (0.0, 0.4),
             "stance_fraction": (0.52, 0.75),
             "stand_start_s": (0.0, 600.0),
@@ -1038,3 +1043,57 @@ def _qmul(p, q):
         ],
         -1,
     )
+
+
+def sample_gait_params(
+    n_subjects: int,
+    seed: int = 0,
+    base: GaitParams | None = None,
+    *,
+    cadence_sd_steps_min: float = 8.0,
+    stride_scale_sd: float = 0.07,
+    step_width_sd_m: float = 0.02,
+    toe_out_sd_rad: float = 0.05,
+    shape_sd: float = 0.1,
+    variability: float = 0.02,
+) -> list[GaitParams]:
+    """Per-subject gait parameters: ``base`` with subject-to-subject spreads (a cohort).
+
+    Each subject gets cadence ``~ N(base, cadence_sd)``, stride ``stride_scale ~ N(1, sd)`` of
+    the leg-length default (unless ``base`` fixes a stride length or speed, which is kept),
+    step width and toe-out ``~ N(base, sd)``, heel-strike and toe-off angles and toe clearance
+    scaled by ``1 + shape_sd N(0, 1)``, its own seed for stride-to-stride variation of
+    coefficient ``variability``. Values are clipped into the ranges :meth:`GaitParams.validate`
+    accepts. The spreads are assumptions of the order seen in healthy adults (cadence SD ~8
+    steps/min, stride ~7 %), not fitted to a dataset.
+
+    Returns:
+        ``n_subjects`` validated :class:`GaitParams`; deterministic given ``seed``.
+    """
+    if int(n_subjects) != n_subjects or n_subjects < 1:
+        raise ValueError(
+            f"sample_gait_params: n_subjects must be a positive integer, got {n_subjects!r}"
+        )
+    base = GaitParams() if base is None else base
+    base.validate()
+    rng = np.random.default_rng([int(seed), 0x6A17])
+    out = []
+    for i in range(int(n_subjects)):
+        z = rng.standard_normal(7)
+        shape = np.clip(1.0 + shape_sd * z[4:7], 0.6, 1.4)
+        p = dataclasses.replace(
+            base,
+            cadence_steps_min=float(
+                np.clip(base.cadence_steps_min + cadence_sd_steps_min * z[0], 80, 140)
+            ),
+            stride_scale=float(np.clip(base.stride_scale * (1 + stride_scale_sd * z[1]), 0.7, 1.3)),
+            step_width_m=float(np.clip(base.step_width_m + step_width_sd_m * z[2], 0.02, 0.25)),
+            toe_out_rad=float(np.clip(base.toe_out_rad + toe_out_sd_rad * z[3], -0.2, 0.4)),
+            heel_strike_rad=float(np.clip(base.heel_strike_rad * shape[0], 0.05, 0.6)),
+            toe_off_rad=float(np.clip(base.toe_off_rad * shape[1], 0.3, 1.3)),
+            toe_clearance_m=float(np.clip(base.toe_clearance_m * shape[2], 0.005, 0.15)),
+            variability=float(variability),
+            seed=int(seed) * 100_003 + i,
+        )
+        out.append(p.validate())
+    return out
