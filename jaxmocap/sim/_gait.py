@@ -122,8 +122,9 @@ class GaitParams:
             amplitudes) vary step to step with twice this CV. 0 = perfectly periodic.
         seed: seed of the variability (the walk is deterministic given it).
         toe_out_rad: foot progression angle while walking (outward, both feet; 0 in standing).
-        heel_strike_rad: foot–floor angle at heel strike (toes up), radians.
-        toe_off_rad: foot–floor angle at toe off (heel up), radians.
+        heel_strike_rad: foot–floor angle at heel strike (toes up), radians, at the nominal
+            stride (each step scales it by its stride / the nominal stride).
+        toe_off_rad: foot–floor angle at toe off (heel up), radians, scaled likewise.
         foot_flat_fraction: end of the heel rocker (foot flat), stride fraction after heel strike.
         heel_rise_fraction: start of the toe rocker (heel off), stride fraction after heel strike.
         toe_clearance_m: height of the lowest sole point above the floor at mid swing, metres.
@@ -321,18 +322,6 @@ def _rocker_in(u):
 def _smooth5(x):
     x = np.clip(x, 0.0, 1.0)
     return x**3 * (10.0 - 15.0 * x + 6.0 * x**2)
-
-
-def _hermite5(u, p0, v0, a0, p1, v1, a1, T):
-    """Quintic Hermite on u in [0, 1] over a duration T (values, 1st, 2nd time derivatives)."""
-    u = u[:, None]
-    h0 = 1 - 10 * u**3 + 15 * u**4 - 6 * u**5
-    h1 = u - 6 * u**3 + 8 * u**4 - 3 * u**5
-    h2 = 0.5 * u**2 - 1.5 * u**3 + 1.5 * u**4 - 0.5 * u**5
-    h3 = 0.5 * u**3 - u**4 + 0.5 * u**5
-    h4 = -4 * u**3 + 7 * u**4 - 3 * u**5
-    h5 = 10 * u**3 - 15 * u**4 + 6 * u**5
-    return h0 * p0 + h1 * (v0 * T) + h2 * (a0 * T * T) + h3 * (a1 * T * T) + h4 * (v1 * T) + h5 * p1
 
 
 def _rz(psi):
@@ -540,7 +529,7 @@ def _foot_track(t, side, plan, skel, params):
     cpoint = np.zeros((T, 3))
     mine = [s for s in plan["steps"] if s.foot == side]
 
-    # stance list: (t_start, t_end, xy, yaw, theta_hs (0 = none), theta_to (0 = stays), t_hs_ok)
+    # stances: start/end times, foothold, yaw, heel-strike pitch (0: none), toe-off pitch (0: stays)
     stances = []
     xy0, yaw0 = plan["stand_xy"][side], plan["stand_yaw"][side]
     stances.append(
@@ -566,7 +555,6 @@ def _foot_track(t, side, plan, skel, params):
         toe = np.array([xy[0], xy[1], 0.0]) + Rz @ np.array([lf, 0.0, 0.0])
         return heel, toe
 
-    boundary = []  # per stance: state at start (after heel strike) and at end (toe off)
     for st in stances:
         heel_w, toe_w = pose_pts(st["xy"], st["yaw"])
         st["heel_w"], st["toe_w"] = heel_w, toe_w
@@ -592,7 +580,6 @@ def _foot_track(t, side, plan, skel, params):
         yaw[m] = st["yaw"]
         contact[m] = True
         cpoint[m] = piv
-        boundary.append(st)
 
     # swings between consecutive stances
     events_hs, events_to = [], []
@@ -903,7 +890,6 @@ def generate_walk(
         1,
     )  # (T,2,3)
     z_bound = np.full(t.shape, np.inf)
-    z_bounds = []
     for s in (0, 1):
         dh = np.linalg.norm(pel_xy + hip_off[:, s, :2] - feet[s]["ankle"][:, :2], axis=-1)
         if np.any(dh >= r_max[s]):
@@ -915,7 +901,6 @@ def generate_walk(
             )
         zb = feet[s]["ankle"][:, 2] - hip_off[:, s, 2] + np.sqrt(r_max[s] ** 2 - dh**2)
         z_bound = np.minimum(z_bound, zb)
-        z_bounds.append(zb)
     # walking height: the highest smooth curve below both legs' reach. Erosion (running minimum
     # over +-w) followed by a kernel of support w stays below the bound everywhere, because each
     # smoothed value averages minima that are each <= the bound at the centre sample.
