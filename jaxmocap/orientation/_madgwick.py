@@ -2,12 +2,13 @@
 
 The orientation ``q = q_world_sensor`` is propagated with the gyroscope and pulled, at a rate
 ``β`` (rad/s), along the normalised gradient of ``½|f(q)|²`` where ``f`` stacks the mismatch
-between the measured direction of the specific force and the world ``+z`` seen from the sensor,
-``f_g = R(q)ᵀ e_z − â``, and (9-axis) between the measured field direction and the reference
-field ``b = (0, |h_xy|, h_z)`` built from the current estimate, ``f_b = R(q)ᵀ b − m̂``
-(``h = R(q) m̂``; north is world ``+y`` in the ENU frame used here, where Madgwick's report uses
-x-north). The gradient is computed by automatic differentiation of ``½|f|²`` with ``b`` held
-constant, which equals the report's closed-form ``Jᵀ f``.
+between the measured direction of the specific force and the world vertical seen from the
+sensor (``f_g``) and, 9-axis, between the measured field direction and the reference field
+``b = (|h_xy|, 0, h_z)`` rebuilt from the current estimate (``f_b``, ``h = q ⊗ m̂ ⊗ q*``).
+The update runs in the report's own north-west-up world, with its polynomial forms of ``f``
+(which assume ``|q| = 1`` and so fix the gradient's radial part); input and output are ENU
+(``q_enu = R_z(90°) ⊗ q_nwu``). The gradient is taken by automatic differentiation of
+``½|f|²`` with ``b`` held constant, which is the report's closed-form ``Jᵀ f``.
 
 References:
     S. O. H. Madgwick, "An efficient orientation filter for inertial and inertial/magnetic sensor
@@ -34,9 +35,9 @@ from .._rotations import quat_canonical, quat_mul, quat_normalize
 from ._common import (
     FilterOut,
     ImuSample,
+    back_rotate,
     quat_from_acc_mag,
     quat_rotate_fast,
-    quat_rotate_inv,
     register_filter,
     safe_norm,
     safe_unit,
@@ -65,17 +66,44 @@ class MadgwickState(NamedTuple):
 
 
 def madgwick_init(config: MadgwickConfig, sample: ImuSample) -> MadgwickState:
-    """Tilt from the first accelerometer sample, heading from the magnetometer (9-axis)."""
+    """State just before ``sample``: tilt from its accelerometer, heading from its magnetometer
+    (9-axis), rotated back by ``gyr·dt`` so that ``step(sample)`` lands on that attitude."""
     mag = sample.mag if config.use_mag else None
-    return MadgwickState(q=quat_from_acc_mag(sample.acc, mag).astype(sample.acc.dtype))
+    return MadgwickState(q=back_rotate(quat_from_acc_mag(sample.acc, mag), sample))
 
 
-def _objective(q: Array, a_hat: Array, m_hat: Array | None, b_world: Array | None) -> Array:
-    ez = jnp.zeros_like(a_hat).at[2].set(1.0)
-    f = quat_rotate_inv(q, ez) - a_hat
-    cost = 0.5 * jnp.sum(f * f)
-    if m_hat is not None:
-        fb = quat_rotate_inv(q, b_world) - m_hat
+# ENU -> the report's north-west-up frame: q_nwu = R_z(-90°) ⊗ q_enu (a constant rotation of
+# the world, so the update is the report's, term by term, and equals other implementations).
+_SQH = 0.7071067811865476
+
+
+def _to_nwu(q: Array) -> Array:
+    return quat_mul(jnp.array([_SQH, 0.0, 0.0, -_SQH], q.dtype), q)
+
+
+def _to_enu(q: Array) -> Array:
+    return quat_mul(jnp.array([_SQH, 0.0, 0.0, _SQH], q.dtype), q)
+
+
+def _objective(q: Array, a: Array, m: Array | None, bx: Array, bz: Array) -> Array:
+    """½|f|² with the report's f_g (Eq. 25) and f_b (Eq. 29), NWU, ``q = (q1, q2, q3, q4)``."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    fg = jnp.stack(
+        [
+            2.0 * (x * z - w * y) - a[0],
+            2.0 * (w * x + y * z) - a[1],
+            2.0 * (0.5 - x * x - y * y) - a[2],
+        ]
+    )
+    cost = 0.5 * jnp.sum(fg * fg)
+    if m is not None:
+        fb = jnp.stack(
+            [
+                2.0 * bx * (0.5 - y * y - z * z) + 2.0 * bz * (x * z - w * y) - m[0],
+                2.0 * bx * (x * y - w * z) + 2.0 * bz * (w * x + y * z) - m[1],
+                2.0 * bx * (w * y + x * z) + 2.0 * bz * (0.5 - x * x - y * y) - m[2],
+            ]
+        )
         cost = cost + 0.5 * jnp.sum(fb * fb)
     return cost
 
@@ -85,28 +113,35 @@ def madgwick_step(
 ) -> tuple[MadgwickState, FilterOut]:
     """One Madgwick update: ``q̇ = ½ q ⊗ (0, ω) − β ∇/|∇|``, integrated over ``dt``.
 
-    A zero accelerometer (or magnetometer) sample skips that correction, as in the report.
+    ``∇ = Jᵀ f`` is the gradient of ``½|f|²`` (automatic differentiation of the report's
+    polynomials, reference field held constant). A zero accelerometer sample skips the
+    correction; a zero magnetometer sample falls back to the 6-axis objective, as in the report.
     """
-    q = state.q
-    dtype = q.dtype
+    dtype = state.q.dtype
+    q = _to_nwu(state.q)
     acc, gyr, dt = sample.acc.astype(dtype), sample.gyr.astype(dtype), sample.dt.astype(dtype)
     beta = jnp.asarray(config.beta, dtype)
     omega = jnp.concatenate([jnp.zeros((1,), dtype), gyr])
     q_dot = 0.5 * quat_mul(q, omega)
 
     a_hat, a_ok = safe_unit(acc)
-    m_hat = b_world = None
+    m_hat = None
+    bx = bz = jnp.zeros((), dtype)
     if config.use_mag:
         m_hat, m_ok = safe_unit(sample.mag.astype(dtype))
         h = quat_rotate_fast(q, m_hat)
-        b_world = jax.lax.stop_gradient(jnp.stack([jnp.zeros((), dtype), safe_norm(h[:2]), h[2]]))
-        # a zero magnetometer sample: fall back to the 6-axis objective
-        m_hat = jnp.where(m_ok, m_hat, 0.0)
-        b_world = jnp.where(m_ok, b_world, 0.0)
-    grad = jax.grad(_objective)(q, a_hat, m_hat, b_world)
-    step_dir, g_ok = safe_unit(grad)
+        # b enters the inner gradient as a constant (an argument); the outer derivative through
+        # b (e.g. with respect to beta) is kept
+        bx = jnp.where(m_ok, safe_norm(h[:2]), 0.0)
+        bz = jnp.where(m_ok, h[2], 0.0)
+        m_hat = jnp.where(m_ok, m_hat, 0.0)  # zero field sample: the 6-axis objective
+    grad = jax.grad(_objective)(q, a_hat, m_hat, bx, bz)
+    step_dir, _ = safe_unit(grad)
+    # At exact agreement the gradient is rounding noise and its direction random: no step there
+    # (the report normalises unconditionally; this only differs below 1e3·eps).
+    g_ok = safe_norm(grad) > 1e3 * jnp.finfo(dtype).eps
     q_dot = q_dot - jnp.where(a_ok & g_ok, beta, 0.0) * step_dir
-    q_new = quat_normalize(q + q_dot * dt)
+    q_new = _to_enu(quat_normalize(q + q_dot * dt))
     out = FilterOut(
         q_world_sensor=quat_canonical(q_new),
         bias_rad_s=jnp.zeros((3,), dtype),

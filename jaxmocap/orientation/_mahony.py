@@ -6,7 +6,9 @@ then ``q̇ = ½ q ⊗ (0, ω_y − b̂ + k_P ω_mes)`` and ``b̂̇ = −k_I ω_m
 Eq. 32 and 47, "explicit complementary filter with bias correction"). The vectors used are the
 world vertical (from the accelerometer, ``k = 1``) and, with ``use_mag``, the magnetic field
 (``k = k_mag``) whose reference ``(0, |h_xy|, h_z)`` is rebuilt from the current estimate, so that
-the field's inclination is never fitted. With ``mag_heading_only`` the magnetometer term is
+the field's inclination is never fitted. Discretisation: each sample first propagates with
+``ω_y − b̂`` and then applies ``k_P ω_mes`` computed from that prediction and the same sample.
+With ``mag_heading_only`` the magnetometer term is
 further projected on the sensor's estimated vertical, so a disturbed field can turn the heading
 but never tilt the estimate.
 
@@ -27,6 +29,7 @@ from .._rotations import quat_canonical
 from ._common import (
     FilterOut,
     ImuSample,
+    back_rotate,
     integrate_gyro,
     quat_from_acc_mag,
     quat_rotate_fast,
@@ -67,9 +70,10 @@ class MahonyState(NamedTuple):
 
 
 def mahony_init(config: MahonyConfig, sample: ImuSample) -> MahonyState:
-    """Tilt from the first accelerometer sample, heading from the magnetometer, zero bias."""
+    """State just before ``sample``: tilt from it, heading from its magnetometer, zero bias,
+    rotated back by ``gyr·dt`` so that ``step(sample)`` lands on that attitude."""
     mag = sample.mag if config.use_mag else None
-    q = quat_from_acc_mag(sample.acc, mag).astype(sample.acc.dtype)
+    q = back_rotate(quat_from_acc_mag(sample.acc, mag), sample)
     return MahonyState(q=q, bias=jnp.zeros((3,), q.dtype))
 
 
@@ -83,6 +87,9 @@ def mahony_step(
     kp = jnp.asarray(config.kp, dtype)
     ki = jnp.asarray(config.ki, dtype)
 
+    # predict with the bias-corrected gyroscope first, then correct with the measurements of
+    # the same instant (correcting the previous estimate instead leaves a lag of one sample)
+    q = integrate_gyro(q, gyr - bias, dt)
     a_hat, a_ok = safe_unit(acc)
     ez = jnp.zeros((3,), dtype).at[2].set(1.0)
     up_s = quat_rotate_inv(q, ez)  # estimated world vertical in sensor coordinates
@@ -97,7 +104,7 @@ def mahony_step(
         w_mes = w_mes + jnp.where(m_ok, jnp.asarray(config.k_mag, dtype) * e_m, 0.0)
     clip = jnp.asarray(config.bias_clip_rad_s, dtype)
     bias = jnp.clip(bias - ki * w_mes * dt, -clip, clip)
-    q_new = integrate_gyro(q, gyr - bias + kp * w_mes, dt)
+    q_new = integrate_gyro(q, kp * w_mes, dt)
     out = FilterOut(
         q_world_sensor=quat_canonical(q_new),
         bias_rad_s=bias,

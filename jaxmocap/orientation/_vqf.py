@@ -44,18 +44,14 @@ import jax
 import jax.numpy as jnp
 
 from .._custom_types import Array, Bool, Float
-from .._rotations import quat_canonical, quat_mul, quat_normalize, quat_to_matrix
 from ._common import (
     FilterOut,
     ImuSample,
-    integrate_gyro,
+    back_rotate,
     quat_from_acc_mag,
     quat_rotate_fast,
-    quat_z,
     register_filter,
     safe_atan2,
-    safe_norm,
-    safe_unit,
     wrap_pi,
 )
 
@@ -128,19 +124,148 @@ class VqfConfig(eqx.Module):
 
 
 # ---------------------------------------------------------------------------------------------
+# component-first algebra: vectors (3, *B), quaternions (4, *B), matrices (3, 3, *B).
+# For one sample (B = ()) this is the ordinary layout; for a batch inside the scan carry every
+# operation is elementwise over the trailing batch axes, which XLA fuses into a few loops
+# (several times faster on CPU than vmap over (B, 3) arrays, whose minor axis has length 3).
+# ---------------------------------------------------------------------------------------------
+
+
+def _e(x: Array, like: Array) -> Array:
+    """``x`` of shape ``(*B)`` with leading unit axes to broadcast against ``like``."""
+    x = jnp.asarray(x)
+    return x.reshape((1,) * (like.ndim - x.ndim) + x.shape)
+
+
+def _sel(pred: Array, a: Array, b: Array) -> Array:
+    return jnp.where(_e(pred, a), a, b)
+
+
+def _select(pred, new, old):
+    """``new`` where ``pred`` else ``old``, leaf by leaf (``pred`` of shape ``(*B)``)."""
+    return jax.tree.map(lambda a, b: _sel(pred, a, b), new, old)
+
+
+def _dot(a: Array, b: Array) -> Array:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a: Array, b: Array) -> Array:
+    return jnp.stack(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
+def _norm(v: Array) -> Array:
+    # sqrt'(0) is infinite: evaluate on 1 where the squared norm vanishes
+    sq = _dot(v, v)
+    zero = sq <= jnp.finfo(sq.dtype).tiny
+    return jnp.where(zero, 0.0, jnp.sqrt(jnp.where(zero, 1.0, sq)))
+
+
+def _unit(v: Array) -> Array:
+    n = _norm(v)
+    return v / _e(jnp.where(n > 0, n, 1.0), v)
+
+
+def _qmul(p: Array, q: Array) -> Array:
+    pw, px, py, pz = p[0], p[1], p[2], p[3]
+    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    return jnp.stack(
+        [
+            pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+        ]
+    )
+
+
+def _qnormalize(q: Array) -> Array:
+    n = jnp.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return q / _e(jnp.where(n > 0, n, 1.0), q)
+
+
+def _qrot(q: Array, v: Array) -> Array:
+    """``q ⊗ v ⊗ q*``."""
+    u = q[1:]
+    t = 2.0 * _cross(u, v)
+    return v + _e(q[0], v) * t + _cross(u, t)
+
+
+def _qexp(rv: Array) -> Array:
+    """Quaternion of the rotation vector ``rv``; Taylor series near 0 keeps grads exact."""
+    a2 = _dot(rv, rv)
+    small = a2 < jnp.sqrt(jnp.finfo(a2.dtype).eps)
+    a = jnp.sqrt(jnp.where(small, 1.0, a2))
+    half_sinc = jnp.where(small, 0.5 - a2 / 48.0, jnp.sin(0.5 * a) / a)
+    cos_half = jnp.where(small, 1.0 - a2 / 8.0 + a2 * a2 / 384.0, jnp.cos(0.5 * a))
+    return jnp.concatenate([cos_half[None], _e(half_sinc, rv) * rv])
+
+
+def _qz(angle: Array) -> Array:
+    z = jnp.zeros_like(angle)
+    return jnp.stack([jnp.cos(0.5 * angle), z, z, jnp.sin(0.5 * angle)])
+
+
+def _qmat(q: Array) -> Array:
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return jnp.stack(
+        [
+            jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)]),
+            jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
+            jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]),
+        ]
+    )
+
+
+def _matvec(m: Array, v: Array) -> Array:
+    return m[:, 0] * v[0][None] + m[:, 1] * v[1][None] + m[:, 2] * v[2][None]
+
+
+def _matmul(a: Array, b: Array) -> Array:
+    return (
+        a[:, 0][:, None] * b[0][None]
+        + a[:, 1][:, None] * b[1][None]
+        + a[:, 2][:, None] * b[2][None]
+    )
+
+
+def _inv_sym3(m: Array) -> Array:
+    """Inverse of symmetric positive-definite 3×3 matrices by the adjugate."""
+    a, b, c = m[0, 0], m[0, 1], m[0, 2]
+    d, e, f = m[1, 1], m[1, 2], m[2, 2]
+    c00 = d * f - e * e
+    c01 = c * e - b * f
+    c02 = b * e - c * d
+    c11 = a * f - c * c
+    c12 = b * c - a * e
+    c22 = a * d - b * b
+    det = a * c00 + b * c01 + c * c02
+    adj = jnp.stack(
+        [jnp.stack([c00, c01, c02]), jnp.stack([c01, c11, c12]), jnp.stack([c02, c12, c22])]
+    )
+    return adj / _e(det, adj)
+
+
+def _canonical(q: Array) -> Array:
+    return _sel(q[0] < 0.0, -q, q)
+
+
+# ---------------------------------------------------------------------------------------------
 # second-order Butterworth low-pass with mean initialisation
 # ---------------------------------------------------------------------------------------------
 
 
 class LowPass(NamedTuple):
-    """State of a vector low-pass: direct-form-II-transposed ``z`` ``(2, N)``, and, until
+    """State of a vector low-pass: direct-form-II-transposed ``z`` ``(2, N, *B)``, and, until
     ``tau`` has elapsed, the running sum/count/time used to start it at the mean."""
 
-    z: Float[Array, "2 n"]
-    total: Float[Array, " n"]
-    count: Float[Array, ""]
-    elapsed: Float[Array, ""]
-    ready: Bool[Array, ""]
+    z: Float[Array, "..."]
+    total: Float[Array, "..."]
+    count: Float[Array, "..."]
+    elapsed: Float[Array, "..."]
+    ready: Bool[Array, "..."]
 
 
 def _lp_new(n: int, dtype) -> LowPass:
@@ -166,8 +291,8 @@ def _butter(tau: Array, dt: Array) -> tuple[Array, Array, Array, Array, Array]:
     return b0, b1, b2, jnp.where(through, zero, a1), jnp.where(through, zero, a2)
 
 
-def _lp_step(lp: LowPass, x: Array, tau: Array, dt: Array) -> tuple[LowPass, Array]:
-    b0, b1, b2, a1, a2 = _butter(tau, dt)
+def _lp_step(lp: LowPass, x: Array, coeffs, tau: Array, dt: Array) -> tuple[LowPass, Array]:
+    b0, b1, b2, a1, a2 = (_e(k, x) for k in coeffs)
     # regular filtering
     y_reg = b0 * x + lp.z[0]
     z_reg = jnp.stack([b1 * x - a1 * y_reg + lp.z[1], b2 * x - a2 * y_reg])
@@ -175,15 +300,15 @@ def _lp_step(lp: LowPass, x: Array, tau: Array, dt: Array) -> tuple[LowPass, Arr
     total = lp.total + x
     count = lp.count + 1.0
     elapsed = lp.elapsed + dt
-    y_mean = total / count
+    y_mean = total / _e(count, x)
     start = elapsed >= tau
     z_start = jnp.stack([y_mean * (1.0 - b0), y_mean * (b2 - a2)])
-    z_init = jnp.where(start, z_start, lp.z)
-    y = jnp.where(lp.ready, y_reg, y_mean)
-    z = jnp.where(lp.ready, z_reg, z_init)
+    z_init = _sel(start, z_start, lp.z)
+    y = _sel(lp.ready, y_reg, y_mean)
+    z = _sel(lp.ready, z_reg, z_init)
     new = LowPass(
         z=z,
-        total=jnp.where(lp.ready, lp.total, total),
+        total=_sel(lp.ready, lp.total, total),
         count=jnp.where(lp.ready, lp.count, count),
         elapsed=jnp.where(lp.ready, lp.elapsed, elapsed),
         ready=lp.ready | start,
@@ -199,36 +324,38 @@ def _lp_step(lp: LowPass, x: Array, tau: Array, dt: Array) -> tuple[LowPass, Arr
 class VqfState(NamedTuple):
     """The filter state (one sensor). Angles in rad, rates in rad/s, times in s."""
 
-    q_gyr: Float[Array, "4"]  # q_I_S, strapdown integration
-    q_acc: Float[Array, "4"]  # q_E6_I, inclination correction
-    delta: Float[Array, ""]  # heading offset E6 -> E
+    q_gyr: Float[Array, "..."]  # q_I_S, strapdown integration
+    q_acc: Float[Array, "..."]  # q_E6_I, inclination correction
+    delta: Float[Array, "..."]  # heading offset E6 -> E
     acc_lp: LowPass  # specific force in I
-    bias: Float[Array, "3"]
-    bias_p: Float[Array, "3 3"]  # (0.01 °/s)²
+    bias: Float[Array, "..."]
+    bias_p: Float[Array, "..."]  # (0.01 °/s)²
     r_lp: LowPass  # R(q_6), 9 entries
     rb_lp: LowPass  # (R b)_xy
-    rest: Bool[Array, ""]
-    rest_t: Float[Array, ""]
+    rest: Bool[Array, "..."]
+    rest_t: Float[Array, "..."]
     rest_gyr_lp: LowPass
     rest_acc_lp: LowPass
-    rest_gyr_mean: Float[Array, "3"]  # latest output of rest_gyr_lp
-    k_mag_init: Float[Array, ""]
-    mag_dist: Bool[Array, ""]
-    mag_ref_norm: Float[Array, ""]
-    mag_ref_dip: Float[Array, ""]
-    mag_undisturbed_t: Float[Array, ""]
-    mag_reject_t: Float[Array, ""]
-    mag_cand_norm: Float[Array, ""]
-    mag_cand_dip: Float[Array, ""]
-    mag_cand_t: Float[Array, ""]
+    rest_gyr_mean: Float[Array, "..."]  # latest output of rest_gyr_lp
+    k_mag_init: Float[Array, "..."]
+    mag_dist: Bool[Array, "..."]
+    mag_ref_norm: Float[Array, "..."]
+    mag_ref_dip: Float[Array, "..."]
+    mag_undisturbed_t: Float[Array, "..."]
+    mag_reject_t: Float[Array, "..."]
+    mag_cand_norm: Float[Array, "..."]
+    mag_cand_dip: Float[Array, "..."]
+    mag_cand_t: Float[Array, "..."]
     mag_nd_lp: LowPass
 
 
 def vqf_init(config: VqfConfig, sample: ImuSample) -> VqfState:
-    """State before the first sample, with tilt (and heading) already set from that sample.
+    """State just before ``sample``, with tilt (and heading) already set from that sample.
 
-    The first :func:`vqf_step` on the same sample leaves the tilt there and starts the
-    accelerometer and rest low-passes from it.
+    The strapdown part starts one gyroscope step back (``exp(−gyr·dt)``), so the first
+    :func:`vqf_step` on the same sample lands on the measured attitude and starts the
+    accelerometer and rest low-passes from it. From a sample with zero rate this is the
+    reference implementation's start from the identity, with tilt and heading preset.
     """
     dtype = sample.acc.dtype
     z = jnp.zeros((), dtype)
@@ -238,8 +365,10 @@ def vqf_init(config: VqfConfig, sample: ImuSample) -> VqfState:
         m_w = quat_rotate_fast(q_tilt, sample.mag.astype(dtype))
         delta = safe_atan2(m_w[0], m_w[1])
     p0 = (jnp.asarray(config.bias_sigma_init, dtype) * 100.0) ** 2
+    # q_gyr one gyroscope step back, so that step(sample) lands on the measured tilt
+    one = jnp.zeros((4,), dtype).at[0].set(1.0)
     return VqfState(
-        q_gyr=jnp.zeros((4,), dtype).at[0].set(1.0),
+        q_gyr=back_rotate(one, sample),
         q_acc=q_tilt,
         delta=delta,
         acc_lp=_lp_new(3, dtype),
@@ -282,62 +411,71 @@ def _inclination_correction(a_e: Array) -> Array:
     w2 = 0.5 * (a_e[2] + 1.0)
     ok = w2 > 1e-12
     w = jnp.sqrt(jnp.where(ok, w2, 1.0))
-    q = jnp.stack([w, 0.5 * a_e[1] / w, -0.5 * a_e[0] / w, jnp.zeros_like(w)])
-    flip = jnp.zeros_like(q).at[1].set(1.0)  # 180° about x for an exactly downward vector
-    return jnp.where(ok, q, flip)
+    zero = jnp.zeros_like(w)
+    q = jnp.stack([w, 0.5 * a_e[1] / w, -0.5 * a_e[0] / w, zero])
+    flip = jnp.stack([zero, jnp.ones_like(w), zero, zero])  # 180° about x: exactly downward
+    return _sel(ok, q, flip)
 
 
 def vqf_step(config: VqfConfig, s: VqfState, sample: ImuSample) -> tuple[VqfState, FilterOut]:
-    """One update: gyroscope prediction, inclination correction, bias update, heading update."""
+    """One update: gyroscope prediction, inclination correction, bias update, heading update.
+
+    Works on one sample (``acc (3,)``, state as from :func:`vqf_init`) and, component axis
+    first, on a batch (``acc (3, B)``, every state leaf with a trailing ``B`` axis), which is
+    how :func:`jaxmocap.orientation.run_batched` calls it.
+    """
     c = config
     dtype = s.q_gyr.dtype
     acc, gyr, dt = sample.acc.astype(dtype), sample.gyr.astype(dtype), sample.dt.astype(dtype)
     cast = lambda v: jnp.asarray(v, dtype)  # noqa: E731
     bias_clip = cast(c.bias_clip) * _DEG
     use_rest = c.rest_bias or (c.use_mag and c.mag_rejection)
+    tau_acc, tau_rest = cast(c.tau_acc), cast(c.rest_filter_tau)
+    co_acc = _butter(tau_acc, dt)
+    co_rest = _butter(tau_rest, dt)
 
     # --- rest detection, gyroscope part ------------------------------------------------------
     rest, rest_t = s.rest, s.rest_t
     rest_gyr_lp, rest_gyr_mean = s.rest_gyr_lp, s.rest_gyr_mean
     if use_rest:
-        rest_gyr_lp, rest_gyr_mean = _lp_step(s.rest_gyr_lp, gyr, cast(c.rest_filter_tau), dt)
+        rest_gyr_lp, rest_gyr_mean = _lp_step(s.rest_gyr_lp, gyr, co_rest, tau_rest, dt)
         dev = gyr - rest_gyr_mean
-        moving = (jnp.sum(dev * dev) >= (cast(c.rest_th_gyr) * _DEG) ** 2) | (
-            jnp.max(jnp.abs(rest_gyr_mean)) > bias_clip
+        g_abs = jnp.abs(rest_gyr_mean)
+        moving = (_dot(dev, dev) >= (cast(c.rest_th_gyr) * _DEG) ** 2) | (
+            jnp.maximum(g_abs[0], jnp.maximum(g_abs[1], g_abs[2])) > bias_clip
         )
         rest_t = jnp.where(moving, 0.0, rest_t)
         rest = rest & ~moving
 
     # --- gyroscope strapdown integration in I --------------------------------------------
-    q_gyr = integrate_gyro(s.q_gyr, gyr - s.bias, dt)
+    q_gyr = _qnormalize(_qmul(s.q_gyr, _qexp((gyr - s.bias) * _e(dt, gyr))))
 
     # --- inclination correction ------------------------------------------------------------
-    acc_ok = jnp.any(acc != 0.0)  # an all-zero sample carries no information: skip it
+    acc_ok = (acc[0] != 0.0) | (acc[1] != 0.0) | (acc[2] != 0.0)  # all-zero: no information
     rest_acc_lp = s.rest_acc_lp
     if c.rest_bias:
-        rest_acc_lp_new, acc_mean = _lp_step(s.rest_acc_lp, acc, cast(c.rest_filter_tau), dt)
+        rest_acc_lp_new, acc_mean = _lp_step(s.rest_acc_lp, acc, co_rest, tau_rest, dt)
         dev = acc - acc_mean
-        quiet = jnp.sum(dev * dev) < cast(c.rest_th_acc) ** 2
+        quiet = _dot(dev, dev) < cast(c.rest_th_acc) ** 2
         rest_t_new = jnp.where(quiet, rest_t + dt, 0.0)
         rest_new = jnp.where(quiet, rest | (rest_t_new >= cast(c.rest_min_t)), False)
         rest_acc_lp = _select(acc_ok, rest_acc_lp_new, s.rest_acc_lp)
         rest_t = jnp.where(acc_ok, rest_t_new, rest_t)
         rest = jnp.where(acc_ok, rest_new, rest)
 
-    acc_lp_new, a_i = _lp_step(s.acc_lp, quat_rotate_fast(q_gyr, acc), cast(c.tau_acc), dt)
-    a_e, _ = safe_unit(quat_rotate_fast(s.q_acc, a_i))
-    q_acc_new = quat_normalize(quat_mul(_inclination_correction(a_e), s.q_acc))
-    q_acc = jnp.where(acc_ok, q_acc_new, s.q_acc)
+    acc_lp_new, a_i = _lp_step(s.acc_lp, _qrot(q_gyr, acc), co_acc, tau_acc, dt)
+    a_e = _unit(_qrot(s.q_acc, a_i))
+    q_acc_new = _qnormalize(_qmul(_inclination_correction(a_e), s.q_acc))
+    q_acc = _sel(acc_ok, q_acc_new, s.q_acc)
     acc_lp = _select(acc_ok, acc_lp_new, s.acc_lp)
 
     # --- gyroscope bias (Kalman filter) ----------------------------------------------------
     bias, bias_p, r_lp, rb_lp = s.bias, s.bias_p, s.r_lp, s.rb_lp
     if c.motion_bias or c.rest_bias:
-        q6 = quat_mul(q_acc, q_gyr)
-        rot = quat_to_matrix(q6)
-        r_lp_new, r_f = _lp_step(s.r_lp, rot.reshape(9), cast(c.tau_acc), dt)
-        rb_lp_new, rb_f = _lp_step(s.rb_lp, (rot @ bias)[:2], cast(c.tau_acc), dt)
-        r_f = r_f.reshape(3, 3)
+        rot = _qmat(_qmul(q_acc, q_gyr))
+        r_lp_new, r_f = _lp_step(s.r_lp, rot.reshape((9, *rot.shape[2:])), co_acc, tau_acc, dt)
+        rb_lp_new, rb_f = _lp_step(s.rb_lp, _matvec(rot, bias)[:2], co_acc, tau_acc, dt)
+        r_f = r_f.reshape(rot.shape)
 
         # noise model, in (0.01 °/s)² (the paper's parametrisation by steady-state sigmas)
         p0 = (cast(c.bias_sigma_init) * 100.0) ** 2
@@ -350,32 +488,39 @@ def vqf_step(config: VqfConfig, s: VqfState, sample: ImuSample) -> tuple[VqfStat
 
         # measurement: the inclination-correction rate in E6 plus the predicted bias drift,
         # modelled as the low-passed rotation times the bias
-        corr = jnp.stack([-a_e[1] / dt + rb_f[0], a_e[0] / dt + rb_f[1], jnp.zeros((), dtype)])
-        e_motion = corr - r_f @ bias
+        zero = jnp.zeros_like(dt)
+        corr = jnp.stack([-a_e[1] / dt + rb_f[0], a_e[0] / dt + rb_f[1], zero])
+        e_motion = corr - _matvec(r_f, bias)
         e_rest = rest_gyr_mean - bias
-        at_rest = rest if c.rest_bias else jnp.array(False)
-        h = jnp.where(at_rest, jnp.eye(3, dtype=dtype), r_f)
-        e = jnp.where(at_rest, e_rest, e_motion)
-        w = jnp.where(at_rest, w_rest * jnp.ones(3, dtype), jnp.stack([w_motion, w_motion, w_vert]))
+        at_rest = rest if c.rest_bias else jnp.zeros_like(rest)
+        eye = jnp.broadcast_to(
+            jnp.eye(3, dtype=dtype).reshape((3, 3) + (1,) * (r_f.ndim - 2)), r_f.shape
+        )
+        h = _sel(at_rest, eye, r_f)
+        e = _sel(at_rest, e_rest, e_motion)
+        w = _sel(
+            at_rest, jnp.stack([w_rest, w_rest, w_rest]), jnp.stack([w_motion, w_motion, w_vert])
+        )
         update = at_rest | c.motion_bias
 
-        diag = jnp.diagonal(s.bias_p)
-        p = s.bias_p + jnp.diag(jnp.where(diag < p0, v, 0.0))
+        grow = jnp.stack([jnp.where(s.bias_p[i, i] < p0, v, 0.0) for i in range(3)])
+        p = s.bias_p + eye * grow[:, None]  # P += V on the diagonal, up to p0
         e = jnp.clip(e, -bias_clip, bias_clip) * _SCALE
-        hp = h @ p
-        s_mat = jnp.diag(w) + hp @ h.T
-        k_t = jnp.linalg.solve(s_mat, hp)  # K^T = S^-1 H P  (S, P symmetric)
-        bias_upd = jnp.clip(bias + (k_t.T @ e) / _SCALE, -bias_clip, bias_clip)
-        p_upd = p - k_t.T @ hp
-        bias_new = jnp.where(update, bias_upd, bias)
-        p_new = jnp.where(update, p_upd, p)
+        hp = _matmul(h, p)
+        s_mat = _matmul(hp, jnp.swapaxes(h, 0, 1)) + eye * w[:, None]
+        k_t = _matmul(_inv_sym3(s_mat), hp)  # Kᵀ = S⁻¹ H P  (S, P symmetric)
+        k = jnp.swapaxes(k_t, 0, 1)
+        bias_upd = jnp.clip(bias + _matvec(k, e) / _SCALE, -bias_clip, bias_clip)
+        p_upd = p - _matmul(k, hp)
+        bias_new = _sel(update, bias_upd, bias)
+        p_new = _sel(update, p_upd, p)
 
-        bias = jnp.where(acc_ok, bias_new, bias)
-        bias_p = jnp.where(acc_ok, p_new, s.bias_p)
+        bias = _sel(acc_ok, bias_new, bias)
+        bias_p = _sel(acc_ok, p_new, s.bias_p)
         r_lp = _select(acc_ok, r_lp_new, s.r_lp)
         rb_lp = _select(acc_ok, rb_lp_new, s.rb_lp)
 
-    q6 = quat_mul(q_acc, q_gyr)
+    q6 = _qmul(q_acc, q_gyr)
 
     # --- heading (magnetometer) ------------------------------------------------------------
     delta, k_mag_init = s.delta, s.k_mag_init
@@ -392,8 +537,8 @@ def vqf_step(config: VqfConfig, s: VqfState, sample: ImuSample) -> tuple[VqfStat
     )
     if c.use_mag:
         mag = sample.mag.astype(dtype)
-        mag_ok = jnp.any(mag != 0.0)
-        m_e = quat_rotate_fast(q6, mag)
+        mag_ok = (mag[0] != 0.0) | (mag[1] != 0.0) | (mag[2] != 0.0)
+        m_e = _qrot(q6, mag)
         new_mag_state = mag_state
         k = _gain(cast(c.tau_mag), dt)
         if c.mag_rejection:
@@ -406,7 +551,7 @@ def vqf_step(config: VqfConfig, s: VqfState, sample: ImuSample) -> tuple[VqfStat
         k_mag_init = jnp.where(mag_ok & (k_mag_init != 0.0), k_next, k_mag_init)
         delta = jnp.where(mag_ok, wrap_pi(delta + k * dis), delta)
         mag_state = tuple(_select(mag_ok, n, o) for n, o in zip(new_mag_state, mag_state))
-        q_out = quat_mul(quat_z(delta), q6)
+        q_out = _qmul(_qz(delta), q6)
     else:
         q_out = q6
 
@@ -436,30 +581,25 @@ def vqf_step(config: VqfConfig, s: VqfState, sample: ImuSample) -> tuple[VqfStat
         mag_nd_lp=mag_state[8],
     )
     out = FilterOut(
-        q_world_sensor=quat_canonical(q_out),
+        q_world_sensor=_canonical(q_out),
         bias_rad_s=bias,
         rest=rest,
-        mag_disturbed=mag_state[0] if c.use_mag else jnp.array(False),
+        mag_disturbed=mag_state[0] if c.use_mag else jnp.zeros_like(rest),
     )
     return new, out
-
-
-def _select(pred, new, old):
-    """``new`` where ``pred`` else ``old``, leaf by leaf."""
-    return jax.tree.map(lambda a, b: jnp.where(pred, a, b), new, old)
 
 
 def _mag_disturbance(c: VqfConfig, st, m_e: Array, gyr_lp: Array, k: Array, dt: Array, cast):
     """Norm/dip disturbance detection, new-field acceptance and the resulting heading gain."""
     dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t, nd_lp = st
-    norm = safe_norm(m_e)
+    norm = _norm(m_e)
     dip = -jnp.arcsin(jnp.clip(m_e[2] / jnp.where(norm > 0, norm, 1.0), -1.0 + 1e-7, 1.0 - 1e-7))
     nd = jnp.stack([norm, dip])
     tau_cur = cast(c.mag_current_tau)
-    nd_lp_new, nd_f = _lp_step(nd_lp, nd, tau_cur, dt)
+    nd_lp_new, nd_f = _lp_step(nd_lp, nd, _butter(tau_cur, dt), tau_cur, dt)
     use_lp = tau_cur > 0
     nd = jnp.where(use_lp, nd_f, nd)
-    nd_lp = _select(use_lp, nd_lp_new, nd_lp)
+    nd_lp = jax.tree.map(lambda a, b: jnp.where(use_lp, a, b), nd_lp_new, nd_lp)
     k_ref = _gain(cast(c.mag_ref_tau), dt)
     norm_th, dip_th = cast(c.mag_norm_th), cast(c.mag_dip_th) * _DEG
 
@@ -473,7 +613,7 @@ def _mag_disturbance(c: VqfConfig, st, m_e: Array, gyr_lp: Array, k: Array, dt: 
 
     # a new steady field, seen while turning, becomes the reference
     same = (jnp.abs(nd[0] - cand_n) < norm_th * cand_n) & (jnp.abs(nd[1] - cand_d) < dip_th)
-    turning = safe_norm(gyr_lp) >= cast(c.mag_new_min_gyr) * _DEG
+    turning = _norm(gyr_lp) >= cast(c.mag_new_min_gyr) * _DEG
     cand_t = jnp.where(same, cand_t + jnp.where(turning, dt, 0.0), 0.0)
     cand_n = jnp.where(same, cand_n + k_ref * (nd[0] - cand_n), nd[0])
     cand_d = jnp.where(same, cand_d + k_ref * (nd[1] - cand_d), nd[1])
@@ -500,4 +640,4 @@ def _mag_disturbance(c: VqfConfig, st, m_e: Array, gyr_lp: Array, k: Array, dt: 
     return (dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t, nd_lp), k
 
 
-register_filter(VqfConfig, vqf_init, vqf_step)
+register_filter(VqfConfig, vqf_init, vqf_step, component_first=True)
