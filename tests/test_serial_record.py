@@ -613,3 +613,12 @@ def test_emulator_skips_ticks_when_the_link_stalls_like_a_device():
     frames = p.feed(b"".join(chunks))
     assert len(frames) == emu.frames_sent == 120 - emu.ticks_skipped
     assert p.stats.dropped == emu.ticks_skipped  # the reader sees the stall as drops
+
+
+def test_pty_drops_instead_of_blocking_when_nobody_reads():
+    with PtyPort(drop_when_full=True) as pty:
+        t = time.monotonic()
+        pty.write(b"\x00" * 1_000_000)  # far more than the pty buffer holds
+        assert time.monotonic() - t < 5.0
+        assert 0 < pty.bytes_dropped < 1_000_000
+        assert pty.pending() > 0  # (TIOCINQ counts only the line discipline's 4 KiB)

@@ -70,7 +70,16 @@ def _run(args: argparse.Namespace) -> int:
             f"jaxmocap emulate: {emu.clipped} samples exceed the --ranges and are clipped",
             file=sys.stderr,
         )
-    with PtyPort() as port:
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+
+        def _term(signum, frame):
+            raise KeyboardInterrupt
+
+        signal.signal(signal.SIGTERM, _term)  # stop cleanly on kill, as on Ctrl-C
+    with PtyPort(drop_when_full=True) as port:  # a device drops what it cannot send
         print(port.name, flush=True)
         if args.port_file:
             from pathlib import Path
@@ -85,10 +94,11 @@ def _run(args: argparse.Namespace) -> int:
             port.drain(timeout_s=10.0, settle_s=0.25)
         except KeyboardInterrupt:
             ticks = -1
+        span = f"in {ticks} ticks" if ticks >= 0 else "until stopped"
         print(
-            f"jaxmocap emulate: sent {emu.frames_sent} frames"
-            f" ({emu.frames_corrupted} corrupted) in {ticks} ticks at {rate:g} Hz"
-            f" ({emu.ticks_skipped} ticks skipped while the port was not read)",
+            f"jaxmocap emulate: sent {emu.frames_sent} frames ({emu.frames_corrupted} corrupted)"
+            f" at {rate:g} Hz {span}; {port.bytes_dropped} bytes dropped while the port was not"
+            " read",
             file=sys.stderr,
         )
     return 0

@@ -278,23 +278,36 @@ class PtyPort:
     """A pseudo-terminal pair in raw mode: the emulator writes the master, a recorder opens
     :attr:`name` (the slave) with pyserial like a USB-serial device.
 
+    Args:
+        drop_when_full: behave like a device whose transmit FIFO overflows: when the pty
+            buffer is full (nobody reading), bytes are dropped (counted in
+            :attr:`bytes_dropped`; a frame may be cut) instead of blocking the writer.
+
     Closing the master (:meth:`unplug`) makes the reader's ``read`` raise
     ``SerialException``, like a pulled cable.
     """
 
-    def __init__(self):
+    def __init__(self, drop_when_full: bool = False):
         self.master: int | None
         self._slave: int | None
         self.master, self._slave = os.openpty()
         tty.setraw(self._slave)  # no echo, no line discipline: bytes pass unchanged
         self.name = os.ttyname(self._slave)
+        self.drop_when_full = drop_when_full
+        self.bytes_dropped = 0
+        if drop_when_full:
+            os.set_blocking(self.master, False)
 
     def write(self, data: bytes) -> None:
         if self.master is None:
             raise ValueError(f"PtyPort {self.name}: unplugged, cannot write")
         view = memoryview(data)
         while view:
-            n = os.write(self.master, view)
+            try:
+                n = os.write(self.master, view)
+            except BlockingIOError:
+                self.bytes_dropped += len(view)
+                return
             view = view[n:]
 
     def pending(self) -> int:
