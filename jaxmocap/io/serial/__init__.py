@@ -2,9 +2,22 @@
 
 Never imported by :mod:`jaxmocap` or :mod:`jaxmocap.io`. Two wire modes:
 
-- ``binary``: the jaxmocap frame for MPU6050 + HMC5883L units, byte by byte in
-  :mod:`jaxmocap.io.serial._frame` (sync ``A5 5A``, length, u16 sequence, u32 µs timestamp,
-  sensor id, 9 × int16, CRC-16/CCITT-FALSE); :func:`encode_frame`, :class:`FrameParser`.
+- ``binary``: the jaxmocap frame for MPU6050 + HMC5883L units (:func:`encode_frame`,
+  :class:`FrameParser`; details and decoding rules in :mod:`jaxmocap.io.serial._frame`),
+  little-endian::
+
+      0  u8   0xA5          sync
+      1  u8   0x5A          sync
+      2  u8   N             payload length: 25 (9-axis) or 19 (6-axis, no magnetometer)
+      3  u16  seq           per sensor, +1 per sample, wraps
+      5  u32  t_us          device time of the sample, µs, wraps (71.6 min)
+      9  u8   sensor id     0..6 = pelvis, thigh_l, shank_l, foot_l, thigh_r, shank_r, foot_r
+      10 3xi16 acc          raw MPU6050 counts
+      16 3xi16 gyr          raw MPU6050 counts
+      22 3xi16 mag          raw HMC5883L counts (N == 25 only; -4096 = overflow)
+      3+N u16 CRC           CRC-16/CCITT-FALSE (poly 0x1021, init 0xFFFF, no reflection,
+                            xorout 0; b"123456789" -> 0x29B1) of bytes 2 .. 2+N
+
 - ``csv``: ``t_ms,sensor,ax,ay,az,gx,gy,gz,mx,my,mz`` text lines; :class:`CsvLineParser`.
 
 Both decoders take any bytes in any chunking and never raise: trouble is counted in
