@@ -497,11 +497,13 @@ def forward_kinematics(
         heel  = ankle  + R_foot   (−heel, 0, −ankle_height)
 
     Args:
-        skeleton: segment lengths; leaves may carry leading batch axes that broadcast (from the
-            left-aligned leading axes of) the orientations' batch, e.g. one skeleton per trial
-            with ``q`` of shape ``(trials, T, 7, 4)`` needs leaves ``(trials, 1, 2)``; usually one
-            ``vmap``s over trials instead.
-        q_world_segment: ``(..., 7, 4)`` segment → world (ENU).
+        skeleton: segment lengths; leaves may carry leading batch axes that broadcast by NumPy
+            rules (done explicitly) against the orientations' batch, e.g. one skeleton per
+            trial with ``q`` of shape ``(trials, T, 7, 4)`` needs leaves ``(trials, 1, 2)``;
+            usually one ``vmap``s over trials instead.
+        q_world_segment: ``(..., 7, 4)`` unit quaternions, segment → world (ENU). They are not
+            renormalised (a norm of ``1 + e`` scales offsets by about ``1 + 2e``); check
+            recorded data with :func:`check_orientations`.
         pelvis_pos_m: ``(..., 3)`` world position of the pelvis origin (midpoint of the hip
             joint centres), m; broadcast against the orientations' batch.
 
