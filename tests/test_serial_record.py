@@ -26,6 +26,7 @@ from jaxmocap.io.serial import (  # noqa: E402
     Recorder,
     align_batch,
     encode_frame,
+    encode_frames,
     find_ports,
     journal_path_for,
     open_port,
@@ -622,3 +623,23 @@ def test_pty_drops_instead_of_blocking_when_nobody_reads():
         assert time.monotonic() - t < 5.0
         assert 0 < pty.bytes_dropped < 1_000_000
         assert pty.pending() > 0  # (TIOCINQ counts only the line discipline's 4 KiB)
+
+
+def test_rate_estimate_follows_a_fractional_microsecond_period_without_drift():
+    # a unit sampling every 1000.4 µs on average: intervals 1000, 1001, 1000, 1000, 1001 µs,
+    # with samples dropped; the median interval (1000 µs) as the period would leave 8 empty
+    # slots (phantom drops) in 20 s
+    steps = np.tile([1000, 1001, 1000, 1000, 1001], 4000)
+    t = np.concatenate([[0], np.cumsum(steps)])
+    keep = np.ones(t.size, bool)
+    keep[[100, 5000, 5001, 15000]] = False
+    idx = np.flatnonzero(keep)
+    raw = np.zeros((idx.size, 9), np.int64)
+    raw[:, 0] = idx % 1000
+    data = encode_frames(np.zeros(idx.size, int), idx, t[idx], raw)
+    trial = align_batch(FrameParser().feed_batch(data))
+    assert trial.meta["sampling_rate_hz"] == pytest.approx(1e6 / 1000.4, rel=1e-6)
+    assert trial.meta["serial"]["collisions"] == {"pelvis": 0}
+    assert np.asarray(trial.mask["pelvis"]).tolist() == keep.tolist()
+    median_grid = align_batch(FrameParser().feed_batch(data), rate_hz=1000.0)
+    assert median_grid.meta["serial"]["missing"]["pelvis"] == 4 + 8

@@ -2,8 +2,8 @@
 
 What is done, exactly (no value is interpolated or invented):
 
-1. The sampling rate ``f`` is the configured one, else the median over sensors of each sensor's
-   median interval between accepted samples.
+1. The sampling rate ``f`` is the configured one, else ``1 /`` the median over sensors of each
+   sensor's mean sampling period (intervals counted in periods, so drops do not bias it).
 2. The grid is ``time_s[k] = t0 + k / f``, ``t0`` the earliest accepted sample of any sensor.
 3. Each sensor ``s`` gets a constant phase ``phi_s`` in ``[-0.5, 0.5)`` grid periods: the
    circular mean of its samples' fractional grid positions (a multiplexed unit samples its
@@ -54,6 +54,21 @@ def _runs(flags: np.ndarray) -> list[list[int]]:
     return [[int(a), int(b)] for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1))]
 
 
+def _mean_period(t: np.ndarray) -> float | None:
+    """A sensor's mean sampling period from its timestamps, robust to drops and jitter: each
+    interval counts as ``round(dt / median)`` periods, and the period is the time spanned over
+    the periods counted. (The median interval alone, in whole µs, would drift: a unit at
+    1000.4 µs on average reads 1000 µs most often, 0.4 ms per second off.)"""
+    if t.size < 2:
+        return None
+    dt = np.diff(t)
+    med = float(np.median(dt))
+    if not med > 0:
+        return None
+    k = np.maximum(np.rint(dt / med), 1.0)
+    return float(dt.sum() / k.sum())
+
+
 def align_batch(
     batch: FrameBatch,
     *,
@@ -88,10 +103,9 @@ def align_batch(
     per = {s: np.flatnonzero(batch.sensor == s) for s in sensors}
     for s in sensors:  # arrival order per sensor is time order (the tracker ensures it)
         per[s] = per[s][np.argsort(t[per[s]], kind="stable")]
-    meds = [np.median(np.diff(t[i])) for i in per.values() if i.size >= 2]
-    meds = [m for m in meds if m > 0]
-    # drop the float noise of 1/median (99.99999999999991 Hz) beyond 12 significant digits
-    estimate = float(f"{1.0 / np.median(meds):.12g}") if meds else None
+    periods = [p for p in (_mean_period(t[i]) for i in per.values()) if p is not None]
+    # drop the float noise of 1/period (99.99999999999991 Hz) beyond 12 significant digits
+    estimate = float(f"{1.0 / np.median(periods):.12g}") if periods else None
     warnings: list[str] = []
     if rate_hz is None:
         if estimate is None:
