@@ -180,3 +180,22 @@ def test_cli_simulate(tmp_path, capsys):
     assert tr.sampling_rate_hz == 50.0
     rc = main(["simulate", "--height-m", "175", "--out", str(out)])
     assert rc == 2  # height in cm: a clear error, not a crash
+
+
+def test_dividing_head_runs():
+    from jaxmocap.sim._dividing_head import PAPER_TABLE1, dividing_head_trials
+
+    trials = dividing_head_trials(
+        SK, "ideal", angles_deg=(45.0,), repetitions=2, rate_hz=50.0, n_kicks=1, rest_s=1.0
+    )
+    assert list(trials) == ["45°-1", "45°-2"] and "45°-1" in PAPER_TABLE1
+    tr = trials["45°-1"]
+    hip = np.asarray(tr.reference["hip_l_flexion_deg"])
+    assert hip.max() == pytest.approx(45.0, abs=1e-6) and abs(hip[0]) < 1e-9
+    np.testing.assert_allclose(tr.reference["knee_l_flexion_deg"], 0.0, atol=1e-9)
+    # the head turns about the sensors' x axes (the paper's mounting); the pelvis stays still
+    for p in ("thigh_l", "shank_l"):
+        g = np.asarray(tr.sensors[p].gyr)
+        assert np.abs(g[:, 0]).max() > 0.5 and np.abs(g[:, 1:]).max() < 1e-9
+    np.testing.assert_allclose(tr.sensors["pelvis"].gyr, 0.0, atol=1e-12)
+    assert tr.meta["experiment"]["angle_deg"] == 45.0

@@ -10,6 +10,9 @@ Needs MuJoCo (``pip install jaxmocap[sim]``); ``import jaxmocap`` never imports 
 - :func:`dividing_head_trials`: the paper's dividing-head experiment (Gong & Ding §4.2).
 """
 
+from ._dividing_head import PAPER_TABLE1 as PAPER_TABLE1
+from ._dividing_head import dividing_head_motion as dividing_head_motion
+from ._dividing_head import dividing_head_trials as dividing_head_trials
 from ._model import DEFAULT_MAGNETIC_FIELD_UT as DEFAULT_MAGNETIC_FIELD_UT
 from ._model import ModelLayout as ModelLayout
 from ._model import Mounts as Mounts
@@ -38,6 +41,9 @@ from ._simulate import simulate_walk as simulate_walk
 __all__ = [
     "DEFAULT_MAGNETIC_FIELD_UT",
     "EFFECTS",
+    "PAPER_TABLE1",
+    "dividing_head_motion",
+    "dividing_head_trials",
     "KinematicMotion",
     "ModelLayout",
     "Mounts",

@@ -1,0 +1,257 @@
+"""Table 1 of Gong & Ding (§4.2) on the simulated dividing head: hip and knee angle RMSE per run.
+
+Nine runs (30°, 45°, 60° × 3) are simulated with the MPU6050/HMC5883L error model
+(:func:`jaxmocap.sim.dividing_head_trials`). Each is processed like a recording:
+
+1. gyroscope bias from the first ``2 s`` at rest (mean), subtracted;
+2. orientation of every unit by a filter (ours: jaxmocap's VQF-class filter, 9-axis and 6-axis,
+   and Madgwick 9-axis; peer: the reference ``vqf`` 2.1.2 package's ``offlineVQF``, 9-axis, on
+   the same data in the same process);
+3. sensor-to-segment from the initial rest: ``q_sensor_segment = q_world_sensor(rest)⁻¹ ⊗
+   q_world_segment(rest)`` with the known rest pose (leg hanging, all segments facing ``+x``),
+   the N-pose calibration a user performs (this also absorbs the fixture's mounting error and
+   the filters' static heading offsets between units);
+4. the paper's joint angles (Eq. 10, roll/pitch/yaw of ``R_parent_child``) for hip (pelvis →
+   thigh) and knee (thigh → shank), RMSE against the reference over all samples of the run.
+
+Run: ``.venv/bin/python benchmarks/bench_dividing_head.py`` (device-agnostic; CPU here).
+Writes ``benchmarks/results/bench_dividing_head.{json,md}``.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from jaxmocap._conventions import PLACEMENTS  # noqa: E402
+from jaxmocap._kinematics import joint_angles_paper  # noqa: E402
+from jaxmocap._rotations import quat_conj, quat_mul  # noqa: E402
+from jaxmocap._skeleton import default_skeleton  # noqa: E402
+from jaxmocap.orientation import MadgwickConfig, VqfConfig, run  # noqa: E402
+from jaxmocap.sim._dividing_head import (  # noqa: E402
+    DIVIDING_HEAD_MOUNT,
+    PAPER_TABLE1,
+    dividing_head_trials,
+)
+
+OUT = Path(__file__).resolve().parent / "results"
+REST_BIAS_S = 2.0  # gyro-bias window (s, from the start)
+REST_CAL = (2.0, 2.8)  # N-pose calibration window (s): after the filters settled, before motion
+UNITS = ("pelvis", "thigh_l", "shank_l")
+HIP, KNEE = 0, 1  # in joint_angles_paper order: hip_l, knee_l
+
+
+def _stack(trial, kind):
+    return np.stack([np.asarray(getattr(trial.sensors[p], kind)) for p in UNITS], axis=1)
+
+
+def _calibrate_mag(trial, mag):
+    """Remove each unit's hard and soft iron, as a perfect pre-experiment sweep would.
+
+    The parameters are the simulator's truth from the sidecar (an oracle calibration: the
+    dividing head turns about one axis only, too little to fit an ellipsoid on the run itself).
+    """
+    errs = trial.meta["simulator"]["sensor_errors"]
+    out = np.empty_like(mag)
+    for i, p in enumerate(UNITS):
+        w = np.asarray(errs["soft_iron"][p])
+        h = np.asarray(errs["hard_iron_uT"][p])
+        out[:, i] = np.linalg.solve(w, (mag[:, i] - h).T).T
+    return out
+
+
+def _filters():
+    import vqf
+
+    fs = {}
+    vq = VqfConfig()
+    fs["jaxmocap VQF 9D, mag calibrated"] = ("jax", vq, "cal")
+    fs["jaxmocap VQF 9D, raw mag"] = ("jax", vq, True)
+    fs["jaxmocap VQF 6D"] = ("jax", VqfConfig(use_mag=False), False)
+    fs["jaxmocap Madgwick 9D"] = ("jax", MadgwickConfig(), True)
+    fs["vqf 2.1.2 offline 9D, mag calibrated (peer)"] = ("vqf", vqf, "cal")
+    return fs
+
+
+def _orient(kind, cfg, use_mag, acc, gyr, mag, dt):
+    """(T, 3, 4) q_world_sensor of the three units."""
+    if kind == "jax":
+        out = []
+        for i in range(acc.shape[1]):
+            out.append(run(cfg, acc[:, i], gyr[:, i], mag[:, i] if use_mag else None, dt))
+        return np.stack([np.asarray(q) for q in out], axis=1)
+    out = []
+    for i in range(acc.shape[1]):
+        res = cfg.offlineVQF(
+            np.ascontiguousarray(gyr[:, i]),
+            np.ascontiguousarray(acc[:, i]),
+            np.ascontiguousarray(mag[:, i]),
+            dt,
+        )
+        out.append(res["quat9D"])
+    return np.stack(out, axis=1)
+
+
+def _mean_quat(q):
+    q = q * np.sign(np.sum(q * q[:1], axis=-1, keepdims=True))
+    m = q.mean(0)
+    return m / np.linalg.norm(m)
+
+
+def _rmse_table(trial, q_ws):
+    t = np.asarray(trial.time_s)
+    ref_seg = np.stack([np.asarray(trial.reference[f"{p}_q"]) for p in UNITS], axis=1)
+    cal = (t >= REST_CAL[0]) & (t < REST_CAL[1])
+    # The filters' world heading is their own (6D: the initial sensor heading; 9D: magnetic
+    # north as each unit sees it). The N-pose gives the segments' pose up to that heading: the
+    # pelvis heading in the filter world follows from the known fixture mounting.
+    mount = quat_conj(jnp.asarray(DIVIDING_HEAD_MOUNT))  # q_sensor_segment of the fixture
+    q_pel = np.asarray(quat_mul(jnp.asarray(_mean_quat(q_ws[cal, 0])), mount))
+    psi = np.arctan2(
+        2 * (q_pel[0] * q_pel[3] + q_pel[1] * q_pel[2]), 1 - 2 * (q_pel[2] ** 2 + q_pel[3] ** 2)
+    )
+    rz = jnp.asarray([np.cos(psi / 2), 0.0, 0.0, np.sin(psi / 2)])
+    # q_sensor_segment per unit from the rest pose (mean over the window, sign-aligned)
+    q_ss = []
+    for i in range(len(UNITS)):
+        ref_i = quat_mul(jnp.broadcast_to(rz, ref_seg[cal, i].shape), ref_seg[cal, i])
+        rel = np.asarray(quat_mul(quat_conj(jnp.asarray(q_ws[cal, i])), ref_i))
+        rel = rel * np.sign(rel[:, :1] + 1e-12)
+        m = rel.mean(0)
+        q_ss.append(m / np.linalg.norm(m))
+    q_ss = jnp.asarray(np.stack(q_ss))
+    q_seg = np.asarray(quat_mul(jnp.asarray(q_ws), jnp.broadcast_to(q_ss, q_ws.shape)))
+    full = np.zeros(q_seg.shape[:1] + (7, 4))
+    full[..., 0] = 1.0
+    ref_full = full.copy()
+    for i, p in enumerate(UNITS):
+        full[:, PLACEMENTS.index(p)] = q_seg[:, i]
+        ref_full[:, PLACEMENTS.index(p)] = ref_seg[:, i]
+    est = np.rad2deg(np.asarray(joint_angles_paper(jnp.asarray(full))))
+    ref = np.rad2deg(np.asarray(joint_angles_paper(jnp.asarray(ref_full))))
+    err = (est - ref + 180.0) % 360.0 - 180.0
+    rmse = np.sqrt(np.mean(err**2, axis=0))  # (6 joints, 3)
+    return [float(x) for x in np.concatenate([rmse[HIP], rmse[KNEE]])]
+
+
+def main() -> int:
+    sk = default_skeleton(1.75)
+    t0 = time.perf_counter()
+    trials = dividing_head_trials(sk, "mpu6050", seed=0)
+    sim_s = time.perf_counter() - t0
+    filters = _filters()
+    results = {name: {} for name in filters}
+    timing = {}
+    for name, (kind, cfg, use_mag) in filters.items():
+        compile_s, steady = None, []
+        for run_name, tr in trials.items():
+            acc, gyr, mag = _stack(tr, "acc"), _stack(tr, "gyr"), _stack(tr, "mag")
+            dt = 1.0 / tr.sampling_rate_hz
+            rest = np.asarray(tr.time_s) < REST_BIAS_S
+            gyr = gyr - gyr[rest].mean(axis=0, keepdims=True)
+            if use_mag == "cal":
+                mag = _calibrate_mag(tr, mag)
+            s = time.perf_counter()
+            q = _orient(kind, cfg, use_mag, acc, gyr, mag, dt)
+            el = time.perf_counter() - s
+            if compile_s is None:
+                compile_s = el
+                s = time.perf_counter()
+                q = _orient(kind, cfg, use_mag, acc, gyr, mag, dt)
+                el = time.perf_counter() - s
+            steady.append(el)
+            results[name][run_name] = _rmse_table(tr, q)
+        n = trials["30°-1"].n_samples * len(UNITS)
+        timing[name] = {
+            "first_call_s": compile_s,
+            "steady_min_s_per_run": min(steady),
+            "samples_per_run": n,
+        }
+    cols = ("hip roll", "hip pitch", "hip yaw", "knee roll", "knee pitch", "knee yaw")
+    md = [
+        "# Dividing head (Gong & Ding Table 1), simulated MPU6050/HMC5883L units",
+        "",
+        "RMSE in degrees, per run; `paper` is Table 1 of the paper, `ours` is jaxmocap's "
+        "VQF-class filter (9D, magnetometer iron removed) + N-pose calibration + the paper's "
+        "Eq. 10 angles. Simulated "
+        "data, not the paper's recordings: the comparison is of magnitude, not a replication.",
+        "",
+        "| run | | " + " | ".join(cols) + " |",
+        "|---|---|" + "---|" * len(cols),
+    ]
+    main_name = "jaxmocap VQF 9D, mag calibrated"
+    for run_name in trials:
+        p = PAPER_TABLE1[run_name]
+        o = results[main_name][run_name]
+        md.append(f"| {run_name} | paper | " + " | ".join(f"{x:.1f}" for x in p) + " |")
+        md.append("| | ours | " + " | ".join(f"{x:.2f}" for x in o) + " |")
+    md += ["", "Mean RMSE over the nine runs, every filter:", ""]
+    md.append("| filter | " + " | ".join(cols) + " |")
+    md.append("|---|" + "---|" * len(cols))
+    paper_mean = np.mean(np.array(list(PAPER_TABLE1.values())), axis=0)
+    md.append("| paper (Table 1) | " + " | ".join(f"{x:.2f}" for x in paper_mean) + " |")
+    for name in filters:
+        m = np.mean(np.array(list(results[name].values())), axis=0)
+        md.append(f"| {name} | " + " | ".join(f"{x:.2f}" for x in m) + " |")
+    md += ["", "Timing (3 units × one run; first call includes JAX compilation):", ""]
+    md.append("| filter | first call (s) | steady min (s) | samples/s |")
+    md.append("|---|---|---|---|")
+    for name, tm in timing.items():
+        rate = tm["samples_per_run"] / tm["steady_min_s_per_run"]
+        md.append(
+            f"| {name} | {tm['first_call_s']:.2f} | {tm['steady_min_s_per_run']:.4f} | "
+            f"{rate:,.0f} |"
+        )
+    md.append("")
+    md.append(f"Simulating the nine runs (plain MuJoCo + sensor model) took {sim_s:.1f} s.")
+    text = "\n".join(md)
+    print(text)
+    import mujoco
+    import vqf
+
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "bench_dividing_head.md").write_text(text + "\n")
+    (OUT / "bench_dividing_head.json").write_text(
+        json.dumps(
+            {
+                "columns": cols,
+                "paper_table1": PAPER_TABLE1,
+                "rmse_deg": results,
+                "timing": timing,
+                "simulate_s": sim_s,
+                "settings": {
+                    "sensor_model": "mpu6050 (mount_misalignment_deg=1)",
+                    "rate_hz": 100.0,
+                    "gyro_bias_window_s": REST_BIAS_S,
+                    "calibration_window_s": REST_CAL,
+                    "motion": "3 s rest, 3 kicks (1 s up, 0.5 s hold, 1 s down, 0.5 s hold), 3 s",
+                },
+                "versions": {
+                    "python": sys.version.split()[0],
+                    "jax": jax.__version__,
+                    "numpy": np.__version__,
+                    "mujoco": mujoco.__version__,
+                    "vqf": getattr(vqf, "__version__", "2.1.2"),
+                    "platform": platform.platform(),
+                },
+                "device": str(jax.devices()[0]),
+            },
+            indent=2,
+            ensure_ascii=False,
+        )
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
