@@ -643,3 +643,4 @@ def test_rate_estimate_follows_a_fractional_microsecond_period_without_drift():
     assert np.asarray(trial.mask["pelvis"]).tolist() == keep.tolist()
     median_grid = align_batch(FrameParser().feed_batch(data), rate_hz=1000.0)
     assert median_grid.meta["serial"]["missing"]["pelvis"] == 4 + 8
+    assert "8.0 periods over the recording" in median_grid.meta["serial"]["warnings"][0]

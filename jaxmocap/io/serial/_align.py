@@ -19,7 +19,8 @@ What is done, exactly (no value is interpolated or invented):
 
 The sidecar's ``serial`` entry carries the stream counters, per-placement ``missing`` and
 ``collisions``, the offsets, the decoder configuration and ``warnings`` (a configured rate
-more than 0.2 % off the timestamps' rate, any collisions).
+that parts from the device clock by more than half a period over the recording, any
+collisions).
 """
 
 from __future__ import annotations
@@ -116,11 +117,14 @@ def align_batch(
     rate_hz = float(rate_hz)
     if not rate_hz > 0:
         raise ValueError(f"rate_hz must be positive, got {rate_hz}")
-    if estimate is not None and abs(rate_hz / estimate - 1.0) > 0.002:
+    span_periods = float(t.max() - t.min()) * rate_hz
+    drift = abs(rate_hz / estimate - 1.0) * span_periods if estimate is not None else 0.0
+    if drift > 0.5:  # the grid and the device clock part by more than half a slot
         warnings.append(
             f"rate_hz={rate_hz:g} but the device timestamps say {estimate:.6g} Hz "
-            f"({100 * (rate_hz / estimate - 1):+.2f} %): samples drift across the grid and "
-            "collide (see collisions); record without rate_hz to use the device's rate"
+            f"({100 * (rate_hz / estimate - 1):+.3f} %, {drift:.1f} periods over the "
+            "recording): samples drift across the grid, leaving phantom gaps or collisions; "
+            "record without rate_hz to use the device's rate"
         )
     t0 = float(t.min())
     slots, phases = {}, {}
