@@ -335,9 +335,11 @@ def skeleton_from_dict(
             raise ValueError(
                 f"{name}: missing {missing} and no height_m to fill them from default_skeleton"
             )
-        base = default_skeleton(height_m, dtype=np.float64)
+        default_skeleton(height_m)  # validates the height (raises with a clear message)
+        ratios = anthropometric_ratios()
         for f in missing:
-            vals[f] = np.asarray(getattr(base, f))
+            v = ratios[f] * float(height_m)
+            vals[f] = np.full((2,), v) if f in _PER_SIDE else np.asarray(v)
     dtype = jnp.result_type(float) if dtype is None else dtype
     sk = Skeleton(**{f: jnp.asarray(vals[f], dtype=dtype) for f in SKELETON_FIELDS})
     return validate_skeleton(sk, name=name)

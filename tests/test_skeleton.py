@@ -166,3 +166,11 @@ def test_to_dict_rejects_batched():
     batched = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), default_skeleton(1.7))
     with pytest.raises(ValueError, match="unbatched"):
         skeleton_to_dict(batched)
+
+
+def test_dict_dtype_follows_request(dtype):
+    sk = skeleton_from_dict({"thigh": 0.45}, height_m=1.8, dtype=dtype)
+    assert all(getattr(sk, f).dtype == dtype for f in SKELETON_FIELDS)
+    np.testing.assert_allclose(sk.shank_m, default_skeleton(1.8).shank_m, rtol=1e-6)
+    with pytest.raises(ValueError, match="height_m"):
+        skeleton_from_dict({"thigh": 0.45}, height_m=180.0)
