@@ -231,6 +231,12 @@ def test_cardan_yxz_matches_scipy_and_composes_back():
         np.testing.assert_allclose(
             Rotation.from_euler("YXZ", [a2, b2, c2]).as_matrix(), Rl, atol=1e-7
         )
+    # clinical angles at their gimbal lock (adduction ±90°): finite forward and reverse gradients
+    for b in (np.pi / 2, -np.pi / 2):
+        q = pose(thigh_r=(X, b))
+        g = lambda e, q=q: joint_angles(_perturbed(jnp.asarray(q), e))
+        for jac in (jax.jacfwd(g), jax.jacrev(g)):
+            assert np.isfinite(np.asarray(jac(jnp.zeros((7, 3))))).all()
 
 
 def test_joint_angles_match_scipy_with_documented_signs():
