@@ -6,6 +6,27 @@ emcee) are never imported from here.
 """
 
 from . import _conventions as conventions  # noqa: F401  (public: jaxmocap.conventions)
+from . import calibrate as calibrate  # noqa: F401
+from . import displacement as displacement  # noqa: F401
+from . import gait as gait  # noqa: F401
+from . import io as io  # noqa: F401
+from . import orientation as orientation  # noqa: F401
+from ._kinematics import ANCHOR_POINTS as ANCHOR_POINTS
+from ._kinematics import JointCentres as JointCentres
+from ._kinematics import cardan_yxz as cardan_yxz
+from ._kinematics import check_orientations as check_orientations
+from ._kinematics import forward_kinematics as forward_kinematics
+from ._kinematics import joint_angle_columns as joint_angle_columns
+from ._kinematics import joint_angles as joint_angles
+from ._kinematics import joint_angles_deg as joint_angles_deg
+from ._kinematics import joint_angles_paper as joint_angles_paper
+from ._kinematics import joint_rotation_matrices as joint_rotation_matrices
+from ._kinematics import joint_rotations as joint_rotations
+from ._kinematics import pelvis_from_anchor as pelvis_from_anchor
+from ._kinematics import stack_segments as stack_segments
+from ._kinematics import unstack_segments as unstack_segments
+from ._kinematics import vector_plane_angles as vector_plane_angles
+from ._kinematics import vector_plane_angles_signed as vector_plane_angles_signed
 from ._rotations import euler_to_matrix as euler_to_matrix
 from ._rotations import matrix_to_euler as matrix_to_euler
 from ._rotations import matrix_to_quat as matrix_to_quat
@@ -34,6 +55,17 @@ from ._rotations import rot_x as rot_x
 from ._rotations import rot_y as rot_y
 from ._rotations import rot_z as rot_z
 from ._rotations import validate_quaternions as validate_quaternions
+from ._skeleton import Skeleton as Skeleton
+from ._skeleton import anthropometric_ratios as anthropometric_ratios
+from ._skeleton import default_skeleton as default_skeleton
+from ._skeleton import skeleton_from_dict as skeleton_from_dict
+from ._skeleton import skeleton_to_dict as skeleton_to_dict
+from ._skeleton import validate_skeleton as validate_skeleton
+from ._trial import SensorData as SensorData
+from ._trial import Trial as Trial
 from ._version import __version__ as __version__
+from .pipeline import ProcessConfig as ProcessConfig
+from .pipeline import Result as Result
+from .pipeline import process as process
 
 __all__ = [name for name in dir() if not name.startswith("_")]
