@@ -88,7 +88,7 @@ def test_errors_are_loud(tmp_path):
         broad.read_trial(p)
 
 
-@pytest.mark.filterwarnings("ignore:.*non-finite reference")  # the optical dropouts, kept as nan
+@pytest.mark.filterwarnings("ignore:(?s).*non-finite reference")  # the optical dropouts, kept as nan
 def test_round_trip_through_trial_format(tmp_path):
     io = pytest.importorskip("jaxmocap.io")
     if not hasattr(io, "write_trial"):

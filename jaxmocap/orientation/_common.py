@@ -192,21 +192,11 @@ def quat_from_acc_mag(acc: ArrayLike, mag: ArrayLike | None = None) -> Float[Arr
 # ---------------------------------------------------------------------------------------------
 
 _REGISTRY: dict[type, tuple[Callable, Callable]] = {}
-_COMPONENT_FIRST: set[type] = set()
 
 
-def register_filter(
-    config_type: type, init_fn: Callable, step_fn: Callable, *, component_first: bool = False
-) -> None:
-    """Make :func:`init`, :func:`step`, :func:`run` and :func:`run_batched` accept a config type.
-
-    ``component_first=True`` declares that ``step_fn`` also accepts a batch with the component
-    axis first and the batch axes last (``acc (3, B)``, state leaves ``(..., B)``), elementwise
-    over the batch; :func:`run_batched` then calls it directly instead of through ``vmap``.
-    """
+def register_filter(config_type: type, init_fn: Callable, step_fn: Callable) -> None:
+    """Make :func:`init`, :func:`step`, :func:`run` and :func:`run_batched` accept a config type."""
     _REGISTRY[config_type] = (init_fn, step_fn)
-    if component_first:
-        _COMPONENT_FIRST.add(config_type)
 
 
 def _lookup(config) -> tuple[Callable, Callable]:
@@ -370,46 +360,9 @@ def run_batched(
     _check_config(config)
     acc, gyr, mag, dt = _check_inputs(acc, gyr, mag, dt, batch=True)
     _check_mag_choice(config, mag)
-    if any(t in _COMPONENT_FIRST for t in type(config).__mro__):
-        return _scan_component_first(init_fn, step_fn, config, acc, gyr, mag, dt, outputs)
     vinit, vstep = _vmapped(init_fn, step_fn)
     _, ys = _scan(vinit, vstep, config, acc, gyr, mag, dt, outputs, None)
     return ys
-
-
-@eqx.filter_jit
-def _scan_component_first(init_fn, step_fn, config, acc, gyr, mag, dt, outputs):
-    """Batch inside the carry with the component axis first: ``(T, 3, B)`` inputs."""
-    first = ImuSample(acc[0], gyr[0], None if mag is None else mag[0], dt[0])
-    state = jax.vmap(init_fn, in_axes=(None, 0))(config, first)
-    state = jax.tree.map(lambda x: jnp.moveaxis(x, 0, -1), state)  # batch axis last
-    tr = lambda x: None if x is None else jnp.swapaxes(x, 1, 2)  # noqa: E731
-    xs = ImuSample(tr(acc), tr(gyr), tr(mag), dt)
-    to_batch_first = lambda out: jax.tree.map(lambda x: jnp.moveaxis(x, -1, 0), out)  # noqa: E731
-
-    if outputs == "last":
-        shape = jax.eval_shape(
-            lambda s, x: step_fn(config, s, x)[1],
-            state,
-            xs._replace(
-                acc=xs.acc[0], gyr=xs.gyr[0], mag=None if mag is None else xs.mag[0], dt=dt[0]
-            ),
-        )
-        out0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shape)
-
-        def body_last(carry, x):
-            s, out = step_fn(config, carry[0], x)
-            return (s, out), None
-
-        (_, out), _ = lax.scan(body_last, (state, out0), xs)
-        return to_batch_first(out)
-
-    def body(s, x):
-        s, out = step_fn(config, s, x)
-        out = to_batch_first(out)
-        return s, (out.q_world_sensor if outputs == "q" else out)
-
-    return lax.scan(body, state, xs)[1]
 
 
 @functools.cache

@@ -124,10 +124,11 @@ class VqfConfig(eqx.Module):
 
 
 # ---------------------------------------------------------------------------------------------
-# component-first algebra: vectors (3, *B), quaternions (4, *B), matrices (3, 3, *B).
-# For one sample (B = ()) this is the ordinary layout; for a batch inside the scan carry every
-# operation is elementwise over the trailing batch axes, which XLA fuses into a few loops
-# (several times faster on CPU than vmap over (B, 3) arrays, whose minor axis has length 3).
+# component-first algebra: vectors (3, *B), quaternions (4, *B), matrices (3, 3, *B), written
+# out elementwise (no dot/solve kernels inside the scan body). For one sample (B = ()) this is
+# the ordinary layout; the functions also accept trailing batch axes. (Measured on the loaded
+# 2-core CPU: calling the step on (3, B) arrays directly was not faster than vmap over (B, 3),
+# so run_batched uses vmap.)
 # ---------------------------------------------------------------------------------------------
 
 
@@ -420,9 +421,7 @@ def _inclination_correction(a_e: Array) -> Array:
 def vqf_step(config: VqfConfig, s: VqfState, sample: ImuSample) -> tuple[VqfState, FilterOut]:
     """One update: gyroscope prediction, inclination correction, bias update, heading update.
 
-    Works on one sample (``acc (3,)``, state as from :func:`vqf_init`) and, component axis
-    first, on a batch (``acc (3, B)``, every state leaf with a trailing ``B`` axis), which is
-    how :func:`jaxmocap.orientation.run_batched` calls it.
+    One sample: ``acc (3,)``, state as from :func:`vqf_init` (batch with ``vmap``).
     """
     c = config
     dtype = s.q_gyr.dtype
@@ -640,4 +639,4 @@ def _mag_disturbance(c: VqfConfig, st, m_e: Array, gyr_lp: Array, k: Array, dt: 
     return (dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t, nd_lp), k
 
 
-register_filter(VqfConfig, vqf_init, vqf_step, component_first=True)
+register_filter(VqfConfig, vqf_init, vqf_step)

@@ -1,0 +1,214 @@
+"""Throughput of jaxmocap's orientation filters, single sequence and cohort, beside vqf.
+
+For each filter: one sequence (``run``, ``(T, 4)`` output) and a cohort of ``B`` sequences
+(``run_batched``, batch inside the scan carry, and ``jax.vmap(run)``), both returning only the
+final output (``outputs="last"``; returning every orientation of a large cohort is memory-bound).
+Compile time (first call minus steady time) is reported apart from the steady state (min of
+repeats, ``block_until_ready``). Peers on the same data in the same process: ``vqf.VQF``'s
+``updateBatch`` (C++, one sequence at a time, the way it is used for a cohort) and
+``vqf.offlineVQF``.
+
+Device-agnostic: runs on whatever JAX device is default (CPU here; on a GPU machine the same
+command uses the GPU; the vqf peers always run on the host CPU).
+
+Run: ``.venv/bin/python benchmarks/bench_filter_speed.py`` (defaults: B=1000, T=6000, float32)
+or e.g. ``python benchmarks/bench_filter_speed.py --batch 10000 --steps 6000 --tag h100``.
+Writes ``benchmarks/results/bench_filter_speed[_<tag>].json`` and ``.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+OUT = HERE / "results"
+
+
+def synthetic(batch, steps, rate, seed=0):
+    """Smooth random rotations with noise: (T, B, 3) acc, gyr, mag (float64)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(steps) / rate
+    freq = rng.uniform(0.1, 1.5, (1, batch, 3))
+    phase = rng.uniform(0, 2 * np.pi, (1, batch, 3))
+    gyr = 1.5 * np.sin(2 * np.pi * freq * t[:, None, None] + phase)
+    # attitude by integrating the rate (first-order is enough for benchmark data)
+    from scipy.spatial.transform import Rotation
+
+    acc = np.empty((steps, batch, 3))
+    mag = np.empty((steps, batch, 3))
+    r = Rotation.identity(batch)
+    g = np.array([0.0, 0.0, 9.81])
+    m = np.array([0.0, 20.0, -40.0])
+    for k in range(steps):
+        r = r * Rotation.from_rotvec(gyr[k] / rate)
+        acc[k] = r.inv().apply(g)
+        mag[k] = r.inv().apply(m)
+    acc += 0.05 * rng.standard_normal(acc.shape)
+    gyr = gyr + 0.01 + 0.005 * rng.standard_normal(gyr.shape)
+    mag += 0.5 * rng.standard_normal(mag.shape)
+    return acc, gyr, mag
+
+
+def timed(fn, repeats):
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn())
+    first = time.perf_counter() - t0
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        ts.append(time.perf_counter() - t0)
+    steady = min(ts)
+    return max(first - steady, 0.0), steady
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--batch", type=int, default=1000)
+    ap.add_argument("--steps", type=int, default=6000)
+    ap.add_argument("--rate", type=float, default=100.0)
+    ap.add_argument("--dtype", choices=["float32", "float64"], default="float32")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument(
+        "--peer-batch",
+        type=int,
+        default=None,
+        help="sequences given to the vqf peers (default: all; their rate is per sample)",
+    )
+    ap.add_argument("--tag", default="")
+    args = ap.parse_args(argv)
+    if args.dtype == "float64":
+        jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+
+    from jaxmocap import orientation as ori
+
+    B, T, dt = args.batch, args.steps, 1.0 / args.rate
+    print(f"device {jax.devices()[0]}, B={B}, T={T}, {args.dtype}", flush=True)
+    acc64, gyr64, mag64 = synthetic(B, T, args.rate)
+    dtype = np.dtype(args.dtype)
+    acc, gyr, mag = (jnp.asarray(x.astype(dtype)) for x in (acc64, gyr64, mag64))
+    acc_b, gyr_b, mag_b = (jnp.swapaxes(x, 0, 1) for x in (acc, gyr, mag))  # (B, T, 3) for vmap
+    results = []
+
+    def record(name, mode, n_samples, compile_s, steady_s, note=""):
+        sps = n_samples / steady_s
+        results.append(
+            dict(
+                filter=name,
+                mode=mode,
+                samples=n_samples,
+                compile_s=compile_s,
+                steady_s=steady_s,
+                samples_per_s=sps,
+                note=note,
+            )
+        )
+        print(
+            f"{name:10s} {mode:28s} compile {compile_s:6.2f} s  steady {steady_s:8.4f} s  "
+            f"{sps / 1e6:8.2f} M samples/s",
+            flush=True,
+        )
+
+    configs = {
+        "madgwick": ori.MadgwickConfig(beta=0.1),
+        "mahony": ori.MahonyConfig(),
+        "vqf": ori.VqfConfig(),
+    }
+    for name, cfg in configs.items():
+        c, s = timed(
+            lambda cfg=cfg: ori.run(cfg, acc[:, 0], gyr[:, 0], mag[:, 0], dt), args.repeats
+        )
+        record(name, "single sequence, (T,4) out", T, c, s)
+        c, s = timed(
+            lambda cfg=cfg: ori.run_batched(cfg, acc, gyr, mag, dt, outputs="last").q_world_sensor,
+            args.repeats,
+        )
+        record(name, f"run_batched B={B} (carry)", B * T, c, s)
+        vm = jax.jit(
+            jax.vmap(
+                lambda a, g, m, cfg=cfg: ori.run(cfg, a, g, m, dt, outputs="last").q_world_sensor
+            )
+        )
+        c, s = timed(lambda vm=vm: vm(acc_b, gyr_b, mag_b), args.repeats)
+        record(name, f"jit(vmap(run)) B={B}", B * T, c, s)
+
+    import vqf
+
+    nb = B if args.peer_batch is None else min(args.peer_batch, B)
+    peer_in = [
+        tuple(np.ascontiguousarray(x[:, b]) for x in (gyr64, acc64, mag64)) for b in range(nb)
+    ]
+
+    def vqf_online():
+        for g, a, m in peer_in:
+            vqf.VQF(dt).updateBatch(g, a, m)
+
+    def vqf_offline():
+        for g, a, m in peer_in:
+            vqf.offlineVQF(g, a, m, dt)
+
+    for name, fn in (("vqf.VQF.updateBatch", vqf_online), ("vqf.offlineVQF", vqf_offline)):
+        t0 = time.perf_counter()
+        fn()
+        s = time.perf_counter() - t0
+        record(name, f"loop over {nb} sequences (C++, float64)", nb * T, 0.0, s)
+
+    best_ours = max(
+        r["samples_per_s"] for r in results if r["filter"] == "vqf" and "B=" in r["mode"]
+    )
+    peer = next(r["samples_per_s"] for r in results if r["filter"] == "vqf.VQF.updateBatch")
+    try:
+        load = os.getloadavg()
+    except OSError:
+        load = None
+    summary = {
+        "benchmark": "bench_filter_speed",
+        "batch": B,
+        "steps": T,
+        "dtype": args.dtype,
+        "device": f"{jax.devices()[0].platform}: {jax.devices()[0].device_kind}",
+        "host": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus",
+        "load_average_at_end": load,
+        "versions": {
+            "python": sys.version.split()[0],
+            "jax": jax.__version__,
+            "numpy": np.__version__,
+            "vqf": "2.1.2",
+        },
+        "results": results,
+        "ours_vqf_cohort_over_vqf_updateBatch": best_ours / peer,
+    }
+    OUT.mkdir(exist_ok=True)
+    stem = "bench_filter_speed" + (f"_{args.tag}" if args.tag else "")
+    (OUT / f"{stem}.json").write_text(json.dumps(summary, indent=1))
+    lines = [
+        f"# Orientation filter throughput ({summary['device']}, {summary['host']})",
+        "",
+        f"B={B} sequences × T={T} steps, {args.dtype}; compile time apart; steady = min of "
+        f"{args.repeats} repeats. Load average at end: {load}. Our VQF-class cohort / "
+        f"vqf.VQF.updateBatch: {summary['ours_vqf_cohort_over_vqf_updateBatch']:.2f}×.",
+        "",
+        "| filter | mode | compile (s) | steady (s) | M samples/s |",
+        "|---|---|---|---|---|",
+    ]
+    for r in results:
+        lines.append(
+            f"| {r['filter']} | {r['mode']} | {r['compile_s']:.2f} | {r['steady_s']:.4f} "
+            f"| {r['samples_per_s'] / 1e6:.2f} |"
+        )
+    (OUT / f"{stem}.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {OUT / (stem + '.json')}")
+
+
+if __name__ == "__main__":
+    main()
