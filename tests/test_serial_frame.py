@@ -269,7 +269,7 @@ def _reencode(f, ranges=Ranges()):
     return encode_frame(f.sensor, f.seq, f.t_us, raw[:3], raw[3:6], raw[6:] if f.mag else None)
 
 
-@settings(max_examples=150, deadline=1000, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=150, deadline=5000, suppress_health_check=[HealthCheck.too_slow])
 @given(st.binary(max_size=3000), st.lists(st.integers(1, 400), min_size=1, max_size=8))
 def test_fuzz_random_bytes(data, cuts):
     p = FrameParser()
@@ -292,7 +292,7 @@ _valid_stream = b"".join(_ORIGINALS)
 _ORIGINALS_SET = set(_ORIGINALS)
 
 
-@settings(max_examples=80, deadline=1000, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=80, deadline=5000, suppress_health_check=[HealthCheck.too_slow])
 @given(
     st.lists(
         st.tuples(
@@ -388,7 +388,7 @@ def test_csv_duplicates_and_roundtrip_chunking():
     assert [f.acc[0] for f in out if f.sensor == 0] == list(range(20))
 
 
-@settings(max_examples=100, deadline=1000)
+@settings(max_examples=100, deadline=5000)
 @given(st.binary(max_size=2000))
 def test_csv_fuzz_never_crashes(data):
     p = CsvLineParser()

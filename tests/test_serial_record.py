@@ -363,7 +363,7 @@ def test_cli_emulate_synthetic_then_record(tmp_path, capsys):
     out, port_file = tmp_path / "e.parquet", tmp_path / "port.txt"
     emu_argv = ["emulate", "--synthetic", "--sensors", "3", "--rate-hz", "50"]
     emu_argv += ["--duration-s", "1", "--stagger", "0.3", "--wait-s", "0.5"]
-    emu_argv += ["--port-file", str(port_file)]
+    emu_argv += ["--port-file", str(port_file), "--max-lag-s", "60"]  # never skip, loaded CI
     box = {}
     th = threading.Thread(target=lambda: box.update(rc=cli.main(emu_argv)), daemon=True)
     th.start()
@@ -613,7 +613,8 @@ def test_emulator_skips_ticks_when_the_link_stalls_like_a_device():
     p = FrameParser()
     frames = p.feed(b"".join(chunks))
     assert len(frames) == emu.frames_sent == 120 - emu.ticks_skipped
-    assert p.stats.dropped == emu.ticks_skipped  # the reader sees the stall as drops
+    trailing = 119 - frames[-1].seq  # ticks skipped at the very end leave no gap behind them
+    assert p.stats.dropped + trailing == emu.ticks_skipped  # the reader sees stalls as drops
 
 
 def test_pty_drops_instead_of_blocking_when_nobody_reads():

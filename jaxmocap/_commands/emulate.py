@@ -31,6 +31,13 @@ def register(subparsers) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--wait-s", type=float, default=0.0, help="wait before streaming")
     p.add_argument("--port-file", default=None, help="also write the port name to this file")
+    p.add_argument(
+        "--max-lag-s",
+        type=float,
+        default=0.25,
+        help="when this far behind real time, skip the ticks due (a device cannot send the "
+        "past; default 0.25); a large value never skips",
+    )
     p.set_defaults(func=_run)
 
 
@@ -90,15 +97,15 @@ def _run(args: argparse.Namespace) -> int:
         if args.wait_s:
             time.sleep(args.wait_s)
         try:
-            ticks = emu.run(port.write, duration_s=args.duration_s)
+            ticks = emu.run(port.write, duration_s=args.duration_s, max_lag_s=args.max_lag_s)
             port.drain(timeout_s=10.0, settle_s=0.25)
         except KeyboardInterrupt:
             ticks = -1
         span = f"in {ticks} ticks" if ticks >= 0 else "until stopped"
         print(
             f"jaxmocap emulate: sent {emu.frames_sent} frames ({emu.frames_corrupted} corrupted)"
-            f" at {rate:g} Hz {span}; {port.bytes_dropped} bytes dropped while the port was not"
-            " read",
+            f" at {rate:g} Hz {span}; {emu.ticks_skipped} ticks skipped behind real time, "
+            f"{port.bytes_dropped} bytes dropped while the port was not read",
             file=sys.stderr,
         )
     return 0

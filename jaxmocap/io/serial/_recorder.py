@@ -16,7 +16,8 @@ pending block is flushed and the journal is converted into the trial file: nothi
 is lost. Bytes still in the operating system's buffer when the cable is pulled never reach
 the program (Linux discards a hung-up tty's input), as with any recorder. Reads take what is
 waiting (``read(1)`` then ``read(in_waiting)``) so a disconnect never throws away bytes
-already read into pyserial's own buffer.
+already read into pyserial's own buffer, and :func:`record` holds SIGINT/SIGTERM back during
+each read (at most ``read_timeout_s``) so an interrupt cannot land inside one.
 
 The journal is ``<out>.journal`` next to the output; it is removed after conversion unless
 the trial could not hold every accepted sample (grid collisions, see :mod:`._align`) or it is
@@ -28,6 +29,7 @@ recording begins.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import signal
@@ -277,6 +279,22 @@ class _Disconnected(Exception):
     pass
 
 
+class _HoldSignals:
+    """Block SIGINT and SIGTERM inside the block; they are delivered when it ends (POSIX)."""
+
+    _SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
+    def __enter__(self):
+        if hasattr(signal, "pthread_sigmask"):
+            self._old = signal.pthread_sigmask(signal.SIG_BLOCK, self._SIGNALS)
+        return self
+
+    def __exit__(self, *exc):
+        if hasattr(signal, "pthread_sigmask"):
+            signal.pthread_sigmask(signal.SIG_SETMASK, self._old)
+        return False
+
+
 def _read_chunk(port) -> bytes:
     """Whatever the port has: waits up to its timeout for one byte, then takes the rest."""
     try:
@@ -478,12 +496,14 @@ def record(
     )
     rec.open()
     old_term = None
+    hold = contextlib.nullcontext()
     if threading.current_thread() is threading.main_thread():
 
         def _term(signum, frame):
             raise KeyboardInterrupt
 
         old_term = signal.signal(signal.SIGTERM, _term)
+        hold = _HoldSignals()
     reason = "stopped"
     last_status = time.monotonic()
     try:
@@ -491,12 +511,15 @@ def record(
             if stop is not None and stop.is_set():
                 reason = "stopped"
                 break
-            try:
-                data = _read_chunk(ser)
-            except _Disconnected:
-                reason = "disconnected"
-                break
-            rec.ingest(data)
+            # Ctrl-C / SIGTERM wait (at most one read timeout) until the bytes of this read
+            # are pending in the recorder: an interrupt inside pyserial's read would lose them.
+            with hold:
+                try:
+                    data = _read_chunk(ser)
+                except _Disconnected:
+                    reason = "disconnected"
+                    break
+                rec.ingest(data)
             now = time.monotonic()
             if status is not None and now - last_status >= status_interval_s:
                 status(format_status(rec.stats, now - rec.started, placements, now))
