@@ -142,7 +142,11 @@ def main(argv=None):
         c, s = timed(lambda vm=vm: vm(acc_b, gyr_b, mag_b), args.repeats)
         record(name, f"jit(vmap(run)) B={B}", B * T, c, s)
 
-    import vqf
+    try:
+        import vqf
+    except ImportError:  # e.g. a GPU machine without the peer installed: ours only
+        vqf = None
+        print("vqf not installed: peers skipped", flush=True)
 
     nb = B if args.peer_batch is None else min(args.peer_batch, B)
     peer_in = [
@@ -158,6 +162,8 @@ def main(argv=None):
             vqf.offlineVQF(g, a, m, dt)
 
     for name, fn in (("vqf.VQF.updateBatch", vqf_online), ("vqf.offlineVQF", vqf_offline)):
+        if vqf is None:
+            break
         t0 = time.perf_counter()
         fn()
         s = time.perf_counter() - t0
@@ -166,7 +172,7 @@ def main(argv=None):
     best_ours = max(
         r["samples_per_s"] for r in results if r["filter"] == "vqf" and "B=" in r["mode"]
     )
-    peer = next(r["samples_per_s"] for r in results if r["filter"] == "vqf.VQF.updateBatch")
+    peer = next((r["samples_per_s"] for r in results if r["filter"] == "vqf.VQF.updateBatch"), None)
     try:
         load = os.getloadavg()
     except OSError:
@@ -186,7 +192,7 @@ def main(argv=None):
             "vqf": "2.1.2",
         },
         "results": results,
-        "ours_vqf_cohort_over_vqf_updateBatch": best_ours / peer,
+        "ours_vqf_cohort_over_vqf_updateBatch": None if peer is None else best_ours / peer,
     }
     OUT.mkdir(exist_ok=True)
     stem = "bench_filter_speed" + (f"_{args.tag}" if args.tag else "")
@@ -196,7 +202,7 @@ def main(argv=None):
         "",
         f"B={B} sequences × T={T} steps, {args.dtype}; compile time apart; steady = min of "
         f"{args.repeats} repeats. Load average at end: {load}. Our VQF-class cohort / "
-        f"vqf.VQF.updateBatch: {summary['ours_vqf_cohort_over_vqf_updateBatch']:.2f}×.",
+        f"vqf.VQF.updateBatch: {summary['ours_vqf_cohort_over_vqf_updateBatch']}.",
         "",
         "| filter | mode | compile (s) | steady (s) | M samples/s |",
         "|---|---|---|---|---|",
