@@ -26,12 +26,22 @@ from collections.abc import Mapping
 from typing import Any
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from ._custom_types import Array, Bool, Float
 
 __all__ = ["SensorData", "Trial", "TRIAL_FORMAT"]
+
+
+def _to_device(x: Any) -> jax.Array:
+    # jnp.asarray/jnp.ones compile a small conversion for every new array length (tens of ms
+    # each); device_put of a NumPy array does not, which matters when loading a cohort.
+    if isinstance(x, jax.Array):
+        return x
+    return jax.device_put(np.asarray(x))
+
 
 TRIAL_FORMAT = "jaxmocap-trial/1"
 
@@ -110,7 +120,7 @@ class Trial(eqx.Module):
             reference: name → ``(T,)``, ``(T, 3)`` or ``(T, 4)`` arrays.
             meta: sidecar metadata (JSON-serialisable); ``format`` is filled in.
         """
-        t = jnp.asarray(time_s)
+        t = _to_device(time_s)
         if t.ndim != 1:
             raise ValueError(f"time_s must have shape (T,), got {tuple(t.shape)}")
         n = t.shape[0]
@@ -128,7 +138,7 @@ class Trial(eqx.Module):
                         raise ValueError(f"sensor {name!r}: missing {key!r}")
                     arrs[key] = None
                     continue
-                v = jnp.asarray(v)
+                v = _to_device(v)
                 if v.shape != (n, 3):
                     raise ValueError(
                         f"sensor {name!r} {key}: expected shape ({n}, 3), got {tuple(v.shape)}"
@@ -138,13 +148,13 @@ class Trial(eqx.Module):
         masks = {}
         for name in out:
             m = None if mask is None else mask.get(name)
-            m = jnp.ones((n,), dtype=bool) if m is None else jnp.asarray(m, dtype=bool)
+            m = np.ones((n,), dtype=bool) if m is None else np.asarray(m, dtype=bool)
             if m.shape != (n,):
                 raise ValueError(f"mask {name!r}: expected shape ({n},), got {tuple(m.shape)}")
-            masks[name] = m
+            masks[name] = _to_device(m)
         refs = {}
         for key, v in (reference or {}).items():
-            v = jnp.asarray(v)
+            v = _to_device(v)
             if v.shape[:1] != (n,):
                 raise ValueError(f"reference {key!r}: expected {n} samples, got {tuple(v.shape)}")
             refs[key] = v
