@@ -275,16 +275,24 @@ def wobble_rotations(model: SensorModel, contact, rate_hz: float, key) -> jax.Ar
     b = amp * jnp.sin(wd * h)
     drive = imp * jitter * b[None, :]
 
+    angle = _resonator(a1, a2, drive)  # (T, 7) rad
+    axis = jax.random.normal(_stream(k, "wobble", 0), (n, 3), dtype)
+    axis = axis / jnp.linalg.norm(axis, axis=-1, keepdims=True)
+    return quat_exp(angle[..., None] * axis[None])
+
+
+@jax.jit
+def _resonator(a1, a2, drive):
+    """``y[n] = a1 y[n-1] + a2 y[n-2] + drive[n-1]`` per column (a module-level jit, so that
+    repeated simulations reuse one compiled scan)."""
+
     def step(carry, u):
         y1, y2, u1 = carry
         y = a1 * y1 + a2 * y2 + u1
         return (y, y1, u), y
 
-    z = jnp.zeros((n,), dtype)
-    _, angle = jax.lax.scan(step, (z, z, z), drive)  # (T, 7) rad
-    axis = jax.random.normal(_stream(k, "wobble", 0), (n, 3), dtype)
-    axis = axis / jnp.linalg.norm(axis, axis=-1, keepdims=True)
-    return quat_exp(angle[..., None] * axis[None])
+    z = jnp.zeros(drive.shape[1:], drive.dtype)
+    return jax.lax.scan(step, (z, z, z), drive)[1]
 
 
 # --------------------------------------------------------------------------------------------
