@@ -88,7 +88,8 @@ def test_errors_are_loud(tmp_path):
         broad.read_trial(p)
 
 
-@pytest.mark.filterwarnings("ignore:(?s).*non-finite reference")  # the optical dropouts, kept as nan
+# the optical dropouts are kept as nan, and the trial reader says so
+@pytest.mark.filterwarnings("ignore:(?s).*non-finite reference")
 def test_round_trip_through_trial_format(tmp_path):
     io = pytest.importorskip("jaxmocap.io")
     if not hasattr(io, "write_trial"):
