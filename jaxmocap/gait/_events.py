@@ -26,6 +26,8 @@ __all__ = [
     "strides",
     "GaitSummary",
     "summarize",
+    "GaitEvents",
+    "detect_events",
 ]
 
 DOUBLE_SUPPORT, LEFT_SWING, RIGHT_SWING, NO_SUPPORT = 0, 1, 2, 3
@@ -138,3 +140,122 @@ def summarize(stance_l, stance_r, time_s) -> GaitSummary:
     ds = float(np.mean(phase[walking] == DOUBLE_SUPPORT)) if walking.any() else float("nan")
     ratio = "n/a" if not np.isfinite(frac) else f"{10 * frac:.1f} : {10 * (1 - frac):.1f}"
     return GaitSummary(len(sl.start), len(sr.start), cadence, stride_t, frac, ds, ratio)
+
+
+class GaitEvents(NamedTuple):
+    """Initial contacts and toe-offs of one foot from its sagittal angular rate (NumPy).
+
+    Attributes:
+        ic, to: ``(N,)`` sample indices of initial contact (heel strike) and toe-off, one of
+            each per detected swing (``-1`` where the feature was not found).
+        mid_swing: ``(N,)`` sample index of the mid-swing angular-rate peak.
+        axis: ``(3,)`` unit sensor-frame axis of the sagittal rotation, signed so that the
+            swing peak is positive (foot rotating toes-up).
+        rate: ``(T,)`` angular rate about ``axis`` (rad/s).
+    """
+
+    ic: np.ndarray
+    to: np.ndarray
+    mid_swing: np.ndarray
+    axis: np.ndarray
+    rate: np.ndarray
+
+
+def detect_events(
+    gyr,
+    rate_hz: float,
+    stance,
+    *,
+    axis=None,
+    max_swing_s: float = 1.5,
+    search_s: float = 0.15,
+) -> GaitEvents:
+    """Initial contact and toe-off from a foot gyroscope (NumPy, outside jit).
+
+    Zero-velocity detectors find foot-flat, so the edges of their stance masks are late initial
+    contacts and early toe-offs. Here the events come from the foot's sagittal angular rate
+    ``ω_s``, as in Salarian et al., IEEE TBME 51(8), 2004, doi:10.1109/TBME.2004.827933 (shank)
+    and Rampp et al., IEEE TBME 62(4), 2015, doi:10.1109/TBME.2014.2368211 (foot):
+
+    1. the sagittal axis is the principal axis (largest variance, PCA) of the gyroscope over the
+       swing samples, so no mounting needs to be known; its sign is chosen so that the middle
+       of the swing (foot rotating toes-up before heel strike) is positive;
+    2. in each swing (a gap between two stance runs of ``stance``, at most ``max_swing_s``)
+       the mid-swing peak is the maximum of ``ω_s`` in the middle half of the gap;
+    3. toe-off: the minimum of ``ω_s`` (fastest toes-down rotation at push-off) between
+       ``search_s`` before the gap and the peak;
+    4. initial contact: the first zero crossing of ``ω_s`` after the peak (the toes-up rotation
+       of the late swing is stopped by the heel), searched up to ``search_s`` into the next
+       stance run, linearly refined to the nearest sample.
+
+    Args:
+        gyr: ``(T, 3)`` angular rate (rad/s), sensor frame (any mounting on the foot).
+        rate_hz: sampling rate (Hz).
+        stance: ``(T,)`` bool zero-velocity mask of the same foot (e.g. :func:`shoe_stance`).
+        axis: optional ``(3,)`` sensor-frame sagittal axis to use instead of the PCA one
+            (its sign is still chosen from the data).
+        max_swing_s: longer gaps (standing up, turning on the spot) are skipped (s).
+        search_s: how far the searches may reach outside the gap (s).
+
+    Returns:
+        :class:`GaitEvents`.
+
+    Raises:
+        ValueError: wrong shapes, a non-positive rate, non-finite samples or a mask with no
+            swing.
+    """
+    w = np.asarray(gyr, dtype=float)
+    st = np.asarray(stance, dtype=bool)
+    if w.ndim != 2 or w.shape[1] != 3 or st.shape != (w.shape[0],):
+        raise ValueError(f"gyr (T, 3) and stance (T,) expected, got {w.shape} and {st.shape}")
+    if not np.isfinite(rate_hz) or rate_hz <= 0:
+        raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+    if not np.isfinite(w).all():
+        raise ValueError(
+            f"gyr: non-finite value at sample {int(np.argmax(~np.isfinite(w).all(1)))}"
+        )
+    if st.all() or not st.any():
+        raise ValueError("stance: needs both stance and swing samples to find gait events")
+    d = np.diff(np.concatenate([[0], st.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    gaps = [
+        (b0, a1) for b0, a1 in zip(ends[:-1], starts[1:]) if 0 < a1 - b0 <= max_swing_s * rate_hz
+    ]
+    if axis is None:
+        sw = ~st
+        c = np.cov((w[sw] - w[sw].mean(0)).T)
+        e = np.linalg.eigh(c)[1][:, -1]
+    else:
+        e = np.asarray(axis, dtype=float)
+        if e.shape != (3,) or not np.linalg.norm(e) > 0:
+            raise ValueError(f"axis must be a non-zero (3,) vector, got {e}")
+        e = e / np.linalg.norm(e)
+    ws = w @ e
+
+    def middle(b0, a1):
+        q = (a1 - b0) // 4
+        return b0 + q, max(b0 + q + 1, a1 - q)
+
+    mids = [np.mean(ws[slice(*middle(b0, a1))]) for b0, a1 in gaps]
+    if mids and np.median(mids) < 0:
+        e, ws = -e, -ws
+    m = int(round(search_s * rate_hz))
+    t_n = ws.shape[0]
+    ics, tos, peaks = [], [], []
+    for (b0, a1), nxt_end in zip(gaps, [ends[np.searchsorted(starts, a1)] for _, a1 in gaps]):
+        lo, hi = middle(b0, a1)
+        p = lo + int(np.argmax(ws[lo:hi]))
+        t0 = max(0, b0 - m)
+        to = t0 + int(np.argmin(ws[t0 : p + 1])) if p > t0 else -1
+        h = min(t_n, a1 + m, nxt_end)
+        neg = np.flatnonzero(ws[p:h] <= 0.0)
+        if neg.size:
+            k = p + int(neg[0])
+            ic = k if abs(ws[k]) <= abs(ws[k - 1]) else k - 1
+        else:
+            ic = -1
+        ics.append(ic)
+        tos.append(to)
+        peaks.append(p)
+    as_i = lambda x: np.asarray(x, dtype=np.int64)  # noqa: E731
+    return GaitEvents(as_i(ics), as_i(tos), as_i(peaks), e, ws)

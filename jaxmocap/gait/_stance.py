@@ -43,6 +43,7 @@ __all__ = [
     "stance_probability",
     "hysteresis",
     "enforce_min_durations",
+    "step_minima",
 ]
 
 
@@ -228,6 +229,15 @@ class ShoeConfig(eqx.Module):
         threshold: detection threshold ``γ`` on the (dimensionless) statistic.
         min_stance_s, min_swing_s: minimum run lengths (s); static.
         gravity: local gravity magnitude (m/s²).
+        step_window_s: ``None`` (default, off) or a duration ``W`` (s; static): where no stance
+            was detected within ``±W/2`` of a sample and the statistic has its minimum over that
+            window there, a short stance of ``forced_stance_s`` is inserted around it. In running
+            or fast walking the foot is never still long enough for the fixed threshold, but each
+            footfall is still the window minimum of the statistic (one zero-velocity update per
+            step; cf. the per-step adaptive detectors reviewed by Wagstaff et al., IEEE Sensors J.
+            20(2), 2020, doi:10.1109/JSEN.2019.2944412). ``W`` must be shorter than the shortest
+            stride and longer than one swing: 0.6 s suits walking and running.
+        forced_stance_s: length of each inserted stance (s; static).
     """
 
     window_s: float = eqx.field(static=True, default=0.05)
@@ -237,6 +247,28 @@ class ShoeConfig(eqx.Module):
     min_stance_s: float = eqx.field(static=True, default=0.08)
     min_swing_s: float = eqx.field(static=True, default=0.15)
     gravity: Float[Array, ""] | float = GRAVITY_M_S2
+    step_window_s: float | None = eqx.field(static=True, default=None)
+    forced_stance_s: float = eqx.field(static=True, default=0.02)
+
+
+def _min_filter(x: Array, n: int) -> Array:
+    """Centred running minimum over ``n`` (odd) samples along the last axis (+inf padded)."""
+    flat = x.reshape((-1, x.shape[-1]))
+    out = jax.lax.reduce_window(
+        flat, jnp.inf, jax.lax.min, (1, n), (1, 1), ((0, 0), (n // 2, n // 2))
+    )
+    return out.reshape(x.shape)
+
+
+def step_minima(stance: ArrayLike, stat: ArrayLike, n_window: int, n_forced: int) -> Array:
+    """Stance ``|`` short stances at the window minima of ``stat`` that lie farther than
+    ``n_window // 2`` samples from any detected stance (see ``ShoeConfig.step_window_s``)."""
+    st = jnp.asarray(stance, dtype=bool)
+    stat = jnp.asarray(stat)
+    n = int(n_window) | 1
+    local_min = stat <= _min_filter(stat, n)
+    far = ~_dilate(st, n)
+    return st | _dilate(local_min & far, int(n_forced) | 1)
 
 
 def shoe_statistic(
@@ -278,10 +310,18 @@ def shoe_stance(
     """Stance (``True``) per sample from one foot's accelerometer and gyroscope (SHOE)."""
     stat = shoe_statistic(acc, gyr, rate_hz, config)
     raw = stat < jnp.asarray(config.threshold, dtype=stat.dtype)
-    return enforce_min_durations(
+    st = enforce_min_durations(
         raw,
         _window_samples(config.min_stance_s, rate_hz, "min_stance_s", odd=False),
         _window_samples(config.min_swing_s, rate_hz, "min_swing_s", odd=False),
+    )
+    if config.step_window_s is None:
+        return st
+    return step_minima(
+        st,
+        stat,
+        _window_samples(config.step_window_s, rate_hz, "step_window_s"),
+        _window_samples(config.forced_stance_s, rate_hz, "forced_stance_s"),
     )
 
 

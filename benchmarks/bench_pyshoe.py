@@ -1,0 +1,216 @@
+"""Stance detection and ZUPT foot trajectories on the PyShoe VICON walks (34 trials, 200 Hz).
+
+Data: ``shared/data/pyshoe-vicon`` (Wagstaff et al. 2020, arXiv:1910.00529), one IMU on the
+right shoe, VICON foot position at every IMU sample, zero-velocity labels of five detectors
+(each with its threshold optimised *per trial* on the VICON error).
+
+Reference for stance F1: the dataset's own ground truth, ``contact_r`` = the labels of each
+trial's best detector (what PyShoe itself treats as ground truth); agreement with each of the five
+label sets is reported too (``zv_vicon`` is the only one not derived from the IMU).
+
+Trajectory RMSE (horizontal, m) against VICON, two alignments of our ENU solution:
+
+- ``start``: what a user gets — position offset at the first sample and the heading rotation that
+  best maps the first two strides (up to the end of the second zero-velocity run after the first
+  swing) onto the reference, nothing fitted after that;
+- ``rigid``: the least-squares rigid 2-D transform of the whole trajectory.
+
+Frame handedness: the VICON x-y plane of these files is a mirror image of the right-handed ENU
+solution (one proper rotation leaves ~1.5 m RMSE, a reflection y → −y then a rotation ~5 cm, on
+every trial). A reflection is an exact symmetry of inertial navigation, so the data cannot say
+whether the VICON frame or the IMU axes are left-handed; the reference is mirrored once (fixed
+``y → −y``, not fitted) before alignment; the per-trial proper-rotation RMSE is in the JSON.
+
+Stride count: swing phases (stance → swing ≥ 0.2 s → stance) of our SHOE mask against the
+dataset's manual count ``nGT``.
+
+Run: ``.venv/bin/python benchmarks/bench_pyshoe.py [--max-trials N]`` (~3-5 min on 2 cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import _foot_common as fc
+import numpy as np
+
+from jaxmocap.io.datasets import pyshoe
+
+NAME = "bench_pyshoe"
+
+
+def align_start(pos, gt, stance):
+    """Offset at sample 0 and heading fitted on the first two strides only."""
+    runs = fc.stance_runs(stance)
+    end = runs[min(2, len(runs) - 1)][1] if len(runs) > 1 else len(pos)
+    p0, g0 = pos[0, :2], gt[0, :2]
+    src = pos[:end, :2] - p0
+    dst = gt[:end, :2] - g0
+    # rotation only about the start point: Kabsch with the start fixed
+    h = src.T @ dst
+    ang = np.arctan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1])
+    c, s = np.cos(ang), np.sin(ang)
+    r = np.array([[c, -s], [s, c]])
+    return fc.apply_2d(r, g0 - r @ p0, pos)
+
+
+def rmse_2d(a, b):
+    return float(np.sqrt(np.mean(np.sum((a[:, :2] - b[:, :2]) ** 2, axis=1))))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--max-trials", type=int, default=None)
+    args = ap.parse_args(argv)
+    files = pyshoe.list_trials(fc.DATA / "pyshoe-vicon")[: args.max_trials]
+    rows = []
+    compile_s, steady_s, samples = [], [], 0
+    t_all = time.perf_counter()
+    for f in files:
+        tr = pyshoe.read_vicon(f)
+        s = tr.sensors["foot_r"]
+        acc, gyr = np.asarray(s.acc), np.asarray(s.gyr)
+        rate = tr.sampling_rate_hz
+        t = np.asarray(tr.time_s)
+        dt = np.diff(t, prepend=t[0] - 1.0 / rate)
+        gt = np.asarray(tr.reference["foot_r_m"]).copy()
+        gt[:, 1] *= -1.0  # mirror (see the module docstring)
+        ref = np.asarray(tr.reference["contact_r"]) > 0
+        st_shoe = fc.shoe(acc, gyr, rate)
+        st_paper = fc.paper(acc, rate)
+        row = {"trial": f.stem, "samples": int(t.size), "best_detector": tr.meta["best_detector"]}
+        for name, st in (("shoe", st_shoe), ("paper", st_paper)):
+            row[f"{name}_vs_ref"] = fc.prf(st, ref)
+            row[f"{name}_vs"] = {
+                d: fc.prf(st, np.asarray(tr.reference[f"zv_{d}"]) > 0) for d in pyshoe.DETECTORS
+            }
+        for name, st in (("shoe", st_shoe), ("paper", st_paper), ("ref_labels", ref)):
+            if name == "shoe":
+                out, first, best = fc.timed(
+                    fc._zupt_jit, fc.ZUPT, acc, gyr, st.astype(float), dt, repeats=2
+                )
+                pos = np.asarray(out.pos)
+                compile_s.append(first - best)
+                steady_s.append(best)
+                samples += t.size
+            else:
+                pos = fc.zupt(acc, gyr, st, dt)
+            r, tt = fc.rigid_2d(pos[:, :2], gt[:, :2])
+            gt_m = gt.copy()
+            gt_m[:, 1] *= -1.0
+            r2, t2 = fc.rigid_2d(pos[:, :2], gt_m[:, :2])
+            row[f"{name}_rmse_start_m"] = rmse_2d(align_start(pos, gt, st), gt)
+            row[f"{name}_rmse_rigid_m"] = rmse_2d(fc.apply_2d(r, tt, pos), gt)
+            row[f"{name}_rmse_rigid_unmirrored_m"] = rmse_2d(fc.apply_2d(r2, t2, pos), gt_m)
+            row[f"{name}_final_error_m"] = float(
+                np.linalg.norm((pos[-1] - pos[0])[:2] - (gt[-1] - gt[0])[:2])
+            )
+        row["strides_manual"] = tr.meta.get("stride_count_manual")
+        row["strides_shoe"] = fc.n_swings(st_shoe, rate)
+        row["strides_paper"] = fc.n_swings(st_paper, rate)
+        row["strides_ref_labels"] = fc.n_swings(ref, rate)
+        row["path_length_vicon_m"] = float(
+            np.sum(np.linalg.norm(np.diff(gt[:, :2], axis=0), axis=1))
+        )
+        rows.append(row)
+        f1s, f1p = row["shoe_vs_ref"]["f1"], row["paper_vs_ref"]["f1"]
+        rs, rr = row["shoe_rmse_start_m"], row["shoe_rmse_rigid_m"]
+        print(
+            f"{f.stem}: F1 shoe {f1s:.3f} paper {f1p:.3f}"
+            f" | RMSE shoe start {rs:.3f} rigid {rr:.3f}"
+            f" (ref labels {row['ref_labels_rmse_rigid_m']:.3f}) | strides {row['strides_shoe']}"
+            f"/{row['strides_manual']}",
+            flush=True,
+        )
+
+    def col(key, sub=None):
+        return np.array([r[key][sub] if sub else r[key] for r in rows], float)
+
+    agg = {}
+    for det in ("shoe", "paper"):
+        agg[det] = {
+            "f1_vs_ref": fc.summary_stats(col(f"{det}_vs_ref", "f1")),
+            "precision_vs_ref": fc.summary_stats(col(f"{det}_vs_ref", "precision")),
+            "recall_vs_ref": fc.summary_stats(col(f"{det}_vs_ref", "recall")),
+            "f1_vs": {
+                d: float(np.nanmean([r[f"{det}_vs"][d]["f1"] for r in rows]))
+                for d in pyshoe.DETECTORS
+            },
+        }
+    for det in ("shoe", "paper", "ref_labels"):
+        for k in ("rmse_start_m", "rmse_rigid_m", "rmse_rigid_unmirrored_m", "final_error_m"):
+            agg.setdefault(det, {})[k] = fc.summary_stats(col(f"{det}_{k}"))
+        diff = col(f"strides_{det}") - col("strides_manual")
+        agg[det]["stride_count_error"] = fc.summary_stats(diff)
+        agg[det]["stride_count_exact_share"] = float(np.mean(diff == 0))
+        agg[det]["stride_count_within1_share"] = float(np.mean(np.abs(diff) <= 1))
+    result = {
+        "benchmark": NAME,
+        "data": "pyshoe-vicon (Wagstaff et al. 2020), foot_r, 200 Hz",
+        "n_trials": len(rows),
+        "config": {"shoe": repr(fc.SHOE), "paper": repr(fc.PAPER), "zupt": repr(fc.ZUPT)},
+        "reference_labels": (
+            "contact_r = labels of each trial's best detector (PyShoe's ground truth)"
+        ),
+        "vicon_frame": "mirrored y -> -y before alignment (fixed, see docstring)",
+        "timing": {
+            "zupt_compile_s_median": float(np.median(compile_s)),
+            "zupt_steady_s_total": float(np.sum(steady_s)),
+            "zupt_samples_per_s": float(samples / np.sum(steady_s)),
+            "wall_s": time.perf_counter() - t_all,
+        },
+        "aggregate": agg,
+        "per_trial": rows,
+        "versions": fc.versions(),
+    }
+    A = agg
+    md = [
+        f"# {NAME}: PyShoe VICON, {len(rows)} walks (foot_r, 200 Hz)",
+        "",
+        "Stance vs the dataset's ground-truth labels (best detector per trial); RMSE horizontal vs "
+        "VICON (mean over trials, median in brackets).",
+        "",
+        "| detector | F1 | precision | recall | RMSE start-aligned (m) | RMSE rigid (m) |"
+        " final err (m) | strides exact / ±1 |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for det in ("shoe", "paper", "ref_labels"):
+        f1 = "-" if det == "ref_labels" else f"{A[det]['f1_vs_ref']['mean']:.3f}"
+        pr = "-" if det == "ref_labels" else f"{A[det]['precision_vs_ref']['mean']:.3f}"
+        rc = "-" if det == "ref_labels" else f"{A[det]['recall_vs_ref']['mean']:.3f}"
+        md.append(
+            f"| {det} | {f1} | {pr} | {rc} | {A[det]['rmse_start_m']['mean']:.3f} "
+            f"({A[det]['rmse_start_m']['median']:.3f}) | {A[det]['rmse_rigid_m']['mean']:.3f} "
+            f"({A[det]['rmse_rigid_m']['median']:.3f}) | {A[det]['final_error_m']['mean']:.3f} | "
+            f"{A[det]['stride_count_exact_share']:.2f} / "
+            f"{A[det]['stride_count_within1_share']:.2f} |"
+        )
+    md += [
+        "",
+        "Mean F1 against each label set: "
+        + "; ".join(
+            f"{det}: " + ", ".join(f"{d} {v:.3f}" for d, v in A[det]["f1_vs"].items())
+            for det in ("shoe", "paper")
+        ),
+        "",
+        f"ZUPT: compile {result['timing']['zupt_compile_s_median']:.2f} s (median per trial "
+        f"length), steady {result['timing']['zupt_samples_per_s'] / 1e3:.0f} k samples/s "
+        f"({result['versions']['device']}).",
+        "",
+        "| trial | best det | F1 shoe | F1 paper | RMSE shoe start | RMSE shoe rigid |"
+        " RMSE ref-labels rigid | strides shoe / manual |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        md.append(
+            f"| {r['trial']} | {r['best_detector']} | {r['shoe_vs_ref']['f1']:.3f} | "
+            f"{r['paper_vs_ref']['f1']:.3f} | {r['shoe_rmse_start_m']:.3f} | "
+            f"{r['shoe_rmse_rigid_m']:.3f} | {r['ref_labels_rmse_rigid_m']:.3f} | "
+            f"{r['strides_shoe']} / {r['strides_manual']} |"
+        )
+    fc.write(NAME, result, md)
+
+
+if __name__ == "__main__":
+    main()
