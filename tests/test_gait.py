@@ -162,3 +162,100 @@ def test_bad_input_errors():
         gait.PaperStanceConfig(statistic="mean")
     with pytest.raises(ValueError, match="same shape"):
         gait.shoe_statistic(np.zeros((10, 3)), np.zeros((11, 3)), RATE)
+
+
+# --- gyro-based gait events (detect_events) and the per-step forced ZUPT (step_minima) ---------
+
+
+def sagittal_walk(n_strides=6, stride_s=1.1, rate=RATE, mount=None, seed=0):
+    """A foot whose sagittal rate has the textbook shape: a toes-down dip at push-off (toe-off
+    at its minimum), a toes-up mid-swing bump, and heel strike at the zero crossing after it;
+    the zero-velocity mask runs from 0.15 s after heel strike to 0.2 s before toe-off."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, 1.0 + n_strides * stride_s + 1.0, 1.0 / rate)
+    ws = np.zeros_like(t)
+    stance = np.ones_like(t, dtype=bool)
+    ics, tos = [], []
+    for k in range(n_strides):
+        to = 1.0 + k * stride_s + 0.6 * stride_s
+        ic = to + 0.4 * stride_s
+        # push-off dip: -cos bump centred on toe-off, from to-0.2 to to+0.05 (min at to)
+        a = (t > to - 0.2) & (t <= to)
+        ws[a] = -8.0 * np.sin(0.5 * np.pi * (t[a] - (to - 0.2)) / 0.2)
+        b = (t > to) & (t < to + 0.05)
+        ws[b] = -8.0 * np.cos(0.5 * np.pi * (t[b] - to) / 0.05)
+        c = (t >= to + 0.05) & (t < ic)
+        ws[c] = 6.0 * np.sin(np.pi * (t[c] - (to + 0.05)) / (ic - to - 0.05))
+        d = (t >= ic) & (t < ic + 0.1)
+        ws[d] = -3.0 * np.sin(np.pi * (t[d] - ic) / 0.1)
+        stance[(t > to - 0.2) & (t < ic + 0.15)] = False
+        ics.append(int(np.argmin(np.abs(t - ic))))
+        tos.append(int(np.argmin(np.abs(t - to))))
+    gyr = np.zeros((t.size, 3))
+    gyr[:, 1] = ws
+    gyr[:, 0] = 0.5 * np.gradient(ws)  # some off-axis motion
+    gyr += rng.normal(scale=0.01, size=gyr.shape)
+    if mount is not None:
+        gyr = gyr @ mount.T
+    return t, gyr, stance, np.asarray(ics), np.asarray(tos)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_detect_events_finds_contact_and_toe_off_for_any_mounting(seed):
+    from scipy.spatial.transform import Rotation
+
+    mount = Rotation.random(random_state=seed).as_matrix()
+    t, gyr, stance, ics, tos = sagittal_walk(mount=mount, seed=seed)
+    ev = gait._events.detect_events(gyr, RATE, stance)
+    assert len(ev.ic) == len(ics) and len(ev.to) == len(tos)
+    assert np.max(np.abs(ev.ic - ics)) <= 2  # 10 ms at 200 Hz
+    assert np.max(np.abs(ev.to - tos)) <= 2
+    # the recovered axis is the mounted sensor-frame sagittal axis (y before mounting)
+    assert abs(abs(ev.axis @ (mount @ np.array([0.0, 1.0, 0.0]))) - 1.0) < 0.05
+    # the stance edges are late contacts / early toe-offs: the reason for the detector
+    ic_e, to_e = (np.flatnonzero(np.asarray(x)) for x in gait.contact_events(stance))
+    assert np.min(ic_e[: len(ics)] - ics) >= 0.1 * RATE
+    assert np.min(tos - to_e[: len(tos)]) >= 0.15 * RATE
+
+
+def test_detect_events_given_axis_and_errors():
+    t, gyr, stance, ics, tos = sagittal_walk()
+    ev = gait._events.detect_events(gyr, RATE, stance, axis=[0.0, -2.0, 0.0])
+    np.testing.assert_allclose(ev.axis, [0.0, 1.0, 0.0])  # sign from the data
+    assert np.max(np.abs(ev.ic - ics)) <= 2
+    with pytest.raises(ValueError, match="gyr"):
+        gait._events.detect_events(gyr[:, :2], RATE, stance)
+    with pytest.raises(ValueError, match="stance"):
+        gait._events.detect_events(gyr, RATE, np.ones(len(t), bool))
+    bad = gyr.copy()
+    bad[7, 1] = np.nan
+    with pytest.raises(ValueError, match="sample 7"):
+        gait._events.detect_events(bad, RATE, stance)
+    with pytest.raises(ValueError, match="axis"):
+        gait._events.detect_events(gyr, RATE, stance, axis=[0.0, 0.0, 0.0])
+
+
+def test_step_minima_adds_one_stance_per_step_where_none_was_found():
+    # statistic with a minimum every 0.7 s (running) that never goes below the threshold
+    t = np.arange(0.0, 7.0, 1.0 / RATE)
+    stat = 1000.0 + 900.0 * np.cos(2 * np.pi * t / 0.7)
+    none = np.zeros_like(t, dtype=bool)
+    out = np.asarray(gait._stance.step_minima(none, stat, int(0.6 * RATE) | 1, 5))
+    runs = np.flatnonzero(np.diff(out.astype(int)) == 1)
+    assert len(runs) == 10  # minima at 0.35 + 0.7 k inside (0, 7)
+    centres = t[runs + 3]
+    np.testing.assert_allclose(np.diff(centres), 0.7, atol=2 / RATE)
+    # where a stance is already detected nearby nothing is added
+    st = np.abs((t % 0.7) - 0.35) < 0.05
+    assert np.array_equal(np.asarray(gait._stance.step_minima(st, stat, 121, 5)), st)
+    # through shoe_stance: off by default, on with step_window_s; jit and vmap work
+    tt, acc, gyr, truth = synthetic_foot(seed=3)
+    cfg = gait.ShoeConfig(step_window_s=0.6)
+    a = np.asarray(gait.shoe_stance(acc, gyr, RATE, cfg))
+    assert f1(a, truth) > 0.9  # walking: the forced updates do not fire
+    j = jax.jit(lambda x, y: gait.shoe_stance(x, y, RATE, cfg))(acc, gyr)
+    assert np.array_equal(np.asarray(j), a)
+    v = jax.vmap(lambda x, y: gait.shoe_stance(x, y, RATE, cfg))(
+        jnp.stack([acc, acc]), jnp.stack([gyr, gyr])
+    )
+    assert np.array_equal(np.asarray(v[1]), a)
