@@ -2,6 +2,8 @@
 
 Needs MuJoCo (``pip install jaxmocap[sim]``); ``import jaxmocap`` never imports this package.
 
+- :func:`generate_walk`, :class:`GaitParams` and the routes :func:`straight`, :func:`circle`,
+  :func:`waypoints`, :func:`free` (the gait generator, re-exported);
 - :func:`build_model` / :func:`build_mjcf`: the 7-segment model of a ``Skeleton`` with one IMU
   (accelerometer, gyro, magnetometer, framequat) per segment;
 - :func:`simulate_motion`, :func:`simulate_walk`, :func:`simulate_cohort`: prescribed motion
@@ -13,6 +15,9 @@ Needs MuJoCo (``pip install jaxmocap[sim]``); ``import jaxmocap`` never imports 
 from ._dividing_head import PAPER_TABLE1 as PAPER_TABLE1
 from ._dividing_head import dividing_head_motion as dividing_head_motion
 from ._dividing_head import dividing_head_trials as dividing_head_trials
+from ._gait import GaitParams as GaitParams
+from ._gait import Motion as Motion
+from ._gait import generate_walk as generate_walk
 from ._model import DEFAULT_MAGNETIC_FIELD_UT as DEFAULT_MAGNETIC_FIELD_UT
 from ._model import ModelLayout as ModelLayout
 from ._model import Mounts as Mounts
@@ -28,6 +33,11 @@ from ._playback import playback_mujoco as playback_mujoco
 from ._playback import put_model as put_model
 from ._prescribed import sinusoidal_motion as sinusoidal_motion
 from ._prescribed import still_motion as still_motion
+from ._routes import Route as Route
+from ._routes import circle as circle
+from ._routes import free as free
+from ._routes import straight as straight
+from ._routes import waypoints as waypoints
 from ._sensors import EFFECTS as EFFECTS
 from ._sensors import SensorModel as SensorModel
 from ._sensors import apply_sensor_errors as apply_sensor_errors
@@ -41,6 +51,14 @@ from ._simulate import simulate_walk as simulate_walk
 __all__ = [
     "DEFAULT_MAGNETIC_FIELD_UT",
     "EFFECTS",
+    "GaitParams",
+    "Motion",
+    "Route",
+    "circle",
+    "free",
+    "generate_walk",
+    "straight",
+    "waypoints",
     "PAPER_TABLE1",
     "dividing_head_motion",
     "dividing_head_trials",
