@@ -430,7 +430,8 @@ def result_columns(result: Result) -> dict[str, np.ndarray]:
     if result.contact is not None:
         cols["contact_l"] = result.contact[:, 0].astype(np.int8)
         cols["contact_r"] = result.contact[:, 1].astype(np.int8)
-        cols["phase"] = result.phase.astype(np.int8)
+        if result.phase is not None:  # always set together with contact by process()
+            cols["phase"] = result.phase.astype(np.int8)
     if result.joint_angles_deg is not None:
         for j, joint in enumerate(JOINTS):
             name, side = joint.rsplit("_", 1)

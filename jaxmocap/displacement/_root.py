@@ -97,7 +97,7 @@ def paper_displacement(
     stance: ArrayLike,
     *,
     mode: str = "printed",
-    start_xy: ArrayLike = (0.0, 0.0),
+    start_xy: ArrayLike | tuple[float, float] = (0.0, 0.0),
 ) -> Float[Array, "time 2"]:
     """Horizontal pelvis trajectory by the paper's Eq. 12–15 (see the module docstring).
 
@@ -134,7 +134,7 @@ def signed_displacement(
     q_world_segment: ArrayLike,
     stance: ArrayLike,
     *,
-    start_xy: ArrayLike = (0.0, 0.0),
+    start_xy: ArrayLike | tuple[float, float] = (0.0, 0.0),
 ) -> Float[Array, "time 2"]:
     """Horizontal pelvis trajectory from signed sagittal angles of the support leg.
 
@@ -184,7 +184,7 @@ def fk_displacement(
     contact_softness_m: float = 0.003,
     flat_ground: bool = True,
     floor_z_m: ArrayLike = 0.0,
-    start_xy: ArrayLike = (0.0, 0.0),
+    start_xy: ArrayLike | tuple[float, float] = (0.0, 0.0),
 ) -> FkTrajectory:
     """3-D pelvis trajectory from the stance foot through the leg chain (method (c)).
 

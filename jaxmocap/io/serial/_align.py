@@ -119,7 +119,8 @@ def align_batch(
         raise ValueError(f"rate_hz must be positive, got {rate_hz}")
     span_periods = float(t.max() - t.min()) * rate_hz
     drift = abs(rate_hz / estimate - 1.0) * span_periods if estimate is not None else 0.0
-    if drift > 0.5:  # the grid and the device clock part by more than half a slot
+    # drift is 0 without an estimate, so the check below only narrows the type
+    if estimate is not None and drift > 0.5:  # grid and device clock part by > half a slot
         warnings.append(
             f"rate_hz={rate_hz:g} but the device timestamps say {estimate:.6g} Hz "
             f"({100 * (rate_hz / estimate - 1):+.3f} %, {drift:.1f} periods over the "

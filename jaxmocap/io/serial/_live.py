@@ -7,12 +7,26 @@ sample)`` runs the very same ``step`` as the offline ``jaxmocap.orientation.run`
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator, Sequence
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from ..._conventions import PLACEMENTS
 from ._align import placement_name
 from ._types import Frame
+
+if TYPE_CHECKING:
+    from jaxtyping import Array
+
+
+def _host(x: Any, dtype: Any) -> Array:
+    """``np.asarray(x, dtype)``, typed as the ``Array`` that ``ImuSample`` declares.
+
+    The live path keeps samples on the host as NumPy arrays (one ``step`` per sample is
+    cheaper without a device transfer); the filters' ``step`` accepts them as array-likes.
+    """
+    return cast("Array", np.asarray(x, dtype))
+
 
 __all__ = ["live_samples"]
 
@@ -50,9 +64,9 @@ def live_samples(
         yield (
             placement_name(f.sensor, placements),
             ImuSample(
-                acc=np.asarray(f.acc, dtype),
-                gyr=np.asarray(f.gyr, dtype),
-                mag=None if f.mag is None else np.asarray(f.mag, dtype),
-                dt=np.asarray(dt, dtype),
+                acc=_host(f.acc, dtype),
+                gyr=_host(f.gyr, dtype),
+                mag=None if f.mag is None else _host(f.mag, dtype),
+                dt=_host(dt, dtype),
             ),
         )
