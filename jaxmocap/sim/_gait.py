@@ -401,7 +401,7 @@ def _foothold(route: Route, a: float, side: int, half_width: float, toe_out: flo
     return xy + sgn * half_width * n, float(psi + sgn * toe_out)
 
 
-def _plan(skel: dict, params: GaitParams, route: Route):
+def _plan(skel: dict, params: GaitParams, route: Route) -> dict[str, Any]:
     rng = np.random.default_rng(int(params.seed))
     cv = float(params.variability)
     D = route.length_m
@@ -657,7 +657,7 @@ def _foot_track(t, side, plan, skel, params):
 # --------------------------------------------------------------------------------------------
 
 
-def _pelvis_plan(plan, params, t_end_walk):
+def _pelvis_plan(plan, params, t_end_walk) -> dict[str, Any]:
     steps = plan["steps"]
     n = plan["n"]
     a = plan["a"]
