@@ -576,10 +576,12 @@ def _validate_sidecar(meta: dict, side: str) -> None:
         if (seg := subj.get("segment_lengths_m")) is not None:
             need(isinstance(seg, dict), "subject.segment_lengths_m", "an object", seg)
             for k, v in seg.items():
+                # a scalar (both sides) or [left, right], as skeleton_to_dict writes
+                vals = v if isinstance(v, list) and len(v) == 2 else [v]
                 need(
-                    _is_number(v) and 0 < v < 2,
+                    all(_is_number(x) and 0 < x < 2 for x in vals),
                     f"subject.segment_lengths_m.{k}",
-                    "a length in metres",
+                    "a length in metres, or [left, right] lengths",
                     v,
                 )
     if (s2s := meta.get("sensor_to_segment")) is not None:
