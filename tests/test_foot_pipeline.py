@@ -140,3 +140,48 @@ def test_pyshoe_excerpt_trajectory_and_stride_count():
     ang = np.arctan2(h[0, 1] - h[1, 0], h[0, 0] + h[1, 1])
     r = np.array([[np.cos(ang), -np.sin(ang)], [np.sin(ang), np.cos(ang)]])
     assert np.sqrt(np.mean(np.sum((a @ r.T - bm) ** 2, axis=1))) > 3 * rmse
+
+
+# --- simulated walk: the simulator's events and route are the truth ---------------------------
+
+
+@pytest.fixture(scope="module")
+def sim_walk():
+    pytest.importorskip("mujoco")
+    from jaxmocap._skeleton import default_skeleton
+    from jaxmocap.sim import simulate_walk
+    from jaxmocap.sim._gait import GaitParams
+    from jaxmocap.sim._routes import straight
+
+    # the lead's pipeline case: 10 m straight, "mpu6050" preset, 50 Hz
+    return simulate_walk(default_skeleton(1.75), GaitParams(), straight(10.0), "mpu6050", 50.0, 3)
+
+
+def test_simulated_walk_events_and_distance(sim_walk):
+    tr = sim_walk
+    rate = tr.sampling_rate_hz
+    t = np.asarray(tr.time_s)
+    truth = tr.meta["events_s"]
+    for foot, s in (("foot_l", "l"), ("foot_r", "r")):
+        acc = np.asarray(tr.sensors[foot].acc)
+        gyr = np.asarray(tr.sensors[foot].gyr)
+        st = np.asarray(gait.shoe_stance(acc, gyr, rate, SHOE))
+        ev = detect_events(gyr, rate, st)
+        for key, det in (("heel_strike", ev.ic), ("toe_off", ev.to)):
+            ref = np.asarray(truth[f"{key}_{s}"])
+            assert len(det) == len(ref), (foot, key)
+            err = np.array([np.min(np.abs(t[det] - r)) for r in ref])
+            # the simulated foot has a weaker push-off roll than a real one: toe-off is found
+            # ~130 ms early here (0-10 ms on the gaitmap mocap events, test above)
+            assert np.max(err) < (0.07 if key == "heel_strike" else 0.17), (foot, key, err)
+        # distance: the sum of ZUPT stride lengths is right to a few percent; the raw path
+        # length of the IMU point over-counts (its loops during swing), the cause of the
+        # pipeline's "13 % long" foot distance at 50 Hz
+        dt = np.diff(t, prepend=t[0] - 1.0 / rate)
+        pos = np.asarray(zupt_run(ZuptConfig(), acc, gyr, st, dt).pos)
+        fs = foot_strides(pos, st, t)
+        path = np.sum(np.linalg.norm(np.diff(pos[:, :2], axis=0), axis=1))
+        ref_pos = np.asarray(tr.reference[f"{foot}_m"])
+        net_ref = np.linalg.norm(ref_pos[-1, :2] - ref_pos[0, :2])
+        assert abs(fs.length_m.sum() - net_ref) / net_ref < 0.03
+        assert path > fs.length_m.sum() * 1.03

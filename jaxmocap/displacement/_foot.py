@@ -51,7 +51,7 @@ def foot_strides(
     stance,
     time_s,
     *,
-    min_stance_s: float = 0.05,
+    min_stance_s: float = 0.0,
     min_duration_s: float = 0.4,
     max_duration_s: float = 3.0,
 ) -> FootStrides:
@@ -61,7 +61,8 @@ def foot_strides(
         pos: ``(T, 3)`` foot position (m, world frame with z up), e.g. ``zupt_run(...).pos``.
         stance: ``(T,)`` bool zero-velocity mask used for the ZUPT.
         time_s: ``(T,)`` sample times (s).
-        min_stance_s: stance runs shorter than this are ignored (s).
+        min_stance_s: stance runs shorter than this are ignored (s); the default keeps every
+            run, including the short forced updates of ``ShoeConfig.step_window_s``.
         min_duration_s, max_duration_s: strides outside this range are dropped (a pause or a
             turn on the spot), s.
 
