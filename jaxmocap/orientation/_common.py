@@ -192,11 +192,39 @@ def quat_from_acc_mag(acc: ArrayLike, mag: ArrayLike | None = None) -> Float[Arr
 # ---------------------------------------------------------------------------------------------
 
 _REGISTRY: dict[type, tuple[Callable, Callable]] = {}
+_BATCH_LAST: dict[type, tuple[Callable, Callable]] = {}
 
 
-def register_filter(config_type: type, init_fn: Callable, step_fn: Callable) -> None:
-    """Make :func:`init`, :func:`step`, :func:`run` and :func:`run_batched` accept a config type."""
+def register_filter(
+    config_type: type,
+    init_fn: Callable,
+    step_fn: Callable,
+    *,
+    batched: tuple[Callable, Callable] | None = None,
+) -> None:
+    """Make :func:`init`, :func:`step`, :func:`run` and :func:`run_batched` accept a config type.
+
+    ``batched = (prepare, update)``, if given, is what :func:`run_batched` uses instead of
+    ``vmap(step_fn)``: ``prepare(config, dt, dtype)`` computes, outside the scan and
+    elementwise over ``dt`` (``(T,)`` when all sequences share the intervals, else ``(T, B)``),
+    whatever depends only on the config and ``dt``; ``update(config, pre_t, state, sample)`` is
+    the step on a *components-leading, batch-last* layout (state leaves ``(*leaf_shape, B)``,
+    ``acc (3, B)``, ``dt`` and ``pre_t`` leaves ``()`` or ``(B,)``), which XLA:CPU vectorises
+    over ``B`` without the small trailing axes of the ``(B, 3)`` layout. It must reproduce
+    ``step_fn`` per sequence (the filter's tests check this).
+    """
     _REGISTRY[config_type] = (init_fn, step_fn)
+    if batched is not None:
+        _BATCH_LAST[config_type] = batched
+    else:
+        _BATCH_LAST.pop(config_type, None)
+
+
+def _lookup_batch_last(config) -> tuple[Callable, Callable] | None:
+    for t in type(config).__mro__:
+        if t in _REGISTRY:
+            return _BATCH_LAST.get(t)
+    return None
 
 
 def _lookup(config) -> tuple[Callable, Callable]:
@@ -360,9 +388,48 @@ def run_batched(
     _check_config(config)
     acc, gyr, mag, dt = _check_inputs(acc, gyr, mag, dt, batch=True)
     _check_mag_choice(config, mag)
+    batched = _lookup_batch_last(config)
+    if batched is not None:
+        if not isinstance(dt, jax.core.Tracer) and bool(np.all((d := np.asarray(dt)) == d[:, :1])):
+            dt = dt[:, 0]  # the same interval for every sequence: (T,)
+        return _scan_batch_last(init_fn, batched, config, acc, gyr, mag, dt, outputs)
     vinit, vstep = _vmapped(init_fn, step_fn)
     _, ys = _scan(vinit, vstep, config, acc, gyr, mag, dt, outputs, None)
     return ys
+
+
+@eqx.filter_jit
+def _scan_batch_last(init_fn, batched, config, acc, gyr, mag, dt, outputs):
+    """:func:`run_batched` on the batch-last layout: inputs ``(T, B, 3) -> (T, 3, B)``, state
+    leaves ``(B, ...) -> (..., B)``, outputs back to ``(T, B, ...)``. ``dt`` is ``(T,)`` when
+    shared by all sequences (then the per-step constants are computed once per step)."""
+    prepare, update = batched
+    dtype = acc.dtype
+    dt0 = jnp.broadcast_to(dt[0], acc.shape[1:2])
+    first = ImuSample(acc[0], gyr[0], None if mag is None else mag[0], dt0)
+    state = jax.vmap(init_fn, in_axes=(None, 0))(config, first)
+    state = jax.tree.map(lambda x: jnp.moveaxis(x, 0, -1), state)
+    tr = lambda x: None if x is None else jnp.swapaxes(x, 1, 2)  # noqa: E731
+    xs = (ImuSample(tr(acc), tr(gyr), tr(mag), dt), prepare(config, dt, dtype))
+
+    if outputs == "last":
+        # no per-step outputs: scan T-1 steps on the state alone, then the last step
+        def body_state(s, i):
+            x, pre = jax.tree.map(lambda a: lax.dynamic_index_in_dim(a, i, keepdims=False), xs)
+            return update(config, pre, s, x)[0], None
+
+        n = acc.shape[0]
+        state, _ = lax.scan(body_state, state, jnp.arange(n - 1))
+        x, pre = jax.tree.map(lambda a: a[n - 1], xs)
+        ys = update(config, pre, state, x)[1]
+        return jax.tree.map(lambda a: a if a.ndim <= 1 else jnp.moveaxis(a, -1, 0), ys)
+
+    def body(s, x):
+        s, out = update(config, x[1], s, x[0])
+        return s, (out.q_world_sensor if outputs == "q" else out)
+
+    _, ys = lax.scan(body, state, xs)
+    return jax.tree.map(lambda a: a if a.ndim <= 2 else jnp.moveaxis(a, -1, 1), ys)
 
 
 @functools.cache

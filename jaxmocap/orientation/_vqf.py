@@ -418,20 +418,74 @@ def _inclination_correction(a_e: Array) -> Array:
     return _sel(ok, q, flip)
 
 
+def _vqf_consts(config: VqfConfig, dt: Array, dtype) -> dict[str, Array]:
+    """Everything the update derives from the config and ``dt`` alone (filter coefficients,
+    gains, thresholds in internal units), shaped like ``dt``. Split from the update so that a
+    cohort run computes it once per time step (or once per run), outside the scan body."""
+    c = config
+    dt = jnp.asarray(dt, dtype)
+    cast = lambda v: jnp.broadcast_to(jnp.asarray(v, dtype), dt.shape)  # noqa: E731
+    k = {
+        "bias_clip": cast(c.bias_clip) * _DEG,
+        "tau_acc": cast(c.tau_acc),
+        "tau_rest": cast(c.rest_filter_tau),
+        "rest_th_gyr2": (cast(c.rest_th_gyr) * _DEG) ** 2,
+        "rest_th_acc2": cast(c.rest_th_acc) ** 2,
+        "rest_min_t": cast(c.rest_min_t),
+    }
+    k["co_acc"] = _butter(k["tau_acc"], dt)
+    k["co_rest"] = _butter(k["tau_rest"], dt)
+    # noise model, in (0.01 °/s)² (the paper's parametrisation by steady-state sigmas)
+    k["p0"] = (cast(c.bias_sigma_init) * 100.0) ** 2
+    v = (0.1 * 100.0) ** 2 * dt / cast(c.bias_forgetting_time)
+    p_motion = (cast(c.bias_sigma_motion) * 100.0) ** 2
+    w_motion = p_motion**2 / v + p_motion
+    k["v"] = v
+    k["w_motion"] = w_motion
+    k["w_vert"] = w_motion / jnp.maximum(cast(c.bias_vertical_forgetting), 1e-10)
+    p_rest = (cast(c.bias_sigma_rest) * 100.0) ** 2
+    k["w_rest"] = p_rest**2 / v + p_rest
+    if c.use_mag:
+        k["tau_mag"] = cast(c.tau_mag)
+        k["k_mag"] = _gain(k["tau_mag"], dt)
+        if c.mag_rejection:
+            tau_cur = cast(c.mag_current_tau)
+            k["tau_cur"] = tau_cur
+            k["co_cur"] = _butter(tau_cur, dt)
+            k["k_ref"] = _gain(cast(c.mag_ref_tau), dt)
+            k["norm_th"] = cast(c.mag_norm_th)
+            k["dip_th"] = cast(c.mag_dip_th) * _DEG
+            k["min_undisturbed_t"] = cast(c.mag_min_undisturbed_time)
+            k["new_min_gyr"] = cast(c.mag_new_min_gyr) * _DEG
+            k["new_time"] = cast(c.mag_new_time)
+            k["new_first_time"] = cast(c.mag_new_first_time)
+            k["max_rejection_time"] = cast(c.mag_max_rejection_time)
+            k["rejection_factor"] = cast(c.mag_rejection_factor)
+    return k
+
+
 def vqf_step(config: VqfConfig, s: VqfState, sample: ImuSample) -> tuple[VqfState, FilterOut]:
     """One update: gyroscope prediction, inclination correction, bias update, heading update.
 
     One sample: ``acc (3,)``, state as from :func:`vqf_init` (batch with ``vmap``).
     """
+    dtype = s.q_gyr.dtype
+    return _vqf_update(config, _vqf_consts(config, sample.dt, dtype), s, sample)
+
+
+def _vqf_update(
+    config: VqfConfig, kc: dict[str, Array], s: VqfState, sample: ImuSample
+) -> tuple[VqfState, FilterOut]:
+    """:func:`vqf_step` given the constants ``kc`` of :func:`_vqf_consts`. Works on one sample
+    or on the batch-last layout (state leaves ``(..., B)``, ``acc (3, B)``; ``dt`` and ``kc``
+    either ``(B,)`` or ``()``, shared by the batch)."""
     c = config
     dtype = s.q_gyr.dtype
     acc, gyr, dt = sample.acc.astype(dtype), sample.gyr.astype(dtype), sample.dt.astype(dtype)
-    cast = lambda v: jnp.asarray(v, dtype)  # noqa: E731
-    bias_clip = cast(c.bias_clip) * _DEG
+    bias_clip = kc["bias_clip"]
     use_rest = c.rest_bias or (c.use_mag and c.mag_rejection)
-    tau_acc, tau_rest = cast(c.tau_acc), cast(c.rest_filter_tau)
-    co_acc = _butter(tau_acc, dt)
-    co_rest = _butter(tau_rest, dt)
+    tau_acc, tau_rest = kc["tau_acc"], kc["tau_rest"]
+    co_acc, co_rest = kc["co_acc"], kc["co_rest"]
 
     # --- rest detection, gyroscope part ------------------------------------------------------
     rest, rest_t = s.rest, s.rest_t
@@ -440,7 +494,7 @@ def vqf_step(config: VqfConfig, s: VqfState, sample: ImuSample) -> tuple[VqfStat
         rest_gyr_lp, rest_gyr_mean = _lp_step(s.rest_gyr_lp, gyr, co_rest, tau_rest, dt)
         dev = gyr - rest_gyr_mean
         g_abs = jnp.abs(rest_gyr_mean)
-        moving = (_dot(dev, dev) >= (cast(c.rest_th_gyr) * _DEG) ** 2) | (
+        moving = (_dot(dev, dev) >= kc["rest_th_gyr2"]) | (
             jnp.maximum(g_abs[0], jnp.maximum(g_abs[1], g_abs[2])) > bias_clip
         )
         rest_t = jnp.where(moving, 0.0, rest_t)
@@ -455,9 +509,9 @@ def vqf_step(config: VqfConfig, s: VqfState, sample: ImuSample) -> tuple[VqfStat
     if c.rest_bias:
         rest_acc_lp_new, acc_mean = _lp_step(s.rest_acc_lp, acc, co_rest, tau_rest, dt)
         dev = acc - acc_mean
-        quiet = _dot(dev, dev) < cast(c.rest_th_acc) ** 2
+        quiet = _dot(dev, dev) < kc["rest_th_acc2"]
         rest_t_new = jnp.where(quiet, rest_t + dt, 0.0)
-        rest_new = jnp.where(quiet, rest | (rest_t_new >= cast(c.rest_min_t)), False)
+        rest_new = jnp.where(quiet, rest | (rest_t_new >= kc["rest_min_t"]), False)
         rest_acc_lp = _select(acc_ok, rest_acc_lp_new, s.rest_acc_lp)
         rest_t = jnp.where(acc_ok, rest_t_new, rest_t)
         rest = jnp.where(acc_ok, rest_new, rest)
@@ -476,18 +530,15 @@ def vqf_step(config: VqfConfig, s: VqfState, sample: ImuSample) -> tuple[VqfStat
         rb_lp_new, rb_f = _lp_step(s.rb_lp, _matvec(rot, bias)[:2], co_acc, tau_acc, dt)
         r_f = r_f.reshape(rot.shape)
 
-        # noise model, in (0.01 °/s)² (the paper's parametrisation by steady-state sigmas)
-        p0 = (cast(c.bias_sigma_init) * 100.0) ** 2
-        v = (0.1 * 100.0) ** 2 * dt / cast(c.bias_forgetting_time)
-        p_motion = (cast(c.bias_sigma_motion) * 100.0) ** 2
-        w_motion = p_motion**2 / v + p_motion
-        w_vert = w_motion / jnp.maximum(cast(c.bias_vertical_forgetting), 1e-10)
-        p_rest = (cast(c.bias_sigma_rest) * 100.0) ** 2
-        w_rest = p_rest**2 / v + p_rest
+        p0, v = kc["p0"], kc["v"]
+        # dt may be shared by a batch (shape ()): the weights take the batch shape of the state
+        w_motion, w_vert, w_rest = (
+            jnp.broadcast_to(kc[n], rest.shape) for n in ("w_motion", "w_vert", "w_rest")
+        )
 
         # measurement: the inclination-correction rate in E6 plus the predicted bias drift,
         # modelled as the low-passed rotation times the bias
-        zero = jnp.zeros_like(dt)
+        zero = jnp.zeros_like(a_e[0])
         corr = jnp.stack([-a_e[1] / dt + rb_f[0], a_e[0] / dt + rb_f[1], zero])
         e_motion = corr - _matvec(r_f, bias)
         e_rest = rest_gyr_mean - bias
@@ -539,14 +590,14 @@ def vqf_step(config: VqfConfig, s: VqfState, sample: ImuSample) -> tuple[VqfStat
         mag_ok = (mag[0] != 0.0) | (mag[1] != 0.0) | (mag[2] != 0.0)
         m_e = _qrot(q6, mag)
         new_mag_state = mag_state
-        k = _gain(cast(c.tau_mag), dt)
+        k = kc["k_mag"]
         if c.mag_rejection:
-            new_mag_state, k = _mag_disturbance(c, mag_state, m_e, rest_gyr_mean, k, dt, cast)
+            new_mag_state, k = _mag_disturbance(kc, mag_state, m_e, rest_gyr_mean, k, dt)
         dis = wrap_pi(safe_atan2(m_e[0], m_e[1]) - delta)
         # fast start: the gain is at least 1/N for the first samples, until tau_mag has passed
         k = jnp.where(k_mag_init != 0.0, jnp.maximum(k, k_mag_init), k)
         k_next = k_mag_init / (k_mag_init + 1.0)
-        k_next = jnp.where(k_next * cast(c.tau_mag) < dt, 0.0, k_next)
+        k_next = jnp.where(k_next * kc["tau_mag"] < dt, 0.0, k_next)
         k_mag_init = jnp.where(mag_ok & (k_mag_init != 0.0), k_next, k_mag_init)
         delta = jnp.where(mag_ok, wrap_pi(delta + k * dis), delta)
         mag_state = tuple(_select(mag_ok, n, o) for n, o in zip(new_mag_state, mag_state))
@@ -588,50 +639,47 @@ def vqf_step(config: VqfConfig, s: VqfState, sample: ImuSample) -> tuple[VqfStat
     return new, out
 
 
-def _mag_disturbance(c: VqfConfig, st, m_e: Array, gyr_lp: Array, k: Array, dt: Array, cast):
+def _mag_disturbance(kc: dict[str, Array], st, m_e: Array, gyr_lp: Array, k: Array, dt: Array):
     """Norm/dip disturbance detection, new-field acceptance and the resulting heading gain."""
     dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t, nd_lp = st
     norm = _norm(m_e)
     dip = -jnp.arcsin(jnp.clip(m_e[2] / jnp.where(norm > 0, norm, 1.0), -1.0 + 1e-7, 1.0 - 1e-7))
     nd = jnp.stack([norm, dip])
-    tau_cur = cast(c.mag_current_tau)
-    nd_lp_new, nd_f = _lp_step(nd_lp, nd, _butter(tau_cur, dt), tau_cur, dt)
+    tau_cur = kc["tau_cur"]
+    nd_lp_new, nd_f = _lp_step(nd_lp, nd, kc["co_cur"], tau_cur, dt)
     use_lp = tau_cur > 0
-    nd = jnp.where(use_lp, nd_f, nd)
-    nd_lp = jax.tree.map(lambda a, b: jnp.where(use_lp, a, b), nd_lp_new, nd_lp)
-    k_ref = _gain(cast(c.mag_ref_tau), dt)
-    norm_th, dip_th = cast(c.mag_norm_th), cast(c.mag_dip_th) * _DEG
+    nd = _sel(use_lp, nd_f, nd)
+    nd_lp = _select(use_lp, nd_lp_new, nd_lp)
+    k_ref = kc["k_ref"]
+    norm_th, dip_th = kc["norm_th"], kc["dip_th"]
 
     # agreement with the accepted reference
     agree = (jnp.abs(nd[0] - ref_n) < norm_th * ref_n) & (jnp.abs(nd[1] - ref_d) < dip_th)
     und_t = jnp.where(agree, und_t + dt, 0.0)
-    settled = agree & (und_t >= cast(c.mag_min_undisturbed_time))
+    settled = agree & (und_t >= kc["min_undisturbed_t"])
     dist = jnp.where(agree, jnp.where(settled, False, dist), True)
     ref_n = jnp.where(settled, ref_n + k_ref * (nd[0] - ref_n), ref_n)
     ref_d = jnp.where(settled, ref_d + k_ref * (nd[1] - ref_d), ref_d)
 
     # a new steady field, seen while turning, becomes the reference
     same = (jnp.abs(nd[0] - cand_n) < norm_th * cand_n) & (jnp.abs(nd[1] - cand_d) < dip_th)
-    turning = _norm(gyr_lp) >= cast(c.mag_new_min_gyr) * _DEG
+    turning = _norm(gyr_lp) >= kc["new_min_gyr"]
     cand_t = jnp.where(same, cand_t + jnp.where(turning, dt, 0.0), 0.0)
     cand_n = jnp.where(same, cand_n + k_ref * (nd[0] - cand_n), nd[0])
     cand_d = jnp.where(same, cand_d + k_ref * (nd[1] - cand_d), nd[1])
     adopt = (
         same
         & dist
-        & (
-            (cand_t >= cast(c.mag_new_time))
-            | ((ref_n == 0.0) & (cand_t >= cast(c.mag_new_first_time)))
-        )
+        & ((cand_t >= kc["new_time"]) | ((ref_n == 0.0) & (cand_t >= kc["new_first_time"])))
     )
     ref_n = jnp.where(adopt, cand_n, ref_n)
     ref_d = jnp.where(adopt, cand_d, ref_d)
     dist = jnp.where(adopt, False, dist)
-    und_t = jnp.where(adopt, cast(c.mag_min_undisturbed_time), und_t)
+    und_t = jnp.where(adopt, kc["min_undisturbed_t"], und_t)
 
     # rejection: no heading correction while disturbed (for a limited time), then reduced gain
-    reject_full = dist & (rej_t <= cast(c.mag_max_rejection_time))
-    factor = cast(c.mag_rejection_factor)
+    reject_full = dist & (rej_t <= kc["max_rejection_time"])
+    factor = kc["rejection_factor"]
     k = jnp.where(dist, jnp.where(reject_full, 0.0, k / factor), k)
     rej_t = jnp.where(
         dist, jnp.where(reject_full, rej_t + dt, rej_t), jnp.maximum(rej_t - factor * dt, 0.0)
@@ -639,4 +687,4 @@ def _mag_disturbance(c: VqfConfig, st, m_e: Array, gyr_lp: Array, k: Array, dt: 
     return (dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t, nd_lp), k
 
 
-register_filter(VqfConfig, vqf_init, vqf_step)
+register_filter(VqfConfig, vqf_init, vqf_step, batched=(_vqf_consts, _vqf_update))
