@@ -338,7 +338,8 @@ def tie_headings(
     While walking, the heading of segment ``i`` relative to the pelvis, ``ψ_i(t)``, oscillates
     within each gait cycle about a constant mean (toe-out, hip rotation); the change of its
     moving mean (``window_s``, a few strides) since the start of walking is taken as drift and
-    removed: ``ψ_i ← ψ_i − (MA[ψ_i](t) − MA[ψ_i](t_0))``. Outside walking the last correction
+    removed: ``ψ_i ← ψ_i − (MA[ψ_i](t) − MA[ψ_i](t_0))``, ``t_0`` half a window into walking
+    (so that gait initiation is not the reference). Outside walking the last correction
     is held (before the first walking sample: none).
 
     Args:
@@ -372,7 +373,11 @@ def _tie(q, walking, pelvis_index, n):
     num = _moving_mean(rel * w, n)
     den = _moving_mean(jnp.broadcast_to(w, rel.shape), n)
     ma = num / jnp.maximum(den, 1e-12)
-    first = int(np.argmax(np.asarray(walking)))
+    # reference: the first full window inside walking (the gait-initiation steps at the very
+    # start are not representative of the walking mean)
+    w_np = np.asarray(walking)
+    first = int(np.argmax(w_np))
+    first = int(np.nonzero(w_np)[0][min(n // 2, int(w_np.sum()) - 1)])
     # hold the last walking value outside walking; none before walking starts
     idx = jnp.arange(q.shape[0])
     last_walk = jax.lax.cummax(jnp.where(walking, idx, -1), axis=0)
