@@ -41,6 +41,7 @@ from ._trial import Trial
 from .displacement import (
     ZuptConfig,
     fk_displacement,
+    foot_strides,
     paper_displacement,
     pelvis_heading,
     signed_displacement,
@@ -216,6 +217,41 @@ def _stance(
     return np.stack(out, -1)
 
 
+def _contact_from_events(
+    trial: Trial, zv: np.ndarray, rate: float, warnings: list[str]
+) -> np.ndarray:
+    """Ground contact ``(T, 2)``: every sample except the swings from toe-off to initial contact.
+
+    Zero-velocity stance is foot-flat only; the events of :func:`jaxmocap.gait.detect_events`
+    (the foot's sagittal angular rate) bound the real swing. Where a foot has no sensor or its
+    events cannot be found, its zero-velocity stance is used (with a warning).
+    """
+    contact = zv.copy()
+    for i, f in enumerate(("foot_l", "foot_r")):
+        if f not in trial.sensors or not zv[:, i].any() or zv[:, i].all():
+            continue
+        try:
+            ev = _gait.detect_events(trial.sensors[f].gyr, rate, zv[:, i])
+        except ValueError as err:
+            warnings.append(f"{f}: no gait events ({err}); contact = zero-velocity stance")
+            continue
+        c = zv[:, i].copy()
+        for to, ic, mid in zip(ev.to, ev.ic, ev.mid_swing):
+            if to < 0 or ic < 0 or not to < mid < ic:
+                continue
+            # the zero-velocity gap around this swing is on the ground outside [to, ic)
+            lo = mid
+            while lo > 0 and not zv[lo - 1, i]:
+                lo -= 1
+            hi = mid
+            while hi < len(c) and not zv[hi, i]:
+                hi += 1
+            c[lo:hi] = True
+            c[to:ic] = False
+        contact[:, i] = c
+    return contact
+
+
 def support_contact(stance: np.ndarray) -> np.ndarray:
     """Ground contact for the anchored chain from zero-velocity stance ``(T, 2)``.
 
@@ -310,16 +346,18 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
     if full:
         angles = np.rad2deg(np.asarray(jax.jit(joint_angles)(q_wg)))
 
-    # --- gait
-    contact = _stance(config, trial, rate, warnings)
+    # --- gait: zero-velocity stance (foot-flat) drives ZUPT and the support leg; ground
+    # contact (initial contact to toe-off, from the foot's sagittal angular rate) is reported
+    zv = _stance(config, trial, rate, warnings)
+    contact = None if zv is None else _contact_from_events(trial, zv, rate, warnings)
     phase = None if contact is None else np.asarray(_gait.gait_phase(contact[:, 0], contact[:, 1]))
 
     # --- displacement
     displacements: dict[str, np.ndarray] = {}
     pelvis = heading = feet = None
-    if full and contact is not None:
+    if full and zv is not None:
         sk = _skeleton_for(trial, warnings)
-        support = support_contact(contact)
+        support = support_contact(zv)
         fk = fk_displacement(sk, q_wg, support, flat_ground=config.flat_ground)
         displacements["fk"] = np.asarray(fk.pelvis_m)
         displacements["signed"] = np.asarray(signed_displacement(sk, q_wg, support))
@@ -331,7 +369,7 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
         pelvis = chosen
         heading = np.asarray(pelvis_heading(q_wg[:, 0]))
         feet = np.asarray(forward_kinematics(sk, q_wg, pelvis).ankle)
-    elif contact is not None:
+    elif zv is not None:
         fl = []
         for i, f in enumerate(("foot_l", "foot_r")):
             if f not in trial.sensors:
@@ -339,13 +377,13 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
             s = trial.sensors[f]
             k = placements.index(f)
             psi0 = float(np.asarray(pelvis_heading(q_wg[0, k])))
-            out = zupt_run(config.zupt, s.acc, s.gyr, contact[:, i], dt, heading_rad=psi0)
+            out = zupt_run(config.zupt, s.acc, s.gyr, zv[:, i], dt, heading_rad=psi0)
             fl.append((i, np.asarray(out.pos)))
         feet = np.full((t.size, 2, 3), np.nan)
         for i, pos in fl:
             feet[:, i] = pos
         displacements["zupt"] = feet
-    summ = summary(t, contact, pelvis, feet, warnings)
+    summ = summary(t, contact, pelvis, feet, warnings, zv)
     return Result(
         time_s=t,
         placements=placements,
@@ -379,8 +417,12 @@ def _stride_lengths(feet: np.ndarray | None, contact: np.ndarray | None, t: np.n
     return out
 
 
-def summary(t, contact, pelvis, feet, warnings) -> dict[str, Any]:
-    """The JSON summary: distance, final position, strides, cadence, stride lengths, warnings."""
+def summary(t, contact, pelvis, feet, warnings, zv=None) -> dict[str, Any]:
+    """The JSON summary: distance, final position, strides, cadence, stride lengths, warnings.
+
+    Foot distances are sums of stride lengths between consecutive zero-velocity positions (the
+    sensor's sample-to-sample path includes its loops in swing and is not a walked distance).
+    """
     out: dict[str, Any] = {"duration_s": float(t[-1] - t[0]), "warnings": list(warnings)}
     if pelvis is not None:
         d = np.linalg.norm(np.diff(pelvis[:, :2], axis=0), axis=1)
@@ -390,8 +432,9 @@ def summary(t, contact, pelvis, feet, warnings) -> dict[str, Any]:
     elif feet is not None:
         for i, s in enumerate("lr"):
             if np.isfinite(feet[:, i]).all():
-                d = np.linalg.norm(np.diff(feet[:, i, :2], axis=0), axis=1)
-                out[f"foot_{s}_distance_m"] = float(np.sum(d))
+                st = zv[:, i] if zv is not None else contact[:, i]
+                fs = foot_strides(feet[:, i], st, t)
+                out[f"foot_{s}_distance_m"] = float(np.sum(fs.length_m))
                 out[f"foot_{s}_final_position_m"] = [float(x) for x in feet[-1, i] - feet[0, i]]
     if contact is not None:
         g = _gait.summarize(contact[:, 0], contact[:, 1], t)
@@ -406,7 +449,7 @@ def summary(t, contact, pelvis, feet, warnings) -> dict[str, Any]:
                 "stance_to_swing": g.stance_to_swing,
             }
         )
-        out["stride_lengths_m"] = _stride_lengths(feet, contact, t)
+        out["stride_lengths_m"] = _stride_lengths(feet, zv if zv is not None else contact, t)
     return out
 
 

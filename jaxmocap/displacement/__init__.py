@@ -5,6 +5,9 @@
 - :mod:`._zupt`: zero-velocity-aided foot INS (per foot).
 """
 
+from ._foot import FootStrides as FootStrides
+from ._foot import foot_strides as foot_strides
+from ._foot import stance_runs as stance_runs
 from ._root import FkTrajectory as FkTrajectory
 from ._root import fk_displacement as fk_displacement
 from ._root import paper_displacement as paper_displacement

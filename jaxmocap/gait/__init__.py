@@ -9,9 +9,11 @@ from ._events import LEFT_SWING as LEFT_SWING
 from ._events import NO_SUPPORT as NO_SUPPORT
 from ._events import PHASE_NAMES as PHASE_NAMES
 from ._events import RIGHT_SWING as RIGHT_SWING
+from ._events import GaitEvents as GaitEvents
 from ._events import GaitSummary as GaitSummary
 from ._events import Strides as Strides
 from ._events import contact_events as contact_events
+from ._events import detect_events as detect_events
 from ._events import gait_phase as gait_phase
 from ._events import strides as strides
 from ._events import summarize as summarize
@@ -26,5 +28,6 @@ from ._stance import paper_statistic as paper_statistic
 from ._stance import shoe_stance as shoe_stance
 from ._stance import shoe_statistic as shoe_statistic
 from ._stance import stance_probability as stance_probability
+from ._stance import step_minima as step_minima
 
 __all__ = [n for n in dir() if not n.startswith("_")]
