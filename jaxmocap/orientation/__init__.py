@@ -13,6 +13,12 @@ Filters:
   Kalman gyroscope bias, rest detection, magnetic-disturbance rejection. The most accurate.
 """
 
+from ._alignment import AlignmentOut as AlignmentOut
+from ._alignment import align_segments as align_segments
+from ._alignment import detect_still as detect_still
+from ._alignment import heading_of as heading_of
+from ._alignment import segment_orientations as segment_orientations
+from ._alignment import tie_headings as tie_headings
 from ._common import FilterOut as FilterOut
 from ._common import ImuSample as ImuSample
 from ._common import init as init
@@ -29,6 +35,10 @@ from ._mahony import MahonyConfig as MahonyConfig
 from ._mahony import MahonyState as MahonyState
 from ._mahony import mahony_init as mahony_init
 from ._mahony import mahony_step as mahony_step
+from ._smoother import BlockBandedNormal as BlockBandedNormal
+from ._smoother import SmootherConfig as SmootherConfig
+from ._smoother import SmootherOut as SmootherOut
+from ._smoother import smooth as smooth
 from ._vqf import VqfConfig as VqfConfig
 from ._vqf import VqfState as VqfState
 from ._vqf import vqf_init as vqf_init
