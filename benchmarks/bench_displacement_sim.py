@@ -60,6 +60,7 @@ def main() -> None:
     routes.append(("circle", 0, circle(5.0)))
     configs = {
         "9D": ProcessConfig(),
+        "9D_standing_align": ProcessConfig(alignment="standing"),
         "6D": ProcessConfig(orientation=dataclasses.replace(VqfConfig(), use_mag=False)),
         "9D_ref_contact": ProcessConfig(stance="reference"),
     }

@@ -68,9 +68,16 @@ class ProcessConfig(eqx.Module):
         displacement: ``"fk"`` (3-D chain from the stance foot), ``"signed"``, ``"paper"``
             (Eq. 12–15 as printed) or ``"paper_abs"``; every method is also reported in
             :attr:`Result.displacements` for comparison.
-        alignment: ``"standing"`` (tilt from the standing pose, one shared heading; mounting
-            heading from the sidecar's nominal ``sensor_to_segment``), ``"sidecar"`` (use the
-            sidecar's ``sensor_to_segment`` as is) or ``"none"`` (sensor = segment).
+        alignment: ``"functional"`` (default for seven-sensor trials: segment z from gravity in
+            the standing pose, thigh/shank/foot y from their walking rotation axis, pelvis
+            forward from the walking direction — :func:`jaxmocap.orientation.align_segments`;
+            falls back to ``"standing"`` with a warning when there is no walking),
+            ``"standing"`` (tilt from the standing pose, one shared heading; mounting heading
+            from the sidecar's nominal ``sensor_to_segment``), ``"sidecar"`` (the sidecar's
+            ``sensor_to_segment`` = ``q_segment_sensor`` as is) or ``"none"`` (sensor = segment).
+        tie_headings: remove slow heading drift of each segment relative to the pelvis while
+            walking (:func:`jaxmocap.orientation.tie_headings`; halves strong magnetic drift
+            between segments, adds ≈0.7° where there is none).
         standing_s: length of the still standing period at the start (s).
         flat_ground: level walking (anchors on the floor plane).
         zupt: foot INS noise parameters (foot-only trials).
@@ -81,7 +88,8 @@ class ProcessConfig(eqx.Module):
     shoe: _gait.ShoeConfig = _gait.ShoeConfig()
     paper: _gait.PaperStanceConfig = _gait.PaperStanceConfig()
     displacement: str = eqx.field(static=True, default="fk")
-    alignment: str = eqx.field(static=True, default="standing")
+    alignment: str = eqx.field(static=True, default="functional")
+    tie_headings: bool = eqx.field(static=True, default=False)
     standing_s: float = eqx.field(static=True, default=1.0)
     flat_ground: bool = eqx.field(static=True, default=True)
     zupt: ZuptConfig = ZuptConfig()
@@ -96,9 +104,10 @@ class ProcessConfig(eqx.Module):
                 f"ProcessConfig.displacement: one of {DISPLACEMENT_METHODS}, got "
                 f"{self.displacement!r}"
             )
-        if self.alignment not in ("standing", "sidecar", "none"):
+        if self.alignment not in ("functional", "standing", "sidecar", "none"):
             raise ValueError(
-                f"ProcessConfig.alignment: 'standing', 'sidecar' or 'none', got {self.alignment!r}"
+                "ProcessConfig.alignment: 'functional', 'standing', 'sidecar' or 'none', got "
+                f"{self.alignment!r}"
             )
 
 
@@ -330,6 +339,27 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
         q_sg = np.asarray(
             quat_conj(np.array([s2s.get(p, [1, 0, 0, 0]) for p in placements], float))
         )
+    elif config.alignment == "functional" and placements == PLACEMENTS:
+        q_sg = None
+        try:
+            from .orientation import align_segments
+
+            standing = np.zeros(t.size, dtype=bool)
+            standing[:n_stand] = True
+            moving = np.linalg.norm(gyr[:, placements.index("thigh_l")], axis=-1) > 0.5
+            walking = ~standing & moving
+            al = align_segments(q_ws, acc, gyr, standing, walking, placements)
+            q_sg = np.asarray(al.q_sensor_segment)
+            # one shared heading at standing, as the standing alignment does
+            off = np.asarray(al.heading_offset_rad)
+            q_off = np.stack([np.cos(off / 2), 0 * off, 0 * off, np.sin(off / 2)], -1)
+            q_ws = np.asarray(quat_mul(np.broadcast_to(q_off, q_ws.shape), q_ws))
+            if not np.all(np.asarray(al.ok)):
+                bad = [p for p, ok in zip(placements, np.asarray(al.ok)) if not ok]
+                warnings.append(f"functional alignment: axis poorly defined for {bad}")
+        except ValueError as err:
+            warnings.append(f"functional alignment not possible ({err}); standing alignment used")
+            q_sg = _standing_alignment(q_ws, placements, nominal, n_stand)
     else:
         still = np.max(np.linalg.norm(gyr[:n_stand], axis=-1)) if n_stand > 1 else 0.0
         if still > 0.5:
@@ -338,7 +368,12 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
                 "the standing alignment may be off"
             )
         q_sg = _standing_alignment(q_ws, placements, nominal, n_stand)
-    q_wg = np.asarray(quat_canonical(quat_mul(q_ws, q_sg[None])))
+    q_wg = np.asarray(quat_canonical(quat_mul(q_ws, np.broadcast_to(q_sg, q_ws.shape))))
+    if config.tie_headings and placements == PLACEMENTS:
+        from .orientation import tie_headings
+
+        moving = np.linalg.norm(gyr[:, placements.index("thigh_l")], axis=-1) > 0.5
+        q_wg = np.asarray(tie_headings(q_wg, moving, rate)[0])
 
     # --- kinematics (only with all seven segments)
     full = placements == PLACEMENTS
