@@ -58,16 +58,23 @@ def synthetic(batch, steps, rate, seed=0):
     return acc, gyr, mag
 
 
+CPU_S = {}  # process CPU time of the fastest repeat, by the last timed() call
+
+
 def timed(fn, repeats):
+    """(compile s, steady wall s); the CPU time (all threads, ``time.process_time``) of the
+    repeat with the least wall time goes to ``CPU_S["last"]`` (the machine is shared: wall time
+    includes waiting for a core, CPU time does not)."""
     t0 = time.perf_counter()
     jax.block_until_ready(fn())
     first = time.perf_counter() - t0
     ts = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t0)
-    steady = min(ts)
+        ts.append((time.perf_counter() - t0, time.process_time() - c0))
+    steady, cpu = min(ts)
+    CPU_S["last"] = min(c for _, c in ts)
     return max(first - steady, 0.0), steady
 
 
@@ -84,6 +91,7 @@ def main(argv=None):
         default=None,
         help="sequences given to the vqf peers (default: all; their rate is per sample)",
     )
+    ap.add_argument("--peer-repeats", type=int, default=2, help="repeats of the vqf peers")
     ap.add_argument("--tag", default="")
     args = ap.parse_args(argv)
     if args.dtype == "float64":
@@ -100,8 +108,9 @@ def main(argv=None):
     acc_b, gyr_b, mag_b = (jnp.swapaxes(x, 0, 1) for x in (acc, gyr, mag))  # (B, T, 3) for vmap
     results = []
 
-    def record(name, mode, n_samples, compile_s, steady_s, note=""):
+    def record(name, mode, n_samples, compile_s, steady_s, note="", cpu_s=None):
         sps = n_samples / steady_s
+        cpu_s = CPU_S.pop("last") if cpu_s is None else cpu_s
         results.append(
             dict(
                 filter=name,
@@ -109,13 +118,16 @@ def main(argv=None):
                 samples=n_samples,
                 compile_s=compile_s,
                 steady_s=steady_s,
+                cpu_s=cpu_s,
                 samples_per_s=sps,
+                samples_per_cpu_s=n_samples / cpu_s,
                 note=note,
             )
         )
         print(
             f"{name:10s} {mode:28s} compile {compile_s:6.2f} s  steady {steady_s:8.4f} s  "
-            f"{sps / 1e6:8.2f} M samples/s",
+            f"cpu {cpu_s:8.4f} s  {sps / 1e6:8.2f} M samples/s  "
+            f"{n_samples / cpu_s / 1e6:8.2f} M samples/cpu-s",
             flush=True,
         )
 
@@ -164,15 +176,24 @@ def main(argv=None):
     for name, fn in (("vqf.VQF.updateBatch", vqf_online), ("vqf.offlineVQF", vqf_offline)):
         if vqf is None:
             break
-        t0 = time.perf_counter()
-        fn()
-        s = time.perf_counter() - t0
-        record(name, f"loop over {nb} sequences (C++, float64)", nb * T, 0.0, s)
+        ts = []
+        for _ in range(args.peer_repeats):
+            t0, c0 = time.perf_counter(), time.process_time()
+            fn()
+            ts.append((time.perf_counter() - t0, time.process_time() - c0))
+        s, cpu = min(ts)
+        record(name, f"loop over {nb} sequences (C++, float64)", nb * T, 0.0, s, cpu_s=cpu)
 
     best_ours = max(
         r["samples_per_s"] for r in results if r["filter"] == "vqf" and "B=" in r["mode"]
     )
     peer = next((r["samples_per_s"] for r in results if r["filter"] == "vqf.VQF.updateBatch"), None)
+    best_cpu = max(
+        r["samples_per_cpu_s"] for r in results if r["filter"] == "vqf" and "B=" in r["mode"]
+    )
+    peer_cpu = next(
+        (r["samples_per_cpu_s"] for r in results if r["filter"] == "vqf.VQF.updateBatch"), None
+    )
     try:
         load = os.getloadavg()
     except OSError:
@@ -193,6 +214,9 @@ def main(argv=None):
         },
         "results": results,
         "ours_vqf_cohort_over_vqf_updateBatch": None if peer is None else best_ours / peer,
+        "ours_vqf_cohort_over_vqf_updateBatch_cpu_time": (
+            None if peer_cpu is None else best_cpu / peer_cpu
+        ),
     }
     OUT.mkdir(exist_ok=True)
     stem = "bench_filter_speed" + (f"_{args.tag}" if args.tag else "")
@@ -202,15 +226,18 @@ def main(argv=None):
         "",
         f"B={B} sequences × T={T} steps, {args.dtype}; compile time apart; steady = min of "
         f"{args.repeats} repeats. Load average at end: {load}. Our VQF-class cohort / "
-        f"vqf.VQF.updateBatch: {summary['ours_vqf_cohort_over_vqf_updateBatch']}.",
+        f"vqf.VQF.updateBatch: {summary['ours_vqf_cohort_over_vqf_updateBatch']:.2f}× by wall "
+        f"time, {summary['ours_vqf_cohort_over_vqf_updateBatch_cpu_time']:.2f}× by CPU time "
+        "(process_time, all threads; the host is shared, so wall time includes waiting).",
         "",
-        "| filter | mode | compile (s) | steady (s) | M samples/s |",
-        "|---|---|---|---|---|",
+        "| filter | mode | compile (s) | steady (s) | CPU (s) | M samples/s | M samples/CPU-s |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in results:
         lines.append(
             f"| {r['filter']} | {r['mode']} | {r['compile_s']:.2f} | {r['steady_s']:.4f} "
-            f"| {r['samples_per_s'] / 1e6:.2f} |"
+            f"| {r['cpu_s']:.4f} | {r['samples_per_s'] / 1e6:.2f} "
+            f"| {r['samples_per_cpu_s'] / 1e6:.2f} |"
         )
     (OUT / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {OUT / (stem + '.json')}")

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from conftest import shared_data
 from scipy.spatial.transform import Rotation
 
 from jaxmocap import orientation as ori
@@ -498,3 +499,117 @@ def test_cohort_call_compiles_once():
     )
     q = f(cfgs2, acc)
     assert f._cache_size() == n0 + 1 and q.shape == (2, 40, 4)
+
+
+# ---------------------------------------------------------------------------------------------
+# the cohort fast path (run_batched on the batch-last layout) equals run per sequence
+# ---------------------------------------------------------------------------------------------
+
+BROAD_DT = 1.0 / 285.714  # BROAD's sampling interval
+
+
+def broad_like(n=N, seeds=(3, 4, 5)):
+    """Three BROAD-rate sequences: plain motion, a rest phase with bias, a nearby magnet."""
+    seqs = []
+    for i, seed in enumerate(seeds):
+        _, acc, gyr, mag = noisy_motion(n, seed=seed)
+        if i == 1:
+            gyr[:600] = np.array([0.01, -0.005, 0.012])
+            acc[:600] = acc[0]
+        if i == 2:
+            mag[900:1300] += np.array([30.0, -10.0, 5.0])
+        seqs.append((acc, gyr, mag))
+    return [np.stack([s[j] for s in seqs], axis=1) for j in range(3)]  # (T, B, 3)
+
+
+def _per_sequence(cfg, acc, gyr, mag, dt):
+    dt = np.broadcast_to(np.asarray(dt, acc.dtype), acc.shape[:2])
+    outs = [feed(cfg, acc[:, b], gyr[:, b], mag[:, b], dt=dt[:, b]) for b in range(acc.shape[1])]
+    return jax.tree.map(lambda *x: np.stack([np.asarray(a) for a in x], axis=1), *outs)
+
+
+def _qdist(a, b):
+    """Largest component difference up to the sign of ``q`` (``w ≈ 0`` may flip it)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return np.minimum(np.abs(a - b).max(-1), np.abs(a + b).max(-1))
+
+
+def _assert_same(fast, ref, dtype, what):
+    """float64: equal to rounding. float32: equal to 1e-5 over the first 900 samples; later the
+    float32 rounding of either path drifts apart (measured: run in float32 itself drifts ~1e-2
+    from float64 on this data, the two float32 paths stay within ~3e-4 of each other)."""
+    d = _qdist(fast.q_world_sensor, ref.q_world_sensor)
+    if dtype == np.float32:
+        early = d[:900] if d.ndim == 2 else np.zeros(1)  # (T, B), or the last sample only
+        assert early.max() < 1e-5 and d.max() < 1e-3, (what, early.max(), d.max())
+        # bias in rad/s: float32 rounding of the Kalman update, measured 2e-5 on BROAD 24
+        assert np.abs(np.asarray(fast.bias_rad_s) - ref.bias_rad_s).max() < 1e-4, what
+    else:
+        assert d.max() < 1e-10, (what, d.max())
+        np.testing.assert_allclose(np.asarray(fast.bias_rad_s), ref.bias_rad_s, atol=1e-10)
+    for flag in ("rest", "mag_disturbed"):
+        a, b = np.asarray(getattr(fast, flag)), getattr(ref, flag)
+        # float32 rounding may move a threshold crossing by a sample, never more
+        assert np.mean(a != b) <= (2e-3 if dtype == np.float32 else 0.0), (what, flag)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+@pytest.mark.parametrize("name", ["vqf9", "vqf6"])
+def test_vqf_batched_fast_path_equals_run(name, dtype):
+    cfg = FILTERS[name]()
+    acc, gyr, mag = (x.astype(dtype) for x in broad_like())
+    ref = _per_sequence(cfg, acc, gyr, mag, BROAD_DT)
+    assert ref.rest[:, 1].any() and (not uses_mag(cfg) or ref.mag_disturbed[:, 2].any())
+    m = mag if uses_mag(cfg) else None
+    fast = ori.run_batched(cfg, acc, gyr, m, BROAD_DT, outputs="all")
+    assert fast.q_world_sensor.shape == (N, 3, 4) and fast.q_world_sensor.dtype == dtype
+    _assert_same(fast, ref, dtype, name)
+    last = ori.run_batched(cfg, acc, gyr, m, BROAD_DT, outputs="last")
+    _assert_same(last, jax.tree.map(lambda x: x[-1], ref), dtype, name + " last")
+    q = ori.run_batched(cfg, acc, gyr, m, BROAD_DT)
+    np.testing.assert_allclose(np.asarray(q), np.asarray(fast.q_world_sensor), atol=1e-6)
+
+
+def test_vqf_batched_fast_path_with_own_intervals_per_sequence():
+    cfg = FILTERS["vqf9"]()
+    acc, gyr, mag = broad_like()
+    rng = np.random.default_rng(7)
+    dts = BROAD_DT * rng.uniform(0.8, 1.2, acc.shape[:2])  # (T, B), every sequence its own
+    ref = _per_sequence(cfg, acc, gyr, mag, dts)
+    fast = ori.run_batched(cfg, acc, gyr, mag, dts, outputs="all")
+    _assert_same(fast, ref, np.float64, "own dt")
+
+
+def test_vqf_batched_fast_path_on_a_real_broad_trial():
+    from jaxmocap.io.datasets import broad
+
+    trial = broad.read_trial(shared_data("broad", "data_hdf5", "24_disturbed_tapping_A.hdf5"))
+    s = trial.sensors["imu"]
+    starts = (0, 20000)  # the resting start, and a window of tapping motion
+    acc, gyr, mag = (
+        np.stack([np.asarray(x, np.float32)[k : k + N] for k in starts], axis=1)
+        for x in (s.acc, s.gyr, s.mag)
+    )
+    dt = np.float32(1.0 / trial.sampling_rate_hz)
+    cfg = FILTERS["vqf9"]()
+    ref = _per_sequence(cfg, acc, gyr, mag, dt)
+    fast = ori.run_batched(cfg, acc, gyr, mag, dt, outputs="all")
+    _assert_same(fast, ref, np.float32, "BROAD 24")
+
+
+def test_vqf_batched_fast_path_gradient():
+    """d(final orientation)/d(tau_acc) through run_batched equals finite differences."""
+    acc, gyr, mag = (x[:, :2] for x in broad_like())
+    qt = jnp.asarray([0.3, 0.5, -0.2, 0.78])
+
+    def loss(v):
+        cfg = ori.VqfConfig(tau_acc=v, rest_bias=False, mag_rejection=False)
+        q = ori.run_batched(cfg, acc, gyr, mag, BROAD_DT, outputs="last").q_world_sensor
+        return jnp.sum(1.0 - jnp.sum(q * qt[None], axis=-1) ** 2)
+
+    v = jnp.asarray(0.8345)  # 238.4 samples: ±h does not move the start of the low-pass
+    g = jax.grad(loss)(v)
+    h = 1e-5
+    fd = (loss(v + h) - loss(v - h)) / (2 * h)
+    assert np.isfinite(g) and abs(float(g)) > 1e-9
+    np.testing.assert_allclose(float(g), float(fd), rtol=2e-4, atol=1e-9)

@@ -205,13 +205,11 @@ def register_filter(
     """Make :func:`init`, :func:`step`, :func:`run` and :func:`run_batched` accept a config type.
 
     ``batched = (prepare, update)``, if given, is what :func:`run_batched` uses instead of
-    ``vmap(step_fn)``: ``prepare(config, dt, dtype)`` computes, outside the scan and
-    elementwise over ``dt`` (``(T,)`` when all sequences share the intervals, else ``(T, B)``),
-    whatever depends only on the config and ``dt``; ``update(config, pre_t, state, sample)`` is
-    the step on a *components-leading, batch-last* layout (state leaves ``(*leaf_shape, B)``,
-    ``acc (3, B)``, ``dt`` and ``pre_t`` leaves ``()`` or ``(B,)``), which XLA:CPU vectorises
-    over ``B`` without the small trailing axes of the ``(B, 3)`` layout. It must reproduce
-    ``step_fn`` per sequence (the filter's tests check this).
+    ``vmap(step_fn)``: ``prepare(config, dt, dtype)`` computes, before the scan and elementwise
+    over ``dt`` (``(T,)`` when all sequences share the intervals, else ``(T, B)``), whatever
+    depends only on the config and ``dt`` (filter coefficients, gains); ``update(config, pre,
+    state, sample)`` is the step given one time step of that (``vmap``-ed over the batch). It
+    must reproduce ``step_fn`` per sequence (the filter's tests check this).
     """
     _REGISTRY[config_type] = (init_fn, step_fn)
     if batched is not None:
@@ -220,7 +218,7 @@ def register_filter(
         _BATCH_LAST.pop(config_type, None)
 
 
-def _lookup_batch_last(config) -> tuple[Callable, Callable] | None:
+def _lookup_batched(config) -> tuple[Callable, Callable] | None:
     for t in type(config).__mro__:
         if t in _REGISTRY:
             return _BATCH_LAST.get(t)
@@ -388,48 +386,47 @@ def run_batched(
     _check_config(config)
     acc, gyr, mag, dt = _check_inputs(acc, gyr, mag, dt, batch=True)
     _check_mag_choice(config, mag)
-    batched = _lookup_batch_last(config)
+    batched = _lookup_batched(config)
     if batched is not None:
         if not isinstance(dt, jax.core.Tracer) and bool(np.all((d := np.asarray(dt)) == d[:, :1])):
             dt = dt[:, 0]  # the same interval for every sequence: (T,)
-        return _scan_batch_last(init_fn, batched, config, acc, gyr, mag, dt, outputs)
+        return _scan_prepared(init_fn, batched, config, acc, gyr, mag, dt, outputs)
     vinit, vstep = _vmapped(init_fn, step_fn)
     _, ys = _scan(vinit, vstep, config, acc, gyr, mag, dt, outputs, None)
     return ys
 
 
 @eqx.filter_jit
-def _scan_batch_last(init_fn, batched, config, acc, gyr, mag, dt, outputs):
-    """:func:`run_batched` on the batch-last layout: inputs ``(T, B, 3) -> (T, 3, B)``, state
-    leaves ``(B, ...) -> (..., B)``, outputs back to ``(T, B, ...)``. ``dt`` is ``(T,)`` when
-    shared by all sequences (then the per-step constants are computed once per step)."""
+def _scan_prepared(init_fn, batched, config, acc, gyr, mag, dt, outputs):
+    """:func:`run_batched` with the per-step constants computed before the scan: layout
+    ``(T, B, ...)``, ``vmap`` of ``update`` over ``B`` inside the scan body. ``dt`` is ``(T,)``
+    when shared by all sequences (constants once per step, not per sequence), else ``(T, B)``."""
     prepare, update = batched
-    dtype = acc.dtype
+    shared = dt.ndim == 1
     dt0 = jnp.broadcast_to(dt[0], acc.shape[1:2])
     first = ImuSample(acc[0], gyr[0], None if mag is None else mag[0], dt0)
     state = jax.vmap(init_fn, in_axes=(None, 0))(config, first)
-    state = jax.tree.map(lambda x: jnp.moveaxis(x, 0, -1), state)
-    tr = lambda x: None if x is None else jnp.swapaxes(x, 1, 2)  # noqa: E731
-    xs = (ImuSample(tr(acc), tr(gyr), tr(mag), dt), prepare(config, dt, dtype))
+    xs = (ImuSample(acc, gyr, mag, dt), prepare(config, dt, acc.dtype))
+    ax = None if shared else 0
+    vupdate = jax.vmap(update, in_axes=(None, ax, 0, ImuSample(0, 0, 0, ax)))
 
     if outputs == "last":
-        # no per-step outputs: scan T-1 steps on the state alone, then the last step
-        def body_state(s, i):
-            x, pre = jax.tree.map(lambda a: lax.dynamic_index_in_dim(a, i, keepdims=False), xs)
-            return update(config, pre, s, x)[0], None
+        # carry the latest output so that nothing per-sample is stored
+        x0 = jax.tree.map(lambda a: a[0], xs)
+        shape = jax.eval_shape(lambda s, x: vupdate(config, x[1], s, x[0])[1], state, x0)
+        out0 = jax.tree.map(lambda a: jnp.zeros(a.shape, a.dtype), shape)
 
-        n = acc.shape[0]
-        state, _ = lax.scan(body_state, state, jnp.arange(n - 1))
-        x, pre = jax.tree.map(lambda a: a[n - 1], xs)
-        ys = update(config, pre, state, x)[1]
-        return jax.tree.map(lambda a: a if a.ndim <= 1 else jnp.moveaxis(a, -1, 0), ys)
+        def body_last(carry, x):
+            return vupdate(config, x[1], carry[0], x[0]), None
+
+        (_, ys), _ = lax.scan(body_last, (state, out0), xs)
+        return ys
 
     def body(s, x):
-        s, out = update(config, x[1], s, x[0])
+        s, out = vupdate(config, x[1], s, x[0])
         return s, (out.q_world_sensor if outputs == "q" else out)
 
-    _, ys = lax.scan(body, state, xs)
-    return jax.tree.map(lambda a: a if a.ndim <= 2 else jnp.moveaxis(a, -1, 1), ys)
+    return lax.scan(body, state, xs)[1]
 
 
 @functools.cache

@@ -555,12 +555,13 @@ def _vqf_update(
 
         grow = jnp.stack([jnp.where(s.bias_p[i, i] < p0, v, 0.0) for i in range(3)])
         p = s.bias_p + eye * grow[:, None]  # P += V on the diagonal, up to p0
-        e = jnp.clip(e, -bias_clip, bias_clip) * _SCALE
+        clip = _e(bias_clip, e)
+        e = jnp.clip(e, -clip, clip) * _SCALE
         hp = _matmul(h, p)
         s_mat = _matmul(hp, jnp.swapaxes(h, 0, 1)) + eye * w[:, None]
         k_t = _matmul(_inv_sym3(s_mat), hp)  # Kᵀ = S⁻¹ H P  (S, P symmetric)
         k = jnp.swapaxes(k_t, 0, 1)
-        bias_upd = jnp.clip(bias + _matvec(k, e) / _SCALE, -bias_clip, bias_clip)
+        bias_upd = jnp.clip(bias + _matvec(k, e) / _SCALE, -clip, clip)
         p_upd = p - _matmul(k, hp)
         bias_new = _sel(update, bias_upd, bias)
         p_new = _sel(update, p_upd, p)
