@@ -476,9 +476,10 @@ def vqf_step(config: VqfConfig, s: VqfState, sample: ImuSample) -> tuple[VqfStat
 def _vqf_update(
     config: VqfConfig, kc: dict[str, Array], s: VqfState, sample: ImuSample
 ) -> tuple[VqfState, FilterOut]:
-    """:func:`vqf_step` given the constants ``kc`` of :func:`_vqf_consts`. Works on one sample
-    or on the batch-last layout (state leaves ``(..., B)``, ``acc (3, B)``; ``dt`` and ``kc``
-    either ``(B,)`` or ``()``, shared by the batch)."""
+    """:func:`vqf_step` given the constants ``kc`` of :func:`_vqf_consts` (leaves shaped like
+    ``dt``). One sample; :func:`run_batched` ``vmap``-s it over the batch with ``kc`` and ``dt``
+    shared (``in_axes=None``) when all sequences have the same intervals. The component-first
+    helpers also accept trailing batch axes (``acc (3, B)``), but that layout measured slower."""
     c = config
     dtype = s.q_gyr.dtype
     acc, gyr, dt = sample.acc.astype(dtype), sample.gyr.astype(dtype), sample.dt.astype(dtype)
