@@ -37,6 +37,7 @@ Presets: :func:`sensor_model` ``("ideal" | "mpu6050" | "noisy")``.
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import equinox as eqx
 import jax
@@ -180,7 +181,7 @@ def sensor_model(preset: str = "mpu6050") -> SensorModel:
     """
     if preset == "ideal":
         return SensorModel(name="ideal")
-    on = {e: True for e in EFFECTS}
+    on: dict[str, Any] = {e: True for e in EFFECTS}
     if preset == "mpu6050":
         return SensorModel(name="mpu6050", **on)
     if preset == "noisy":

@@ -478,10 +478,16 @@ def simulate_cohort(
     if motion_fn is None:
         from ._gait import generate_walk
 
-        def motion_fn(sk, i, fs):
-            return generate_walk(sk, params, route, fs)
+        if route is None:
+            raise ValueError("simulate_cohort: give a route (e.g. straight(30.0)) or a motion_fn")
+        walk_route = route
 
-    route_meta = route.to_meta() if hasattr(route, "to_meta") else None
+        def _walk(sk, i, fs):
+            return generate_walk(sk, params, walk_route, fs)
+
+        motion_fn = _walk
+
+    route_meta = route.to_meta() if route is not None and hasattr(route, "to_meta") else None
     trials: list[Trial] = []
     for start in range(0, n_subjects, batch_size):
         idx = list(range(start, min(start + batch_size, n_subjects)))
@@ -603,7 +609,7 @@ def _cohort_batch(
         n_out = len(range(0, p["t"].size, k))
         sel = slice(0, None, k)
         e = tuple(x[b, :n_out] for x in errs[:3]) + ({kk: v[b] for kk, v in errs[3].items()},)
-        subject = {"id": f"sim-{p['i']}"}
+        subject: dict[str, Any] = {"id": f"sim-{p['i']}"}
         if np.isfinite(heights[p["i"]]):
             subject["height_m"] = float(heights[p["i"]])
         meta = {
