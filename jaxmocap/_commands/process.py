@@ -23,7 +23,9 @@ def register(sub) -> None:
     )
     p.add_argument("--stance", choices=("shoe", "paper", "reference"), default="shoe")
     p.add_argument("--displacement", choices=("fk", "signed", "paper", "paper_abs"), default="fk")
-    p.add_argument("--alignment", choices=("functional", "standing", "sidecar", "none"), default="functional")
+    p.add_argument(
+        "--alignment", choices=("functional", "standing", "sidecar", "none"), default="functional"
+    )
     p.add_argument("--standing-s", type=float, default=1.0, help="still standing at the start (s)")
     p.add_argument(
         "--no-mag", action="store_true", help="6-axis orientation (ignore magnetometers)"
