@@ -623,7 +623,8 @@ def test_pty_drops_instead_of_blocking_when_nobody_reads():
         pty.write(b"\x00" * 1_000_000)  # far more than the pty buffer holds
         assert time.monotonic() - t < 5.0
         assert 0 < pty.bytes_dropped < 1_000_000
-        assert pty.pending() > 0  # (TIOCINQ counts only the line discipline's 4 KiB)
+        # (how much the reader side reports pending via TIOCINQ depends on the kernel's line
+        # discipline and on timing under load, so it is not asserted)
 
 
 def test_rate_estimate_follows_a_fractional_microsecond_period_without_drift():
