@@ -408,7 +408,8 @@ def _scan_prepared(init_fn, batched, config, acc, gyr, mag, dt, outputs):
     state = jax.vmap(init_fn, in_axes=(None, 0))(config, first)
     xs = (ImuSample(acc, gyr, mag, dt), prepare(config, dt, acc.dtype))
     ax = None if shared else 0
-    vupdate = jax.vmap(update, in_axes=(None, ax, 0, ImuSample(0, 0, 0, ax)))
+    sample_axes: Any = ImuSample._make([0, 0, 0, ax])  # an in_axes spec, not a sample
+    vupdate = jax.vmap(update, in_axes=(None, ax, 0, sample_axes))
 
     if outputs == "last":
         # carry the latest output so that nothing per-sample is stored

@@ -128,6 +128,7 @@ def madgwick_step(
     m_hat = None
     bx = bz = jnp.zeros((), dtype)
     if config.use_mag:
+        assert sample.mag is not None  # checked by run/step: use_mag needs a magnetometer
         m_hat, m_ok = safe_unit(sample.mag.astype(dtype))
         h = quat_rotate_fast(q, m_hat)
         # b enters the inner gradient as a constant (an argument); the outer derivative through

@@ -95,6 +95,7 @@ def mahony_step(
     up_s = quat_rotate_inv(q, ez)  # estimated world vertical in sensor coordinates
     w_mes = jnp.where(a_ok, jnp.cross(a_hat, up_s), 0.0)
     if config.use_mag:
+        assert sample.mag is not None  # checked by run/step: use_mag needs a magnetometer
         m_hat, m_ok = safe_unit(sample.mag.astype(dtype))
         h = quat_rotate_fast(q, m_hat)
         b_world = jnp.stack([jnp.zeros((), dtype), safe_norm(h[:2]), h[2]])

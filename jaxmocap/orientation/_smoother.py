@@ -439,6 +439,7 @@ def smooth(
         return None if x is None else jnp.concatenate([x, jnp.repeat(x[-1:], length - t, 0)], 0)
 
     acc_p, gyr_p, mag_p, dt_p = extend(acc), extend(gyr), extend(mag), extend(dt)
+    assert acc_p is not None and gyr_p is not None and dt_p is not None
     # causal filter: padding at the end never changes the earlier outputs
     out = run(config.filter, acc_p, gyr_p, mag_p, dt_p, outputs="all")
     data = _prepare(config, acc_p, gyr_p, mag_p, dt_p, out, jnp.asarray(t))

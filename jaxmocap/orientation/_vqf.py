@@ -37,7 +37,7 @@ Reference:
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
@@ -363,6 +363,7 @@ def vqf_init(config: VqfConfig, sample: ImuSample) -> VqfState:
     q_tilt = quat_from_acc_mag(sample.acc, None).astype(dtype)
     delta = z
     if config.use_mag:
+        assert sample.mag is not None  # checked by run/step: use_mag needs a magnetometer
         m_w = quat_rotate_fast(q_tilt, sample.mag.astype(dtype))
         delta = safe_atan2(m_w[0], m_w[1])
     p0 = (jnp.asarray(config.bias_sigma_init, dtype) * 100.0) ** 2
@@ -425,7 +426,7 @@ def _vqf_consts(config: VqfConfig, dt: Array, dtype) -> dict[str, Array]:
     c = config
     dt = jnp.asarray(dt, dtype)
     cast = lambda v: jnp.broadcast_to(jnp.asarray(v, dtype), dt.shape)  # noqa: E731
-    k = {
+    k: dict[str, Any] = {
         "bias_clip": cast(c.bias_clip) * _DEG,
         "tau_acc": cast(c.tau_acc),
         "tau_rest": cast(c.rest_filter_tau),
@@ -588,6 +589,7 @@ def _vqf_update(
         s.mag_nd_lp,
     )
     if c.use_mag:
+        assert sample.mag is not None  # checked by run/step: use_mag needs a magnetometer
         mag = sample.mag.astype(dtype)
         mag_ok = (mag[0] != 0.0) | (mag[1] != 0.0) | (mag[2] != 0.0)
         m_e = _qrot(q6, mag)
