@@ -495,6 +495,31 @@ def main():
     print(f"wrote {OUT / 'bench_broad.json'} ({result['wall_seconds']:.0f} s)")
 
 
+def method_tables(methods: dict, names: list[str]) -> list[str]:
+    """Markdown lines: the mean-RMSE table of every method, then total RMSE per trial."""
+    short = [n.split("_")[0] for n in names]
+    lines = [
+        "| method | kind | total | heading | inclination | time all trials (s) | note |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for m in methods.values():
+        s = m["seconds_all_trials"]
+        lines.append(
+            f"| {m['label']} | {m['kind']} | {m['mean']['total']:.2f} | {m['mean']['heading']:.2f} "
+            f"| {m['mean']['inclination']:.2f} | {'' if s is None else f'{s:.2f}'} | {m['note']} |"
+        )
+    lines += ["", "## Total RMSE per trial", ""]
+    lines.append("| method | " + " | ".join(short) + " |")
+    lines.append("|---|" + "---|" * len(short))
+    for m in methods.values():
+        lines.append(
+            f"| {m['label']} | "
+            + " | ".join(f"{m['per_trial'][n]['total']:.2f}" for n in names)
+            + " |"
+        )
+    return lines
+
+
 def markdown(r) -> str:
     names = r["trials"]
     short = [n.split("_")[0] for n in names]
@@ -506,24 +531,8 @@ def markdown(r) -> str:
         f"Harness check vs the authors' published Madgwick numbers: max per-trial deviation "
         f"{r['harness_check']['max_abs_dev_deg']:.3f}°. Device: {r['device']}.",
         "",
-        "| method | kind | total | heading | inclination | time all trials (s) | note |",
-        "|---|---|---|---|---|---|---|",
     ]
-    for m in r["methods"].values():
-        s = m["seconds_all_trials"]
-        lines.append(
-            f"| {m['label']} | {m['kind']} | {m['mean']['total']:.2f} | {m['mean']['heading']:.2f} "
-            f"| {m['mean']['inclination']:.2f} | {'' if s is None else f'{s:.2f}'} | {m['note']} |"
-        )
-    lines += ["", "## Total RMSE per trial", ""]
-    lines.append("| method | " + " | ".join(short) + " |")
-    lines.append("|---|" + "---|" * len(short))
-    for m in r["methods"].values():
-        lines.append(
-            f"| {m['label']} | "
-            + " | ".join(f"{m['per_trial'][n]['total']:.2f}" for n in names)
-            + " |"
-        )
+    lines += method_tables(r["methods"], names)
     lines += ["", "## Harness check (authors' Madgwick, β = 0.12): ours / published total", ""]
     lines.append("| trial | ours | published |")
     lines.append("|---|---|---|")

@@ -185,7 +185,6 @@ def main():
 
 def markdown(r) -> str:
     names = r["trials"]
-    short = [n.split("_")[0] for n in names]
     lines = [
         "# BROAD: offline smoother (RMSE, degrees)",
         "",
@@ -193,24 +192,8 @@ def markdown(r) -> str:
         f"Target: 10 % below offlineVQF total = {r['target_total_deg']:.2f}°; met: "
         f"{r['target_met']}. Device: {r['device']}.",
         "",
-        "| method | kind | total | heading | inclination | time all trials (s) | note |",
-        "|---|---|---|---|---|---|---|",
     ]
-    for m in r["methods"].values():
-        s = m["seconds_all_trials"]
-        lines.append(
-            f"| {m['label']} | {m['kind']} | {m['mean']['total']:.2f} | {m['mean']['heading']:.2f} "
-            f"| {m['mean']['inclination']:.2f} | {'' if s is None else f'{s:.2f}'} | {m['note']} |"
-        )
-    lines += ["", "## Total RMSE per trial", ""]
-    lines.append("| method | " + " | ".join(short) + " |")
-    lines.append("|---|" + "---|" * len(short))
-    for m in r["methods"].values():
-        lines.append(
-            f"| {m['label']} | "
-            + " | ".join(f"{m['per_trial'][n]['total']:.2f}" for n in names)
-            + " |"
-        )
+    lines += bb.method_tables(r["methods"], names)
     lost = ", ".join(r["smoother_losses_vs_vqf_offline"]) or "none"
     lines += ["", f"Smoother loses to offlineVQF on: {lost}", ""]
     return "\n".join(lines) + "\n"

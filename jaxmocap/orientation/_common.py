@@ -35,6 +35,8 @@ import numpy as np
 from jax import lax
 
 from .._custom_types import Array, ArrayLike, Bool, Float
+from .._rotations import _safe_atan2 as safe_atan2
+from .._rotations import _safe_norm as safe_norm
 from .._rotations import quat_canonical, quat_exp, quat_mul, quat_normalize
 
 __all__ = [
@@ -86,24 +88,11 @@ class FilterOut(NamedTuple):
 # ---------------------------------------------------------------------------------------------
 
 
-def safe_norm(x: Array, axis: int = -1, keepdims: bool = False) -> Array:
-    # sqrt'(0) is infinite: evaluate on 1 where the squared norm vanishes, select 0 afterwards.
-    sq = jnp.sum(x * x, axis=axis, keepdims=keepdims)
-    zero = sq <= jnp.finfo(sq.dtype).tiny
-    return jnp.where(zero, 0.0, jnp.sqrt(jnp.where(zero, 1.0, sq)))
-
-
 def safe_unit(x: Array) -> tuple[Array, Array]:
     """``x/|x|`` and a flag ``|x| > 0`` (the unit vector is 0 where ``x`` is 0, never ``nan``)."""
     n = safe_norm(x, keepdims=True)
     ok = n > 0.0
     return jnp.where(ok, x / jnp.where(ok, n, 1.0), 0.0), ok[..., 0]
-
-
-def safe_atan2(y: Array, x: Array) -> Array:
-    # atan2 has a nan gradient at (0, 0); substitute (0, 1) there.
-    bad = (jnp.abs(y) <= jnp.finfo(y.dtype).tiny) & (jnp.abs(x) <= jnp.finfo(x.dtype).tiny)
-    return jnp.where(bad, 0.0, jnp.arctan2(jnp.where(bad, 0.0, y), jnp.where(bad, 1.0, x)))
 
 
 def wrap_pi(a: Array) -> Array:
