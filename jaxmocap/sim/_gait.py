@@ -62,7 +62,6 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import make_interp_spline
 from scipy.ndimage import minimum_filter1d
-from scipy.spatial.transform import Rotation
 
 from .._conventions import PLACEMENTS
 from .._skeleton import Skeleton, validate_skeleton
@@ -751,12 +750,40 @@ def _frame_from_z_fwd(z_axis, fwd):
     return np.stack([x, y, z], axis=-1)
 
 
+def _matrix_to_quat(R):
+    """wxyz quaternions of proper rotation matrices ``(..., 3, 3)`` by Shepperd's method
+    (J. Guidance Control 1(3), 1978, doi:10.2514/3.55767b): the component chosen by the largest
+    of the diagonal and the trace is taken by square root and is positive, the other three
+    follow from the off-diagonal sums, so the division is never by a small number. The same
+    choice and sign as SciPy's ``Rotation.from_matrix`` for orthonormal input (which the
+    generator builds), at a fraction of its cost (no orthonormalisation checks)."""
+    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
+    tr = m00 + m11 + m22
+    pick = np.argmax(np.stack([m00, m11, m22, tr], axis=-1), axis=-1)
+    k = np.where(pick == 3, 0, pick + 1)  # index of the chosen component in (w, x, y, z)
+    # 4 q_k² - 1 for k = w, x, y, z
+    cand = np.stack([tr, 2 * m00 - tr, 2 * m11 - tr, 2 * m22 - tr], axis=-1)
+    r = np.sqrt(1.0 + np.take_along_axis(cand, k[..., None], axis=-1)[..., 0])  # 2 q_k
+    s = 0.5 / r
+    half = 0.5 * r
+    d21 = (R[..., 2, 1] - R[..., 1, 2]) * s
+    d02 = (R[..., 0, 2] - R[..., 2, 0]) * s
+    d10 = (R[..., 1, 0] - R[..., 0, 1]) * s
+    s21 = (R[..., 2, 1] + R[..., 1, 2]) * s
+    s02 = (R[..., 0, 2] + R[..., 2, 0]) * s
+    s10 = (R[..., 1, 0] + R[..., 0, 1]) * s
+    rows = [
+        np.stack([half, d21, d02, d10], axis=-1),
+        np.stack([d21, half, s10, s02], axis=-1),
+        np.stack([d02, s10, half, s21], axis=-1),
+        np.stack([d10, s02, s21, half], axis=-1),
+    ]
+    q = np.choose(k[..., None], rows)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
 def _quat_continuous(R):
-    q = (
-        Rotation.from_matrix(R.reshape(-1, 3, 3))
-        .as_quat(scalar_first=True)
-        .reshape(R.shape[:-2] + (4,))
-    )
+    q = _matrix_to_quat(R)
     # make the sign continuous in time (the simulator differentiates it)
     d = np.sum(q[1:] * q[:-1], axis=-1)
     flips = np.cumprod(np.where(d < 0, -1.0, 1.0), axis=0)
@@ -773,12 +800,24 @@ def _joint_angles_jit():
     return jax.jit(joint_angles)
 
 
+_ANGLE_CHUNK = 8192
+
+
 def _joint_angles(q):
-    """Clinical angles by :func:`jaxmocap._kinematics.joint_angles` (jitted once per bucket)."""
+    """Clinical angles by :func:`jaxmocap._kinematics.joint_angles`, jitted once for a fixed
+    chunk of samples and applied chunk by chunk, so that walks of any length share one compile
+    (padding to the walk's own length recompiled for every new length of a cohort)."""
     n = q.shape[0]
-    bucket = 4096 * max(1, -(-n // 4096))  # pad so that trials of similar length share a compile
-    qp = np.concatenate([q, np.broadcast_to(q[-1:], (bucket - n,) + q.shape[1:])], axis=0)
-    return np.asarray(_joint_angles_jit()(qp), dtype=np.float64)[:n]
+    fn = _joint_angles_jit()
+    out = []
+    for i in range(0, n, _ANGLE_CHUNK):
+        part = q[i : i + _ANGLE_CHUNK]
+        m = part.shape[0]
+        if m < _ANGLE_CHUNK:
+            pad = np.broadcast_to(part[-1:], (_ANGLE_CHUNK - m,) + part.shape[1:])
+            part = np.concatenate([part, pad], axis=0)
+        out.append(np.asarray(fn(part), dtype=np.float64)[:m])
+    return np.concatenate(out, axis=0)
 
 
 def generate_walk(
