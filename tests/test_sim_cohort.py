@@ -199,3 +199,26 @@ def test_dividing_head_runs():
         assert np.abs(g[:, 0]).max() > 0.5 and np.abs(g[:, 1:]).max() < 1e-9
     np.testing.assert_allclose(tr.sensors["pelvis"].gyr, 0.0, atol=1e-12)
     assert tr.meta["experiment"]["angle_deg"] == 45.0
+
+
+def test_cohort_parallel_generation_equals_serial():
+    """``workers=2`` generates the walks in spawned CPU-only processes: the same trials."""
+    params = GaitParams(stand_start_s=0.5, stand_end_s=0.5)
+    kw = dict(
+        params=params,
+        route=straight(2.0),
+        sensor_model_="ideal",
+        rate_hz=50.0,
+        oversample=2,
+        seed=3,
+        batch_size=2,
+    )
+    serial = simulate_cohort(2, **kw)
+    parallel = simulate_cohort(2, workers=2, **kw)
+    for a, b in zip(serial, parallel, strict=True):
+        assert a.n_samples == b.n_samples
+        for p in PLACEMENTS:
+            np.testing.assert_array_equal(a.sensors[p].acc, b.sensors[p].acc)
+            np.testing.assert_array_equal(a.sensors[p].gyr, b.sensors[p].gyr)
+    with pytest.raises(ValueError, match="workers"):
+        simulate_cohort(1, workers=0, **kw)

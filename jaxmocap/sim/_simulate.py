@@ -430,6 +430,7 @@ def simulate_cohort(
     skeletons: Sequence | None = None,
     magnetic_field_uT: Sequence[float] = DEFAULT_MAGNETIC_FIELD_UT,
     batch_size: int = 16,
+    workers: int = 1,
     dtype=None,
     height_mean_m: float = 1.70,
     height_sd_m: float = 0.09,
@@ -454,6 +455,10 @@ def simulate_cohort(
         motion_fn: ``motion_fn(skeleton, subject_index, internal_rate_hz) -> motion``,
             replacing the gait generator.
         skeletons: use these instead of sampling (``n_subjects`` of them).
+        batch_size: subjects per vmapped MJX call.
+        workers: processes that run the (NumPy) gait generator in parallel, one subject each,
+            a batch at a time; the workers use JAX on the CPU only, so a GPU stays with the
+            playback. ``1`` generates in this process. Ignored with ``motion_fn``.
         dtype: float dtype of playback and outputs (default JAX's default float).
 
     Returns:
@@ -486,27 +491,73 @@ def simulate_cohort(
             return generate_walk(sk, params, walk_route, fs)
 
         motion_fn = _walk
+    elif workers != 1:
+        workers = 1  # a user's motion_fn may not be picklable: call it here
+    if int(workers) < 1:
+        raise ValueError(f"simulate_cohort: workers must be >= 1, got {workers}")
 
     route_meta = route.to_meta() if route is not None and hasattr(route, "to_meta") else None
     trials: list[Trial] = []
-    for start in range(0, n_subjects, batch_size):
-        idx = list(range(start, min(start + batch_size, n_subjects)))
-        trials.extend(
-            _cohort_batch(
-                idx,
-                skeletons,
-                heights,
-                motion_fn,
-                model,
-                rate_hz,
-                internal_hz,
-                seed,
-                magnetic_field_uT,
-                dtype,
-                route_meta,
-            )
+    pool = None
+    if int(workers) > 1:
+        import concurrent.futures
+        import multiprocessing
+
+        # spawn, not fork: forking a process that has started JAX's runtime can deadlock
+        pool = concurrent.futures.ProcessPoolExecutor(
+            int(workers),
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_cpu_only_worker,
+            initargs=(bool(jax.config.jax_enable_x64),),
         )
+    try:
+        for start in range(0, n_subjects, batch_size):
+            idx = list(range(start, min(start + batch_size, n_subjects)))
+            batch_fn = motion_fn
+            if pool is not None:
+                internal = float(rate_hz) * int(oversample)
+                futures = {
+                    i: pool.submit(_generate_worker, skeletons[i], params, route, internal)
+                    for i in idx
+                }
+                ready = {i: f.result() for i, f in futures.items()}
+
+                def batch_fn(sk, i, fs, _ready=ready):
+                    return _ready[i]
+
+            trials.extend(
+                _cohort_batch(
+                    idx,
+                    skeletons,
+                    heights,
+                    batch_fn,
+                    model,
+                    rate_hz,
+                    internal_hz,
+                    seed,
+                    magnetic_field_uT,
+                    dtype,
+                    route_meta,
+                )
+            )
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     return trials
+
+
+def _cpu_only_worker(x64: bool) -> None:
+    """Initialiser of the generator processes: JAX on the CPU (its joint-angle helper), so
+    that the workers never claim the accelerator the parent's playback uses, and the parent's
+    precision, so that a worker's walk equals the one generated in the parent."""
+    jax.config.update("jax_platforms", "cpu")
+    jax.config.update("jax_enable_x64", x64)
+
+
+def _generate_worker(skeleton, params, route, internal_hz):
+    from ._gait import generate_walk
+
+    return generate_walk(skeleton, params, route, internal_hz)
 
 
 def _cohort_batch(
