@@ -30,16 +30,19 @@ within a gait cycle but its mean over cycles stays constant while walking, so it
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optimistix as optx
 
+from .._conventions import GRAVITY_M_S2 as _GRAVITY
 from .._conventions import PLACEMENTS
 from .._custom_types import Array, ArrayLike, Bool, Float
 from .._rotations import matrix_to_quat, quat_canonical, quat_mul, quat_normalize
-from ._common import quat_rotate_fast, quat_z, safe_atan2, wrap_pi
+from ._common import quat_rotate_fast, quat_z, safe_atan2, safe_norm, wrap_pi
 
 __all__ = [
     "AlignmentOut",
@@ -50,6 +53,7 @@ __all__ = [
     "tie_headings",
 ]
 
+_PELVIS_HEADINGS = ("coherence", "acceleration", "legs")
 _LEGS = ("thigh_l", "shank_l", "foot_l", "thigh_r", "shank_r", "foot_r")
 
 
@@ -64,13 +68,18 @@ class AlignmentOut(NamedTuple):
         axis_ratio: ``(N,)`` second over first eigenvalue of ``Σ ω ωᵀ`` while walking (legs;
             small = a clear hinge axis) or of the pelvis horizontal acceleration; ``nan`` where
             unused.
-        ok: ``(N,)`` bool, the functional axis was well defined (``axis_ratio < 0.5``).
+        ok: ``(N,)`` bool, the functional axis was well defined (``axis_ratio < 0.5``) and,
+            for thighs and shanks, the knee-hinge fit converged.
+        hinge_residual_rad_s: ``(N,)`` RMS over walking of ``|ω_thigh × j_thigh| −
+            |ω_shank × j_shank|`` at the fitted knee axes (thighs and shanks; ``nan``
+            elsewhere): how well the knee behaves as a hinge (soft tissue, noise).
     """
 
     q_sensor_segment: Float[Array, "N 4"]
     heading_offset_rad: Float[Array, " N"]
     axis_ratio: Float[Array, " N"]
     ok: Bool[Array, " N"]
+    hinge_residual_rad_s: Float[Array, " N"] | None = None
 
 
 def _moving_mean(x: Array, n: int) -> Array:
@@ -157,37 +166,217 @@ def _two_vector(up_s, y_s, up_seg):
     return _triad(up_s, y_s) @ jnp.swapaxes(_triad(up_seg, ey), -1, -2)
 
 
-@jax.jit
-def _align(q_ws, acc, gyr, stand_w, walk_w, is_leg, pelvis_idx, up_seg, pelvis_from_legs, q_ref):
-    """Core of :func:`align_segments` (all masks as weights; shapes (T, N, ...))."""
+# ---------------------------------------------------------------------------------------------
+# hinge joint axes (Seel, Raisch & Schauer 2014)
+# ---------------------------------------------------------------------------------------------
+
+
+def _tangent(j):
+    """Orthonormal ``(3, 2)`` basis of the plane orthogonal to the unit vector ``j``."""
+    ex = jnp.asarray([1.0, 0.0, 0.0], j.dtype)
+    ey = jnp.asarray([0.0, 1.0, 0.0], j.dtype)
+    a = jnp.where(jnp.abs(j[0]) < 0.9, ex, ey)
+    b1 = _unit(jnp.cross(j, a))
+    return jnp.stack([b1, jnp.cross(j, b1)], axis=-1)
+
+
+def _cauchy(r, c):
+    """Residual ``r̃`` with ``r̃² = c² log(1 + (r/c)²)`` (Cauchy loss), smooth through 0.
+
+    ``log1p(u)/u → 1`` as ``u → 0``; the series branch keeps value and gradient finite there
+    (double ``where``).
+    """
+    u = (r / c) ** 2
+    small = u < 1e-6
+    us = jnp.where(small, 1.0, u)
+    f = jnp.where(small, 1.0 - 0.5 * u, jnp.log1p(us) / us)
+    return r * jnp.sqrt(f)
+
+
+def _hinge_residuals(p, args):
+    g1, g2, sw, j10, b1, j20, b2, c = args
+    j1 = _unit(j10 + b1 @ p[:2])
+    j2 = _unit(j20 + b2 @ p[2:])
+    n1 = safe_norm(jnp.cross(g1, j1[None]), axis=-1)
+    n2 = safe_norm(jnp.cross(g2, j2[None]), axis=-1)
+    return sw * _cauchy(n1 - n2, c)
+
+
+def _hinge_fit(g1, g2, w, j10, j20, c):
+    """Axis of a hinge joint in both sensor frames from their angular rates.
+
+    For a hinge the two segments' angular velocities differ only along the joint axis, so the
+    norms of their components orthogonal to the axis agree at every sample:
+    ``|ω₁ × j₁| = |ω₂ × j₂|`` (Seel, Raisch & Schauer 2014, doi:10.3390/s140406891, Eq. 3),
+    whatever the segments' headings. Solved by Levenberg–Marquardt (optimistix) with a Cauchy
+    loss of scale ``c`` (rad/s), so that soft-tissue transients after heel strikes weigh
+    little, from ``j10``, ``j20`` (e.g. principal rotation axes), each axis varied in its
+    tangent plane.
+
+    Returns ``(j1, j2, rms, ok)``: the axes, the RMS of the plain residual ``|ω₁×j₁| − |ω₂×j₂|``
+    over the weighted samples (rad/s), and whether the solver converged.
+    """
+    dtype = g1.dtype
+    f64 = dtype == jnp.float64
+    b1, b2 = _tangent(j10), _tangent(j20)
+    args = (g1, g2, jnp.sqrt(w), j10, b1, j20, b2, c)
+    solver = optx.LevenbergMarquardt(rtol=1e-10 if f64 else 1e-5, atol=1e-12 if f64 else 1e-6)
+    sol = optx.least_squares(
+        _hinge_residuals, solver, jnp.zeros(4, dtype), args, max_steps=64, throw=False
+    )
+    p = sol.value
+    j1 = _unit(j10 + b1 @ p[:2])
+    j2 = _unit(j20 + b2 @ p[2:])
+    r = safe_norm(jnp.cross(g1, j1[None]), axis=-1) - safe_norm(jnp.cross(g2, j2[None]), axis=-1)
+    rms = jnp.sqrt(jnp.sum(w * r * r))
+    return j1, j2, rms, sol.result == optx.RESULTS.successful
+
+
+# ---------------------------------------------------------------------------------------------
+# pelvis: walking direction
+# ---------------------------------------------------------------------------------------------
+
+
+def _stride_frequency(rates, w):
+    """Stride frequency in cycles per sample (rate-free) from ``rates (T, L)``, the legs' angular
+    rates about their medio-lateral axes: the peak of their summed power spectrum over the
+    walking samples (``w``), the most regular signal of walking (each leg swings once per
+    stride)."""
+    x = (rates - jnp.sum(w[:, None] * rates, 0)[None] / jnp.sum(w)) * w[:, None]
+    t = x.shape[0]
+    power = jnp.sum(jnp.abs(jnp.fft.rfft(x, axis=0)) ** 2, axis=1)
+    k = jnp.argmax(power.at[0].set(0.0))
+    # parabolic interpolation of the peak between its neighbours (sub-bin resolution)
+    pm, p0, pp = power[jnp.maximum(k - 1, 0)], power[k], power[jnp.minimum(k + 1, t // 2)]
+    den = pm - 2.0 * p0 + pp
+    shift = jnp.where(jnp.abs(den) > 0, 0.5 * (pm - pp) / jnp.where(den == 0, 1.0, den), 0.0)
+    return (k + jnp.clip(shift, -0.5, 0.5)) / t
+
+
+def _step_band(x, w, f_step, lo=0.7, hi=1.3):
+    """In-phase and quadrature parts of ``x (T,)`` (weighted, mean-free) in a Hann band
+    ``[lo, hi]·f_step`` (cycles per sample), by FFT: the step-frequency component of the
+    vertical acceleration, without the stride-frequency sway, the gait start and stop, or
+    soft-tissue vibration (10–50 Hz, Wakeling & Nigg 2001, doi:10.1152/jappl.2001.90.2.412).
+    """
+    xm = (x - jnp.sum(w * x) / jnp.sum(w)) * w
+    t = x.shape[0]
+    f = jnp.fft.fftfreq(t).astype(x.dtype)
+    r = jnp.abs(f) / f_step
+    band = jnp.where(
+        (r > lo) & (r < hi), 0.5 - 0.5 * jnp.cos(2 * jnp.pi * (r - lo) / (hi - lo)), 0.0
+    )
+    spec = jnp.fft.fft(xm) * band
+    in_phase = jnp.real(jnp.fft.ifft(spec)).astype(x.dtype)
+    quad = jnp.real(jnp.fft.ifft(spec * (-1j * jnp.sign(f)))).astype(x.dtype)
+    return in_phase, quad
+
+
+def _walking_direction(q_p, acc_p, z_s, w, f_step):
+    """Forward axis (line, sign undetermined) of the pelvis, in its sensor frame.
+
+    The pelvis' horizontal acceleration, written per sample in the sensor's own horizontal
+    frame (so that heading drift of a 6-axis filter does not enter), has an antero-posterior
+    part coherent with the vertical acceleration at step frequency (the body rises and falls
+    once per step and slows down and speeds up with it) and a medio-lateral part at stride
+    frequency (sway toward each stance foot), which is not. The forward axis is the principal
+    left singular vector of the cross-covariance of the horizontal acceleration with the
+    step-frequency vertical acceleration and its quadrature, so it does not depend on the phase
+    between the two.
+
+    Returns ``(x_s (3,), ratio)``: ratio = second over first singular value (small = clear).
+    """
+    dtype = acc_p.dtype
+    g = jnp.asarray([0.0, 0.0, _GRAVITY], dtype)
+    a_w = quat_rotate_fast(q_p, acc_p) - g[None]
+    # a horizontal reference axis fixed in the sensor: the sensor axis most orthogonal to z
+    k = jnp.argmin(jnp.abs(z_s))
+    u_s = _unit(jnp.eye(3, dtype=dtype)[k] - z_s[k] * z_s)
+    v_s = jnp.cross(z_s, u_s)
+    u_w = quat_rotate_fast(q_p, jnp.broadcast_to(u_s, acc_p.shape))
+    psi = safe_atan2(u_w[:, 1], u_w[:, 0])
+    c, s = jnp.cos(psi), jnp.sin(psi)
+    a_rel = jnp.stack([c * a_w[:, 0] + s * a_w[:, 1], -s * a_w[:, 0] + c * a_w[:, 1]], -1)
+    a_rel = a_rel - jnp.sum(w[:, None] * a_rel, 0)[None] / jnp.sum(w)
+    b_in, b_q = _step_band(a_w[:, 2], w, f_step)
+    cross = jnp.einsum("t,ti,tj->ij", w, a_rel, jnp.stack([b_in, b_q], -1))
+    uu, sv, _ = jnp.linalg.svd(cross)
+    d = uu[:, 0]
+    return d[0] * u_s + d[1] * v_s, sv[1] / sv[0]
+
+
+@functools.partial(jax.jit, static_argnames=("pelvis_idx", "pairs", "options"))
+def _align(
+    q_ws,
+    acc,
+    gyr,
+    stand_w,
+    walk_w,
+    is_leg,
+    up_seg,
+    q_ref,
+    hinge_scale,
+    *,
+    pelvis_idx,
+    pairs,
+    options,
+):
+    """Core of :func:`align_segments` (masks as weights; shapes (T, N, ...)).
+
+    ``pairs``: static ``((i_thigh, i_shank), ...)`` knee pairs fitted as hinges; ``options``:
+    static ``(pelvis_heading, remove_gyro_bias)``.
+    """
+    pelvis_heading, remove_bias = options
     dtype = acc.dtype
     sw = stand_w / jnp.sum(stand_w)
     ww = walk_w / jnp.sum(walk_w)
-    # 1. z from standing
+    if remove_bias:
+        # still standing: the gyroscopes read their bias (long average, weighted by stillness)
+        gyr = gyr - jnp.einsum("t,tni->ni", sw, gyr)[None]
+    # 1. z from standing: long average of the specific force
     z_s = _unit(jnp.einsum("t,tni->ni", sw, acc))  # (N, 3)
-    # 2. y from the principal rotation axis while walking
+    # 2. y from the principal rotation axis while walking (start, and the foot's axis)
     cov = jnp.einsum("t,tni,tnj->nij", ww, gyr, gyr)
-    y_s, ratio_g = _principal(cov)
+    y_pca, ratio_g = _principal(cov)
+    y_s = y_pca
+    n = acc.shape[1]
+    hinge_rms = jnp.full((n,), jnp.nan, dtype)
+    hinge_ok = jnp.ones((n,), bool)
+    # knees: hinge axes common to thigh and shank (Seel et al. 2014) refine both y axes
+    for i1, i2 in pairs:
+        j1, j2, rms, ok = _hinge_fit(gyr[:, i1], gyr[:, i2], ww, y_pca[i1], y_pca[i2], hinge_scale)
+        y_s = y_s.at[i1].set(j1).at[i2].set(j2)
+        hinge_rms = hinge_rms.at[i1].set(rms).at[i2].set(rms)
+        hinge_ok = hinge_ok.at[i1].set(ok).at[i2].set(ok)
+    # sign: in swing all leg segments turn fast about -y (y points left)
     proj = jnp.einsum("tni,ni->tn", gyr, y_s)
     skew = jnp.einsum("t,tn->n", ww, proj**3)
     y_s = jnp.where((skew > 0)[:, None], -y_s, y_s)
     r_leg = _two_vector(z_s, y_s, up_seg)  # (N, 3, 3)
     q_stand = quat_normalize(jnp.einsum("t,tnq->nq", sw, q_ws))
-    # 3. pelvis: principal horizontal direction of its world acceleration while walking
+    # 3. pelvis forward axis from walking
     qp = q_ws[:, pelvis_idx]
-    a_w = quat_rotate_fast(qp, acc[:, pelvis_idx])
-    a_h = a_w[:, :2] - jnp.einsum("t,ti->i", ww, a_w[:, :2])[None]
-    cov_p = jnp.einsum("t,ti,tj->ij", ww, a_h, a_h)
-    ap, ratio_p = _principal(cov_p)
-    # the legs' forward axes in a world whose heading all sensors share (9-axis), carried into
-    # the pelvis' world through the pelvis' own two orientations at standing
+    if pelvis_heading == "coherence":
+        f_step = 2.0 * _stride_frequency(jnp.where(is_leg[None], proj, 0.0), walk_w)
+        x_ps, ratio_p = _walking_direction(qp, acc[:, pelvis_idx], z_s[pelvis_idx], walk_w, f_step)
+        x_pw = quat_rotate_fast(q_stand[pelvis_idx], x_ps)
+        ap = _unit(x_pw[:2])
+    else:
+        # principal horizontal direction of its world acceleration
+        a_w = quat_rotate_fast(qp, acc[:, pelvis_idx])
+        a_h = a_w[:, :2] - jnp.einsum("t,ti->i", ww, a_w[:, :2])[None]
+        cov_p = jnp.einsum("t,ti,tj->ij", ww, a_h, a_h)
+        ap, ratio_p = _principal(cov_p)
+    # its sign: the legs' forward axes in a world whose heading all sensors share (9-axis),
+    # carried into the pelvis' world through the pelvis' own two orientations at standing
     q_ref_stand = quat_normalize(jnp.einsum("t,tnq->nq", sw, q_ref))
     x_ref = quat_rotate_fast(q_ref_stand, r_leg[..., 0])
     d_heading = heading_of(q_stand[pelvis_idx]) - heading_of(q_ref_stand[pelvis_idx])
     x_ref = quat_rotate_fast(jnp.broadcast_to(quat_z(d_heading), q_ref_stand.shape), x_ref)
     legs_fwd = jnp.sum(jnp.where(is_leg[:, None], _unit(x_ref[:, :2]), 0.0), axis=0)
     ap = jnp.where(jnp.dot(ap, legs_fwd) < 0, -ap, ap)
-    ap = jnp.where(pelvis_from_legs, _unit(legs_fwd), ap)
+    if pelvis_heading == "legs":
+        ap = _unit(legs_fwd)
     x_pw = jnp.concatenate([ap, jnp.zeros(1, dtype)])
     x_ps = quat_rotate_fast(q_stand[pelvis_idx] * jnp.asarray([1.0, -1.0, -1.0, -1.0], dtype), x_pw)
     up_p = up_seg[pelvis_idx]
@@ -199,7 +388,7 @@ def _align(q_ws, acc, gyr, stand_w, walk_w, is_leg, pelvis_idx, up_seg, pelvis_f
     h = heading_of(q_seg)
     offset = wrap_pi(h[pelvis_idx] - h)
     ratio = jnp.where(is_leg, ratio_g, ratio_p)
-    return q_ss, offset, ratio
+    return q_ss, offset, ratio, hinge_rms, hinge_ok
 
 
 def align_segments(
@@ -211,8 +400,11 @@ def align_segments(
     placements: tuple[str, ...] = PLACEMENTS,
     *,
     standing_up: Float[ArrayLike, "N 3"] | None = None,
-    pelvis_heading: str = "acceleration",
+    pelvis_heading: str = "coherence",
     q_heading_reference: Float[ArrayLike, "T N 4"] | None = None,
+    knee_hinge: bool = True,
+    hinge_loss_scale_rad_s: float = 0.5,
+    remove_gyro_bias: bool = True,
 ) -> AlignmentOut:
     """Sensor-to-segment rotations from a standing period and a walking period.
 
@@ -277,10 +469,14 @@ def align_segments(
             f"for {bad}); the medio-lateral axes cannot be found from standing alone"
         )
     dtype = acc.dtype
-    if pelvis_heading not in ("acceleration", "legs"):
+    if pelvis_heading not in _PELVIS_HEADINGS:
         raise ValueError(
-            f"align_segments: pelvis_heading must be 'acceleration' or 'legs', got "
+            f"align_segments: pelvis_heading must be one of {_PELVIS_HEADINGS}, got "
             f"{pelvis_heading!r}"
+        )
+    if not (np.isfinite(hinge_loss_scale_rad_s) and hinge_loss_scale_rad_s > 0):
+        raise ValueError(
+            f"align_segments: hinge_loss_scale_rad_s must be > 0, got {hinge_loss_scale_rad_s}"
         )
     if standing_up is None:
         up = jnp.zeros((n, 3), dtype).at[:, 2].set(1.0)
@@ -288,19 +484,28 @@ def align_segments(
         up = jnp.asarray(standing_up, dtype)
         if up.shape != (n, 3) or not np.all(np.isfinite(np.asarray(up))):
             raise ValueError(f"align_segments: standing_up must be finite ({n}, 3)")
-    q_ss, offset, ratio = _align(
+    pairs = ()
+    if knee_hinge:
+        pairs = tuple(
+            (placements.index(f"thigh_{s}"), placements.index(f"shank_{s}"))
+            for s in "lr"
+            if f"thigh_{s}" in placements and f"shank_{s}" in placements
+        )
+    q_ss, offset, ratio, hinge_rms, hinge_ok = _align(
         q,
         acc,
         gyr,
         jnp.asarray(standing, dtype),
         jnp.asarray(walking, dtype),
         jnp.asarray(is_leg),
-        placements.index("pelvis"),
         up,
-        pelvis_heading == "legs",
         q if q_heading_reference is None else jnp.asarray(q_heading_reference, dtype),
+        jnp.asarray(hinge_loss_scale_rad_s, dtype),
+        pelvis_idx=placements.index("pelvis"),
+        pairs=pairs,
+        options=(pelvis_heading, bool(remove_gyro_bias)),
     )
-    return AlignmentOut(q_ss, offset, ratio, ratio < 0.5)
+    return AlignmentOut(q_ss, offset, ratio, (ratio < 0.5) & hinge_ok, hinge_rms)
 
 
 def segment_orientations(
