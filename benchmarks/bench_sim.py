@@ -21,7 +21,10 @@ mujoco-mjx; nothing else changes). Writes ``benchmarks/results/bench_sim.{json,m
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import json
+import multiprocessing
+import os
 import platform
 import sys
 import time
@@ -51,6 +54,12 @@ def main(argv=None) -> int:
     ap.add_argument("--preset", default="mpu6050")
     ap.add_argument("--skip-mujoco", action="store_true")
     ap.add_argument("--tag", default="", help="suffix of the results files (e.g. _h100)")
+    ap.add_argument(
+        "--workers",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="processes for the parallel gait-generation timing (simulate_cohort(workers=))",
+    )
     args = ap.parse_args(argv)
     fs = args.rate_hz * args.oversample
     params = GaitParams()
@@ -72,6 +81,51 @@ def main(argv=None) -> int:
     res = {"generate_s_per_subject": gen_s}
     print(f"route {length:.0f} m, {motions[0].time_s[-1]:.0f} s per walk, {fs:.0f} Hz internal")
     print(f"gait generation: {gen_s:.2f} s per subject")
+    par_s = None
+    if args.workers > 1:
+        # what simulate_cohort(workers=N) does: spawned CPU-only processes, one walk each
+        # (the pool start and the workers' first compile are included: a user pays them)
+        from jaxmocap.sim._simulate import _cpu_only_worker, _generate_worker
+
+        t0 = time.perf_counter()
+        with concurrent.futures.ProcessPoolExecutor(
+            args.workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_cpu_only_worker,
+            initargs=(True,),
+        ) as pool:
+            # start-up: spawn, import, and each worker's first compile (a short walk each)
+            short = straight(2.0)
+            n_w = args.workers
+            list(
+                pool.map(_generate_worker, sks[:1] * n_w, [params] * n_w, [short] * n_w, [fs] * n_w)
+            )
+            start_s = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            got = list(
+                pool.map(
+                    _generate_worker, sks, [params] * len(sks), [route] * len(sks), [fs] * len(sks)
+                )
+            )
+            par_wall = time.perf_counter() - t0
+        same = all(
+            np.array_equal(a.q_world_segment, b.q_world_segment) for a, b in zip(got, motions)
+        )
+        if not same:
+            raise RuntimeError("parallel gait generation differs from the serial walks")
+        waves = -(-args.subjects // args.workers)
+        per_wave = par_wall / (-(-args.measure // args.workers))
+        par_s = start_s + per_wave * waves
+        res["generate_parallel"] = {
+            "workers": args.workers,
+            "pool_start_s": start_s,
+            "wall_s_for_measured": par_wall,
+            "cohort_s_estimate": par_s,
+        }
+        print(
+            f"gait generation, {args.workers} processes: start {start_s:.1f} s, then "
+            f"{par_wall:.1f} s for {args.measure} walks"
+        )
 
     if not args.skip_mujoco:
         t0 = time.perf_counter()
@@ -140,6 +194,8 @@ def main(argv=None) -> int:
     n = args.subjects
     ext = args.measure < n
     rows = [("gait generation", gen_s * n)]
+    if par_s is not None:
+        rows.append((f"gait generation ({args.workers} processes)", par_s))
     if "mujoco" in res:
         rows.append(("plain MuJoCo playback + sensors", res["mujoco"]["steady_s_per_subject"] * n))
     rows.append(("MJX playback + sensors", per * n))
@@ -153,8 +209,14 @@ def main(argv=None) -> int:
         "",
         "| stage | total for the cohort (s) | per subject (s) | first call (s) |",
         "|---|---|---|---|",
-        f"| gait generation (NumPy) | {gen_s * n:.0f} | {gen_s:.2f} | – |",
+        f"| gait generation (NumPy, one process) | {gen_s * n:.0f} | {gen_s:.2f} | – |",
     ]
+    if par_s is not None:
+        md.append(
+            f"| gait generation ({args.workers} processes, incl. {start_s:.0f} s pool start) | "
+            f"{par_s:.0f} | "
+            f"{par_s / n:.2f} | – |"
+        )
     if "mujoco" in res:
         r = res["mujoco"]
         md.append(
