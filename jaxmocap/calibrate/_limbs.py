@@ -1,0 +1,1030 @@
+"""Per-subject limb-length calibration from a walk: MAP fit (optimistix) and posterior (emcee).
+
+What identifies a subject's thigh and shank lengths in seven-IMU data
+------------------------------------------------------------------------
+**No-slip of the stance foot, observed by the pelvis accelerometer.** While a foot is on the
+ground it does not move, so the pelvis is at ``anchor − chain(L, q(t))``: the leg chain of
+segment lengths ``L`` and measured orientations ``q(t)``, hung from the fixed foot (with the
+heel → flat → toe hand-over of :func:`jaxmocap.displacement.fk_displacement`). Twice
+differentiated, the chain predicts the pelvis **acceleration**, linearly in ``L``; the pelvis
+unit measures it (specific force rotated into the world, gravity added back). With the right
+lengths the two agree; with wrong ones the stance foot would have to slide for the measured
+pelvis motion to happen. The prediction scales with ``L`` while the measurement does not, so
+the walk alone fixes the scale, and thigh and shank are told apart because their directions
+move differently through stance (the knee flexes). The unit sits off the hip-joint-centre
+midpoint (sacrum, ~10 cm behind): its lever arm ``r`` (pelvis segment frame) is fitted too,
+also linearly (``p_sensor = p_pelvis + R_pelvis r``). Both signals pass through the same
+band-pass FIR (Hann low-pass ``lowpass_s`` minus a Hann low-pass ``highpass_s``), which removes
+accelerometer bias, the gravity leak of slow tilt errors, and the sub-millimetre kinks of the
+heel/toe hand-over that raw second differences turn into spikes.
+
+**A walk of known distance** (the 20 m of clinical protocols): the straight-line horizontal
+displacement of the FK pelvis from the first to the last sample against the measured one,
+with its own standard deviation (``distance_sd_m``, default 5 cm: tape marks and where the
+walker stops).
+
+**The prior from stature**: Drillis & Contini ratios (``calibration/anthropometrics.toml``,
+Winter 2009 Fig. 4.1, doi:10.1002/9780470549148) times the height. Spread — *assumption,
+stated*: a 4 % coefficient of variation of each segment/stature ratio between subjects
+(segment/stature ratios of adults vary by a few per cent between individuals; Winter's ratios
+are population means without spreads, so the value is ours, chosen wider than the 3 % the
+simulator of ``jaxmocap.sim.sample_skeletons`` uses), 1 % for left/right asymmetry of one
+segment, and the height measurement error (1 cm) on top. Segments not fitted (foot, heel,
+ankle height, hip width) stay at the prior mean.
+
+Noise model: Gaussian residuals with standard deviation ``acc_noise_m_s2``, correlated in time
+(band-passed signals and gait errors that repeat within a stride are not white): the white
+log-likelihood is divided by ``acc_corr_samples`` (≥ 1), chosen by :func:`fit_limb_lengths`
+so that the posterior is at least as wide as the block-sandwich covariance of the estimate
+(blocks of about one stride treated as independent; Ribatet, Cooley & Davison 2012,
+doi:10.5705/ss.2009.248). The fit returns a model carrying both for
+:func:`sample_limb_lengths`.
+
+Systematic sensor errors (an uncalibrated accelerometer's scale error, orientation errors)
+are not in the noise model: an accelerometer scale error of *s* % biases the lengths by about
+*s* %. Calibrate the pelvis unit (:func:`jaxmocap.calibrate.ferraris_calibrate`) first.
+
+Public API: :func:`limb_data`, :func:`limb_data_from_result`, :class:`LimbData`,
+:func:`stature_prior`, :class:`LimbPrior`, :class:`LimbModel`, :func:`limb_parameter_names`,
+:func:`theta_to_skeleton`, :func:`limb_residuals`, :func:`limb_log_posterior`,
+:func:`fit_limb_lengths`, :class:`LimbFit`, :func:`sample_limb_lengths`,
+:class:`LimbPosterior`, :func:`propagate_lengths`, :class:`LengthPropagation`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import lineax as lx
+import numpy as np
+import optimistix as optx
+
+from .._custom_types import Array, ArrayLike, Float
+from .._rotations import quat_rotate
+from .._skeleton import (
+    SKELETON_FIELDS,
+    Skeleton,
+    anthropometric_ratios,
+    plausible_ranges_m,
+)
+from ..displacement import fk_displacement, support_side
+
+__all__ = [
+    "LimbData",
+    "LimbPrior",
+    "LimbModel",
+    "LimbFit",
+    "LimbPosterior",
+    "LengthPropagation",
+    "limb_data",
+    "limb_data_from_result",
+    "stature_prior",
+    "limb_parameter_names",
+    "theta_to_skeleton",
+    "limb_residuals",
+    "limb_log_posterior",
+    "fit_limb_lengths",
+    "sample_limb_lengths",
+    "propagate_lengths",
+]
+
+_PER_SIDE = ("thigh_m", "shank_m", "foot_m", "heel_m", "ankle_height_m")
+GRAVITY_M_S2 = 9.81
+
+
+# --------------------------------------------------------------------------------------------
+# data, prior, model
+# --------------------------------------------------------------------------------------------
+
+
+class LimbData(eqx.Module):
+    """The observations of one walk that limb lengths are fitted to (build with
+    :func:`limb_data` or :func:`limb_data_from_result`, which validate them).
+
+    Attributes:
+        q_world_segment: ``(T, 7, 4)`` segment orientations, wxyz, ``PLACEMENTS`` order.
+        stance: ``(T, 2)`` ground contact ``[left, right]`` in ``[0, 1]`` (some foot always
+            in contact while walking).
+        acc_world_m_s2: ``(T, 3)`` acceleration of the pelvis unit in the ENU world frame
+            (specific force rotated into the world, gravity added back), m/s².
+        dt_s: ``()`` sample interval, s.
+        kernel: ``(K,)`` band-pass FIR applied to measured and predicted acceleration.
+        distance_m: ``()`` measured straight-line horizontal distance from the first to the
+            last sample (m); unused unless ``has_distance``.
+        distance_sd_m: ``()`` its standard deviation (m).
+        has_distance: static; whether the known-distance term is in the likelihood.
+    """
+
+    q_world_segment: Float[Array, "time 7 4"]
+    stance: Float[Array, "time 2"]
+    acc_world_m_s2: Float[Array, "time 3"]
+    dt_s: Float[Array, ""]
+    kernel: Float[Array, " taps"]
+    distance_m: Float[Array, ""]
+    distance_sd_m: Float[Array, ""]
+    has_distance: bool = eqx.field(static=True, default=False)
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.q_world_segment.shape[0])
+
+
+class LimbPrior(eqx.Module):
+    """Gaussian prior over segment lengths and the pelvis unit's lever arm.
+
+    For a per-side segment with lengths ``(a, b)`` ``[left, right]`` the prior is
+    ``a = μ + c + e_l``, ``b = μ + c + e_r`` with ``c ~ N(0, common_sd²)`` (between subjects)
+    and ``e ~ N(0, asymmetry_sd²)`` (left/right), i.e. the side mean and the side difference
+    are independent Gaussians.
+
+    Attributes:
+        mean: :class:`~jaxmocap.Skeleton` of prior means (m); unfitted segments take these.
+        common_sd: :class:`~jaxmocap.Skeleton` of between-subject standard deviations (m).
+        asymmetry_sd: :class:`~jaxmocap.Skeleton` of per-side deviations (m; ``hip_width_m``
+            unused).
+        offset_mean_m: ``(3,)`` pelvis-unit position relative to the hip-joint-centre midpoint,
+            pelvis segment frame (x forward, y left, z up), m.
+        offset_sd_m: ``(3,)`` its standard deviation, m.
+    """
+
+    mean: Skeleton
+    common_sd: Skeleton
+    asymmetry_sd: Skeleton
+    offset_mean_m: Float[Array, " 3"]
+    offset_sd_m: Float[Array, " 3"]
+
+
+class LimbModel(eqx.Module):
+    """What is fitted and how residuals are weighted. Choices static, weights traced.
+
+    Attributes:
+        segments: static; :class:`~jaxmocap.Skeleton` fields that are fitted (per-side fields
+            give a left and a right parameter, ``hip_width_m`` one). Default thigh and shank.
+        fit_offset: static; fit the pelvis unit's lever arm (3 parameters).
+        use_acceleration: static; include the stance no-slip / pelvis-accelerometer term.
+        acc_noise_m_s2: standard deviation of a band-passed acceleration residual (m/s²).
+        acc_corr_samples: how many residual samples count as one independent one (≥ 1): the
+            log-likelihood of the acceleration term is divided by it. Estimated by
+            :func:`fit_limb_lengths` from a block sandwich (magnitude adjustment).
+        contact_softness_m: heel/toe hand-over of the FK chain (as in ``fk_displacement``).
+    """
+
+    segments: tuple[str, ...] = eqx.field(static=True, default=("thigh_m", "shank_m"))
+    fit_offset: bool = eqx.field(static=True, default=True)
+    use_acceleration: bool = eqx.field(static=True, default=True)
+    acc_noise_m_s2: float | Array = 0.1
+    acc_corr_samples: float | Array = 10.0
+    contact_softness_m: float | Array = 0.003
+
+    def __check_init__(self):
+        bad = [s for s in self.segments if s not in SKELETON_FIELDS]
+        if bad or len(set(self.segments)) != len(self.segments) or not self.segments:
+            raise ValueError(
+                f"LimbModel.segments: distinct Skeleton fields of {SKELETON_FIELDS}, got "
+                f"{self.segments!r}"
+            )
+
+
+def limb_parameter_names(model: LimbModel) -> tuple[str, ...]:
+    """Names of the entries of the parameter vector ``theta`` (e.g. ``thigh_m[l]``)."""
+    names: list[str] = []
+    for f in model.segments:
+        names += [f"{f}[l]", f"{f}[r]"] if f in _PER_SIDE else [f]
+    if model.fit_offset:
+        names += ["offset_x_m", "offset_y_m", "offset_z_m"]
+    return tuple(names)
+
+
+def _theta_from(sk: Skeleton, offset: Array, model: LimbModel) -> Array:
+    parts = [jnp.atleast_1d(getattr(sk, f)) for f in model.segments]
+    if model.fit_offset:
+        parts.append(jnp.asarray(offset))
+    return jnp.concatenate(parts)
+
+
+def theta_to_skeleton(
+    theta: Float[ArrayLike, "*batch p"], prior: LimbPrior, model: LimbModel
+) -> tuple[Skeleton, Float[Array, "*batch 3"]]:
+    """Unpack a parameter vector into a :class:`~jaxmocap.Skeleton` and the lever arm.
+
+    Unfitted fields come from ``prior.mean``. Works on batches ``(*batch, p)`` (leaves get the
+    batch axes), so posterior samples become a batched skeleton for ``vmap``.
+
+    Returns:
+        ``(skeleton, offset_m)``: lengths in m; ``offset_m`` ``(*batch, 3)`` pelvis frame.
+    """
+    theta = jnp.asarray(theta)
+    batch = theta.shape[:-1]
+    leaves: dict[str, Array] = {}
+    k = 0
+    for f in SKELETON_FIELDS:
+        base = jnp.asarray(getattr(prior.mean, f), theta.dtype)
+        if f in model.segments:
+            n = 2 if f in _PER_SIDE else 1
+            v = theta[..., k : k + n]
+            leaves[f] = v if f in _PER_SIDE else v[..., 0]
+            k += n
+        else:
+            leaves[f] = jnp.broadcast_to(base, batch + base.shape)
+    if model.fit_offset:
+        off = theta[..., k : k + 3]
+    else:
+        off = jnp.broadcast_to(jnp.asarray(prior.offset_mean_m, theta.dtype), batch + (3,))
+    return Skeleton(**leaves), off
+
+
+# --------------------------------------------------------------------------------------------
+# building the inputs (outside jit, validated)
+# --------------------------------------------------------------------------------------------
+
+
+def _hann(n: int) -> np.ndarray:
+    w = np.hanning(n + 2)[1:-1]
+    return w / w.sum()
+
+
+def bandpass_kernel(rate_hz: float, lowpass_s: float = 0.2, highpass_s: float = 2.0) -> np.ndarray:
+    """Zero-DC band-pass FIR: Hann low-pass of ``lowpass_s`` minus that smoothed by a Hann
+    window of ``highpass_s`` (passes ~0.7–5 Hz for the defaults: the step harmonics)."""
+    ns = max(3, int(round(lowpass_s * rate_hz)) | 1)
+    nl = max(ns + 2, int(round(highpass_s * rate_hz)) | 1)
+    ks = _hann(ns)
+    kl = np.convolve(ks, _hann(nl))
+    pad = (kl.size - ks.size) // 2
+    return np.pad(ks, (pad, pad)) - kl
+
+
+def limb_data(
+    q_world_segment: ArrayLike,
+    stance: ArrayLike,
+    pelvis_acc_m_s2: ArrayLike,
+    q_world_pelvis_sensor: ArrayLike,
+    rate_hz: float,
+    *,
+    distance_m: float | None = None,
+    distance_sd_m: float = 0.05,
+    lowpass_s: float = 0.2,
+    highpass_s: float = 2.0,
+    gravity_m_s2: float = GRAVITY_M_S2,
+) -> LimbData:
+    """Validate and assemble the observations of one walk (outside ``jit``).
+
+    Args:
+        q_world_segment: ``(T, 7, 4)`` segment orientations (e.g. ``Result.q_world_segment``).
+        stance: ``(T, 2)`` ground contact ``[left, right]`` (bool or ``[0, 1]``). Where no foot
+            is in contact, the last support foot is kept (walking has no flight).
+        pelvis_acc_m_s2: ``(T, 3)`` pelvis accelerometer, specific force, sensor frame, m/s².
+        q_world_pelvis_sensor: ``(T, 4)`` world orientation of the pelvis *unit*, wxyz.
+        rate_hz: sampling rate (uniform), Hz.
+        distance_m: measured straight-line horizontal distance between the pelvis positions
+            at the first and last sample (standing to standing), m; ``None``: not known.
+        distance_sd_m: its standard deviation, m.
+        lowpass_s, highpass_s: band-pass windows (s), see :func:`bandpass_kernel`.
+        gravity_m_s2: magnitude of gravity.
+
+    Raises:
+        ValueError: naming the parameter (shape, non-finite sample, rate, distance, window).
+    """
+    q = np.asarray(q_world_segment)
+    if q.ndim != 3 or q.shape[1:] != (7, 4):
+        raise ValueError(f"limb_data: q_world_segment must be (T, 7, 4), got {q.shape}")
+    if not np.issubdtype(q.dtype, np.floating):
+        raise ValueError(f"limb_data: q_world_segment must be floating, got {q.dtype}")
+    dtype = q.dtype
+    t = q.shape[0]
+    st = np.asarray(stance)
+    if st.shape != (t, 2):
+        raise ValueError(f"limb_data: stance must be ({t}, 2) [left, right], got {st.shape}")
+    acc = np.asarray(pelvis_acc_m_s2, dtype=dtype)
+    if acc.shape != (t, 3):
+        raise ValueError(f"limb_data: pelvis_acc_m_s2 must be ({t}, 3), got {acc.shape}")
+    qp = np.asarray(q_world_pelvis_sensor, dtype=dtype)
+    if qp.shape != (t, 4):
+        raise ValueError(f"limb_data: q_world_pelvis_sensor must be ({t}, 4), got {qp.shape}")
+    for name, arr in (
+        ("q_world_segment", q),
+        ("stance", st.astype(float)),
+        ("pelvis_acc_m_s2", acc),
+        ("q_world_pelvis_sensor", qp),
+    ):
+        bad = ~np.isfinite(arr.reshape(t, -1)).all(axis=1)
+        if bad.any():
+            raise ValueError(f"limb_data: {name} is not finite at sample {int(np.argmax(bad))}")
+    for name, arr in (("q_world_segment", q), ("q_world_pelvis_sensor", qp)):
+        n = np.linalg.norm(arr, axis=-1)
+        bad = np.abs(n - 1.0) > 1e-3
+        if bad.any():
+            idx = np.unravel_index(int(np.argmax(bad)), bad.shape)
+            raise ValueError(
+                f"limb_data: {name} is not a unit quaternion at sample {int(idx[0])} "
+                f"(norm {float(n[idx]):.4g})"
+            )
+    stf = st.astype(float)
+    if (stf < 0).any() or (stf > 1).any():
+        raise ValueError("limb_data: stance values must lie in [0, 1]")
+    if not (isinstance(rate_hz, int | float) and math.isfinite(rate_hz) and rate_hz > 0):
+        raise ValueError(f"limb_data: rate_hz must be a positive number, got {rate_hz!r}")
+    if not (0 < lowpass_s < highpass_s):
+        raise ValueError(
+            f"limb_data: need 0 < lowpass_s < highpass_s, got {lowpass_s!r}, {highpass_s!r}"
+        )
+    kernel = bandpass_kernel(float(rate_hz), lowpass_s, highpass_s)
+    if t < kernel.size + 3:
+        raise ValueError(
+            f"limb_data: {t} samples is too short for the band-pass of {kernel.size} taps "
+            f"(highpass_s={highpass_s} s at {rate_hz} Hz); record a longer walk"
+        )
+    has_d = distance_m is not None
+    if has_d:
+        if not (isinstance(distance_m, int | float) and math.isfinite(distance_m)):
+            raise ValueError(f"limb_data: distance_m must be a finite number, got {distance_m!r}")
+        if distance_m <= 0:
+            raise ValueError(f"limb_data: distance_m must be positive, got {distance_m!r}")
+    if not (math.isfinite(distance_sd_m) and distance_sd_m > 0):
+        raise ValueError(f"limb_data: distance_sd_m must be positive, got {distance_sd_m!r}")
+    # some foot always carries the body: keep the last support foot where none is in contact
+    hard = stf > 0.5
+    side = np.asarray(support_side(hard))
+    none = ~hard.any(axis=1)
+    stf = stf.copy()
+    stf[none, side[none]] = 1.0
+    g = np.array([0.0, 0.0, -gravity_m_s2], dtype=dtype)
+    acc_w = np.asarray(quat_rotate(qp, acc)) + g[None, :]
+    return LimbData(
+        q_world_segment=jnp.asarray(q),
+        stance=jnp.asarray(stf, dtype),
+        acc_world_m_s2=jnp.asarray(acc_w, dtype),
+        dt_s=jnp.asarray(1.0 / rate_hz, dtype),
+        kernel=jnp.asarray(kernel, dtype),
+        distance_m=jnp.asarray(distance_m if has_d else np.nan, dtype),
+        distance_sd_m=jnp.asarray(distance_sd_m, dtype),
+        has_distance=has_d,
+    )
+
+
+def limb_data_from_result(
+    trial: Any,
+    result: Any,
+    *,
+    distance_m: float | None = None,
+    start_s: float | None = None,
+    end_s: float | None = None,
+    **kwargs: Any,
+) -> LimbData:
+    """:func:`limb_data` from a seven-sensor trial and its :func:`jaxmocap.pipeline.process`
+    result: the processed segment orientations and contacts, the pelvis unit's accelerometer
+    and its filtered world orientation.
+
+    Args:
+        trial: the :class:`jaxmocap.Trial` that was processed (its ``pelvis`` accelerometer).
+        result: the :class:`jaxmocap.pipeline.Result` of it (all seven placements).
+        distance_m: see :func:`limb_data`.
+        start_s, end_s: optional time window (s) to keep (e.g. to drop a turn).
+        kwargs: passed to :func:`limb_data`.
+    """
+    if tuple(result.placements)[:1] != ("pelvis",) or result.contact is None:
+        raise ValueError(
+            "limb_data_from_result: the result needs all seven placements and ground contact "
+            f"(got placements {tuple(result.placements)})"
+        )
+    if result.q_world_segment.shape[1] != 7:
+        raise ValueError("limb_data_from_result: the result has not all seven segments")
+    t = np.asarray(result.time_s)
+    keep = np.ones(t.size, dtype=bool)
+    if start_s is not None:
+        keep &= t >= start_s
+    if end_s is not None:
+        keep &= t <= end_s
+    if keep.sum() < 10:
+        raise ValueError(f"limb_data_from_result: window [{start_s}, {end_s}] s keeps no walk")
+    return limb_data(
+        result.q_world_segment[keep],
+        result.contact[keep],
+        np.asarray(trial.sensors["pelvis"].acc)[keep],
+        result.q_world_sensor[keep, 0],
+        float(trial.sampling_rate_hz),
+        distance_m=distance_m,
+        **kwargs,
+    )
+
+
+def stature_prior(
+    height_m: float,
+    *,
+    cv: float = 0.04,
+    asymmetry_cv: float = 0.01,
+    height_sd_m: float = 0.01,
+    offset_mean_m: ArrayLike = (-0.10, 0.0, 0.05),
+    offset_sd_m: ArrayLike = (0.08, 0.05, 0.08),
+    dtype=None,
+) -> LimbPrior:
+    """Prior over segment lengths from stature (see the module docstring for the sources and
+    the stated assumptions).
+
+    Args:
+        height_m: standing height (m).
+        cv: between-subject coefficient of variation of each segment/stature ratio (4 %,
+            assumption).
+        asymmetry_cv: left/right deviation of one segment, fraction of its length (1 %).
+        height_sd_m: measurement error of the height (m), added to the between-subject spread.
+        offset_mean_m, offset_sd_m: pelvis unit relative to the hip-joint-centre midpoint,
+            pelvis frame (m). Default: a sacral unit about 10 cm behind and 5 cm above.
+
+    Raises:
+        ValueError: implausible height or non-positive spreads (naming the parameter).
+    """
+    lo, hi = plausible_ranges_m()["height_m"]
+    try:
+        h = float(height_m)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"stature_prior: height_m must be a number, got {height_m!r}") from e
+    if not (math.isfinite(h) and lo <= h <= hi):
+        raise ValueError(f"stature_prior: height_m={height_m!r} outside {lo}..{hi} m")
+    for name, v in (("cv", cv), ("asymmetry_cv", asymmetry_cv), ("height_sd_m", height_sd_m)):
+        if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            raise ValueError(f"stature_prior: {name} must be a positive number, got {v!r}")
+    om = np.asarray(offset_mean_m, dtype=float)
+    osd = np.asarray(offset_sd_m, dtype=float)
+    if om.shape != (3,) or not np.isfinite(om).all():
+        raise ValueError(f"stature_prior: offset_mean_m must be 3 finite numbers, got {om}")
+    if osd.shape != (3,) or not (np.isfinite(osd).all() and (osd > 0).all()):
+        raise ValueError(f"stature_prior: offset_sd_m must be 3 positive numbers, got {osd}")
+    dtype = jnp.result_type(float) if dtype is None else dtype
+    r = anthropometric_ratios()
+    mean, sd, asym = {}, {}, {}
+    for f in SKELETON_FIELDS:
+        m = r[f] * h
+        s = math.hypot(cv * m, r[f] * height_sd_m)
+        a = asymmetry_cv * m
+        shape = (2,) if f in _PER_SIDE else ()
+        mean[f] = jnp.full(shape, m, dtype)
+        sd[f] = jnp.full(shape, s, dtype)
+        asym[f] = jnp.full(shape, a, dtype)
+    return LimbPrior(
+        mean=Skeleton(**mean),
+        common_sd=Skeleton(**sd),
+        asymmetry_sd=Skeleton(**asym),
+        offset_mean_m=jnp.asarray(om, dtype),
+        offset_sd_m=jnp.asarray(osd, dtype),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# residuals and log posterior (pure, jit/vmap/grad)
+# --------------------------------------------------------------------------------------------
+
+
+def _bandpass(x: Array, kernel: Array) -> Array:
+    return jnp.stack([jnp.convolve(x[:, i], kernel, mode="valid") for i in range(3)], axis=-1)
+
+
+def _sensor_path(theta: Array, data: LimbData, prior: LimbPrior, model: LimbModel):
+    sk, off = theta_to_skeleton(theta, prior, model)
+    q = data.q_world_segment.astype(theta.dtype)
+    fk = fk_displacement(
+        sk, q, data.stance.astype(theta.dtype), contact_softness_m=model.contact_softness_m
+    )
+    lever = quat_rotate(q[:, 0], jnp.broadcast_to(off, (q.shape[0], 3)))
+    return fk.pelvis_m, fk.pelvis_m + lever
+
+
+def _acc_residual(theta: Array, data: LimbData, prior: LimbPrior, model: LimbModel) -> Array:
+    """Unweighted band-passed acceleration residual ``(T - 2 - K + 1, 3)`` (m/s²)."""
+    _, pos = _sensor_path(theta, data, prior, model)
+    dt = data.dt_s.astype(theta.dtype)
+    a_pred = (pos[2:] - 2.0 * pos[1:-1] + pos[:-2]) / (dt * dt)
+    a_meas = data.acc_world_m_s2[1:-1].astype(theta.dtype)
+    k = data.kernel.astype(theta.dtype)
+    return _bandpass(a_pred, k) - _bandpass(a_meas, k)
+
+
+def _prior_residual(theta: Array, prior: LimbPrior, model: LimbModel) -> Array:
+    sk, off = theta_to_skeleton(theta, prior, model)
+    parts = []
+    for f in model.segments:
+        v = getattr(sk, f)
+        mu = jnp.asarray(getattr(prior.mean, f), theta.dtype)
+        sc = jnp.asarray(getattr(prior.common_sd, f), theta.dtype)
+        if f in _PER_SIDE:
+            se = jnp.asarray(getattr(prior.asymmetry_sd, f), theta.dtype)
+            mean_sd = jnp.sqrt(sc[0] ** 2 + 0.5 * se[0] ** 2)
+            parts.append(jnp.atleast_1d((0.5 * (v[0] + v[1]) - 0.5 * (mu[0] + mu[1])) / mean_sd))
+            parts.append(jnp.atleast_1d((v[0] - v[1] - (mu[0] - mu[1])) / (jnp.sqrt(2.0) * se[0])))
+        else:
+            parts.append(jnp.atleast_1d((v - mu) / sc))
+    if model.fit_offset:
+        om = jnp.asarray(prior.offset_mean_m, theta.dtype)
+        osd = jnp.asarray(prior.offset_sd_m, theta.dtype)
+        parts.append((off - om) / osd)
+    return jnp.concatenate(parts)
+
+
+def limb_residuals(
+    theta: Float[ArrayLike, " p"], data: LimbData, prior: LimbPrior, model: LimbModel
+) -> Float[Array, " n"]:
+    """Whitened residual vector whose half squared norm is the negative log posterior.
+
+    Blocks, in order: the band-passed acceleration residuals of the pelvis unit
+    ``(BP(D² p_sensor(θ)) − BP(a_measured)) / (σ √τ)`` (``σ = acc_noise_m_s2``,
+    ``τ = acc_corr_samples``) flattened ``(n_acc·3,)`` if ``use_acceleration``; the
+    known-distance residual ``(|Δp_xy(θ)| − D) / σ_D`` if ``data.has_distance``; the prior
+    residuals (side mean and side difference of each fitted per-side segment, each fitted
+    scalar, the lever arm).
+
+    Args:
+        theta: ``(p,)`` parameters in :func:`limb_parameter_names` order (m).
+    """
+    theta = jnp.asarray(theta)
+    parts = []
+    if model.use_acceleration:
+        sig = jnp.asarray(model.acc_noise_m_s2, theta.dtype) * jnp.sqrt(
+            jnp.asarray(model.acc_corr_samples, theta.dtype)
+        )
+        parts.append((_acc_residual(theta, data, prior, model) / sig).ravel())
+    if data.has_distance:
+        pel, _ = _sensor_path(theta, data, prior, model)
+        d = pel[-1, :2] - pel[0, :2]
+        dist = jnp.sqrt(jnp.sum(d * d))
+        parts.append(
+            jnp.atleast_1d(
+                (dist - data.distance_m.astype(theta.dtype))
+                / data.distance_sd_m.astype(theta.dtype)
+            )
+        )
+    parts.append(_prior_residual(theta, prior, model))
+    return jnp.concatenate(parts)
+
+
+def _bounds(model: LimbModel, dtype) -> tuple[Array, Array]:
+    rng = plausible_ranges_m()
+    lo, hi = [], []
+    for f in model.segments:
+        n = 2 if f in _PER_SIDE else 1
+        lo += [rng[f][0]] * n
+        hi += [rng[f][1]] * n
+    if model.fit_offset:
+        lo += [-0.5] * 3
+        hi += [0.5] * 3
+    return jnp.asarray(lo, dtype), jnp.asarray(hi, dtype)
+
+
+def limb_log_posterior(
+    theta: Float[ArrayLike, " p"], data: LimbData, prior: LimbPrior, model: LimbModel
+) -> Float[Array, ""]:
+    """Log posterior (up to a constant): ``−½ ‖limb_residuals‖²``; ``−inf`` outside the
+    plausible lengths of :func:`jaxmocap.plausible_ranges_m` (or a lever arm beyond 0.5 m)
+    and where the residuals are not finite, so emcee never sees a NaN. Pure: ``jit``,
+    ``vmap`` (over walkers) and ``grad`` (inside the support) apply.
+    """
+    theta = jnp.asarray(theta)
+    lo, hi = _bounds(model, theta.dtype)
+    inside = jnp.all((theta > lo) & (theta < hi))
+    # evaluate at a safe point outside the support, so the gradient there is finite (zero)
+    safe = jnp.where(inside, theta, jnp.clip(theta, lo, hi))
+    r = limb_residuals(safe, data, prior, model)
+    lp = -0.5 * jnp.sum(r * r)
+    ok = inside & jnp.isfinite(lp)
+    return jnp.where(ok, lp, -jnp.inf)
+
+
+# --------------------------------------------------------------------------------------------
+# MAP fit (optimistix)
+# --------------------------------------------------------------------------------------------
+
+
+class LimbFit(eqx.Module):
+    """Result of :func:`fit_limb_lengths`.
+
+    Attributes:
+        skeleton: the fitted :class:`~jaxmocap.Skeleton` (unfitted fields: prior mean).
+        theta: ``(p,)`` MAP parameters (:func:`limb_parameter_names` order).
+        offset_m: ``(3,)`` lever arm of the pelvis unit (pelvis frame, m).
+        cov: ``(p, p)`` Laplace covariance at the MAP (inverse Gauss–Newton Hessian).
+        sd: ``(p,)`` its standard deviations.
+        result: ``optx.RESULTS`` of the final solve (``successful`` or why not).
+        steps: ``()`` solver steps of the final solve.
+        acc_rms_m_s2: ``()`` RMS band-passed acceleration residual at the MAP.
+        model: the :class:`LimbModel` used last (with the estimated noise when
+            ``estimate_noise``): pass it to :func:`sample_limb_lengths`.
+        names: static parameter names.
+    """
+
+    skeleton: Skeleton
+    theta: Float[Array, " p"]
+    offset_m: Float[Array, " 3"]
+    cov: Float[Array, "p p"]
+    sd: Float[Array, " p"]
+    result: optx.RESULTS
+    steps: Array
+    acc_rms_m_s2: Float[Array, ""]
+    model: LimbModel
+    names: tuple[str, ...] = eqx.field(static=True)
+
+
+def _block_adjustment(r: Array, jac: Array, sigma: Array, block: int) -> Array:
+    """Magnitude adjustment of a likelihood whose residuals are correlated in time.
+
+    With ``H = Σ_t J_tᵀJ_t / σ²`` (the white-noise information) and the per-block scores
+    ``g_b = Σ_{t∈b} J_tᵀ r_t / σ²`` over blocks of ``block`` samples treated as independent,
+    the robust ("sandwich") covariance of the estimate is ``H⁻¹ (Σ_b g_b g_bᵀ) H⁻¹``; the
+    returned factor is the largest ratio of its variances to those of ``H⁻¹`` (≥ 1). Dividing
+    the log-likelihood by it makes the posterior at least as wide as the sandwich in every
+    parameter (the magnitude adjustment of composite likelihoods, Ribatet, Cooley & Davison
+    2012, doi:10.5705/ss.2009.248).
+
+    Args:
+        r: ``(n, 3)`` residuals; jac: ``(n, 3, p)`` their Jacobian; sigma: noise level.
+    """
+    n, _, p = jac.shape
+    nb = max(2, n // block)
+    use = nb * block if n >= 2 * block else n - n % nb
+    bl = use // nb
+    jr = jnp.einsum("tcp,tc->tp", jac[:use], r[:use]) / sigma**2
+    g = jnp.sum(jr.reshape(nb, bl, p), axis=1)
+    g = g - jnp.mean(g, axis=0, keepdims=True)
+    meat = g.T @ g * (nb / (nb - 1.0))
+    h = jnp.einsum("tcp,tcq->pq", jac, jac) / sigma**2
+    hinv = jnp.linalg.inv(h)
+    sand = hinv @ meat @ hinv
+    ratio = jnp.diagonal(sand) / jnp.diagonal(hinv)
+    return jnp.maximum(jnp.max(ratio), 1.0)
+
+
+def _solve(theta0, data, prior, model, max_steps):
+    dtype = theta0.dtype
+    tol = 1e-10 if dtype == jnp.float64 else 1e-5
+    solver = optx.LevenbergMarquardt(rtol=tol, atol=tol, linear_solver=lx.Normal(lx.Cholesky()))
+    fn = lambda th, args: limb_residuals(th, *args)
+    return optx.least_squares(
+        fn, solver, theta0, args=(data, prior, model), max_steps=max_steps, throw=False
+    )
+
+
+@eqx.filter_jit
+def _fit(data, prior, model, theta0, max_steps, estimate_noise, min_noise, block):
+    sol = _solve(theta0, data, prior, model, max_steps)
+    theta = sol.value
+    result, steps = sol.result, sol.stats["num_steps"]
+    if estimate_noise and model.use_acceleration:
+        acc_fn = lambda th: _acc_residual(th, data, prior, model)
+        r = acc_fn(theta)
+        sigma = jnp.maximum(jnp.sqrt(jnp.mean(r * r)), min_noise)
+        tau = _block_adjustment(r, jax.jacfwd(acc_fn)(theta), sigma, block)
+        model = eqx.tree_at(
+            lambda m: (m.acc_noise_m_s2, m.acc_corr_samples),
+            model,
+            (sigma.astype(theta.dtype), tau.astype(theta.dtype)),
+        )
+        sol2 = _solve(theta, data, prior, model, max_steps)
+        theta = sol2.value
+        result = optx.RESULTS.where(result == optx.RESULTS.successful, sol2.result, result)
+        steps = sol2.stats["num_steps"]
+    jac = jax.jacfwd(lambda th: limb_residuals(th, data, prior, model))(theta)
+    cov = jnp.linalg.inv(jac.T @ jac)
+    if model.use_acceleration:
+        rms = jnp.sqrt(jnp.mean(_acc_residual(theta, data, prior, model) ** 2))
+    else:
+        rms = jnp.asarray(jnp.nan, theta.dtype)
+    sk, off = theta_to_skeleton(theta, prior, model)
+    return sk, theta, off, cov, result, steps, rms, model
+
+
+def fit_limb_lengths(
+    data: LimbData,
+    prior: LimbPrior,
+    model: LimbModel = LimbModel(),
+    *,
+    theta0: ArrayLike | None = None,
+    max_steps: int = 100,
+    estimate_noise: bool = True,
+    min_noise_m_s2: float = 1e-3,
+    block_s: float = 1.0,
+    throw: bool = False,
+) -> LimbFit:
+    """MAP segment lengths of one walk: Levenberg–Marquardt (optimistix) on
+    :func:`limb_residuals`.
+
+    The solve is jit-compiled (``eqx.filter_jit``; the whole function can be wrapped in
+    another ``eqx.filter_jit`` or ``vmap``-ed over subjects with ``throw=False``). With
+    ``estimate_noise`` the noise level of the acceleration residuals and the magnitude
+    adjustment for their correlation (blocks of ``block_s`` treated as independent, see
+    ``_block_adjustment``) are estimated at a first MAP and the fit is repeated with them,
+    so that the prior and the known distance get their proper weight and ``cov`` and
+    :func:`sample_limb_lengths` are calibrated.
+
+    Args:
+        data: :func:`limb_data`.
+        prior: :func:`stature_prior`.
+        model: :class:`LimbModel` (what to fit, residual weights).
+        theta0: start (default: the prior mean).
+        max_steps: LM steps per solve.
+        estimate_noise: see above.
+        min_noise_m_s2: floor of the estimated noise (a perfect simulation gives ~0).
+        block_s: length of the blocks (s) treated as independent by the magnitude
+            adjustment (about one stride: gait errors repeat within a stride).
+        throw: raise (outside jit) when the solver did not succeed; otherwise check
+            ``fit.result``.
+
+    Returns:
+        :class:`LimbFit`, in the dtype of ``data``.
+    """
+    dtype = data.q_world_segment.dtype
+    if theta0 is None:
+        th0 = _theta_from(prior.mean, prior.offset_mean_m, model).astype(dtype)
+    else:
+        th0 = jnp.asarray(theta0, dtype)
+        p = len(limb_parameter_names(model))
+        if th0.shape != (p,):
+            raise ValueError(f"fit_limb_lengths: theta0 must have shape ({p},), got {th0.shape}")
+    if not (isinstance(block_s, int | float) and block_s > 0):
+        raise ValueError(f"fit_limb_lengths: block_s must be positive, got {block_s!r}")
+    block = max(2, int(round(block_s / float(data.dt_s))))
+    sk, theta, off, cov, result, steps, rms, model_out = _fit(
+        data,
+        prior,
+        model,
+        th0,
+        int(max_steps),
+        bool(estimate_noise),
+        float(min_noise_m_s2),
+        block,
+    )
+    fit = LimbFit(
+        skeleton=sk,
+        theta=theta,
+        offset_m=off,
+        cov=cov,
+        sd=jnp.sqrt(jnp.diagonal(cov)),
+        result=result,
+        steps=steps,
+        acc_rms_m_s2=rms,
+        model=model_out,
+        names=limb_parameter_names(model),
+    )
+    if throw:
+        fit = eqx.error_if(fit, result != optx.RESULTS.successful, "limb-length fit failed")
+    return fit
+
+
+# --------------------------------------------------------------------------------------------
+# posterior (emcee)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class LimbPosterior:
+    """Result of :func:`sample_limb_lengths` (NumPy).
+
+    Attributes:
+        names: parameter names.
+        samples: ``(N, p)`` flat posterior samples after burn-in and thinning.
+        log_prob: ``(N,)`` their log posterior.
+        chain: ``(n_steps, n_walkers, p)`` the full chain (burn-in included).
+        acceptance_fraction: ``(n_walkers,)``.
+        autocorr_time: ``(p,)`` integrated autocorrelation time (steps) from emcee
+            (``tol=0``: an estimate even on a short chain).
+        chain_too_short: ``n_steps − burn_in < 50 τ_max`` (emcee's rule of thumb): the
+            estimate of τ and the posterior tails are then unreliable.
+        message: human-readable statement of the above.
+        burn_in, thin: what was discarded and the thinning used.
+        mean, std: ``{name: value}`` posterior mean and standard deviation per parameter.
+    """
+
+    names: tuple[str, ...]
+    samples: np.ndarray
+    log_prob: np.ndarray
+    chain: np.ndarray
+    acceptance_fraction: np.ndarray
+    autocorr_time: np.ndarray
+    chain_too_short: bool
+    message: str
+    burn_in: int
+    thin: int
+    mean: dict[str, float]
+    std: dict[str, float]
+
+
+@eqx.filter_jit
+def _log_prob_batch(theta, data, prior, model):
+    return jax.vmap(lambda th: limb_log_posterior(th, data, prior, model))(theta)
+
+
+def sample_limb_lengths(
+    data: LimbData,
+    prior: LimbPrior,
+    model: LimbModel | None = None,
+    *,
+    fit: LimbFit | None = None,
+    n_walkers: int = 32,
+    n_steps: int = 1500,
+    burn_in: int | None = None,
+    thin: int | None = None,
+    seed: int = 0,
+    init_scale: float = 0.5,
+    progress: bool = False,
+) -> LimbPosterior:
+    """Sample the posterior of :func:`limb_log_posterior` with emcee's affine-invariant
+    ensemble sampler (Foreman-Mackey et al. 2013, doi:10.1086/670067).
+
+    The log posterior of all walkers is one jit-compiled, ``vmap``-ed JAX call per step
+    (``vectorize=True``). Walkers start in a Gaussian ball around the MAP (``fit``, computed
+    here if not given) with ``init_scale`` times the Laplace standard deviations.
+
+    Args:
+        data, prior: as for :func:`fit_limb_lengths`.
+        model: default ``fit.model`` (the model with the estimated noise).
+        fit: a :class:`LimbFit` of the same data (default: fitted here).
+        n_walkers: ≥ 2 × the number of parameters, even.
+        n_steps: steps per walker.
+        burn_in: discarded steps (default ``max(n_steps // 4, 3 τ_max)``, at most half).
+        thin: thinning (default ``max(1, τ_min // 2)``).
+        seed: seeds the starting ball and emcee's generator (same seed, same chain).
+        init_scale: width of the starting ball in Laplace standard deviations.
+        progress: emcee's progress bar (needs tqdm).
+
+    Returns:
+        :class:`LimbPosterior`.
+
+    Raises:
+        ValueError: bad ``n_walkers`` / ``n_steps`` / ``burn_in`` / ``thin`` (naming it), or a
+            starting ball outside the support.
+    """
+    try:
+        import emcee
+    except ImportError as e:  # pragma: no cover
+        raise ImportError("sample_limb_lengths needs emcee: pip install jaxmocap[mcmc]") from e
+    if fit is None:
+        fit = fit_limb_lengths(data, prior, model or LimbModel())
+    model = fit.model if model is None else model
+    names = limb_parameter_names(model)
+    p = len(names)
+    if fit.theta.shape != (p,):
+        raise ValueError(f"sample_limb_lengths: fit has {fit.theta.shape[0]} parameters, model {p}")
+    if not (isinstance(n_walkers, int) and n_walkers >= 2 * p and n_walkers % 2 == 0):
+        raise ValueError(
+            f"sample_limb_lengths: n_walkers must be an even integer >= 2 x {p} parameters, "
+            f"got {n_walkers!r}"
+        )
+    if not (isinstance(n_steps, int) and n_steps >= 10):
+        raise ValueError(f"sample_limb_lengths: n_steps must be an integer >= 10, got {n_steps!r}")
+    if burn_in is not None and not (isinstance(burn_in, int) and 0 <= burn_in < n_steps - 1):
+        raise ValueError(
+            f"sample_limb_lengths: burn_in must be an integer in [0, n_steps-1), got {burn_in!r}"
+        )
+    if thin is not None and not (isinstance(thin, int) and thin >= 1):
+        raise ValueError(f"sample_limb_lengths: thin must be a positive integer, got {thin!r}")
+    if not (init_scale > 0):
+        raise ValueError(f"sample_limb_lengths: init_scale must be positive, got {init_scale!r}")
+    dtype = data.q_world_segment.dtype
+    theta_map = np.asarray(fit.theta, dtype=float)
+    sd = np.asarray(fit.sd, dtype=float)
+    if not (np.isfinite(theta_map).all() and np.isfinite(sd).all()):
+        raise ValueError("sample_limb_lengths: the MAP fit is not finite (check fit.result)")
+
+    def log_prob(x: np.ndarray) -> np.ndarray:
+        return np.asarray(_log_prob_batch(jnp.asarray(x, dtype), data, prior, model), float)
+
+    rng = np.random.default_rng(seed)
+    p0 = theta_map[None, :] + init_scale * sd[None, :] * rng.standard_normal((n_walkers, p))
+    lp0 = log_prob(p0)
+    if not np.isfinite(lp0).all():
+        raise ValueError(
+            "sample_limb_lengths: some starting walkers are outside the support; lower init_scale"
+        )
+    sampler = emcee.EnsembleSampler(n_walkers, p, log_prob, vectorize=True)
+    sampler.random_state = np.random.RandomState(seed).get_state()
+    sampler.run_mcmc(p0, n_steps, progress=progress)
+    tau = np.asarray(sampler.get_autocorr_time(tol=0), dtype=float)
+    tau_max = float(np.nanmax(tau))
+    if burn_in is None:
+        burn_in = int(min(n_steps // 2, max(n_steps // 4, math.ceil(3 * tau_max))))
+    if thin is None:
+        thin = max(1, int(np.nanmin(tau) // 2))
+    kept = n_steps - burn_in
+    too_short = bool(kept < 50 * tau_max)
+    if too_short:
+        msg = (
+            f"chain too short: {kept} steps after burn-in < 50 x tau_max = {50 * tau_max:.0f}; "
+            f"run about {int(math.ceil(50 * tau_max + burn_in))} steps for reliable tails"
+        )
+    else:
+        msg = f"chain length ok: {kept} steps after burn-in >= 50 x tau_max ({tau_max:.1f})"
+    flat = sampler.get_chain(discard=burn_in, thin=thin, flat=True)
+    lp = sampler.get_log_prob(discard=burn_in, thin=thin, flat=True)
+    mean = flat.mean(axis=0)
+    std = flat.std(axis=0, ddof=1)
+    return LimbPosterior(
+        names=names,
+        samples=flat,
+        log_prob=lp,
+        chain=sampler.get_chain(),
+        acceptance_fraction=np.asarray(sampler.acceptance_fraction),
+        autocorr_time=tau,
+        chain_too_short=too_short,
+        message=msg,
+        burn_in=burn_in,
+        thin=thin,
+        mean={n: float(v) for n, v in zip(names, mean)},
+        std={n: float(v) for n, v in zip(names, std)},
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# propagation to distances and stride lengths
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class LengthPropagation:
+    """Walked distance and stride lengths implied by each parameter sample (NumPy).
+
+    Attributes:
+        distance_m: ``(N,)`` straight-line horizontal pelvis displacement, first → last sample.
+        path_length_m: ``(N,)`` horizontal pelvis path length.
+        stride_length_m: ``{"l": (N, S_l), "r": (N, S_r)}`` horizontal ankle displacement
+            between the middles of consecutive stances of each foot.
+        mean, std: ``{"distance_m", "path_length_m", "stride_length_m_l",
+            "stride_length_m_r"}``; for strides, the mean over strides of each stride's
+            posterior mean and standard deviation.
+    """
+
+    distance_m: np.ndarray
+    path_length_m: np.ndarray
+    stride_length_m: dict[str, np.ndarray]
+    mean: dict[str, float]
+    std: dict[str, float]
+
+
+def _stance_mids(stance: np.ndarray) -> np.ndarray:
+    s = np.concatenate([[False], stance > 0.5, [False]])
+    d = np.diff(s.astype(int))
+    starts = np.flatnonzero(d == 1)
+    ends = np.flatnonzero(d == -1)
+    return ((starts + ends - 1) // 2).astype(int)
+
+
+@eqx.filter_jit
+def _propagate(theta, data, prior, model, mids_l, mids_r):
+    from .._kinematics import forward_kinematics
+
+    def one(th):
+        sk, _ = theta_to_skeleton(th, prior, model)
+        q = data.q_world_segment.astype(th.dtype)
+        pel = fk_displacement(
+            sk, q, data.stance.astype(th.dtype), contact_softness_m=model.contact_softness_m
+        ).pelvis_m
+        d = pel[-1, :2] - pel[0, :2]
+        path = jnp.sum(jnp.sqrt(jnp.sum(jnp.diff(pel[:, :2], axis=0) ** 2, axis=-1)))
+        ankle = forward_kinematics(sk, q, pel).ankle  # (T, 2, 3)
+        out = []
+        for i, mids in enumerate((mids_l, mids_r)):
+            a = ankle[mids, i, :2]
+            out.append(jnp.sqrt(jnp.sum((a[1:] - a[:-1]) ** 2, axis=-1)))
+        return jnp.sqrt(jnp.sum(d * d)), path, out[0], out[1]
+
+    return jax.lax.map(one, theta)
+
+
+def propagate_lengths(
+    samples: Float[ArrayLike, "n p"],
+    data: LimbData,
+    prior: LimbPrior,
+    model: LimbModel,
+) -> LengthPropagation:
+    """Push parameter samples (e.g. ``LimbPosterior.samples``) through the anchored chain
+    (:func:`jaxmocap.displacement.fk_displacement`) to walked distance and stride lengths.
+
+    Stances shorter than 0.2 s·rate are ignored for the stride midpoints; strides span the
+    middles of consecutive stances of the same foot.
+    """
+    th = jnp.asarray(samples, data.q_world_segment.dtype)
+    p = len(limb_parameter_names(model))
+    if th.ndim != 2 or th.shape[1] != p:
+        raise ValueError(f"propagate_lengths: samples must be (N, {p}), got {tuple(th.shape)}")
+    st = np.asarray(data.stance)
+    min_len = max(1, int(round(0.2 / float(data.dt_s))))
+    mids = []
+    for i in range(2):
+        s = st[:, i] > 0.5
+        m = _stance_mids(s)
+        # drop short flickers and the standing periods at both ends (not a stride's stance)
+        s_pad = np.concatenate([[False], s, [False]])
+        d = np.diff(s_pad.astype(int))
+        lengths = np.flatnonzero(d == -1) - np.flatnonzero(d == 1)
+        m = m[lengths >= min_len]
+        mids.append(jnp.asarray(m, jnp.int32))
+    dist, path, sl, sr = _propagate(th, data, prior, model, mids[0], mids[1])
+    dist, path, sl, sr = (np.asarray(x) for x in (dist, path, sl, sr))
+    ddof = 1 if dist.shape[0] > 1 else 0  # one sample: a spread of 0, not a NaN
+    mean = {"distance_m": float(dist.mean()), "path_length_m": float(path.mean())}
+    std = {"distance_m": float(dist.std(ddof=ddof)), "path_length_m": float(path.std(ddof=ddof))}
+    for k, v in (("l", sl), ("r", sr)):
+        if v.size:
+            mean[f"stride_length_m_{k}"] = float(v.mean())
+            std[f"stride_length_m_{k}"] = float(v.std(ddof=ddof, axis=0).mean())
+    return LengthPropagation(dist, path, {"l": sl, "r": sr}, mean, std)
