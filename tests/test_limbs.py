@@ -186,15 +186,22 @@ def test_log_posterior_jit_vmap_grad(ideal, ideal_fit):
     batch = jnp.stack([th, th * 1.01, th * 0.99])
     vb = jax.vmap(f)(batch)
     np.testing.assert_allclose(vb, jnp.stack([f(b) for b in batch]), **tol(np.float64))
-    g = jax.grad(f)(th)
+    g = jax.jit(jax.grad(f))(th)
+    fj = jax.jit(f)
     eps = 1e-6
     fd = np.array(
-        [(f(th.at[i].add(eps)) - f(th.at[i].add(-eps))) / (2 * eps) for i in range(th.shape[0])]
+        [(fj(th.at[i].add(eps)) - fj(th.at[i].add(-eps))) / (2 * eps) for i in range(th.shape[0])]
     )
     np.testing.assert_allclose(np.asarray(g), fd, rtol=1e-4, atol=1e-3 * np.abs(fd).max())
-    # the residual Jacobian (what LM uses) agrees in forward and reverse mode
+    # the residual Jacobian (what LM uses, forward mode) agrees with reverse mode:
+    # u . (J v) == (J^T u) . v for random u, v
     r = lambda x: limb_residuals(x, data, prior, model)
-    np.testing.assert_allclose(jax.jacfwd(r)(th), jax.jacrev(r)(th), rtol=1e-8, atol=1e-8)
+    rng = np.random.default_rng(0)
+    v = jnp.asarray(rng.standard_normal(th.shape[0]))
+    r0, jv = jax.jvp(r, (th,), (v,))
+    u = jnp.asarray(rng.standard_normal(r0.shape[0]))
+    (jtu,) = jax.vjp(r, th)[1](u)
+    np.testing.assert_allclose(float(u @ jv), float(jtu @ v), rtol=1e-9)
     # outside the plausible lengths: -inf with a finite (zero) gradient, never NaN
     bad = th.at[0].set(-0.1)
     assert f(bad) == -jnp.inf
@@ -264,7 +271,7 @@ def test_theta_roundtrip_and_names():
     np.testing.assert_allclose(ratios.thigh_m, 0.245 * 1.75)
 
 
-def test_validation_errors(ideal):
+def test_validation_errors(ideal, ideal_fit):
     sk, h, tr, data = ideal
     q = np.asarray(data.q_world_segment)
     st = np.asarray(data.stance)
@@ -294,10 +301,9 @@ def test_validation_errors(ideal):
         stature_prior(1.75, cv=0.0)
     with pytest.raises(ValueError, match="LimbModel.segments"):
         LimbModel(segments=("femur",))
-    prior = stature_prior(h)
+    prior, model, fit = ideal_fit
     with pytest.raises(ValueError, match="theta0"):
-        fit_limb_lengths(data, prior, theta0=np.zeros(3))
-    fit = fit_limb_lengths(data, prior, LimbModel(), max_steps=3)
+        fit_limb_lengths(data, prior, model, theta0=np.zeros(3))
     with pytest.raises(ValueError, match="n_walkers"):
         sample_limb_lengths(data, prior, fit=fit, n_walkers=5, n_steps=20)
     with pytest.raises(ValueError, match="n_steps"):
