@@ -7,7 +7,21 @@ pelvis trajectory of every displacement method is compared with the simulator's 
 
 - (a) ``paper``: Gong & Ding Eq. 12-15 as printed; ``paper_abs``: its charitable reading;
 - (b) ``signed``: signed sagittal angles of the support leg;
-- (c) ``fk``: 3-D chain anchored on the stance foot (the default).
+- (c) ``fk``: 3-D chain anchored on the stance foot (the default);
+- (d) ``zupt``: the two foot INS alone (15-state ESKF, ZUPT), pelvis placed from them;
+- (d)+(c) ``fused``: both foot INS fused with the chain (inter-foot vector, foot attitude).
+
+Configurations: ``9D`` (uncalibrated units as the mpu6050 preset draws them, subject's own
+segment lengths from the sidecar), ``9D_calibrated`` (what a user does first: gyroscope bias
+from the standing second of each trial, and magnetometer hard/soft iron fitted by
+``jaxmocap.calibrate.fit_magnetometer`` to a *simulated calibration sweep* of the same units —
+the whole body tumbled through all orientations away from the floor's field, same seed so the
+same unit errors; the fitted, not the true, calibration is applied), ``9D_default_skeleton``
+(calibrated, but segment lengths from a 1.75 m default skeleton instead of the subject's) and
+``6D`` (no magnetometer).
+
+A diagnosis table (one walk per tester, straight) isolates the error sources with the truth:
+true vs estimated segment orientations, reference vs detected contacts.
 
 Errors are reported as estimated (world frame, heading errors count) and after the rotation
 about the start that best fits the truth (``rot``), as trajectory plots usually align them.
@@ -32,11 +46,15 @@ import dataclasses  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxmocap  # noqa: E402
+from jaxmocap import calibrate  # noqa: E402
+from jaxmocap._conventions import PLACEMENTS  # noqa: E402
 from jaxmocap._evaluate import trajectory_errors  # noqa: E402
 from jaxmocap._skeleton import default_skeleton  # noqa: E402
+from jaxmocap._trial import Trial  # noqa: E402
+from jaxmocap.displacement import fk_displacement  # noqa: E402
 from jaxmocap.orientation import VqfConfig  # noqa: E402
-from jaxmocap.pipeline import ProcessConfig, process  # noqa: E402
-from jaxmocap.sim import simulate_walk  # noqa: E402
+from jaxmocap.pipeline import ProcessConfig, _stance, process, support_contact  # noqa: E402
+from jaxmocap.sim import KinematicMotion, sensor_model, simulate_motion, simulate_walk  # noqa: E402
 from jaxmocap.sim._gait import GaitParams  # noqa: E402
 from jaxmocap.sim._routes import circle, straight  # noqa: E402
 
@@ -46,6 +64,76 @@ PAPER = {
     "circle": "abstract: RMSE 1.3 m on circular routes",
 }
 TESTERS = [(1.62, 11, 116.0), (1.75, 22, 110.0), (1.88, 33, 104.0)]  # height m, seed, cadence
+METHODS = ("paper", "paper_abs", "signed", "fk", "zupt", "fused")
+
+
+def _tumble_motion(duration_s: float = 30.0, rate_hz: float = 400.0) -> KinematicMotion:
+    """The whole body (all joints neutral) tumbled through all orientations 1.5 m above the
+    floor: the magnetometer calibration sweep of every unit at once."""
+    t = np.arange(int(duration_s * rate_hz)) / rate_hz
+    u = t / duration_s
+    yaw = 2 * np.pi * 6 * u  # six turns
+    pitch = np.pi * np.sin(2 * np.pi * 1.5 * u) * 0.95  # nods through ±171°
+    roll = 0.5 * np.pi * np.sin(2 * np.pi * 0.7 * u)
+    q = np.asarray(jaxmocap.quat_from_euler(np.stack([roll, pitch, yaw], -1)))
+    q = np.repeat(q[:, None], len(PLACEMENTS), axis=1)
+    pos = np.tile([0.0, 0.0, 1.5], (t.size, 1))
+    return KinematicMotion(t, pos, q, None)
+
+
+def calibrate_trial(trial: Trial, sk, noise: str, seed: int, rate_hz: float) -> tuple[Trial, dict]:
+    """Gyroscope bias from the standing start, magnetometer iron from a simulated sweep."""
+    model = sensor_model(noise).without("mag_disturbance")
+    sweep = simulate_motion(sk, _tumble_motion(), model, rate_hz, seed)
+    n_stand = int(0.8 * rate_hz)
+    sensors, info = {}, {}
+    for p in PLACEMENTS:
+        s = trial.sensors[p]
+        fit = calibrate.fit_magnetometer(np.asarray(sweep.sensors[p].mag))
+        mag = np.asarray(calibrate.apply_mag(fit.calibration, np.asarray(s.mag)))
+        gyr = np.asarray(s.gyr)
+        bias = gyr[:n_stand].mean(axis=0)
+        sensors[p] = {"acc": np.asarray(s.acc), "gyr": gyr - bias, "mag": mag}
+        true_hi = np.asarray(trial.meta["simulator"]["sensor_errors"]["hard_iron_uT"][p])
+        true_bg = np.asarray(trial.meta["simulator"]["sensor_errors"]["gyr_bias"][p])
+        info[p] = {
+            "hard_iron_error_uT": float(
+                np.linalg.norm(np.asarray(fit.calibration.hard_iron) - true_hi)
+            ),
+            "gyr_bias_error_dps": float(np.rad2deg(np.linalg.norm(bias - true_bg))),
+        }
+    ref = {k: np.asarray(v) for k, v in trial.reference.items()}
+    return Trial.from_arrays(
+        np.asarray(trial.time_s), sensors, reference=ref, meta=trial.meta
+    ), info
+
+
+def without_lengths(trial: Trial) -> Trial:
+    meta = dict(trial.meta)
+    meta["subject"] = {"id": meta["subject"].get("id", "sim")}
+    return Trial.from_arrays(
+        np.asarray(trial.time_s),
+        {
+            p: {"acc": np.asarray(s.acc), "gyr": np.asarray(s.gyr), "mag": np.asarray(s.mag)}
+            for p, s in trial.sensors.items()
+        },
+        reference={k: np.asarray(v) for k, v in trial.reference.items()},
+        meta=meta,
+    )
+
+
+def diagnose(trial: Trial, sk, res, cfg) -> dict:
+    """FK error with truth substituted for one input at a time (straight walk)."""
+    ref = np.asarray(trial.reference["pelvis_m"])
+    q_true = np.stack([np.asarray(trial.reference[f"{p}_q"]) for p in PLACEMENTS], 1)
+    c_ref = np.stack([np.asarray(trial.reference[f"contact_{s}"]) > 0.5 for s in "lr"], -1)
+    zv = _stance(cfg, trial, trial.sampling_rate_hz, [])
+    out = {}
+    for qn, q in (("true_q", q_true), ("est_q", res.q_world_segment)):
+        for cn, c in (("ref_contact", c_ref), ("shoe_support", support_contact(zv))):
+            e = trajectory_errors(np.asarray(fk_displacement(sk, q, c).pelvis_m), ref)
+            out[f"{qn}+{cn}"] = e
+    return out
 
 
 def main() -> None:
@@ -53,18 +141,21 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="one tester, 20 m, for a smoke run")
     ap.add_argument("--noise", default="mpu6050", choices=("ideal", "mpu6050", "noisy"))
     ap.add_argument("--rate-hz", type=float, default=100.0)
+    ap.add_argument("--reps", type=int, default=3, help="straight routes per tester")
     args = ap.parse_args()
     length = 20.0 if args.quick else 50.0
     testers = TESTERS[:1] if args.quick else TESTERS
-    routes = [("straight", i, straight(length)) for i in range(1 if args.quick else 3)]
+    routes = [("straight", i, straight(length)) for i in range(1 if args.quick else args.reps)]
     routes.append(("circle", 0, circle(5.0)))
     configs = {
         "9D": ProcessConfig(),
-        "9D_standing_align": ProcessConfig(alignment="standing"),
+        "9D_calibrated": ProcessConfig(),
+        "9D_default_skeleton": ProcessConfig(),
         "6D": ProcessConfig(orientation=dataclasses.replace(VqfConfig(), use_mag=False)),
-        "9D_ref_contact": ProcessConfig(stance="reference"),
     }
     rows = []
+    diag_rows = []
+    cal_info = []
     for ti, (height, seed, cadence) in enumerate(testers):
         sk = default_skeleton(height)
         for kind, rep, route in routes:
@@ -73,9 +164,20 @@ def main() -> None:
             trial = simulate_walk(sk, gp, route, args.noise, args.rate_hz, seed + 100 * rep)
             t_sim = time.perf_counter() - t0
             ref = np.asarray(trial.reference["pelvis_m"])
+            cal, info = calibrate_trial(trial, sk, args.noise, seed + 100 * rep, args.rate_hz)
+            cal_info.append(info)
+            inputs = {
+                "9D": trial,
+                "9D_calibrated": cal,
+                "9D_default_skeleton": without_lengths(cal),
+                "6D": trial,
+            }
             for cname, cfg in configs.items():
                 t0 = time.perf_counter()
-                res = process(trial, cfg)
+                res = process(inputs[cname], cfg)
+                if kind == "straight" and rep == 0 and cname in ("9D", "9D_calibrated"):
+                    for k, e in diagnose(inputs[cname], sk, res, cfg).items():
+                        diag_rows.append({"tester": ti + 1, "config": cname, "case": k, **e})
                 t_proc = time.perf_counter() - t0
                 for method, est in res.displacements.items():
                     e = trajectory_errors(est, ref)
@@ -94,13 +196,15 @@ def main() -> None:
                     )
                 print(
                     f"tester {ti + 1} {kind} {rep + 1} {cname}: fk final "
-                    f"{[r for r in rows if r['method'] == 'fk'][-1]['final_error_pct']:.2f} %",
+                    f"{[r for r in rows if r['method'] == 'fk'][-1]['final_error_pct']:.2f} %, "
+                    "fused "
+                    f"{[r for r in rows if r['method'] == 'fused'][-1]['final_error_pct']:.2f} %",
                     flush=True,
                 )
     summary = {}
     for kind in ("straight", "circle"):
         for cname in configs:
-            for method in ("paper", "paper_abs", "signed", "fk"):
+            for method in METHODS:
                 sel = [
                     r
                     for r in rows
@@ -133,6 +237,7 @@ def main() -> None:
         "noise": args.noise,
         "rate_hz": args.rate_hz,
         "length_m": length,
+        "straight_reps": len(routes) - 1,
         "paper": PAPER,
     }
     name = (
@@ -142,7 +247,16 @@ def main() -> None:
     )
     OUT.mkdir(exist_ok=True)
     (OUT / f"{name}.json").write_text(
-        json.dumps({"meta": meta, "summary": summary, "rows": rows}, indent=1)
+        json.dumps(
+            {
+                "meta": meta,
+                "summary": summary,
+                "rows": rows,
+                "diagnosis": diag_rows,
+                "calibration": cal_info,
+            },
+            indent=1,
+        )
     )
     lines = [
         f"# Root displacement on simulated walks ({args.noise} sensors, {args.rate_hz:g} Hz)",
@@ -165,6 +279,44 @@ def main() -> None:
             f"{a['final_error_rot_pct']:.2f} | {a['rmse_rot_m']:.2f} | "
             f"{a['distance_error_pct']:+.2f} |"
         )
+    lines += [
+        "",
+        "## Diagnosis: FK (c) with truth substituted (straight walk 1 of each tester; mean)",
+        "",
+        "Labelled truth inputs: `true_q` = the simulator's segment orientations, `ref_contact` ="
+        " the simulator's foot contacts; `shoe_support` = the pipeline's SHOE stance extended "
+        "to support (the default).",
+        "",
+        "| config | case | final err (%) | final rot (%) | heading offset (deg) "
+        "| path length err (%) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for cname in ("9D", "9D_calibrated"):
+        for case in sorted({r["case"] for r in diag_rows}):
+            sel = [r for r in diag_rows if r["config"] == cname and r["case"] == case]
+            if sel:
+                m = {
+                    k: float(np.mean([r[k] for r in sel]))
+                    for k in (
+                        "final_error_pct",
+                        "final_error_rot_pct",
+                        "heading_offset_deg",
+                        "distance_error_pct",
+                    )
+                }
+                lines.append(
+                    f"| {cname} | {case} | {m['final_error_pct']:.2f} | "
+                    f"{m['final_error_rot_pct']:.2f} | "
+                    f"{m['heading_offset_deg']:+.2f} | {m['distance_error_pct']:+.2f} |"
+                )
+    hi = [v["hard_iron_error_uT"] for c in cal_info for v in c.values()]
+    bg = [v["gyr_bias_error_dps"] for c in cal_info for v in c.values()]
+    lines += [
+        "",
+        f"Calibration quality over all units and trials: hard-iron error after the fit "
+        f"median {np.median(hi):.2f} µT (max {np.max(hi):.2f}); gyroscope bias error after the "
+        f"standing estimate median {np.median(bg):.3f} °/s (max {np.max(bg):.3f}).",
+    ]
     (OUT / f"{name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -39,9 +39,11 @@ from ._rotations import (
 from ._skeleton import Skeleton, default_skeleton, skeleton_from_dict
 from ._trial import Trial
 from .displacement import (
+    FusedConfig,
     ZuptConfig,
     fk_displacement,
     foot_strides,
+    fused_displacement,
     paper_displacement,
     pelvis_heading,
     signed_displacement,
@@ -52,7 +54,7 @@ from .orientation import VqfConfig, run_batched
 
 __all__ = ["ProcessConfig", "Result", "process", "result_columns", "write_results", "summary"]
 
-DISPLACEMENT_METHODS = ("fk", "signed", "paper", "paper_abs")
+DISPLACEMENT_METHODS = ("fk", "fused", "zupt", "signed", "paper", "paper_abs")
 
 
 class ProcessConfig(eqx.Module):
@@ -65,9 +67,11 @@ class ProcessConfig(eqx.Module):
             method of record's accelerometer norm) or ``"reference"`` (the trial's
             ``contact_l/r`` reference columns, for isolating other stages).
         shoe, paper: detector parameters.
-        displacement: ``"fk"`` (3-D chain from the stance foot), ``"signed"``, ``"paper"``
-            (Eq. 12–15 as printed) or ``"paper_abs"``; every method is also reported in
-            :attr:`Result.displacements` for comparison.
+        displacement: ``"fk"`` (3-D chain from the stance foot), ``"fused"`` (both foot INS
+            fused with the chain, :func:`jaxmocap.displacement.fused_displacement`),
+            ``"zupt"`` (the two foot INS alone, pelvis placed from them through the chain),
+            ``"signed"``, ``"paper"`` (Eq. 12–15 as printed) or ``"paper_abs"``; every method
+            is also reported in :attr:`Result.displacements` for comparison.
         alignment: ``"functional"`` (default for seven-sensor trials: segment z from gravity in
             the standing pose, thigh/shank/foot y from their walking rotation axis, pelvis
             forward from the walking direction — :func:`jaxmocap.orientation.align_segments`;
@@ -81,6 +85,7 @@ class ProcessConfig(eqx.Module):
         standing_s: length of the still standing period at the start (s).
         flat_ground: level walking (anchors on the floor plane).
         zupt: foot INS noise parameters (foot-only trials).
+        fused: parameters of the fused method (its own foot INS parameters included).
     """
 
     orientation: Any = VqfConfig()
@@ -93,6 +98,7 @@ class ProcessConfig(eqx.Module):
     standing_s: float = eqx.field(static=True, default=1.0)
     flat_ground: bool = eqx.field(static=True, default=True)
     zupt: ZuptConfig = ZuptConfig()
+    fused: FusedConfig = FusedConfig()
 
     def __check_init__(self):
         if self.stance not in ("shoe", "paper", "reference"):
@@ -148,6 +154,9 @@ class Result:
 # --------------------------------------------------------------------------------------------
 # stages
 # --------------------------------------------------------------------------------------------
+
+
+_fused_jit = eqx.filter_jit(fused_displacement)
 
 
 @eqx.filter_jit
@@ -395,6 +404,17 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
         support = support_contact(zv)
         fk = fk_displacement(sk, q_wg, support, flat_ground=config.flat_ground)
         displacements["fk"] = np.asarray(fk.pelvis_m)
+        ifeet = [placements.index("foot_l"), placements.index("foot_r")]
+        q_ws_feet = np.asarray(quat_mul(q_wg[:, ifeet], quat_conj(q_sg[ifeet])[None]))
+        offsets = trial.meta.get("sensor_offset_m") or {}
+        off = np.array([offsets.get(f, [0.0, 0.0, 0.0]) for f in ("foot_l", "foot_r")], float)
+        fargs = (sk, q_wg, acc[:, ifeet], gyr[:, ifeet], zv.astype(float), dt)
+        for name, fcfg in (
+            ("fused", config.fused),
+            ("zupt", dataclasses.replace(config.fused, use_chain=False, use_attitude=False)),
+        ):
+            fu = _fused_jit(*fargs, config=fcfg, q_world_sensor_feet=q_ws_feet, sensor_offset_m=off)
+            displacements[name] = np.asarray(fu.pelvis_m)
         displacements["signed"] = np.asarray(signed_displacement(sk, q_wg, support))
         displacements["paper"] = np.asarray(paper_displacement(sk, q_wg, support, mode="printed"))
         displacements["paper_abs"] = np.asarray(paper_displacement(sk, q_wg, support, mode="abs"))

@@ -2,12 +2,19 @@
 
 - :mod:`._root`: the paper's support-leg method (Eq. 12-15), a signed version, and 3-D forward
   kinematics anchored on the stance foot.
-- :mod:`._zupt`: zero-velocity-aided foot INS (per foot).
+- :mod:`._zupt`: zero-velocity-aided foot INS (per foot; optional accelerometer-bias states and
+  level-floor prior).
+- :mod:`._fused`: both feet's INS fused with the leg chain (inter-foot vector and foot attitude
+  as measurements) — method (d)+(c).
 """
 
 from ._foot import FootStrides as FootStrides
 from ._foot import foot_strides as foot_strides
 from ._foot import stance_runs as stance_runs
+from ._fused import FusedConfig as FusedConfig
+from ._fused import FusedTrajectory as FusedTrajectory
+from ._fused import chain_foot_sensors as chain_foot_sensors
+from ._fused import fused_displacement as fused_displacement
 from ._root import FkTrajectory as FkTrajectory
 from ._root import fk_displacement as fk_displacement
 from ._root import paper_displacement as paper_displacement

@@ -4,14 +4,25 @@ A strapdown integration of one foot IMU in the ENU world frame, corrected whenev
 in stance by the pseudo-measurement "velocity is zero" (Foxlin, IEEE CG&A 25(6), 2005,
 doi:10.1109/MCG.2005.140; Nilsson, Skog, Händel, Rantakokko, "Foot-mounted INS for everybody —
 an open-source embedded implementation", IEEE/ION PLANS 2012, doi:10.1109/PLANS.2012.6236875).
-The error state is ``δx = (δp, δv, δθ)`` (position, velocity, global attitude error, 9 states);
-attitude errors are applied on the left, ``q ← exp(δθ) ⊗ q``. Heading is unobservable from
-ZUPTs: it drifts with the gyro bias; combine with a heading reference where one exists.
+The error state is ``δx = (δp, δv, δθ, δb_a, δb_g)`` (position, velocity, global attitude
+error, accelerometer and gyroscope bias; 15 states); attitude errors are applied on the left,
+``q ← exp(δθ) ⊗ q``, and the biases are subtracted from the readings, ``f = acc − b_a``,
+``ω = gyr − b_g``. With ``acc_bias_std = gyr_bias_std = 0`` (the default) the bias states
+stay at zero and the filter is the classic 9-state one. The specific force of each interval
+is rotated with the attitude at the interval's midpoint (the end-point attitude lags a foot
+that pitches at up to 10 rad/s in swing and overestimated strides by about 1 % at 100 Hz).
+Heading is unobservable from ZUPTs: it drifts with the gyro bias; combine with a heading
+reference where one exists (:func:`~jaxmocap.displacement.fused_displacement` does).
 
 Stance comes in as a weight per sample in ``[0, 1]``: 1 applies a full ZUPT with noise
 ``sigma_zupt``, ``w`` in between inflates the measurement noise to ``sigma_zupt² / w`` (a soft,
 differentiable ZUPT for fitting detector parameters), 0 skips the update. A boolean stance mask
 is the special case of 0/1 weights.
+
+``level_floor`` adds a second pseudo-measurement at every zero-velocity sample: the foot's height
+equals its starting height with std ``sigma_floor`` (level walking). It bounds the vertical
+drift that ZUPTs alone leave (velocity errors in swing integrate into height); do not use it on
+stairs or slopes.
 """
 
 from __future__ import annotations
@@ -35,6 +46,8 @@ from .._rotations import (
 
 __all__ = ["ZuptConfig", "ZuptState", "ZuptOutput", "zupt_init", "zupt_step", "zupt_run"]
 
+N_ERR = 15  # error states per foot: δp, δv, δθ, δb_a, δb_g
+
 
 class ZuptConfig(eqx.Module):
     """Noise parameters of the foot INS (all traced: they can be fitted).
@@ -43,32 +56,53 @@ class ZuptConfig(eqx.Module):
         sigma_acc: accelerometer white noise (m/s² per sample) driving velocity uncertainty.
         sigma_gyr: gyroscope white noise (rad/s per sample) driving attitude uncertainty.
         sigma_zupt: zero-velocity measurement std (m/s); the foot is never perfectly still.
+        acc_bias_std: prior std of the accelerometer bias (m/s², per axis); 0 disables the
+            bias states (classic 9-state filter).
+        acc_bias_rw: random walk of the accelerometer bias (m/s²/√s).
+        gyr_bias_std: prior std of the gyroscope bias (rad/s, per axis); 0 disables them.
+        gyr_bias_rw: random walk of the gyroscope bias (rad/s/√s).
+        sigma_floor: std (m) of the level-floor height measurement at zero-velocity samples.
         gravity: local gravity magnitude (m/s²).
+        level_floor: apply the level-floor height measurement (static).
         init_tilt_samples: how many leading samples (assumed still) set the initial tilt (static).
     """
 
     sigma_acc: Float[Array, ""] | float = 0.5
     sigma_gyr: Float[Array, ""] | float = 0.01
     sigma_zupt: Float[Array, ""] | float = 0.01
+    acc_bias_std: Float[Array, ""] | float = 0.0
+    acc_bias_rw: Float[Array, ""] | float = 0.0
+    gyr_bias_std: Float[Array, ""] | float = 0.0
+    gyr_bias_rw: Float[Array, ""] | float = 0.0
+    sigma_floor: Float[Array, ""] | float = 0.01
     gravity: Float[Array, ""] | float = GRAVITY_M_S2
+    level_floor: bool = eqx.field(static=True, default=False)
     init_tilt_samples: int = eqx.field(static=True, default=20)
 
 
 class ZuptState(NamedTuple):
+    """Nominal state of one foot and the error covariance ``P (15, 15)``
+    (order δp, δv, δθ, δb_a, δb_g); ``floor_z`` is the level-floor height (m)."""
+
     pos: Float[Array, "3"]
     vel: Float[Array, "3"]
     q: Float[Array, "4"]
-    P: Float[Array, "9 9"]
+    P: Float[Array, "15 15"]
+    acc_bias: Float[Array, "3"]
+    floor_z: Float[Array, ""]
+    gyr_bias: Float[Array, "3"]
 
 
 class ZuptOutput(NamedTuple):
     """Per-sample results, each ``(T, ...)``: position (m, world ENU), velocity (m/s),
-    ``q_world_sensor`` and the position standard deviation (m)."""
+    ``q_world_sensor``, the position standard deviation (m) and the accelerometer bias
+    estimate (m/s², sensor frame)."""
 
     pos: Float[Array, "time 3"]
     vel: Float[Array, "time 3"]
     q: Float[Array, "time 4"]
     pos_std: Float[Array, "time 3"]
+    acc_bias: Float[Array, "time 3"]
 
 
 def _skew(v: Array) -> Array:
@@ -83,30 +117,146 @@ def _skew(v: Array) -> Array:
     )
 
 
-def zupt_init(
-    config: ZuptConfig, acc: ArrayLike, heading_rad: ArrayLike = 0.0, pos: ArrayLike | None = None
-) -> ZuptState:
-    """Initial state: tilt from the mean of the first ``init_tilt_samples`` accelerometer
-    samples (the foot must be still there), the given heading, zero velocity.
-
-    Args:
-        acc: ``(T, 3)`` specific force (m/s²); only the leading samples are used.
-        heading_rad: initial yaw about world ``z`` (rad), e.g. from a magnetometer.
-        pos: initial world position (m), default the origin.
-    """
-    acc = jnp.asarray(acc)
-    if acc.ndim != 2 or acc.shape[-1] != 3:
-        raise ValueError(f"acc must have shape (T, 3), got {tuple(acc.shape)}")
+def initial_attitude(config: ZuptConfig, acc: Array, heading_rad: ArrayLike) -> Array:
+    """``q_world_sensor`` from the mean of the leading still samples and a heading (rad)."""
     n = min(config.init_tilt_samples, acc.shape[0])
     f0 = jnp.mean(acc[:n], axis=0)
     up = jnp.asarray([0.0, 0.0, 1.0], dtype=acc.dtype)
     q_tilt = quat_from_two_vectors(f0, up)  # rotates the measured "up" onto world up
     yaw = jnp.asarray(heading_rad, dtype=acc.dtype)
     q_yaw = jnp.stack([jnp.cos(yaw / 2), 0.0 * yaw, 0.0 * yaw, jnp.sin(yaw / 2)])
-    q = quat_mul(q_yaw, q_tilt)
+    return quat_mul(q_yaw, q_tilt)
+
+
+def initial_covariance(config: ZuptConfig, dtype) -> Array:
+    """``(15, 15)`` initial error covariance: still, level, known position; bias priors."""
+    sb = jnp.asarray(config.acc_bias_std, dtype) ** 2
+    sg = jnp.asarray(config.gyr_bias_std, dtype) ** 2
+    d = jnp.concatenate(
+        [
+            jnp.asarray([1e-8] * 3 + [1e-6] * 3 + [1e-4, 1e-4, 1e-8], dtype),
+            jnp.full((3,), sb),
+            jnp.full((3,), sg),
+        ]
+    )
+    return jnp.diag(d)
+
+
+def zupt_init(
+    config: ZuptConfig, acc: ArrayLike, heading_rad: ArrayLike = 0.0, pos: ArrayLike | None = None
+) -> ZuptState:
+    """Initial state: tilt from the mean of the first ``init_tilt_samples`` accelerometer
+    samples (the foot must be still there), the given heading, zero velocity and bias.
+
+    Args:
+        acc: ``(T, 3)`` specific force (m/s²); only the leading samples are used.
+        heading_rad: initial yaw about world ``z`` (rad), e.g. from a magnetometer.
+        pos: initial world position (m), default the origin; its height is the level floor.
+    """
+    acc = jnp.asarray(acc)
+    if acc.ndim != 2 or acc.shape[-1] != 3:
+        raise ValueError(f"acc must have shape (T, 3), got {tuple(acc.shape)}")
+    q = initial_attitude(config, acc, heading_rad)
     p0 = jnp.zeros(3, acc.dtype) if pos is None else jnp.asarray(pos, dtype=acc.dtype)
-    P = jnp.diag(jnp.asarray([1e-8] * 3 + [1e-6] * 3 + [1e-4, 1e-4, 1e-8], dtype=acc.dtype))
-    return ZuptState(p0, jnp.zeros(3, acc.dtype), q, P)
+    P = initial_covariance(config, acc.dtype)
+    z3 = jnp.zeros(3, acc.dtype)
+    return ZuptState(p0, z3, q, P, z3, p0[2], z3)
+
+
+def propagate(
+    config: ZuptConfig,
+    pos: Array,
+    vel: Array,
+    q: Array,
+    acc_bias: Array,
+    gyr_bias: Array,
+    acc: Array,
+    gyr: Array,
+    dt: Array,
+) -> tuple[Array, Array, Array, Array, Array]:
+    """Strapdown step of one foot: ``(pos, vel, q, F (15, 15), Q (15, 15))``.
+
+    Attitude update ``q ← q ⊗ exp((gyr − b_g) dt)``, specific force ``acc − b_a`` rotated into
+    the world with the midpoint attitude, gravity removed; ``F`` and ``Q`` propagate the error
+    state."""
+    dtype = acc.dtype
+    g = jnp.asarray(config.gravity, dtype)
+    w_dt = (gyr - gyr_bias) * dt
+    q_mid = quat_normalize(quat_mul(q, quat_exp(0.5 * w_dt)))
+    q = quat_normalize(quat_mul(q, quat_exp(w_dt)))
+    f_world = quat_rotate(q_mid, acc - acc_bias)
+    a_world = f_world - jnp.stack([0.0 * g, 0.0 * g, g])
+    pos_n = pos + vel * dt + 0.5 * a_world * dt * dt
+    vel_n = vel + a_world * dt
+    eye = jnp.eye(3, dtype=dtype)
+    zero = jnp.zeros((3, 3), dtype)
+    R_ws = quat_to_matrix(q)
+    F = jnp.block(
+        [
+            [eye, eye * dt, zero, zero, zero],
+            [zero, eye, -_skew(f_world) * dt, -R_ws * dt, zero],
+            [zero, zero, eye, zero, -R_ws * dt],
+            [zero, zero, zero, eye, zero],
+            [zero, zero, zero, zero, eye],
+        ]
+    )
+    sa = jnp.asarray(config.sigma_acc, dtype)
+    sg = jnp.asarray(config.sigma_gyr, dtype)
+    sb = jnp.asarray(config.acc_bias_rw, dtype)
+    sbg = jnp.asarray(config.gyr_bias_rw, dtype)
+    # R R^T = I: isotropic white noise stays isotropic in the world frame
+    Q = jnp.diag(
+        jnp.concatenate(
+            [
+                jnp.zeros(3, dtype),
+                jnp.full((3,), sa**2 * dt**2),
+                jnp.full((3,), sg**2 * dt**2),
+                jnp.full((3,), sb**2 * dt),
+                jnp.full((3,), sbg**2 * dt),
+            ]
+        )
+    )
+    return pos_n, vel_n, q, F, Q
+
+
+def kalman_update(
+    P: Array, dx: Array, H: Array, innovation: Array, R: Array, active: Array
+) -> tuple[Array, Array]:
+    """One (sequential) Kalman update of an error state.
+
+    ``innovation`` is ``z − h(nominal)`` (the measurement minus its prediction from the
+    nominal state); the already accumulated correction ``dx`` is accounted for, so several
+    updates can run before the correction is injected. Joseph form. Skipped where not
+    ``active`` (values and gradients pass through unchanged).
+
+    Returns:
+        ``(dx, P)`` updated.
+    """
+    S = H @ P @ H.T + R
+    K = jnp.linalg.solve(S, H @ P).T  # P H^T S^-1 (S, P symmetric)
+    dx_u = dx + K @ (innovation - H @ dx)
+    I_KH = jnp.eye(P.shape[0], dtype=P.dtype) - K @ H
+    P_u = I_KH @ P @ I_KH.T + K @ R @ K.T
+    return jnp.where(active, dx_u, dx), jnp.where(active, P_u, P)
+
+
+def soft_noise(sigma: Array, weight: Array, dtype) -> tuple[Array, Array]:
+    """``(active, sigma² / w)`` for a soft measurement of weight ``w`` in ``[0, 1]``."""
+    w = jnp.clip(jnp.asarray(weight, dtype), 0.0, 1.0)
+    active = w > 1e-6
+    w_safe = jnp.where(active, w, 1.0)
+    return active, jnp.asarray(sigma, dtype) ** 2 / w_safe
+
+
+def inject(pos, vel, q, acc_bias, gyr_bias, dx):
+    """Apply an error-state correction ``dx (15,)`` to one foot's nominal state."""
+    return (
+        pos + dx[:3],
+        vel + dx[3:6],
+        quat_normalize(quat_mul(quat_exp(dx[6:9]), q)),
+        acc_bias + dx[9:12],
+        gyr_bias + dx[12:15],
+    )
 
 
 def zupt_step(
@@ -116,62 +266,29 @@ def zupt_step(
     gyr: Array,
     dt: Array,
     weight: Array,
-) -> tuple[ZuptState, tuple[Array, Array, Array, Array]]:
+) -> tuple[ZuptState, tuple[Array, Array, Array, Array, Array]]:
     """One propagation (gyro/accelerometer at this sample over ``dt``) and, when
-    ``weight > 0``, a zero-velocity update. Pure; the live path can call it sample by sample."""
+    ``weight > 0``, a zero-velocity update (and the level-floor update if configured). Pure;
+    the live path can call it sample by sample."""
     dtype = acc.dtype
-    g = jnp.asarray(config.gravity, dtype)
-    # --- propagate the nominal state (first-order attitude, trapezoid-free velocity)
-    q = quat_normalize(quat_mul(state.q, quat_exp(gyr * dt)))
-    f_world = quat_rotate(q, acc)
-    a_world = f_world - jnp.stack([0.0 * g, 0.0 * g, g])
-    vel = state.vel + a_world * dt
-    pos = state.pos + state.vel * dt + 0.5 * a_world * dt * dt
-    # --- propagate the error covariance
-    eye = jnp.eye(3, dtype=dtype)
-    zero = jnp.zeros((3, 3), dtype)
-    F = jnp.block(
-        [
-            [eye, eye * dt, zero],
-            [zero, eye, -_skew(f_world) * dt],
-            [zero, zero, eye],
-        ]
-    )
-    R_ws = quat_to_matrix(q)
-    sa = jnp.asarray(config.sigma_acc, dtype)
-    sg = jnp.asarray(config.sigma_gyr, dtype)
-    Gv = R_ws * dt
-    Gq = -R_ws * dt
-    Q = jnp.block(
-        [
-            [zero, zero, zero],
-            [zero, sa**2 * (Gv @ Gv.T), zero],
-            [zero, zero, sg**2 * (Gq @ Gq.T)],
-        ]
+    pos, vel, q, F, Q = propagate(
+        config, state.pos, state.vel, state.q, state.acc_bias, state.gyr_bias, acc, gyr, dt
     )
     P = F @ state.P @ F.T + Q
-    # --- zero-velocity update with noise sigma^2 / weight (skipped at weight 0)
-    w = jnp.clip(jnp.asarray(weight, dtype), 0.0, 1.0)
-    active = w > 1e-6
-    w_safe = jnp.where(active, w, 1.0)
-    sz = jnp.asarray(config.sigma_zupt, dtype)
-    H = jnp.concatenate([zero, eye, zero], axis=1)  # (3, 9)
-    S = H @ P @ H.T + eye * (sz**2 / w_safe)
-    K = jnp.linalg.solve(S, H @ P).T  # (9, 3): P H^T S^-1 (S, P symmetric)
-    dx = K @ (-vel)
-    I_KH = jnp.eye(9, dtype=dtype) - K @ H
-    P_upd = I_KH @ P @ I_KH.T + K @ (eye * (sz**2 / w_safe)) @ K.T
-    pos_u = pos + dx[:3]
-    vel_u = vel + dx[3:6]
-    q_u = quat_normalize(quat_mul(quat_exp(dx[6:]), q))
-    pos = jnp.where(active, pos_u, pos)
-    vel = jnp.where(active, vel_u, vel)
-    q = jnp.where(active, q_u, q)
-    P = jnp.where(active, P_upd, P)
+    eye = jnp.eye(3, dtype=dtype)
+    dx = jnp.zeros(N_ERR, dtype)
+    active, r = soft_noise(config.sigma_zupt, weight, dtype)
+    H = jnp.zeros((3, N_ERR), dtype).at[:, 3:6].set(eye)
+    dx, P = kalman_update(P, dx, H, -vel, eye * r, active)
+    if config.level_floor:
+        active_f, rf = soft_noise(config.sigma_floor, weight, dtype)
+        Hf = jnp.zeros((1, N_ERR), dtype).at[0, 2].set(1.0)
+        dx, P = kalman_update(P, dx, Hf, (state.floor_z - pos[2])[None], rf[None, None], active_f)
+    pos, vel, q, ba, bg = inject(pos, vel, q, state.acc_bias, state.gyr_bias, dx)
     P = 0.5 * (P + P.T)
-    new = ZuptState(pos, vel, q, P)
+    new = ZuptState(pos, vel, q, P, ba, state.floor_z, bg)
     pos_std = jnp.sqrt(jnp.maximum(jnp.diagonal(P)[:3], 0.0))
-    return new, (pos, vel, q, pos_std)
+    return new, (pos, vel, q, pos_std, ba)
 
 
 def zupt_run(
@@ -215,5 +332,5 @@ def zupt_run(
     def body(s, x):
         return zupt_step(config, s, *x)
 
-    _, (pos, vel, q, std) = jax.lax.scan(body, state, (acc, gyr, dt, w))
-    return ZuptOutput(pos, vel, q, std)
+    _, (pos, vel, q, std, ba) = jax.lax.scan(body, state, (acc, gyr, dt, w))
+    return ZuptOutput(pos, vel, q, std, ba)

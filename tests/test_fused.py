@@ -1,0 +1,163 @@
+"""Method (d)+(c): both foot INS fused with the leg chain, on simulated walks."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+
+from jaxmocap._conventions import PLACEMENTS  # noqa: E402
+from jaxmocap._evaluate import trajectory_errors  # noqa: E402
+from jaxmocap._rotations import quat_mul  # noqa: E402
+from jaxmocap._skeleton import default_skeleton, skeleton_from_dict  # noqa: E402
+from jaxmocap._trial import Trial  # noqa: E402
+from jaxmocap.displacement import (  # noqa: E402
+    FusedConfig,
+    chain_foot_sensors,
+    fused_displacement,
+)
+from jaxmocap.gait import shoe_statistic, stance_probability  # noqa: E402
+from jaxmocap.pipeline import ProcessConfig, _stance, process  # noqa: E402
+
+FEET = ("foot_l", "foot_r")
+
+
+def _walk(noise: str, seed: int):
+    from jaxmocap.sim import simulate_walk
+    from jaxmocap.sim._gait import GaitParams
+    from jaxmocap.sim._routes import straight
+
+    gp = GaitParams(seed=seed, variability=0.02, cadence_steps_min=110.0)
+    return simulate_walk(default_skeleton(1.75), gp, straight(12.0), noise, 100.0, seed)
+
+
+@pytest.fixture(scope="module")
+def ideal_walk():
+    return _walk("ideal", 5)
+
+
+@pytest.fixture(scope="module")
+def noisy_walk():
+    return _walk("mpu6050", 6)
+
+
+def _inputs(trial):
+    sk = skeleton_from_dict(trial.meta["subject"]["segment_lengths_m"])
+    q = np.stack([np.asarray(trial.reference[f"{p}_q"]) for p in PLACEMENTS], 1)
+    acc = np.stack([np.asarray(trial.sensors[f].acc) for f in FEET], 1)
+    gyr = np.stack([np.asarray(trial.sensors[f].gyr) for f in FEET], 1)
+    mount = np.array([trial.meta["sensor_to_segment"][f] for f in FEET])  # q_segment_sensor
+    q_ws = np.asarray(quat_mul(q[:, [3, 6]], mount[None]))
+    off = np.array([trial.meta["sensor_offset_m"][f] for f in FEET])
+    zv = _stance(ProcessConfig(), trial, trial.sampling_rate_hz, [])
+    return sk, q, acc, gyr, q_ws, off, zv
+
+
+def test_exact_on_noise_free_walk(ideal_walk):
+    """Ideal sensors, true orientations and lengths: pelvis and feet follow the truth."""
+    sk, q, acc, gyr, q_ws, off, zv = _inputs(ideal_walk)
+    out = fused_displacement(
+        sk, q, acc, gyr, zv, 0.01, q_world_sensor_feet=q_ws, sensor_offset_m=off
+    )
+    ref = np.asarray(ideal_walk.reference["pelvis_m"])
+    e = trajectory_errors(np.asarray(out.pelvis_m), ref)
+    assert e["final_error_m"] < 0.005 * e["distance_m"]
+    assert e["rmse_m"] < 0.03
+    s_true = np.asarray(chain_foot_sensors(sk, q, off)) + ref[:, None, :]
+    np.testing.assert_allclose(np.asarray(out.feet_m)[..., :2], s_true[..., :2], atol=0.05)
+    # the chain vector agrees with the fused feet to within a centimetre or two
+    assert np.sqrt(np.mean(np.asarray(out.chain_residual_m) ** 2)) < 0.02
+
+
+def test_beats_both_inputs_on_noisy_walk(noisy_walk):
+    """mpu6050 units (uncalibrated gyro bias, iron) and segment lengths mis-measured by +6 %:
+    the chain alone (c) over-steps, the two INS alone (d) drift in heading; fused beats both."""
+    meta = dict(noisy_walk.meta)
+    subj = dict(meta["subject"])
+    subj["segment_lengths_m"] = {k: 1.06 * v for k, v in subj["segment_lengths_m"].items()}
+    meta["subject"] = subj
+    trial = Trial.from_arrays(
+        np.asarray(noisy_walk.time_s),
+        {
+            p: {k: np.asarray(getattr(s, k)) for k in ("acc", "gyr", "mag")}
+            for p, s in noisy_walk.sensors.items()
+        },
+        reference={k: np.asarray(v) for k, v in noisy_walk.reference.items()},
+        meta=meta,
+    )
+    res = process(trial, ProcessConfig())
+    ref = np.asarray(trial.reference["pelvis_m"])
+    err = {k: trajectory_errors(res.displacements[k], ref) for k in ("fk", "zupt", "fused")}
+    for metric in ("rmse_rot_m", "final_error_rot_m"):
+        assert err["fused"][metric] < err["fk"][metric], (metric, err)
+        assert err["fused"][metric] < err["zupt"][metric], (metric, err)
+
+
+def _small(ideal_walk, n=300):
+    sk, q, acc, gyr, q_ws, off, zv = _inputs(ideal_walk)
+    sl = slice(0, n)
+    return sk, q[sl], acc[sl], gyr[sl], q_ws[sl], off, zv[sl]
+
+
+def test_jit_vmap(ideal_walk):
+    sk, q, acc, gyr, q_ws, off, zv = _small(ideal_walk)
+
+    def f(acc, gyr):
+        return fused_displacement(
+            sk, q, acc, gyr, zv, 0.01, q_world_sensor_feet=q_ws, sensor_offset_m=off
+        ).pelvis_m
+
+    p1 = jax.jit(f)(acc, gyr)
+    np.testing.assert_allclose(p1, f(acc, gyr), atol=1e-10)
+    batch = jax.vmap(jax.jit(f))(jnp.stack([acc, acc * 1.001]), jnp.stack([gyr, gyr]))
+    np.testing.assert_allclose(batch[0], p1, atol=1e-10)
+    assert not np.allclose(batch[1], p1)
+
+
+def test_gradient_wrt_lengths_and_stance_temperature_matches_fd(ideal_walk):
+    sk, q, acc, gyr, q_ws, off, _ = _small(ideal_walk, 250)
+    stat = np.stack([np.asarray(shoe_statistic(acc[:, i], gyr[:, i], 100.0)) for i in range(2)], -1)
+
+    def final_x(thigh, temp):
+        s = dataclasses.replace(sk, thigh_m=jnp.stack([thigh, thigh]))
+        w = stance_probability(jnp.asarray(stat), 50.0, temp)
+        out = fused_displacement(
+            s, q, acc, gyr, w, 0.01, q_world_sensor_feet=q_ws, sensor_offset_m=off
+        )
+        return out.pelvis_m[-1, 0] + out.feet_m[-1, 1, 0]
+
+    th0, t0 = float(np.mean(sk.thigh_m)), 0.5
+    g = jax.jit(jax.grad(final_x, argnums=(0, 1)))(th0, t0)
+    assert all(np.isfinite(float(x)) for x in g)
+    h = 1e-6
+    fd0 = (final_x(th0 + h, t0) - final_x(th0 - h, t0)) / (2 * h)
+    fd1 = (final_x(th0, t0 + h) - final_x(th0, t0 - h)) / (2 * h)
+    np.testing.assert_allclose(g[0], fd0, rtol=1e-4, atol=1e-8)
+    np.testing.assert_allclose(g[1], fd1, rtol=1e-4, atol=1e-8)
+    assert abs(float(g[0])) > 1e-3  # the lengths do reach the result
+
+
+def test_without_chain_measurements_the_feet_are_independent(ideal_walk):
+    sk, q, acc, gyr, q_ws, off, zv = _small(ideal_walk)
+    cfg = FusedConfig(use_chain=False, use_attitude=False)
+    a = fused_displacement(sk, q, acc, gyr, zv, 0.01, config=cfg, q_world_sensor_feet=q_ws)
+    acc2 = acc.copy()
+    acc2[:, 1] += 0.3  # disturb the right foot only
+    b = fused_displacement(sk, q, acc2, gyr, zv, 0.01, config=cfg, q_world_sensor_feet=q_ws)
+    np.testing.assert_allclose(a.feet_m[:, 0], b.feet_m[:, 0], atol=1e-12)
+    assert not np.allclose(a.feet_m[:, 1], b.feet_m[:, 1])
+
+
+def test_bad_shapes(ideal_walk):
+    sk, q, acc, gyr, q_ws, off, zv = _small(ideal_walk, 50)
+    with pytest.raises(ValueError, match=r"acc_feet must have shape \(50, 2, 3\)"):
+        fused_displacement(sk, q, acc[:, 0], gyr, zv, 0.01)
+    with pytest.raises(ValueError, match=r"stance must have shape \(50, 2\)"):
+        fused_displacement(sk, q, acc, gyr, zv[:, 0], 0.01)
+    with pytest.raises(ValueError, match=r"q_world_sensor_feet must have shape"):
+        fused_displacement(sk, q, acc, gyr, zv, 0.01, q_world_sensor_feet=q_ws[:10])
