@@ -13,6 +13,12 @@ final foot position minus the initial one is the error. x-io publishes 82 mm (sh
   integrated while moving and zeroed otherwise, the linear velocity drift of each moving period
   removed, position integrated. Written from x-io's published description, not copied.
 
+Variants of the foot INS (same stance): ``ins`` (classic 9 states, the shared ``ZUPT``
+parameters), ``ins+floor`` (9 states plus the level-floor prior below), ``ins+bias``
+(15 states: accelerometer and gyroscope bias), ``ins+bias+floor``
+(plus the level-floor prior: the foot's height at every zero-velocity sample equals its start
+height, 1 cm std — the loops are walked on one floor; not for stairs).
+
 Run: ``.venv/bin/python benchmarks/bench_xio.py`` (~1 min on 2 cores).
 """
 
@@ -27,6 +33,16 @@ from jaxmocap.io.datasets import xio
 
 NAME = "bench_xio"
 G = 9.80665
+VARIANTS = {
+    "ins": fc.ZUPT,
+    "ins+floor": fc.ZuptConfig(level_floor=True),
+    "ins+bias": fc.ZuptConfig(
+        acc_bias_std=0.1, acc_bias_rw=1e-3, gyr_bias_std=0.02, gyr_bias_rw=1e-4
+    ),
+    "ins+bias+floor": fc.ZuptConfig(
+        acc_bias_std=0.1, acc_bias_rw=1e-3, gyr_bias_std=0.02, gyr_bias_rw=1e-4, level_floor=True
+    ),
+}
 
 
 def xio_peer(t, acc, gyr):
@@ -80,8 +96,18 @@ def main():
         rate = tr.sampling_rate_hz
         dt = np.diff(t, prepend=t[0] - 1.0 / rate)
         st = fc.shoe(acc, gyr, rate)
-        out, first, best = fc.timed(fc._zupt_jit, fc.ZUPT, acc, gyr, st.astype(float), dt)
-        pos = np.asarray(out.pos)
+        variants = {}
+        for vname, zcfg in VARIANTS.items():
+            out, first, best = fc.timed(fc._zupt_jit, zcfg, acc, gyr, st.astype(float), dt)
+            pos = np.asarray(out.pos)
+            variants[vname] = {
+                "final_error_3d_m": float(np.linalg.norm(pos[-1] - pos[0])),
+                "final_error_horizontal_m": float(np.linalg.norm((pos[-1] - pos[0])[:2])),
+                "final_error_vertical_m": float(abs(pos[-1, 2] - pos[0, 2])),
+                "distance_m": float(np.sum(np.linalg.norm(np.diff(pos[:, :2], axis=0), axis=1))),
+                "compile_s": first - best,
+                "steady_s": best,
+            }
         t0 = time.perf_counter()
         ppos, moving = xio_peer(t, acc, gyr)
         peer_s = time.perf_counter() - t0
@@ -92,16 +118,9 @@ def main():
             "rate_hz": rate,
             "route_length_m": walk["length_m"],
             "xio_published_final_error_m": walk["xio_final_error_m"],
-            "jaxmocap": {
-                "final_error_3d_m": float(np.linalg.norm(pos[-1] - pos[0])),
-                "final_error_horizontal_m": float(np.linalg.norm((pos[-1] - pos[0])[:2])),
-                "final_error_vertical_m": float(abs(pos[-1, 2] - pos[0, 2])),
-                "distance_m": float(np.sum(np.linalg.norm(np.diff(pos[:, :2], axis=0), axis=1))),
-                "stance_share": float(np.mean(st)),
-                "strides": fc.n_swings(st, rate),
-                "compile_s": first - best,
-                "steady_s": best,
-            },
+            "stance_share": float(np.mean(st)),
+            "strides": fc.n_swings(st, rate),
+            "jaxmocap": variants,
             "xio_method_imufusion": {
                 "final_error_3d_m": float(np.linalg.norm(ppos[-1] - ppos[0])),
                 "final_error_horizontal_m": float(np.linalg.norm((ppos[-1] - ppos[0])[:2])),
@@ -116,26 +135,29 @@ def main():
     result = {
         "benchmark": NAME,
         "data": "xio-gait-tracking-ngimu (x-io Gait-Tracking, MIT)",
-        "config": {"shoe": repr(fc.SHOE), "zupt": repr(fc.ZUPT)},
+        "config": {"shoe": repr(fc.SHOE), "zupt": {k: repr(v) for k, v in VARIANTS.items()}},
         "walks": rows,
         "versions": fc.versions(),
     }
     md = [
         f"# {NAME}: loop closure, x-io NGIMU foot walks",
         "",
-        "| walk | ~length (m) | x-io published (m) | jaxmocap 3-D (m) | jaxmocap horiz. (m) |"
-        " jaxmocap distance (m) | x-io method via imufusion 3-D (m) | its distance (m) |"
+        "| walk | ~length (m) | x-io published (m) | jaxmocap variant | 3-D (m) | horiz. (m) |"
+        " vertical (m) | distance (m) | x-io method via imufusion 3-D (m) | its distance (m) |"
         " ZUPT steady (s) / compile (s) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        j, p = r["jaxmocap"], r["xio_method_imufusion"]
-        md.append(
-            f"| {r['walk']} | {r['route_length_m']:.0f} | {r['xio_published_final_error_m']:.3f} | "
-            f"{j['final_error_3d_m']:.3f} | {j['final_error_horizontal_m']:.3f} | "
-            f"{j['distance_m']:.1f} | {p['final_error_3d_m']:.3f} | {p['distance_m']:.1f} | "
-            f"{j['steady_s']:.3f} / {j['compile_s']:.2f} |"
-        )
+        p = r["xio_method_imufusion"]
+        for vname, j in r["jaxmocap"].items():
+            md.append(
+                f"| {r['walk']} | {r['route_length_m']:.0f} | "
+                f"{r['xio_published_final_error_m']:.3f} | {vname} | "
+                f"{j['final_error_3d_m']:.3f} | {j['final_error_horizontal_m']:.3f} | "
+                f"{j['final_error_vertical_m']:.3f} | {j['distance_m']:.1f} | "
+                f"{p['final_error_3d_m']:.3f} | {p['distance_m']:.1f} | "
+                f"{j['steady_s']:.3f} / {j['compile_s']:.2f} |"
+            )
     md += ["", f"Device: {result['versions']['device']}; float64."]
     fc.write(NAME, result, md)
 
