@@ -13,6 +13,7 @@ Filters:
   Kalman gyroscope bias, rest detection, magnetic-disturbance rejection. The most accurate.
 """
 
+from . import _vqf_fast as _vqf_fast  # noqa: F401  (registers run_batched's VQF scan)
 from ._alignment import AlignmentOut as AlignmentOut
 from ._alignment import align_segments as align_segments
 from ._alignment import detect_still as detect_still

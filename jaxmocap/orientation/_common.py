@@ -182,6 +182,7 @@ def quat_from_acc_mag(acc: ArrayLike, mag: ArrayLike | None = None) -> Float[Arr
 
 _REGISTRY: dict[type, tuple[Callable, Callable]] = {}
 _BATCH_LAST: dict[type, tuple[Callable, Callable]] = {}
+_BATCH_SCAN: dict[type, Callable] = {}
 
 
 def register_filter(
@@ -190,6 +191,7 @@ def register_filter(
     step_fn: Callable,
     *,
     batched: tuple[Callable, Callable] | None = None,
+    batch_scan: Callable | None = None,
 ) -> None:
     """Make :func:`init`, :func:`step`, :func:`run` and :func:`run_batched` accept a config type.
 
@@ -199,18 +201,33 @@ def register_filter(
     depends only on the config and ``dt`` (filter coefficients, gains); ``update(config, pre,
     state, sample)`` is the step given one time step of that (``vmap``-ed over the batch). It
     must reproduce ``step_fn`` per sequence (the filter's tests check this).
+
+    ``batch_scan(config, acc, gyr, mag, dt, outputs)``, if given, replaces the whole cohort scan
+    of :func:`run_batched` (checked ``(T, B, 3)`` inputs, ``dt`` ``(T,)`` or ``(T, B)``, the
+    same results as ``batched``); it takes precedence over ``batched``.
     """
     _REGISTRY[config_type] = (init_fn, step_fn)
     if batched is not None:
         _BATCH_LAST[config_type] = batched
     else:
         _BATCH_LAST.pop(config_type, None)
+    if batch_scan is not None:
+        _BATCH_SCAN[config_type] = batch_scan
+    else:
+        _BATCH_SCAN.pop(config_type, None)
 
 
 def _lookup_batched(config) -> tuple[Callable, Callable] | None:
     for t in type(config).__mro__:
         if t in _REGISTRY:
             return _BATCH_LAST.get(t)
+    return None
+
+
+def _lookup_batch_scan(config) -> Callable | None:
+    for t in type(config).__mro__:
+        if t in _REGISTRY:
+            return _BATCH_SCAN.get(t)
     return None
 
 
@@ -376,9 +393,12 @@ def run_batched(
     acc, gyr, mag, dt = _check_inputs(acc, gyr, mag, dt, batch=True)
     _check_mag_choice(config, mag)
     batched = _lookup_batched(config)
-    if batched is not None:
+    batch_scan = _lookup_batch_scan(config)
+    if batched is not None or batch_scan is not None:
         if not isinstance(dt, jax.core.Tracer) and bool(np.all((d := np.asarray(dt)) == d[:, :1])):
             dt = dt[:, 0]  # the same interval for every sequence: (T,)
+        if batch_scan is not None:
+            return batch_scan(config, acc, gyr, mag, dt, outputs)
         return _scan_prepared(init_fn, batched, config, acc, gyr, mag, dt, outputs)
     vinit, vstep = _vmapped(init_fn, step_fn)
     _, ys = _scan(vinit, vstep, config, acc, gyr, mag, dt, outputs, None)

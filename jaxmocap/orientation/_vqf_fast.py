@@ -1,0 +1,623 @@
+"""The cohort scan of the VQF-class filter on a flat, batch-last state.
+
+:func:`jaxmocap.orientation.run_batched` with a :class:`VqfConfig` runs this scan. It is the
+update of :mod:`._vqf` (same operations in the same order, so float64 results agree to
+rounding), written so that XLA:CPU vectorises it: every state component is its own ``(B,)``
+array (a quaternion is four of them, a 3×3 covariance nine), and the scan carries a flat pytree
+of those. No step slices, stacks or transposes arrays, so each elementwise fusion reads and
+writes contiguous ``(B,)`` rows.
+
+Why (measured on the 2-core CPU, jax 0.10.2, B = 1000, float32): ``vmap`` of the one-sample
+update over ``(B, 3)``/``(B, 4)`` leaves compiles to ~170 fusions per step with strided
+component slices, transposes and recomputed subexpressions, ~0.8 µs per sequence and step. XLA
+also calls scalar libm for ``sin``, ``cos``, ``atan2`` and ``arcsin`` (6.6, 6.6, 22 and 14 ns per
+element); in float32 the scan uses :func:`_sincos` and :func:`_atan2` below, polynomial
+approximations that are vectorised and accurate to float32 rounding (a few 1e-8 rad), while
+float64 keeps ``jnp.sin``/``jnp.cos``/``jnp.arctan2``.
+
+Reference: D. Laidig, T. Seel, "VQF: Highly accurate IMU orientation estimation with bias
+estimation and magnetic disturbance rejection", Information Fusion 91, 187-204, 2023,
+doi:10.1016/j.inffus.2022.10.014.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from .._custom_types import Array
+from ._common import FilterOut, ImuSample, register_filter
+from ._vqf import _SCALE, VqfConfig, VqfState, _vqf_consts, _vqf_update, vqf_init, vqf_step
+
+__all__ = ["vqf_scan_batch_last"]
+
+# a list of (B,) arrays: one vector, quaternion or row-major matrix, component by component
+Vec = list
+
+_TWO_PI = 2.0 * np.pi
+
+
+# ---------------------------------------------------------------------------------------------
+# elementwise transcendentals: polynomial in float32 (vectorised), XLA's own in float64
+# ---------------------------------------------------------------------------------------------
+
+
+def _sincos(x: Array) -> tuple[Array, Array]:
+    """``(sin x, cos x)``. float32: Cody-Waite reduction by π/2 (three-part constant) and the
+    minimax polynomials of Cephes' ``sinf``/``cosf`` on ``[-π/4, π/4]`` (max error ~1 ulp for
+    ``|x| < 8192``); other dtypes: ``jnp.sin``, ``jnp.cos``."""
+    if x.dtype != jnp.float32:
+        return jnp.sin(x), jnp.cos(x)
+    j = jnp.round(x * np.float32(2.0 / np.pi))
+    # π/2 split so that j * part is exact in float32 for |j| < 2**12
+    r = x - j * np.float32(1.5703125)
+    r = r - j * np.float32(4.837512969970703125e-4)
+    r = r - j * np.float32(7.549789948768648e-8)
+    z = r * r
+    s = ((-1.9515295891e-4 * z + 8.3321608736e-3) * z - 1.6666654611e-1) * z * r + r
+    c = ((2.443315711809948e-5 * z - 1.388731625493765e-3) * z + 4.166664568298827e-2) * z * z
+    c = c - 0.5 * z + 1.0
+    n = j.astype(jnp.int32) & 3
+    sin = jnp.where(n == 0, s, jnp.where(n == 1, c, jnp.where(n == 2, -s, -c)))
+    cos = jnp.where(n == 0, c, jnp.where(n == 1, -s, jnp.where(n == 2, -c, s)))
+    return sin, cos
+
+
+def _atan2(y: Array, x: Array) -> Array:
+    """``atan2(y, x)`` in ``(-π, π]``. float32: reduction of ``|y|/|x|`` (or its inverse) to
+    ``[0, 1]``, then to ``[-(√2−1), √2−1]`` by ``atan t = π/4 + atan((t−1)/(t+1))``, and Cephes'
+    ``atanf`` polynomial there (max error ~2 ulp); other dtypes: ``jnp.arctan2``. Callers keep
+    ``(0, 0)`` away (see :func:`_safe_atan2`)."""
+    if y.dtype != jnp.float32:
+        return jnp.arctan2(y, x)
+    ax, ay = jnp.abs(x), jnp.abs(y)
+    swap = ay > ax
+    num = jnp.where(swap, ax, ay)
+    den = jnp.where(swap, ay, ax)
+    t = num / jnp.where(den > 0, den, 1.0)  # in [0, 1]
+    big = t > np.float32(0.41421356237309503)
+    u = jnp.where(big, (t - 1.0) / (t + 1.0), t)
+    z = u * u
+    p = (((8.05374449538e-2 * z - 1.38776856032e-1) * z + 1.99777106478e-1) * z) - 3.33329491539e-1
+    a = p * z * u + u
+    a = jnp.where(big, a + np.float32(np.pi / 4), a)
+    a = jnp.where(swap, np.float32(np.pi / 2) - a, a)
+    a = jnp.where(x < 0, np.float32(np.pi) - a, a)
+    return jnp.where(y < 0, -a, a)
+
+
+def _safe_atan2(y: Array, x: Array) -> Array:
+    # atan2's gradient is nan at (0, 0); substitute (0, 1) there (value 0, finite gradient).
+    tiny = jnp.finfo(y.dtype).tiny
+    bad = (jnp.abs(y) <= tiny) & (jnp.abs(x) <= tiny)
+    return jnp.where(bad, 0.0, _atan2(jnp.where(bad, 0.0, y), jnp.where(bad, 1.0, x)))
+
+
+def _arcsin(x: Array) -> Array:
+    """``arcsin x`` for ``|x| < 1`` as ``atan2(x, √(1−x²))`` (exact identity; vectorised)."""
+    if x.dtype != jnp.float32:
+        return jnp.arcsin(x)
+    return _atan2(x, jnp.sqrt((1.0 - x) * (1.0 + x)))
+
+
+def _wrap_pi(a: Array) -> Array:
+    return a - _TWO_PI * jnp.round(a / _TWO_PI)
+
+
+# ---------------------------------------------------------------------------------------------
+# component lists: the algebra of _vqf.py, one (B,) array per component
+# ---------------------------------------------------------------------------------------------
+
+
+def _dot(a: Vec, b: Vec) -> Array:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a: Vec, b: Vec) -> Vec:
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def _norm(v: Vec) -> Array:
+    sq = _dot(v, v)
+    zero = sq <= jnp.finfo(sq.dtype).tiny
+    return jnp.where(zero, 0.0, jnp.sqrt(jnp.where(zero, 1.0, sq)))
+
+
+def _unit(v: Vec) -> Vec:
+    n = _norm(v)
+    d = jnp.where(n > 0, n, 1.0)
+    return [x / d for x in v]
+
+
+def _qmul(p: Vec, q: Vec) -> Vec:
+    pw, px, py, pz = p
+    qw, qx, qy, qz = q
+    return [
+        pw * qw - px * qx - py * qy - pz * qz,
+        pw * qx + px * qw + py * qz - pz * qy,
+        pw * qy - px * qz + py * qw + pz * qx,
+        pw * qz + px * qy - py * qx + pz * qw,
+    ]
+
+
+def _qnormalize(q: Vec) -> Vec:
+    n = jnp.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    d = jnp.where(n > 0, n, 1.0)
+    return [x / d for x in q]
+
+
+def _qrot(q: Vec, v: Vec) -> Vec:
+    u = q[1:]
+    t = [2.0 * x for x in _cross(u, v)]
+    ut = _cross(u, t)
+    return [v[i] + q[0] * t[i] + ut[i] for i in range(3)]
+
+
+def _qexp(rv: Vec) -> Vec:
+    a2 = _dot(rv, rv)
+    small = a2 < jnp.sqrt(jnp.finfo(a2.dtype).eps)
+    a = jnp.sqrt(jnp.where(small, 1.0, a2))
+    s, c = _sincos(0.5 * a)
+    half_sinc = jnp.where(small, 0.5 - a2 / 48.0, s / a)
+    cos_half = jnp.where(small, 1.0 - a2 / 8.0 + a2 * a2 / 384.0, c)
+    return [cos_half] + [half_sinc * x for x in rv]
+
+
+def _qz(angle: Array) -> Vec:
+    s, c = _sincos(0.5 * angle)
+    z = jnp.zeros_like(angle)
+    return [c, z, z, s]
+
+
+def _qmat(q: Vec) -> list[Vec]:
+    w, x, y, z = q
+    return [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ]
+
+
+def _matvec(m: list[Vec], v: Vec) -> Vec:
+    return [m[i][0] * v[0] + m[i][1] * v[1] + m[i][2] * v[2] for i in range(3)]
+
+
+def _matmul(a: list[Vec], b: list[Vec]) -> list[Vec]:
+    return [
+        [a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j] for j in range(3)]
+        for i in range(3)
+    ]
+
+
+def _transpose(m: list[Vec]) -> list[Vec]:
+    return [[m[j][i] for j in range(3)] for i in range(3)]
+
+
+def _inv_sym3(m: list[Vec]) -> list[Vec]:
+    a, b, c = m[0][0], m[0][1], m[0][2]
+    d, e, f = m[1][1], m[1][2], m[2][2]
+    c00 = d * f - e * e
+    c01 = c * e - b * f
+    c02 = b * e - c * d
+    c11 = a * f - c * c
+    c12 = b * c - a * e
+    c22 = a * d - b * b
+    det = a * c00 + b * c01 + c * c02
+    return [
+        [c00 / det, c01 / det, c02 / det],
+        [c01 / det, c11 / det, c12 / det],
+        [
+            c02 / det,
+            c12 / det,
+            c22 / det,
+        ],
+    ]
+
+
+def _where(pred: Array, a, b):
+    """``a`` where ``pred`` else ``b``, leaf by leaf (nested lists/dicts of ``(B,)`` or
+    ``(N, B)`` arrays; ``pred`` ``()`` or ``(B,)``)."""
+
+    def sel(x, y):
+        p = pred[None] if pred.ndim == 1 and x.ndim == 2 else pred
+        return jnp.where(p, x, y)
+
+    return jax.tree.map(sel, a, b)
+
+
+def _inclination_correction(a_e: Vec) -> Vec:
+    w2 = 0.5 * (a_e[2] + 1.0)
+    ok = w2 > 1e-12
+    w = jnp.sqrt(jnp.where(ok, w2, 1.0))
+    zero = jnp.zeros_like(w)
+    one = jnp.ones_like(w)
+    q = [w, 0.5 * a_e[1] / w, -0.5 * a_e[0] / w, zero]
+    flip = [zero, one, zero, zero]  # 180° about x: exactly downward
+    return [jnp.where(ok, a, b) for a, b in zip(q, flip)]
+
+
+# ---------------------------------------------------------------------------------------------
+# the second-order low-pass of _vqf._lp_step, per component
+# ---------------------------------------------------------------------------------------------
+
+
+def _lp_flat(lp) -> dict[str, Any]:
+    """A batched :class:`_vqf.LowPass` (leaves ``(B, ...)``) with channels first: ``z0``,
+    ``z1``, ``total`` ``(N, B)``; ``count``, ``elapsed``, ``ready`` ``(B,)``."""
+    return {
+        "z0": lp.z[:, 0].T,
+        "z1": lp.z[:, 1].T,
+        "total": lp.total.T,
+        "count": lp.count,
+        "elapsed": lp.elapsed,
+        "ready": lp.ready,
+    }
+
+
+def _row(x: Array) -> Array:
+    """A ``()`` or ``(B,)`` array that broadcasts against ``(N, B)`` channels."""
+    return x if x.ndim == 0 else x[None]
+
+
+def _lp_step(lp: dict, x: Vec, coeffs, tau: Array, dt: Array) -> tuple[dict, Vec]:
+    """:func:`_vqf._lp_step` with the ``N`` channels as one ``(N, B)`` array (one kernel per
+    state array instead of one per channel)."""
+    b0, b1, b2, a1, a2 = (_row(k) for k in coeffs)
+    xa = jnp.stack(x)
+    ready = _row(lp["ready"])
+    y_reg = b0 * xa + lp["z0"]
+    z0_reg = b1 * xa - a1 * y_reg + lp["z1"]
+    z1_reg = b2 * xa - a2 * y_reg
+    total = lp["total"] + xa
+    count = lp["count"] + 1.0
+    elapsed = lp["elapsed"] + dt
+    y_mean = total / _row(count)
+    start = elapsed >= tau
+    z0_init = jnp.where(_row(start), y_mean * (1.0 - b0), lp["z0"])
+    z1_init = jnp.where(_row(start), y_mean * (b2 - a2), lp["z1"])
+    y = jnp.where(ready, y_reg, y_mean)
+    new = {
+        "z0": jnp.where(ready, z0_reg, z0_init),
+        "z1": jnp.where(ready, z1_reg, z1_init),
+        "total": jnp.where(ready, lp["total"], total),
+        "count": jnp.where(lp["ready"], lp["count"], count),
+        "elapsed": jnp.where(lp["ready"], lp["elapsed"], elapsed),
+        "ready": lp["ready"] | start,
+    }
+    return new, [y[i] for i in range(len(x))]
+
+
+# ---------------------------------------------------------------------------------------------
+# state conversion and the update
+# ---------------------------------------------------------------------------------------------
+
+
+def _flat_state(s: VqfState) -> dict[str, Any]:
+    """A batched :class:`VqfState` (leaves ``(B, ...)``) as a flat pytree of ``(B,)`` arrays."""
+    cols = lambda x: [x[:, i] for i in range(x.shape[-1])]  # noqa: E731
+    out: dict[str, Any] = {}
+    for name, value in s._asdict().items():
+        if isinstance(value, tuple):  # a LowPass
+            out[name] = _lp_flat(value)
+        elif name == "bias_p":
+            out[name] = [[value[:, i, j] for j in range(3)] for i in range(3)]
+        elif value.ndim == 2:
+            out[name] = cols(value)
+        else:
+            out[name] = value
+    return out
+
+
+def _update(c: VqfConfig, kc: dict[str, Any], s: dict[str, Any], acc: Vec, gyr: Vec, mag, dt):
+    """:func:`_vqf._vqf_update` on the flat state (same operations, same order)."""
+    bias_clip = kc["bias_clip"]
+    use_rest = c.rest_bias or (c.use_mag and c.mag_rejection)
+    tau_acc, tau_rest = kc["tau_acc"], kc["tau_rest"]
+    co_acc, co_rest = kc["co_acc"], kc["co_rest"]
+    new = dict(s)
+
+    # --- rest detection, gyroscope part
+    rest, rest_t = s["rest"], s["rest_t"]
+    rest_gyr_mean = s["rest_gyr_mean"]
+    if use_rest:
+        new["rest_gyr_lp"], rest_gyr_mean = _lp_step(s["rest_gyr_lp"], gyr, co_rest, tau_rest, dt)
+        dev = [g - m for g, m in zip(gyr, rest_gyr_mean)]
+        g_abs = [jnp.abs(m) for m in rest_gyr_mean]
+        moving = (_dot(dev, dev) >= kc["rest_th_gyr2"]) | (
+            jnp.maximum(g_abs[0], jnp.maximum(g_abs[1], g_abs[2])) > bias_clip
+        )
+        rest_t = jnp.where(moving, 0.0, rest_t)
+        rest = rest & ~moving
+
+    # --- gyroscope strapdown integration in I
+    bias = s["bias"]
+    q_gyr = _qnormalize(_qmul(s["q_gyr"], _qexp([(g - b) * dt for g, b in zip(gyr, bias)])))
+
+    # --- inclination correction
+    acc_ok = (acc[0] != 0.0) | (acc[1] != 0.0) | (acc[2] != 0.0)
+    if c.rest_bias:
+        rest_acc_lp_new, acc_mean = _lp_step(s["rest_acc_lp"], acc, co_rest, tau_rest, dt)
+        dev = [a - m for a, m in zip(acc, acc_mean)]
+        quiet = _dot(dev, dev) < kc["rest_th_acc2"]
+        rest_t_new = jnp.where(quiet, rest_t + dt, 0.0)
+        rest_new = jnp.where(quiet, rest | (rest_t_new >= kc["rest_min_t"]), False)
+        new["rest_acc_lp"] = _where(acc_ok, rest_acc_lp_new, s["rest_acc_lp"])
+        rest_t = jnp.where(acc_ok, rest_t_new, rest_t)
+        rest = jnp.where(acc_ok, rest_new, rest)
+
+    acc_lp_new, a_i = _lp_step(s["acc_lp"], _qrot(q_gyr, acc), co_acc, tau_acc, dt)
+    a_e = _unit(_qrot(s["q_acc"], a_i))
+    q_acc_new = _qnormalize(_qmul(_inclination_correction(a_e), s["q_acc"]))
+    q_acc = _where(acc_ok, q_acc_new, s["q_acc"])
+    new["acc_lp"] = _where(acc_ok, acc_lp_new, s["acc_lp"])
+
+    # --- gyroscope bias (Kalman filter)
+    q6 = _qmul(q_acc, q_gyr)
+    if c.motion_bias or c.rest_bias:
+        rot = _qmat(q6)
+        r_lp_new, r_f = _lp_step(s["r_lp"], [x for row in rot for x in row], co_acc, tau_acc, dt)
+        rb_lp_new, rb_f = _lp_step(s["rb_lp"], _matvec(rot, bias)[:2], co_acc, tau_acc, dt)
+        r_f = [r_f[0:3], r_f[3:6], r_f[6:9]]
+        p0, v = kc["p0"], kc["v"]
+        w_motion, w_vert, w_rest = kc["w_motion"], kc["w_vert"], kc["w_rest"]
+
+        zero = jnp.zeros_like(a_e[0])
+        corr = [-a_e[1] / dt + rb_f[0], a_e[0] / dt + rb_f[1], zero]
+        rb = _matvec(r_f, bias)
+        e_motion = [a - b for a, b in zip(corr, rb)]
+        e_rest = [m - b for m, b in zip(rest_gyr_mean, bias)]
+        at_rest = rest if c.rest_bias else jnp.zeros_like(rest)
+        one, nil = jnp.ones_like(zero), jnp.zeros_like(zero)
+        eye = [[one if i == j else nil for j in range(3)] for i in range(3)]
+        h = _where(at_rest, eye, r_f)
+        e = _where(at_rest, e_rest, e_motion)
+        w_r = jnp.where(at_rest, w_rest, w_motion)
+        w = [w_r, w_r, jnp.where(at_rest, w_rest, w_vert)]
+
+        pp = s["bias_p"]
+        p = [
+            [pp[i][j] + jnp.where(pp[i][i] < p0, v, 0.0) if i == j else pp[i][j] for j in range(3)]
+            for i in range(3)
+        ]
+        e = [jnp.clip(x, -bias_clip, bias_clip) * _SCALE for x in e]
+        hp = _matmul(h, p)
+        s_mat = _matmul(hp, _transpose(h))
+        s_mat = [
+            [s_mat[i][j] + w[i] if i == j else s_mat[i][j] for j in range(3)] for i in range(3)
+        ]
+        k = _transpose(_matmul(_inv_sym3(s_mat), hp))
+        ke = _matvec(k, e)
+        bias_upd = [jnp.clip(b + x / _SCALE, -bias_clip, bias_clip) for b, x in zip(bias, ke)]
+        khp = _matmul(k, hp)
+        p_upd = [[p[i][j] - khp[i][j] for j in range(3)] for i in range(3)]
+        if c.motion_bias:  # update = at_rest | motion_bias is always true
+            bias_new, p_new = bias_upd, p_upd
+        else:
+            bias_new = _where(at_rest, bias_upd, bias)
+            p_new = _where(at_rest, p_upd, p)
+        new["bias"] = bias = _where(acc_ok, bias_new, bias)
+        new["bias_p"] = _where(acc_ok, p_new, pp)
+        new["r_lp"] = _where(acc_ok, r_lp_new, s["r_lp"])
+        new["rb_lp"] = _where(acc_ok, rb_lp_new, s["rb_lp"])
+
+    # --- heading (magnetometer)
+    if c.use_mag:
+        delta, k_mag_init = s["delta"], s["k_mag_init"]
+        mag_ok = (mag[0] != 0.0) | (mag[1] != 0.0) | (mag[2] != 0.0)
+        m_e = _qrot(q6, mag)
+        names = (
+            "mag_dist",
+            "mag_ref_norm",
+            "mag_ref_dip",
+            "mag_undisturbed_t",
+            "mag_reject_t",
+            "mag_cand_norm",
+            "mag_cand_dip",
+            "mag_cand_t",
+            "mag_nd_lp",
+        )
+        old_mag = tuple(s[n] for n in names)
+        new_mag = old_mag
+        k = kc["k_mag"]
+        if c.mag_rejection:
+            new_mag, k = _mag_disturbance(kc, old_mag, m_e, rest_gyr_mean, k, dt)
+        dis = _wrap_pi(_safe_atan2(m_e[0], m_e[1]) - delta)
+        k = jnp.where(k_mag_init != 0.0, jnp.maximum(k, k_mag_init), k)
+        k_next = k_mag_init / (k_mag_init + 1.0)
+        k_next = jnp.where(k_next * kc["tau_mag"] < dt, 0.0, k_next)
+        new["k_mag_init"] = jnp.where(mag_ok & (k_mag_init != 0.0), k_next, k_mag_init)
+        new["delta"] = delta = jnp.where(mag_ok, _wrap_pi(delta + k * dis), delta)
+        for n, a, b in zip(names, new_mag, old_mag):
+            new[n] = _where(mag_ok, a, b)
+
+    new.update(q_gyr=q_gyr, q_acc=q_acc, rest=rest, rest_t=rest_t, rest_gyr_mean=rest_gyr_mean)
+    return new
+
+
+def _output(c: VqfConfig, s: dict[str, Any]) -> dict[str, Any]:
+    """What :func:`_vqf._vqf_update` reports, from the state it returns (the same operations:
+    ``q6 = q_acc ⊗ q_gyr``, heading ``R_z(δ) ⊗ q6``, ``w >= 0``)."""
+    q6 = _qmul(s["q_acc"], s["q_gyr"])
+    q_out = _qmul(_qz(s["delta"]), q6) if c.use_mag else q6
+    neg = q_out[0] < 0.0
+    return {
+        "q": [jnp.where(neg, -x, x) for x in q_out],
+        "bias": s["bias"],
+        "rest": s["rest"],
+        "mag_dist": s["mag_dist"] if c.use_mag else jnp.zeros_like(s["rest"]),
+    }
+
+
+def _mag_disturbance(kc, st, m_e: Vec, gyr_lp: Vec, k: Array, dt: Array):
+    """:func:`_vqf._mag_disturbance` on the flat state."""
+    dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t, nd_lp = st
+    norm = _norm(m_e)
+    dip = -_arcsin(jnp.clip(m_e[2] / jnp.where(norm > 0, norm, 1.0), -1.0 + 1e-7, 1.0 - 1e-7))
+    nd = [norm, dip]
+    tau_cur = kc["tau_cur"]
+    nd_lp_new, nd_f = _lp_step(nd_lp, nd, kc["co_cur"], tau_cur, dt)
+    use_lp = tau_cur > 0
+    nd = _where(use_lp, nd_f, nd)
+    nd_lp = _where(use_lp, nd_lp_new, nd_lp)
+    k_ref = kc["k_ref"]
+    norm_th, dip_th = kc["norm_th"], kc["dip_th"]
+
+    agree = (jnp.abs(nd[0] - ref_n) < norm_th * ref_n) & (jnp.abs(nd[1] - ref_d) < dip_th)
+    und_t = jnp.where(agree, und_t + dt, 0.0)
+    settled = agree & (und_t >= kc["min_undisturbed_t"])
+    dist = jnp.where(agree, jnp.where(settled, False, dist), True)
+    ref_n = jnp.where(settled, ref_n + k_ref * (nd[0] - ref_n), ref_n)
+    ref_d = jnp.where(settled, ref_d + k_ref * (nd[1] - ref_d), ref_d)
+
+    same = (jnp.abs(nd[0] - cand_n) < norm_th * cand_n) & (jnp.abs(nd[1] - cand_d) < dip_th)
+    turning = _norm(gyr_lp) >= kc["new_min_gyr"]
+    cand_t = jnp.where(same, cand_t + jnp.where(turning, dt, 0.0), 0.0)
+    cand_n = jnp.where(same, cand_n + k_ref * (nd[0] - cand_n), nd[0])
+    cand_d = jnp.where(same, cand_d + k_ref * (nd[1] - cand_d), nd[1])
+    adopt = (
+        same
+        & dist
+        & ((cand_t >= kc["new_time"]) | ((ref_n == 0.0) & (cand_t >= kc["new_first_time"])))
+    )
+    ref_n = jnp.where(adopt, cand_n, ref_n)
+    ref_d = jnp.where(adopt, cand_d, ref_d)
+    dist = jnp.where(adopt, False, dist)
+    und_t = jnp.where(adopt, kc["min_undisturbed_t"], und_t)
+
+    reject_full = dist & (rej_t <= kc["max_rejection_time"])
+    factor = kc["rejection_factor"]
+    k = jnp.where(dist, jnp.where(reject_full, 0.0, k / factor), k)
+    rej_t = jnp.where(
+        dist, jnp.where(reject_full, rej_t + dt, rej_t), jnp.maximum(rej_t - factor * dt, 0.0)
+    )
+    return (dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t, nd_lp), k
+
+
+# ---------------------------------------------------------------------------------------------
+# the scan
+# ---------------------------------------------------------------------------------------------
+
+
+def _pack(leaves: list[Array], dtype, axis: int) -> Array:
+    """Arrays of one shape stacked along ``axis`` as ``dtype`` (booleans as 0/1)."""
+    return jnp.stack(
+        [jnp.where(x, 1.0, 0.0).astype(dtype) if x.dtype == jnp.bool_ else x for x in leaves],
+        axis,
+    )
+
+
+def _unpack(packed: Array, treedef, is_bool: list[bool]):
+    """Inverse of :func:`_pack` along axis 0."""
+    leaves = [packed[i] != 0 if b else packed[i] for i, b in enumerate(is_bool)]
+    return jax.tree.unflatten(treedef, leaves)
+
+
+def _pack_rows(leaves: list[Array], dtype) -> Array:
+    """``(B,)`` and ``(N, B)`` arrays as the rows of one ``(S, B)`` array (booleans as 0/1)."""
+    rows = [jnp.where(x, 1.0, 0.0).astype(dtype) if x.dtype == jnp.bool_ else x for x in leaves]
+    return jnp.concatenate([x.reshape((-1, x.shape[-1])) for x in rows], axis=0)
+
+
+def _unpack_rows(packed: Array, treedef, like: list[Any]):
+    """Inverse of :func:`_pack_rows`, given the leaves' shapes and dtypes (``like``)."""
+    leaves, i = [], 0
+    for x in like:
+        n = 1 if x.ndim == 1 else x.shape[0]
+        v = packed[i] if x.ndim == 1 else packed[i : i + n]
+        leaves.append(v != 0 if x.dtype == jnp.bool_ else v)
+        i += n
+    return jax.tree.unflatten(treedef, leaves)
+
+
+@eqx.filter_jit
+def vqf_scan_batch_last(
+    config: VqfConfig, acc: Array, gyr: Array, mag: Array | None, dt: Array, outputs: str
+):
+    """The VQF-class filter over ``B`` sequences, flat batch-last state (``run_batched``'s path).
+
+    Args:
+        config: the filter settings (one for the whole batch).
+        acc, gyr, mag: ``(T, B, 3)`` checked samples (m/s², rad/s, any unit; sensor frame);
+            ``mag`` may be ``None`` when ``config.use_mag`` is off.
+        dt: ``(T,)`` intervals shared by all sequences, or ``(T, B)``, s.
+        outputs: ``"q"``, ``"all"`` or ``"last"``, as in :func:`run_batched`.
+
+    Returns:
+        ``(T, B, 4)`` ``q_world_sensor`` (ENU, wxyz, ``w >= 0``), or a :class:`FilterOut` of
+        ``(T, B, ...)`` or ``(B, ...)`` arrays.
+    """
+    dtype = acc.dtype
+    n_b = acc.shape[1]
+    first = ImuSample(
+        acc[0], gyr[0], None if mag is None else mag[0], jnp.broadcast_to(dt[0], (n_b,))
+    )
+    state = _flat_state(jax.vmap(vqf_init, in_axes=(None, 0))(config, first))
+    kc = _vqf_consts(config, dt, dtype)  # leaves (T,) or (T, B)
+    n_t = acc.shape[0]
+    # the whole state as one (S, B) array and each step's inputs as one (9, B) and one (K, *B)
+    # array: XLA copies loop-carried buffers, one copy per leaf and step (measured ~330 copies
+    # per step for the flat pytree); a single array is copied once, if at all.
+    s_leaves, s_def = jax.tree.flatten(state)
+    s_like = [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in s_leaves]
+    k_leaves, k_def = jax.tree.flatten((dt, kc))
+    k_bool = [leaf.dtype == jnp.bool_ for leaf in k_leaves]
+    sensors = [x for x in (acc, gyr, mag if config.use_mag else None) if x is not None]
+    xs = (jnp.moveaxis(jnp.concatenate(sensors, axis=-1), -1, 1), _pack(k_leaves, dtype, 1))
+
+    def at(t):
+        return tuple(lax.dynamic_index_in_dim(v, t, keepdims=False) for v in xs)
+
+    # The samples of step t are read from the carry, where step t-1 put them: a dynamic-slice
+    # of xs fused into the elementwise kernels reloads the loop index per element and keeps
+    # LLVM from vectorising them (measured: scalar code, ~3 ns per element and kernel).
+    # Outputs are computed from the carried state (the output of sample t-1 at the start of
+    # step t), not inside the update: XLA would otherwise fuse the heading and quaternion
+    # products into each of the four output components, recomputing them four times.
+    def step(carry, t):
+        sp, (x, kp) = carry
+        s = _unpack_rows(sp, s_def, s_like)
+        d, k = _unpack(kp, k_def, k_bool)
+        rows = [x[i] for i in range(x.shape[0])]
+        m = rows[6:9] if config.use_mag else None
+        out = None if outputs == "last" else _output(config, s)
+        if outputs == "q":
+            out = out["q"]
+        s = _update(config, k, s, rows[0:3], rows[3:6], m, d)
+        return (_pack_rows(jax.tree.leaves(s), dtype), at(jnp.minimum(t + 1, n_t - 1))), out
+
+    carry0 = (_pack_rows(s_leaves, dtype), at(0))
+    (s_end, _), ys = lax.scan(step, carry0, jnp.arange(n_t))
+    last = _output(config, _unpack_rows(s_end, s_def, s_like))
+
+    def pack(out):
+        return FilterOut(
+            q_world_sensor=jnp.stack(out["q"], axis=-1),
+            bias_rad_s=jnp.stack(out["bias"], axis=-1),
+            rest=out["rest"],
+            mag_disturbed=out["mag_dist"],
+        )
+
+    if outputs == "last":
+        return pack(last)
+    # ys[t] is the output before sample t: drop the initial state's, append the last
+    shifted = jax.tree.map(
+        lambda y, z: jnp.concatenate([y[1:], z[None]]), ys, last["q"] if outputs == "q" else last
+    )
+    if outputs == "q":
+        return jnp.stack(shifted, axis=-1)  # four (T, B) -> (T, B, 4)
+    out = shifted
+    return pack(out)  # lists of (T, B) -> (T, B, 4), (T, B, 3)
+
+
+register_filter(
+    VqfConfig,
+    vqf_init,
+    vqf_step,
+    batched=(_vqf_consts, _vqf_update),
+    batch_scan=vqf_scan_batch_last,
+)
