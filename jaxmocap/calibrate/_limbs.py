@@ -11,12 +11,13 @@ unit measures it (specific force rotated into the world, gravity added back). Wi
 lengths the two agree; with wrong ones the stance foot would have to slide for the measured
 pelvis motion to happen. The prediction scales with ``L`` while the measurement does not, so
 the walk alone fixes the scale, and thigh and shank are told apart because their directions
-move differently through stance (the knee flexes). The unit sits off the hip-joint-centre
-midpoint (sacrum, ~10 cm behind): its lever arm ``r`` (pelvis segment frame) is fitted too,
-also linearly (``p_sensor = p_pelvis + R_pelvis r``). Both signals pass through the same
-band-pass FIR (Hann low-pass ``lowpass_s`` minus a Hann low-pass ``highpass_s``), which removes
-accelerometer bias, the gravity leak of slow tilt errors, and the sub-millimetre kinks of the
-heel/toe hand-over that raw second differences turn into spikes.
+move differently through stance (the knee flexes); foot, heel and ankle height through the heel
+and toe rockers. All eleven lengths are fitted by default. The unit sits off the
+hip-joint-centre midpoint (sacrum, ~10 cm behind): its lever arm ``r`` (pelvis segment frame)
+is fitted too, also linearly (``p_sensor = p_pelvis + R_pelvis r``). Both signals pass through
+the same band-pass FIR (Hann low-pass ``lowpass_s`` minus a Hann low-pass ``highpass_s``),
+which removes accelerometer bias, the gravity leak of slow tilt errors, and the sub-millimetre
+kinks of the heel/toe hand-over that raw second differences turn into spikes.
 
 **A walk of known distance** (the 20 m of clinical protocols): the straight-line horizontal
 displacement of the FK pelvis from the first to the last sample against the measured one,
@@ -29,8 +30,8 @@ stated*: a 4 % coefficient of variation of each segment/stature ratio between su
 (segment/stature ratios of adults vary by a few per cent between individuals; Winter's ratios
 are population means without spreads, so the value is ours, chosen wider than the 3 % the
 simulator of ``jaxmocap.sim.sample_skeletons`` uses), 1 % for left/right asymmetry of one
-segment, and the height measurement error (1 cm) on top. Segments not fitted (foot, heel,
-ankle height, hip width) stay at the prior mean.
+segment, and the height measurement error (1 cm) on top. Segments left out of
+``LimbModel.segments`` stay at the prior mean.
 
 Noise model: Gaussian residuals with standard deviation ``acc_noise_m_s2``, correlated in time
 (band-passed signals and gait errors that repeat within a stride are not white): the white
@@ -164,7 +165,11 @@ class LimbModel(eqx.Module):
 
     Attributes:
         segments: static; :class:`~jaxmocap.Skeleton` fields that are fitted (per-side fields
-            give a left and a right parameter, ``hip_width_m`` one). Default thigh and shank.
+            give a left and a right parameter, ``hip_width_m`` one). Default: all of them
+            (11 lengths). Foot, heel and ankle height shape the heel and toe rockers of
+            stance: left at the stature prior (3 % off in a simulated cohort) they bias the
+            fitted thigh and shank by up to 4 %; the prior keeps the weakly observed ones
+            (hip width) where the walk says nothing.
         fit_offset: static; fit the pelvis unit's lever arm (3 parameters).
         use_acceleration: static; include the stance no-slip / pelvis-accelerometer term.
         acc_noise_m_s2: standard deviation of a band-passed acceleration residual (m/s²).
@@ -174,7 +179,7 @@ class LimbModel(eqx.Module):
         contact_softness_m: heel/toe hand-over of the FK chain (as in ``fk_displacement``).
     """
 
-    segments: tuple[str, ...] = eqx.field(static=True, default=("thigh_m", "shank_m"))
+    segments: tuple[str, ...] = eqx.field(static=True, default=SKELETON_FIELDS)
     fit_offset: bool = eqx.field(static=True, default=True)
     use_acceleration: bool = eqx.field(static=True, default=True)
     acc_noise_m_s2: float | Array = 0.1
