@@ -3,30 +3,39 @@
 For each filter: one sequence (``run``, ``(T, 4)`` output) and a cohort of ``B`` sequences
 (``run_batched``, batch inside the scan carry, and ``jax.vmap(run)``), both returning only the
 final output (``outputs="last"``; returning every orientation of a large cohort is memory-bound).
-Compile time (first call minus steady time) is reported apart from the steady state (min of
-repeats, ``block_until_ready``). Peers on the same data in the same process: ``vqf.VQF``'s
-``updateBatch`` (C++, one sequence at a time, the way it is used for a cohort) and
-``vqf.offlineVQF``.
+For the VQF-class filter also ``run_batched`` with the cohort sharded over the host's CPU
+devices (``--host-devices``, default 2 here: ``XLA_FLAGS=--xla_force_host_platform_device_count``
+is set before jax is imported; one device per core). Compile time (first call minus steady
+time) is reported apart from the steady state (min of repeats, ``block_until_ready``), with the
+process CPU time of the fastest repeat. Peers on the same data in the same process: ``vqf.VQF``'s
+``updateBatch`` (C++, float64, one sequence at a time, the way it is used for a cohort), the
+same split over a pool of ``--host-devices`` forked processes (its Python binding holds the
+GIL: two threads measured 1.16x, so processes), and ``vqf.offlineVQF``.
+
+Ratios reported (ours / vqf.VQF.updateBatch): one JAX device against one vqf process (by wall
+time and by CPU time: XLA may run independent kernels of a step on a second thread), and the
+sharded run against the process pool (both cores each side).
 
 Device-agnostic: runs on whatever JAX device is default (CPU here; on a GPU machine the same
-command uses the GPU; the vqf peers always run on the host CPU).
+command uses the GPU, and the sharded run uses the GPUs if there are several; the vqf peers
+always run on the host CPU).
 
 Run: ``.venv/bin/python benchmarks/bench_filter_speed.py`` (defaults: B=1000, T=6000, float32)
-or e.g. ``python benchmarks/bench_filter_speed.py --batch 10000 --steps 6000 --tag h100``.
-Writes ``benchmarks/results/bench_filter_speed[_<tag>].json`` and ``.md``.
+or e.g. ``python benchmarks/bench_filter_speed.py --batch 10000 --steps 6000 --tag h100
+--peer-batch 1000``. Writes ``benchmarks/results/bench_filter_speed[_<tag>].json`` and ``.md``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import platform
 import sys
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
@@ -65,6 +74,8 @@ def timed(fn, repeats):
     """(compile s, steady wall s); the CPU time (all threads, ``time.process_time``) of the
     repeat with the least wall time goes to ``CPU_S["last"]`` (the machine is shared: wall time
     includes waiting for a core, CPU time does not)."""
+    import jax
+
     t0 = time.perf_counter()
     jax.block_until_ready(fn())
     first = time.perf_counter() - t0
@@ -93,16 +104,53 @@ def main(argv=None):
     )
     ap.add_argument("--peer-repeats", type=int, default=2, help="repeats of the vqf peers")
     ap.add_argument("--tag", default="")
+    ap.add_argument(
+        "--host-devices",
+        type=int,
+        default=min(os.cpu_count() or 1, 2),
+        help="CPU devices for the sharded run (and processes for the vqf pool)",
+    )
+    ap.add_argument("--only-vqf", action="store_true", help="skip Madgwick and Mahony")
     args = ap.parse_args(argv)
+    B, T, dt = args.batch, args.steps, 1.0 / args.rate
+    acc64, gyr64, mag64 = synthetic(B, T, args.rate)
+    try:
+        import vqf
+    except ImportError:  # e.g. a GPU machine without the peer installed: ours only
+        vqf = None
+        print("vqf not installed: peers skipped", flush=True)
+
+    nb = B if args.peer_batch is None else min(args.peer_batch, B)
+    peer_in = [
+        tuple(np.ascontiguousarray(x[:, b]) for x in (gyr64, acc64, mag64)) for b in range(nb)
+    ]
+
+    def vqf_online():
+        for g, a, m in peer_in:
+            vqf.VQF(dt).updateBatch(g, a, m)
+
+    n_proc = args.host_devices
+    pool = None
+    if vqf is not None and n_proc > 1 and "fork" in multiprocessing.get_all_start_methods():
+        # forked before jax starts its threads; the workers inherit peer_in (no pickling)
+        _PEER["data"], _PEER["dt"] = peer_in, dt
+        pool = multiprocessing.get_context("fork").Pool(n_proc)
+        pool.map(_peer_chunk, [(k, n_proc) for k in range(n_proc)])  # start the workers
+
+    if args.host_devices > 1:  # must precede the first import of jax
+        os.environ["XLA_FLAGS"] = (
+            os.environ.get("XLA_FLAGS", "")
+            + f" --xla_force_host_platform_device_count={args.host_devices}"
+        )
+    import jax
+
     if args.dtype == "float64":
         jax.config.update("jax_enable_x64", True)
     import jax.numpy as jnp
 
     from jaxmocap import orientation as ori
 
-    B, T, dt = args.batch, args.steps, 1.0 / args.rate
     print(f"device {jax.devices()[0]}, B={B}, T={T}, {args.dtype}", flush=True)
-    acc64, gyr64, mag64 = synthetic(B, T, args.rate)
     dtype = np.dtype(args.dtype)
     acc, gyr, mag = (jnp.asarray(x.astype(dtype)) for x in (acc64, gyr64, mag64))
     acc_b, gyr_b, mag_b = (jnp.swapaxes(x, 0, 1) for x in (acc, gyr, mag))  # (B, T, 3) for vmap
@@ -136,6 +184,8 @@ def main(argv=None):
         "mahony": ori.MahonyConfig(),
         "vqf": ori.VqfConfig(),
     }
+    if args.only_vqf:
+        configs = {"vqf": configs["vqf"]}
     for name, cfg in configs.items():
         c, s = timed(
             lambda cfg=cfg: ori.run(cfg, acc[:, 0], gyr[:, 0], mag[:, 0], dt), args.repeats
@@ -154,46 +204,73 @@ def main(argv=None):
         c, s = timed(lambda vm=vm: vm(acc_b, gyr_b, mag_b), args.repeats)
         record(name, f"jit(vmap(run)) B={B}", B * T, c, s)
 
-    try:
-        import vqf
-    except ImportError:  # e.g. a GPU machine without the peer installed: ours only
-        vqf = None
-        print("vqf not installed: peers skipped", flush=True)
+    # the VQF cohort sharded over the devices (the host's CPU devices here, the GPUs there)
+    devices = jax.devices()
+    n_dev = len(devices)
+    if n_dev > 1 and B % n_dev == 0:
+        from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-    nb = B if args.peer_batch is None else min(args.peer_batch, B)
-    peer_in = [
-        tuple(np.ascontiguousarray(x[:, b]) for x in (gyr64, acc64, mag64)) for b in range(nb)
-    ]
+        sh = NamedSharding(Mesh(np.array(devices), ("b",)), PartitionSpec(None, "b", None))
+        acc_s, gyr_s, mag_s = (jax.device_put(x, sh) for x in (acc, gyr, mag))
+        cfg = configs["vqf"]
+        c, s = timed(
+            lambda: ori.run_batched(cfg, acc_s, gyr_s, mag_s, dt, outputs="last").q_world_sensor,
+            args.repeats,
+        )
+        record("vqf", f"run_batched B={B} sharded over {n_dev} devices", B * T, c, s)
 
-    def vqf_online():
-        for g, a, m in peer_in:
-            vqf.VQF(dt).updateBatch(g, a, m)
+    def vqf_online_pool():
+        assert pool is not None
+        return sum(pool.map(_peer_chunk, [(k, n_proc) for k in range(n_proc)]))
 
     def vqf_offline():
         for g, a, m in peer_in:
             vqf.offlineVQF(g, a, m, dt)
 
-    for name, fn in (("vqf.VQF.updateBatch", vqf_online), ("vqf.offlineVQF", vqf_offline)):
+    peers = [
+        ("vqf.VQF.updateBatch", vqf_online, f"loop over {nb} sequences (C++, float64)"),
+        ("vqf.offlineVQF", vqf_offline, f"loop over {nb} sequences (C++, float64)"),
+    ]
+    if pool is not None:
+        peers.insert(
+            1,
+            (
+                "vqf.VQF.updateBatch",
+                vqf_online_pool,
+                f"{n_proc} processes over {nb} sequences (C++, float64)",
+            ),
+        )
+    for name, fn, mode in peers:
         if vqf is None:
             break
         ts = []
         for _ in range(args.peer_repeats):
             t0, c0 = time.perf_counter(), time.process_time()
-            fn()
-            ts.append((time.perf_counter() - t0, time.process_time() - c0))
+            worker_cpu = fn() or 0.0  # the pool reports its workers' CPU seconds
+            ts.append((time.perf_counter() - t0, time.process_time() - c0 + worker_cpu))
         s, cpu = min(ts)
-        record(name, f"loop over {nb} sequences (C++, float64)", nb * T, 0.0, s, cpu_s=cpu)
+        record(name, mode, nb * T, 0.0, s, cpu_s=cpu)
+    if pool is not None:
+        pool.close()
+        pool.join()
 
-    best_ours = max(
-        r["samples_per_s"] for r in results if r["filter"] == "vqf" and "B=" in r["mode"]
-    )
-    peer = next((r["samples_per_s"] for r in results if r["filter"] == "vqf.VQF.updateBatch"), None)
-    best_cpu = max(
-        r["samples_per_cpu_s"] for r in results if r["filter"] == "vqf" and "B=" in r["mode"]
-    )
-    peer_cpu = next(
-        (r["samples_per_cpu_s"] for r in results if r["filter"] == "vqf.VQF.updateBatch"), None
-    )
+    def find(filt, mode_part):
+        return next((r for r in results if r["filter"] == filt and mode_part in r["mode"]), None)
+
+    ours_1 = find("vqf", f"run_batched B={B} (carry)")
+    ours_n = find("vqf", "sharded over")
+    peer_1 = find("vqf.VQF.updateBatch", "loop over")
+    peer_n = find("vqf.VQF.updateBatch", "processes over")
+
+    def ratio(a, b, key):
+        return None if a is None or b is None else a[key] / b[key]
+
+    ratios = {
+        "one_device_over_one_process_wall": ratio(ours_1, peer_1, "samples_per_s"),
+        "one_device_over_one_process_cpu": ratio(ours_1, peer_1, "samples_per_cpu_s"),
+        "sharded_over_process_pool_wall": ratio(ours_n, peer_n, "samples_per_s"),
+        "sharded_over_one_process_wall": ratio(ours_n, peer_1, "samples_per_s"),
+    }
     try:
         load = os.getloadavg()
     except OSError:
@@ -212,23 +289,33 @@ def main(argv=None):
             "numpy": np.__version__,
             "vqf": "2.1.2",
         },
+        "host_devices": args.host_devices,
         "results": results,
-        "ours_vqf_cohort_over_vqf_updateBatch": None if peer is None else best_ours / peer,
-        "ours_vqf_cohort_over_vqf_updateBatch_cpu_time": (
-            None if peer_cpu is None else best_cpu / peer_cpu
-        ),
+        "ratios_ours_vqf_over_vqf_updateBatch": ratios,
     }
     OUT.mkdir(exist_ok=True)
     stem = "bench_filter_speed" + (f"_{args.tag}" if args.tag else "")
     (OUT / f"{stem}.json").write_text(json.dumps(summary, indent=1))
+
+    def fmt(x):
+        return "n/a" if x is None else f"{x:.2f}×"
+
+    load_txt = "n/a" if load is None else ", ".join(f"{v:.2f}" for v in load)
     lines = [
         f"# Orientation filter throughput ({summary['device']}, {summary['host']})",
         "",
         f"B={B} sequences × T={T} steps, {args.dtype}; compile time apart; steady = min of "
-        f"{args.repeats} repeats. Load average at end: {load}. Our VQF-class cohort / "
-        f"vqf.VQF.updateBatch: {summary['ours_vqf_cohort_over_vqf_updateBatch']:.2f}× by wall "
-        f"time, {summary['ours_vqf_cohort_over_vqf_updateBatch_cpu_time']:.2f}× by CPU time "
-        "(process_time, all threads; the host is shared, so wall time includes waiting).",
+        f"{args.repeats} repeats; CPU = process CPU time of that repeat (all threads, and the "
+        f"pool's worker processes). Load average (1, 5, 15 min) at end: {load_txt}.",
+        "",
+        "Our VQF-class cohort (`run_batched`) / `vqf.VQF.updateBatch`:",
+        "",
+        f"- one JAX device vs one vqf process: {fmt(ratios['one_device_over_one_process_wall'])}"
+        f" by wall time, {fmt(ratios['one_device_over_one_process_cpu'])} by CPU time",
+        f"- sharded over {n_dev} devices vs {n_proc} vqf processes: "
+        f"{fmt(ratios['sharded_over_process_pool_wall'])} by wall time",
+        f"- sharded over {n_dev} devices vs one vqf process: "
+        f"{fmt(ratios['sharded_over_one_process_wall'])} by wall time",
         "",
         "| filter | mode | compile (s) | steady (s) | CPU (s) | M samples/s | M samples/CPU-s |",
         "|---|---|---|---|---|---|---|",
@@ -241,6 +328,20 @@ def main(argv=None):
         )
     (OUT / f"{stem}.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {OUT / (stem + '.json')}")
+
+
+_PEER: dict = {}  # the vqf peers' data, inherited by the forked pool workers
+
+
+def _peer_chunk(job):
+    """Worker of the vqf process pool: sequences ``k, k + n, ...`` of the inherited data."""
+    import vqf
+
+    k, n = job
+    c0 = time.process_time()
+    for g, a, m in _PEER["data"][k::n]:
+        vqf.VQF(_PEER["dt"]).updateBatch(g, a, m)
+    return time.process_time() - c0  # the worker's CPU seconds
 
 
 if __name__ == "__main__":
