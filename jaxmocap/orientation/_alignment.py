@@ -233,24 +233,96 @@ def _hinge_fit(g1, g2, w, j10, j20, c):
 
 
 # ---------------------------------------------------------------------------------------------
+# joint centres (Seel, Raisch & Schauer 2014) for the segments' long axes
+# ---------------------------------------------------------------------------------------------
+
+
+def _point_acc(w, dw, o):
+    """Acceleration of the point ``o`` (sensor frame, m) of a rigid body relative to its sensor:
+    ``ω̇ × o + ω × (ω × o)`` for ``w, dw (T, 3)``."""
+    ob = jnp.broadcast_to(o, w.shape)
+    return jnp.cross(dw, ob) + jnp.cross(w, jnp.cross(w, ob))
+
+
+def _centre_residuals(p, args):
+    a1, w1, dw1, a2, w2, dw2, sw, c = args
+    n1 = safe_norm(a1 + _point_acc(w1, dw1, p[:3]), axis=-1)
+    n2 = safe_norm(a2 + _point_acc(w2, dw2, p[3:]), axis=-1)
+    return sw * _cauchy(n1 - n2, c)
+
+
+def _centre_fit(a1, w1, dw1, a2, w2, dw2, w, c):
+    """Joint centre in both sensor frames: the point both segments share has one acceleration,
+    so ``|a₁ + Γ₁ o₁| = |a₂ + Γ₂ o₂|`` at every sample (``Γ o = ω̇ × o + ω × (ω × o)``; Seel,
+    Raisch & Schauer 2014, doi:10.3390/s140406891, Eq. 7, with ``o`` from sensor to joint).
+    Levenberg–Marquardt with a Cauchy loss of scale ``c`` (m/s²) from ``o = 0``. Along a hinge
+    axis the centre is not observable: the damping keeps that component near its start, and
+    only the components orthogonal to the axis are used.
+
+    Returns ``(o1, o2, ok)``, metres.
+    """
+    dtype = a1.dtype
+    f64 = dtype == jnp.float64
+    solver = optx.LevenbergMarquardt(rtol=1e-10 if f64 else 1e-5, atol=1e-12 if f64 else 1e-6)
+    args = (a1, w1, dw1, a2, w2, dw2, jnp.sqrt(w), c)
+    sol = optx.least_squares(
+        _centre_residuals, solver, jnp.zeros(6, dtype), args, max_steps=200, throw=False
+    )
+    return sol.value[:3], sol.value[3:], sol.result == optx.RESULTS.successful
+
+
+# ---------------------------------------------------------------------------------------------
 # pelvis: walking direction
 # ---------------------------------------------------------------------------------------------
 
 
-def _stride_frequency(rates, w):
-    """Stride frequency in cycles per sample (rate-free) from ``rates (T, L)``, the legs' angular
-    rates about their medio-lateral axes: the peak of their summed power spectrum over the
-    walking samples (``w``), the most regular signal of walking (each leg swings once per
-    stride)."""
+def _stride_frequency(rates, w, lr):
+    """Stride frequency in cycles per sample (rate-free) from the legs' angular rates about
+    their medio-lateral axes, ``rates (T, N)``, over the walking samples (weights ``w``).
+
+    With left and right segments of one kind (static ``lr = ((i_left, i_right), ...)``) it is
+    the most negative bin of the real cross-spectrum of left and right: the legs alternate, so
+    at the stride frequency (and its odd harmonics) they are in anti-phase, while at its even
+    harmonics — the step frequency, which in shank and foot rates may carry more power — they
+    are in phase. Without pairs: the peak of the summed power spectrum. The bin is refined by
+    parabolic interpolation.
+    """
     x = (rates - jnp.sum(w[:, None] * rates, 0)[None] / jnp.sum(w)) * w[:, None]
     t = x.shape[0]
-    power = jnp.sum(jnp.abs(jnp.fft.rfft(x, axis=0)) ** 2, axis=1)
-    k = jnp.argmax(power.at[0].set(0.0))
+    spec = jnp.fft.rfft(x, axis=0)
+    if lr:
+        il = np.array([p[0] for p in lr])
+        ir = np.array([p[1] for p in lr])
+        score = -jnp.sum(jnp.real(spec[:, il] * jnp.conj(spec[:, ir])), axis=1)
+    else:
+        score = jnp.sum(jnp.abs(spec) ** 2, axis=1)
+    score = score.at[0].set(-jnp.inf)
+    k = jnp.argmax(score)
     # parabolic interpolation of the peak between its neighbours (sub-bin resolution)
-    pm, p0, pp = power[jnp.maximum(k - 1, 0)], power[k], power[jnp.minimum(k + 1, t // 2)]
+    pm, p0, pp = score[jnp.maximum(k - 1, 1)], score[k], score[jnp.minimum(k + 1, t // 2)]
     den = pm - 2.0 * p0 + pp
-    shift = jnp.where(jnp.abs(den) > 0, 0.5 * (pm - pp) / jnp.where(den == 0, 1.0, den), 0.0)
+    ok = jnp.isfinite(den) & (den != 0)
+    shift = jnp.where(ok, 0.5 * (pm - pp) / jnp.where(ok, den, 1.0), 0.0)
     return (k + jnp.clip(shift, -0.5, 0.5)) / t
+
+
+def _forward_sign(q_p, acc_p, w, sw, f_stride, axis_w):
+    """``±1``: the sign that makes the horizontal world axis ``axis_w (2,)`` point the way the
+    pelvis moves in the first two strides of walking (it starts from rest; its velocity, the
+    integral of its acceleration from the first walking sample, is forward). The horizontal
+    acceleration the filter reports while standing (``sw``: normalised standing weights) is
+    zero in truth and is removed first (a tilt error of a degree gives 0.17 m/s²). Two strides
+    keep the drift of the integral small; the count is in strides, so no sampling rate is
+    needed.
+    """
+    dtype = acc_p.dtype
+    a_w = quat_rotate_fast(q_p, acc_p)[:, :2]
+    a_w = a_w - jnp.einsum("t,ti->i", sw, a_w)[None]
+    idx = jnp.arange(acc_p.shape[0])
+    first = jnp.argmax(w > 0)
+    m = ((idx >= first) & (idx < first + 2.0 / f_stride) & (w > 0)).astype(dtype)
+    v = jnp.cumsum(a_w * m[:, None], axis=0)
+    return jnp.where(jnp.sum(m * (v @ axis_w)) < 0, -1.0, 1.0).astype(dtype)
 
 
 def _step_band(x, w, f_step, lo=0.7, hi=1.3):
@@ -305,7 +377,9 @@ def _walking_direction(q_p, acc_p, z_s, w, f_step):
     return d[0] * u_s + d[1] * v_s, sv[1] / sv[0]
 
 
-@functools.partial(jax.jit, static_argnames=("pelvis_idx", "pairs", "options"))
+@functools.partial(
+    jax.jit, static_argnames=("pelvis_idx", "pairs", "options", "joints", "long_axes", "lr_pairs")
+)
 def _align(
     q_ws,
     acc,
@@ -316,15 +390,23 @@ def _align(
     up_seg,
     q_ref,
     hinge_scale,
+    centre_scale,
+    dt,
     *,
     pelvis_idx,
     pairs,
     options,
+    joints=(),
+    long_axes=(),
+    lr_pairs=(),
 ):
     """Core of :func:`align_segments` (masks as weights; shapes (T, N, ...)).
 
     ``pairs``: static ``((i_thigh, i_shank), ...)`` knee pairs fitted as hinges; ``options``:
-    static ``(pelvis_heading, remove_gyro_bias)``.
+    static ``(pelvis_heading, remove_gyro_bias)``; ``joints``: static ``((i_proximal,
+    i_distal), ...)`` whose centres are fitted; ``long_axes``: static ``((i_segment, k_top,
+    k_bottom), ...)``: the segment's z runs from the centre of ``joints[k_bottom]`` (where it
+    is proximal) to that of ``joints[k_top]`` (where it is distal).
     """
     pelvis_heading, remove_bias = options
     dtype = acc.dtype
@@ -343,8 +425,13 @@ def _align(
     hinge_rms = jnp.full((n,), jnp.nan, dtype)
     hinge_ok = jnp.ones((n,), bool)
     # knees: hinge axes common to thigh and shank (Seel et al. 2014) refine both y axes
-    for i1, i2 in pairs:
-        j1, j2, rms, ok = _hinge_fit(gyr[:, i1], gyr[:, i2], ww, y_pca[i1], y_pca[i2], hinge_scale)
+    if pairs:
+        # one solver vmapped over the knees (compiles once)
+        i1 = np.array([p[0] for p in pairs])
+        i2 = np.array([p[1] for p in pairs])
+        j1, j2, rms, ok = jax.vmap(_hinge_fit, in_axes=(1, 1, None, 0, 0, None))(
+            gyr[:, i1], gyr[:, i2], ww, y_pca[i1], y_pca[i2], hinge_scale
+        )
         y_s = y_s.at[i1].set(j1).at[i2].set(j2)
         hinge_rms = hinge_rms.at[i1].set(rms).at[i2].set(rms)
         hinge_ok = hinge_ok.at[i1].set(ok).at[i2].set(ok)
@@ -352,15 +439,33 @@ def _align(
     proj = jnp.einsum("tni,ni->tn", gyr, y_s)
     skew = jnp.einsum("t,tn->n", ww, proj**3)
     y_s = jnp.where((skew > 0)[:, None], -y_s, y_s)
+    proj = jnp.where((skew > 0)[None], -proj, proj)
     r_leg = _two_vector(z_s, y_s, up_seg)  # (N, 3, 3)
+    jc_ok = jnp.ones((n,), bool)
+    if long_axes:
+        # long axes through the joint centres: y (hinge) kept, z from the centres made ⊥ y
+        dw = jnp.gradient(gyr, axis=0) / dt
+        i1 = np.array([j[0] for j in joints])
+        i2 = np.array([j[1] for j in joints])
+        o1, o2, c_ok = jax.vmap(_centre_fit, in_axes=(1, 1, 1, 1, 1, 1, None, None))(
+            acc[:, i1], gyr[:, i1], dw[:, i1], acc[:, i2], gyr[:, i2], dw[:, i2], ww, centre_scale
+        )
+        for i, k_top, k_bot in long_axes:
+            v = o2[k_top] - o1[k_bot]
+            r_i = _triad(y_s[i], v)  # columns y, z, y × z = x
+            r_leg = r_leg.at[i].set(jnp.stack([r_i[:, 2], r_i[:, 0], r_i[:, 1]], axis=-1))
+            jc_ok = jc_ok.at[i].set(c_ok[k_top] & c_ok[k_bot])
     q_stand = quat_normalize(jnp.einsum("t,tnq->nq", sw, q_ws))
     # 3. pelvis forward axis from walking
     qp = q_ws[:, pelvis_idx]
     if pelvis_heading == "coherence":
-        f_step = 2.0 * _stride_frequency(jnp.where(is_leg[None], proj, 0.0), walk_w)
-        x_ps, ratio_p = _walking_direction(qp, acc[:, pelvis_idx], z_s[pelvis_idx], walk_w, f_step)
+        f_stride = _stride_frequency(jnp.where(is_leg[None], proj, 0.0), walk_w, lr_pairs)
+        x_ps, ratio_p = _walking_direction(
+            qp, acc[:, pelvis_idx], z_s[pelvis_idx], walk_w, 2.0 * f_stride
+        )
         x_pw = quat_rotate_fast(q_stand[pelvis_idx], x_ps)
         ap = _unit(x_pw[:2])
+        ap = ap * _forward_sign(qp, acc[:, pelvis_idx], walk_w, sw, f_stride, ap)
     else:
         # principal horizontal direction of its world acceleration
         a_w = quat_rotate_fast(qp, acc[:, pelvis_idx])
@@ -374,7 +479,8 @@ def _align(
     d_heading = heading_of(q_stand[pelvis_idx]) - heading_of(q_ref_stand[pelvis_idx])
     x_ref = quat_rotate_fast(jnp.broadcast_to(quat_z(d_heading), q_ref_stand.shape), x_ref)
     legs_fwd = jnp.sum(jnp.where(is_leg[:, None], _unit(x_ref[:, :2]), 0.0), axis=0)
-    ap = jnp.where(jnp.dot(ap, legs_fwd) < 0, -ap, ap)
+    if pelvis_heading != "coherence":
+        ap = jnp.where(jnp.dot(ap, legs_fwd) < 0, -ap, ap)
     if pelvis_heading == "legs":
         ap = _unit(legs_fwd)
     x_pw = jnp.concatenate([ap, jnp.zeros(1, dtype)])
@@ -388,7 +494,7 @@ def _align(
     h = heading_of(q_seg)
     offset = wrap_pi(h[pelvis_idx] - h)
     ratio = jnp.where(is_leg, ratio_g, ratio_p)
-    return q_ss, offset, ratio, hinge_rms, hinge_ok
+    return q_ss, offset, ratio, hinge_rms, hinge_ok & jc_ok
 
 
 def align_segments(
@@ -405,6 +511,9 @@ def align_segments(
     knee_hinge: bool = True,
     hinge_loss_scale_rad_s: float = 0.5,
     remove_gyro_bias: bool = True,
+    long_axis: str = "standing",
+    rate_hz: float | None = None,
+    centre_loss_scale_m_s2: float = 0.5,
 ) -> AlignmentOut:
     """Sensor-to-segment rotations from a standing period and a walking period.
 
@@ -491,6 +600,44 @@ def align_segments(
             for s in "lr"
             if f"thigh_{s}" in placements and f"shank_{s}" in placements
         )
+    joints: tuple[tuple[int, int], ...] = ()
+    long_axes: tuple[tuple[int, int, int], ...] = ()
+    if long_axis not in ("standing", "joint_centres"):
+        raise ValueError(
+            f"align_segments: long_axis must be 'standing' or 'joint_centres', got {long_axis!r}"
+        )
+    if long_axis == "joint_centres":
+        if rate_hz is None or not (np.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(
+                f"align_segments: long_axis='joint_centres' needs rate_hz > 0, got {rate_hz!r}"
+            )
+        if not (np.isfinite(centre_loss_scale_m_s2) and centre_loss_scale_m_s2 > 0):
+            raise ValueError(
+                f"align_segments: centre_loss_scale_m_s2 must be > 0, got {centre_loss_scale_m_s2}"
+            )
+        chain = {"hip": ("pelvis", "thigh"), "knee": ("thigh", "shank"), "ankle": ("shank", "foot")}
+        jl: list[tuple[int, int]] = []
+        la: list[tuple[int, int, int]] = []
+
+        def joint(name, s):
+            a, b = chain[name]
+            a = a if a == "pelvis" else f"{a}_{s}"
+            b = f"{b}_{s}"
+            if a not in placements or b not in placements:
+                return None
+            key = (placements.index(a), placements.index(b))
+            if key not in jl:
+                jl.append(key)
+            return jl.index(key)
+
+        for s in "lr":
+            for seg, top, bot in (("thigh", "hip", "knee"), ("shank", "knee", "ankle")):
+                if f"{seg}_{s}" not in placements:
+                    continue
+                k_top, k_bot = joint(top, s), joint(bot, s)
+                if k_top is not None and k_bot is not None:
+                    la.append((placements.index(f"{seg}_{s}"), k_top, k_bot))
+        joints, long_axes = tuple(jl), tuple(la)
     q_ss, offset, ratio, hinge_rms, hinge_ok = _align(
         q,
         acc,
@@ -501,9 +648,18 @@ def align_segments(
         up,
         q if q_heading_reference is None else jnp.asarray(q_heading_reference, dtype),
         jnp.asarray(hinge_loss_scale_rad_s, dtype),
+        jnp.asarray(centre_loss_scale_m_s2, dtype),
+        jnp.asarray(1.0 / (rate_hz or 1.0), dtype),
         pelvis_idx=placements.index("pelvis"),
         pairs=pairs,
         options=(pelvis_heading, bool(remove_gyro_bias)),
+        joints=joints,
+        long_axes=long_axes,
+        lr_pairs=tuple(
+            (placements.index(f"{k}_l"), placements.index(f"{k}_r"))
+            for k in ("thigh", "shank", "foot")
+            if f"{k}_l" in placements and f"{k}_r" in placements
+        ),
     )
     return AlignmentOut(q_ss, offset, ratio, (ratio < 0.5) & hinge_ok, hinge_rms)
 
