@@ -126,9 +126,9 @@ class VqfConfig(eqx.Module):
 # ---------------------------------------------------------------------------------------------
 # component-first algebra: vectors (3, *B), quaternions (4, *B), matrices (3, 3, *B), written
 # out elementwise (no dot/solve kernels inside the scan body). For one sample (B = ()) this is
-# the ordinary layout; the functions also accept trailing batch axes. (Measured on the loaded
-# 2-core CPU: calling the step on (3, B) arrays directly was not faster than vmap over (B, 3),
-# so run_batched uses vmap.)
+# the ordinary layout; the functions also accept trailing batch axes. run_batched does not use
+# them: it runs the batch-last scan of _vqf_fast.py (the same operations, one (B,) row per
+# component), which XLA:CPU vectorises.
 # ---------------------------------------------------------------------------------------------
 
 
@@ -478,9 +478,10 @@ def _vqf_update(
     config: VqfConfig, kc: dict[str, Array], s: VqfState, sample: ImuSample
 ) -> tuple[VqfState, FilterOut]:
     """:func:`vqf_step` given the constants ``kc`` of :func:`_vqf_consts` (leaves shaped like
-    ``dt``). One sample; :func:`run_batched` ``vmap``-s it over the batch with ``kc`` and ``dt``
-    shared (``in_axes=None``) when all sequences have the same intervals. The component-first
-    helpers also accept trailing batch axes (``acc (3, B)``), but that layout measured slower."""
+    ``dt``). One sample. Registered as the ``batched`` update (``vmap``-ed over a batch by
+    ``_common._scan_prepared``, with ``kc`` shared when all sequences have the same intervals);
+    :func:`run_batched` itself runs :func:`._vqf_fast.vqf_scan_batch_last`, which repeats these
+    operations on a batch-last state and is tested against this function."""
     c = config
     dtype = s.q_gyr.dtype
     acc, gyr, dt = sample.acc.astype(dtype), sample.gyr.astype(dtype), sample.dt.astype(dtype)

@@ -1,19 +1,26 @@
-"""The cohort scan of the VQF-class filter on a flat, batch-last state.
+"""The cohort scan of the VQF-class filter on a batch-last state.
 
 :func:`jaxmocap.orientation.run_batched` with a :class:`VqfConfig` runs this scan. It is the
 update of :mod:`._vqf` (same operations in the same order, so float64 results agree to
-rounding), written so that XLA:CPU vectorises it: every state component is its own ``(B,)``
-array (a quaternion is four of them, a 3×3 covariance nine), and the scan carries a flat pytree
-of those. No step slices, stacks or transposes arrays, so each elementwise fusion reads and
-writes contiguous ``(B,)`` rows.
+rounding), laid out so that XLA:CPU vectorises it:
 
-Why (measured on the 2-core CPU, jax 0.10.2, B = 1000, float32): ``vmap`` of the one-sample
-update over ``(B, 3)``/``(B, 4)`` leaves compiles to ~170 fusions per step with strided
-component slices, transposes and recomputed subexpressions, ~0.8 µs per sequence and step. XLA
-also calls scalar libm for ``sin``, ``cos``, ``atan2`` and ``arcsin`` (6.6, 6.6, 22 and 14 ns per
-element); in float32 the scan uses :func:`_sincos` and :func:`_atan2` below, polynomial
-approximations that are vectorised and accurate to float32 rounding (a few 1e-8 rad), while
-float64 keeps ``jnp.sin``/``jnp.cos``/``jnp.arctan2``.
+- every vector/quaternion/matrix component is its own contiguous ``(B,)`` row (a quaternion is
+  four rows, the bias covariance nine) and the low-pass filters keep their channels as
+  ``(N, B)`` arrays; nothing inside a step slices a minor axis or transposes;
+- the samples of step ``t`` come from the scan carry, where step ``t − 1`` put them: a
+  ``dynamic-slice`` of the input fused into the elementwise kernels reloads the loop index for
+  every element, and LLVM then emits scalar code (seen in the optimised IR);
+- the state travels as one ``(S, B)`` array (one copy per step instead of two per leaf);
+- outputs are computed from the carried state, not inside the update (otherwise each of the
+  four output components recomputes the heading and quaternion products);
+- in float32, ``sin``/``cos``/``atan2``/``arcsin`` are polynomial approximations accurate to
+  float32 rounding (:func:`_sincos`, :func:`_atan2`): XLA:CPU calls scalar libm for them
+  (measured 6.6, 6.6, 22 and 14 ns per element). float64 keeps XLA's own functions.
+
+Measured (2-core CPU, jax 0.10.2, B = 2000, float32, loaded host): the ``vmap``-ed one-sample
+update ran ~0.8 µs per sequence and step in ~170 mostly scalar kernels; this scan ~0.25-0.3 µs
+in ~260 vectorised ones. What remains is XLA:CPU's lack of multi-output fusion: a value used by
+several state rows is recomputed in each row's kernel.
 
 Reference: D. Laidig, T. Seel, "VQF: Highly accurate IMU orientation estimation with bias
 estimation and magnetic disturbance rejection", Information Fusion 91, 187-204, 2023,
