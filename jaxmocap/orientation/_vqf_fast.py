@@ -591,9 +591,10 @@ def vqf_scan_batch_last(
         d, k = _unpack(kp, k_def, k_bool)
         rows = [x[i] for i in range(x.shape[0])]
         m = rows[6:9] if config.use_mag else None
-        out = None if outputs == "last" else _output(config, s)
-        if outputs == "q":
-            out = out["q"]
+        out: Any = None
+        if outputs != "last":
+            out = _output(config, s)
+            out = out["q"] if outputs == "q" else out
         s = _update(config, k, s, rows[0:3], rows[3:6], m, d)
         return (_pack_rows(jax.tree.leaves(s), dtype), at(jnp.minimum(t + 1, n_t - 1))), out
 
