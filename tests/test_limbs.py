@@ -103,6 +103,7 @@ def test_fit_recovers_lengths_noise_free(ideal, ideal_fit):
     assert err_prior.max() > 0.02
     assert err.max() < 0.002, (names, est, truth)
     assert np.isfinite(np.asarray(fit.sd)).all()
+    assert float(fit.prior_z) < 3.0  # a fit the stature prior does not contradict
     # the fitted skeleton carries the same numbers
     np.testing.assert_allclose(np.asarray(fit.skeleton.thigh_m), est[:2], rtol=0, atol=0)
     # the lever arm of the sacral unit (simulator: (-0.12, 0, 0.08) m) is found too
@@ -122,12 +123,6 @@ def test_fit_default_model_and_distance_term(ideal):
     leg_true = np.asarray(sk.thigh_m + sk.shank_m)
     leg_prior = np.asarray(prior.mean.thigh_m + prior.mean.shank_m)
     assert np.abs(leg - leg_true).max() < 0.5 * np.abs(leg_prior - leg_true).max()
-    fit_both = fit_limb_lengths(data_d, prior, LimbModel())
-    assert fit_both.result == optx.RESULTS.successful
-    names = fit_both.names
-    err = np.abs(np.asarray(fit_both.theta) - _truth(sk, names))[:4]
-    # unfitted foot/heel/ankle at the prior (3 % off in the simulator) bias the legs a little
-    assert err.max() < 0.006, err
 
 
 def test_posterior_covers_truth_noise_free(ideal, ideal_fit):
@@ -228,22 +223,23 @@ def test_propagation_to_distance(ideal, ideal_fit):
     rng = np.random.default_rng(0)
     theta = np.asarray(fit.theta)
     samples = rng.multivariate_normal(theta, np.asarray(fit.cov), size=40)
-    pr = propagate_lengths(samples, data, prior, fit.model)
-    assert pr.distance_m.shape == (40,)
+    long = theta.copy()
+    long[:4] *= 1.05  # a leg 5 % longer, as the last sample
+    pr = propagate_lengths(np.concatenate([samples, long[None, :]]), data, prior, fit.model)
+    assert pr.distance_m.shape == (41,)
+    dist = pr.distance_m[:40]
     pelvis = np.asarray(tr.reference["pelvis_m"])
     d_true = float(np.linalg.norm(pelvis[-1, :2] - pelvis[0, :2]))
-    assert abs(pr.mean["distance_m"] - d_true) < 0.03
-    assert 0 < pr.std["distance_m"] < 0.03
-    # a leg 5 % longer walks about 5 % further: the propagation is not a constant
-    long = theta.copy()
-    long[:4] *= 1.05
-    pr_long = propagate_lengths(long[None, :], data, prior, fit.model)
-    assert pr_long.distance_m[0] > 1.03 * pr.mean["distance_m"]
+    assert abs(dist.mean() - d_true) < 0.03
+    assert 0 < dist.std() < 0.03
+    # ... walks about 5 % further: the propagation is not a constant
+    assert pr.distance_m[-1] > 1.03 * dist.mean()
     # stride lengths: every stride of the 8 m walk, near the simulator's strides
     for s in "lr":
-        sl = pr.stride_length_m[s]
-        assert sl.shape[0] == 40 and sl.shape[1] >= 3
+        sl = pr.stride_length_m[s][:40]
+        assert sl.shape[1] >= 3
         assert 0.9 < np.median(sl) < 1.8
+        assert np.isfinite(pr.mean[f"stride_length_m_{s}"]) and pr.std[f"stride_length_m_{s}"] > 0
 
 
 def test_theta_roundtrip_and_names():

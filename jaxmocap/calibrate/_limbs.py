@@ -41,9 +41,16 @@ so that the posterior is at least as wide as the block-sandwich covariance of th
 doi:10.5705/ss.2009.248). The fit returns a model carrying both for
 :func:`sample_limb_lengths`.
 
-Systematic sensor errors (an uncalibrated accelerometer's scale error, orientation errors)
-are not in the noise model: an accelerometer scale error of *s* % biases the lengths by about
-*s* %. Calibrate the pelvis unit (:func:`jaxmocap.calibrate.ferraris_calibrate`) first.
+Systematic sensor errors are not in the noise model. An accelerometer scale error of *s* %
+biases the lengths by about *s* % (calibrate the pelvis unit first,
+:func:`jaxmocap.calibrate.ferraris_calibrate`). Errors in the segment orientations are errors
+in the regressors: the chain's predicted acceleration then carries extra motion, and least
+squares shrinks the lengths towards zero (attenuation). With the simulator's orientations
+the fit is within about a millimetre; with orientations from the default pipeline on
+uncalibrated units the acceleration term alone fitted legs 12-15 cm short in
+``benchmarks/bench_limbs.py``. :attr:`LimbFit.prior_z` flags such fits (the walk then
+contradicts the stature prior by many standard deviations); the known distance alone
+(``LimbModel(use_acceleration=False)``) does not suffer from it.
 
 Public API: :func:`limb_data`, :func:`limb_data_from_result`, :class:`LimbData`,
 :func:`stature_prior`, :class:`LimbPrior`, :class:`LimbModel`, :func:`limb_parameter_names`,
@@ -614,6 +621,10 @@ class LimbFit(eqx.Module):
         result: ``optx.RESULTS`` of the final solve (``successful`` or why not).
         steps: ``()`` solver steps of the final solve.
         acc_rms_m_s2: ``()`` RMS band-passed acceleration residual at the MAP.
+        prior_z: ``()`` largest whitened prior residual at the MAP (how many prior standard
+            deviations the fit moved a side-mean, side-difference or lever-arm component).
+            Above about 3, the walk contradicts the stature prior: check the orientations
+            (errors in them shrink the fitted lengths, see the module docstring).
         model: the :class:`LimbModel` used last (with the estimated noise when
             ``estimate_noise``): pass it to :func:`sample_limb_lengths`.
         names: static parameter names.
@@ -627,6 +638,7 @@ class LimbFit(eqx.Module):
     result: optx.RESULTS
     steps: Array
     acc_rms_m_s2: Float[Array, ""]
+    prior_z: Float[Array, ""]
     model: LimbModel
     names: tuple[str, ...] = eqx.field(static=True)
 
@@ -696,7 +708,8 @@ def _fit(data, prior, model, theta0, max_steps, estimate_noise, min_noise, block
     else:
         rms = jnp.asarray(jnp.nan, theta.dtype)
     sk, off = theta_to_skeleton(theta, prior, model)
-    return sk, theta, off, cov, result, steps, rms, model
+    prior_z = jnp.max(jnp.abs(_prior_residual(theta, prior, model)))
+    return sk, theta, off, cov, result, steps, rms, prior_z, model
 
 
 def fit_limb_lengths(
@@ -749,7 +762,7 @@ def fit_limb_lengths(
     if not (isinstance(block_s, int | float) and block_s > 0):
         raise ValueError(f"fit_limb_lengths: block_s must be positive, got {block_s!r}")
     block = max(2, int(round(block_s / float(data.dt_s))))
-    sk, theta, off, cov, result, steps, rms, model_out = _fit(
+    sk, theta, off, cov, result, steps, rms, prior_z, model_out = _fit(
         data,
         prior,
         model,
@@ -768,6 +781,7 @@ def fit_limb_lengths(
         result=result,
         steps=steps,
         acc_rms_m_s2=rms,
+        prior_z=prior_z,
         model=model_out,
         names=limb_parameter_names(model),
     )
