@@ -41,6 +41,9 @@ from ._trial import Trial
 from .displacement import (
     FusedConfig,
     ZuptConfig,
+    apply_knee_zero,
+    chain_support,
+    fit_knee_zero,
     fk_displacement,
     foot_strides,
     fused_displacement,
@@ -79,9 +82,24 @@ class ProcessConfig(eqx.Module):
             ``"standing"`` (tilt from the standing pose, one shared heading; mounting heading
             from the sidecar's nominal ``sensor_to_segment``), ``"sidecar"`` (the sidecar's
             ``sensor_to_segment`` = ``q_segment_sensor`` as is) or ``"none"`` (sensor = segment).
+        heading_reference: the body's heading at standing with the functional alignment:
+            ``"pelvis"`` (the pelvis unit's heading and its forward axis from the walking
+            direction; every segment is given it) or ``"legs"`` (the circular mean of the six
+            leg segments' own headings, each from its own magnetometer and hinge-axis mounting;
+            the segments are then all given that heading).
         tie_headings: remove slow heading drift of each segment relative to the pelvis while
             walking (:func:`jaxmocap.orientation.tie_headings`; halves strong magnetic drift
             between segments, adds ≈0.7° where there is none).
+        support: which foot anchors the chain (``"chain"``, default: the landing foot takes
+            over at touch-down, when its contact point is still relative to the support point,
+            :func:`jaxmocap.displacement.chain_support`; ``"stance"``: the last foot found in
+            zero-velocity stance, :func:`support_contact`, which hands over after the trailing
+            toe has lifted, about −2 % of the distance). Methods (a) and (b) always use
+            ``"stance"`` (the paper's support leg).
+        knee_zero: ``"floor"`` (default with seven sensors: the standing knee flexion is fitted
+            so that both feet's contact points are level in double support,
+            :func:`jaxmocap.displacement.fit_knee_zero`, and applied to thigh and shank) or
+            ``"standing"`` (segments vertical in the standing pose, as aligned).
         standing_s: length of the still standing period at the start (s).
         flat_ground: level walking (anchors on the floor plane).
         zupt: foot INS noise parameters (foot-only trials).
@@ -95,6 +113,9 @@ class ProcessConfig(eqx.Module):
     displacement: str = eqx.field(static=True, default="fk")
     alignment: str = eqx.field(static=True, default="functional")
     tie_headings: bool = eqx.field(static=True, default=False)
+    heading_reference: str = eqx.field(static=True, default="pelvis")
+    support: str = eqx.field(static=True, default="chain")
+    knee_zero: str = eqx.field(static=True, default="floor")
     standing_s: float = eqx.field(static=True, default=1.0)
     flat_ground: bool = eqx.field(static=True, default=True)
     zupt: ZuptConfig = ZuptConfig()
@@ -109,6 +130,17 @@ class ProcessConfig(eqx.Module):
             raise ValueError(
                 f"ProcessConfig.displacement: one of {DISPLACEMENT_METHODS}, got "
                 f"{self.displacement!r}"
+            )
+        if self.heading_reference not in ("pelvis", "legs"):
+            raise ValueError(
+                "ProcessConfig.heading_reference: 'pelvis' or 'legs', got "
+                f"{self.heading_reference!r}"
+            )
+        if self.support not in ("chain", "stance"):
+            raise ValueError(f"ProcessConfig.support: 'chain' or 'stance', got {self.support!r}")
+        if self.knee_zero not in ("floor", "standing"):
+            raise ValueError(
+                f"ProcessConfig.knee_zero: 'floor' or 'standing', got {self.knee_zero!r}"
             )
         if self.alignment not in ("functional", "standing", "sidecar", "none"):
             raise ValueError(
@@ -157,6 +189,9 @@ class Result:
 
 
 _fused_jit = eqx.filter_jit(fused_displacement)
+_chain_support_jit = eqx.filter_jit(chain_support)
+_fit_knee_jit = eqx.filter_jit(fit_knee_zero)
+_apply_knee_jit = eqx.filter_jit(apply_knee_zero)
 
 
 @eqx.filter_jit
@@ -361,6 +396,19 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
             q_sg = np.asarray(al.q_sensor_segment)
             # one shared heading at standing, as the standing alignment does
             off = np.asarray(al.heading_offset_rad)
+            if config.heading_reference == "legs":
+                # each segment's own standing heading (own magnetometer, own mounting): the
+                # body's heading is their mean over the six leg segments instead of the
+                # pelvis unit's alone (unit heading errors are independent: they average)
+                own = np.asarray(
+                    pelvis_heading(
+                        quat_mul(q_ws[:n_stand], np.broadcast_to(q_sg, q_ws[:n_stand].shape))
+                    )
+                )  # (n_stand, P)
+                psi = np.angle(np.mean(np.exp(1j * own), axis=0))
+                legs = [i for i, p in enumerate(placements) if p != "pelvis"]
+                d = float(np.angle(np.mean(np.exp(1j * psi[legs])) * np.exp(-1j * psi[0])))
+                off = off + d
             q_off = np.stack([np.cos(off / 2), 0 * off, 0 * off, np.sin(off / 2)], -1)
             q_ws = np.asarray(quat_mul(np.broadcast_to(q_off, q_ws.shape), q_ws))
             if not np.all(np.asarray(al.ok)):
@@ -384,25 +432,40 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
         moving = np.linalg.norm(gyr[:, placements.index("thigh_l")], axis=-1) > 0.5
         q_wg = np.asarray(tie_headings(q_wg, moving, rate)[0])
 
-    # --- kinematics (only with all seven segments)
-    full = placements == PLACEMENTS
-    angles = None
-    if full:
-        angles = np.rad2deg(np.asarray(jax.jit(joint_angles)(q_wg)))
-
     # --- gait: zero-velocity stance (foot-flat) drives ZUPT and the support leg; ground
     # contact (initial contact to toe-off, from the foot's sagittal angular rate) is reported
     zv = _stance(config, trial, rate, warnings)
     contact = None if zv is None else _contact_from_events(trial, zv, rate, warnings)
     phase = None if contact is None else np.asarray(_gait.gait_phase(contact[:, 0], contact[:, 1]))
 
+    # --- support foot of the chain and the knees' zero from the floor (seven segments)
+    full = placements == PLACEMENTS
+    sk = _skeleton_for(trial, warnings) if full and zv is not None else None
+    support_chain = None
+    knee_zero = None
+    if sk is not None:
+        support_chain = np.asarray(_chain_support_jit(sk, q_wg, zv, float(rate)))
+        if config.knee_zero == "floor":
+            knee_zero = _fit_knee_jit(sk, q_wg, support_chain)
+            if not np.isfinite(float(knee_zero)):  # pragma: no cover - degenerate walk
+                warnings.append("knee zero from the floor not found: standing pose kept")
+                knee_zero = None
+            else:
+                q_wg = np.asarray(_apply_knee_jit(sk, q_wg, knee_zero))
+                support_chain = np.asarray(_chain_support_jit(sk, q_wg, zv, float(rate)))
+
+    # --- kinematics (only with all seven segments)
+    angles = None
+    if full:
+        angles = np.rad2deg(np.asarray(jax.jit(joint_angles)(q_wg)))
+
     # --- displacement
     displacements: dict[str, np.ndarray] = {}
     pelvis = heading = feet = None
-    if full and zv is not None:
-        sk = _skeleton_for(trial, warnings)
+    if sk is not None and support_chain is not None:
         support = support_contact(zv)
-        fk = fk_displacement(sk, q_wg, support, flat_ground=config.flat_ground)
+        fk_support = support_chain if config.support == "chain" else support
+        fk = fk_displacement(sk, q_wg, fk_support, flat_ground=config.flat_ground)
         displacements["fk"] = np.asarray(fk.pelvis_m)
         ifeet = [placements.index("foot_l"), placements.index("foot_r")]
         q_ws_feet = np.asarray(quat_mul(q_wg[:, ifeet], quat_conj(q_sg[ifeet])[None]))
@@ -439,6 +502,8 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
             feet[:, i] = pos
         displacements["zupt"] = feet
     summ = summary(t, contact, pelvis, feet, warnings, zv)
+    if knee_zero is not None:
+        summ["knee_zero_deg"] = float(np.rad2deg(float(knee_zero)))
     return Result(
         time_s=t,
         placements=placements,

@@ -43,6 +43,8 @@ def test_full_chain_on_simulated_walk(walk, tmp_path):
     assert np.sqrt(np.mean((knee - ref_knee) ** 2)) < 10.0
     assert np.corrcoef(knee, ref_knee)[0, 1] > 0.95
     s = r.summary
+    # the knee zero fitted from the floor (the simulator stands with the knees flexed ~6 deg)
+    assert 1.0 < abs(s["knee_zero_deg"]) < 15.0
     assert s["strides_l"] >= 4 and s["strides_r"] >= 4
     assert 80 < s["cadence_steps_min"] < 140
     assert abs(s["net_displacement_m"] - 10.0) < 1.0
@@ -92,6 +94,10 @@ def test_process_command_on_a_trial_file(walk, tmp_path, capsys):
 def test_bad_config_and_input_errors(walk):
     with pytest.raises(ValueError, match="ProcessConfig.stance"):
         ProcessConfig(stance="magic")
+    with pytest.raises(ValueError, match="ProcessConfig.support"):
+        ProcessConfig(support="lowest")
+    with pytest.raises(ValueError, match="ProcessConfig.knee_zero"):
+        ProcessConfig(knee_zero="guess")
     from jaxmocap._trial import Trial
 
     tr = Trial.from_arrays(walk.time_s, {"wrist": walk.sensors["foot_l"]})

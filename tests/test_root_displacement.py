@@ -12,6 +12,9 @@ import jaxmocap as jm
 from jaxmocap._kinematics import forward_kinematics
 from jaxmocap._skeleton import default_skeleton
 from jaxmocap.displacement import (
+    apply_knee_zero,
+    chain_support,
+    fit_knee_zero,
     fk_displacement,
     paper_displacement,
     pelvis_heading,
@@ -154,3 +157,97 @@ def test_bad_shapes():
         paper_displacement(sk, q[:, :6], stance)
     with pytest.raises(ValueError, match="mode"):
         paper_displacement(sk, q, stance, mode="both")
+
+
+# --- touch-down hand-over and knee zero on a simulated walk (the simulator is the truth) ------
+
+
+@pytest.fixture(scope="module")
+def sim_walk():
+    pytest.importorskip("mujoco")
+    from jaxmocap._conventions import PLACEMENTS
+    from jaxmocap.pipeline import ProcessConfig, _stance
+    from jaxmocap.sim import simulate_walk
+    from jaxmocap.sim._gait import GaitParams
+    from jaxmocap.sim._routes import straight
+
+    sk = default_skeleton(1.70)
+    gp = GaitParams(seed=4, variability=0.02, cadence_steps_min=112.0)
+    trial = simulate_walk(sk, gp, straight(8.0), "ideal", 100.0, 4)
+    q = np.stack([np.asarray(trial.reference[f"{p}_q"]) for p in PLACEMENTS], 1)
+    zv = _stance(ProcessConfig(), trial, 100.0, [])  # detected (SHOE) zero-velocity stance
+    return sk, q, zv, np.asarray(trial.reference["pelvis_m"])
+
+
+def _path_length(p):
+    return float(np.sum(np.linalg.norm(np.diff(np.asarray(p)[:, :2], axis=0), axis=1)))
+
+
+def test_touch_down_hand_over_keeps_the_walked_distance(sim_walk):
+    from jaxmocap.pipeline import support_contact
+
+    sk, q, zv, ref = sim_walk
+    true_len = _path_length(ref)
+    sup = jax.jit(chain_support, static_argnums=3)(sk, q, zv, 100.0)
+    p = np.asarray(fk_displacement(sk, q, sup).pelvis_m)
+    # true orientations + detected stance: the hand-over alone decides the error
+    assert abs(_path_length(p) / true_len - 1) < 0.002
+    np.testing.assert_allclose(p[-1, :2] - p[0, :2], ref[-1, :2] - ref[0, :2], atol=0.01)
+    # the zero-velocity hand-over (after the trailing toe lifted) loses ~2 %
+    old = np.asarray(fk_displacement(sk, q, support_contact(zv)).pelvis_m)
+    assert _path_length(old) / true_len - 1 < -0.01
+    s = np.asarray(sup)
+    assert np.all(s.sum(-1) >= 1)  # always some foot carries the body
+    # one hand-over per step: both feet for one sample, then the other foot alone
+    walk = slice(300, len(s) - 300)
+    both = np.flatnonzero(s[walk].sum(-1) == 2)
+    n_steps = int(np.sum(np.diff(np.argmax(s[walk], -1) * (s[walk].sum(-1) == 1)) != 0))
+    assert n_steps > 6 and len(both) > 6
+
+
+def test_chain_support_vmap_and_errors(sim_walk):
+    sk, q, zv, _ = sim_walk
+    f = jax.jit(lambda q, z: chain_support(sk, q, z, 100.0))
+    batch = jax.vmap(f)(jnp.stack([q[:400], q[:400]]), jnp.stack([zv[:400], zv[:400]]))
+    np.testing.assert_array_equal(batch[1], f(q[:400], zv[:400]))
+    with pytest.raises(ValueError, match="stance must have shape"):
+        chain_support(sk, q, zv[:-1], 100.0)
+    with pytest.raises(ValueError, match="rate_hz > 0"):
+        chain_support(sk, q, zv, 0.0)
+
+
+def test_knee_zero_recovered_from_the_floor(sim_walk):
+    sk, q, zv, ref = sim_walk
+    kappa0 = np.deg2rad(5.0)
+    q_off = np.asarray(apply_knee_zero(sk, q, kappa0))  # wrong knee zero, as a standing alignment
+    sup = chain_support(sk, q_off, zv, 100.0)
+    kappa = float(jax.jit(fit_knee_zero)(sk, q_off, sup))
+    np.testing.assert_allclose(kappa, -kappa0, atol=np.deg2rad(0.2))
+    fixed = np.asarray(apply_knee_zero(sk, q_off, kappa))
+    p = np.asarray(fk_displacement(sk, fixed, chain_support(sk, fixed, zv, 100.0)).pelvis_m)
+    p_off = np.asarray(fk_displacement(sk, q_off, sup).pelvis_m)
+    err = abs(_path_length(p) / _path_length(ref) - 1)
+    assert err < 0.003 < abs(_path_length(p_off) / _path_length(ref) - 1)
+
+
+def test_apply_knee_zero_geometry_and_gradient():
+    from jaxmocap._kinematics import joint_angles
+
+    sk = default_skeleton(1.75)
+    q = np.tile(np.array([1.0, 0, 0, 0]), (3, 7, 1))  # neutral standing
+    k = np.deg2rad(6.0)
+    qk = apply_knee_zero(sk, q, k)
+    fk = forward_kinematics(sk, qk, jnp.zeros((3, 3)))
+    # the hip stays above the ankle (to third order in kappa) and the knee angle changes by k
+    np.testing.assert_allclose(np.asarray(fk.ankle)[..., 0], 0.0, atol=1e-4)
+    knee = np.asarray(joint_angles(qk))[:, [1, 4], 0]
+    np.testing.assert_allclose(np.abs(knee), k, atol=1e-9)  # radians
+
+    def ankle_x(kappa):
+        return forward_kinematics(sk, apply_knee_zero(sk, q, kappa), jnp.zeros((3, 3))).knee[
+            0, 0, 0
+        ]
+
+    g = jax.grad(ankle_x)(0.1)
+    fd = (ankle_x(0.1 + 1e-6) - ankle_x(0.1 - 1e-6)) / 2e-6
+    np.testing.assert_allclose(g, fd, rtol=1e-6)

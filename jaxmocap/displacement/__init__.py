@@ -16,6 +16,9 @@ from ._fused import FusedTrajectory as FusedTrajectory
 from ._fused import chain_foot_sensors as chain_foot_sensors
 from ._fused import fused_displacement as fused_displacement
 from ._root import FkTrajectory as FkTrajectory
+from ._root import apply_knee_zero as apply_knee_zero
+from ._root import chain_support as chain_support
+from ._root import fit_knee_zero as fit_knee_zero
 from ._root import fk_displacement as fk_displacement
 from ._root import paper_displacement as paper_displacement
 from ._root import pelvis_heading as pelvis_heading

@@ -36,12 +36,15 @@ import jax.numpy as jnp
 
 from .._custom_types import Array, ArrayLike, Float, Int
 from .._kinematics import forward_kinematics, vector_plane_angles, vector_plane_angles_signed
-from .._rotations import quat_rotate
+from .._rotations import quat_mul, quat_rotate
 from .._skeleton import Skeleton
 
 __all__ = [
     "pelvis_heading",
     "support_side",
+    "chain_support",
+    "apply_knee_zero",
+    "fit_knee_zero",
     "paper_displacement",
     "signed_displacement",
     "FkTrajectory",
@@ -82,6 +85,179 @@ def support_side(stance: ArrayLike, initial: int = 0) -> Int[Array, " time"]:
 
     _, out = jax.lax.scan(step, jnp.asarray(initial, jnp.int32), s)
     return out
+
+
+def chain_support(
+    skeleton: Skeleton,
+    q_world_segment: ArrayLike,
+    stance: ArrayLike,
+    rate_hz: float,
+    *,
+    lead_s: float = 0.2,
+    still_mps: float = 0.1,
+) -> Float[Array, "time 2"]:
+    """Support foot from the chain's geometry: the hand-over happens at touch-down.
+
+    In walking some foot always carries the body and its contact point does not move; the
+    contact point rolls heel → sole → toe with the foot's pitch (the lower of heel and toe tip).
+    The trailing foot carries the body, rolling on its toe, until the leading heel is down;
+    from then until the trailing toe lifts off (double support) both contact points are still,
+    and any hand-over in that window is exact. Zero-velocity detectors find foot-flat, which
+    comes *after* the trailing toe has lifted: handing over there (:func:`support_side`) drags
+    the pelvis with the lifting toe (about −2 % of the walked distance).
+
+    Here the leading foot takes over at the first sample where its contact point is still
+    *relative to the current support point*: the relative velocity of the two points comes
+    from the chain alone (the time derivative of the segment orientations, which is far more
+    accurate than the orientations' absolute error, and no foot height enters), and it is
+    ``≈ 0`` exactly when both points are on the floor. The leading foot may take over only
+    while it is, or within ``lead_s`` seconds will be, in zero-velocity ``stance`` (so a
+    swing foot slowing down is never taken); if the current support foot has left stance
+    while the other foot is in stance, the other foot takes over regardless (gait initiation,
+    a missed touch-down). At each hand-over both feet are given for one sample (the landing
+    point is anchored while the old support still places the pelvis), which
+    :func:`fk_displacement` needs.
+
+    Args:
+        skeleton: segment lengths (heel, toe and ankle height of the feet).
+        q_world_segment: ``(T, 7, 4)`` segment orientations.
+        stance: ``(T, 2)`` zero-velocity stance ``[left, right]`` (bool or probability).
+        rate_hz: sampling rate (Hz; static: converts ``lead_s`` to samples).
+        lead_s: how long before its detected stance a foot may take over (s).
+        still_mps: relative speed (m/s) below which the landing point counts as still.
+
+    Returns:
+        ``(T, 2)`` support ``[left, right]`` in ``{0, 1}`` (dtype of ``q_world_segment``),
+        for the ``stance`` argument of :func:`fk_displacement`.
+    """
+    q = jnp.asarray(q_world_segment)
+    st = jnp.asarray(stance) > 0.5
+    _check(q, st, "chain_support")
+    if not rate_hz > 0 or not lead_s >= 0 or not still_mps > 0:
+        raise ValueError(
+            f"chain_support: rate_hz > 0, lead_s >= 0 and still_mps > 0 needed, got "
+            f"{rate_hz}, {lead_s}, {still_mps}"
+        )
+    dtype = q.dtype
+    t = q.shape[0]
+    rel = forward_kinematics(skeleton, q, jnp.zeros((t, 3), dtype))
+    pts = jnp.stack([rel.heel, rel.toe], axis=-2)  # (T, 2 feet, 2 points, 3), pelvis at 0
+    # each foot's contact point: the lower of heel and toe now, taken at t and t-1
+    k = (pts[..., 1, 2] < pts[..., 0, 2]).astype(jnp.int32)  # (T, 2)
+    sel = jax.nn.one_hot(k, 2, dtype=dtype)[..., None]  # (T, 2, 2, 1)
+    prev = jnp.concatenate([pts[:1], pts[:-1]], axis=0)
+    now = jnp.sum(sel * pts, axis=-2)  # (T, 2, 3)
+    before = jnp.sum(sel * prev, axis=-2)
+    d = (now[:, 1] - now[:, 0]) - (before[:, 1] - before[:, 0])
+    speed = jnp.sqrt(jnp.sum(d * d, axis=-1) + jnp.asarray(1e-30, dtype)) * rate_hz  # (T,)
+    # gate[t] = stance somewhere in [t, t + n]: backward dilation of the stance by n samples
+    n = int(round(lead_s * rate_hz))
+    cs = jnp.concatenate([jnp.zeros((1, 2), jnp.int32), jnp.cumsum(st.astype(jnp.int32), 0)])
+    hi = jnp.minimum(jnp.arange(t) + n + 1, t)
+    gate = (cs[hi] - cs[:t]) > 0
+    thr = jnp.asarray(still_mps, dtype)
+
+    def step(side, x):
+        v_t, g_t, s_t = x
+        other = 1 - side
+        take = (g_t[other] & (v_t < thr)) | (s_t[other] & ~s_t[side])
+        new = jnp.where(take, other, side)
+        return new, new
+
+    z0 = jnp.min(pts[0, ..., 2], axis=-1)
+    side0 = jnp.argmin(z0).astype(jnp.int32)
+    _, side = jax.lax.scan(step, side0, (speed, gate, st))
+    last = jnp.concatenate([side[:1], side[:-1]])
+    feet = jnp.arange(2)[None, :]
+    onehot = (feet == side[:, None]) | (feet == last[:, None])
+    return onehot.astype(dtype)
+
+
+def apply_knee_zero(
+    skeleton: Skeleton, q_world_segment: ArrayLike, kappa_rad: ArrayLike
+) -> Float[Array, "time 7 4"]:
+    """Re-zero the knees: flex each knee by ``kappa_rad`` in the standing reference pose.
+
+    Thigh and shank are pitched about their own ``y`` (flexion) axis by ``+κ L_shank / L`` and
+    ``−κ L_thigh / L`` (``L = L_thigh + L_shank``), so the hip stays above the ankle in the
+    standing pose while the knee angle changes by ``κ``. ``q_world_segment`` is ``(T, 7, 4)``;
+    ``kappa_rad`` a scalar or ``(2,)`` ``[left, right]``. Differentiable in both.
+    """
+    q = jnp.asarray(q_world_segment)
+    dtype = q.dtype
+    k = jnp.broadcast_to(jnp.asarray(kappa_rad, dtype), (2,))
+    lt = jnp.asarray(skeleton.thigh_m, dtype)
+    ls = jnp.asarray(skeleton.shank_m, dtype)
+    ang = jnp.stack([k * ls / (lt + ls), -k * lt / (lt + ls)], -1)  # (2 sides, thigh/shank)
+    zero = jnp.zeros_like(ang)
+    qy = jnp.stack([jnp.cos(ang / 2), zero, jnp.sin(ang / 2), zero], -1)  # (2, 2, 4)
+    idx = jnp.asarray([[1, 2], [4, 5]])
+    seg = q[:, idx]  # (T, 2, 2, 4)
+    return q.at[:, idx].set(quat_mul(seg, jnp.broadcast_to(qy[None], seg.shape)))
+
+
+def fit_knee_zero(
+    skeleton: Skeleton,
+    q_world_segment: ArrayLike,
+    support: ArrayLike,
+    *,
+    window: int = 4,
+    iterations: int = 3,
+    per_side: bool = False,
+) -> Float[Array, "*sides"]:
+    """Standing knee flexion ``κ`` (rad) from the floor: both contact points level in double
+    support.
+
+    A standing-pose alignment makes every segment's axis vertical in standing; people (and the
+    simulator) stand with the knees flexed a few degrees, which pitches thigh and shank by
+    opposite angles for the whole walk and lengthens the chain's steps (thigh +3.0°, shank
+    −3.5° in a simulated walk: +2.1 % of the distance). Gravity in standing cannot see this
+    (the hip stays above the ankle), but the floor can: from touch-down to the trailing toe's
+    lift-off both feet's contact points are on the floor, so their heights from the chain must
+    be equal. ``κ`` (applied by :func:`apply_knee_zero`, the same for both knees) is fitted by
+    Gauss–Newton to those height differences over the first ``window`` samples of every
+    hand-over (where :func:`chain_support` gives both feet).
+
+    Args:
+        skeleton: segment lengths.
+        q_world_segment: ``(T, 7, 4)`` segment orientations.
+        support: ``(T, 2)`` from :func:`chain_support`.
+        window: samples after each hand-over used (double support lasts ~0.1 s).
+        iterations: Gauss–Newton steps (static; the residual is nearly linear in ``κ``).
+
+    Returns:
+        ``κ`` (rad, scalar); 0 if there is no hand-over.
+    """
+    q = jnp.asarray(q_world_segment)
+    sup = jnp.asarray(support)
+    _check(q, sup, "fit_knee_zero")
+    dtype = q.dtype
+    t = q.shape[0]
+    both = (jnp.sum(sup > 0.5, axis=-1) == 2).astype(dtype)
+    cs = jnp.concatenate([jnp.zeros((1,), dtype), jnp.cumsum(both)])
+    lo = jnp.maximum(jnp.arange(t) - window + 1, 0)
+    w = ((cs[jnp.arange(t) + 1] - cs[lo]) > 0).astype(dtype)  # within `window` of a hand-over
+
+    def resid(kappa):
+        rel = forward_kinematics(
+            skeleton, apply_knee_zero(skeleton, q, kappa), jnp.zeros((t, 3), dtype)
+        )
+        z = jnp.minimum(rel.heel[..., 2], rel.toe[..., 2])
+        return (z[:, 0] - z[:, 1]) * w
+
+    if per_side:
+        kappa = jnp.zeros((2,), dtype)
+        for _ in range(iterations):
+            r = resid(kappa)
+            jac = jax.jacfwd(resid)(kappa)  # (T, 2)
+            h = jac.T @ jac + jnp.asarray(1e-12, dtype) * jnp.eye(2, dtype=dtype)
+            kappa = kappa - jnp.linalg.solve(h, jac.T @ r)
+        return kappa
+    kappa = jnp.zeros((), dtype)
+    for _ in range(iterations):
+        r, jv = jax.jvp(resid, (kappa,), (jnp.ones((), dtype),))
+        kappa = kappa - jnp.sum(jv * r) / (jnp.sum(jv * jv) + jnp.asarray(1e-12, dtype))
+    return kappa
 
 
 def _integrate_planar(step_len: Array, heading: Array, start_xy: Array) -> Array:
