@@ -32,7 +32,10 @@ about the start that best fits the truth (``rot``), as trajectory plots usually 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
+import os
+import pickle
 import platform
 import time
 from pathlib import Path
@@ -51,10 +54,11 @@ from jaxmocap._conventions import PLACEMENTS  # noqa: E402
 from jaxmocap._evaluate import trajectory_errors  # noqa: E402
 from jaxmocap._skeleton import default_skeleton  # noqa: E402
 from jaxmocap._trial import Trial  # noqa: E402
-from jaxmocap.displacement import fk_displacement  # noqa: E402
+from jaxmocap.displacement import chain_support, fk_displacement  # noqa: E402
 from jaxmocap.orientation import VqfConfig  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, _stance, process, support_contact  # noqa: E402
 from jaxmocap.sim import KinematicMotion, sensor_model, simulate_motion, simulate_walk  # noqa: E402
+from jaxmocap.sim import sensor_model as _sensor_model  # noqa: E402
 from jaxmocap.sim._gait import GaitParams  # noqa: E402
 from jaxmocap.sim._routes import circle, straight  # noqa: E402
 
@@ -63,8 +67,72 @@ PAPER = {
     "straight": "Table 2: RMSE 0.5-0.9 m over 50 m routes, 'accuracy' 0.5-0.9 %",
     "circle": "abstract: RMSE 1.3 m on circular routes",
 }
+# Simulated trials and calibration sweeps are cached on disk (pickles), keyed by every
+# parameter and by the source of jaxmocap.sim, so a re-run only repeats the processing.
+CACHE = Path(os.environ.get("JAXMOCAP_BENCH_CACHE", "/tmp/jaxmocap_bench_cache"))
+BUCKET = 1000  # trial lengths padded (longer final standing) to multiples: one compile each
+START_M = 2.0  # "start-aligned": heading of the first START_M metres of the path
 TESTERS = [(1.62, 11, 116.0), (1.75, 22, 110.0), (1.88, 33, 104.0)]  # height m, seed, cadence
 METHODS = ("paper", "paper_abs", "signed", "fk", "zupt", "fused")
+
+
+def _sim_source_hash() -> str:
+    h = hashlib.sha256()
+    for f in sorted((Path(jaxmocap.__file__).parent / "sim").glob("*.py")):
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _sk_key(sk) -> list:
+    return [np.round(np.asarray(x, float), 9).tolist() for x in jax.tree_util.tree_leaves(sk)]
+
+
+def cached(key: dict, fn, *args):
+    """``fn(*args)`` cached in :data:`CACHE` under a hash of ``key`` and the simulator's source."""
+    k = json.dumps({**key, "sim": _sim_source_hash()}, sort_keys=True, default=str)
+    path = CACHE / (hashlib.sha256(k.encode()).hexdigest()[:24] + ".pkl")
+    if path.exists():
+        with path.open("rb") as f:
+            return pickle.load(f)
+    out = fn(*args)
+    CACHE.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    with tmp.open("wb") as f:
+        pickle.dump(out, f)
+    tmp.replace(path)
+    return out
+
+
+def start_aligned_errors(est, ref, start_m: float = START_M) -> dict:
+    """Errors after rotating the estimate about its start so that the direction of its first
+    ``start_m`` metres equals the reference's first ``start_m`` metres (what a user who
+    knows only the direction of the first steps can do: no oracle fit to the whole path).
+    Each path's own first sample ``start_m`` away from its start gives its direction."""
+    e = np.asarray(est, float)[:, :2]
+    r = np.asarray(ref, float)[:, :2]
+    e0 = e - e[0]
+    r0 = r - r[0]
+
+    def direction(p):
+        far = np.flatnonzero(np.linalg.norm(p, axis=1) >= start_m)
+        v = p[far[0]] if far.size else p[-1]
+        return np.arctan2(v[1], v[0])
+
+    th = direction(r0) - direction(e0)
+    c, s_ = np.cos(th), np.sin(th)
+    er = np.stack([c * e0[:, 0] - s_ * e0[:, 1], s_ * e0[:, 0] + c * e0[:, 1]], 1)
+    d = np.linalg.norm(er - r0, axis=1)
+    dist = float(np.sum(np.linalg.norm(np.diff(r, axis=0), axis=1)))
+    return {
+        "final_error_start_m": float(d[-1]),
+        "final_error_start_pct": float(100 * d[-1] / dist),
+        "rmse_start_m": float(np.sqrt(np.mean(d**2))),
+        "start_heading_correction_deg": float(np.rad2deg(np.angle(np.exp(1j * th)))),
+    }
+
+
+def errors(est, ref) -> dict:
+    return {**trajectory_errors(est, ref), **start_aligned_errors(est, ref)}
 
 
 def _tumble_motion(duration_s: float = 30.0, rate_hz: float = 400.0) -> KinematicMotion:
@@ -84,7 +152,15 @@ def _tumble_motion(duration_s: float = 30.0, rate_hz: float = 400.0) -> Kinemati
 def calibrate_trial(trial: Trial, sk, noise: str, seed: int, rate_hz: float) -> tuple[Trial, dict]:
     """Gyroscope bias from the standing start, magnetometer iron from a simulated sweep."""
     model = sensor_model(noise).without("mag_disturbance")
-    sweep = simulate_motion(sk, _tumble_motion(), model, rate_hz, seed)
+    sweep = cached(
+        {"what": "sweep", "noise": noise, "skeleton": _sk_key(sk), "seed": seed, "rate": rate_hz},
+        simulate_motion,
+        sk,
+        _tumble_motion(),
+        model,
+        rate_hz,
+        seed,
+    )
     n_stand = int(0.8 * rate_hz)
     sensors, info = {}, {}
     for p in PLACEMENTS:
@@ -108,6 +184,40 @@ def calibrate_trial(trial: Trial, sk, noise: str, seed: int, rate_hz: float) -> 
     ), info
 
 
+def _cut(trial: Trial, n: int) -> Trial:
+    """The first ``n`` samples of a trial (all sensors, references and metadata)."""
+    return Trial.from_arrays(
+        np.asarray(trial.time_s)[:n],
+        {
+            p: {
+                "acc": np.asarray(s.acc)[:n],
+                "gyr": np.asarray(s.gyr)[:n],
+                "mag": np.asarray(s.mag)[:n],
+            }
+            for p, s in trial.sensors.items()
+        },
+        reference={k: np.asarray(v)[:n] for k, v in trial.reference.items()},
+        meta=trial.meta,
+    )
+
+
+def simulate_bucketed(sk, gp, route, noise, rate_hz, seed) -> Trial:
+    """``simulate_walk`` with the final quiet standing lengthened so that the trial has a
+    multiple of :data:`BUCKET` samples: walks of similar length then share one compile of
+    every jitted stage (a new length recompiles the filters, the alignment fits and the
+    fused filter, ~100 s on the loaded 2-core host). The walking part is the same walk."""
+    from jaxmocap.sim import generate_walk
+
+    dur = float(generate_walk(sk, gp, route, rate_hz).time_s[-1])
+    n = int(np.ceil((dur * rate_hz + 1) / BUCKET) * BUCKET)
+    extra = n / rate_hz - dur
+    gp2 = dataclasses.replace(gp, stand_end_s=gp.stand_end_s + extra + 0.1)
+    trial = simulate_walk(sk, gp2, route, noise, rate_hz, seed)
+    if trial.n_samples < n:
+        raise RuntimeError(f"bucketed walk too short: {trial.n_samples} < {n}")
+    return _cut(trial, n)
+
+
 def without_lengths(trial: Trial) -> Trial:
     meta = dict(trial.meta)
     meta["subject"] = {"id": meta["subject"].get("id", "sim")}
@@ -122,17 +232,55 @@ def without_lengths(trial: Trial) -> Trial:
     )
 
 
-def diagnose(trial: Trial, sk, res, cfg) -> dict:
-    """FK error with truth substituted for one input at a time (straight walk)."""
+def _heading(q) -> np.ndarray:
+    """Heading (rad) of each segment's forward (x) axis."""
+    return np.asarray(jaxmocap.displacement.pelvis_heading(np.asarray(q)))
+
+
+def _with_heading(q, psi) -> np.ndarray:
+    """``q`` turned about the vertical so that its forward axis has heading ``psi``."""
+    d = psi - _heading(q)
+    z = np.zeros_like(d)
+    return np.asarray(jaxmocap.quat_mul(np.stack([np.cos(d / 2), z, z, np.sin(d / 2)], -1), q))
+
+
+def diagnose(trial: Trial, sk, res, res_standing, cfg) -> dict:
+    """FK error with truth substituted for one input at a time (straight walk).
+
+    ``res``: the default pipeline (knee zero from the floor); ``res_standing``: the same with
+    ``knee_zero="standing"``. Supports: the simulator's contacts, the zero-velocity stance
+    hand-over (:func:`support_contact`, the old default) and the touch-down hand-over
+    (:func:`chain_support`, the new default)."""
     ref = np.asarray(trial.reference["pelvis_m"])
+    rate = trial.sampling_rate_hz
     q_true = np.stack([np.asarray(trial.reference[f"{p}_q"]) for p in PLACEMENTS], 1)
     c_ref = np.stack([np.asarray(trial.reference[f"contact_{s}"]) > 0.5 for s in "lr"], -1)
-    zv = _stance(cfg, trial, trial.sampling_rate_hz, [])
+    zv = _stance(cfg, trial, rate, [])
+    q_est = res.q_world_segment
+    qs = {
+        "true_q": q_true,
+        "est_q": q_est,
+        "est_q_knee_standing": res_standing.q_world_segment,
+        "est_q_true_heading": _with_heading(q_est, _heading(q_true)),
+    }
+    n_stand = int(1.0 * rate)
+    dpsi = np.angle(np.exp(1j * (_heading(q_est) - _heading(q_true))))  # (T, 7)
+    walking = np.linalg.norm(np.asarray(trial.sensors["thigh_l"].gyr), axis=-1) > 0.5
+    extra = {
+        "heading_err_standing_deg": float(np.rad2deg(np.mean(dpsi[:n_stand]))),
+        "pelvis_heading_err_standing_deg": float(np.rad2deg(np.mean(dpsi[:n_stand, 0]))),
+        "heading_err_walking_deg": float(np.rad2deg(np.mean(dpsi[walking]))),
+        "knee_zero_deg": res.summary.get("knee_zero_deg", float("nan")),
+    }
     out = {}
-    for qn, q in (("true_q", q_true), ("est_q", res.q_world_segment)):
-        for cn, c in (("ref_contact", c_ref), ("shoe_support", support_contact(zv))):
-            e = trajectory_errors(np.asarray(fk_displacement(sk, q, c).pelvis_m), ref)
-            out[f"{qn}+{cn}"] = e
+    for qn, q in qs.items():
+        sups = {"chain_support": chain_support(sk, q, zv, rate)}
+        if qn in ("true_q", "est_q"):
+            sups["ref_contact"] = c_ref
+            sups["stance_support"] = support_contact(zv)
+        for cn, c in sups.items():
+            e = errors(np.asarray(fk_displacement(sk, q, c).pelvis_m), ref)
+            out[f"{qn}+{cn}"] = {**e, **extra}
     return out
 
 
@@ -151,6 +299,7 @@ def main() -> None:
         "9D": ProcessConfig(),
         "9D_calibrated": ProcessConfig(),
         "9D_default_skeleton": ProcessConfig(),
+        "9D_calibrated_legs_heading": ProcessConfig(heading_reference="legs"),
         "6D": ProcessConfig(orientation=dataclasses.replace(VqfConfig(), use_mag=False)),
     }
     rows = []
@@ -161,26 +310,69 @@ def main() -> None:
         for kind, rep, route in routes:
             t0 = time.perf_counter()
             gp = GaitParams(seed=seed + rep, variability=0.02, cadence_steps_min=cadence)
-            trial = simulate_walk(sk, gp, route, args.noise, args.rate_hz, seed + 100 * rep)
+            key = {
+                "what": "walk",
+                "skeleton": _sk_key(sk),
+                "gait": repr(gp),
+                "route": [kind, rep, length],
+                "noise": args.noise,
+                "rate": args.rate_hz,
+                "seed": seed + 100 * rep,
+                "bucket": BUCKET,
+            }
+            trial = cached(
+                key,
+                simulate_bucketed,
+                *(sk, gp, route, args.noise, args.rate_hz, seed + 100 * rep),
+            )
             t_sim = time.perf_counter() - t0
             ref = np.asarray(trial.reference["pelvis_m"])
-            cal, info = calibrate_trial(trial, sk, args.noise, seed + 100 * rep, args.rate_hz)
+            cal, info = cached(
+                {**key, "what": "calibrated walk"},
+                calibrate_trial,
+                *(trial, sk, args.noise, seed + 100 * rep, args.rate_hz),
+            )
             cal_info.append(info)
             inputs = {
                 "9D": trial,
                 "9D_calibrated": cal,
                 "9D_default_skeleton": without_lengths(cal),
+                "9D_calibrated_legs_heading": cal,
                 "6D": trial,
             }
             for cname, cfg in configs.items():
                 t0 = time.perf_counter()
                 res = process(inputs[cname], cfg)
-                if kind == "straight" and rep == 0 and cname in ("9D", "9D_calibrated"):
-                    for k, e in diagnose(inputs[cname], sk, res, cfg).items():
-                        diag_rows.append({"tester": ti + 1, "config": cname, "case": k, **e})
                 t_proc = time.perf_counter() - t0
+                if kind == "straight" and rep == 0 and cname in ("9D", "9D_calibrated"):
+                    res_st = process(inputs[cname], dataclasses.replace(cfg, knee_zero="standing"))
+                    for k, e in diagnose(inputs[cname], sk, res, res_st, cfg).items():
+                        diag_rows.append({"tester": ti + 1, "config": cname, "case": k, **e})
+                    if cname == "9D_calibrated":  # the same walk without the floor's dipoles
+                        model = _sensor_model(args.noise).without("mag_disturbance")
+                        nd = cached(
+                            {**key, "what": "walk without dipoles"},
+                            simulate_bucketed,
+                            *(sk, gp, route, model, args.rate_hz, seed + 100 * rep),
+                        )
+                        nd_cal, _ = cached(
+                            {**key, "what": "calibrated walk without dipoles"},
+                            calibrate_trial,
+                            *(nd, sk, args.noise, seed + 100 * rep, args.rate_hz),
+                        )
+                        r_nd = process(nd_cal, cfg)
+                        r_nd_st = process(nd_cal, dataclasses.replace(cfg, knee_zero="standing"))
+                        for k, e in diagnose(nd_cal, sk, r_nd, r_nd_st, cfg).items():
+                            diag_rows.append(
+                                {
+                                    "tester": ti + 1,
+                                    "config": "9D_calibrated_no_dipoles",
+                                    "case": k,
+                                    **e,
+                                }
+                            )
                 for method, est in res.displacements.items():
-                    e = trajectory_errors(est, ref)
+                    e = errors(est, ref)
                     rows.append(
                         {
                             "tester": ti + 1,
@@ -198,7 +390,11 @@ def main() -> None:
                     f"tester {ti + 1} {kind} {rep + 1} {cname}: fk final "
                     f"{[r for r in rows if r['method'] == 'fk'][-1]['final_error_pct']:.2f} %, "
                     "fused "
-                    f"{[r for r in rows if r['method'] == 'fused'][-1]['final_error_pct']:.2f} %",
+                    f"{[r for r in rows if r['method'] == 'fused'][-1]['final_error_pct']:.2f} % "
+                    f"(fk start-aligned "
+                    f"{[r for r in rows if r['method'] == 'fk'][-1]['final_error_start_pct']:.2f} "
+                    f"%, path length "
+                    f"{[r for r in rows if r['method'] == 'fk'][-1]['distance_error_pct']:+.2f} %)",
                     flush=True,
                 )
     summary = {}
@@ -220,10 +416,16 @@ def main() -> None:
                         "rmse_m",
                         "final_error_rot_pct",
                         "rmse_rot_m",
+                        "final_error_start_pct",
+                        "rmse_start_m",
                         "distance_error_pct",
+                        "heading_offset_deg",
                     )
                 }
                 agg["max_final_error_pct"] = float(np.max([r["final_error_pct"] for r in sel]))
+                agg["max_final_error_start_pct"] = float(
+                    np.max([r["final_error_start_pct"] for r in sel])
+                )
                 agg["max_final_error_rot_pct"] = float(
                     np.max([r["final_error_rot_pct"] for r in sel])
                 )
@@ -265,33 +467,47 @@ def main() -> None:
         f"{length:g} m routes + 1 circle (r = 5 m) each. Paper: {PAPER['straight']}; "
         f"{PAPER['circle']}.",
         "",
-        "Mean over trials; 'rot' = after the best rotation about the start.",
+        "Mean over trials. Final error as a % of the walked distance: **raw** = as estimated "
+        "(world frame, magnetometer heading); **start** = start-aligned, the estimate turned "
+        f"about its start so that its first {START_M:g} m point the way the true first "
+        f"{START_M:g} m do (no other truth used); **rot** = after the rotation about the "
+        "start that best fits the whole true path (oracle). Path length error: estimated vs "
+        "true pelvis path length.",
         "",
-        "| route | config | method | final err (m) | final err (%) | max (%) | RMSE (m) | "
-        "final rot (%) | RMSE rot (m) | path length err (%) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| route | config | method | final raw (%) | max raw (%) | final start (%) | "
+        "max start (%) | final rot (%) | RMSE raw (m) | RMSE start (m) | heading (deg) | "
+        "path length err (%) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for key, a in summary.items():
         kind, cname, method = key.split("/")
         lines.append(
-            f"| {kind} | {cname} | {method} | {a['final_error_m']:.2f} | "
-            f"{a['final_error_pct']:.2f} | {a['max_final_error_pct']:.2f} | {a['rmse_m']:.2f} | "
-            f"{a['final_error_rot_pct']:.2f} | {a['rmse_rot_m']:.2f} | "
+            f"| {kind} | {cname} | {method} | {a['final_error_pct']:.2f} | "
+            f"{a['max_final_error_pct']:.2f} | {a['final_error_start_pct']:.2f} | "
+            f"{a['max_final_error_start_pct']:.2f} | {a['final_error_rot_pct']:.2f} | "
+            f"{a['rmse_m']:.2f} | {a['rmse_start_m']:.2f} | {a['heading_offset_deg']:+.2f} | "
             f"{a['distance_error_pct']:+.2f} |"
         )
     lines += [
         "",
         "## Diagnosis: FK (c) with truth substituted (straight walk 1 of each tester; mean)",
         "",
-        "Labelled truth inputs: `true_q` = the simulator's segment orientations, `ref_contact` ="
-        " the simulator's foot contacts; `shoe_support` = the pipeline's SHOE stance extended "
-        "to support (the default).",
+        "`true_q` = the simulator's segment orientations; `est_q` = the pipeline's (knee zero "
+        "from the floor, the default); `est_q_knee_standing` = segments vertical in standing "
+        "(the previous default); `est_q_true_heading` = estimated tilt, true heading. "
+        "`ref_contact` = the simulator's contacts; `stance_support` = zero-velocity stance "
+        "hand-over (the previous default); `chain_support` = touch-down hand-over (the new "
+        "default). `9D_calibrated_no_dipoles` = the same walks simulated without the floor's "
+        "magnetic dipoles. Heading columns: estimated minus true segment heading (mean of the "
+        "seven segments) in the standing second and while walking, the pelvis alone in "
+        "standing, and the fitted knee zero.",
         "",
-        "| config | case | final err (%) | final rot (%) | heading offset (deg) "
-        "| path length err (%) |",
-        "|---|---|---|---|---|---|",
+        "| config | case | final raw (%) | final start (%) | final rot (%) | path heading (deg) "
+        "| path length err (%) | seg heading standing (deg) | pelvis heading standing (deg) "
+        "| seg heading walking (deg) | knee zero (deg) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for cname in ("9D", "9D_calibrated"):
+    for cname in ("9D", "9D_calibrated", "9D_calibrated_no_dipoles"):
         for case in sorted({r["case"] for r in diag_rows}):
             sel = [r for r in diag_rows if r["config"] == cname and r["case"] == case]
             if sel:
@@ -299,15 +515,23 @@ def main() -> None:
                     k: float(np.mean([r[k] for r in sel]))
                     for k in (
                         "final_error_pct",
+                        "final_error_start_pct",
                         "final_error_rot_pct",
                         "heading_offset_deg",
                         "distance_error_pct",
+                        "heading_err_standing_deg",
+                        "pelvis_heading_err_standing_deg",
+                        "heading_err_walking_deg",
+                        "knee_zero_deg",
                     )
                 }
                 lines.append(
                     f"| {cname} | {case} | {m['final_error_pct']:.2f} | "
-                    f"{m['final_error_rot_pct']:.2f} | "
-                    f"{m['heading_offset_deg']:+.2f} | {m['distance_error_pct']:+.2f} |"
+                    f"{m['final_error_start_pct']:.2f} | {m['final_error_rot_pct']:.2f} | "
+                    f"{m['heading_offset_deg']:+.2f} | {m['distance_error_pct']:+.2f} | "
+                    f"{m['heading_err_standing_deg']:+.2f} | "
+                    f"{m['pelvis_heading_err_standing_deg']:+.2f} | "
+                    f"{m['heading_err_walking_deg']:+.2f} | {m['knee_zero_deg']:+.2f} |"
                 )
     hi = [v["hard_iron_error_uT"] for c in cal_info for v in c.values()]
     bg = [v["gyr_bias_error_dps"] for c in cal_info for v in c.values()]
