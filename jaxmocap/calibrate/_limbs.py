@@ -431,8 +431,8 @@ def stature_prior(
     cv: float = 0.04,
     asymmetry_cv: float = 0.01,
     height_sd_m: float = 0.01,
-    offset_mean_m: ArrayLike = (-0.10, 0.0, 0.05),
-    offset_sd_m: ArrayLike = (0.08, 0.05, 0.08),
+    offset_mean_m: ArrayLike | tuple[float, float, float] = (-0.10, 0.0, 0.05),
+    offset_sd_m: ArrayLike | tuple[float, float, float] = (0.08, 0.05, 0.08),
     dtype=None,
 ) -> LimbPrior:
     """Prior over segment lengths from stature (see the module docstring for the sources and
@@ -499,7 +499,10 @@ def _sensor_path(theta: Array, data: LimbData, prior: LimbPrior, model: LimbMode
     sk, off = theta_to_skeleton(theta, prior, model)
     q = data.q_world_segment.astype(theta.dtype)
     fk = fk_displacement(
-        sk, q, data.stance.astype(theta.dtype), contact_softness_m=model.contact_softness_m
+        sk,
+        q,
+        data.stance.astype(theta.dtype),
+        contact_softness_m=model.contact_softness_m,  # pyright: ignore[reportArgumentType]
     )
     lever = quat_rotate(q[:, 0], jnp.broadcast_to(off, (q.shape[0], 3)))
     return fk.pelvis_m, fk.pelvis_m + lever
@@ -933,15 +936,15 @@ def sample_limb_lengths(
         )
     else:
         msg = f"chain length ok: {kept} steps after burn-in >= 50 x tau_max ({tau_max:.1f})"
-    flat = sampler.get_chain(discard=burn_in, thin=thin, flat=True)
-    lp = sampler.get_log_prob(discard=burn_in, thin=thin, flat=True)
+    flat = np.asarray(sampler.get_chain(discard=burn_in, thin=thin, flat=True))
+    lp = np.asarray(sampler.get_log_prob(discard=burn_in, thin=thin, flat=True))
     mean = flat.mean(axis=0)
     std = flat.std(axis=0, ddof=1)
     return LimbPosterior(
         names=names,
         samples=flat,
         log_prob=lp,
-        chain=sampler.get_chain(),
+        chain=np.asarray(sampler.get_chain()),
         acceptance_fraction=np.asarray(sampler.acceptance_fraction),
         autocorr_time=tau,
         chain_too_short=too_short,
