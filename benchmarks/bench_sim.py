@@ -21,9 +21,7 @@ mujoco-mjx; nothing else changes). Writes ``benchmarks/results/bench_sim.{json,m
 from __future__ import annotations
 
 import argparse
-import concurrent.futures
 import json
-import multiprocessing
 import os
 import platform
 import sys
@@ -85,15 +83,10 @@ def main(argv=None) -> int:
     if args.workers > 1:
         # what simulate_cohort(workers=N) does: spawned CPU-only processes, one walk each
         # (the pool start and the workers' first compile are included: a user pays them)
-        from jaxmocap.sim._simulate import _cpu_only_worker, _generate_worker
+        from jaxmocap.sim._simulate import _generate_worker, generator_pool
 
         t0 = time.perf_counter()
-        with concurrent.futures.ProcessPoolExecutor(
-            args.workers,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=_cpu_only_worker,
-            initargs=(True,),
-        ) as pool:
+        with generator_pool(args.workers) as pool:
             # start-up: spawn, import, and each worker's first compile (a short walk each)
             short = straight(2.0)
             n_w = args.workers

@@ -498,18 +498,7 @@ def simulate_cohort(
 
     route_meta = route.to_meta() if route is not None and hasattr(route, "to_meta") else None
     trials: list[Trial] = []
-    pool = None
-    if int(workers) > 1:
-        import concurrent.futures
-        import multiprocessing
-
-        # spawn, not fork: forking a process that has started JAX's runtime can deadlock
-        pool = concurrent.futures.ProcessPoolExecutor(
-            int(workers),
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=_cpu_only_worker,
-            initargs=(bool(jax.config.jax_enable_x64),),
-        )
+    pool = generator_pool(int(workers)) if int(workers) > 1 else None
     try:
         for start in range(0, n_subjects, batch_size):
             idx = list(range(start, min(start + batch_size, n_subjects)))
@@ -544,6 +533,48 @@ def simulate_cohort(
         if pool is not None:
             pool.shutdown(cancel_futures=True)
     return trials
+
+
+def generator_pool(workers: int):
+    """A process pool for the gait generator whose workers run JAX on the CPU only.
+
+    Spawned (forking a process that has started JAX's runtime can deadlock). A spawned child
+    re-imports the parent's main module before any initialiser runs, and that import may touch
+    JAX, so the CPU-only setting has to travel in the environment: ``JAX_PLATFORMS=cpu`` is set
+    while the workers start (all of them, at once) and restored afterwards; otherwise each
+    worker would claim the GPU's memory (observed: CUDA out of memory with 8 workers).
+    """
+    import concurrent.futures
+    import multiprocessing
+    import os
+
+    jax.devices()  # the parent's backend is chosen before the environment changes
+    saved = {k: os.environ.get(k) for k in ("JAX_PLATFORMS", "XLA_PYTHON_CLIENT_PREALLOCATE")}
+    os.environ["JAX_PLATFORMS"] = "cpu"
+    os.environ["XLA_PYTHON_CLIENT_PREALLOCATE"] = "false"
+    try:
+        pool = concurrent.futures.ProcessPoolExecutor(
+            workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_cpu_only_worker,
+            initargs=(bool(jax.config.jax_enable_x64),),
+        )
+        # start every worker now, while the environment says CPU
+        platforms = set(pool.map(_worker_platform, range(workers)))
+        if platforms != {"cpu"}:
+            pool.shutdown(cancel_futures=True)
+            raise RuntimeError(f"gait-generator workers started on {platforms}, expected cpu")
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    return pool
+
+
+def _worker_platform(_):
+    return jax.devices()[0].platform
 
 
 def _cpu_only_worker(x64: bool) -> None:
