@@ -2,8 +2,10 @@
 
 Three simulated testers (different heights, gait seeds and sensor-error draws) each walk three
 50 m straight routes and one circle. Each trial goes through the whole pipeline
-(``jaxmocap.pipeline.process``: VQF-class orientation, standing alignment, SHOE stance) and the
-pelvis trajectory of every displacement method is compared with the simulator's truth:
+(``jaxmocap.pipeline.process`` defaults: VQF-class orientation, functional alignment with the
+body heading from the six leg units, knee zero from the floor, SHOE stance, touch-down support
+hand-over) and the pelvis trajectory of every displacement method is compared with the
+simulator's truth:
 
 - (a) ``paper``: Gong & Ding Eq. 12-15 as printed; ``paper_abs``: its charitable reading;
 - (b) ``signed``: signed sagittal angles of the support leg;
@@ -17,8 +19,9 @@ from the standing second of each trial, and magnetometer hard/soft iron fitted b
 ``jaxmocap.calibrate.fit_magnetometer`` to a *simulated calibration sweep* of the same units —
 the whole body tumbled through all orientations away from the floor's field, same seed so the
 same unit errors; the fitted, not the true, calibration is applied), ``9D_default_skeleton``
-(calibrated, but segment lengths from a 1.75 m default skeleton instead of the subject's) and
-``6D`` (no magnetometer).
+(calibrated, but segment lengths from a 1.75 m default skeleton instead of the subject's),
+``9D_calibrated_pelvis_heading`` (calibrated, body heading from the pelvis unit, the previous
+default) and ``6D`` (no magnetometer).
 
 A diagnosis table (one walk per tester, straight) isolates the error sources with the truth:
 true vs estimated segment orientations, reference vs detected contacts.
@@ -244,12 +247,13 @@ def _with_heading(q, psi) -> np.ndarray:
     return np.asarray(jaxmocap.quat_mul(np.stack([np.cos(d / 2), z, z, np.sin(d / 2)], -1), q))
 
 
-def diagnose(trial: Trial, sk, res, res_standing, cfg) -> dict:
+def diagnose(trial: Trial, sk, res, res_standing, res_pelvis, cfg) -> dict:
     """FK error with truth substituted for one input at a time (straight walk).
 
-    ``res``: the default pipeline (knee zero from the floor); ``res_standing``: the same with
-    ``knee_zero="standing"``. Supports: the simulator's contacts, the zero-velocity stance
-    hand-over (:func:`support_contact`, the old default) and the touch-down hand-over
+    ``res``: the default pipeline (knee zero from the floor, legs heading); ``res_standing``:
+    with ``knee_zero="standing"``; ``res_pelvis``: with ``heading_reference="pelvis"``.
+    Supports: the simulator's contacts, the zero-velocity stance hand-over
+    (:func:`support_contact`, the old default) and the touch-down hand-over
     (:func:`chain_support`, the new default)."""
     ref = np.asarray(trial.reference["pelvis_m"])
     rate = trial.sampling_rate_hz
@@ -261,6 +265,7 @@ def diagnose(trial: Trial, sk, res, res_standing, cfg) -> dict:
         "true_q": q_true,
         "est_q": q_est,
         "est_q_knee_standing": res_standing.q_world_segment,
+        "est_q_pelvis_heading": res_pelvis.q_world_segment,
         "est_q_true_heading": _with_heading(q_est, _heading(q_true)),
     }
     n_stand = int(1.0 * rate)
@@ -299,7 +304,7 @@ def main() -> None:
         "9D": ProcessConfig(),
         "9D_calibrated": ProcessConfig(),
         "9D_default_skeleton": ProcessConfig(),
-        "9D_calibrated_legs_heading": ProcessConfig(heading_reference="legs"),
+        "9D_calibrated_pelvis_heading": ProcessConfig(heading_reference="pelvis"),
         "6D": ProcessConfig(orientation=dataclasses.replace(VqfConfig(), use_mag=False)),
     }
     rows = []
@@ -337,7 +342,7 @@ def main() -> None:
                 "9D": trial,
                 "9D_calibrated": cal,
                 "9D_default_skeleton": without_lengths(cal),
-                "9D_calibrated_legs_heading": cal,
+                "9D_calibrated_pelvis_heading": cal,
                 "6D": trial,
             }
             for cname, cfg in configs.items():
@@ -346,7 +351,10 @@ def main() -> None:
                 t_proc = time.perf_counter() - t0
                 if kind == "straight" and rep == 0 and cname in ("9D", "9D_calibrated"):
                     res_st = process(inputs[cname], dataclasses.replace(cfg, knee_zero="standing"))
-                    for k, e in diagnose(inputs[cname], sk, res, res_st, cfg).items():
+                    res_pv = process(
+                        inputs[cname], dataclasses.replace(cfg, heading_reference="pelvis")
+                    )
+                    for k, e in diagnose(inputs[cname], sk, res, res_st, res_pv, cfg).items():
                         diag_rows.append({"tester": ti + 1, "config": cname, "case": k, **e})
                     if cname == "9D_calibrated":  # the same walk without the floor's dipoles
                         model = _sensor_model(args.noise).without("mag_disturbance")
@@ -362,7 +370,10 @@ def main() -> None:
                         )
                         r_nd = process(nd_cal, cfg)
                         r_nd_st = process(nd_cal, dataclasses.replace(cfg, knee_zero="standing"))
-                        for k, e in diagnose(nd_cal, sk, r_nd, r_nd_st, cfg).items():
+                        r_nd_pv = process(
+                            nd_cal, dataclasses.replace(cfg, heading_reference="pelvis")
+                        )
+                        for k, e in diagnose(nd_cal, sk, r_nd, r_nd_st, r_nd_pv, cfg).items():
                             diag_rows.append(
                                 {
                                     "tester": ti + 1,
@@ -494,6 +505,7 @@ def main() -> None:
         "",
         "`true_q` = the simulator's segment orientations; `est_q` = the pipeline's (knee zero "
         "from the floor, the default); `est_q_knee_standing` = segments vertical in standing "
+        "(the previous default); `est_q_pelvis_heading` = body heading from the pelvis unit "
         "(the previous default); `est_q_true_heading` = estimated tilt, true heading. "
         "`ref_contact` = the simulator's contacts; `stance_support` = zero-velocity stance "
         "hand-over (the previous default); `chain_support` = touch-down hand-over (the new "

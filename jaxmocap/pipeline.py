@@ -83,10 +83,13 @@ class ProcessConfig(eqx.Module):
             from the sidecar's nominal ``sensor_to_segment``), ``"sidecar"`` (the sidecar's
             ``sensor_to_segment`` = ``q_segment_sensor`` as is) or ``"none"`` (sensor = segment).
         heading_reference: the body's heading at standing with the functional alignment:
-            ``"pelvis"`` (the pelvis unit's heading and its forward axis from the walking
-            direction; every segment is given it) or ``"legs"`` (the circular mean of the six
-            leg segments' own headings, each from its own magnetometer and hinge-axis mounting;
-            the segments are then all given that heading).
+            ``"legs"`` (default: the circular mean of the six leg segments' own headings, each
+            from its own magnetometer and hinge-axis mounting, given to every segment; unit
+            heading errors of a few degrees, from the magnetometer's soft-iron rotation and
+            cross-axis errors that an ellipsoid fit cannot see, average out) or ``"pelvis"``
+            (the pelvis unit's heading and its forward axis from the walking direction; in
+            the simulated benchmark 3.3° off on average after calibration, against 0.6° for
+            ``"legs"``).
         tie_headings: remove slow heading drift of each segment relative to the pelvis while
             walking (:func:`jaxmocap.orientation.tie_headings`; halves strong magnetic drift
             between segments, adds ≈0.7° where there is none).
@@ -113,7 +116,7 @@ class ProcessConfig(eqx.Module):
     displacement: str = eqx.field(static=True, default="fk")
     alignment: str = eqx.field(static=True, default="functional")
     tie_headings: bool = eqx.field(static=True, default=False)
-    heading_reference: str = eqx.field(static=True, default="pelvis")
+    heading_reference: str = eqx.field(static=True, default="legs")
     support: str = eqx.field(static=True, default="chain")
     knee_zero: str = eqx.field(static=True, default="floor")
     standing_s: float = eqx.field(static=True, default=1.0)

@@ -98,6 +98,8 @@ def test_bad_config_and_input_errors(walk):
         ProcessConfig(support="lowest")
     with pytest.raises(ValueError, match="ProcessConfig.knee_zero"):
         ProcessConfig(knee_zero="guess")
+    with pytest.raises(ValueError, match="ProcessConfig.heading_reference"):
+        ProcessConfig(heading_reference="north")
     from jaxmocap._trial import Trial
 
     tr = Trial.from_arrays(walk.time_s, {"wrist": walk.sensors["foot_l"]})
