@@ -230,8 +230,10 @@ def main():
         "evaluation_walk_m": EVAL_M,
         "sensor_preset": "mpu6050",
         "timing": {k: (float(np.min(v)) if v else None) for k, v in timings.items()},
-        "timing_note": "fit_first_s includes compilation (one per walk length); fit_steady_s "
-        "is a second call; min over fits; shared 2-core CPU",
+        "timing_max": {k: (float(np.max(v)) if v else None) for k, v in timings.items()},
+        "timing_note": "fit_first_s: first call of a fit (compiles unless an earlier fit had "
+        "the same shapes and statics); fit_steady_s: a second call; min (timing) and max "
+        "(timing_max) over fits; shared 2-core CPU",
     }
     (OUT / "bench_limbs.json").write_text(
         json.dumps({"meta": meta, "summary": summary, "rows": rows}, indent=1)
@@ -336,11 +338,19 @@ def markdown(summary, meta):
             f"{s['eval_abs_dist_err_true_lengths_pct']:.2f} % |"
         )
     t = meta["timing"]
+    tmax = meta.get("timing_max")
+    first = (
+        f"fit first call up to {tmax['fit_first_s']:.1f} s (compile)"
+        if tmax
+        else "first calls: not separable in this run (most hit the compile cache of an "
+        "earlier fit with the same shapes)"
+    )
     lines += [
         "",
-        f"Timing (min over fits, {meta['device']}): fit first call {t['fit_first_s']:.2f} s "
-        f"(compile), steady {t['fit_steady_s']:.3f} s; emcee "
-        f"{1000 * (t['emcee_s_per_step'] or float('nan')):.1f} ms per step of 32 walkers.",
+        f"Timing ({meta['device']}, shared 2-core CPU): {first}; steady fit "
+        f"{t['fit_steady_s']:.3f} s (min over fits, 20 m walk, 11 lengths + lever arm); emcee "
+        f"{1000 * (t['emcee_s_per_step'] or float('nan')):.1f} ms per step of 32 walkers "
+        "(one jitted, vmapped log posterior call).",
         f"Versions: jax {meta['jax']}, optimistix {meta['optimistix']}, emcee {meta['emcee']}, "
         f"numpy {meta['numpy']}, Python {meta['python']}.",
     ]
@@ -348,4 +358,8 @@ def markdown(summary, meta):
 
 
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:] == ["--markdown-only"]:  # rewrite the .md from the committed .json
+        res = json.loads((OUT / "bench_limbs.json").read_text())
+        (OUT / "bench_limbs.md").write_text(markdown(res["summary"], res["meta"]))
+    else:
+        main()
