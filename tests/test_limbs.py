@@ -9,6 +9,7 @@ so these tests isolate the calibration from the orientation pipeline (the benchm
 from __future__ import annotations
 
 import emcee  # noqa: F401  (the optional dependency these tests need)
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -311,7 +312,10 @@ def test_validation_errors(ideal, ideal_fit):
 def test_fit_reports_max_steps(ideal):
     sk, h, tr, data = ideal
     prior = stature_prior(h)
-    fit = fit_limb_lengths(data, prior, LimbModel(), max_steps=1, estimate_noise=False)
+    # the whole fit under an outer jit (data traced), and its result code
+    fit = eqx.filter_jit(
+        lambda d: fit_limb_lengths(d, prior, LimbModel(), max_steps=1, estimate_noise=False)
+    )(data)
     assert fit.result == optx.RESULTS.nonlinear_max_steps_reached
     with pytest.raises(Exception, match="limb-length fit failed"):
         fit_limb_lengths(data, prior, LimbModel(), max_steps=1, estimate_noise=False, throw=True)

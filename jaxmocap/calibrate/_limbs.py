@@ -126,6 +126,7 @@ class LimbData(eqx.Module):
             last sample (m); unused unless ``has_distance``.
         distance_sd_m: ``()`` its standard deviation (m).
         has_distance: static; whether the known-distance term is in the likelihood.
+        rate_hz: static; the sampling rate (``1 / dt_s``), for sizes decided at trace time.
     """
 
     q_world_segment: Float[Array, "time 7 4"]
@@ -136,6 +137,7 @@ class LimbData(eqx.Module):
     distance_m: Float[Array, ""]
     distance_sd_m: Float[Array, ""]
     has_distance: bool = eqx.field(static=True, default=False)
+    rate_hz: float = eqx.field(static=True, default=100.0)
 
     @property
     def n_samples(self) -> int:
@@ -376,6 +378,7 @@ def limb_data(
         distance_m=jnp.asarray(distance_m if has_d else np.nan, dtype),
         distance_sd_m=jnp.asarray(distance_sd_m, dtype),
         has_distance=has_d,
+        rate_hz=float(rate_hz),
     )
 
 
@@ -764,7 +767,7 @@ def fit_limb_lengths(
             raise ValueError(f"fit_limb_lengths: theta0 must have shape ({p},), got {th0.shape}")
     if not (isinstance(block_s, int | float) and block_s > 0):
         raise ValueError(f"fit_limb_lengths: block_s must be positive, got {block_s!r}")
-    block = max(2, int(round(block_s / float(data.dt_s))))
+    block = max(2, int(round(block_s * data.rate_hz)))
     sk, theta, off, cov, result, steps, rms, prior_z, model_out = _fit(
         data,
         prior,
@@ -1029,7 +1032,7 @@ def propagate_lengths(
     if th.ndim != 2 or th.shape[1] != p:
         raise ValueError(f"propagate_lengths: samples must be (N, {p}), got {tuple(th.shape)}")
     st = np.asarray(data.stance)
-    min_len = max(1, int(round(0.2 / float(data.dt_s))))
+    min_len = max(1, int(round(0.2 * data.rate_hz)))
     mids = []
     for i in range(2):
         s = st[:, i] > 0.5
