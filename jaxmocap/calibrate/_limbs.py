@@ -47,10 +47,12 @@ biases the lengths by about *s* % (calibrate the pelvis unit first,
 in the regressors: the chain's predicted acceleration then carries extra motion, and least
 squares shrinks the lengths towards zero (attenuation). With the simulator's orientations
 the fit is within about a millimetre; with orientations from the default pipeline on
-uncalibrated units the acceleration term alone fitted legs 12-15 cm short in
-``benchmarks/bench_limbs.py``. :attr:`LimbFit.prior_z` flags such fits (the walk then
-contradicts the stature prior by many standard deviations); the known distance alone
-(``LimbModel(use_acceleration=False)``) does not suffer from it.
+uncalibrated units the acceleration term alone fitted legs 8-15 cm short in
+``benchmarks/bench_limbs.py`` (with the known distance added, 3.6 mm mean error: the scale
+comes from the distance, the thigh/shank split from the walk). :attr:`LimbFit.prior_z`
+flags such fits (the walk then contradicts the stature prior by many standard
+deviations); the known distance alone (``LimbModel(use_acceleration=False)``) does not
+suffer from it.
 
 Public API: :func:`limb_data`, :func:`limb_data_from_result`, :class:`LimbData`,
 :func:`stature_prior`, :class:`LimbPrior`, :class:`LimbModel`, :func:`limb_parameter_names`,
