@@ -296,6 +296,7 @@ def main() -> None:
     ap.add_argument("--rate-hz", type=float, default=100.0)
     ap.add_argument("--reps", type=int, default=3, help="straight routes per tester")
     args = ap.parse_args()
+    t_start = time.perf_counter()
     length = 20.0 if args.quick else 50.0
     testers = TESTERS[:1] if args.quick else TESTERS
     routes = [("straight", i, straight(length)) for i in range(1 if args.quick else args.reps)]
@@ -451,6 +452,10 @@ def main() -> None:
         "rate_hz": args.rate_hz,
         "length_m": length,
         "straight_reps": len(routes) - 1,
+        "code": os.environ.get("JAXMOCAP_CODE_REF", "working tree (unrecorded)"),
+        "trial_length_bucket_samples": BUCKET,
+        "start_aligned_m": START_M,
+        "wall_s": time.perf_counter() - t_start,
         "paper": PAPER,
     }
     name = (
