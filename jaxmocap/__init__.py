@@ -11,6 +11,7 @@ from . import displacement as displacement  # noqa: F401
 from . import gait as gait  # noqa: F401
 from . import io as io  # noqa: F401
 from . import orientation as orientation  # noqa: F401
+from ._conventions import PLACEMENTS as PLACEMENTS
 from ._kinematics import ANCHOR_POINTS as ANCHOR_POINTS
 from ._kinematics import JointCentres as JointCentres
 from ._kinematics import cardan_yxz as cardan_yxz

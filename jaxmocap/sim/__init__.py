@@ -18,6 +18,7 @@ from ._dividing_head import dividing_head_trials as dividing_head_trials
 from ._gait import GaitParams as GaitParams
 from ._gait import Motion as Motion
 from ._gait import generate_walk as generate_walk
+from ._gait import sample_gait_params as sample_gait_params
 from ._model import DEFAULT_MAGNETIC_FIELD_UT as DEFAULT_MAGNETIC_FIELD_UT
 from ._model import ModelLayout as ModelLayout
 from ._model import Mounts as Mounts
@@ -57,6 +58,7 @@ __all__ = [
     "circle",
     "free",
     "generate_walk",
+    "sample_gait_params",
     "straight",
     "waypoints",
     "PAPER_TABLE1",
