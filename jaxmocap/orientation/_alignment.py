@@ -4,23 +4,32 @@ Convention (see :mod:`jaxmocap._conventions`): ``q_world_segment = q_world_senso
 q_sensor_segment``; segment frames in neutral standing have x forward, y left, z up. The columns
 of ``R(q_sensor_segment)`` are the segment's axes written in sensor coordinates.
 
-Method:
+Method (every step orientation-free or drift-free, so 6-axis filters serve as well as 9-axis):
 
-1. **Standing** (still, upright, given as a mask or found by :func:`detect_still`): each
-   segment's z axis is vertical, so it is the direction of the mean specific force in that
-   sensor's frame.
-2. **Walking**: for thigh, shank and foot the medio-lateral axis y is the dominant rotation axis,
-   the principal eigenvector of ``Σ ω ωᵀ`` (Seel, Raisch, Schauer, Sensors 14(4):6891, 2014,
-   doi:10.3390/s140406891; Müller et al., "Alignment-free, self-calibrating elbow angles
-   measurement using inertial sensors", IEEE JBHI 21(2), 2017, doi:10.1109/JBHI.2016.2639537).
-   Its sign: in swing all three segments rotate fast about ``-y`` (y pointing left: thigh and
-   shank swing forward, the foot turns from toe-down to toe-up), so ``y`` is chosen with
-   ``E[(ω·y)³] < 0``. ``y`` is made orthogonal to ``z`` and ``x = y × z``.
-3. **Pelvis**: x is the walking direction: the principal horizontal direction of the pelvis'
-   own world-frame acceleration during walking (antero-posterior, at twice the stride frequency,
-   uncorrelated with the medio-lateral sway), signed by the mean forward axis of the leg segments
-   in the world (a 180° decision only, so a few degrees of heading disagreement between sensors
-   do not matter).
+1. **Standing** (still, given as a mask or found by :func:`detect_still`): the mean specific
+   force is each segment's vertical in its sensor (a long average); the mean angular rate is
+   each gyroscope's bias, removed before the walking steps. With the default posture every
+   segment's z axis is vertical; ``standing_up`` gives another (e.g. knees flexed).
+2. **Knees as hinges**: thigh and shank share the knee's flexion axis, which is their y axis.
+   It is fitted in both sensor frames from ``|ω_thigh × j_thigh| = |ω_shank × j_shank|``
+   (Seel, Raisch & Schauer 2014, Sensors 14(4):6891, doi:10.3390/s140406891) by
+   Levenberg–Marquardt (optimistix) with a Cauchy loss (soft-tissue transients), started from
+   the principal rotation axis, the eigenvector of ``Σ ω ωᵀ`` (the start, and the foot's axis;
+   Müller et al. 2017, IEEE JBHI 21(2), doi:10.1109/JBHI.2016.2639537). The principal axis
+   alone is biased by the hip's rotation and adduction (1–4° on simulated walks).
+   Sign: in swing all leg segments rotate fast about ``-y`` (thigh and shank swing forward,
+   the foot turns from toe-down to toe-up), so ``y`` is chosen with ``E[(ω·y)³] < 0``.
+3. **Long axes** (``long_axis="joint_centres"``): the thigh's z runs from the knee centre to
+   the hip centre and the shank's from the ankle centre to the knee centre (the ISB long
+   axes). The centres are fitted in each sensor frame from the constraint that the point two
+   segments share has one acceleration, ``|a₁ + Γ₁ o₁| = |a₂ + Γ₂ o₂|`` (Seel et al. 2014),
+   so no standing posture is assumed; z is made orthogonal to the hinge axis. Otherwise z is
+   the standing vertical and y is made orthogonal to it.
+4. **Pelvis**: x is the walking direction: the horizontal direction of the pelvis'
+   acceleration (in the sensor's own horizontal frame, so heading drift does not enter) that is
+   coherent with its vertical acceleration at step frequency; the stride frequency is the
+   frequency at which the left and right legs' rates are in anti-phase. The sign: the pelvis
+   moves forward in the first two strides (its integrated acceleration).
 
 :func:`tie_headings` (6-axis mode, or a magnetometer disturbed): every segment's heading is tied
 to the pelvis heading through the chain: the heading of a segment relative to the pelvis varies
@@ -511,7 +520,7 @@ def align_segments(
     knee_hinge: bool = True,
     hinge_loss_scale_rad_s: float = 0.5,
     remove_gyro_bias: bool = True,
-    long_axis: str = "standing",
+    long_axis: str = "auto",
     rate_hz: float | None = None,
     centre_loss_scale_m_s2: float = 0.5,
 ) -> AlignmentOut:
@@ -531,14 +540,29 @@ def align_segments(
             period, for a calibration posture that is not neutral (e.g. knees slightly
             flexed: ``(sin θ, 0, cos θ)`` for a forward pitch θ of the segment's z axis);
             default ``(0, 0, 1)`` for all (every segment upright).
-        pelvis_heading: ``"acceleration"`` (principal horizontal direction of the pelvis'
-            acceleration, signed by the legs) or ``"legs"`` (the mean forward axis of the leg
-            segments in the world; needs the sensors' headings to agree, i.e. 9-axis).
+        pelvis_heading: ``"coherence"`` (default: the horizontal direction of the pelvis'
+            acceleration coherent with its vertical acceleration at step frequency, signed by
+            its velocity in the first two strides; see the module docstring),
+            ``"acceleration"`` (the former default: principal horizontal direction of the
+            pelvis' world acceleration, signed by the legs in ``q_heading_reference``; biased
+            by gait start and sway) or ``"legs"`` (the mean forward axis of the leg segments in
+            the world; needs the sensors' headings to agree, i.e. 9-axis).
         q_heading_reference: ``(T, N, 4)`` orientations whose headings agree across sensors
-            (a 9-axis filter), used only for the 180° sign of the pelvis' walking direction
-            (and by ``pelvis_heading="legs"``) when ``q_world_sensor`` is 6-axis; default
-            ``q_world_sensor``.
-
+            (a 9-axis filter), used only by ``pelvis_heading="acceleration"`` (its 180° sign)
+            and ``"legs"``; default ``q_world_sensor``.
+        knee_hinge: fit the knee axis as a hinge common to thigh and shank (default; else the
+            principal rotation axis of each segment, the former behaviour).
+        hinge_loss_scale_rad_s: scale of the Cauchy loss of the hinge fit, rad/s (residuals
+            well above it, such as soft-tissue transients, are down-weighted).
+        remove_gyro_bias: subtract each gyroscope's mean over the standing period (its bias)
+            before the walking steps (default).
+        long_axis: ``"joint_centres"`` (thigh and shank z through the fitted hip, knee and ankle
+            centres; needs ``rate_hz``, the pelvis for the hip and the feet for the ankles;
+            no standing posture is assumed for those segments), ``"standing"`` (z is the
+            standing vertical, through ``standing_up``) or ``"auto"`` (default: joint centres
+            when ``rate_hz`` is given and ``standing_up`` is not, else standing).
+        rate_hz: sampling rate, Hz (for the angular accelerations of the joint-centre fit).
+        centre_loss_scale_m_s2: scale of the Cauchy loss of the joint-centre fit, m/s².
     Returns:
         :class:`AlignmentOut`. Raises ``ValueError`` if there is no standing sample, fewer than
         1 s of walking-like rotation (no hinge axis: "standing only"), or bad shapes.
@@ -602,10 +626,13 @@ def align_segments(
         )
     joints: tuple[tuple[int, int], ...] = ()
     long_axes: tuple[tuple[int, int, int], ...] = ()
-    if long_axis not in ("standing", "joint_centres"):
+    if long_axis not in ("auto", "standing", "joint_centres"):
         raise ValueError(
-            f"align_segments: long_axis must be 'standing' or 'joint_centres', got {long_axis!r}"
+            "align_segments: long_axis must be 'auto', 'standing' or 'joint_centres', got "
+            f"{long_axis!r}"
         )
+    if long_axis == "auto":
+        long_axis = "joint_centres" if rate_hz is not None and standing_up is None else "standing"
     if long_axis == "joint_centres":
         if rate_hz is None or not (np.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(
