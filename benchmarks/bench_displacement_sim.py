@@ -21,7 +21,9 @@ the whole body tumbled through all orientations away from the floor's field, sam
 same unit errors; the fitted, not the true, calibration is applied), ``9D_default_skeleton``
 (calibrated, but segment lengths from a 1.75 m default skeleton instead of the subject's),
 ``9D_calibrated_pelvis_heading`` (calibrated, body heading from the pelvis unit, the previous
-default) and ``6D`` (no magnetometer).
+default), ``9D_calibrated_joint_centres`` (calibrated, thigh and shank long axes through the
+joint centres by the alignment's acceleration constraint instead of vertical in standing, no
+knee zero from the floor) and ``6D`` (no magnetometer).
 
 A diagnosis table (one walk per tester, straight) isolates the error sources with the truth:
 true vs estimated segment orientations, reference vs detected contacts.
@@ -306,6 +308,9 @@ def main() -> None:
         "9D_calibrated": ProcessConfig(),
         "9D_default_skeleton": ProcessConfig(),
         "9D_calibrated_pelvis_heading": ProcessConfig(heading_reference="pelvis"),
+        "9D_calibrated_joint_centres": ProcessConfig(
+            long_axis="joint_centres", knee_zero="standing"
+        ),
         "6D": ProcessConfig(orientation=dataclasses.replace(VqfConfig(), use_mag=False)),
     }
     rows = []
@@ -344,6 +349,7 @@ def main() -> None:
                 "9D_calibrated": cal,
                 "9D_default_skeleton": without_lengths(cal),
                 "9D_calibrated_pelvis_heading": cal,
+                "9D_calibrated_joint_centres": cal,
                 "6D": trial,
             }
             for cname, cfg in configs.items():

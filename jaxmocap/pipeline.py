@@ -90,6 +90,9 @@ class ProcessConfig(eqx.Module):
             (the pelvis unit's heading and its forward axis from the walking direction; in
             the simulated benchmark 3.3° off on average after calibration, against 0.6° for
             ``"legs"``).
+        long_axis: thigh and shank long axes with the functional alignment: ``"standing"``
+            (vertical in the standing pose) or ``"joint_centres"`` (through the joint centres
+            from the acceleration constraint, :func:`jaxmocap.orientation.align_segments`).
         tie_headings: remove slow heading drift of each segment relative to the pelvis while
             walking (:func:`jaxmocap.orientation.tie_headings`; halves strong magnetic drift
             between segments, adds ≈0.7° where there is none).
@@ -117,6 +120,7 @@ class ProcessConfig(eqx.Module):
     alignment: str = eqx.field(static=True, default="functional")
     tie_headings: bool = eqx.field(static=True, default=False)
     heading_reference: str = eqx.field(static=True, default="legs")
+    long_axis: str = eqx.field(static=True, default="standing")
     support: str = eqx.field(static=True, default="chain")
     knee_zero: str = eqx.field(static=True, default="floor")
     standing_s: float = eqx.field(static=True, default=1.0)
@@ -138,6 +142,10 @@ class ProcessConfig(eqx.Module):
             raise ValueError(
                 "ProcessConfig.heading_reference: 'pelvis' or 'legs', got "
                 f"{self.heading_reference!r}"
+            )
+        if self.long_axis not in ("standing", "joint_centres"):
+            raise ValueError(
+                f"ProcessConfig.long_axis: 'standing' or 'joint_centres', got {self.long_axis!r}"
             )
         if self.support not in ("chain", "stance"):
             raise ValueError(f"ProcessConfig.support: 'chain' or 'stance', got {self.support!r}")
@@ -395,7 +403,16 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
             standing[:n_stand] = True
             moving = np.linalg.norm(gyr[:, placements.index("thigh_l")], axis=-1) > 0.5
             walking = ~standing & moving
-            al = align_segments(q_ws, acc, gyr, standing, walking, placements)
+            al = align_segments(
+                q_ws,
+                acc,
+                gyr,
+                standing,
+                walking,
+                placements,
+                long_axis=config.long_axis,
+                rate_hz=float(rate),
+            )
             q_sg = np.asarray(al.q_sensor_segment)
             # one shared heading at standing, as the standing alignment does
             off = np.asarray(al.heading_offset_rad)

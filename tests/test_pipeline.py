@@ -100,6 +100,8 @@ def test_bad_config_and_input_errors(walk):
         ProcessConfig(knee_zero="guess")
     with pytest.raises(ValueError, match="ProcessConfig.heading_reference"):
         ProcessConfig(heading_reference="north")
+    with pytest.raises(ValueError, match="ProcessConfig.long_axis"):
+        ProcessConfig(long_axis="diagonal")
     from jaxmocap._trial import Trial
 
     tr = Trial.from_arrays(walk.time_s, {"wrist": walk.sensors["foot_l"]})
