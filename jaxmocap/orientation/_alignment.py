@@ -329,7 +329,7 @@ def _forward_sign(q_p, acc_p, w, sw, f_stride, axis_w):
     a_w = a_w - jnp.einsum("t,ti->i", sw, a_w)[None]
     idx = jnp.arange(acc_p.shape[0])
     first = jnp.argmax(w > 0)
-    m = ((idx >= first) & (idx < first + 2.0 / f_stride) & (w > 0)).astype(dtype)
+    m = ((idx >= first) & (idx < first + 2.0 / f_stride)).astype(dtype)
     v = jnp.cumsum(a_w * m[:, None], axis=0)
     return jnp.where(jnp.sum(m * (v @ axis_w)) < 0, -1.0, 1.0).astype(dtype)
 
@@ -468,13 +468,22 @@ def _align(
     # 3. pelvis forward axis from walking
     qp = q_ws[:, pelvis_idx]
     if pelvis_heading == "coherence":
-        f_stride = _stride_frequency(jnp.where(is_leg[None], proj, 0.0), walk_w, lr_pairs)
+        # spectra and the start-from-rest integral need contiguous samples: the span from
+        # the first to the last walking sample (a mask from a rate threshold has holes at
+        # each reversal of the legs; the direction is taken in the sensor's own horizontal
+        # frame, so turns inside the span do not matter)
+        on = walk_w > 0
+        span = (
+            jax.lax.cummax(on.astype(jnp.int32), axis=0)
+            * jax.lax.cummax(on[::-1].astype(jnp.int32), axis=0)[::-1]
+        ).astype(dtype)
+        f_stride = _stride_frequency(jnp.where(is_leg[None], proj, 0.0), span, lr_pairs)
         x_ps, ratio_p = _walking_direction(
-            qp, acc[:, pelvis_idx], z_s[pelvis_idx], walk_w, 2.0 * f_stride
+            qp, acc[:, pelvis_idx], z_s[pelvis_idx], span, 2.0 * f_stride
         )
         x_pw = quat_rotate_fast(q_stand[pelvis_idx], x_ps)
         ap = _unit(x_pw[:2])
-        ap = ap * _forward_sign(qp, acc[:, pelvis_idx], walk_w, sw, f_stride, ap)
+        ap = ap * _forward_sign(qp, acc[:, pelvis_idx], span, sw, f_stride, ap)
     else:
         # principal horizontal direction of its world acceleration
         a_w = quat_rotate_fast(qp, acc[:, pelvis_idx])
