@@ -8,6 +8,8 @@ from pathlib import Path
 
 
 def register(sub) -> None:
+    from ..pipeline import DISPLACEMENT_METHODS
+
     p = sub.add_parser(
         "process",
         help="orientations, joint angles, stance, trajectory of one trial file",
@@ -22,7 +24,7 @@ def register(sub) -> None:
         "--out", type=Path, default=None, help="results table (default TRIAL_results.csv)"
     )
     p.add_argument("--stance", choices=("shoe", "paper", "reference"), default="shoe")
-    p.add_argument("--displacement", choices=("fk", "signed", "paper", "paper_abs"), default="fk")
+    p.add_argument("--displacement", choices=DISPLACEMENT_METHODS, default="fk")
     p.add_argument(
         "--alignment", choices=("functional", "standing", "sidecar", "none"), default="functional"
     )
