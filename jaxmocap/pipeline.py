@@ -463,7 +463,7 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
     sk = _skeleton_for(trial, warnings) if full and zv is not None else None
     support_chain = None
     knee_zero = None
-    if sk is not None:
+    if sk is not None and zv is not None:
         support_chain = np.asarray(_chain_support_jit(sk, q_wg, zv, float(rate)))
         if config.knee_zero == "floor":
             knee_zero = _fit_knee_jit(sk, q_wg, support_chain)
@@ -482,7 +482,7 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
     # --- displacement
     displacements: dict[str, np.ndarray] = {}
     pelvis = heading = feet = None
-    if sk is not None and support_chain is not None:
+    if sk is not None and support_chain is not None and zv is not None:
         support = support_contact(zv)
         fk_support = support_chain if config.support == "chain" else support
         fk = fk_displacement(sk, q_wg, fk_support, flat_ground=config.flat_ground)

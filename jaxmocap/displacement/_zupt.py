@@ -220,7 +220,7 @@ def propagate(
 
 
 def kalman_update(
-    P: Array, dx: Array, H: Array, innovation: Array, R: Array, active: Array
+    P: Array, dx: Array, H: Array, innovation: Array, R: Array, active: ArrayLike
 ) -> tuple[Array, Array]:
     """One (sequential) Kalman update of an error state.
 
@@ -240,7 +240,7 @@ def kalman_update(
     return jnp.where(active, dx_u, dx), jnp.where(active, P_u, P)
 
 
-def soft_noise(sigma: Array, weight: Array, dtype) -> tuple[Array, Array]:
+def soft_noise(sigma: ArrayLike, weight: ArrayLike, dtype) -> tuple[Array, Array]:
     """``(active, sigma² / w)`` for a soft measurement of weight ``w`` in ``[0, 1]``."""
     w = jnp.clip(jnp.asarray(weight, dtype), 0.0, 1.0)
     active = w > 1e-6

@@ -502,7 +502,7 @@ def simulate_cohort(
     try:
         for start in range(0, n_subjects, batch_size):
             idx = list(range(start, min(start + batch_size, n_subjects)))
-            batch_fn = motion_fn
+            batch_fn: Any = motion_fn
             if pool is not None:
                 internal = float(rate_hz) * int(oversample)
                 futures = {
@@ -511,8 +511,10 @@ def simulate_cohort(
                 }
                 ready = {i: f.result() for i, f in futures.items()}
 
-                def batch_fn(sk, i, fs, _ready=ready):
+                def _ready_walk(sk, i, fs, _ready=ready):
                     return _ready[i]
+
+                batch_fn = _ready_walk
 
             trials.extend(
                 _cohort_batch(
