@@ -655,23 +655,35 @@ def _mag_disturbance(kc: dict[str, Array], st, m_e: Array, gyr_lp: Array, k: Arr
     use_lp = tau_cur > 0
     nd = _sel(use_lp, nd_f, nd)
     nd_lp = _select(use_lp, nd_lp_new, nd_lp)
+    turning = _norm(gyr_lp) >= kc["new_min_gyr"]
+    (dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t), k = _mag_reference(
+        kc, nd[0], nd[1], turning, (dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t), k, dt
+    )
+    return (dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t, nd_lp), k
+
+
+def _mag_reference(kc: dict[str, Array], n, d, turning, st, k, dt):
+    """The layout-free part of :func:`_mag_disturbance` (also used by the batch-last scan):
+    from the filtered field norm ``n`` and dip ``d`` and whether the sensor is ``turning``,
+    update the accepted reference, the candidate field and the rejection timers, and scale the
+    heading gain ``k``. Elementwise, so any common shape of the arguments works."""
+    dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t = st
     k_ref = kc["k_ref"]
     norm_th, dip_th = kc["norm_th"], kc["dip_th"]
 
     # agreement with the accepted reference
-    agree = (jnp.abs(nd[0] - ref_n) < norm_th * ref_n) & (jnp.abs(nd[1] - ref_d) < dip_th)
+    agree = (jnp.abs(n - ref_n) < norm_th * ref_n) & (jnp.abs(d - ref_d) < dip_th)
     und_t = jnp.where(agree, und_t + dt, 0.0)
     settled = agree & (und_t >= kc["min_undisturbed_t"])
     dist = jnp.where(agree, jnp.where(settled, False, dist), True)
-    ref_n = jnp.where(settled, ref_n + k_ref * (nd[0] - ref_n), ref_n)
-    ref_d = jnp.where(settled, ref_d + k_ref * (nd[1] - ref_d), ref_d)
+    ref_n = jnp.where(settled, ref_n + k_ref * (n - ref_n), ref_n)
+    ref_d = jnp.where(settled, ref_d + k_ref * (d - ref_d), ref_d)
 
     # a new steady field, seen while turning, becomes the reference
-    same = (jnp.abs(nd[0] - cand_n) < norm_th * cand_n) & (jnp.abs(nd[1] - cand_d) < dip_th)
-    turning = _norm(gyr_lp) >= kc["new_min_gyr"]
+    same = (jnp.abs(n - cand_n) < norm_th * cand_n) & (jnp.abs(d - cand_d) < dip_th)
     cand_t = jnp.where(same, cand_t + jnp.where(turning, dt, 0.0), 0.0)
-    cand_n = jnp.where(same, cand_n + k_ref * (nd[0] - cand_n), nd[0])
-    cand_d = jnp.where(same, cand_d + k_ref * (nd[1] - cand_d), nd[1])
+    cand_n = jnp.where(same, cand_n + k_ref * (n - cand_n), n)
+    cand_d = jnp.where(same, cand_d + k_ref * (d - cand_d), d)
     adopt = (
         same
         & dist
@@ -689,7 +701,7 @@ def _mag_disturbance(kc: dict[str, Array], st, m_e: Array, gyr_lp: Array, k: Arr
     rej_t = jnp.where(
         dist, jnp.where(reject_full, rej_t + dt, rej_t), jnp.maximum(rej_t - factor * dt, 0.0)
     )
-    return (dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t, nd_lp), k
+    return (dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t), k
 
 
 register_filter(VqfConfig, vqf_init, vqf_step, batched=(_vqf_consts, _vqf_update))

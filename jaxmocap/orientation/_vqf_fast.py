@@ -39,7 +39,16 @@ from jax import lax
 
 from .._custom_types import Array
 from ._common import FilterOut, ImuSample, register_filter
-from ._vqf import _SCALE, VqfConfig, VqfState, _vqf_consts, _vqf_update, vqf_init, vqf_step
+from ._vqf import (
+    _SCALE,
+    VqfConfig,
+    VqfState,
+    _mag_reference,
+    _vqf_consts,
+    _vqf_update,
+    vqf_init,
+    vqf_step,
+)
 
 __all__ = ["vqf_scan_batch_last"]
 
@@ -471,36 +480,9 @@ def _mag_disturbance(kc, st, m_e: Vec, gyr_lp: Vec, k: Array, dt: Array):
     use_lp = tau_cur > 0
     nd = _where(use_lp, nd_f, nd)
     nd_lp = _where(use_lp, nd_lp_new, nd_lp)
-    k_ref = kc["k_ref"]
-    norm_th, dip_th = kc["norm_th"], kc["dip_th"]
-
-    agree = (jnp.abs(nd[0] - ref_n) < norm_th * ref_n) & (jnp.abs(nd[1] - ref_d) < dip_th)
-    und_t = jnp.where(agree, und_t + dt, 0.0)
-    settled = agree & (und_t >= kc["min_undisturbed_t"])
-    dist = jnp.where(agree, jnp.where(settled, False, dist), True)
-    ref_n = jnp.where(settled, ref_n + k_ref * (nd[0] - ref_n), ref_n)
-    ref_d = jnp.where(settled, ref_d + k_ref * (nd[1] - ref_d), ref_d)
-
-    same = (jnp.abs(nd[0] - cand_n) < norm_th * cand_n) & (jnp.abs(nd[1] - cand_d) < dip_th)
     turning = _norm(gyr_lp) >= kc["new_min_gyr"]
-    cand_t = jnp.where(same, cand_t + jnp.where(turning, dt, 0.0), 0.0)
-    cand_n = jnp.where(same, cand_n + k_ref * (nd[0] - cand_n), nd[0])
-    cand_d = jnp.where(same, cand_d + k_ref * (nd[1] - cand_d), nd[1])
-    adopt = (
-        same
-        & dist
-        & ((cand_t >= kc["new_time"]) | ((ref_n == 0.0) & (cand_t >= kc["new_first_time"])))
-    )
-    ref_n = jnp.where(adopt, cand_n, ref_n)
-    ref_d = jnp.where(adopt, cand_d, ref_d)
-    dist = jnp.where(adopt, False, dist)
-    und_t = jnp.where(adopt, kc["min_undisturbed_t"], und_t)
-
-    reject_full = dist & (rej_t <= kc["max_rejection_time"])
-    factor = kc["rejection_factor"]
-    k = jnp.where(dist, jnp.where(reject_full, 0.0, k / factor), k)
-    rej_t = jnp.where(
-        dist, jnp.where(reject_full, rej_t + dt, rej_t), jnp.maximum(rej_t - factor * dt, 0.0)
+    (dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t), k = _mag_reference(
+        kc, nd[0], nd[1], turning, (dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t), k, dt
     )
     return (dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t, nd_lp), k
 
