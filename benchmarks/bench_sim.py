@@ -41,6 +41,12 @@ from jaxmocap.sim._routes import straight  # noqa: E402
 OUT = Path(__file__).resolve().parent / "results"
 
 
+def _device_name() -> str:
+    """The default JAX device with its model, e.g. ``cuda:0 (NVIDIA H100 80GB HBM3)``."""
+    d = jax.devices()[0]
+    return f"{d} ({getattr(d, 'device_kind', d.platform)})"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--subjects", type=int, default=100, help="cohort size to report")
@@ -197,8 +203,9 @@ def main(argv=None) -> int:
         f"# Simulating {n} walks of {args.minutes:g} min ({args.rate_hz:g} Hz output, "
         f"{fs:g} Hz internal, '{args.preset}' sensors)",
         "",
-        f"Device: {jax.devices()[0]}; {note}. Compile time is not included in the totals. "
-        "Steady times are minima of two repeats; on a shared 2-core machine they still vary.",
+        f"Device: {_device_name()} (host with {os.cpu_count()} CPU cores); {note}. Compile time "
+        "is not included in the totals. Steady times are minima of two repeats; on a shared "
+        "host they still vary.",
         "",
         "| stage | total for the cohort (s) | per subject (s) | first call (s) |",
         "|---|---|---|---|",
@@ -243,7 +250,8 @@ def main(argv=None) -> int:
                     "mujoco": mujoco.__version__,
                     "platform": platform.platform(),
                 },
-                "device": str(jax.devices()[0]),
+                "device": _device_name(),
+                "host_cpu_count": os.cpu_count(),
             },
             indent=2,
         )
