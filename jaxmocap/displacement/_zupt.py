@@ -19,6 +19,19 @@ Stance comes in as a weight per sample in ``[0, 1]``: 1 applies a full ZUPT with
 differentiable ZUPT for fitting detector parameters), 0 skips the update. A boolean stance mask
 is the special case of 0/1 weights.
 
+Sampling noise. A sampled accelerometer integrated over ``dt`` misses what the signal does
+between samples: for a signal linear between samples the rectangle rule is off by
+``½ ‖f_k − f_{k−1}‖ dt`` in velocity, and more where a peak falls between samples. In walking this
+is no small effect: at heel strike the specific force changes by 5-15 g within a few samples.
+On the gaitmap walk (204.8 Hz) half of the velocity error a swing brings to the next
+zero-velocity update arises in its last fifth (the landing), while the white-noise model spreads
+it evenly over the swing, so the filter takes the position correction ``≈ δv·T_swing/2`` that a
+steady drift would need and the stride length error followed the forward velocity innovation
+(−12 cm per m/s, r = −0.8). ``acc_sampling_noise = c_a`` adds ``c_a² ‖f_k − f_{k−1}‖²`` to the
+sample's accelerometer variance (``gyr_sampling_noise`` the same for the gyroscope), which puts
+the uncertainty where the signal is unresolved; ``c = ½`` is the linear-signal bound above.
+Stride-length results are flat for ``c`` between ¼ and 2 (``benchmarks/results/bench_gaitmap.md``).
+
 ``level_floor`` adds a second pseudo-measurement at every zero-velocity sample: the foot's height
 equals its starting height with std ``sigma_floor`` (level walking). It bounds the vertical
 drift that ZUPTs alone leave (velocity errors in swing integrate into height); do not use it on
@@ -62,8 +75,18 @@ class ZuptConfig(eqx.Module):
         gyr_bias_std: prior std of the gyroscope bias (rad/s, per axis); 0 disables them.
         gyr_bias_rw: random walk of the gyroscope bias (rad/s/√s).
         sigma_floor: std (m) of the level-floor height measurement at zero-velocity samples.
+        acc_sampling_noise: dimensionless ``c_a``: each sample's accelerometer noise grows by
+            the change of the specific force since the previous sample,
+            ``σ_a,k² = sigma_acc² + c_a² ‖f_k − f_{k−1}‖²`` (the integration error of a sampled
+            signal; see "Sampling noise" in the module docstring). 0 (default) turns it off;
+            0.5 is the bound of a signal linear between samples.
+        gyr_sampling_noise: the same for the gyroscope, ``σ_g,k² = sigma_gyr² + c_g²
+            ‖ω_k − ω_{k−1}‖²``.
         gravity: local gravity magnitude (m/s²).
         level_floor: apply the level-floor height measurement (static).
+        smoother: :func:`zupt_run` returns the offline Rauch-Tung-Striebel smoothed
+            trajectory (:func:`~jaxmocap.displacement.zupt_smooth`) instead of the causal
+            filter's (static).
         init_tilt_samples: how many leading samples (assumed still) set the initial tilt (static).
     """
 
@@ -75,14 +98,18 @@ class ZuptConfig(eqx.Module):
     gyr_bias_std: Float[Array, ""] | float = 0.0
     gyr_bias_rw: Float[Array, ""] | float = 0.0
     sigma_floor: Float[Array, ""] | float = 0.01
+    acc_sampling_noise: Float[Array, ""] | float = 0.0
+    gyr_sampling_noise: Float[Array, ""] | float = 0.0
     gravity: Float[Array, ""] | float = GRAVITY_M_S2
     level_floor: bool = eqx.field(static=True, default=False)
+    smoother: bool = eqx.field(static=True, default=False)
     init_tilt_samples: int = eqx.field(static=True, default=20)
 
 
 class ZuptState(NamedTuple):
     """Nominal state of one foot and the error covariance ``P (15, 15)``
-    (order δp, δv, δθ, δb_a, δb_g); ``floor_z`` is the level-floor height (m)."""
+    (order δp, δv, δθ, δb_a, δb_g); ``floor_z`` is the level-floor height (m); ``acc_prev`` and
+    ``gyr_prev`` are the previous sample's readings (sensor frame), for the sampling noise."""
 
     pos: Float[Array, "3"]
     vel: Float[Array, "3"]
@@ -91,6 +118,8 @@ class ZuptState(NamedTuple):
     acc_bias: Float[Array, "3"]
     floor_z: Float[Array, ""]
     gyr_bias: Float[Array, "3"]
+    acc_prev: Float[Array, "3"]
+    gyr_prev: Float[Array, "3"]
 
 
 class ZuptOutput(NamedTuple):
@@ -143,7 +172,11 @@ def initial_covariance(config: ZuptConfig, dtype) -> Array:
 
 
 def zupt_init(
-    config: ZuptConfig, acc: ArrayLike, heading_rad: ArrayLike = 0.0, pos: ArrayLike | None = None
+    config: ZuptConfig,
+    acc: ArrayLike,
+    heading_rad: ArrayLike = 0.0,
+    pos: ArrayLike | None = None,
+    gyr: ArrayLike | None = None,
 ) -> ZuptState:
     """Initial state: tilt from the mean of the first ``init_tilt_samples`` accelerometer
     samples (the foot must be still there), the given heading, zero velocity and bias.
@@ -152,6 +185,8 @@ def zupt_init(
         acc: ``(T, 3)`` specific force (m/s²); only the leading samples are used.
         heading_rad: initial yaw about world ``z`` (rad), e.g. from a magnetometer.
         pos: initial world position (m), default the origin; its height is the level floor.
+        gyr: ``(T, 3)`` angular rate (rad/s); its first sample starts the sampling-noise
+            differences (default zeros: a live start at rest).
     """
     acc = jnp.asarray(acc)
     if acc.ndim != 2 or acc.shape[-1] != 3:
@@ -160,7 +195,8 @@ def zupt_init(
     p0 = jnp.zeros(3, acc.dtype) if pos is None else jnp.asarray(pos, dtype=acc.dtype)
     P = initial_covariance(config, acc.dtype)
     z3 = jnp.zeros(3, acc.dtype)
-    return ZuptState(p0, z3, q, P, z3, p0[2], z3)
+    g0 = jnp.zeros(3, acc.dtype) if gyr is None else jnp.asarray(gyr, acc.dtype)[0]
+    return ZuptState(p0, z3, q, P, z3, p0[2], z3, acc[0], g0)
 
 
 def propagate(
@@ -173,8 +209,13 @@ def propagate(
     acc: Array,
     gyr: Array,
     dt: Array,
+    acc_var_extra: ArrayLike = 0.0,
+    gyr_var_extra: ArrayLike = 0.0,
 ) -> tuple[Array, Array, Array, Array, Array]:
     """Strapdown step of one foot: ``(pos, vel, q, F (15, 15), Q (15, 15))``.
+
+    ``acc_var_extra`` ((m/s²)²) and ``gyr_var_extra`` ((rad/s)²) add to this sample's white
+    noise variances ``sigma_acc²`` and ``sigma_gyr²`` (the sampling noise).
 
     Attitude update ``q ← q ⊗ exp((gyr − b_g) dt)``, specific force ``acc − b_a`` rotated into
     the world with the midpoint attitude, gravity removed; ``F`` and ``Q`` propagate the error
@@ -200,8 +241,8 @@ def propagate(
             [zero, zero, zero, zero, eye],
         ]
     )
-    sa = jnp.asarray(config.sigma_acc, dtype)
-    sg = jnp.asarray(config.sigma_gyr, dtype)
+    sa2 = jnp.asarray(config.sigma_acc, dtype) ** 2 + jnp.asarray(acc_var_extra, dtype)
+    sg2 = jnp.asarray(config.sigma_gyr, dtype) ** 2 + jnp.asarray(gyr_var_extra, dtype)
     sb = jnp.asarray(config.acc_bias_rw, dtype)
     sbg = jnp.asarray(config.gyr_bias_rw, dtype)
     # R R^T = I: isotropic white noise stays isotropic in the world frame
@@ -209,8 +250,8 @@ def propagate(
         jnp.concatenate(
             [
                 jnp.zeros(3, dtype),
-                jnp.full((3,), sa**2 * dt**2),
-                jnp.full((3,), sg**2 * dt**2),
+                jnp.full((3,), sa2 * dt**2),
+                jnp.full((3,), sg2 * dt**2),
                 jnp.full((3,), sb**2 * dt),
                 jnp.full((3,), sbg**2 * dt),
             ]
@@ -259,20 +300,35 @@ def inject(pos, vel, q, acc_bias, gyr_bias, dx):
     )
 
 
-def zupt_step(
+def filter_step(
     config: ZuptConfig,
     state: ZuptState,
     acc: Array,
     gyr: Array,
     dt: Array,
     weight: Array,
-) -> tuple[ZuptState, tuple[Array, Array, Array, Array, Array]]:
-    """One propagation (gyro/accelerometer at this sample over ``dt``) and, when
-    ``weight > 0``, a zero-velocity update (and the level-floor update if configured). Pure;
-    the live path can call it sample by sample."""
+) -> tuple[ZuptState, tuple[Array, Array, Array]]:
+    """:func:`zupt_step` that also returns what a smoother needs: ``(F (15, 15), diag Q (15,),
+    dx (15,))``, the error transition and process noise of this sample's propagation and the
+    correction injected at this sample (zero without an update)."""
     dtype = acc.dtype
+    da = acc - state.acc_prev
+    dg = gyr - state.gyr_prev
+    ca = jnp.asarray(config.acc_sampling_noise, dtype)
+    cg = jnp.asarray(config.gyr_sampling_noise, dtype)
+    # squared norms: no sqrt, so gradients stay finite where the signal does not change
     pos, vel, q, F, Q = propagate(
-        config, state.pos, state.vel, state.q, state.acc_bias, state.gyr_bias, acc, gyr, dt
+        config,
+        state.pos,
+        state.vel,
+        state.q,
+        state.acc_bias,
+        state.gyr_bias,
+        acc,
+        gyr,
+        dt,
+        ca**2 * jnp.sum(da * da),
+        cg**2 * jnp.sum(dg * dg),
     )
     P = F @ state.P @ F.T + Q
     eye = jnp.eye(3, dtype=dtype)
@@ -286,9 +342,47 @@ def zupt_step(
         dx, P = kalman_update(P, dx, Hf, (state.floor_z - pos[2])[None], rf[None, None], active_f)
     pos, vel, q, ba, bg = inject(pos, vel, q, state.acc_bias, state.gyr_bias, dx)
     P = 0.5 * (P + P.T)
-    new = ZuptState(pos, vel, q, P, ba, state.floor_z, bg)
-    pos_std = jnp.sqrt(jnp.maximum(jnp.diagonal(P)[:3], 0.0))
-    return new, (pos, vel, q, pos_std, ba)
+    new = ZuptState(pos, vel, q, P, ba, state.floor_z, bg, acc, gyr)
+    return new, (F, jnp.diagonal(Q), dx)
+
+
+def zupt_step(
+    config: ZuptConfig,
+    state: ZuptState,
+    acc: Array,
+    gyr: Array,
+    dt: Array,
+    weight: Array,
+) -> tuple[ZuptState, tuple[Array, Array, Array, Array, Array]]:
+    """One propagation (gyro/accelerometer at this sample over ``dt``) and, when
+    ``weight > 0``, a zero-velocity update (and the level-floor update if configured). Pure;
+    the live path can call it sample by sample.
+
+    Returns:
+        ``(state, (pos, vel, q, pos_std, acc_bias))`` after this sample.
+    """
+    new, _ = filter_step(config, state, acc, gyr, dt, weight)
+    pos_std = jnp.sqrt(jnp.maximum(jnp.diagonal(new.P)[:3], 0.0))
+    return new, (new.pos, new.vel, new.q, pos_std, new.acc_bias)
+
+
+def check_inputs(acc: ArrayLike, gyr: ArrayLike, stance: ArrayLike, dt: ArrayLike):
+    """``(acc, gyr, weights, dt (T,))`` as arrays of ``acc``'s dtype; ``ValueError`` on bad
+    shapes (outside jit)."""
+    acc = jnp.asarray(acc)
+    gyr = jnp.asarray(gyr, dtype=acc.dtype)
+    if acc.ndim != 2 or acc.shape[-1] != 3 or gyr.shape != acc.shape:
+        raise ValueError(
+            f"acc and gyr must both have shape (T, 3); got {tuple(acc.shape)}, {tuple(gyr.shape)}"
+        )
+    t = acc.shape[0]
+    w = jnp.asarray(stance, dtype=acc.dtype)
+    if w.shape != (t,):
+        raise ValueError(f"stance must have shape ({t},), got {tuple(w.shape)}")
+    dt = jnp.asarray(dt, dtype=acc.dtype)
+    if dt.ndim > 1 or (dt.ndim == 1 and dt.shape != (t,)):
+        raise ValueError(f"dt must be a scalar or have shape ({t},), got {tuple(dt.shape)}")
+    return acc, gyr, w, jnp.broadcast_to(dt, (t,))
 
 
 def zupt_run(
@@ -316,18 +410,12 @@ def zupt_run(
         :class:`ZuptOutput` with ``(T, ·)`` arrays. Differentiable with respect to the
         config's noise levels, soft stance weights and the inputs.
     """
-    acc = jnp.asarray(acc)
-    gyr = jnp.asarray(gyr, dtype=acc.dtype)
-    if acc.ndim != 2 or acc.shape[-1] != 3 or gyr.shape != acc.shape:
-        raise ValueError(
-            f"acc and gyr must both have shape (T, 3); got {tuple(acc.shape)}, {tuple(gyr.shape)}"
-        )
-    t = acc.shape[0]
-    w = jnp.asarray(stance, dtype=acc.dtype)
-    if w.shape != (t,):
-        raise ValueError(f"stance must have shape ({t},), got {tuple(w.shape)}")
-    dt = jnp.broadcast_to(jnp.asarray(dt, dtype=acc.dtype), (t,))
-    state = zupt_init(config, acc, heading_rad, pos0)
+    if config.smoother:
+        from ._smooth import zupt_smooth  # the smoother builds on this module
+
+        return zupt_smooth(config, acc, gyr, stance, dt, heading_rad=heading_rad, pos0=pos0)
+    acc, gyr, w, dt = check_inputs(acc, gyr, stance, dt)
+    state = zupt_init(config, acc, heading_rad, pos0, gyr)
 
     def body(s, x):
         return zupt_step(config, s, *x)

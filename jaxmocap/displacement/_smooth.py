@@ -1,0 +1,131 @@
+"""Offline Rauch-Tung-Striebel smoother over the zero-velocity-aided foot INS.
+
+The causal filter of :mod:`._zupt` learns at the first zero-velocity sample of a stance how
+much velocity error the swing before it accumulated, and corrects the position only through the
+cross-covariance it has at that sample. Offline, every sample can use the whole recording: a
+backward Rauch-Tung-Striebel pass (Rauch, Tung, Striebel, AIAA J. 3(8), 1965,
+doi:10.2514/3.3166) spreads each correction back over the swing in proportion to where the
+model says the error entered, the standard offline improvement of foot-mounted INS (e.g.
+Colomar, Nilsson, Händel, "Smoothing for ZUPT-aided INSs", IPIN 2012,
+doi:10.1109/IPIN.2012.6418869).
+
+Error-state form. The forward filter resets its error state after each injection, so at sample
+``k`` its posterior error ``δx_k`` (relative to the corrected nominal ``x̂_k``) has mean 0 and
+covariance ``P_k``; the prediction to ``k+1`` has ``P⁻_{k+1} = F_{k+1} P_k F_{k+1}ᵀ + Q_{k+1}``
+and the update injects ``d_{k+1}``. With ``e_k`` the smoothed error relative to ``x̂_k``
+(``e_{T-1} = 0``), relative to the *predicted* nominal at ``k+1`` it is ``e_{k+1} + d_{k+1}``,
+and the RTS recursion reads
+
+    C_k   = P_k F_{k+1}ᵀ (P⁻_{k+1})⁻¹
+    e_k   = C_k (e_{k+1} + d_{k+1})
+    P^s_k = P_k + C_k (P^s_{k+1} − P⁻_{k+1}) C_kᵀ
+
+and the smoothed state is ``x̂_k ⊕ e_k`` (position, velocity and biases added, attitude
+``exp(e_θ) ⊗ q``; the attitude composition is first order in ``e_θ``, like the filter's own).
+``P⁻`` is solved in Jacobi-scaled form (unit diagonal), and error states with exactly zero
+variance (the bias states when their prior is 0) are decoupled, where they would make ``P⁻``
+singular. Everything is one forward and one backward ``lax.scan``: jit, vmap and grad work.
+
+Memory: the forward pass keeps ``P_k`` and ``F_k`` per sample (2 × 225 numbers), about 3.6 kB
+per sample in float64 (29 MB for a 40 s walk at 200 Hz; twice that under ``grad``).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .._custom_types import Array, ArrayLike
+from ._zupt import (
+    ZuptConfig,
+    ZuptOutput,
+    check_inputs,
+    filter_step,
+    inject,
+    zupt_init,
+)
+
+__all__ = ["zupt_smooth", "rts_gain"]
+
+
+def rts_gain(P: Array, F: Array, Q_diag: Array) -> tuple[Array, Array]:
+    """RTS gain ``C = P Fᵀ (F P Fᵀ + Q)⁻¹`` and the prediction ``P⁻ = F P Fᵀ + Q``.
+
+    Args:
+        P: ``(n, n)`` posterior covariance at ``k``.
+        F: ``(n, n)`` error transition from ``k`` to ``k+1``.
+        Q_diag: ``(n,)`` diagonal process noise of that transition.
+
+    Returns:
+        ``(C (n, n), P⁻ (n, n))``. States whose predicted variance is exactly zero get a zero
+        column in ``C`` (they carry no information); the others are solved after scaling
+        ``P⁻`` to unit diagonal, which keeps float32 usable when variances span decades.
+    """
+    FP = F @ P
+    P_pred = FP @ F.T + jnp.diag(Q_diag)
+    P_pred = 0.5 * (P_pred + P_pred.T)
+    d = jnp.diagonal(P_pred)
+    zero = d <= 0.0
+    s = jnp.where(zero, 0.0, jax.lax.rsqrt(jnp.where(zero, 1.0, d)))
+    Pn = s[:, None] * P_pred * s[None, :] + jnp.diag(zero.astype(P.dtype))
+    L = jnp.linalg.cholesky(Pn)
+    # C^T = P_pred^-1 F P = S Pn^-1 S F P  (S = diag(s))
+    y = jax.scipy.linalg.cho_solve((L, True), s[:, None] * FP)
+    return (s[:, None] * y).T, P_pred
+
+
+def zupt_smooth(
+    config: ZuptConfig,
+    acc: ArrayLike,
+    gyr: ArrayLike,
+    stance: ArrayLike,
+    dt: ArrayLike,
+    *,
+    heading_rad: ArrayLike = 0.0,
+    pos0: ArrayLike | None = None,
+) -> ZuptOutput:
+    """Foot INS trajectory smoothed over the whole recording (forward ZUPT ESKF + backward RTS).
+
+    Same inputs and output type as :func:`~jaxmocap.displacement.zupt_run` (which calls this
+    when ``config.smoother`` is set).
+
+    Args:
+        config: noise parameters (:class:`~jaxmocap.displacement.ZuptConfig`).
+        acc: ``(T, 3)`` specific force (m/s², sensor frame).
+        gyr: ``(T, 3)`` angular rate (rad/s, sensor frame).
+        stance: ``(T,)`` bool mask or weights in ``[0, 1]`` (1 = foot still).
+        dt: scalar sample interval (s) or ``(T,)`` intervals.
+        heading_rad: initial yaw (rad) about world ``z``.
+        pos0: initial position (m, world).
+
+    Returns:
+        :class:`~jaxmocap.displacement.ZuptOutput`: smoothed position (m, world ENU),
+        velocity (m/s), ``q_world_sensor``, the smoothed position std (m) and accelerometer
+        bias (m/s², sensor frame). The last sample equals the filter's (nothing comes after
+        it). Differentiable with respect to the noise levels, soft stance weights and inputs.
+    """
+    acc, gyr, w, dt = check_inputs(acc, gyr, stance, dt)
+    state = zupt_init(config, acc, heading_rad, pos0, gyr)
+
+    def forward(s, x):
+        new, (F, Qd, dx) = filter_step(config, s, *x)
+        return new, (new.pos, new.vel, new.q, new.acc_bias, new.gyr_bias, new.P, F, Qd, dx)
+
+    _, (pos, vel, q, ba, bg, P, F, Qd, dx) = jax.lax.scan(forward, state, (acc, gyr, dt, w))
+
+    def backward(carry, x):
+        e_next, Ps_next = carry
+        P_k, F_n, Qd_n, dx_n = x
+        C, P_pred = rts_gain(P_k, F_n, Qd_n)
+        e = C @ (e_next + dx_n)
+        Ps = P_k + C @ (Ps_next - P_pred) @ C.T
+        Ps = 0.5 * (Ps + Ps.T)
+        return (e, Ps), (e, jnp.diagonal(Ps)[:3])
+
+    n = dx.shape[-1]
+    last = (jnp.zeros(n, acc.dtype), P[-1])
+    _, (e, var) = jax.lax.scan(backward, last, (P[:-1], F[1:], Qd[1:], dx[1:]), reverse=True)
+    e = jnp.concatenate([e, jnp.zeros((1, n), acc.dtype)])
+    var = jnp.concatenate([var, jnp.diagonal(P[-1])[None, :3]])
+    ps, vs, qs, bas, _ = jax.vmap(inject)(pos, vel, q, ba, bg, e)
+    return ZuptOutput(ps, vs, qs, jnp.sqrt(jnp.maximum(var, 0.0)), bas)
