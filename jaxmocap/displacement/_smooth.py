@@ -39,13 +39,14 @@ from .._custom_types import Array, ArrayLike
 from ._zupt import (
     ZuptConfig,
     ZuptOutput,
+    ZuptState,
     check_inputs,
     filter_step,
     inject,
     zupt_init,
 )
 
-__all__ = ["zupt_smooth", "rts_gain"]
+__all__ = ["zupt_smooth", "smooth_from", "rts_gain"]
 
 
 def rts_gain(P: Array, F: Array, Q_diag: Array) -> tuple[Array, Array]:
@@ -106,12 +107,30 @@ def zupt_smooth(
     """
     acc, gyr, w, dt = check_inputs(acc, gyr, stance, dt)
     state = zupt_init(config, acc, heading_rad, pos0, gyr)
+    return smooth_from(config, state, acc, gyr, dt, w)
+
+
+def smooth_from(
+    config: ZuptConfig, state: ZuptState, acc: Array, gyr: Array, dt: Array, weight: Array
+) -> ZuptOutput:
+    """:func:`zupt_smooth` from a given initial state (e.g. a custom prior covariance).
+
+    Args:
+        config: noise parameters.
+        state: the state before the first sample (:func:`~jaxmocap.displacement.zupt_init`).
+        acc, gyr: ``(T, 3)`` readings (m/s², rad/s, sensor frame).
+        dt: ``(T,)`` sample intervals (s).
+        weight: ``(T,)`` zero-velocity weights in ``[0, 1]``.
+
+    Returns:
+        The smoothed :class:`~jaxmocap.displacement.ZuptOutput`.
+    """
 
     def forward(s, x):
         new, (F, Qd, dx) = filter_step(config, s, *x)
         return new, (new.pos, new.vel, new.q, new.acc_bias, new.gyr_bias, new.P, F, Qd, dx)
 
-    _, (pos, vel, q, ba, bg, P, F, Qd, dx) = jax.lax.scan(forward, state, (acc, gyr, dt, w))
+    _, (pos, vel, q, ba, bg, P, F, Qd, dx) = jax.lax.scan(forward, state, (acc, gyr, dt, weight))
 
     def backward(carry, x):
         e_next, Ps_next = carry
