@@ -111,6 +111,12 @@ def main(argv=None):
         help="CPU devices for the sharded run (and processes for the vqf pool)",
     )
     ap.add_argument("--only-vqf", action="store_true", help="skip Madgwick and Mahony")
+    ap.add_argument(
+        "--block-s",
+        type=float,
+        default=0.04,
+        help="correction block of the best causal config, s (correction_every = round(rate·s))",
+    )
     args = ap.parse_args(argv)
     B, T, dt = args.batch, args.steps, 1.0 / args.rate
     acc64, gyr64, mag64 = synthetic(B, T, args.rate)
@@ -179,13 +185,16 @@ def main(argv=None):
             flush=True,
         )
 
+    k_blk = max(1, round(args.rate * args.block_s))
     configs = {
         "madgwick": ori.MadgwickConfig(beta=0.1),
         "mahony": ori.MahonyConfig(),
         "vqf": ori.VqfConfig(),
+        # the best causal filter on BROAD (bench_broad.md): tau_mag = 25 s, corrections per block
+        "vqf_best": ori.VqfConfig(tau_mag=25.0, correction_every=k_blk),
     }
     if args.only_vqf:
-        configs = {"vqf": configs["vqf"]}
+        configs = {k: v for k, v in configs.items() if k.startswith("vqf")}
     for name, cfg in configs.items():
         c, s = timed(
             lambda cfg=cfg: ori.run(cfg, acc[:, 0], gyr[:, 0], mag[:, 0], dt), args.repeats
@@ -196,6 +205,9 @@ def main(argv=None):
             args.repeats,
         )
         record(name, f"run_batched B={B} (carry)", B * T, c, s)
+        if name.startswith("vqf"):
+            c, s = timed(lambda cfg=cfg: ori.run_batched(cfg, acc, gyr, mag, dt), args.repeats)
+            record(name, f"run_batched B={B}, (T,B,4) out", B * T, c, s)
         vm = jax.jit(
             jax.vmap(
                 lambda a, g, m, cfg=cfg: ori.run(cfg, a, g, m, dt, outputs="last").q_world_sensor
@@ -212,12 +224,15 @@ def main(argv=None):
 
         sh = NamedSharding(Mesh(np.array(devices), ("b",)), PartitionSpec(None, "b", None))
         acc_s, gyr_s, mag_s = (jax.device_put(x, sh) for x in (acc, gyr, mag))
-        cfg = configs["vqf"]
-        c, s = timed(
-            lambda: ori.run_batched(cfg, acc_s, gyr_s, mag_s, dt, outputs="last").q_world_sensor,
-            args.repeats,
-        )
-        record("vqf", f"run_batched B={B} sharded over {n_dev} devices", B * T, c, s)
+        for name in [k for k in configs if k.startswith("vqf")]:
+            cfg = configs[name]
+            c, s = timed(
+                lambda cfg=cfg: (
+                    ori.run_batched(cfg, acc_s, gyr_s, mag_s, dt, outputs="last").q_world_sensor
+                ),
+                args.repeats,
+            )
+            record(name, f"run_batched B={B} sharded over {n_dev} devices", B * T, c, s)
 
     def vqf_online_pool():
         assert pool is not None
@@ -257,20 +272,27 @@ def main(argv=None):
     def find(filt, mode_part):
         return next((r for r in results if r["filter"] == filt and mode_part in r["mode"]), None)
 
-    ours_1 = find("vqf", f"run_batched B={B} (carry)")
-    ours_n = find("vqf", "sharded over")
     peer_1 = find("vqf.VQF.updateBatch", "loop over")
     peer_n = find("vqf.VQF.updateBatch", "processes over")
 
     def ratio(a, b, key):
         return None if a is None or b is None else a[key] / b[key]
 
-    ratios = {
-        "one_device_over_one_process_wall": ratio(ours_1, peer_1, "samples_per_s"),
-        "one_device_over_one_process_cpu": ratio(ours_1, peer_1, "samples_per_cpu_s"),
-        "sharded_over_process_pool_wall": ratio(ours_n, peer_n, "samples_per_s"),
-        "sharded_over_one_process_wall": ratio(ours_n, peer_1, "samples_per_s"),
-    }
+    ratios = {}
+    for name in [k for k in configs if k.startswith("vqf")]:
+        ours_1 = find(name, f"run_batched B={B} (carry)")
+        ours_q = find(name, f"run_batched B={B}, (T,B,4) out")
+        ours_n = find(name, "sharded over")
+        ratios[name] = {
+            "one_device_over_one_process_wall": ratio(ours_1, peer_1, "samples_per_s"),
+            "one_device_over_one_process_cpu": ratio(ours_1, peer_1, "samples_per_cpu_s"),
+            "all_outputs_one_device_over_one_process_wall": ratio(ours_q, peer_1, "samples_per_s"),
+            "all_outputs_one_device_over_one_process_cpu": ratio(
+                ours_q, peer_1, "samples_per_cpu_s"
+            ),
+            "sharded_over_process_pool_wall": ratio(ours_n, peer_n, "samples_per_s"),
+            "sharded_over_one_process_wall": ratio(ours_n, peer_1, "samples_per_s"),
+        }
     try:
         load = os.getloadavg()
     except OSError:
@@ -290,6 +312,8 @@ def main(argv=None):
             "vqf": "2.1.2",
         },
         "host_devices": args.host_devices,
+        "configs": {k: repr(v) for k, v in configs.items()},
+        "correction_every_of_vqf_best": k_blk,
         "results": results,
         "ratios_ours_vqf_over_vqf_updateBatch": ratios,
     }
@@ -308,15 +332,28 @@ def main(argv=None):
         f"{args.repeats} repeats; CPU = process CPU time of that repeat (all threads, and the "
         f"pool's worker processes). Load average (1, 5, 15 min) at end: {load_txt}.",
         "",
-        "Our VQF-class cohort (`run_batched`) / `vqf.VQF.updateBatch`:",
+        "Filters: `vqf` = `VqfConfig()` (paper defaults, corrections every sample); "
+        f"`vqf_best` = `VqfConfig(tau_mag=25, correction_every={k_blk})` (the best causal "
+        f"filter on BROAD, corrections once per {k_blk / args.rate * 1e3:.0f} ms block). "
+        "Peer: `vqf.VQF.updateBatch` (C++, float64, all outputs per sample).",
         "",
-        f"- one JAX device vs one vqf process: {fmt(ratios['one_device_over_one_process_wall'])}"
-        f" by wall time, {fmt(ratios['one_device_over_one_process_cpu'])} by CPU time",
-        f"- sharded over {n_dev} devices vs {n_proc} vqf processes: "
-        f"{fmt(ratios['sharded_over_process_pool_wall'])} by wall time",
-        f"- sharded over {n_dev} devices vs one vqf process: "
-        f"{fmt(ratios['sharded_over_one_process_wall'])} by wall time",
-        "",
+    ]
+    for name, r in ratios.items():
+        lines += [
+            f"Ours `{name}` (`run_batched`) / `vqf.VQF.updateBatch`:",
+            "",
+            f"- final state only, one JAX device vs one vqf process: "
+            f"{fmt(r['one_device_over_one_process_wall'])} by wall time, "
+            f"{fmt(r['one_device_over_one_process_cpu'])} by CPU time",
+            f"- every orientation `(T, B, 4)` returned, one device vs one process: "
+            f"{fmt(r['all_outputs_one_device_over_one_process_wall'])} by wall time, "
+            f"{fmt(r['all_outputs_one_device_over_one_process_cpu'])} by CPU time",
+            f"- sharded over {n_dev} devices vs {n_proc} vqf processes: "
+            f"{fmt(r['sharded_over_process_pool_wall'])} by wall time; vs one vqf process: "
+            f"{fmt(r['sharded_over_one_process_wall'])}",
+            "",
+        ]
+    lines += [
         "| filter | mode | compile (s) | steady (s) | CPU (s) | M samples/s | M samples/CPU-s |",
         "|---|---|---|---|---|---|---|",
     ]

@@ -29,9 +29,11 @@ FILTERS = {
     "mahony9": lambda: ori.MahonyConfig(kp=1.0, ki=0.02),
     "vqf9": lambda: ori.VqfConfig(),
     "vqf6": lambda: ori.VqfConfig(use_mag=False),
+    # corrections once per 4-sample block (_vqf_block): the same contract
+    "vqf9_block4": lambda: ori.VqfConfig(correction_every=4),
 }
-NINE = ("madgwick9", "mahony9", "vqf9")
-BIAS_ESTIMATORS = ("mahony9", "vqf9", "vqf6")
+NINE = ("madgwick9", "mahony9", "vqf9", "vqf9_block4")
+BIAS_ESTIMATORS = ("mahony9", "vqf9", "vqf6", "vqf9_block4")
 
 
 def test_every_shipped_filter_is_in_the_contract():
@@ -255,6 +257,12 @@ GAINS = {
     "mahony9": ("ki", lambda v: ori.MahonyConfig(kp=1.0, ki=v)),
     # the smooth part of VQF: rest and disturbance flags switch discretely
     "vqf9": ("tau_acc", lambda v: ori.VqfConfig(tau_acc=v, rest_bias=False, mag_rejection=False)),
+    "vqf9_block4": (
+        "tau_acc",
+        lambda v: ori.VqfConfig(
+            tau_acc=v, rest_bias=False, mag_rejection=False, correction_every=4
+        ),
+    ),
 }
 
 

@@ -42,6 +42,7 @@ from typing import Any, NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .._custom_types import Array, Bool, Float
 from ._common import (
@@ -93,6 +94,15 @@ class VqfConfig(eqx.Module):
         mag_rejection_factor: gain divisor after the rejection time; also rejection-time
             recovery rate.
         use_mag, motion_bias, rest_bias, mag_rejection: static feature switches.
+        correction_every: static int ``K >= 1``. With ``K = 1`` (default) every correction
+            runs at every sample, as in the paper. With ``K > 1`` the gyroscope is still
+            integrated at every sample, but the inclination, bias, rest and heading updates run
+            once per block of ``K`` samples on the block's summary (its preintegrated rotation,
+            the accelerometer and magnetometer means in the block-start frame, the
+            within-block variances for the rest tests); see :mod:`._vqf_block`. The filter
+            stays causal (a correction acts from the end of its block on). Choose ``K`` so
+            that a block lasts 20-40 ms (4 at 100 Hz, 8 at 200-300 Hz): the low-pass time
+            constants are ≥ 0.05 s, and a cohort runs several times faster.
     """
 
     tau_acc: Float[Array, ""] = _f(3.0)
@@ -121,6 +131,12 @@ class VqfConfig(eqx.Module):
     motion_bias: bool = eqx.field(static=True, default=True)
     rest_bias: bool = eqx.field(static=True, default=True)
     mag_rejection: bool = eqx.field(static=True, default=True)
+    correction_every: int = eqx.field(static=True, default=1)
+
+    def __check_init__(self):
+        k = self.correction_every
+        if not isinstance(k, (int, np.integer)) or isinstance(k, bool) or k < 1:
+            raise ValueError(f"VqfConfig.correction_every: must be an int >= 1, got {k!r}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -348,6 +364,8 @@ class VqfState(NamedTuple):
     mag_cand_dip: Float[Array, "..."]
     mag_cand_t: Float[Array, "..."]
     mag_nd_lp: LowPass
+    # the running block summary of VqfConfig(correction_every=K > 1) (see _vqf_block), else None
+    block: Any = None
 
 
 def vqf_init(config: VqfConfig, sample: ImuSample) -> VqfState:
@@ -369,6 +387,11 @@ def vqf_init(config: VqfConfig, sample: ImuSample) -> VqfState:
     p0 = (jnp.asarray(config.bias_sigma_init, dtype) * 100.0) ** 2
     # q_gyr one gyroscope step back, so that step(sample) lands on the measured tilt
     one = jnp.zeros((4,), dtype).at[0].set(1.0)
+    block = None
+    if config.correction_every > 1:
+        from ._vqf_block import zero_summary
+
+        block = zero_summary(z, config.use_mag)
     return VqfState(
         q_gyr=back_rotate(one, sample),
         q_acc=q_tilt,
@@ -393,6 +416,7 @@ def vqf_init(config: VqfConfig, sample: ImuSample) -> VqfState:
         mag_cand_dip=z,
         mag_cand_t=z,
         mag_nd_lp=_lp_new(2, dtype),
+        block=block,
     )
 
 
@@ -468,8 +492,14 @@ def _vqf_consts(config: VqfConfig, dt: Array, dtype) -> dict[str, Array]:
 def vqf_step(config: VqfConfig, s: VqfState, sample: ImuSample) -> tuple[VqfState, FilterOut]:
     """One update: gyroscope prediction, inclination correction, bias update, heading update.
 
-    One sample: ``acc (3,)``, state as from :func:`vqf_init` (batch with ``vmap``).
+    One sample: ``acc (3,)``, state as from :func:`vqf_init` (batch with ``vmap``). With
+    ``config.correction_every = K > 1`` the sample is added to the running block summary and
+    the corrections run when the block is full (:func:`._vqf_block.block_step`).
     """
+    if config.correction_every > 1:
+        from ._vqf_block import block_step
+
+        return block_step(config, s, sample)
     dtype = s.q_gyr.dtype
     return _vqf_update(config, _vqf_consts(config, sample.dt, dtype), s, sample)
 

@@ -41,6 +41,7 @@ from .._custom_types import Array
 from ._common import FilterOut, ImuSample, register_filter
 from ._vqf import (
     _SCALE,
+    LowPass,
     VqfConfig,
     VqfState,
     _mag_reference,
@@ -318,6 +319,8 @@ def _flat_state(s: VqfState) -> dict[str, Any]:
     cols = lambda x: [x[:, i] for i in range(x.shape[-1])]  # noqa: E731
     out: dict[str, Any] = {}
     for name, value in s._asdict().items():
+        if name == "block":  # the block summary travels apart (see _vqf_block)
+            continue
         if isinstance(value, tuple):  # a LowPass
             out[name] = _lp_flat(value)
         elif name == "bias_p":
@@ -329,8 +332,48 @@ def _flat_state(s: VqfState) -> dict[str, Any]:
     return out
 
 
-def _update(c: VqfConfig, kc: dict[str, Any], s: dict[str, Any], acc: Vec, gyr: Vec, mag, dt):
-    """:func:`_vqf._vqf_update` on the flat state (same operations, same order)."""
+def _state_from_flat(flat: dict[str, Any], block: Any = None) -> VqfState:
+    """Inverse of :func:`_flat_state`: a batched :class:`VqfState` (leaves ``(B, ...)``)."""
+    fields: dict[str, Any] = {}
+    for name in VqfState._fields:
+        if name == "block":
+            continue
+        v = flat[name]
+        if isinstance(v, dict):  # a LowPass, channels first
+            fields[name] = LowPass(
+                z=jnp.stack([v["z0"].T, v["z1"].T], axis=1),
+                total=v["total"].T,
+                count=v["count"],
+                elapsed=v["elapsed"],
+                ready=v["ready"],
+            )
+        elif name == "bias_p":
+            fields[name] = jnp.stack([jnp.stack(row, -1) for row in v], -2)
+        elif isinstance(v, list):
+            fields[name] = jnp.stack(v, -1)
+        else:
+            fields[name] = v
+    return VqfState(**fields, block=block)
+
+
+def _update(
+    c: VqfConfig,
+    kc: dict[str, Any],
+    s: dict[str, Any],
+    acc: Vec,
+    gyr: Vec,
+    mag,
+    dt,
+    blk: dict[str, Any] | None = None,
+):
+    """:func:`_vqf._vqf_update` on the flat state (same operations, same order).
+
+    With ``blk`` (the block summary of :func:`._vqf_block.block_summary`; ``acc``, ``gyr``,
+    ``mag`` are then its means and ``dt`` the block's duration) it is the block-rate correction
+    of ``VqfConfig(correction_every=K)``: the strapdown step is the block's preintegrated
+    rotation with a first-order bias correction, the rest tests add the within-block variance,
+    and the accelerometer and magnetometer enter as their block means rotated into the
+    block-start frame."""
     bias_clip = kc["bias_clip"]
     use_rest = c.rest_bias or (c.use_mag and c.mag_rejection)
     tau_acc, tau_rest = kc["tau_acc"], kc["tau_rest"]
@@ -344,7 +387,8 @@ def _update(c: VqfConfig, kc: dict[str, Any], s: dict[str, Any], acc: Vec, gyr: 
         new["rest_gyr_lp"], rest_gyr_mean = _lp_step(s["rest_gyr_lp"], gyr, co_rest, tau_rest, dt)
         dev = [g - m for g, m in zip(gyr, rest_gyr_mean)]
         g_abs = [jnp.abs(m) for m in rest_gyr_mean]
-        moving = (_dot(dev, dev) >= kc["rest_th_gyr2"]) | (
+        dev2 = _dot(dev, dev) if blk is None else _dot(dev, dev) + blk["g_var"]
+        moving = (dev2 >= kc["rest_th_gyr2"]) | (
             jnp.maximum(g_abs[0], jnp.maximum(g_abs[1], g_abs[2])) > bias_clip
         )
         rest_t = jnp.where(moving, 0.0, rest_t)
@@ -352,21 +396,27 @@ def _update(c: VqfConfig, kc: dict[str, Any], s: dict[str, Any], acc: Vec, gyr: 
 
     # --- gyroscope strapdown integration in I
     bias = s["bias"]
-    q_gyr = _qnormalize(_qmul(s["q_gyr"], _qexp([(g - b) * dt for g, b in zip(gyr, bias)])))
+    if blk is None:
+        q_gyr = _qnormalize(_qmul(s["q_gyr"], _qexp([(g - b) * dt for g, b in zip(gyr, bias)])))
+        acc_ok = (acc[0] != 0.0) | (acc[1] != 0.0) | (acc[2] != 0.0)
+    else:
+        q_gyr = _qnormalize(_qmul(s["q_gyr"], _bias_corrected(blk["dq"], blk["jac"], bias)))
+        acc_ok = blk["acc_ok"]
 
     # --- inclination correction
-    acc_ok = (acc[0] != 0.0) | (acc[1] != 0.0) | (acc[2] != 0.0)
     if c.rest_bias:
         rest_acc_lp_new, acc_mean = _lp_step(s["rest_acc_lp"], acc, co_rest, tau_rest, dt)
         dev = [a - m for a, m in zip(acc, acc_mean)]
-        quiet = _dot(dev, dev) < kc["rest_th_acc2"]
+        dev2 = _dot(dev, dev) if blk is None else _dot(dev, dev) + blk["a_var"]
+        quiet = dev2 < kc["rest_th_acc2"]
         rest_t_new = jnp.where(quiet, rest_t + dt, 0.0)
         rest_new = jnp.where(quiet, rest | (rest_t_new >= kc["rest_min_t"]), False)
         new["rest_acc_lp"] = _where(acc_ok, rest_acc_lp_new, s["rest_acc_lp"])
         rest_t = jnp.where(acc_ok, rest_t_new, rest_t)
         rest = jnp.where(acc_ok, rest_new, rest)
 
-    acc_lp_new, a_i = _lp_step(s["acc_lp"], _qrot(q_gyr, acc), co_acc, tau_acc, dt)
+    a_in = _qrot(q_gyr, acc) if blk is None else _qrot(s["q_gyr"], blk["a_loc"])
+    acc_lp_new, a_i = _lp_step(s["acc_lp"], a_in, co_acc, tau_acc, dt)
     a_e = _unit(_qrot(s["q_acc"], a_i))
     q_acc_new = _qnormalize(_qmul(_inclination_correction(a_e), s["q_acc"]))
     q_acc = _where(acc_ok, q_acc_new, s["q_acc"])
@@ -424,8 +474,12 @@ def _update(c: VqfConfig, kc: dict[str, Any], s: dict[str, Any], acc: Vec, gyr: 
     # --- heading (magnetometer)
     if c.use_mag:
         delta, k_mag_init = s["delta"], s["k_mag_init"]
-        mag_ok = (mag[0] != 0.0) | (mag[1] != 0.0) | (mag[2] != 0.0)
-        m_e = _qrot(q6, mag)
+        if blk is None:
+            mag_ok = (mag[0] != 0.0) | (mag[1] != 0.0) | (mag[2] != 0.0)
+            m_e = _qrot(q6, mag)
+        else:
+            mag_ok = blk["mag_ok"]
+            m_e = _qrot(_qmul(q_acc, s["q_gyr"]), blk["m_loc"])
         names = (
             "mag_dist",
             "mag_ref_norm",
@@ -453,6 +507,24 @@ def _update(c: VqfConfig, kc: dict[str, Any], s: dict[str, Any], acc: Vec, gyr: 
 
     new.update(q_gyr=q_gyr, q_acc=q_acc, rest=rest, rest_t=rest_t, rest_gyr_mean=rest_gyr_mean)
     return new
+
+
+def _bias_corrected(dq: Vec, jac: Vec, bias: Vec) -> Vec:
+    """``Exp(−J b) ⊗ ΔQ``: the rotation ``ΔQ`` integrated from the raw gyroscope over part of a
+    block, corrected to first order for the bias ``b`` (rad/s, sensor frame), where
+    ``J = Σ_j C_j dt_j`` (row-major, block-start frame) sums the rotations ``C_j`` from the
+    block start to sample ``j``: moving each sample's ``Exp(−b dt_j)`` in front of the product
+    rotates it by ``C_j``. The neglected terms are of order ``|b| |ω| (K dt)²``."""
+    jb = [
+        jac[3 * i] * bias[0] + jac[3 * i + 1] * bias[1] + jac[3 * i + 2] * bias[2] for i in range(3)
+    ]
+    return _qmul(_small_exp([-x for x in jb]), dq)
+
+
+def _small_exp(rv: Vec) -> Vec:
+    """``Exp(rv)`` for a rotation vector of a few mrad (a bias over one block): the normalised
+    ``(1, rv/2)``, which errs by ``|rv|³/48`` rad (< 1e-10 rad for 2 °/s over 40 ms)."""
+    return _qnormalize([jnp.ones_like(rv[0])] + [0.5 * x for x in rv])
 
 
 def _output(c: VqfConfig, s: dict[str, Any]) -> dict[str, Any]:
@@ -604,10 +676,19 @@ def vqf_scan_batch_last(
     return pack(out)  # lists of (T, B) -> (T, B, 4), (T, B, 3)
 
 
+def _batch_scan(config: VqfConfig, acc, gyr, mag, dt, outputs):
+    """``run_batched``'s VQF path: per-sample corrections, or block-rate ones (``K > 1``)."""
+    if config.correction_every > 1:
+        from ._vqf_block import vqf_scan_blocks
+
+        return vqf_scan_blocks(config, acc, gyr, mag, dt, outputs)
+    return vqf_scan_batch_last(config, acc, gyr, mag, dt, outputs)
+
+
 register_filter(
     VqfConfig,
     vqf_init,
     vqf_step,
     batched=(_vqf_consts, _vqf_update),
-    batch_scan=vqf_scan_batch_last,
+    batch_scan=_batch_scan,
 )
