@@ -451,6 +451,28 @@ def main():
         )
         print(f"   leave-one-trial-out mean total: {res['loo_total_mean']:.3f}°", flush=True)
 
+    # --- the same filters with their corrections at block rate (VqfConfig.correction_every):
+    # the configuration that makes a cohort several times faster (bench_filter_speed.md);
+    # blocks of about 15, 30 and 55 ms, not tuned here
+    rate = trials[0]["rate"]
+    bp = tuning["vqf"]["best_params"]
+    for block_s in (0.015, 0.03, 0.055):
+        k = max(2, round(rate * block_s))
+        ms = f"{k} samples = {k / rate * 1e3:.0f} ms"
+        ours(
+            f"ours_vqf_tuned_block{k}",
+            ori.VqfConfig(**bp, correction_every=k),
+            "jaxmocap vqf tuned " + " ".join(f"{a}={v:g}" for a, v in bp.items()) + f", K={k}",
+            note=f"corrections once per block of {ms}",
+        )
+    k = max(2, round(rate * 0.03))
+    ours(
+        f"ours_vqf_default_block{k}",
+        ori.VqfConfig(correction_every=k),
+        f"jaxmocap VqfConfig (paper defaults), K={k}",
+        note=f"corrections once per block of {k} samples = {k / rate * 1e3:.0f} ms",
+    )
+
     # --- where our best causal filter loses against VQF online, per trial ----------------
     best = "ours_vqf_tuned"
     losses = {
