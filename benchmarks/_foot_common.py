@@ -36,7 +36,14 @@ OUT = HERE / "results"
 # ShoeConfig.step_window_s); windows are in seconds, so they scale with the sampling rate.
 SHOE = gait.ShoeConfig(step_window_s=0.6)
 PAPER = gait.PaperStanceConfig()
-ZUPT = ZuptConfig()
+# Foot INS: the white-noise levels as before plus the sampling noise (ZuptConfig docs): each
+# sample's accelerometer/gyroscope variance grows by c^2 |x_k - x_{k-1}|^2 with c = 1/2, the
+# rectangle-rule integration error of a signal linear between samples (not fitted; stride results
+# are flat for c in [1/4, 2], bench_gaitmap.md). ZUPT is the causal filter, ZUPT_SMOOTH the same
+# with the offline RTS smoother. ZUPT_WHITE is the previous parameter set (white noise only).
+ZUPT_WHITE = ZuptConfig()
+ZUPT = ZuptConfig(acc_sampling_noise=0.5, gyr_sampling_noise=0.5)
+ZUPT_SMOOTH = ZuptConfig(acc_sampling_noise=0.5, gyr_sampling_noise=0.5, smoother=True)
 
 
 def versions() -> dict:

@@ -28,7 +28,8 @@ def mid_stance_strides(pos, stance):
 # --- exactness on a linear-Gaussian case ------------------------------------------------------
 
 
-def test_smoother_equals_dense_gaussian_conditioning():
+@pytest.mark.parametrize("shape", ["directional", "isotropic"])
+def test_smoother_equals_dense_gaussian_conditioning(shape):
     """No gravity, no rotation and an attitude prior of exactly zero: position and velocity form
     an exactly linear-Gaussian system (x_k = A x_{k-1} + b_k + w_k, ZUPTs z = v + r). The RTS
     result must equal the posterior mean and std of the dense joint Gaussian of all states."""
@@ -40,7 +41,12 @@ def test_smoother_equals_dense_gaussian_conditioning():
     w[10:16] = 1.0
     w[28:] = 0.5  # soft updates: noise sigma^2 / w
     cfg = ZuptConfig(
-        sigma_acc=0.3, sigma_gyr=0.0, sigma_zupt=0.05, gravity=0.0, acc_sampling_noise=0.5
+        sigma_acc=0.3,
+        sigma_gyr=0.0,
+        sigma_zupt=0.05,
+        gravity=0.0,
+        acc_sampling_noise=0.5,
+        sampling_noise=shape,
     )
     P0 = np.zeros((15, 15))
     P0[:3, :3] = np.diag([1e-4, 2e-4, 3e-4])
@@ -54,7 +60,10 @@ def test_smoother_equals_dense_gaussian_conditioning():
     # dense reference: eps = (x_init, w_0, ..., w_{n-1}), x_k = A^{k+1} x_init + sum A^{k-j} w_j
     A = np.block([[np.eye(3), dt * np.eye(3)], [np.zeros((3, 3)), np.eye(3)]])
     da = np.diff(acc, axis=0, prepend=acc[:1])
-    qv = (0.3**2 + 0.25 * np.sum(da * da, axis=1)) * dt**2
+    if shape == "directional":  # attitude stays the identity: world frame = sensor frame
+        qv = [(0.3**2 * np.eye(3) + 0.25 * np.outer(d, d)) * dt**2 for d in da]
+    else:
+        qv = [(0.3**2 + 0.25 * d @ d) * dt**2 * np.eye(3) for d in da]
     mean = np.zeros((n, 6))
     x = np.zeros(6)
     for k in range(n):
@@ -69,7 +78,7 @@ def test_smoother_equals_dense_gaussian_conditioning():
     S_eps = np.zeros((6 * (n + 1), 6 * (n + 1)))
     S_eps[:6, :6] = P0[:6, :6]
     for j in range(n):
-        S_eps[6 * (j + 1) + 3 : 6 * (j + 2), 6 * (j + 1) + 3 : 6 * (j + 2)] = qv[j] * np.eye(3)
+        S_eps[6 * (j + 1) + 3 : 6 * (j + 2), 6 * (j + 1) + 3 : 6 * (j + 2)] = qv[j]
     S = M @ S_eps @ M.T
     rows = [k for k in range(n) if w[k] > 0]
     H = np.zeros((3 * len(rows), 6 * n))
@@ -96,9 +105,10 @@ def test_rts_gain_decouples_zero_variance_states(dtype):
     F[4:, :] = 0.0
     F[4:, 4:] = np.eye(2)  # states 4, 5: zero variance, no process noise (disabled biases)
     F[:4, 4:] = 0.3
-    Qd = np.array([0.01, 0.02, 0.0, 0.05, 0.0, 0.0])
-    C, P_pred = rts_gain(jnp.asarray(P, dtype), jnp.asarray(F, dtype), jnp.asarray(Qd, dtype))
-    Pp = F @ P @ F.T + np.diag(Qd)
+    Q = np.diag([0.01, 0.02, 0.0, 0.05, 0.0, 0.0])
+    Q[0, 1] = Q[1, 0] = 0.005
+    C, P_pred = rts_gain(jnp.asarray(P, dtype), jnp.asarray(F, dtype), jnp.asarray(Q, dtype))
+    Pp = F @ P @ F.T + Q
     ref = P[:, :4] @ F[:4, :4].T @ np.linalg.inv(Pp[:4, :4])  # the informative block
     assert C.dtype == dtype
     np.testing.assert_allclose(np.asarray(P_pred), Pp, **tol(dtype))

@@ -26,8 +26,8 @@ and the smoothed state is ``x̂_k ⊕ e_k`` (position, velocity and biases added
 variance (the bias states when their prior is 0) are decoupled, where they would make ``P⁻``
 singular. Everything is one forward and one backward ``lax.scan``: jit, vmap and grad work.
 
-Memory: the forward pass keeps ``P_k`` and ``F_k`` per sample (2 × 225 numbers), about 3.6 kB
-per sample in float64 (29 MB for a 40 s walk at 200 Hz; twice that under ``grad``).
+Memory: the forward pass keeps ``P_k``, ``F_k`` and ``Q_k`` per sample (3 × 225 numbers),
+about 5.4 kB per sample in float64 (43 MB for a 40 s walk at 200 Hz; more under ``grad``).
 """
 
 from __future__ import annotations
@@ -49,13 +49,13 @@ from ._zupt import (
 __all__ = ["zupt_smooth", "smooth_from", "rts_gain"]
 
 
-def rts_gain(P: Array, F: Array, Q_diag: Array) -> tuple[Array, Array]:
+def rts_gain(P: Array, F: Array, Q: Array) -> tuple[Array, Array]:
     """RTS gain ``C = P Fᵀ (F P Fᵀ + Q)⁻¹`` and the prediction ``P⁻ = F P Fᵀ + Q``.
 
     Args:
         P: ``(n, n)`` posterior covariance at ``k``.
         F: ``(n, n)`` error transition from ``k`` to ``k+1``.
-        Q_diag: ``(n,)`` diagonal process noise of that transition.
+        Q: ``(n, n)`` process noise of that transition.
 
     Returns:
         ``(C (n, n), P⁻ (n, n))``. States whose predicted variance is exactly zero get a zero
@@ -63,7 +63,7 @@ def rts_gain(P: Array, F: Array, Q_diag: Array) -> tuple[Array, Array]:
         ``P⁻`` to unit diagonal, which keeps float32 usable when variances span decades.
     """
     FP = F @ P
-    P_pred = FP @ F.T + jnp.diag(Q_diag)
+    P_pred = FP @ F.T + Q
     P_pred = 0.5 * (P_pred + P_pred.T)
     d = jnp.diagonal(P_pred)
     zero = d <= 0.0
@@ -127,15 +127,15 @@ def smooth_from(
     """
 
     def forward(s, x):
-        new, (F, Qd, dx) = filter_step(config, s, *x)
-        return new, (new.pos, new.vel, new.q, new.acc_bias, new.gyr_bias, new.P, F, Qd, dx)
+        new, (F, Q, dx) = filter_step(config, s, *x)
+        return new, (new.pos, new.vel, new.q, new.acc_bias, new.gyr_bias, new.P, F, Q, dx)
 
-    _, (pos, vel, q, ba, bg, P, F, Qd, dx) = jax.lax.scan(forward, state, (acc, gyr, dt, weight))
+    _, (pos, vel, q, ba, bg, P, F, Q, dx) = jax.lax.scan(forward, state, (acc, gyr, dt, weight))
 
     def backward(carry, x):
         e_next, Ps_next = carry
-        P_k, F_n, Qd_n, dx_n = x
-        C, P_pred = rts_gain(P_k, F_n, Qd_n)
+        P_k, F_n, Q_n, dx_n = x
+        C, P_pred = rts_gain(P_k, F_n, Q_n)
         e = C @ (e_next + dx_n)
         Ps = P_k + C @ (Ps_next - P_pred) @ C.T
         Ps = 0.5 * (Ps + Ps.T)
@@ -143,7 +143,7 @@ def smooth_from(
 
     n = dx.shape[-1]
     last = (jnp.zeros(n, acc.dtype), P[-1])
-    _, (e, var) = jax.lax.scan(backward, last, (P[:-1], F[1:], Qd[1:], dx[1:]), reverse=True)
+    _, (e, var) = jax.lax.scan(backward, last, (P[:-1], F[1:], Q[1:], dx[1:]), reverse=True)
     e = jnp.concatenate([e, jnp.zeros((1, n), acc.dtype)])
     var = jnp.concatenate([var, jnp.diagonal(P[-1])[None, :3]])
     ps, vs, qs, bas, _ = jax.vmap(inject)(pos, vel, q, ba, bg, e)

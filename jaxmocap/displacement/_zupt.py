@@ -21,16 +21,20 @@ is the special case of 0/1 weights.
 
 Sampling noise. A sampled accelerometer integrated over ``dt`` misses what the signal does
 between samples: for a signal linear between samples the rectangle rule is off by
-``½ ‖f_k − f_{k−1}‖ dt`` in velocity, and more where a peak falls between samples. In walking this
-is no small effect: at heel strike the specific force changes by 5-15 g within a few samples.
-On the gaitmap walk (204.8 Hz) half of the velocity error a swing brings to the next
-zero-velocity update arises in its last fifth (the landing), while the white-noise model spreads
-it evenly over the swing, so the filter takes the position correction ``≈ δv·T_swing/2`` that a
-steady drift would need and the stride length error followed the forward velocity innovation
-(−12 cm per m/s, r = −0.8). ``acc_sampling_noise = c_a`` adds ``c_a² ‖f_k − f_{k−1}‖²`` to the
-sample's accelerometer variance (``gyr_sampling_noise`` the same for the gyroscope), which puts
-the uncertainty where the signal is unresolved; ``c = ½`` is the linear-signal bound above.
-Stride-length results are flat for ``c`` between ¼ and 2 (``benchmarks/results/bench_gaitmap.md``).
+``½ (f_k − f_{k−1}) dt`` in velocity, along the change of the signal, and by more where a peak
+falls between samples (aliasing). In walking this is no small effect: at heel strike the
+specific force changes by 5-15 g within a few samples. On the gaitmap walk (204.8 Hz) the
+velocity error a swing brings to the next zero-velocity update grows in its last fifth (the
+landing) as much as in the four fifths before it, while the white-noise model spreads it evenly
+over the swing; the filter then takes the position correction ``≈ δv·T_swing/2`` that a steady
+drift would need, and the stride length error followed the forward velocity innovation
+(−17 cm per m/s, r = −0.86; ``benchmarks/results/bench_gaitmap.md``). ``acc_sampling_noise =
+c_a`` adds the covariance of ``c_a (f_k − f_{k−1})`` rotated into the world (rank one along the
+change, ``sampling_noise="directional"``, the default; ``"isotropic"`` spreads its variance
+over all axes) to the sample's accelerometer noise; ``gyr_sampling_noise`` does the same for
+the gyroscope and the attitude. ``c = ½`` is the linear-signal bound above, not a fitted value.
+Sensors that deliver integrated increments (Δv, Δθ over each interval) instead of point samples
+have no such error: set 0 for them.
 
 ``level_floor`` adds a second pseudo-measurement at every zero-velocity sample: the foot's height
 equals its starting height with std ``sigma_floor`` (level walking). It bounds the vertical
@@ -75,15 +79,19 @@ class ZuptConfig(eqx.Module):
         gyr_bias_std: prior std of the gyroscope bias (rad/s, per axis); 0 disables them.
         gyr_bias_rw: random walk of the gyroscope bias (rad/s/√s).
         sigma_floor: std (m) of the level-floor height measurement at zero-velocity samples.
-        acc_sampling_noise: dimensionless ``c_a``: each sample's accelerometer noise grows by
-            the change of the specific force since the previous sample,
-            ``σ_a,k² = sigma_acc² + c_a² ‖f_k − f_{k−1}‖²`` (the integration error of a sampled
-            signal; see "Sampling noise" in the module docstring). 0 (default) turns it off;
-            0.5 is the bound of a signal linear between samples.
-        gyr_sampling_noise: the same for the gyroscope, ``σ_g,k² = sigma_gyr² + c_g²
-            ‖ω_k − ω_{k−1}‖²``.
+        acc_sampling_noise: dimensionless ``c_a``: each sample's accelerometer noise gains the
+            covariance of ``c_a (f_k − f_{k−1})`` (the change of the specific force since the
+            previous sample, rotated into the world): the integration error of a sampled signal
+            (see "Sampling noise" in the module docstring). 0 (default) turns it off; 0.5 is
+            the bound for a signal linear between samples.
+        gyr_sampling_noise: the same for the gyroscope, ``c_g (ω_k − ω_{k−1})``, on the
+            attitude error.
         gravity: local gravity magnitude (m/s²).
         level_floor: apply the level-floor height measurement (static).
+        sampling_noise: ``"directional"`` (default): the sampling noise of a sample lies along
+            the change of the reading (rank-one covariance of the world-frame vector, as the
+            integration error of that sample does); ``"isotropic"``: the same variance on
+            every axis (static).
         smoother: :func:`zupt_run` returns the offline Rauch-Tung-Striebel smoothed
             trajectory (:func:`~jaxmocap.displacement.zupt_smooth`) instead of the causal
             filter's (static).
@@ -103,6 +111,7 @@ class ZuptConfig(eqx.Module):
     gravity: Float[Array, ""] | float = GRAVITY_M_S2
     level_floor: bool = eqx.field(static=True, default=False)
     smoother: bool = eqx.field(static=True, default=False)
+    sampling_noise: str = eqx.field(static=True, default="directional")
     init_tilt_samples: int = eqx.field(static=True, default=20)
 
 
@@ -209,13 +218,15 @@ def propagate(
     acc: Array,
     gyr: Array,
     dt: Array,
-    acc_var_extra: ArrayLike = 0.0,
-    gyr_var_extra: ArrayLike = 0.0,
+    acc_extra: Array | None = None,
+    gyr_extra: Array | None = None,
+    directional: bool = True,
 ) -> tuple[Array, Array, Array, Array, Array]:
     """Strapdown step of one foot: ``(pos, vel, q, F (15, 15), Q (15, 15))``.
 
-    ``acc_var_extra`` ((m/s²)²) and ``gyr_var_extra`` ((rad/s)²) add to this sample's white
-    noise variances ``sigma_acc²`` and ``sigma_gyr²`` (the sampling noise).
+    ``acc_extra`` (m/s², sensor frame) and ``gyr_extra`` (rad/s, sensor frame) are this
+    sample's sampling-noise vectors (``c (x_k − x_{k−1})``): ``directional`` adds the rank-one
+    covariance ``(R u)(R u)ᵀ dt²`` of the world-frame vector, otherwise ``‖u‖² dt² I``.
 
     Attitude update ``q ← q ⊗ exp((gyr − b_g) dt)``, specific force ``acc − b_a`` rotated into
     the world with the midpoint attitude, gravity removed; ``F`` and ``Q`` propagate the error
@@ -241,8 +252,8 @@ def propagate(
             [zero, zero, zero, zero, eye],
         ]
     )
-    sa2 = jnp.asarray(config.sigma_acc, dtype) ** 2 + jnp.asarray(acc_var_extra, dtype)
-    sg2 = jnp.asarray(config.sigma_gyr, dtype) ** 2 + jnp.asarray(gyr_var_extra, dtype)
+    sa2 = jnp.asarray(config.sigma_acc, dtype) ** 2
+    sg2 = jnp.asarray(config.sigma_gyr, dtype) ** 2
     sb = jnp.asarray(config.acc_bias_rw, dtype)
     sbg = jnp.asarray(config.gyr_bias_rw, dtype)
     # R R^T = I: isotropic white noise stays isotropic in the world frame
@@ -257,6 +268,12 @@ def propagate(
             ]
         )
     )
+    for extra, rot, i in ((acc_extra, quat_to_matrix(q_mid), 3), (gyr_extra, R_ws, 6)):
+        if extra is None:
+            continue
+        u = rot @ extra
+        blk = jnp.outer(u, u) if directional else jnp.sum(u * u) * eye
+        Q = Q.at[i : i + 3, i : i + 3].add(blk * dt**2)
     return pos_n, vel_n, q, F, Q
 
 
@@ -308,15 +325,12 @@ def filter_step(
     dt: Array,
     weight: Array,
 ) -> tuple[ZuptState, tuple[Array, Array, Array]]:
-    """:func:`zupt_step` that also returns what a smoother needs: ``(F (15, 15), diag Q (15,),
+    """:func:`zupt_step` that also returns what a smoother needs: ``(F (15, 15), Q (15, 15),
     dx (15,))``, the error transition and process noise of this sample's propagation and the
     correction injected at this sample (zero without an update)."""
     dtype = acc.dtype
-    da = acc - state.acc_prev
-    dg = gyr - state.gyr_prev
     ca = jnp.asarray(config.acc_sampling_noise, dtype)
     cg = jnp.asarray(config.gyr_sampling_noise, dtype)
-    # squared norms: no sqrt, so gradients stay finite where the signal does not change
     pos, vel, q, F, Q = propagate(
         config,
         state.pos,
@@ -327,8 +341,9 @@ def filter_step(
         acc,
         gyr,
         dt,
-        ca**2 * jnp.sum(da * da),
-        cg**2 * jnp.sum(dg * dg),
+        ca * (acc - state.acc_prev),
+        cg * (gyr - state.gyr_prev),
+        config.sampling_noise == "directional",
     )
     P = F @ state.P @ F.T + Q
     eye = jnp.eye(3, dtype=dtype)
@@ -343,7 +358,7 @@ def filter_step(
     pos, vel, q, ba, bg = inject(pos, vel, q, state.acc_bias, state.gyr_bias, dx)
     P = 0.5 * (P + P.T)
     new = ZuptState(pos, vel, q, P, ba, state.floor_z, bg, acc, gyr)
-    return new, (F, jnp.diagonal(Q), dx)
+    return new, (F, Q, dx)
 
 
 def zupt_step(
