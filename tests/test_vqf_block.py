@@ -23,12 +23,14 @@ from jaxmocap.orientation import _vqf_fast
 
 
 def per_sequence(cfg, acc, gyr, mag, dt):
-    """``run`` (the scan of ``block_step``) sequence by sequence, stacked as ``(T, B, ...)``."""
+    """The scan of the one-sample ``block_step`` (``run`` given its initial state: without
+    one it takes the cohort scan with ``B = 1``), sequence by sequence, as ``(T, B, ...)``."""
     outs = []
     for b in range(acc.shape[1]):
-        d = dt if np.ndim(dt) == 0 else dt[:, b]
+        d = np.broadcast_to(dt, acc.shape[:1]) if np.ndim(dt) == 0 else dt[:, b]
         m = None if mag is None else mag[:, b]
-        outs.append(ori.run(cfg, acc[:, b], gyr[:, b], m, d, outputs="all"))
+        s0 = ori.init(cfg, ori.ImuSample(acc[0, b], gyr[0, b], None if m is None else m[0], d[0]))
+        outs.append(ori.run(cfg, acc[:, b], gyr[:, b], m, d, outputs="all", state0=s0))
     return jax.tree.map(lambda *x: np.stack([np.asarray(v) for v in x], 1), *outs)
 
 
@@ -66,6 +68,17 @@ def test_cohort_scan_six_axis_shared_interval_and_exact_blocks():
     assert ref.rest[:, 1].any() and not ref.rest[:, 0].any()
     last = ori.run_batched(cfg, acc, gyr, None, DT, outputs="last")
     np.testing.assert_allclose(np.asarray(last.q_world_sensor), ref.q_world_sensor[-1], atol=1e-12)
+
+
+def test_run_of_one_sequence_is_the_cohort_scan():
+    cfg = ori.VqfConfig(correction_every=4)
+    acc, gyr, mag = (x[:203] for x in cohort())
+    ref = per_sequence(cfg, acc, gyr, mag, DT)
+    for b in range(acc.shape[1]):
+        q = ori.run(cfg, acc[:, b], gyr[:, b], mag[:, b], DT)
+        np.testing.assert_allclose(np.asarray(q), ref.q_world_sensor[:, b], atol=1e-12)
+    last = ori.run(cfg, acc[:, 0], gyr[:, 0], mag[:, 0], DT, outputs="last")
+    np.testing.assert_allclose(np.asarray(last.bias_rad_s), ref.bias_rad_s[-1, 0], atol=1e-12)
 
 
 def test_one_sample_blocks_are_the_per_sample_filter():

@@ -183,6 +183,7 @@ def quat_from_acc_mag(acc: ArrayLike, mag: ArrayLike | None = None) -> Float[Arr
 _REGISTRY: dict[type, tuple[Callable, Callable]] = {}
 _BATCH_LAST: dict[type, tuple[Callable, Callable]] = {}
 _BATCH_SCAN: dict[type, Callable] = {}
+_SINGLE_SCAN: dict[type, Callable] = {}
 
 
 def register_filter(
@@ -192,6 +193,7 @@ def register_filter(
     *,
     batched: tuple[Callable, Callable] | None = None,
     batch_scan: Callable | None = None,
+    single_scan: Callable | None = None,
 ) -> None:
     """Make :func:`init`, :func:`step`, :func:`run` and :func:`run_batched` accept a config type.
 
@@ -205,6 +207,11 @@ def register_filter(
     ``batch_scan(config, acc, gyr, mag, dt, outputs)``, if given, replaces the whole cohort scan
     of :func:`run_batched` (checked ``(T, B, 3)`` inputs, ``dt`` ``(T,)`` or ``(T, B)``, the
     same results as ``batched``); it takes precedence over ``batched``.
+
+    ``single_scan(config, acc, gyr, mag, dt, outputs)``, if given, is tried first by
+    :func:`run` (started from ``init``, final state not asked for) with ``(T, 3)`` inputs and
+    ``(T,)`` intervals; it returns the result of ``run`` or ``None`` to fall back to the scan
+    of ``step_fn`` (for a config whose steps it does not speed up).
     """
     _REGISTRY[config_type] = (init_fn, step_fn)
     if batched is not None:
@@ -215,6 +222,10 @@ def register_filter(
         _BATCH_SCAN[config_type] = batch_scan
     else:
         _BATCH_SCAN.pop(config_type, None)
+    if single_scan is not None:
+        _SINGLE_SCAN[config_type] = single_scan
+    else:
+        _SINGLE_SCAN.pop(config_type, None)
 
 
 def _lookup_batched(config) -> tuple[Callable, Callable] | None:
@@ -228,6 +239,13 @@ def _lookup_batch_scan(config) -> Callable | None:
     for t in type(config).__mro__:
         if t in _REGISTRY:
             return _BATCH_SCAN.get(t)
+    return None
+
+
+def _lookup_single_scan(config) -> Callable | None:
+    for t in type(config).__mro__:
+        if t in _REGISTRY:
+            return _SINGLE_SCAN.get(t)
     return None
 
 
@@ -363,6 +381,11 @@ def run(
     _check_config(config)
     acc, gyr, mag, dt = _check_inputs(acc, gyr, mag, dt, batch=False)
     _check_mag_choice(config, mag)
+    single = _lookup_single_scan(config)
+    if single is not None and state0 is None and not return_state:
+        ys = single(config, acc, gyr, mag, dt, outputs)
+        if ys is not None:
+            return ys
     state, ys = _scan(init_fn, step_fn, config, acc, gyr, mag, dt, outputs, state0)
     return (ys, state) if return_state else ys
 

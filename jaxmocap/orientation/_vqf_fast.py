@@ -685,10 +685,25 @@ def _batch_scan(config: VqfConfig, acc, gyr, mag, dt, outputs):
     return vqf_scan_batch_last(config, acc, gyr, mag, dt, outputs)
 
 
+def _single_scan(config: VqfConfig, acc, gyr, mag, dt, outputs):
+    """``run``'s VQF path for block-rate corrections: the cohort scan with ``B = 1`` (the
+    scan of the one-sample ``block_step`` would run the block update at every sample)."""
+    if config.correction_every == 1:
+        return None
+    from ._vqf_block import vqf_scan_blocks
+
+    one = lambda x: None if x is None else x[:, None]  # noqa: E731
+    ys = vqf_scan_blocks(config, one(acc), one(gyr), one(mag), dt, outputs)
+    if outputs == "last":
+        return jax.tree.map(lambda x: x[0], ys)
+    return jax.tree.map(lambda x: x[:, 0], ys)
+
+
 register_filter(
     VqfConfig,
     vqf_init,
     vqf_step,
     batched=(_vqf_consts, _vqf_update),
     batch_scan=_batch_scan,
+    single_scan=_single_scan,
 )
