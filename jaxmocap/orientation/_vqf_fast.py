@@ -692,8 +692,8 @@ def _single_scan(config: VqfConfig, acc, gyr, mag, dt, outputs):
         return None
     from ._vqf_block import vqf_scan_blocks
 
-    one = lambda x: None if x is None else x[:, None]  # noqa: E731
-    ys = vqf_scan_blocks(config, one(acc), one(gyr), one(mag), dt, outputs)
+    m = None if mag is None else mag[:, None]
+    ys = vqf_scan_blocks(config, acc[:, None], gyr[:, None], m, dt, outputs)
     if outputs == "last":
         return jax.tree.map(lambda x: x[0], ys)
     return jax.tree.map(lambda x: x[:, 0], ys)
