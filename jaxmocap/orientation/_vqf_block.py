@@ -296,13 +296,16 @@ def vqf_scan_blocks(
     # a scan over the K samples of a block, each step vectorised over all blocks and sequences
     # (a Python loop would let XLA fuse the K-step chain of quaternion products into every
     # consumer and recompute it there)
+    keep = outputs != "last"  # the per-sample outputs reuse the rotations C_j
+
     def add(sm, x):
         (a, g, m), d = x
-        return accumulate(sm, a, g, m, d), None
+        sm = accumulate(sm, a, g, m, d)
+        return sm, (sm["dq"] if keep else None)
 
     sm0 = zero_summary(jnp.zeros((n_blk, n_b), dtype), use_mag)
     sm0["t"] = sm0["n"] = jnp.zeros((n_blk, 1) if shared else (n_blk, n_b), dtype)
-    sm, _ = lax.scan(add, sm0, (xs_k, d_k))
+    sm, c_k = lax.scan(add, sm0, (xs_k, d_k))
     a_mean, g_mean, t_blk, blk = summarise(sm)
     t_blk = t_blk[:, 0] if shared else t_blk
     kc = _vqf_consts(config, t_blk, dtype)  # leaves (n_blk,) or (n_blk, B)
@@ -358,7 +361,8 @@ def vqf_scan_blocks(
 
     # per-sample outputs: block i's samples 0..K-2 from the state before block i (with the
     # preintegration so far), sample K-1 from the state after it
-    assert pres is not None  # the scan stacks the pre-block rows unless outputs == "last"
+    # the scans stack the pre-block rows and the rotations C_j unless outputs == "last"
+    assert pres is not None and c_k is not None
     pre = _rows_state(jnp.moveaxis(pres, 1, 0))  # rows (n_blk, B)
     post_rows = jnp.concatenate([pres[1:], jnp.stack(_out_rows(s_end, use_mag))[None]], 0)
     post = _rows_state(jnp.moveaxis(post_rows.astype(dtype), 1, 0))
@@ -369,17 +373,16 @@ def vqf_scan_blocks(
         _qmul(_qz(pre["delta"]), pre["q_acc"]) if use_mag else pre["q_acc"], pre["q_gyr"]
     )
 
-    def partial(rot, x):
-        g, d = x
-        dq = _qnormalize(_qmul(rot[0], _qexp([gi * d for gi in g])))
-        jb = [j + x * d for j, x in zip(rot[1], _qrot(dq, pre["bias"]))]
+    def partial(jb, x):
+        dq, d = x
+        jb = [j + x * d for j, x in zip(jb, _qrot(dq, pre["bias"]))]
         q = _qmul(prefix, _qmul(_small_exp([-x for x in jb]), dq))
         neg = q[0] < 0.0
-        return (dq, jb), [jnp.where(neg, -x, x) for x in q]
+        return jb, [jnp.where(neg, -x, x) for x in q]
 
-    z = zero_summary(jnp.zeros((n_blk, n_b), dtype), False)
     sl = slice(0, k_blk - 1)
-    _, q_part = lax.scan(partial, (z["dq"], z["jac"][:3]), ([x[sl] for x in xs_k[1]], d_k[sl]))
+    jb0 = [jnp.zeros((n_blk, n_b), dtype)] * 3
+    _, q_part = lax.scan(partial, jb0, ([x[sl] for x in c_k], d_k[sl]))
     shape = q_part[0].shape  # (K-1, n_blk, B)
     mag_dist = pre["mag_dist"] if use_mag else jnp.zeros_like(pre["rest"])
     outs = {
