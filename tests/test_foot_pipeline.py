@@ -14,6 +14,8 @@ from jaxmocap.displacement._foot import foot_strides, stance_runs
 from jaxmocap.gait._events import detect_events
 
 SHOE = gait.ShoeConfig(step_window_s=0.6)
+# the foot INS parameter set of benchmarks/_foot_common.py (ZUPT_SMOOTH)
+SHARED_ZUPT = ZuptConfig(acc_sampling_noise=0.5, gyr_sampling_noise=0.5, smoother=True)
 
 
 # --- analytic cases of foot_strides ----------------------------------------------------------
@@ -178,10 +180,16 @@ def test_simulated_walk_events_and_distance(sim_walk):
         # length of the IMU point over-counts (its loops during swing), the cause of the
         # pipeline's "13 % long" foot distance at 50 Hz
         dt = np.diff(t, prepend=t[0] - 1.0 / rate)
-        pos = np.asarray(zupt_run(ZuptConfig(), acc, gyr, st, dt).pos)
-        fs = foot_strides(pos, st, t)
-        path = np.sum(np.linalg.norm(np.diff(pos[:, :2], axis=0), axis=1))
         ref_pos = np.asarray(tr.reference[f"{foot}_m"])
         net_ref = np.linalg.norm(ref_pos[-1, :2] - ref_pos[0, :2])
-        assert abs(fs.length_m.sum() - net_ref) / net_ref < 0.03
-        assert path > fs.length_m.sum() * 1.03
+        # the white-noise filter and the benchmarks' shared set (sampling noise + RTS smoother)
+        paths, sums = [], []
+        for cfg in (ZuptConfig(), SHARED_ZUPT):
+            pos = np.asarray(zupt_run(cfg, acc, gyr, st, dt).pos)
+            fs = foot_strides(pos, st, t)
+            paths.append(np.sum(np.linalg.norm(np.diff(pos[:, :2], axis=0), axis=1)))
+            sums.append(fs.length_m.sum())
+            assert abs(fs.length_m.sum() - net_ref) / net_ref < 0.03, cfg
+        assert paths[0] > sums[0] * 1.03
+        # the smoother removes the filter's snap-back at each ZUPT: a shorter raw path
+        assert paths[1] < paths[0]

@@ -15,7 +15,12 @@ from test_zupt import RATE, analytic_foot
 
 from jaxmocap.displacement import ZuptConfig, zupt_run
 from jaxmocap.displacement._foot import stance_runs
-from jaxmocap.displacement._smooth import rts_gain, smooth_from, zupt_smooth
+from jaxmocap.displacement._smooth import (
+    calibrate_sampling_noise,
+    rts_gain,
+    smooth_from,
+    zupt_smooth,
+)
 from jaxmocap.displacement._zupt import ZuptState
 
 
@@ -261,3 +266,46 @@ def test_bad_inputs_raise():
         zupt_smooth(ZuptConfig(), np.zeros((10, 3)), np.zeros((10, 3)), np.zeros(11), 0.01)
     with pytest.raises(ValueError, match=r"dt must be a scalar or have shape \(10,\)"):
         zupt_smooth(ZuptConfig(), np.zeros((10, 3)), np.zeros((10, 3)), np.zeros(10), np.ones(9))
+
+
+# --- sampling-noise factor from the innovations ---------------------------------------------
+
+
+def test_calibrated_sampling_noise_sees_landing_impulses():
+    """Exact readings: the white-noise filter is already consistent (c = 0). With unresolved
+    landing impulses the onset innovations are far too large for it, and the factor brings the
+    median onset NIS to the chi-square(3) median."""
+    t, acc, gyr, stance, pos, q = analytic_foot(n_steps=5)
+    cal = jax.jit(calibrate_sampling_noise)
+    fit0 = cal(ZuptConfig(), acc, gyr, stance, 1.0 / RATE)
+    assert float(fit0.c) == 0.0 and int(fit0.onsets) == 5
+    hit = acc.copy()
+    rng = np.random.default_rng(5)
+    for a, _ in stance_runs(stance)[1:]:
+        hit[a - 3] += rng.normal(scale=0.2, size=3) * RATE  # ~0.2 m/s per axis, one sample
+    fit = cal(ZuptConfig(), hit, gyr, stance, 1.0 / RATE)
+    g, m, c = np.asarray(fit.grid), np.asarray(fit.median_nis), float(fit.c)
+    assert np.all(np.diff(m) < 0)  # more sampling noise, smaller normalised innovations
+    i = int(np.argmax(m <= 2.3659738843753377))
+    assert m[0] > 20 and i > 0 and g[i - 1] <= c <= g[i], (c, m)
+    # and with it the strides come back (the impulses are not a swing-long drift)
+    ref_len = mid_stance_strides(pos, stance)
+    cfg = ZuptConfig(acc_sampling_noise=c, gyr_sampling_noise=c, smoother=True)
+    err_c = np.abs(
+        mid_stance_strides(
+            np.asarray(zupt_run(cfg, hit, gyr, stance, 1 / RATE, heading_rad=0.4).pos), stance
+        )
+        - ref_len
+    )
+    err_0 = np.abs(
+        mid_stance_strides(
+            np.asarray(
+                zupt_run(ZuptConfig(smoother=True), hit, gyr, stance, 1 / RATE, heading_rad=0.4).pos
+            ),
+            stance,
+        )
+        - ref_len
+    )
+    assert err_c.mean() < 0.5 * err_0.mean(), (err_c, err_0)
+    with pytest.raises(ValueError, match="grid"):
+        calibrate_sampling_noise(ZuptConfig(), acc, gyr, stance, 1.0 / RATE, grid=(0.5,))

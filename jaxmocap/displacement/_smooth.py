@@ -32,6 +32,9 @@ about 5.4 kB per sample in float64 (43 MB for a 40 s walk at 200 Hz; more under 
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 
@@ -46,7 +49,14 @@ from ._zupt import (
     zupt_init,
 )
 
-__all__ = ["zupt_smooth", "smooth_from", "rts_gain"]
+__all__ = [
+    "zupt_smooth",
+    "smooth_from",
+    "rts_gain",
+    "calibrate_sampling_noise",
+    "SamplingNoiseFit",
+    "onset_nis",
+]
 
 
 def rts_gain(P: Array, F: Array, Q: Array) -> tuple[Array, Array]:
@@ -148,3 +158,102 @@ def smooth_from(
     var = jnp.concatenate([var, jnp.diagonal(P[-1])[None, :3]])
     ps, vs, qs, bas, _ = jax.vmap(inject)(pos, vel, q, ba, bg, e)
     return ZuptOutput(ps, vs, qs, jnp.sqrt(jnp.maximum(var, 0.0)), bas)
+
+
+# chi-square median with 3 degrees of freedom (scipy.stats.chi2(3).median())
+_CHI2_3_MEDIAN = 2.3659738843753377
+_C_GRID = (0.0, 1 / 32, 1 / 16, 1 / 8, 1 / 4, 1 / 2, 1.0, 2.0, 4.0)
+
+
+class SamplingNoiseFit(NamedTuple):
+    """Result of :func:`calibrate_sampling_noise`.
+
+    Attributes:
+        c: the sampling-noise factor to use for ``acc_sampling_noise`` and
+            ``gyr_sampling_noise`` (dimensionless).
+        grid: ``(G,)`` candidate factors tried.
+        median_nis: ``(G,)`` median normalised innovation squared at the stance onsets for each
+            candidate (a consistent filter gives the χ²(3) median, 2.366).
+        onsets: number of stance onsets (zero-velocity updates after a swing) used.
+    """
+
+    c: Array
+    grid: Array
+    median_nis: Array
+    onsets: Array
+
+
+def onset_nis(
+    config: ZuptConfig, acc: Array, gyr: Array, dt: Array, weight: Array, state: ZuptState
+) -> Array:
+    """``(T,)`` normalised innovation squared ``νᵀ S⁻¹ ν`` of the zero-velocity update at each
+    sample (``ν`` the predicted velocity, ``S`` its predicted covariance plus the ZUPT noise),
+    computed whether or not the sample has an update."""
+
+    def body(s, x):
+        new, (F, Q, dx) = filter_step(config, s, *x)
+        P_pred = F @ s.P @ F.T + Q
+        nu = new.vel - dx[3:6]  # the velocity before this sample's update
+        r = jnp.asarray(config.sigma_zupt, acc.dtype) ** 2
+        S = P_pred[3:6, 3:6] + r * jnp.eye(3, dtype=acc.dtype)
+        return new, nu @ jnp.linalg.solve(S, nu)
+
+    _, nis = jax.lax.scan(body, state, (acc, gyr, dt, weight))
+    return nis
+
+
+def calibrate_sampling_noise(
+    config: ZuptConfig,
+    acc: ArrayLike,
+    gyr: ArrayLike,
+    stance: ArrayLike,
+    dt: ArrayLike,
+    *,
+    grid: tuple[float, ...] = _C_GRID,
+) -> SamplingNoiseFit:
+    """Sampling-noise factor of a recording from the consistency of its own ZUPT innovations.
+
+    At the first zero-velocity sample after each swing the filter predicts the velocity it
+    carries with covariance ``S``; if its noise model is right, ``νᵀ S⁻¹ ν`` follows χ²(3)
+    (innovation-based noise identification: Mehra, IEEE TAC 15(2), 1970,
+    doi:10.1109/TAC.1970.1099422). How much error a swing brings is a property of the sensor
+    and its sampling (point samples of a fast, band-limited MEMS chip show it; integrated
+    increments do not), so the factor ``c`` is chosen per recording, from the IMU alone, as the
+    smallest one whose median onset NIS is at most the χ²(3) median (log-linear interpolation
+    between grid points; 0 if the white-noise model is already consistent, the largest grid
+    value if none is). No reference enters.
+
+    Args:
+        config: the other noise parameters (its own sampling-noise factors are replaced).
+        acc, gyr: ``(T, 3)`` readings (m/s², rad/s, sensor frame).
+        stance: ``(T,)`` zero-velocity mask or weights (onsets: weight > ½ after ≤ ½).
+        dt: scalar or ``(T,)`` sample intervals (s).
+        grid: increasing candidate factors (static); the first may be 0.
+
+    Returns:
+        :class:`SamplingNoiseFit`. jit-able (the grid is vmapped: one compile).
+    """
+    acc, gyr, w, dt = check_inputs(acc, gyr, stance, dt)
+    g = jnp.asarray(grid, acc.dtype)
+    if g.ndim != 1 or g.shape[0] < 2:
+        raise ValueError(f"grid must hold at least two increasing factors, got {grid}")
+    on = w > 0.5
+    onset = on & ~jnp.concatenate([jnp.ones(1, bool), on[:-1]])
+    state = zupt_init(config, acc, 0.0, None, gyr)
+
+    def med(c):
+        cfg = eqx.tree_at(lambda m: (m.acc_sampling_noise, m.gyr_sampling_noise), config, (c, c))
+        nis = onset_nis(cfg, acc, gyr, dt, w, state)
+        return jnp.nanmedian(jnp.where(onset, nis, jnp.nan))
+
+    m = jax.vmap(med)(g)
+    ok = m <= _CHI2_3_MEDIAN
+    i = jnp.argmax(ok)  # first consistent candidate
+    i0 = jnp.maximum(i - 1, 0)
+    lc0 = jnp.log(jnp.maximum(g[i0], g[1] / 2))  # a 0 entry stands for half the next one
+    lc1 = jnp.log(g[i])
+    lm0, lm1 = jnp.log(m[i0]), jnp.log(m[i])
+    frac = jnp.clip((lm0 - jnp.log(_CHI2_3_MEDIAN)) / jnp.where(lm0 > lm1, lm0 - lm1, 1.0), 0, 1)
+    c_interp = jnp.exp(lc0 + frac * (lc1 - lc0))
+    c = jnp.where(~jnp.any(ok), g[-1], jnp.where(i == 0, g[0], c_interp))
+    return SamplingNoiseFit(c, g, m, jnp.sum(onset))
