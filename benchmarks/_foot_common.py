@@ -7,6 +7,7 @@ Everything here runs on concrete arrays; the numeric core (detectors, foot INS) 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import platform
@@ -24,6 +25,7 @@ import numpy as np  # noqa: E402
 
 from jaxmocap import gait  # noqa: E402
 from jaxmocap.displacement import ZuptConfig, zupt_run  # noqa: E402
+from jaxmocap.displacement._smooth import calibrate_sampling_noise  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
@@ -41,6 +43,9 @@ PAPER = gait.PaperStanceConfig()
 # rectangle-rule integration error of a signal linear between samples (not fitted; stride results
 # are flat for c in [1/4, 2], bench_gaitmap.md). ZUPT is the causal filter, ZUPT_SMOOTH the same
 # with the offline RTS smoother. ZUPT_WHITE is the previous parameter set (white noise only).
+# calibrated(...) replaces the fixed 1/2 by the factor that makes the recording's own ZUPT
+# innovations consistent (median NIS at the stance onsets = chi2(3) median; IMU data only, no
+# reference): the size of the landing error is a property of the sensor and its sampling.
 ZUPT_WHITE = ZuptConfig()
 ZUPT = ZuptConfig(acc_sampling_noise=0.5, gyr_sampling_noise=0.5)
 ZUPT_SMOOTH = ZuptConfig(acc_sampling_noise=0.5, gyr_sampling_noise=0.5, smoother=True)
@@ -81,6 +86,18 @@ def timed(fn, *args, repeats: int = 3, **kw):
         jax.block_until_ready(fn(*args, **kw))
         best = min(best, time.perf_counter() - t0)
     return out, first, best
+
+
+_cal_jit = eqx.filter_jit(calibrate_sampling_noise)
+
+
+def calibrated(acc, gyr, stance, dt, base=ZUPT_WHITE, **fields):
+    """``(ZuptConfig, SamplingNoiseFit)``: ``base`` with the sampling-noise factor of this
+    recording (:func:`calibrate_sampling_noise`) and any other ``fields`` (e.g. ``smoother``)."""
+    fit = _cal_jit(base, jnp.asarray(acc), jnp.asarray(gyr), jnp.asarray(stance, float), dt)
+    c = jnp.asarray(fit.c)  # traced: no recompile per value
+    cfg = dataclasses.replace(base, acc_sampling_noise=c, gyr_sampling_noise=c, **fields)
+    return cfg, fit
 
 
 def shoe(acc, gyr, rate, config=SHOE) -> np.ndarray:

@@ -21,10 +21,16 @@ every trial). A reflection is an exact symmetry of inertial navigation, so the d
 whether the VICON frame or the IMU axes are left-handed; the reference is mirrored once (fixed
 ``y → −y``, not fitted) before alignment; the per-trial proper-rotation RMSE is in the JSON.
 
+Foot INS variants (same stance): the causal ZUPT ESKF with white noise (the previous parameter
+set), the RTS smoother on it, the RTS smoother with the sampling noise at ``c = ½``
+(``_foot_common.ZUPT_SMOOTH``), and the causal filter and the RTS smoother with the sampling-noise
+factor calibrated per trial from its own ZUPT innovations (``_foot_common.calibrated``; the
+headline, as in ``bench_gaitmap``).
+
 Stride count: swing phases (stance → swing ≥ 0.2 s → stance) of our SHOE mask against the
 dataset's manual count ``nGT``.
 
-Run: ``.venv/bin/python benchmarks/bench_pyshoe.py [--max-trials N]`` (~3-5 min on 2 cores).
+Run: ``.venv/bin/python benchmarks/bench_pyshoe.py [--max-trials N]`` (~12 min on 2 cores).
 """
 
 from __future__ import annotations
@@ -38,6 +44,17 @@ import numpy as np
 from jaxmocap.io.datasets import pyshoe
 
 NAME = "bench_pyshoe"
+# foot INS variants (same stance); "" = the headline (RTS smoother + sampling noise), keys of the
+# per-trial rows are f"{detector}{suffix}_..."
+# a config, or ("calibrated", fields): sampling-noise factor from the trial's own ZUPT
+# innovations (fc.calibrated), for the stance the row uses
+INS = {
+    "": ("RTS smoother + calibrated sampling noise", ("calibrated", {"smoother": True})),
+    "_causal_cal": ("causal ESKF + calibrated sampling noise", ("calibrated", {})),
+    "_half_rts": ("RTS smoother + sampling noise c=1/2", fc.ZUPT_SMOOTH),
+    "_white_rts": ("RTS smoother, white noise", fc.ZuptConfig(smoother=True)),
+    "_white": ("causal ESKF, white noise (before)", fc.ZUPT_WHITE),
+}
 
 
 def align_start(pos, gt, stance):
@@ -85,27 +102,32 @@ def main(argv=None):
             row[f"{name}_vs"] = {
                 d: fc.prf(st, np.asarray(tr.reference[f"zv_{d}"]) > 0) for d in pyshoe.DETECTORS
             }
-        for name, st in (("shoe", st_shoe), ("paper", st_paper), ("ref_labels", ref)):
-            if name == "shoe":
-                out, first, best = fc.timed(
-                    fc._zupt_jit, fc.ZUPT, acc, gyr, st.astype(float), dt, repeats=2
+        for det, st in (("shoe", st_shoe), ("paper", st_paper), ("ref_labels", ref)):
+            for suffix, (_, zcfg) in INS.items():
+                name = det + suffix
+                if isinstance(zcfg, tuple):
+                    zcfg, fit = fc.calibrated(acc, gyr, st, dt, **zcfg[1])
+                    row[f"{det}_sampling_noise_c"] = float(fit.c)
+                if det == "shoe" and suffix == "":
+                    out, first, best = fc.timed(
+                        fc._zupt_jit, zcfg, acc, gyr, st.astype(float), dt, repeats=2
+                    )
+                    pos = np.asarray(out.pos)
+                    compile_s.append(first - best)
+                    steady_s.append(best)
+                    samples += t.size
+                else:
+                    pos = fc.zupt(acc, gyr, st, dt, config=zcfg)
+                r, tt = fc.rigid_2d(pos[:, :2], gt[:, :2])
+                gt_m = gt.copy()
+                gt_m[:, 1] *= -1.0
+                r2, t2 = fc.rigid_2d(pos[:, :2], gt_m[:, :2])
+                row[f"{name}_rmse_start_m"] = rmse_2d(align_start(pos, gt, st), gt)
+                row[f"{name}_rmse_rigid_m"] = rmse_2d(fc.apply_2d(r, tt, pos), gt)
+                row[f"{name}_rmse_rigid_unmirrored_m"] = rmse_2d(fc.apply_2d(r2, t2, pos), gt_m)
+                row[f"{name}_final_error_m"] = float(
+                    np.linalg.norm((pos[-1] - pos[0])[:2] - (gt[-1] - gt[0])[:2])
                 )
-                pos = np.asarray(out.pos)
-                compile_s.append(first - best)
-                steady_s.append(best)
-                samples += t.size
-            else:
-                pos = fc.zupt(acc, gyr, st, dt)
-            r, tt = fc.rigid_2d(pos[:, :2], gt[:, :2])
-            gt_m = gt.copy()
-            gt_m[:, 1] *= -1.0
-            r2, t2 = fc.rigid_2d(pos[:, :2], gt_m[:, :2])
-            row[f"{name}_rmse_start_m"] = rmse_2d(align_start(pos, gt, st), gt)
-            row[f"{name}_rmse_rigid_m"] = rmse_2d(fc.apply_2d(r, tt, pos), gt)
-            row[f"{name}_rmse_rigid_unmirrored_m"] = rmse_2d(fc.apply_2d(r2, t2, pos), gt_m)
-            row[f"{name}_final_error_m"] = float(
-                np.linalg.norm((pos[-1] - pos[0])[:2] - (gt[-1] - gt[0])[:2])
-            )
         row["strides_manual"] = tr.meta.get("stride_count_manual")
         row["strides_shoe"] = fc.n_swings(st_shoe, rate)
         row["strides_paper"] = fc.n_swings(st_paper, rate)
@@ -114,6 +136,9 @@ def main(argv=None):
             np.sum(np.linalg.norm(np.diff(gt[:, :2], axis=0), axis=1))
         )
         rows.append(row)
+        # every trial length compiles its own executables (6 INS configurations): free them, a
+        # full run otherwise ran the host out of memory in LLVM
+        fc.jax.clear_caches()
         f1s, f1p = row["shoe_vs_ref"]["f1"], row["paper_vs_ref"]["f1"]
         rs, rr = row["shoe_rmse_start_m"], row["shoe_rmse_rigid_m"]
         print(
@@ -139,8 +164,9 @@ def main(argv=None):
             },
         }
     for det in ("shoe", "paper", "ref_labels"):
-        for k in ("rmse_start_m", "rmse_rigid_m", "rmse_rigid_unmirrored_m", "final_error_m"):
-            agg.setdefault(det, {})[k] = fc.summary_stats(col(f"{det}_{k}"))
+        for suffix in INS:
+            for k in ("rmse_start_m", "rmse_rigid_m", "rmse_rigid_unmirrored_m", "final_error_m"):
+                agg.setdefault(det + suffix, {})[k] = fc.summary_stats(col(f"{det}{suffix}_{k}"))
         diff = col(f"strides_{det}") - col("strides_manual")
         agg[det]["stride_count_error"] = fc.summary_stats(diff)
         agg[det]["stride_count_exact_share"] = float(np.mean(diff == 0))
@@ -149,7 +175,13 @@ def main(argv=None):
         "benchmark": NAME,
         "data": "pyshoe-vicon (Wagstaff et al. 2020), foot_r, 200 Hz",
         "n_trials": len(rows),
-        "config": {"shoe": repr(fc.SHOE), "paper": repr(fc.PAPER), "zupt": repr(fc.ZUPT)},
+        "config": {
+            "shoe": repr(fc.SHOE),
+            "paper": repr(fc.PAPER),
+            "zupt": {suffix or "headline": [n, repr(c)] for suffix, (n, c) in INS.items()},
+            "sampling_noise_c_shoe": fc.summary_stats(col("shoe_sampling_noise_c")),
+            "sampling_noise_c_ref_labels": fc.summary_stats(col("ref_labels_sampling_noise_c")),
+        },
         "reference_labels": (
             "contact_r = labels of each trial's best detector (PyShoe's ground truth)"
         ),
@@ -171,21 +203,34 @@ def main(argv=None):
         "Stance vs the dataset's ground-truth labels (best detector per trial); RMSE horizontal vs "
         "VICON (mean over trials, median in brackets).",
         "",
-        "| detector | F1 | precision | recall | RMSE start-aligned (m) | RMSE rigid (m) |"
-        " final err (m) | strides exact / ±1 |",
-        "|---|---|---|---|---|---|---|---|",
+        "| detector | foot INS | F1 | precision | recall | RMSE start-aligned (m) |"
+        " RMSE rigid (m) | final err (m) | strides exact / ±1 |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for det in ("shoe", "paper", "ref_labels"):
         f1 = "-" if det == "ref_labels" else f"{A[det]['f1_vs_ref']['mean']:.3f}"
         pr = "-" if det == "ref_labels" else f"{A[det]['precision_vs_ref']['mean']:.3f}"
         rc = "-" if det == "ref_labels" else f"{A[det]['recall_vs_ref']['mean']:.3f}"
-        md.append(
-            f"| {det} | {f1} | {pr} | {rc} | {A[det]['rmse_start_m']['mean']:.3f} "
-            f"({A[det]['rmse_start_m']['median']:.3f}) | {A[det]['rmse_rigid_m']['mean']:.3f} "
-            f"({A[det]['rmse_rigid_m']['median']:.3f}) | {A[det]['final_error_m']['mean']:.3f} | "
-            f"{A[det]['stride_count_exact_share']:.2f} / "
-            f"{A[det]['stride_count_within1_share']:.2f} |"
-        )
+        for suffix, (ins_name, _) in reversed(INS.items()):
+            a = A[det + suffix]
+            md.append(
+                f"| {det} | {ins_name} | {f1} | {pr} | {rc} | {a['rmse_start_m']['mean']:.3f} "
+                f"({a['rmse_start_m']['median']:.3f}) | {a['rmse_rigid_m']['mean']:.3f} "
+                f"({a['rmse_rigid_m']['median']:.3f}) | {a['final_error_m']['mean']:.3f} | "
+                f"{A[det]['stride_count_exact_share']:.2f} / "
+                f"{A[det]['stride_count_within1_share']:.2f} |"
+            )
+    md += [
+        "",
+        "Previous committed results (causal ESKF, white noise; reproduced by those rows): shoe "
+        "start-aligned 0.225 (0.110), rigid 0.114 (0.084), final 0.223 m; paper 7.651 / 5.768 / "
+        "6.269 m; ref_labels 0.188 / 0.080 / 0.102 m.",
+        "",
+        "Calibrated sampling-noise factor c over the trials (SHOE stance): median "
+        f"{result['config']['sampling_noise_c_shoe']['median']:.3f}, IQR "
+        f"{result['config']['sampling_noise_c_shoe']['iqr'][0]:.3f}-"
+        f"{result['config']['sampling_noise_c_shoe']['iqr'][1]:.3f} (gaitmap: ~0.39).",
+    ]
     md += [
         "",
         "Mean F1 against each label set: "
@@ -198,6 +243,9 @@ def main(argv=None):
         f"length), steady {result['timing']['zupt_samples_per_s'] / 1e3:.0f} k samples/s "
         f"({result['versions']['device']}).",
         "",
+        "Per trial (RMSE in m; foot INS = RTS smoother + sampling noise, the causal white-noise "
+        "filter in brackets):",
+        "",
         "| trial | best det | F1 shoe | F1 paper | RMSE shoe start | RMSE shoe rigid |"
         " RMSE ref-labels rigid | strides shoe / manual |",
         "|---|---|---|---|---|---|---|---|",
@@ -205,8 +253,10 @@ def main(argv=None):
     for r in rows:
         md.append(
             f"| {r['trial']} | {r['best_detector']} | {r['shoe_vs_ref']['f1']:.3f} | "
-            f"{r['paper_vs_ref']['f1']:.3f} | {r['shoe_rmse_start_m']:.3f} | "
-            f"{r['shoe_rmse_rigid_m']:.3f} | {r['ref_labels_rmse_rigid_m']:.3f} | "
+            f"{r['paper_vs_ref']['f1']:.3f} | {r['shoe_rmse_start_m']:.3f} "
+            f"({r['shoe_white_rmse_start_m']:.3f}) | {r['shoe_rmse_rigid_m']:.3f} "
+            f"({r['shoe_white_rmse_rigid_m']:.3f}) | {r['ref_labels_rmse_rigid_m']:.3f} "
+            f"({r['ref_labels_white_rmse_rigid_m']:.3f}) | "
             f"{r['strides_shoe']} / {r['strides_manual']} |"
         )
     fc.write(NAME, result, md)

@@ -13,11 +13,16 @@ final foot position minus the initial one is the error. x-io publishes 82 mm (sh
   integrated while moving and zeroed otherwise, the linear velocity drift of each moving period
   removed, position integrated. Written from x-io's published description, not copied.
 
-Variants of the foot INS (same stance): ``ins`` (classic 9 states, the shared ``ZUPT``
-parameters), ``ins+floor`` (9 states plus the level-floor prior below), ``ins+bias``
-(15 states: accelerometer and gyroscope bias), ``ins+bias+floor``
-(plus the level-floor prior: the foot's height at every zero-velocity sample equals its start
-height, 1 cm std — the loops are walked on one floor; not for stairs).
+Variants of the foot INS (same stance): ``ins`` (classic 9 states, white noise plus the
+sampling noise with its factor calibrated from the walk's own ZUPT innovations,
+``_foot_common.calibrated``), ``ins+floor`` (plus the level-floor prior: the
+foot's height at every zero-velocity sample equals its start height, 1 cm std — the loops are
+walked on one floor; not for stairs), ``…, RTS`` (the offline smoother over them: the last
+sample is the filter's, so loop closure is the causal filter's by construction; the distance
+differs), ``ins+floor, c=1/2`` (the fixed factor), ``…, white noise (before)`` (the previous
+parameter set, no sampling noise), and the
+earlier bias experiments ``ins+bias`` (15 states: accelerometer and gyroscope bias, white
+noise) and ``ins+bias+floor``.
 
 Run: ``.venv/bin/python benchmarks/bench_xio.py`` (~1 min on 2 cores).
 """
@@ -33,9 +38,18 @@ from jaxmocap.io.datasets import xio
 
 NAME = "bench_xio"
 G = 9.80665
+# a config, or ("calibrated", fields): the sampling-noise factor from the walk's own ZUPT
+# innovations (fc.calibrated)
 VARIANTS = {
-    "ins": fc.ZUPT,
-    "ins+floor": fc.ZuptConfig(level_floor=True),
+    "ins, white noise (before)": fc.ZUPT_WHITE,
+    "ins+floor, white noise (before)": fc.ZuptConfig(level_floor=True),
+    "ins": ("calibrated", {}),
+    "ins+floor": ("calibrated", {"level_floor": True}),
+    "ins, RTS": ("calibrated", {"smoother": True}),
+    "ins+floor, RTS": ("calibrated", {"level_floor": True, "smoother": True}),
+    "ins+floor, c=1/2": fc.ZuptConfig(
+        level_floor=True, acc_sampling_noise=0.5, gyr_sampling_noise=0.5
+    ),
     "ins+bias": fc.ZuptConfig(
         acc_bias_std=0.1, acc_bias_rw=1e-3, gyr_bias_std=0.02, gyr_bias_rw=1e-4
     ),
@@ -98,6 +112,10 @@ def main():
         st = fc.shoe(acc, gyr, rate)
         variants = {}
         for vname, zcfg in VARIANTS.items():
+            c = None
+            if isinstance(zcfg, tuple):
+                zcfg, fit = fc.calibrated(acc, gyr, st, dt, **zcfg[1])
+                c = float(fit.c)
             out, first, best = fc.timed(fc._zupt_jit, zcfg, acc, gyr, st.astype(float), dt)
             pos = np.asarray(out.pos)
             variants[vname] = {
@@ -107,6 +125,7 @@ def main():
                 "distance_m": float(np.sum(np.linalg.norm(np.diff(pos[:, :2], axis=0), axis=1))),
                 "compile_s": first - best,
                 "steady_s": best,
+                "sampling_noise_c": c,
             }
         t0 = time.perf_counter()
         ppos, moving = xio_peer(t, acc, gyr)
@@ -144,8 +163,8 @@ def main():
         "",
         "| walk | ~length (m) | x-io published (m) | jaxmocap variant | 3-D (m) | horiz. (m) |"
         " vertical (m) | distance (m) | x-io method via imufusion 3-D (m) | its distance (m) |"
-        " ZUPT steady (s) / compile (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        " ZUPT steady (s) / compile (s) | sampling-noise c |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         p = r["xio_method_imufusion"]
@@ -156,9 +175,18 @@ def main():
                 f"{j['final_error_3d_m']:.3f} | {j['final_error_horizontal_m']:.3f} | "
                 f"{j['final_error_vertical_m']:.3f} | {j['distance_m']:.1f} | "
                 f"{p['final_error_3d_m']:.3f} | {p['distance_m']:.1f} | "
-                f"{j['steady_s']:.3f} / {j['compile_s']:.2f} |"
+                f"{j['steady_s']:.3f} / {j['compile_s']:.2f} | "
+                + ("-" if j["sampling_noise_c"] is None else f"{j['sampling_noise_c']:.3f}")
+                + " |"
             )
-    md += ["", f"Device: {result['versions']['device']}; float64."]
+    md += [
+        "",
+        "Previous committed results (white noise, the rows marked before): short 0.319 / 0.001 m "
+        "(ins / ins+floor, 3-D), long 0.692 / 0.305 m. The RTS rows close the loop exactly as "
+        "the causal filter (the smoother's last sample is the filter's); only the path differs.",
+        "",
+        f"Device: {result['versions']['device']}; float64.",
+    ]
     fc.write(NAME, result, md)
 
 
