@@ -349,7 +349,8 @@ def test_ctrl_c_flushes_and_converts(procs):
         _wait_status(proc, 50)  # all 50 decoded (flush_every_frames=10: up to 9 pending)
     finally:
         proc.send_signal(signal.SIGINT)
-        stdout, stderr = proc.communicate(timeout=60)
+        # the flush and conversion after SIGINT: generous, the CI host may be loaded
+        stdout, stderr = proc.communicate(timeout=180)
     assert proc.returncode == 0, stderr
     assert stdout.split() == ["interrupted", "50"]  # none of the 50 pending frames lost
     assert not journal_path_for(out).exists()

@@ -24,6 +24,9 @@ from ._root import paper_displacement as paper_displacement
 from ._root import pelvis_heading as pelvis_heading
 from ._root import signed_displacement as signed_displacement
 from ._root import support_side as support_side
+from ._smooth import SamplingNoiseFit as SamplingNoiseFit
+from ._smooth import calibrate_sampling_noise as calibrate_sampling_noise
+from ._smooth import zupt_smooth as zupt_smooth
 from ._zupt import ZuptConfig as ZuptConfig
 from ._zupt import ZuptOutput as ZuptOutput
 from ._zupt import ZuptState as ZuptState
