@@ -47,3 +47,16 @@ def shared_data(*parts: str) -> Path:
     if not path.exists():
         pytest.skip(f"shared dataset not available: {path} (only in the development checkout)")
     return path
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_code():
+    """Drop the in-memory compiled executables after each test module.
+
+    XLA:CPU maps every compiled kernel into the process (one VQF cohort scan takes ~800 memory
+    mappings), and a test worker that keeps every executable of the suite reaches the kernel's
+    ``vm.max_map_count`` (65530) and dies with a segmentation fault late in the run. Later
+    modules that need the same functions load them from the persistent compilation cache.
+    """
+    yield
+    jax.clear_caches()
