@@ -72,8 +72,13 @@ def _journal_frames(path):
     return FrameParser().feed(data)
 
 
+# SIGINT is restored first: a child inherits an ignored SIGINT (a shell without job control
+# starts background commands so) and a blocked one (the signal mask of the thread that spawned
+# it); in a full cold suite run the Ctrl-C test hung on one of these for 180 s, alone it passes
 _RECORDER = (
-    "import sys; from jaxmocap.io.serial import record; "
+    "import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    "signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT}); "
+    "from jaxmocap.io.serial import record; "
     "show = (lambda line: print(line, file=sys.stderr, flush=True)) if sys.argv[3:] else None; "
     "r = record(sys.argv[1], sys.argv[2], rate_hz=100.0, flush_every_frames=10, "
     "flush_interval_s=1000.0, status=show, status_interval_s=0.0); "
