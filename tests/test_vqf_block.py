@@ -179,3 +179,14 @@ def test_vmap_of_the_cohort_scan_over_groups():
 def test_bad_block_length_is_loud(bad):
     with pytest.raises(ValueError, match="correction_every"):
         ori.VqfConfig(correction_every=bad)
+
+
+def test_state_of_another_block_length_is_loud():
+    acc, gyr, mag = cohort(n=5, b=1)
+    sample = ori.ImuSample(*(jnp.asarray(x[0, 0]) for x in (acc, gyr, mag)), jnp.asarray(DT))
+    blocked = ori.init(ori.VqfConfig(correction_every=4), sample)
+    plain = ori.init(ori.VqfConfig(), sample)
+    with pytest.raises(ValueError, match="block summary"):
+        ori.step(ori.VqfConfig(), blocked, sample)
+    with pytest.raises(ValueError, match="correction_every > 1 needs a state"):
+        ori.step(ori.VqfConfig(correction_every=4), plain, sample)

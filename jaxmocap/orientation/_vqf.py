@@ -500,6 +500,11 @@ def vqf_step(config: VqfConfig, s: VqfState, sample: ImuSample) -> tuple[VqfStat
         from ._vqf_block import block_step
 
         return block_step(config, s, sample)
+    if s.block is not None:
+        raise ValueError(
+            "VqfConfig.correction_every = 1, but the state carries a block summary: it was "
+            "made by vqf_init with correction_every > 1; use the same config for both"
+        )
     dtype = s.q_gyr.dtype
     return _vqf_update(config, _vqf_consts(config, sample.dt, dtype), s, sample)
 

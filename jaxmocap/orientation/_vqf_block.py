@@ -225,8 +225,6 @@ def block_step(config: VqfConfig, s: VqfState, sample: ImuSample) -> tuple[VqfSt
 # the cohort scan
 # ---------------------------------------------------------------------------------------------
 
-_OUT_KEYS = ("q_gyr", "q_acc", "delta", "bias", "rest", "mag_dist")
-
 
 def _out_rows(s: dict[str, Any], use_mag: bool) -> list[Array]:
     """The state rows an output needs, as a list of ``(B,)`` arrays."""

@@ -368,7 +368,7 @@ def _update(
 ):
     """:func:`_vqf._vqf_update` on the flat state (same operations, same order).
 
-    With ``blk`` (the block summary of :func:`._vqf_block.block_summary`; ``acc``, ``gyr``,
+    With ``blk`` (the block summary of :func:`._vqf_block.summarise`; ``acc``, ``gyr``,
     ``mag`` are then its means and ``dt`` the block's duration) it is the block-rate correction
     of ``VqfConfig(correction_every=K)``: the strapdown step is the block's preintegrated
     rotation with a first-order bias correction, the rest tests add the within-block variance,
