@@ -244,13 +244,34 @@ def _rows_state(r: Array) -> dict[str, Any]:
     }
 
 
+_CHUNK_BLOCKS = 128  # blocks per chunk of the cohort scan (at most)
+
+
+def _chunk_blocks(n_full: int, most: int = _CHUNK_BLOCKS) -> int:
+    """Blocks per chunk: a divisor of ``n_full`` in ``(most/2, most]`` if there is one (no
+    partial chunk to compile apart), else ``most``."""
+    if n_full <= most:
+        return max(n_full, 1)
+    for c in range(most, most // 2, -1):
+        if n_full % c == 0:
+            return c
+    return most
+
+
 @eqx.filter_jit
 def vqf_scan_blocks(
     config: VqfConfig, acc: Array, gyr: Array, mag: Array | None, dt: Array, outputs: str
 ):
-    """``run_batched`` for ``VqfConfig(correction_every=K > 1)``: block summaries of all
-    sequences in one vectorised pass, the block-rate updates in a ``lax.scan`` over ``T/K``
-    blocks (state batch-last, as in :mod:`._vqf_fast`), then the per-sample outputs.
+    """``run_batched`` for ``VqfConfig(correction_every=K > 1)``, in chunks of whole blocks:
+    for each chunk, the block summaries of all its blocks and sequences in one vectorised
+    pass, the block-rate updates in a ``lax.scan`` over its blocks (state batch-last, as in
+    :mod:`._vqf_fast`), then its per-sample outputs, written into the ``(T, B, ...)`` output;
+    the last ``T mod K`` samples (a partial block) from the final state.
+
+    Why chunks: a fresh XLA:CPU buffer costs a page fault per 4 KiB at first touch (measured
+    ~6 ns per 16 bytes, as much as writing them), and whole-run summaries (~76 bytes per
+    sample) were faulted in at every call; a chunk's buffers are reused by the next chunk, and
+    stay in cache.
 
     Args:
         config: the filter settings (one for the whole batch).
@@ -265,139 +286,183 @@ def vqf_scan_blocks(
     k_blk = config.correction_every
     dtype = acc.dtype
     n_t, n_b = acc.shape[:2]
-    n_blk = -(-n_t // k_blk)
-    pad = n_blk * k_blk - n_t
+    n_full, n_rem = divmod(n_t, k_blk)
     use_mag = config.use_mag
+    shared = dt.ndim == 1
+    keep = outputs != "last"
+    n_r = 10 if outputs == "all" else 4  # output rows: q (4), bias (3), rest, mag_dist, pad
 
     first = ImuSample(
         acc[0], gyr[0], None if mag is None else mag[0], jnp.broadcast_to(dt[0], (n_b,))
     )
     state = _flat_state(jax.vmap(vqf_init, in_axes=(None, 0))(config, first))
-
-    # samples as component rows (3, n_blk, K, B); padding: zero samples with dt = 0 (no weight)
-    def blocks(x):
-        x = jnp.pad(x, ((0, pad), (0, 0), (0, 0)))
-        x = jnp.moveaxis(x, -1, 0).reshape(3, n_blk, k_blk, n_b)
-        return [x[i] for i in range(3)]
-
-    a_r, g_r = blocks(acc), blocks(gyr)
-    m_r = blocks(mag) if use_mag else None
-    shared = dt.ndim == 1
-    dtp = jnp.pad(dt, ((0, pad),) + ((0, 0),) * (dt.ndim - 1))
-    d_r = dtp.reshape(n_blk, k_blk, 1) if shared else dtp.reshape(n_blk, k_blk, n_b)
-
-    # the K samples of every block, sample-in-block first: (K, n_blk, B) rows
-    k_first = lambda rows: [jnp.moveaxis(x, 1, 0) for x in rows]  # noqa: E731
-    xs_k = (k_first(a_r), k_first(g_r), None if m_r is None else k_first(m_r))
-    d_k = jnp.moveaxis(d_r, 1, 0)
-
-    # a scan over the K samples of a block, each step vectorised over all blocks and sequences
-    # (a Python loop would let XLA fuse the K-step chain of quaternion products into every
-    # consumer and recompute it there)
-    keep = outputs != "last"  # the per-sample outputs reuse the rotations C_j
-
-    def add(sm, x):
-        (a, g, m), d = x
-        sm = accumulate(sm, a, g, m, d)
-        return sm, (sm["dq"] if keep else None)
-
-    sm0 = zero_summary(jnp.zeros((n_blk, n_b), dtype), use_mag)
-    sm0["t"] = sm0["n"] = jnp.zeros((n_blk, 1) if shared else (n_blk, n_b), dtype)
-    sm, c_k = lax.scan(add, sm0, (xs_k, d_k))
-    a_mean, g_mean, t_blk, blk = summarise(sm)
-    t_blk = t_blk[:, 0] if shared else t_blk
-    kc = _vqf_consts(config, t_blk, dtype)  # leaves (n_blk,) or (n_blk, B)
-
-    blk_leaves, blk_def = jax.tree.flatten((a_mean, g_mean, blk))
-    blk_bool = [x.dtype == jnp.bool_ for x in blk_leaves]
-    k_leaves, k_def = jax.tree.flatten((t_blk, kc))
-    k_bool = [x.dtype == jnp.bool_ for x in k_leaves]
-    xs = (_pack(blk_leaves, dtype, 1), _pack(k_leaves, dtype, 1))
     s_leaves, s_def = jax.tree.flatten(state)
     s_like = [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in s_leaves]
 
-    def at(i):
-        return tuple(lax.dynamic_index_in_dim(v, i, keepdims=False) for v in xs)
+    def prefix_of(s):
+        """``R_z(δ) ⊗ q_E6_I ⊗ q_I_S`` of the state ``s`` before a block."""
+        return _qmul(_qmul(_qz(s["delta"]), s["q_acc"]) if use_mag else s["q_acc"], s["q_gyr"])
 
-    n_scan = n_blk if outputs != "last" else n_blk - 1
-
-    # as in _vqf_fast: the inputs of block i come through the carry (prefetched by block i-1)
-    def body(carry, i):
-        sp, (bp, kp) = carry
-        s = _unpack_rows(sp, s_def, s_like)
-        a_m, g_m, b = _unpack(bp, blk_def, blk_bool)
-        d, kk = _unpack(kp, k_def, k_bool)
-        pre = None if outputs == "last" else jnp.stack(_out_rows(s, use_mag)).astype(dtype)
-        s = _update(config, kk, s, a_m, g_m, None, d, b)
-        nxt = at(jnp.minimum(i + 1, n_blk - 1))
-        return (_pack_rows(jax.tree.leaves(s), dtype), nxt), pre
-
-    carry0 = (_pack_rows(s_leaves, dtype), at(0))
-    (s_end, nxt), pres = lax.scan(body, carry0, jnp.arange(n_scan))
-    s_end = _unpack_rows(s_end, s_def, s_like)
-
-    def pack(out, axis):
-        return FilterOut(
-            q_world_sensor=jnp.stack(out["q"], axis=axis),
-            bias_rad_s=jnp.stack(out["bias"], axis=axis),
-            rest=out["rest"],
-            mag_disturbed=out["mag_dist"],
-        )
-
-    if outputs == "last":
-        # the last real sample is sample p of the last block
-        p = (n_t - 1) % k_blk
-        if p == k_blk - 1:
-            a_m, g_m, b = _unpack(nxt[0], blk_def, blk_bool)
-            d, kk = _unpack(nxt[1], k_def, k_bool)
-            return pack(_output(config, _update(config, kk, s_end, a_m, g_m, None, d, b)), -1)
-        part = zero_summary(jnp.zeros((n_b,), dtype), False)
-        for k in range(p + 1):
-            g = [x[-1, k] for x in g_r]
-            part["dq"], part["jac"], _ = _rotation_part(part, g, d_r[-1, k])
-        return pack(_quat_out(config, s_end, part["dq"], part["jac"]), -1)
-
-    # per-sample outputs: block i's samples 0..K-2 from the state before block i (with the
-    # preintegration so far), sample K-1 from the state after it
-    # the scans stack the pre-block rows and the rotations C_j unless outputs == "last"
-    assert pres is not None and c_k is not None
-    pre = _rows_state(jnp.moveaxis(pres, 1, 0))  # rows (n_blk, B)
-    post_rows = jnp.concatenate([pres[1:], jnp.stack(_out_rows(s_end, use_mag))[None]], 0)
-    post = _rows_state(jnp.moveaxis(post_rows.astype(dtype), 1, 0))
-
-    # the pre-block product R_z(δ) ⊗ q_E6_I ⊗ q_I_S once per block; then per sample only
-    # Exp(−J_j b) ⊗ C_j, with J_j b = Σ_i (C_i b) dt_i accumulated as a vector
-    prefix = _qmul(
-        _qmul(_qz(pre["delta"]), pre["q_acc"]) if use_mag else pre["q_acc"], pre["q_gyr"]
-    )
-
-    def partial(jb, x):
-        dq, d = x
-        jb = [j + x * d for j, x in zip(jb, _qrot(dq, pre["bias"]))]
+    def pre_q(prefix, bias, jb, dq, d):
+        """The output of the sample with rotation ``dq`` = ``C_j`` (and interval ``d``) of a
+        block whose pre-block product is ``prefix``: ``prefix ⊗ Exp(−J_j b) ⊗ C_j``, with
+        ``J_j b = Σ_{i≤j} (C_i b) dt_i`` accumulated in ``jb``. Returns ``(jb, q)``."""
+        jb = [a + x * d for a, x in zip(jb, _qrot(dq, bias))]
         q = _qmul(prefix, _qmul(_small_exp([-x for x in jb]), dq))
         neg = q[0] < 0.0
         return jb, [jnp.where(neg, -x, x) for x in q]
 
-    sl = slice(0, k_blk - 1)
-    jb0 = [jnp.zeros((n_blk, n_b), dtype)] * 3
-    _, q_part = lax.scan(partial, jb0, ([x[sl] for x in c_k], d_k[sl]))
-    shape = q_part[0].shape  # (K-1, n_blk, B)
-    mag_dist = pre["mag_dist"] if use_mag else jnp.zeros_like(pre["rest"])
-    outs = {
-        "q": q_part,
-        "bias": [jnp.broadcast_to(b, shape) for b in pre["bias"]],
-        "rest": jnp.broadcast_to(pre["rest"], shape),
-        "mag_dist": jnp.broadcast_to(mag_dist, shape),
-    }
-    last = _output(config, post)
-    # leaves (K-1, n_blk, B) and (n_blk, B) -> (n_blk, K, B) -> (T, B)
-    out = jax.tree.map(
-        lambda y, e: jnp.concatenate([jnp.moveaxis(y, 0, 1), e[:, None]], 1).reshape(
-            (n_blk * k_blk, n_b)
-        )[:n_t],
-        outs,
-        last,
-    )
+    def out_rows(o: dict[str, Any], q: Vec) -> list[Array]:
+        rows = list(q)
+        if outputs == "all":
+            flag = lambda v: jnp.where(v, 1.0, 0.0).astype(dtype)  # noqa: E731
+            mag_dist = o["mag_dist"] if use_mag else jnp.zeros_like(o["rest"])
+            rows += list(o["bias"]) + [flag(o["rest"]), flag(mag_dist)]
+            rows += [jnp.zeros_like(rows[0])] * (n_r - len(rows))
+        return rows
+
+    def chunk(sp, x, d, n_blk):
+        """``n_blk`` whole blocks from the packed state ``sp``: ``x`` ``(n_blk·K, B, S)``
+        samples (acc, gyr, mag side by side), ``d`` ``(n_blk·K,)`` or ``(n_blk·K, B)``.
+        Returns the packed state after them and their ``(n_blk·K, B, R)`` output rows."""
+        # (K, n_blk, B) rows: sample-in-block first
+        xt = jnp.transpose(x.reshape(n_blk, k_blk, n_b, x.shape[-1]), (3, 1, 0, 2))
+        rows = [xt[i] for i in range(x.shape[-1])]
+        d_k = jnp.swapaxes(d.reshape((n_blk, k_blk) + d.shape[1:]), 0, 1)
+        d_k = d_k[..., None] if shared else d_k  # (K, n_blk, 1 or B)
+
+        # a scan over the K samples of a block, each step vectorised over all blocks and
+        # sequences (a Python loop would let XLA fuse the K-step chain of quaternion products
+        # into every consumer and recompute it there)
+        def add(sm, xd):
+            xj, dj = xd
+            m = xj[6:9] if use_mag else None
+            sm = accumulate(sm, xj[0:3], xj[3:6], m, dj)
+            return sm, (sm["dq"] if keep else None)
+
+        sm = zero_summary(jnp.zeros((n_blk, n_b), dtype), use_mag)
+        sm["t"] = sm["n"] = jnp.zeros(d_k.shape[1:], dtype)
+        xs_k = ([r for r in rows], d_k)
+        if keep:  # the block's last rotation is not needed (its output is post-update)
+            sm, c_k = lax.scan(add, sm, jax.tree.map(lambda v: v[: k_blk - 1], xs_k))
+            sm, _ = add(sm, jax.tree.map(lambda v: v[k_blk - 1], xs_k))
+        else:
+            sm, c_k = lax.scan(add, sm, xs_k)
+        a_mean, g_mean, t_blk, blk = summarise(sm)
+        t_blk = t_blk[:, 0] if shared else t_blk
+        kc = _vqf_consts(config, t_blk, dtype)  # leaves (n_blk,) or (n_blk, B)
+
+        blk_leaves, blk_def = jax.tree.flatten((a_mean, g_mean, blk))
+        blk_bool = [v.dtype == jnp.bool_ for v in blk_leaves]
+        k_leaves, k_def = jax.tree.flatten((t_blk, kc))
+        k_bool = [v.dtype == jnp.bool_ for v in k_leaves]
+        xs = (_pack(blk_leaves, dtype, 1), _pack(k_leaves, dtype, 1))
+
+        def at(i):
+            return tuple(lax.dynamic_index_in_dim(v, i, keepdims=False) for v in xs)
+
+        # as in _vqf_fast: the inputs of block i come through the carry (prefetched)
+        def body(carry, i):
+            sp, (bp, kp) = carry
+            s = _unpack_rows(sp, s_def, s_like)
+            a_m, g_m, b = _unpack(bp, blk_def, blk_bool)
+            dd, kk = _unpack(kp, k_def, k_bool)
+            pre = jnp.stack(_out_rows(s, use_mag)).astype(dtype) if keep else None
+            s = _update(config, kk, s, a_m, g_m, None, dd, b)
+            nxt = at(jnp.minimum(i + 1, n_blk - 1))
+            return (_pack_rows(jax.tree.leaves(s), dtype), nxt), pre
+
+        (sp_end, _), pres = lax.scan(body, (sp, at(0)), jnp.arange(n_blk))
+        if not keep:
+            return sp_end, None
+        # block i's samples 0..K-2 from the state before block i, K-1 from the state after
+        s_end = _unpack_rows(sp_end, s_def, s_like)
+        pre = _rows_state(jnp.moveaxis(pres, 1, 0))  # rows (n_blk, B)
+        post_rows = jnp.concatenate([pres[1:], jnp.stack(_out_rows(s_end, use_mag))[None]], 0)
+        post = _rows_state(jnp.moveaxis(post_rows.astype(dtype), 1, 0))
+        assert c_k is not None
+        # a scan again: its outputs are materialised rows (fused into the interleaving below,
+        # the whole chain would be evaluated for every output element: measured 6x slower)
+        prefix = prefix_of(pre)
+
+        def partial(jb, cd):
+            return pre_q(prefix, pre["bias"], jb, *cd)
+
+        jb0 = [jnp.zeros((n_blk, n_b), dtype)] * 3
+        _, q_part = lax.scan(partial, jb0, (c_k, d_k[: k_blk - 1]))
+        qs = [[q[j] for q in q_part] for j in range(k_blk - 1)]
+        o_last = _output(config, post)
+        per = [out_rows(pre, q) for q in qs] + [out_rows(o_last, o_last["q"])]
+        # (K, R) lists of (n_blk, B) -> (n_blk, K, B, R) -> (n_blk·K, B, R)
+        y = jnp.stack([jnp.stack(r, -1) for r in per], 1)
+        return sp_end, y.reshape((n_blk * k_blk, n_b, n_r))
+
+    sensors = [v for v in (acc, gyr, mag if use_mag else None) if v is not None]
+
+    def window(t0, n):
+        """Samples ``t0 .. t0 + n - 1`` of all sensors side by side, ``(n, B, 3·sensors)``
+        (a copy of the window only: the whole input is never concatenated)."""
+        return jnp.concatenate([lax.dynamic_slice_in_dim(v, t0, n) for v in sensors], -1)
+
+    c_blk = _chunk_blocks(n_full)
+    n_ch, r_blk = divmod(n_full, c_blk)
+    sp = _pack_rows(s_leaves, dtype)
+    out = jnp.zeros((n_t, n_b, n_r), dtype) if keep else None
+    if n_ch > 0:
+        n_c = c_blk * k_blk
+
+        def outer(carry, ch):
+            sp, out = carry
+            t0 = ch * n_c
+            x = window(t0, n_c)
+            d = lax.dynamic_slice_in_dim(dt, t0, n_c)
+            sp, y = chunk(sp, x, d, c_blk)
+            if keep:
+                out = lax.dynamic_update_slice_in_dim(out, y, t0, 0)
+            return (sp, out), None
+
+        (sp, out), _ = lax.scan(outer, (sp, out), jnp.arange(n_ch))
+    t0 = n_ch * c_blk * k_blk
+    if r_blk > 0:  # a last, shorter chunk
+        sp, y = chunk(sp, window(t0, r_blk * k_blk), dt[t0 : t0 + r_blk * k_blk], r_blk)
+        if keep:
+            out = lax.dynamic_update_slice_in_dim(out, y, t0, 0)
+        t0 += r_blk * k_blk
+    s_end = _unpack_rows(sp, s_def, s_like)
+
+    # the last n_rem samples: part of a block, outputs from the state before it
+    part = zero_summary(jnp.zeros((n_b,), dtype), False)
+    c_j, d_j = [], []
+    for j in range(n_rem):
+        d = dt[t0 + j][None] if shared else dt[t0 + j]
+        g = [gyr[t0 + j, :, i] for i in range(3)]
+        part["dq"], part["jac"], _ = _rotation_part(part, g, d)
+        c_j.append(part["dq"])
+        d_j.append(d)
+    if outputs == "last":
+        if n_rem == 0:
+            o = _output(config, s_end)
+        else:
+            o = _quat_out(config, s_end, part["dq"], part["jac"])
+        return FilterOut(
+            q_world_sensor=jnp.stack(o["q"], axis=-1),
+            bias_rad_s=jnp.stack(o["bias"], axis=-1),
+            rest=o["rest"],
+            mag_disturbed=o["mag_dist"],
+        )
+    assert out is not None
+    if n_rem > 0:
+        prefix, jb, ys = prefix_of(s_end), [jnp.zeros_like(s_end["delta"])] * 3, []
+        for dq, d in zip(c_j, d_j):
+            jb, q = pre_q(prefix, s_end["bias"], jb, dq, d)
+            ys.append(jnp.stack(out_rows(s_end, q), -1))
+        y = jnp.stack(ys)
+        out = lax.dynamic_update_slice_in_dim(out, y, t0, 0)
     if outputs == "q":
-        return jnp.stack(out["q"], axis=-1)
-    return pack(out, -1)
+        return out
+    return FilterOut(
+        q_world_sensor=out[..., 0:4],
+        bias_rad_s=out[..., 4:7],
+        rest=out[..., 7] != 0,
+        mag_disturbed=out[..., 8] != 0,
+    )
