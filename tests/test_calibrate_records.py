@@ -208,7 +208,12 @@ def test_apply_calibration_by_sensor_id_and_by_placement():
     # the other placement had no record: untouched
     np.testing.assert_array_equal(out.sensors["foot_l"].acc, tr.sensors["foot_l"].acc)
     assert out.meta["calibration"] == {
-        "thigh_l": {"sensor_id": "unit-07", "date": "2026-12-13", "parts": ["acc", "gyr", "mag"]}
+        "thigh_l": {
+            "sensor_id": "unit-07",
+            "date": "2026-12-13",
+            "parts": ["acc", "gyr", "mag"],
+            "mag_aligned": False,
+        }
     }
     with pytest.raises(ValueError, match="already calibrated"):
         cal.apply_calibration(out, {"unit-07": rec})

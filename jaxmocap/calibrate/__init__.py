@@ -5,8 +5,11 @@ Typical use::
     from jaxmocap import calibrate
     res = calibrate.ferraris_from_trial(session)              # 6 poses + 3 rotations
     fit = calibrate.fit_magnetometer(sweep.sensors["imu"].mag)  # hard/soft iron (optimistix)
+    m = calibrate.apply_mag(fit.calibration, sweep.sensors["imu"].mag)
+    al = calibrate.fit_mag_alignment(gyr_calibrated, m, rate_hz)  # mag axes -> gyro axes
     rec = calibrate.SensorRecord.create("unit-07", acc=res.acc_calibration(),
-                                        gyr=res.gyr_calibration(), mag=fit.calibration)
+                                        gyr=res.gyr_calibration(),
+                                        mag=calibrate.with_alignment(fit.calibration, al))
     calibrate.write_record("calibration/sensors/unit-07.toml", rec)
     trial = calibrate.apply_calibration(trial, calibrate.read_records("calibration/sensors"))
 
@@ -37,6 +40,9 @@ from ._limbs import propagate_lengths as propagate_lengths
 from ._limbs import sample_limb_lengths as sample_limb_lengths
 from ._limbs import stature_prior as stature_prior
 from ._limbs import theta_to_skeleton as theta_to_skeleton
+from ._mag_align import MagAlignment as MagAlignment
+from ._mag_align import fit_mag_alignment as fit_mag_alignment
+from ._mag_align import with_alignment as with_alignment
 from ._magnetometer import MagFit as MagFit
 from ._magnetometer import ellipsoid_fit_algebraic as ellipsoid_fit_algebraic
 from ._magnetometer import field_norm_spread as field_norm_spread

@@ -62,19 +62,23 @@ class GyrCalibration(eqx.Module):
 
 
 class MagCalibration(eqx.Module):
-    """Magnetometer model ``m = soft_iron @ (u - hard_iron)``.
+    """Magnetometer model ``m = alignment @ soft_iron @ (u - hard_iron)``.
 
     Attributes:
         hard_iron: ``(3,)`` in the input unit.
         soft_iron: ``(3, 3)`` symmetric positive definite, input unit → µT.
         field_ut: ``()`` local field magnitude (µT) that ``|m|`` was fitted to.
         input_unit: static, e.g. ``"uT"`` or ``"a.u."``.
+        alignment: ``(3, 3)`` rotation from the magnetometer's calibrated axes to the
+            accelerometer/gyroscope axes (:func:`~jaxmocap.calibrate.fit_mag_alignment`), or
+            ``None`` (identity: what an ellipsoid fit alone gives).
     """
 
     hard_iron: Float[Array, "3"]
     soft_iron: Float[Array, "3 3"]
     field_ut: Float[Array, ""]
     input_unit: str = eqx.field(static=True, default="uT")
+    alignment: Float[Array, "3 3"] | None = None
 
 
 def _mv(m: Float[Array, "3 3"], v: Float[Array, "*b 3"]) -> Float[Array, "*b 3"]:
@@ -111,4 +115,5 @@ def apply_mag(cal: MagCalibration, mag: Float[ArrayLike, "*b 3"]) -> Float[Array
     """Calibrated magnetic field (µT, sensor frame) from ``(..., 3)`` readings."""
     mag = jnp.asarray(mag)
     dt = mag.dtype
-    return _mv(cal.soft_iron.astype(dt), mag - _lead(cal.hard_iron.astype(dt), mag))
+    m = _mv(cal.soft_iron.astype(dt), mag - _lead(cal.hard_iron.astype(dt), mag))
+    return m if cal.alignment is None else _mv(cal.alignment.astype(dt), m)

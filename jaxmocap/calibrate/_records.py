@@ -56,7 +56,7 @@ _TOP = {"format", "sensor_id", "date", "model", "acc", "gyr", "mag", "quality", 
 _SECTION_KEYS = {
     "acc": {"bias", "matrix", "input_unit"},
     "gyr": {"bias", "matrix", "g_sensitivity", "input_unit"},
-    "mag": {"hard_iron", "soft_iron", "field_ut", "input_unit"},
+    "mag": {"hard_iron", "soft_iron", "field_ut", "input_unit", "alignment"},
 }
 _DEFAULT_UNIT = {"acc": "m/s^2", "gyr": "rad/s", "mag": "uT"}
 
@@ -243,6 +243,11 @@ def _parse(d: Mapping[str, Any], path) -> SensorRecord:
         f = _need(sec, "mag", "field_ut", path)
         if isinstance(f, bool) or not isinstance(f, int | float) or not math.isfinite(f) or f <= 0:
             raise _err(path, "mag.field_ut", f"expected a positive number, got {f!r}")
+        align = None
+        if "alignment" in sec:
+            align = _matrix(sec["alignment"], path, "mag.alignment")
+            if not np.allclose(align @ align.T, np.eye(3), atol=1e-6) or np.linalg.det(align) <= 0:
+                raise _err(path, "mag.alignment", "must be a rotation matrix")
         mag = MagCalibration(
             hard_iron=jnp.asarray(
                 _vector(_need(sec, "mag", "hard_iron", path), path, "mag.hard_iron")
@@ -250,6 +255,7 @@ def _parse(d: Mapping[str, Any], path) -> SensorRecord:
             soft_iron=jnp.asarray(s),
             field_ut=jnp.asarray(float(f)),
             input_unit=_unit(sec, "mag", path),
+            alignment=None if align is None else jnp.asarray(align),
         )
     q = d.get("quality", {})
     if not isinstance(q, Mapping):
@@ -340,6 +346,8 @@ def _to_toml_dict(rec: SensorRecord) -> dict[str, Any]:
             "field_ut": float(rec.mag.field_ut),
             "input_unit": rec.mag.input_unit,
         }
+        if rec.mag.alignment is not None:
+            d["mag"]["alignment"] = lst(rec.mag.alignment)
     q = rec.quality
     if q:
         d["quality"] = q
@@ -385,7 +393,8 @@ def apply_calibration(trial, records: Mapping[str, SensorRecord], *, strict: boo
     Each placement's record is found by the sensor id in the sidecar,
     ``trial.meta["sensors"][placement]["id"]``, else by the placement name itself. Placements
     without a record are left unchanged (``strict=True`` raises instead). The sidecar gains
-    ``calibration = {placement: {"sensor_id", "date", "parts"}}``. Input units are read from
+    ``calibration = {placement: {"sensor_id", "date", "parts"[, "mag_aligned"]}}``
+    (``mag_aligned``: the record's magnetometer has an alignment). Input units are read from
     the sidecar ``units`` (``{"acc": "a.u.", ...}`` for all placements, or
     ``{placement: {"acc": ...}}``; default m/s², rad/s, µT) and must equal each record part's
     ``input_unit``; where the sidecar has ``units``, the calibrated placement's entry becomes SI.
@@ -431,6 +440,10 @@ def apply_calibration(trial, records: Mapping[str, SensorRecord], *, strict: boo
             parts.append(part)
         new_sensors[placement] = apply_record(rec, sensor)
         applied[placement] = {"sensor_id": rec.sensor_id, "date": rec.date, "parts": parts}
+        if "mag" in parts:  # the magnetometer's axes turned onto the inertial ones, or not
+            applied[placement]["mag_aligned"] = (
+                rec.mag is not None and rec.mag.alignment is not None
+            )
         if units:
             held.update({part: _DEFAULT_UNIT[part] for part in parts})
             units[placement] = held
