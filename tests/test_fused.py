@@ -161,3 +161,110 @@ def test_bad_shapes(ideal_walk):
         fused_displacement(sk, q, acc, gyr, zv[:, 0], 0.01)
     with pytest.raises(ValueError, match=r"q_world_sensor_feet must have shape"):
         fused_displacement(sk, q, acc, gyr, zv, 0.01, q_world_sensor_feet=q_ws[:10])
+
+
+def _rot_z(q, deg):
+    """``q`` turned by ``deg`` about the world vertical."""
+    h = np.deg2rad(deg) / 2
+    return np.asarray(quat_mul(np.array([np.cos(h), 0.0, 0.0, np.sin(h)]), q))
+
+
+def _foot_heading_error_deg(out, trial):
+    """Direction of each foot's whole-walk displacement, estimated minus true (deg)."""
+    errs = []
+    for i, f in enumerate("lr"):
+        fr = np.asarray(trial.reference[f"foot_{f}_m"])[:, :2]
+        fe = np.asarray(out.feet_m)[:, i, :2]
+        dr, de = fr[-1] - fr[0], fe[-1] - fe[0]
+        d = np.arctan2(de[1], de[0]) - np.arctan2(dr[1], dr[0])
+        errs.append(np.rad2deg(np.angle(np.exp(1j * d))))
+    return np.array(errs)
+
+
+def test_magnetometer_heading_corrects_a_wrong_start(ideal_walk):
+    """Both foot INS start 4° off in heading. Without a heading aid the error stays (ZUPTs
+    cannot see heading); the magnetometer through the INS's own tilt pulls it back."""
+    sk, q, acc, gyr, q_ws, off, zv = _inputs(ideal_walk)
+    mag = np.stack([np.asarray(ideal_walk.sensors[f].mag) for f in FEET], 1)
+    q_bad = _rot_z(q_ws, 4.0)
+    free = FusedConfig(use_chain=False, use_attitude=False)
+    aided = dataclasses.replace(free, use_mag_heading=True)
+    a = fused_displacement(sk, q, acc, gyr, zv, 0.01, config=free, q_world_sensor_feet=q_bad)
+    b = fused_displacement(
+        sk, q, acc, gyr, zv, 0.01, config=aided, q_world_sensor_feet=q_bad, mag_feet=mag
+    )
+    ea, eb = _foot_heading_error_deg(a, ideal_walk), _foot_heading_error_deg(b, ideal_walk)
+    assert np.all(np.abs(ea - 4.0) < 0.5), ea
+    assert np.all(np.abs(eb) < 0.5), eb
+
+
+def test_magnetometer_heading_reference_start_ignores_a_misaligned_unit(ideal_walk):
+    """A magnetometer turned 5° about its own z axis (what an ellipsoid fit leaves) biases the
+    "north" reference by about that much; "start" takes heading changes only."""
+    sk, q, acc, gyr, q_ws, off, zv = _inputs(ideal_walk)
+    mag = np.stack([np.asarray(ideal_walk.sensors[f].mag) for f in FEET], 1)
+    c, s = np.cos(np.deg2rad(5.0)), np.sin(np.deg2rad(5.0))
+    rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    mag_bad = mag @ rz.T
+    base = FusedConfig(use_chain=False, use_attitude=False, use_mag_heading=True)
+    errs = {}
+    for ref in ("north", "start"):
+        cfg = dataclasses.replace(base, mag_heading_reference=ref)
+        out = fused_displacement(
+            sk, q, acc, gyr, zv, 0.01, config=cfg, q_world_sensor_feet=q_ws, mag_feet=mag_bad
+        )
+        errs[ref] = _foot_heading_error_deg(out, ideal_walk)
+    assert np.all(np.abs(errs["north"]) > 2.0), errs
+    assert np.all(np.abs(errs["start"]) < 0.5), errs
+
+
+def test_magnetometer_gate_rejects_a_disturbance(ideal_walk):
+    """One second of a strongly disturbed field (iron under the left foot, +15 µT along the
+    sensor's x axis) is gated: the heading hardly moves, unlike with the gates opened."""
+    sk, q, acc, gyr, q_ws, off, zv = _inputs(ideal_walk)
+    mag = np.stack([np.asarray(ideal_walk.sensors[f].mag) for f in FEET], 1)
+    dist = mag.copy()
+    dist[400:500, 0, 0] += 15.0
+    base = FusedConfig(use_chain=False, use_attitude=False, use_mag_heading=True)
+    opened = dataclasses.replace(
+        base, mag_gate_norm_uT=1e6, mag_gate_dip_rad=1e6, mag_gate_innovation_rad=0.0
+    )
+    run = lambda cfg, m: fused_displacement(  # noqa: E731
+        sk, q, acc, gyr, zv, 0.01, config=cfg, q_world_sensor_feet=q_ws, mag_feet=m
+    )
+    clean = _foot_heading_error_deg(run(base, mag), ideal_walk)[0]
+    gated = _foot_heading_error_deg(run(base, dist), ideal_walk)[0]
+    open_ = _foot_heading_error_deg(run(opened, dist), ideal_walk)[0]
+    assert abs(gated - clean) < 0.1, (clean, gated, open_)
+    assert abs(open_ - clean) > 3 * abs(gated - clean) + 0.05, (clean, gated, open_)
+
+
+def test_magnetometer_heading_gradient_matches_fd(ideal_walk):
+    sk, q, acc, gyr, q_ws, off, zv = _small(ideal_walk, 250)
+    mag = np.stack([np.asarray(ideal_walk.sensors[f].mag)[:250] for f in FEET], 1)
+    q_bad = _rot_z(q_ws, 3.0)
+
+    def final_y(sigma):
+        cfg = FusedConfig(use_attitude=False, use_mag_heading=True, sigma_mag_heading_rad=sigma)
+        out = fused_displacement(
+            sk, q, acc, gyr, zv, 0.01, config=cfg, q_world_sensor_feet=q_bad, mag_feet=mag
+        )
+        return out.feet_m[-1, 0, 1] + out.pelvis_m[-1, 1]
+
+    s0 = 0.02
+    g = jax.jit(jax.grad(final_y))(s0)
+    h = 1e-7
+    fd = (final_y(s0 + h) - final_y(s0 - h)) / (2 * h)
+    assert np.isfinite(float(g)) and abs(float(g)) > 1e-6
+    np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-9)
+
+
+def test_magnetometer_heading_needs_mag(ideal_walk):
+    sk, q, acc, gyr, q_ws, off, zv = _small(ideal_walk, 50)
+    cfg = FusedConfig(use_mag_heading=True)
+    with pytest.raises(ValueError, match="needs mag_feet"):
+        fused_displacement(sk, q, acc, gyr, zv, 0.01, config=cfg)
+    with pytest.raises(ValueError, match=r"mag_feet must have shape \(50, 2, 3\)"):
+        fused_displacement(sk, q, acc, gyr, zv, 0.01, config=cfg, mag_feet=np.zeros((50, 3)))
+    with pytest.raises(ValueError, match="mag_heading_reference"):
+        FusedConfig(mag_heading_reference="south")

@@ -16,7 +16,18 @@ two measurements from the seven-segment chain:
    chain instead of a range bound);
 2. **foot attitude** — each foot sensor's orientation from the orientation filter (with
    magnetometer where available) measures the INS attitude, which bounds the INS heading
-   drift that ZUPTs cannot see.
+   drift that ZUPTs cannot see; or, with ``use_mag_heading``,
+3. **magnetometer heading** — each foot magnetometer, turned into the world by the INS's *own*
+   attitude, measures the INS heading directly (the field's horizontal part points north,
+   world +y). The INS tilt is held by the zero-velocity updates, so the heading is free of
+   what a complementary filter's tilt suffers while the walker speeds up or slows down: the
+   filter reads the forward acceleration as a tilt of up to a degree or two, and through the
+   field's dip (``tan`` 65° ≈ 2 at mid latitudes) the tilt becomes a heading error of twice
+   that, which the walk then carries in every later step. Samples where the field's norm or
+   dip departs from the walk's own (median over stance) are down-weighted smoothly: ferrous
+   objects in the floor act on feet first (Bird & Arden, "Indoor navigation with
+   foot-mounted strapdown inertial navigation and magnetic sensors", IEEE Wireless Commun.
+   18(2), 2011, doi:10.1109/MWC.2011.5751292, gate the same way).
 
 Both chain measurements have errors that are correlated in time (segment orientation errors
 vary slowly): their noise is given as a standard deviation ``σ`` together with a correlation
@@ -38,7 +49,7 @@ import jax.numpy as jnp
 
 from .._custom_types import Array, ArrayLike, Float
 from .._kinematics import forward_kinematics
-from .._rotations import quat_conj, quat_mul, quat_normalize, quat_rotate
+from .._rotations import quat_conj, quat_exp, quat_mul, quat_normalize, quat_rotate
 from .._skeleton import Skeleton
 from ._zupt import (
     N_ERR,
@@ -64,8 +75,28 @@ class FusedConfig(eqx.Module):
         chain_correlation_s: correlation time (s) of the chain's errors.
         sigma_attitude_rad: std (rad, per axis) of the orientation filter's foot attitude.
         attitude_correlation_s: correlation time (s) of the attitude errors.
+        sigma_mag_heading_rad: std (rad) of the magnetometer heading (``use_mag_heading``).
+        mag_heading_correlation_s: correlation time (s) of its errors (unit misalignment,
+            residual iron: slow).
+        mag_gate_norm_uT, mag_gate_dip_rad: scales of the soft disturbance gate: a sample whose
+            field norm is ``k`` scales off the walk's median weighs ``exp(−k²/2)`` (both
+            factors multiply).
+        mag_gate_innovation_rad: scale ``c`` of a Cauchy weight ``1 / (1 + (ν/c)²)`` on the
+            heading innovation ``ν`` (the INS's gyroscope heading is good to a fraction of a
+            degree over seconds; a field turned by iron nearby is not): a disturbance that
+            turns the field without changing its norm or dip. ``0`` switches it off.
+        mag_heading_reference: ``"north"`` (the field's horizontal part points to world +y,
+            the orientation filter's convention) or ``"start"`` (each foot's own field heading
+            over the first ``mag_reference_s`` seconds, seen through its starting attitude:
+            the magnetometer then gives heading changes only).
+        mag_heading_stance_only: apply the magnetometer heading only at zero-velocity samples
+            (weighted by the stance weight).
+        mag_reference_s: the still start used by ``"start"`` (s).
         use_chain, use_attitude: apply the two chain measurements (static; both off = two
             independent foot INS, method (d) alone).
+        use_mag_heading: measure the INS heading from the foot magnetometers (needs
+            ``mag_feet``); usually with ``use_attitude=False``, the filter's attitude then
+            only starts the INS.
     """
 
     zupt: ZuptConfig = ZuptConfig(
@@ -75,8 +106,26 @@ class FusedConfig(eqx.Module):
     chain_correlation_s: Float[Array, ""] | float = 0.2
     sigma_attitude_rad: Float[Array, ""] | float = 0.03
     attitude_correlation_s: Float[Array, ""] | float = 0.5
+    sigma_mag_heading_rad: Float[Array, ""] | float = 0.02
+    mag_heading_correlation_s: Float[Array, ""] | float = 1.0
+    mag_gate_norm_uT: Float[Array, ""] | float = 2.0
+    mag_gate_dip_rad: Float[Array, ""] | float = 0.05
+    mag_gate_innovation_rad: Float[Array, ""] | float = 0.06
     use_chain: bool = eqx.field(static=True, default=True)
     use_attitude: bool = eqx.field(static=True, default=True)
+    use_mag_heading: bool = eqx.field(static=True, default=False)
+    mag_heading_reference: str = eqx.field(static=True, default="north")
+    mag_heading_stance_only: bool = eqx.field(static=True, default=False)
+    mag_reference_s: float = eqx.field(static=True, default=0.5)
+
+    def __check_init__(self):
+        if self.mag_heading_reference not in ("north", "start"):
+            raise ValueError(
+                "FusedConfig.mag_heading_reference: 'north' or 'start', got "
+                f"{self.mag_heading_reference!r}"
+            )
+        if not self.mag_reference_s > 0:
+            raise ValueError(f"FusedConfig.mag_reference_s must be > 0, got {self.mag_reference_s}")
 
 
 class FusedTrajectory(NamedTuple):
@@ -119,6 +168,34 @@ def _att_innovation(q_meas: Array, q_nom: Array) -> Array:
     return 2.0 * d[..., 1:]
 
 
+def _mag_reference(acc: Array, mag: Array, w: Array) -> tuple[Array, Array]:
+    """Each foot's field norm and dip ``(2,)``, medians over its stance samples (weight > ½),
+    the dip from the angle between the accelerometer (gravity at stance) and the field."""
+    norm = jnp.linalg.norm(mag, axis=-1)  # (T, 2)
+    cos_ = jnp.sum(acc * mag, -1) / (jnp.linalg.norm(acc, axis=-1) * norm + 1e-12)
+    dip = jnp.arcsin(jnp.clip(-cos_, -1.0, 1.0))  # below the horizontal (acc points up)
+    sel = w > 0.5
+    return (
+        jnp.nanmedian(jnp.where(sel, norm, jnp.nan), axis=0),
+        jnp.nanmedian(jnp.where(sel, dip, jnp.nan), axis=0),
+    )
+
+
+def _mag_heading(q: Array, m: Array, norm_ref: Array, dip_ref: Array, config: FusedConfig):
+    """Heading innovation (rad, about world z, wrapped) of one foot's field ``m`` (sensor frame)
+    seen through the INS attitude ``q``, and its gate weight in ``[0, 1]``."""
+    m_w = quat_rotate(q, m)
+    horiz = jnp.sqrt(m_w[0] ** 2 + m_w[1] ** 2) + 1e-12
+    # turning the attitude by δ about z turns the field's horizontal direction by δ: the
+    # innovation is the turn that brings it to north (+y)
+    innov = jnp.arctan2(m_w[0], m_w[1])
+    norm = jnp.linalg.norm(m)
+    dip = jnp.arctan2(-m_w[2], horiz)
+    k_n = (norm - norm_ref) / jnp.asarray(config.mag_gate_norm_uT, m.dtype)
+    k_d = (dip - dip_ref) / jnp.asarray(config.mag_gate_dip_rad, m.dtype)
+    return innov, jnp.exp(-0.5 * (k_n**2 + k_d**2))
+
+
 def fused_displacement(
     skeleton: Skeleton,
     q_world_segment: ArrayLike,
@@ -130,6 +207,7 @@ def fused_displacement(
     config: FusedConfig = FusedConfig(),
     q_world_sensor_feet: ArrayLike | None = None,
     sensor_offset_m: ArrayLike | None = None,
+    mag_feet: ArrayLike | None = None,
     floor_z_m: ArrayLike = 0.0,
     start_xy: ArrayLike | tuple[float, float] = (0.0, 0.0),
 ) -> FusedTrajectory:
@@ -148,6 +226,8 @@ def fused_displacement(
             set the INS's initial attitude and are its attitude measurement.
         sensor_offset_m: ``(2, 3)`` foot sensor position relative to the ankle, foot segment
             frame (m); default the ankle.
+        mag_feet: ``(T, 2, 3)`` calibrated foot magnetometers (µT, sensor frames), for
+            ``config.use_mag_heading``; any unit works, the gate's norm scale is in the same.
         floor_z_m: floor height (m); the pelvis starts with its lowest foot point on it.
         start_xy: horizontal pelvis position at the first sample (m).
 
@@ -183,6 +263,30 @@ def fused_displacement(
             )
     dt = jnp.broadcast_to(jnp.asarray(dt, dtype), (t,))
     zc = config.zupt
+    if config.use_mag_heading:
+        if mag_feet is None:
+            raise ValueError("fused_displacement: config.use_mag_heading needs mag_feet (T, 2, 3)")
+        mag = jnp.asarray(mag_feet, dtype)
+        if mag.shape != (t, 2, 3):
+            raise ValueError(
+                f"fused_displacement: mag_feet must have shape ({t}, 2, 3), got {mag.shape}"
+            )
+        mag_ref = _mag_reference(acc, mag, w)
+        if config.mag_heading_reference == "start":
+            # each foot's field heading through its starting attitude, over the still start:
+            # the INS then takes heading *changes* from its magnetometer and its absolute
+            # heading from the start (the body heading of the alignment, many units averaged)
+            t_rel = jnp.cumsum(dt) - dt[0]
+            first = (t_rel <= config.mag_reference_s).astype(dtype)[:, None]  # (T, 1)
+            m_w = quat_rotate(q_sf, mag)  # (T, 2, 3)
+            ang = jnp.arctan2(m_w[..., 0], m_w[..., 1])
+            offset = jnp.arctan2(jnp.sum(first * jnp.sin(ang), 0), jnp.sum(first * jnp.cos(ang), 0))
+        else:
+            offset = jnp.zeros((2,), dtype)
+    else:
+        mag = jnp.zeros((t, 2, 3), dtype)
+        mag_ref = (jnp.ones((2,), dtype), jnp.zeros((2,), dtype))
+        offset = jnp.zeros((2,), dtype)
 
     s = chain_foot_sensors(skeleton, q, sensor_offset_m)  # (T, 2, 3)
     rel = forward_kinematics(skeleton, q[:1], jnp.zeros((1, 3), dtype))
@@ -210,7 +314,7 @@ def fused_displacement(
 
     def step(carry, x):
         pos, vel, qn, ba, bg, P = carry
-        a_t, g_t, w_t, s_t, qm_t, dt_t = x
+        a_t, g_t, w_t, s_t, qm_t, m_t, dt_t = x
         pos, vel, qn, F2, Q2 = prop(zc, pos, vel, qn, ba, bg, a_t, g_t, dt_t)
         F = jax.scipy.linalg.block_diag(F2[0], F2[1])
         Q = jax.scipy.linalg.block_diag(Q2[0], Q2[1])
@@ -231,6 +335,23 @@ def fused_displacement(
                 dx, P = kalman_update(
                     P, dx, H_th[i], _att_innovation(qm_t[i], qn[i]), eye3 * r_att, True
                 )
+        if config.use_mag_heading:
+            tau = jnp.asarray(config.mag_heading_correlation_s, dtype)
+            r_m = jnp.asarray(config.sigma_mag_heading_rad, dtype) ** 2 * tau / dt_t
+            for i in range(2):
+                # the nominal attitude with the corrections so far (tilt from this sample's ZUPT)
+                q_i = quat_mul(quat_exp(dx[N_ERR * i + 6 : N_ERR * i + 9]), qn[i])
+                innov, gate = _mag_heading(q_i, m_t[i], mag_ref[0][i], mag_ref[1][i], config)
+                innov = jnp.arctan2(jnp.sin(innov - offset[i]), jnp.cos(innov - offset[i]))
+                if config.mag_heading_stance_only:
+                    gate = gate * w_t[i]
+                c_in = jnp.asarray(config.mag_gate_innovation_rad, dtype)
+                c_safe = jnp.where(c_in > 0, c_in, 1.0)
+                gate = jnp.where(c_in > 0, gate / (1.0 + (innov / c_safe) ** 2), gate)
+                act, r = soft_noise(1.0, gate, dtype)
+                dx, P = kalman_update(
+                    P, dx, H_th[i][2:3], innov[None] + H_th[i][2:3] @ dx, (r_m * r)[None, None], act
+                )
         if config.use_chain:
             tau = jnp.asarray(config.chain_correlation_s, dtype)
             r_ch = jnp.asarray(config.sigma_chain_m, dtype) ** 2 * tau / dt_t
@@ -246,7 +367,7 @@ def fused_displacement(
         return (pos, vel, qn, ba, bg, P), (pos, jnp.sqrt(jnp.maximum(var, 0.0)), ba)
 
     carry0 = (p0, z23, q_sf[0], z23, z23, P0)
-    _, (feet, std, bias) = jax.lax.scan(step, carry0, (acc, gyr, w, s, q_sf, dt))
+    _, (feet, std, bias) = jax.lax.scan(step, carry0, (acc, gyr, w, s, q_sf, mag, dt))
     # pelvis from each foot, inverse-variance weighted on the horizontal position variance
     var_h = std[..., 0] ** 2 + std[..., 1] ** 2 + jnp.asarray(1e-8, dtype)  # (T, 2)
     wt = (1.0 / var_h) / jnp.sum(1.0 / var_h, axis=1, keepdims=True)
