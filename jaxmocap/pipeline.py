@@ -108,8 +108,18 @@ class ProcessConfig(eqx.Module):
             ``"standing"`` (segments vertical in the standing pose, as aligned).
         standing_s: length of the still standing period at the start (s).
         flat_ground: level walking (anchors on the floor plane).
+        foot_heading: what holds the heading of the fused method's foot INS:
+            ``"filter"`` (the orientation filter's foot attitude, the body heading of the
+            alignment), ``"magnetometer"`` (each foot's magnetometer through the INS's own,
+            ZUPT-held tilt: free of the heading error a complementary filter takes from the
+            walker's acceleration, but only as good as the magnetometer's alignment to the
+            inertial axes) or ``"auto"`` (default: ``"magnetometer"`` where the sidecar says
+            both feet's magnetometers were calibrated with an alignment,
+            ``calibration[foot]["mag_aligned"]``, as
+            :func:`jaxmocap.calibrate.apply_calibration` records it; else ``"filter"``).
         zupt: foot INS noise parameters (foot-only trials).
-        fused: parameters of the fused method (its own foot INS parameters included).
+        fused: parameters of the fused method (its own foot INS parameters included; its
+            heading switches are set from ``foot_heading``).
     """
 
     orientation: Any = VqfConfig()
@@ -125,6 +135,7 @@ class ProcessConfig(eqx.Module):
     knee_zero: str = eqx.field(static=True, default="floor")
     standing_s: float = eqx.field(static=True, default=1.0)
     flat_ground: bool = eqx.field(static=True, default=True)
+    foot_heading: str = eqx.field(static=True, default="auto")
     zupt: ZuptConfig = ZuptConfig()
     fused: FusedConfig = FusedConfig()
 
@@ -146,6 +157,11 @@ class ProcessConfig(eqx.Module):
         if self.long_axis not in ("standing", "joint_centres"):
             raise ValueError(
                 f"ProcessConfig.long_axis: 'standing' or 'joint_centres', got {self.long_axis!r}"
+            )
+        if self.foot_heading not in ("auto", "filter", "magnetometer"):
+            raise ValueError(
+                "ProcessConfig.foot_heading: 'auto', 'filter' or 'magnetometer', got "
+                f"{self.foot_heading!r}"
             )
         if self.support not in ("chain", "stance"):
             raise ValueError(f"ProcessConfig.support: 'chain' or 'stance', got {self.support!r}")
@@ -492,11 +508,24 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
         offsets = trial.meta.get("sensor_offset_m") or {}
         off = np.array([offsets.get(f, [0.0, 0.0, 0.0]) for f in ("foot_l", "foot_r")], float)
         fargs = (sk, q_wg, acc[:, ifeet], gyr[:, ifeet], zv.astype(float), dt)
+        mag_feet = None if mag is None else mag[:, ifeet]
+        fused_cfg = _foot_heading_config(config, trial, mag_feet is not None, warnings)
         for name, fcfg in (
-            ("fused", config.fused),
-            ("zupt", dataclasses.replace(config.fused, use_chain=False, use_attitude=False)),
+            ("fused", fused_cfg),
+            (
+                "zupt",
+                dataclasses.replace(
+                    config.fused, use_chain=False, use_attitude=False, use_mag_heading=False
+                ),
+            ),
         ):
-            fu = _fused_jit(*fargs, config=fcfg, q_world_sensor_feet=q_ws_feet, sensor_offset_m=off)
+            fu = _fused_jit(
+                *fargs,
+                config=fcfg,
+                q_world_sensor_feet=q_ws_feet,
+                sensor_offset_m=off,
+                mag_feet=mag_feet if fcfg.use_mag_heading else None,
+            )
             displacements[name] = np.asarray(fu.pelvis_m)
         displacements["signed"] = np.asarray(signed_displacement(sk, q_wg, support))
         displacements["paper"] = np.asarray(paper_displacement(sk, q_wg, support, mode="printed"))
@@ -539,6 +568,29 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
         summary=summ,
         warnings=tuple(warnings),
     )
+
+
+def _foot_heading_config(
+    config: ProcessConfig, trial: Trial, has_mag: bool, warnings: list[str]
+) -> FusedConfig:
+    """The fused method's heading switches from ``config.foot_heading`` (see there)."""
+    cal = trial.meta.get("calibration") or {}
+    aligned = all(bool((cal.get(f) or {}).get("mag_aligned")) for f in ("foot_l", "foot_r"))
+    mode = config.foot_heading
+    if mode == "auto":
+        mode = "magnetometer" if has_mag and aligned else "filter"
+    if mode == "magnetometer" and not has_mag:
+        warnings.append("foot_heading='magnetometer' without magnetometers: filter heading used")
+        mode = "filter"
+    if mode == "magnetometer":
+        if not aligned:
+            warnings.append(
+                "foot_heading='magnetometer' with foot magnetometers not aligned to their "
+                "inertial axes (no calibration record with an alignment applied): the heading "
+                "carries each unit's magnetometer misalignment"
+            )
+        return dataclasses.replace(config.fused, use_mag_heading=True, use_attitude=False)
+    return dataclasses.replace(config.fused, use_mag_heading=False)
 
 
 def _stride_lengths(feet: np.ndarray | None, contact: np.ndarray | None, t: np.ndarray) -> dict:

@@ -107,3 +107,33 @@ def test_bad_config_and_input_errors(walk):
     tr = Trial.from_arrays(walk.time_s, {"wrist": walk.sensors["foot_l"]})
     with pytest.raises(ValueError, match="no sensors of the lower-body placements"):
         process(tr)
+
+
+def test_foot_heading_choice():
+    """``foot_heading="auto"`` takes the foot magnetometers only where the sidecar says both
+    were calibrated with an alignment (as ``apply_calibration`` records it)."""
+    from types import SimpleNamespace
+
+    from jaxmocap.pipeline import _foot_heading_config
+
+    aligned = {f: {"parts": ["mag"], "mag_aligned": True} for f in ("foot_l", "foot_r")}
+    half = {"foot_l": {"mag_aligned": True}, "foot_r": {"mag_aligned": False}}
+    cases = [
+        ("auto", aligned, True, True, 0),
+        ("auto", half, True, False, 0),
+        ("auto", {}, True, False, 0),
+        ("auto", aligned, False, False, 0),
+        ("magnetometer", {}, True, True, 1),  # forced: allowed, with a warning
+        ("magnetometer", aligned, False, False, 1),  # no magnetometer: filter, warned
+        ("filter", aligned, True, False, 0),
+    ]
+    for mode, cal, has_mag, want_mag, n_warn in cases:
+        w: list[str] = []
+        cfg = _foot_heading_config(
+            ProcessConfig(foot_heading=mode), SimpleNamespace(meta={"calibration": cal}), has_mag, w
+        )
+        assert cfg.use_mag_heading is want_mag, (mode, cal, has_mag)
+        assert cfg.use_attitude is (not want_mag)
+        assert len(w) == n_warn, (mode, w)
+    with pytest.raises(ValueError, match="foot_heading"):
+        ProcessConfig(foot_heading="compass")
