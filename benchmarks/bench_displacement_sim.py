@@ -23,7 +23,14 @@ same unit errors; the fitted, not the true, calibration is applied), ``9D_defaul
 ``9D_calibrated_pelvis_heading`` (calibrated, body heading from the pelvis unit, the previous
 default), ``9D_calibrated_joint_centres`` (calibrated, thigh and shank long axes through the
 joint centres by the alignment's acceleration constraint instead of vertical in standing, no
-knee zero from the floor) and ``6D`` (no magnetometer).
+knee zero from the floor), ``6D`` (no magnetometer), ``9D_full_calibration`` (every unit
+calibrated as a careful user does before the walks, each part fitted, no truth used: a
+simulated Ferraris session of each unit for accelerometer bias/scale/misalignment and
+gyroscope scale/misalignment, the magnetometer ellipsoid on the tumble sweep and then its
+alignment to the gyroscope axes, ``jaxmocap.calibrate.fit_mag_alignment``; the records applied
+with ``apply_calibration``, so the pipeline's ``foot_heading="auto"`` takes each foot INS's
+heading from its own magnetometer) and ``9D_full_calibration_filter_heading`` (the same
+units, the fused foot INS held in heading by the orientation filter as in the other configs).
 
 A diagnosis table (one walk per tester, straight) isolates the error sources with the truth:
 true vs estimated segment orientations, reference vs detected contacts.
@@ -189,6 +196,158 @@ def calibrate_trial(trial: Trial, sk, noise: str, seed: int, rate_hz: float) -> 
     ), info
 
 
+def _quat(axis: str, angle: float) -> np.ndarray:
+    h = 0.5 * angle
+    q = np.zeros(4)
+    q[0] = np.cos(h)
+    q["xyz".index(axis) + 1] = np.sin(h)
+    return q
+
+
+def _ferraris_motion(
+    q_segment_sensor: np.ndarray, hold_s: float = 3.0, move_s: float = 2.0, turn_s: float = 6.0
+) -> tuple[KinematicMotion, dict[str, tuple[int, int]], float]:
+    """A Ferraris session for one unit (its own axes up and down, then one positive turn
+    about each axis, held still before and after), as the whole body rigidly placed so that
+    this unit's *sensor* frame (its true mounting ``q_segment_sensor``) takes each pose: what
+    a user does with the unit taken off the body and turned on a table or cube.
+
+    Returns ``(motion at 400 Hz, sections (start, end) at 100 Hz, duration)``."""
+    rate = 400.0
+    poses = {  # q_world_sensor of each static pose (the named axis up / down)
+        "x_p": _quat("y", -np.pi / 2),
+        "x_a": _quat("y", np.pi / 2),
+        "y_p": _quat("x", np.pi / 2),
+        "y_a": _quat("x", -np.pi / 2),
+        "z_p": np.array([1.0, 0.0, 0.0, 0.0]),
+        "z_a": _quat("x", np.pi),
+    }
+    seq_q: list[np.ndarray] = []
+    sections: dict[str, tuple[float, float]] = {}
+    t_now = 0.0
+
+    def add(qs):
+        nonlocal t_now
+        seq_q.append(qs)
+        t_now += qs.shape[0] / rate
+
+    def hold(q, dur):
+        add(np.repeat(q[None], int(dur * rate), 0))
+
+    def move(q0, q1, dur):
+        u = np.arange(int(dur * rate)) / (dur * rate)
+        s_ = 0.5 - 0.5 * np.cos(np.pi * u)
+        add(np.asarray(jaxmocap.quat_slerp(q0, q1, s_)))
+
+    prev = poses["z_p"]
+    for name, q in poses.items():
+        move(prev, q, move_s)
+        a = t_now
+        hold(q, hold_s)
+        sections[name] = (a + 0.5, t_now - 0.5)
+        prev = q
+    for axis, start in (("x", "x_p"), ("y", "y_p"), ("z", "z_p")):
+        q = poses[start]
+        move(prev, q, move_s)
+        a = t_now
+        hold(q, 1.0)
+        u = np.arange(int(turn_s * rate)) / (turn_s * rate)
+        phi = 2 * np.pi * (u - np.sin(2 * np.pi * u) / (2 * np.pi))  # smooth 0 -> 2 pi
+        add(np.stack([np.asarray(jaxmocap.quat_mul(_quat("z", f), q)) for f in phi]))
+        hold(q, 1.0)
+        sections[f"{axis}_rot"] = (a + 0.5, t_now - 0.5)
+        prev = q
+    q_ws = np.concatenate(seq_q, 0)
+    q_seg = np.asarray(jaxmocap.quat_mul(q_ws, jaxmocap.quat_conj(q_segment_sensor)[None]))
+    t = np.arange(q_ws.shape[0]) / rate
+    q7 = np.repeat(q_seg[:, None], len(PLACEMENTS), axis=1)
+    pos = np.tile([0.0, 0.0, 1.5], (t.size, 1))
+    sec100 = {k: (int(np.ceil(a * 100)), int(b * 100)) for k, (a, b) in sections.items()}
+    return KinematicMotion(t, pos, q7, None), sec100, float(t[-1])
+
+
+def full_calibrate_trial(trial: Trial, sk, noise: str, seed: int, rate_hz: float) -> tuple:
+    """Every unit calibrated as a careful user does before the walks, each step fitted (no
+    truth used): Ferraris (six poses + three turns, :func:`jaxmocap.calibrate.
+    ferraris_calibrate`) for accelerometer bias/scale/misalignment and gyroscope
+    scale/misalignment; the magnetometer ellipsoid on the tumble sweep, then its alignment
+    to the gyroscope axes (:func:`jaxmocap.calibrate.fit_mag_alignment`) on the same sweep;
+    the gyroscope bias again from the walk's standing second (it changes between power-ups)."""
+    model = sensor_model(noise).without("mag_disturbance")
+    sweep = cached(
+        {"what": "sweep", "noise": noise, "skeleton": _sk_key(sk), "seed": seed, "rate": rate_hz},
+        simulate_motion,
+        sk,
+        _tumble_motion(),
+        model,
+        rate_hz,
+        seed,
+    )
+    n_stand = int(0.8 * rate_hz)
+    records, info = {}, {}
+    for p in PLACEMENTS:
+        q_ss = np.asarray(trial.meta["sensor_to_segment"][p], float)
+        motion, sections, _ = _ferraris_motion(q_ss)
+        sess = cached(
+            {"what": "ferraris", "unit": p, "noise": noise, "skeleton": _sk_key(sk),
+             "seed": seed, "rate": rate_hz, "q": q_ss.round(9).tolist(), "v": 1},
+            simulate_motion, sk, motion, model, rate_hz, seed,
+        )  # fmt: skip
+        su = sess.sensors[p]
+        labels = calibrate.section_labels(sess.n_samples, sections)
+        fr = calibrate.ferraris_calibrate(np.asarray(su.acc), np.asarray(su.gyr), labels, rate_hz)
+        acal, gcal = fr.acc_calibration(), fr.gyr_calibration()
+
+        def fix(s, acal=acal, gcal=gcal):
+            a = np.asarray(calibrate.apply_acc(acal, np.asarray(s.acc)))
+            g = np.asarray(calibrate.apply_gyr(gcal, np.asarray(s.gyr), a))
+            return a, g
+
+        a_sw, g_sw = fix(sweep.sensors[p])
+        fit = calibrate.fit_magnetometer(np.asarray(sweep.sensors[p].mag))
+        m_sw = np.asarray(calibrate.apply_mag(fit.calibration, np.asarray(sweep.sensors[p].mag)))
+        al = calibrate.fit_mag_alignment(g_sw, m_sw, rate_hz)
+        records[p] = calibrate.SensorRecord.create(
+            p, acc=acal, gyr=gcal, mag=calibrate.with_alignment(fit.calibration, al)
+        )
+        true_sc = np.asarray(trial.meta["simulator"]["sensor_errors"]["acc_scale"][p])
+        info[p] = {
+            "acc_matrix_error": float(
+                np.max(np.abs(np.asarray(acal.matrix) @ true_sc - np.eye(3)))
+            ),
+            "acc_bias_error_m_s2": float(
+                np.linalg.norm(
+                    np.asarray(acal.bias)
+                    - np.asarray(trial.meta["simulator"]["sensor_errors"]["acc_bias"][p])
+                )
+            ),
+            "gyr_matrix_error": float(
+                np.max(
+                    np.abs(
+                        np.asarray(gcal.matrix)
+                        @ np.asarray(trial.meta["simulator"]["sensor_errors"]["gyr_scale"][p])
+                        - np.eye(3)
+                    )
+                )
+            ),
+            "mag_alignment_deg": float(np.rad2deg(np.linalg.norm(np.asarray(al.rotvec_rad)))),
+            "mag_alignment_rms_uT": [float(al.rms_residual_identity), float(al.rms_residual)],
+        }
+    # the records applied as a user applies them (the sidecar then says the magnetometers
+    # are aligned, and the pipeline's foot heading follows), then the power-up gyro bias
+    done = calibrate.apply_calibration(trial, records)
+    sensors = {}
+    for p, s in done.sensors.items():
+        gyr = np.asarray(s.gyr)
+        sensors[p] = {
+            "acc": np.asarray(s.acc),
+            "gyr": gyr - gyr[:n_stand].mean(axis=0),
+            "mag": np.asarray(s.mag),
+        }
+    ref = {k: np.asarray(v) for k, v in trial.reference.items()}
+    return Trial.from_arrays(np.asarray(trial.time_s), sensors, reference=ref, meta=done.meta), info
+
+
 def _cut(trial: Trial, n: int) -> Trial:
     """The first ``n`` samples of a trial (all sensors, references and metadata)."""
     return Trial.from_arrays(
@@ -312,6 +471,8 @@ def main() -> None:
             long_axis="joint_centres", knee_zero="standing"
         ),
         "6D": ProcessConfig(orientation=dataclasses.replace(VqfConfig(), use_mag=False)),
+        "9D_full_calibration": ProcessConfig(),
+        "9D_full_calibration_filter_heading": ProcessConfig(foot_heading="filter"),
     }
     rows = []
     diag_rows = []
@@ -343,7 +504,12 @@ def main() -> None:
                 calibrate_trial,
                 *(trial, sk, args.noise, seed + 100 * rep, args.rate_hz),
             )
-            cal_info.append(info)
+            full, full_info = cached(
+                {**key, "what": "fully calibrated walk", "v": 2},
+                full_calibrate_trial,
+                *(trial, sk, args.noise, seed + 100 * rep, args.rate_hz),
+            )
+            cal_info.append({"calibrated": info, "full_calibration": full_info})
             inputs = {
                 "9D": trial,
                 "9D_calibrated": cal,
@@ -351,6 +517,8 @@ def main() -> None:
                 "9D_calibrated_pelvis_heading": cal,
                 "9D_calibrated_joint_centres": cal,
                 "6D": trial,
+                "9D_full_calibration": full,
+                "9D_full_calibration_filter_heading": full,
             }
             for cname, cfg in configs.items():
                 t0 = time.perf_counter()
@@ -556,13 +724,24 @@ def main() -> None:
                     f"{m['pelvis_heading_err_standing_deg']:+.2f} | "
                     f"{m['heading_err_walking_deg']:+.2f} | {m['knee_zero_deg']:+.2f} |"
                 )
-    hi = [v["hard_iron_error_uT"] for c in cal_info for v in c.values()]
-    bg = [v["gyr_bias_error_dps"] for c in cal_info for v in c.values()]
+    hi = [v["hard_iron_error_uT"] for c in cal_info for v in c["calibrated"].values()]
+    bg = [v["gyr_bias_error_dps"] for c in cal_info for v in c["calibrated"].values()]
+    fc = [v for c in cal_info for v in c["full_calibration"].values()]
+    am = [v["acc_matrix_error"] for v in fc]
+    gm = [v["gyr_matrix_error"] for v in fc]
+    ab = [v["acc_bias_error_m_s2"] for v in fc]
+    ma = [v["mag_alignment_deg"] for v in fc]
     lines += [
         "",
         f"Calibration quality over all units and trials: hard-iron error after the fit "
         f"median {np.median(hi):.2f} µT (max {np.max(hi):.2f}); gyroscope bias error after the "
-        f"standing estimate median {np.median(bg):.3f} °/s (max {np.max(bg):.3f}).",
+        f"standing estimate median {np.median(bg):.3f} °/s (max {np.max(bg):.3f}). Full "
+        f"calibration (Ferraris, fitted vs true): accelerometer matrix error max|A S - I| "
+        f"median {np.median(am):.1e} (max {np.max(am):.1e}), bias error median "
+        f"{np.median(ab) * 1000:.1f} mm/s² (max {np.max(ab) * 1000:.1f}); gyroscope matrix "
+        f"error median {np.median(gm):.1e} (max {np.max(gm):.1e}); magnetometer alignment "
+        f"found {np.median(ma):.2f}° median (max {np.max(ma):.2f}°), the rotation an "
+        "ellipsoid fit leaves.",
     ]
     (OUT / f"{name}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
