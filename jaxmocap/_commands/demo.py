@@ -15,7 +15,9 @@ def register(sub) -> None:
         help="simulate a straight walk and a circle, process them, print the errors",
         description=(
             "Simulates a 50 m straight walk and a walk once around a circle with the MuJoCo "
-            "simulator (MPU6050-like sensor errors), runs the whole pipeline on each and prints "
+            "simulator (MPU6050-like sensor errors), calibrates the units from simulated "
+            "calibration sessions (Ferraris poses and turns, magnetometer tumble; "
+            "--calibration none skips it), runs the whole pipeline on each and prints "
             "trajectory errors of every displacement method beside the paper's numbers."
         ),
     )
@@ -24,6 +26,13 @@ def register(sub) -> None:
     p.add_argument("--noise", choices=("ideal", "mpu6050", "noisy"), default="mpu6050")
     p.add_argument("--rate-hz", type=float, default=100.0)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--calibration",
+        choices=("full", "none"),
+        default="full",
+        help="full: every unit calibrated from simulated sessions before the walk (records "
+        "applied as a user applies them); none: raw units",
+    )
     p.add_argument("--out", type=Path, default=Path("jaxmocap-demo"), help="output folder")
     p.set_defaults(func=run)
 
@@ -33,9 +42,10 @@ def run(args: argparse.Namespace) -> int:
 
     from .._evaluate import trajectory_errors
     from .._skeleton import default_skeleton
+    from ..calibrate import apply_calibration
     from ..io import write_trial
     from ..pipeline import ProcessConfig, process, write_results
-    from ..sim import simulate_walk
+    from ..sim import simulate_calibration, simulate_walk
     from ..sim._gait import GaitParams
     from ..sim._routes import circle, straight
 
@@ -47,6 +57,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"simulating {name} walk ...", flush=True)
         trial = simulate_walk(sk, GaitParams(), route, args.noise, args.rate_hz, args.seed)
         write_trial(trial, args.out / f"{name}.parquet")
+        if args.calibration == "full" and args.noise != "ideal":
+            print(
+                "  calibrating the units (simulated Ferraris sessions and tumble) ...", flush=True
+            )
+            records, _ = simulate_calibration(
+                sk, trial.meta["sensor_to_segment"], args.noise, args.rate_hz, args.seed
+            )
+            trial = apply_calibration(trial, records)
         result = process(trial, ProcessConfig())
         ref = np.asarray(trial.reference["pelvis_m"])
         write_results(result, args.out / f"{name}_results.csv")
