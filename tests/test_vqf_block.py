@@ -57,6 +57,23 @@ def test_cohort_scan_equals_step_form_float64(k):
         )
 
 
+def test_chunks_of_the_cohort_scan_change_nothing():
+    """The cohort scan runs in chunks of whole blocks: 166 blocks in chunks of at most 7 (no
+    divisor: 23 chunks and a shorter last one), then a partial block, equal to one chunk, with
+    intervals of their own per sequence. ("q" is "all" without the other outputs.)"""
+    from jaxmocap.orientation._vqf_block import vqf_scan_blocks
+
+    cfg = ori.VqfConfig(correction_every=3)
+    acc, gyr, mag = (jnp.asarray(x[:499]) for x in cohort())
+    dts = jnp.asarray(DT * np.random.default_rng(4).uniform(0.7, 1.3, acc.shape[:2]))
+    for mode in ("all", "last"):
+        one = vqf_scan_blocks(cfg, acc, gyr, mag, dts, mode, 1000)
+        got = vqf_scan_blocks(cfg, acc, gyr, mag, dts, mode, 7)
+        for a, b in zip(jax.tree.leaves(got), jax.tree.leaves(one)):
+            assert a.shape == b.shape and a.dtype == b.dtype, mode
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-12, err_msg=mode)
+
+
 def test_cohort_scan_six_axis_shared_interval_and_exact_blocks():
     cfg = ori.VqfConfig(correction_every=5, use_mag=False, motion_bias=False)
     acc, gyr, _ = cohort()  # 500 samples: exactly 100 blocks

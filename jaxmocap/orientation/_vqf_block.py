@@ -260,7 +260,13 @@ def _chunk_blocks(n_full: int, most: int = _CHUNK_BLOCKS) -> int:
 
 @eqx.filter_jit
 def vqf_scan_blocks(
-    config: VqfConfig, acc: Array, gyr: Array, mag: Array | None, dt: Array, outputs: str
+    config: VqfConfig,
+    acc: Array,
+    gyr: Array,
+    mag: Array | None,
+    dt: Array,
+    outputs: str,
+    chunk_blocks: int = _CHUNK_BLOCKS,
 ):
     """``run_batched`` for ``VqfConfig(correction_every=K > 1)``, in chunks of whole blocks:
     for each chunk, the block summaries of all its blocks and sequences in one vectorised
@@ -290,7 +296,6 @@ def vqf_scan_blocks(
     use_mag = config.use_mag
     shared = dt.ndim == 1
     keep = outputs != "last"
-    n_r = 10 if outputs == "all" else 4  # output rows: q (4), bias (3), rest, mag_dist, pad
 
     first = ImuSample(
         acc[0], gyr[0], None if mag is None else mag[0], jnp.broadcast_to(dt[0], (n_b,))
@@ -312,24 +317,22 @@ def vqf_scan_blocks(
         neg = q[0] < 0.0
         return jb, [jnp.where(neg, -x, x) for x in q]
 
-    def out_rows(o: dict[str, Any], q: Vec) -> list[Array]:
-        rows = list(q)
-        if outputs == "all":
-            flag = lambda v: jnp.where(v, 1.0, 0.0).astype(dtype)  # noqa: E731
-            mag_dist = o["mag_dist"] if use_mag else jnp.zeros_like(o["rest"])
-            rows += list(o["bias"]) + [flag(o["rest"]), flag(mag_dist)]
-            rows += [jnp.zeros_like(rows[0])] * (n_r - len(rows))
-        return rows
+    def out_arrays(per: list[dict[str, Any]], axis: int) -> tuple[Array, ...]:
+        """Per-sample outputs (a list of ``_output``-like dicts of ``(..., B)`` rows) stacked
+        along ``axis``: ``(q,)`` or ``(q, bias, rest, mag_dist)``, components last."""
+        q = jnp.stack([jnp.stack(o["q"], -1) for o in per], axis)
+        if outputs == "q":
+            return (q,)
+        bias = jnp.stack([jnp.stack(o["bias"], -1) for o in per], axis)
+        rest = jnp.stack([o["rest"] for o in per], axis)
+        mag_dist = jnp.stack([o["mag_dist"] for o in per], axis)
+        return q, bias, rest, mag_dist
 
-    def chunk(sp, x, d, n_blk):
-        """``n_blk`` whole blocks from the packed state ``sp``: ``x`` ``(n_blk·K, B, S)``
-        samples (acc, gyr, mag side by side), ``d`` ``(n_blk·K,)`` or ``(n_blk·K, B)``.
-        Returns the packed state after them and their ``(n_blk·K, B, R)`` output rows."""
-        # (K, n_blk, B) rows: sample-in-block first
-        xt = jnp.transpose(x.reshape(n_blk, k_blk, n_b, x.shape[-1]), (3, 1, 0, 2))
-        rows = [xt[i] for i in range(x.shape[-1])]
-        d_k = jnp.swapaxes(d.reshape((n_blk, k_blk) + d.shape[1:]), 0, 1)
-        d_k = d_k[..., None] if shared else d_k  # (K, n_blk, 1 or B)
+    def chunk(sp, xt, d_k, n_blk):
+        """``n_blk`` whole blocks from the packed state ``sp``, their samples as
+        :func:`prepare` gives them. Returns the packed state after them and their outputs
+        (:func:`out_arrays`, ``(n_blk·K, B, ...)``)."""
+        rows = [xt[i] for i in range(xt.shape[0])]
 
         # a scan over the K samples of a block, each step vectorised over all blocks and
         # sequences (a Python loop would let XLA fuse the K-step chain of quaternion products
@@ -367,66 +370,85 @@ def vqf_scan_blocks(
             s = _unpack_rows(sp, s_def, s_like)
             a_m, g_m, b = _unpack(bp, blk_def, blk_bool)
             dd, kk = _unpack(kp, k_def, k_bool)
-            pre = jnp.stack(_out_rows(s, use_mag)).astype(dtype) if keep else None
-            s = _update(config, kk, s, a_m, g_m, None, dd, b)
+            s_new = _update(config, kk, s, a_m, g_m, None, dd, b)
+            rows = None
+            if keep:
+                # what the block's outputs need, row by row (each row its own vectorised
+                # kernel; stacked here, every element of the stack would be computed apart)
+                o = _output(config, s_new)
+                rows = {"prefix": prefix_of(s), "bias": s["bias"], "post": o["q"]}
+                if outputs == "all":
+                    mag_dist = s["mag_dist"] if use_mag else jnp.zeros_like(s["rest"])
+                    rows.update(rest=s["rest"], mag_dist=mag_dist, post_all=dict(o, q=None))
             nxt = at(jnp.minimum(i + 1, n_blk - 1))
-            return (_pack_rows(jax.tree.leaves(s), dtype), nxt), pre
+            return (_pack_rows(jax.tree.leaves(s_new), dtype), nxt), rows
 
-        (sp_end, _), pres = lax.scan(body, (sp, at(0)), jnp.arange(n_blk))
+        (sp_end, _), rows = lax.scan(body, (sp, at(0)), jnp.arange(n_blk))
         if not keep:
             return sp_end, None
-        # block i's samples 0..K-2 from the state before block i, K-1 from the state after
-        s_end = _unpack_rows(sp_end, s_def, s_like)
-        pre = _rows_state(jnp.moveaxis(pres, 1, 0))  # rows (n_blk, B)
-        post_rows = jnp.concatenate([pres[1:], jnp.stack(_out_rows(s_end, use_mag))[None]], 0)
-        post = _rows_state(jnp.moveaxis(post_rows.astype(dtype), 1, 0))
+        # block i's samples 0..K-2 from the state before block i, K-1 from the state after;
+        # a scan again, so that its outputs are materialised rows
         assert c_k is not None
-        # a scan again: its outputs are materialised rows (fused into the interleaving below,
-        # the whole chain would be evaluated for every output element: measured 6x slower)
-        prefix = prefix_of(pre)
 
         def partial(jb, cd):
-            return pre_q(prefix, pre["bias"], jb, *cd)
+            return pre_q(rows["prefix"], rows["bias"], jb, *cd)
 
         jb0 = [jnp.zeros((n_blk, n_b), dtype)] * 3
         _, q_part = lax.scan(partial, jb0, (c_k, d_k[: k_blk - 1]))
-        qs = [[q[j] for q in q_part] for j in range(k_blk - 1)]
-        o_last = _output(config, post)
-        per = [out_rows(pre, q) for q in qs] + [out_rows(o_last, o_last["q"])]
-        # (K, R) lists of (n_blk, B) -> (n_blk, K, B, R) -> (n_blk·K, B, R)
-        y = jnp.stack([jnp.stack(r, -1) for r in per], 1)
-        return sp_end, y.reshape((n_blk * k_blk, n_b, n_r))
+        if outputs == "all":
+            pre_o = {"bias": rows["bias"], "rest": rows["rest"], "mag_dist": rows["mag_dist"]}
+            last = dict(rows["post_all"], q=rows["post"])
+        else:
+            pre_o, last = {}, {"q": rows["post"]}
+        per = [dict(pre_o, q=[q[j] for q in q_part]) for j in range(k_blk - 1)]
+        # lists of (n_blk, B) rows -> (n_blk, K, B, ...) -> (n_blk·K, B, ...)
+        ys = out_arrays(per + [last], 1)
+        return sp_end, tuple(y.reshape((n_blk * k_blk,) + y.shape[2:]) for y in ys)
 
     sensors = [v for v in (acc, gyr, mag if use_mag else None) if v is not None]
 
-    def window(t0, n):
-        """Samples ``t0 .. t0 + n - 1`` of all sensors side by side, ``(n, B, 3·sensors)``
-        (a copy of the window only: the whole input is never concatenated)."""
-        return jnp.concatenate([lax.dynamic_slice_in_dim(v, t0, n) for v in sensors], -1)
+    def prepare(t0, n_blk):
+        """Samples ``t0 .. t0 + n_blk·K - 1`` as ``(S, K, n_blk, B)`` component rows (acc,
+        gyr, mag; sample-in-block second) and ``(K, n_blk, 1 or B)`` intervals: a copy of the
+        window only (never of the whole input), made by one fusion where its result is carried
+        (its consumers then take contiguous slices; fused into them, each of the S rows
+        re-read the interleaved window: measured ~10 ns per sample)."""
+        n = n_blk * k_blk
+        x = jnp.concatenate([lax.dynamic_slice_in_dim(v, t0, n) for v in sensors], -1)
+        xt = jnp.transpose(x.reshape(n_blk, k_blk, n_b, x.shape[-1]), (3, 1, 0, 2))
+        d = lax.dynamic_slice_in_dim(dt, t0, n)
+        d_k = jnp.swapaxes(d.reshape((n_blk, k_blk) + d.shape[1:]), 0, 1)
+        return xt, (d_k[..., None] if shared else d_k)
 
-    c_blk = _chunk_blocks(n_full)
+    c_blk = _chunk_blocks(n_full, chunk_blocks)
     n_ch, r_blk = divmod(n_full, c_blk)
+    n_c = c_blk * k_blk
     sp = _pack_rows(s_leaves, dtype)
-    out = jnp.zeros((n_t, n_b, n_r), dtype) if keep else None
+    out = None  # the outputs, written chunk by chunk in place
+    if keep:
+        out = [jnp.zeros((n_t, n_b, 4), dtype)]
+        if outputs == "all":
+            out += [jnp.zeros((n_t, n_b, 3), dtype)] + [jnp.zeros((n_t, n_b), bool)] * 2
+
+    def put(out, ys, t0):
+        return [lax.dynamic_update_slice_in_dim(o, y, t0, 0) for o, y in zip(out, ys)]
+
     if n_ch > 0:
-        n_c = c_blk * k_blk
-
+        # as in the block scan: chunk ch's samples come through the carry, prepared by ch - 1
         def outer(carry, ch):
-            sp, out = carry
-            t0 = ch * n_c
-            x = window(t0, n_c)
-            d = lax.dynamic_slice_in_dim(dt, t0, n_c)
-            sp, y = chunk(sp, x, d, c_blk)
-            if keep:
-                out = lax.dynamic_update_slice_in_dim(out, y, t0, 0)
-            return (sp, out), None
+            sp, out, (xt, d_k) = carry
+            sp, ys = chunk(sp, xt, d_k, c_blk)
+            if out is not None:
+                out = put(out, ys, ch * n_c)
+            nxt = prepare(jnp.minimum(ch + 1, n_ch - 1) * n_c, c_blk)
+            return (sp, out, nxt), None
 
-        (sp, out), _ = lax.scan(outer, (sp, out), jnp.arange(n_ch))
-    t0 = n_ch * c_blk * k_blk
+        (sp, out, _), _ = lax.scan(outer, (sp, out, prepare(0, c_blk)), jnp.arange(n_ch))
+    t0 = n_ch * n_c
     if r_blk > 0:  # a last, shorter chunk
-        sp, y = chunk(sp, window(t0, r_blk * k_blk), dt[t0 : t0 + r_blk * k_blk], r_blk)
-        if keep:
-            out = lax.dynamic_update_slice_in_dim(out, y, t0, 0)
+        sp, ys = chunk(sp, *prepare(t0, r_blk), r_blk)
+        if out is not None:
+            out = put(out, ys, t0)
         t0 += r_blk * k_blk
     s_end = _unpack_rows(sp, s_def, s_like)
 
@@ -452,17 +474,12 @@ def vqf_scan_blocks(
         )
     assert out is not None
     if n_rem > 0:
-        prefix, jb, ys = prefix_of(s_end), [jnp.zeros_like(s_end["delta"])] * 3, []
+        prefix, jb, per = prefix_of(s_end), [jnp.zeros_like(s_end["delta"])] * 3, []
+        mag_dist = s_end["mag_dist"] if use_mag else jnp.zeros_like(s_end["rest"])
         for dq, d in zip(c_j, d_j):
             jb, q = pre_q(prefix, s_end["bias"], jb, dq, d)
-            ys.append(jnp.stack(out_rows(s_end, q), -1))
-        y = jnp.stack(ys)
-        out = lax.dynamic_update_slice_in_dim(out, y, t0, 0)
+            per.append({"q": q, "bias": s_end["bias"], "rest": s_end["rest"], "mag_dist": mag_dist})
+        out = put(out, out_arrays(per, 0), t0)
     if outputs == "q":
-        return out
-    return FilterOut(
-        q_world_sensor=out[..., 0:4],
-        bias_rad_s=out[..., 4:7],
-        rest=out[..., 7] != 0,
-        mag_disturbed=out[..., 8] != 0,
-    )
+        return out[0]
+    return FilterOut(*out)
