@@ -28,8 +28,10 @@ block's last sample the corrected state. With ``K = 1`` the per-sample filter it
 Why: the per-sample corrections are most of the filter's arithmetic (two hundred-odd
 elementwise kernels per step in the cohort scan), while their low-pass time constants are
 0.05-20 s, so updating them every 20-40 ms changes the estimate by far less than the sensor
-errors do, and a cohort runs several times faster: the preintegration is one large vectorised
-pass over ``(T/K, B)`` outside the sequential scan, which itself runs ``T/K`` steps.
+errors do, and a cohort runs several times faster: the preintegration is a vectorised pass
+over ``(blocks, B)`` outside the sequential scan, which itself runs ``T/K`` steps. On CPU the
+cohort scan works in chunks of whole blocks (a chunk's window, summaries and output rows stay
+in cache and reuse one set of buffers: a fresh XLA:CPU buffer costs a page fault per 4 KiB).
 
 Two equivalent forms: :func:`block_step` (one sample, the live path, also what :func:`run`
 scans) and :func:`vqf_scan_blocks` (``run_batched``'s cohort scan); the tests check that they
@@ -226,28 +228,12 @@ def block_step(config: VqfConfig, s: VqfState, sample: ImuSample) -> tuple[VqfSt
 # ---------------------------------------------------------------------------------------------
 
 
-def _out_rows(s: dict[str, Any], use_mag: bool) -> list[Array]:
-    """The state rows an output needs, as a list of ``(B,)`` arrays."""
-    rows = list(s["q_gyr"]) + list(s["q_acc"]) + [s["delta"]] + list(s["bias"]) + [s["rest"]]
-    return rows + [s["mag_dist"] if use_mag else jnp.zeros_like(s["rest"])]
+# (blocks × sequences) per chunk of the CPU cohort scan: 32 blocks of 1000 sequences measured
+# best (1000 × 6000 float32, K = 4; 16: same, 64: +5 %, 128: +10 % time, every orientation)
+_CHUNK_ROWS = 32 * 1024
 
 
-def _rows_state(r: Array) -> dict[str, Any]:
-    """Inverse of :func:`_out_rows` on a stacked ``(14, ...)`` array."""
-    return {
-        "q_gyr": [r[i] for i in range(4)],
-        "q_acc": [r[i] for i in range(4, 8)],
-        "delta": r[8],
-        "bias": [r[i] for i in range(9, 12)],
-        "rest": r[12] != 0,
-        "mag_dist": r[13] != 0,
-    }
-
-
-_CHUNK_BLOCKS = 128  # blocks per chunk of the cohort scan (at most)
-
-
-def _chunk_blocks(n_full: int, most: int = _CHUNK_BLOCKS) -> int:
+def _chunk_blocks(n_full: int, most: int) -> int:
     """Blocks per chunk: a divisor of ``n_full`` in ``(most/2, most]`` if there is one (no
     partial chunk to compile apart), else ``most``."""
     if n_full <= most:
@@ -266,7 +252,7 @@ def vqf_scan_blocks(
     mag: Array | None,
     dt: Array,
     outputs: str,
-    chunk_blocks: int = _CHUNK_BLOCKS,
+    chunk_blocks: int | None = None,
 ):
     """``run_batched`` for ``VqfConfig(correction_every=K > 1)``, in chunks of whole blocks:
     for each chunk, the block summaries of all its blocks and sequences in one vectorised
@@ -285,6 +271,8 @@ def vqf_scan_blocks(
             ``use_mag``.
         dt: ``(T,)`` intervals shared by all sequences, or ``(T, B)``, s.
         outputs: ``"q"``, ``"all"`` or ``"last"``, as in :func:`run_batched`.
+        chunk_blocks: blocks per chunk (at most); default: on CPU about ``32768 / B`` (the
+            window and the chunk's buffers stay in cache), on other backends the whole run.
 
     Returns:
         As :func:`._vqf_fast.vqf_scan_batch_last`; equal to scanning :func:`block_step`.
@@ -384,7 +372,7 @@ def vqf_scan_blocks(
             return (_pack_rows(jax.tree.leaves(s_new), dtype), nxt), rows
 
         (sp_end, _), rows = lax.scan(body, (sp, at(0)), jnp.arange(n_blk))
-        if not keep:
+        if rows is None:
             return sp_end, None
         # block i's samples 0..K-2 from the state before block i, K-1 from the state after;
         # a scan again, so that its outputs are materialised rows
@@ -420,6 +408,9 @@ def vqf_scan_blocks(
         d_k = jnp.swapaxes(d.reshape((n_blk, k_blk) + d.shape[1:]), 0, 1)
         return xt, (d_k[..., None] if shared else d_k)
 
+    if chunk_blocks is None:  # on CPU by volume; elsewhere (kernel launches cost) one chunk
+        cpu = jax.default_backend() == "cpu"
+        chunk_blocks = max(8, _CHUNK_ROWS // n_b) if cpu else max(n_full, 1)
     c_blk = _chunk_blocks(n_full, chunk_blocks)
     n_ch, r_blk = divmod(n_full, c_blk)
     n_c = c_blk * k_blk
