@@ -69,7 +69,13 @@ from jaxmocap._trial import Trial  # noqa: E402
 from jaxmocap.displacement import chain_support, fk_displacement  # noqa: E402
 from jaxmocap.orientation import VqfConfig  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, _stance, process, support_contact  # noqa: E402
-from jaxmocap.sim import KinematicMotion, sensor_model, simulate_motion, simulate_walk  # noqa: E402
+from jaxmocap.sim import (  # noqa: E402
+    sensor_model,
+    simulate_calibration,
+    simulate_motion,
+    simulate_walk,
+    tumble_motion,
+)
 from jaxmocap.sim import sensor_model as _sensor_model  # noqa: E402
 from jaxmocap.sim._gait import GaitParams  # noqa: E402
 from jaxmocap.sim._routes import circle, straight  # noqa: E402
@@ -147,20 +153,6 @@ def errors(est, ref) -> dict:
     return {**trajectory_errors(est, ref), **start_aligned_errors(est, ref)}
 
 
-def _tumble_motion(duration_s: float = 30.0, rate_hz: float = 400.0) -> KinematicMotion:
-    """The whole body (all joints neutral) tumbled through all orientations 1.5 m above the
-    floor: the magnetometer calibration sweep of every unit at once."""
-    t = np.arange(int(duration_s * rate_hz)) / rate_hz
-    u = t / duration_s
-    yaw = 2 * np.pi * 6 * u  # six turns
-    pitch = np.pi * np.sin(2 * np.pi * 1.5 * u) * 0.95  # nods through ±171°
-    roll = 0.5 * np.pi * np.sin(2 * np.pi * 0.7 * u)
-    q = np.asarray(jaxmocap.quat_from_euler(np.stack([roll, pitch, yaw], -1)))
-    q = np.repeat(q[:, None], len(PLACEMENTS), axis=1)
-    pos = np.tile([0.0, 0.0, 1.5], (t.size, 1))
-    return KinematicMotion(t, pos, q, None)
-
-
 def calibrate_trial(trial: Trial, sk, noise: str, seed: int, rate_hz: float) -> tuple[Trial, dict]:
     """Gyroscope bias from the standing start, magnetometer iron from a simulated sweep."""
     model = sensor_model(noise).without("mag_disturbance")
@@ -168,7 +160,7 @@ def calibrate_trial(trial: Trial, sk, noise: str, seed: int, rate_hz: float) -> 
         {"what": "sweep", "noise": noise, "skeleton": _sk_key(sk), "seed": seed, "rate": rate_hz},
         simulate_motion,
         sk,
-        _tumble_motion(),
+        tumble_motion(),
         model,
         rate_hz,
         seed,
@@ -196,146 +188,46 @@ def calibrate_trial(trial: Trial, sk, noise: str, seed: int, rate_hz: float) -> 
     ), info
 
 
-def _quat(axis: str, angle: float) -> np.ndarray:
-    h = 0.5 * angle
-    q = np.zeros(4)
-    q[0] = np.cos(h)
-    q["xyz".index(axis) + 1] = np.sin(h)
-    return q
-
-
-def _ferraris_motion(
-    q_segment_sensor: np.ndarray, hold_s: float = 3.0, move_s: float = 2.0, turn_s: float = 6.0
-) -> tuple[KinematicMotion, dict[str, tuple[int, int]], float]:
-    """A Ferraris session for one unit (its own axes up and down, then one positive turn
-    about each axis, held still before and after), as the whole body rigidly placed so that
-    this unit's *sensor* frame (its true mounting ``q_segment_sensor``) takes each pose: what
-    a user does with the unit taken off the body and turned on a table or cube.
-
-    Returns ``(motion at 400 Hz, sections (start, end) at 100 Hz, duration)``."""
-    rate = 400.0
-    poses = {  # q_world_sensor of each static pose (the named axis up / down)
-        "x_p": _quat("y", -np.pi / 2),
-        "x_a": _quat("y", np.pi / 2),
-        "y_p": _quat("x", np.pi / 2),
-        "y_a": _quat("x", -np.pi / 2),
-        "z_p": np.array([1.0, 0.0, 0.0, 0.0]),
-        "z_a": _quat("x", np.pi),
-    }
-    seq_q: list[np.ndarray] = []
-    sections: dict[str, tuple[float, float]] = {}
-    t_now = 0.0
-
-    def add(qs):
-        nonlocal t_now
-        seq_q.append(qs)
-        t_now += qs.shape[0] / rate
-
-    def hold(q, dur):
-        add(np.repeat(q[None], int(dur * rate), 0))
-
-    def move(q0, q1, dur):
-        u = np.arange(int(dur * rate)) / (dur * rate)
-        s_ = 0.5 - 0.5 * np.cos(np.pi * u)
-        add(np.asarray(jaxmocap.quat_slerp(q0, q1, s_)))
-
-    prev = poses["z_p"]
-    for name, q in poses.items():
-        move(prev, q, move_s)
-        a = t_now
-        hold(q, hold_s)
-        sections[name] = (a + 0.5, t_now - 0.5)
-        prev = q
-    for axis, start in (("x", "x_p"), ("y", "y_p"), ("z", "z_p")):
-        q = poses[start]
-        move(prev, q, move_s)
-        a = t_now
-        hold(q, 1.0)
-        u = np.arange(int(turn_s * rate)) / (turn_s * rate)
-        phi = 2 * np.pi * (u - np.sin(2 * np.pi * u) / (2 * np.pi))  # smooth 0 -> 2 pi
-        add(np.stack([np.asarray(jaxmocap.quat_mul(_quat("z", f), q)) for f in phi]))
-        hold(q, 1.0)
-        sections[f"{axis}_rot"] = (a + 0.5, t_now - 0.5)
-        prev = q
-    q_ws = np.concatenate(seq_q, 0)
-    q_seg = np.asarray(jaxmocap.quat_mul(q_ws, jaxmocap.quat_conj(q_segment_sensor)[None]))
-    t = np.arange(q_ws.shape[0]) / rate
-    q7 = np.repeat(q_seg[:, None], len(PLACEMENTS), axis=1)
-    pos = np.tile([0.0, 0.0, 1.5], (t.size, 1))
-    sec100 = {k: (int(np.ceil(a * 100)), int(b * 100)) for k, (a, b) in sections.items()}
-    return KinematicMotion(t, pos, q7, None), sec100, float(t[-1])
-
-
 def full_calibrate_trial(trial: Trial, sk, noise: str, seed: int, rate_hz: float) -> tuple:
-    """Every unit calibrated as a careful user does before the walks, each step fitted (no
-    truth used): Ferraris (six poses + three turns, :func:`jaxmocap.calibrate.
-    ferraris_calibrate`) for accelerometer bias/scale/misalignment and gyroscope
-    scale/misalignment; the magnetometer ellipsoid on the tumble sweep, then its alignment
-    to the gyroscope axes (:func:`jaxmocap.calibrate.fit_mag_alignment`) on the same sweep;
-    the gyroscope bias again from the walk's standing second (it changes between power-ups)."""
-    model = sensor_model(noise).without("mag_disturbance")
-    sweep = cached(
-        {"what": "sweep", "noise": noise, "skeleton": _sk_key(sk), "seed": seed, "rate": rate_hz},
-        simulate_motion,
-        sk,
-        _tumble_motion(),
-        model,
-        rate_hz,
-        seed,
-    )
-    n_stand = int(0.8 * rate_hz)
-    records, info = {}, {}
-    for p in PLACEMENTS:
-        q_ss = np.asarray(trial.meta["sensor_to_segment"][p], float)
-        motion, sections, _ = _ferraris_motion(q_ss)
-        sess = cached(
-            {"what": "ferraris", "unit": p, "noise": noise, "skeleton": _sk_key(sk),
-             "seed": seed, "rate": rate_hz, "q": q_ss.round(9).tolist(), "v": 1},
-            simulate_motion, sk, motion, model, rate_hz, seed,
-        )  # fmt: skip
-        su = sess.sensors[p]
-        labels = calibrate.section_labels(sess.n_samples, sections)
-        fr = calibrate.ferraris_calibrate(np.asarray(su.acc), np.asarray(su.gyr), labels, rate_hz)
-        acal, gcal = fr.acc_calibration(), fr.gyr_calibration()
-
-        def fix(s, acal=acal, gcal=gcal):
-            a = np.asarray(calibrate.apply_acc(acal, np.asarray(s.acc)))
-            g = np.asarray(calibrate.apply_gyr(gcal, np.asarray(s.gyr), a))
-            return a, g
-
-        a_sw, g_sw = fix(sweep.sensors[p])
-        fit = calibrate.fit_magnetometer(np.asarray(sweep.sensors[p].mag))
-        m_sw = np.asarray(calibrate.apply_mag(fit.calibration, np.asarray(sweep.sensors[p].mag)))
-        al = calibrate.fit_mag_alignment(g_sw, m_sw, rate_hz)
-        records[p] = calibrate.SensorRecord.create(
-            p, acc=acal, gyr=gcal, mag=calibrate.with_alignment(fit.calibration, al)
-        )
-        true_sc = np.asarray(trial.meta["simulator"]["sensor_errors"]["acc_scale"][p])
+    """Every unit calibrated as a careful user does before the walks, each part fitted from
+    simulated sessions with the walk's seed (:func:`jaxmocap.sim.simulate_calibration`: a
+    Ferraris session per unit for accelerometer bias/scale/misalignment and gyroscope
+    scale/misalignment, the magnetometer ellipsoid on the tumble sweep, then its alignment to
+    the gyroscope axes on the same sweep); the records applied with ``apply_calibration``,
+    then the gyroscope bias again from the walk's standing second (it changes between
+    power-ups). The quality of each fit against the simulator's truth goes into ``info``."""
+    records, _ = simulate_calibration(sk, trial.meta["sensor_to_segment"], noise, rate_hz, seed)
+    truth = trial.meta["simulator"]["sensor_errors"]
+    info = {}
+    for p, rec in records.items():
+        assert rec.acc is not None and rec.gyr is not None and rec.mag is not None
+        align = np.asarray(rec.mag.alignment)
         info[p] = {
             "acc_matrix_error": float(
-                np.max(np.abs(np.asarray(acal.matrix) @ true_sc - np.eye(3)))
+                np.max(
+                    np.abs(
+                        np.asarray(rec.acc.matrix) @ np.asarray(truth["acc_scale"][p]) - np.eye(3)
+                    )
+                )
             ),
             "acc_bias_error_m_s2": float(
-                np.linalg.norm(
-                    np.asarray(acal.bias)
-                    - np.asarray(trial.meta["simulator"]["sensor_errors"]["acc_bias"][p])
-                )
+                np.linalg.norm(np.asarray(rec.acc.bias) - np.asarray(truth["acc_bias"][p]))
             ),
             "gyr_matrix_error": float(
                 np.max(
                     np.abs(
-                        np.asarray(gcal.matrix)
-                        @ np.asarray(trial.meta["simulator"]["sensor_errors"]["gyr_scale"][p])
-                        - np.eye(3)
+                        np.asarray(rec.gyr.matrix) @ np.asarray(truth["gyr_scale"][p]) - np.eye(3)
                     )
                 )
             ),
-            "mag_alignment_deg": float(np.rad2deg(np.linalg.norm(np.asarray(al.rotvec_rad)))),
-            "mag_alignment_rms_uT": [float(al.rms_residual_identity), float(al.rms_residual)],
+            "mag_alignment_deg": float(
+                np.rad2deg(np.arccos(np.clip((np.trace(align) - 1) / 2, -1.0, 1.0)))
+            ),
         }
-    # the records applied as a user applies them (the sidecar then says the magnetometers
-    # are aligned, and the pipeline's foot heading follows), then the power-up gyro bias
+    # applied as a user applies them: the sidecar then says the magnetometers are aligned,
+    # and the pipeline's foot heading follows
     done = calibrate.apply_calibration(trial, records)
+    n_stand = int(0.8 * rate_hz)
     sensors = {}
     for p, s in done.sensors.items():
         gyr = np.asarray(s.gyr)
