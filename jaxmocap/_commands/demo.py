@@ -53,18 +53,20 @@ def run(args: argparse.Namespace) -> int:
     sk = default_skeleton(1.75)
     routes = {"straight": straight(args.length_m), "circle": circle(args.radius_m)}
     report = {}
+    records: dict[str, dict] = {}
     for name, route in routes.items():
         print(f"simulating {name} walk ...", flush=True)
         trial = simulate_walk(sk, GaitParams(), route, args.noise, args.rate_hz, args.seed)
         write_trial(trial, args.out / f"{name}.parquet")
         if args.calibration == "full" and args.noise != "ideal":
-            print(
-                "  calibrating the units (simulated Ferraris sessions and tumble) ...", flush=True
-            )
-            records, _ = simulate_calibration(
-                sk, trial.meta["sensor_to_segment"], args.noise, args.rate_hz, args.seed
-            )
-            trial = apply_calibration(trial, records)
+            # the same seed draws the same units (errors and mountings) for both walks
+            mounts = json.dumps(trial.meta["sensor_to_segment"], sort_keys=True)
+            if mounts not in records:
+                print("  calibrating the units (simulated Ferraris sessions, tumble) ...")
+                records[mounts], _ = simulate_calibration(
+                    sk, trial.meta["sensor_to_segment"], args.noise, args.rate_hz, args.seed
+                )
+            trial = apply_calibration(trial, records[mounts])
         result = process(trial, ProcessConfig())
         ref = np.asarray(trial.reference["pelvis_m"])
         write_results(result, args.out / f"{name}_results.csv")
