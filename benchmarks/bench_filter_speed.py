@@ -2,7 +2,10 @@
 
 For each filter: one sequence (``run``, ``(T, 4)`` output) and a cohort of ``B`` sequences
 (``run_batched``, batch inside the scan carry, and ``jax.vmap(run)``), both returning only the
-final output (``outputs="last"``; returning every orientation of a large cohort is memory-bound).
+final output (``outputs="last"``); for the VQF-class filters also ``run_batched`` returning
+every orientation ``(T, B, 4)`` (what ``vqf.VQF.updateBatch`` returns: the like-for-like row)
+and every output (``outputs="all"``), and the best config with other block lengths
+(``--extra-block-s``).
 For the VQF-class filter also ``run_batched`` with the cohort sharded over the host's CPU
 devices (``--host-devices``, default 2 here: ``XLA_FLAGS=--xla_force_host_platform_device_count``
 is set before jax is imported; one device per core). Compile time (first call minus steady
@@ -111,11 +114,17 @@ def main(argv=None):
         help="CPU devices for the sharded run (and processes for the vqf pool)",
     )
     ap.add_argument("--only-vqf", action="store_true", help="skip Madgwick and Mahony")
+    ap.add_argument("--no-sharded", action="store_true", help="skip the sharded cohort runs")
     ap.add_argument(
         "--block-s",
         type=float,
         default=0.04,
         help="correction block of the best causal config, s (correction_every = round(rate·s))",
+    )
+    ap.add_argument(
+        "--extra-block-s",
+        default="0.05,0.06",
+        help="other correction blocks of the best config to time (run_batched only; '' = none)",
     )
     args = ap.parse_args(argv)
     B, T, dt = args.batch, args.steps, 1.0 / args.rate
@@ -195,7 +204,25 @@ def main(argv=None):
     }
     if args.only_vqf:
         configs = {k: v for k, v in configs.items() if k.startswith("vqf")}
+    extra = set()  # other block lengths of vqf_best: the cohort rows only
+    for b_s in [float(x) for x in args.extra_block_s.split(",") if x.strip()]:
+        k = max(1, round(args.rate * b_s))
+        if k != k_blk:
+            extra.add(f"vqf_best_K{k}")
+            configs[f"vqf_best_K{k}"] = ori.VqfConfig(tau_mag=25.0, correction_every=k)
     for name, cfg in configs.items():
+        if name in extra:
+            rows = (
+                (f"run_batched B={B} (carry)", "last"),
+                (f"run_batched B={B}, (T,B,4) out", "q"),
+            )
+            for mode, out in rows:
+                c, s = timed(
+                    lambda cfg=cfg, out=out: ori.run_batched(cfg, acc, gyr, mag, dt, outputs=out),
+                    args.repeats,
+                )
+                record(name, mode, B * T, c, s)
+            continue
         c, s = timed(
             lambda cfg=cfg: ori.run(cfg, acc[:, 0], gyr[:, 0], mag[:, 0], dt), args.repeats
         )
@@ -208,6 +235,11 @@ def main(argv=None):
         if name.startswith("vqf"):
             c, s = timed(lambda cfg=cfg: ori.run_batched(cfg, acc, gyr, mag, dt), args.repeats)
             record(name, f"run_batched B={B}, (T,B,4) out", B * T, c, s)
+            c, s = timed(
+                lambda cfg=cfg: ori.run_batched(cfg, acc, gyr, mag, dt, outputs="all"),
+                args.repeats,
+            )
+            record(name, f"run_batched B={B}, all outputs (T,B,...)", B * T, c, s)
         vm = jax.jit(
             jax.vmap(
                 lambda a, g, m, cfg=cfg: ori.run(cfg, a, g, m, dt, outputs="last").q_world_sensor
@@ -219,12 +251,12 @@ def main(argv=None):
     # the VQF cohort sharded over the devices (the host's CPU devices here, the GPUs there)
     devices = jax.devices()
     n_dev = len(devices)
-    if n_dev > 1 and B % n_dev == 0:
+    if n_dev > 1 and B % n_dev == 0 and not args.no_sharded:
         from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
         sh = NamedSharding(Mesh(np.array(devices), ("b",)), PartitionSpec(None, "b", None))
         acc_s, gyr_s, mag_s = (jax.device_put(x, sh) for x in (acc, gyr, mag))
-        for name in [k for k in configs if k.startswith("vqf")]:
+        for name in [k for k in configs if k.startswith("vqf") and k not in extra]:
             cfg = configs[name]
             c, s = timed(
                 lambda cfg=cfg: (
@@ -338,6 +370,12 @@ def main(argv=None):
         "Peer: `vqf.VQF.updateBatch` (C++, float64, all outputs per sample).",
         "",
     ]
+    if extra:
+        lines += [
+            "`vqf_best_K<k>`: the same config with `correction_every=k` (other block lengths, "
+            "cohort rows only; not the default).",
+            "",
+        ]
     for name, r in ratios.items():
         lines += [
             f"Ours `{name}` (`run_batched`) / `vqf.VQF.updateBatch`:",
@@ -348,11 +386,14 @@ def main(argv=None):
             f"- every orientation `(T, B, 4)` returned, one device vs one process: "
             f"{fmt(r['all_outputs_one_device_over_one_process_wall'])} by wall time, "
             f"{fmt(r['all_outputs_one_device_over_one_process_cpu'])} by CPU time",
-            f"- sharded over {n_dev} devices vs {n_proc} vqf processes: "
-            f"{fmt(r['sharded_over_process_pool_wall'])} by wall time; vs one vqf process: "
-            f"{fmt(r['sharded_over_one_process_wall'])}",
-            "",
         ]
+        if r["sharded_over_one_process_wall"] is not None:
+            lines += [
+                f"- sharded over {n_dev} devices vs {n_proc} vqf processes: "
+                f"{fmt(r['sharded_over_process_pool_wall'])} by wall time; vs one vqf process: "
+                f"{fmt(r['sharded_over_one_process_wall'])}",
+            ]
+        lines += [""]
     lines += [
         "| filter | mode | compile (s) | steady (s) | CPU (s) | M samples/s | M samples/CPU-s |",
         "|---|---|---|---|---|---|---|",
