@@ -265,6 +265,14 @@ def main(argv=None):
                 args.repeats,
             )
             record(name, f"run_batched B={B} sharded over {n_dev} devices", B * T, c, s)
+            # every orientation, like the process pool's updateBatch (both cores each side)
+            c, s = timed(
+                lambda cfg=cfg: ori.run_batched(cfg, acc_s, gyr_s, mag_s, dt, outputs="q"),
+                args.repeats,
+            )
+            record(
+                name, f"run_batched B={B} sharded over {n_dev} devices, (T,B,4) out", B * T, c, s
+            )
 
     def vqf_online_pool():
         assert pool is not None
@@ -315,6 +323,7 @@ def main(argv=None):
         ours_1 = find(name, f"run_batched B={B} (carry)")
         ours_q = find(name, f"run_batched B={B}, (T,B,4) out")
         ours_n = find(name, "sharded over")
+        ours_nq = find(name, "devices, (T,B,4) out")
         ratios[name] = {
             "one_device_over_one_process_wall": ratio(ours_1, peer_1, "samples_per_s"),
             "one_device_over_one_process_cpu": ratio(ours_1, peer_1, "samples_per_cpu_s"),
@@ -324,6 +333,9 @@ def main(argv=None):
             ),
             "sharded_over_process_pool_wall": ratio(ours_n, peer_n, "samples_per_s"),
             "sharded_over_one_process_wall": ratio(ours_n, peer_1, "samples_per_s"),
+            "sharded_every_orientation_over_process_pool_wall": ratio(
+                ours_nq, peer_n, "samples_per_s"
+            ),
         }
     try:
         load = os.getloadavg()
@@ -389,9 +401,10 @@ def main(argv=None):
         ]
         if r["sharded_over_one_process_wall"] is not None:
             lines += [
-                f"- sharded over {n_dev} devices vs {n_proc} vqf processes: "
-                f"{fmt(r['sharded_over_process_pool_wall'])} by wall time; vs one vqf process: "
-                f"{fmt(r['sharded_over_one_process_wall'])}",
+                f"- sharded over {n_dev} devices vs {n_proc} vqf processes: final state only "
+                f"{fmt(r['sharded_over_process_pool_wall'])} by wall time (vs one vqf process: "
+                f"{fmt(r['sharded_over_one_process_wall'])}); every orientation returned "
+                f"{fmt(r['sharded_every_orientation_over_process_pool_wall'])}",
             ]
         lines += [""]
     lines += [
