@@ -27,8 +27,7 @@ from jaxmocap.sim._gait import GaitParams  # noqa: E402
 SEED = 3
 
 
-@pytest.fixture(scope="module")
-def walk_and_records():
+def _walk_and_records():
     sk = default_skeleton(1.75)
     # the floor's dipoles off: this test is about the unit, not the building
     model = sensor_model("mpu6050").without("mag_disturbance")
@@ -70,10 +69,15 @@ def test_ferraris_motion_poses_the_sensor():
         ferraris_motion(np.zeros(3))
 
 
-def test_records_recover_the_unit_errors(walk_and_records):
-    """Fitted against the simulator's realised errors (the same seed draws the same unit):
-    accelerometer A S = I to 1e-3 and bias to 1 cm/s², gyroscope matrix to 3e-3."""
-    _, walk, rec, _ = walk_and_records
+def test_records_recover_the_unit_errors_and_the_heading():
+    """One simulated unit's records (one test: the sessions take ~30 s to simulate, and a
+    module fixture would be built once per xdist worker).
+
+    Fitted against the simulator's realised errors (the same seed draws the same unit):
+    accelerometer A S = I to 1e-3 and bias to 1 cm/s², gyroscope matrix to 3e-3. Through the
+    true sensor orientation the calibrated field points north: to 0.25° with the alignment,
+    against the ellipsoid alone (the unit's cross-axis rotation left in)."""
+    sk, walk, rec, sess = _walk_and_records()
     err = walk.meta["simulator"]["sensor_errors"]
     r = rec["foot_l"]
     assert r.acc is not None and r.gyr is not None and r.mag is not None
@@ -84,11 +88,6 @@ def test_records_recover_the_unit_errors(walk_and_records):
     assert g_err.max() < 3e-3, g_err
     assert r.mag.alignment is not None
 
-
-def test_aligned_magnetometer_gives_the_true_heading(walk_and_records):
-    """Through the true sensor orientation, the calibrated field points north: to 0.25° with
-    the alignment, against the ellipsoid alone (the unit's cross-axis rotation left in)."""
-    sk, walk, rec, sess = walk_and_records
     q_ss = np.asarray(walk.meta["sensor_to_segment"]["foot_l"])
     q_seg = np.asarray(walk.reference["foot_l_q"])
     q_ws = np.asarray(quat_mul(q_seg, np.broadcast_to(q_ss, q_seg.shape)))
