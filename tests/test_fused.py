@@ -252,6 +252,21 @@ def test_magnetometer_heading_gradient_matches_fd(ideal_walk):
         return out.feet_m[-1, 0, 1] + out.pelvis_m[-1, 1]
 
     s0 = 0.02
+    # vmap over two field recordings (the second turned 2° about the vertical): each equals
+    # its own run
+    c, s_ = np.cos(np.deg2rad(2.0)), np.sin(np.deg2rad(2.0))
+    mag2 = mag @ np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]]).T
+    cfg = FusedConfig(use_attitude=False, use_mag_heading=True)
+
+    def run(m):
+        return fused_displacement(
+            sk, q, acc, gyr, zv, 0.01, config=cfg, q_world_sensor_feet=q_bad, mag_feet=m
+        ).feet_m
+
+    both = jax.vmap(run)(jnp.stack([mag, mag2]))
+    np.testing.assert_allclose(both[0], run(mag), atol=1e-9)
+    np.testing.assert_allclose(both[1], run(mag2), atol=1e-9)
+    assert not np.allclose(both[0], both[1])
     g = jax.jit(jax.grad(final_y))(s0)
     h = 1e-7
     fd = (final_y(s0 + h) - final_y(s0 - h)) / (2 * h)
@@ -266,5 +281,9 @@ def test_magnetometer_heading_needs_mag(ideal_walk):
         fused_displacement(sk, q, acc, gyr, zv, 0.01, config=cfg)
     with pytest.raises(ValueError, match=r"mag_feet must have shape \(50, 2, 3\)"):
         fused_displacement(sk, q, acc, gyr, zv, 0.01, config=cfg, mag_feet=np.zeros((50, 3)))
+    bad = np.ones((50, 2, 3))
+    bad[7, 1, 2] = np.nan
+    with pytest.raises(ValueError, match="mag_feet sample 7 of foot right is not finite"):
+        fused_displacement(sk, q, acc, gyr, zv, 0.01, config=cfg, mag_feet=bad)
     with pytest.raises(ValueError, match="mag_heading_reference"):
         FusedConfig(mag_heading_reference="south")

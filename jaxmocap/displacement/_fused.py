@@ -228,6 +228,8 @@ def fused_displacement(
             frame (m); default the ankle.
         mag_feet: ``(T, 2, 3)`` calibrated foot magnetometers (µT, sensor frames), for
             ``config.use_mag_heading``; any unit works, the gate's norm scale is in the same.
+            The gate's reference norm and dip are medians over each foot's stance samples
+            (weight > ½): a foot that is never in stance gets no magnetometer heading.
         floor_z_m: floor height (m); the pelvis starts with its lowest foot point on it.
         start_xy: horizontal pelvis position at the first sample (m).
 
@@ -271,6 +273,14 @@ def fused_displacement(
             raise ValueError(
                 f"fused_displacement: mag_feet must have shape ({t}, 2, 3), got {mag.shape}"
             )
+        if not isinstance(mag, jax.core.Tracer):
+            bad = jnp.argwhere(~jnp.all(jnp.isfinite(mag), axis=-1))
+            if bad.size:
+                k, i = (int(v) for v in bad[0])
+                raise ValueError(
+                    f"fused_displacement: mag_feet sample {k} of foot {('left', 'right')[i]} "
+                    "is not finite"
+                )
         mag_ref = _mag_reference(acc, mag, w)
         if config.mag_heading_reference == "start":
             # each foot's field heading through its starting attitude, over the still start:
