@@ -204,6 +204,7 @@ def fit_knee_zero(
     window: int = 4,
     iterations: int = 3,
     per_side: bool = False,
+    valid: ArrayLike | None = None,
 ) -> Float[Array, "*sides"]:
     """Standing knee flexion ``κ`` (rad) from the floor: both contact points level in double
     support.
@@ -224,6 +225,8 @@ def fit_knee_zero(
         support: ``(T, 2)`` from :func:`chain_support`.
         window: samples after each hand-over used (double support lasts ~0.1 s).
         iterations: Gauss–Newton steps (static; the residual is nearly linear in ``κ``).
+        valid: ``(T,)`` bool, the samples that exist (default all): a trial padded at the end
+            to a bucket length fits the same ``κ`` as the unpadded one.
 
     Returns:
         ``κ`` (rad, scalar); 0 if there is no hand-over.
@@ -237,6 +240,8 @@ def fit_knee_zero(
     cs = jnp.concatenate([jnp.zeros((1,), dtype), jnp.cumsum(both)])
     lo = jnp.maximum(jnp.arange(t) - window + 1, 0)
     w = ((cs[jnp.arange(t) + 1] - cs[lo]) > 0).astype(dtype)  # within `window` of a hand-over
+    if valid is not None:
+        w = w * jnp.asarray(valid, dtype)  # padding past the end never enters the fit
 
     def resid(kappa):
         rel = forward_kinematics(

@@ -88,19 +88,36 @@ def acc_norm(acc: ArrayLike) -> Float[Array, "*batch time"]:
     return jnp.sqrt(jnp.sum(acc * acc, axis=-1))
 
 
-def hamming_smooth(x: ArrayLike, n: int) -> Float[Array, "*batch time"]:
+def _valid_weights(valid: ArrayLike | None, t: int, dtype) -> Array | None:
+    """``(T,)`` 0/1 weights of the samples that exist, or ``None`` (all exist)."""
+    if valid is None:
+        return None
+    v = jnp.asarray(valid)
+    if v.shape != (t,):
+        raise ValueError(f"valid must have shape ({t},), got {tuple(v.shape)}")
+    return v.astype(dtype)
+
+
+def hamming_smooth(
+    x: ArrayLike, n: int, valid: ArrayLike | None = None
+) -> Float[Array, "*batch time"]:
     """Smooth ``(..., T)`` with a normalised ``n``-tap Hamming-window FIR (centred, zero phase).
 
     Near the ends the window is renormalised over the samples that exist, so a constant signal
-    stays constant (no droop towards zero at the edges).
+    stays constant (no droop towards zero at the edges). ``valid`` (``(T,)`` bool, default all)
+    marks the samples that exist: a trial padded at the end to a bucket length gives, on its
+    valid samples, exactly the result of the unpadded trial.
     """
     x = jnp.asarray(x)
     if n < 1:
         raise ValueError(f"window must have at least 1 sample, got {n}")
     w = jnp.asarray(np.hamming(n) if n > 1 else np.ones(1), dtype=x.dtype)
-    num = _conv_same(x, w)
-    den = jnp.broadcast_to(_conv_same(jnp.ones(x.shape[-1:], dtype=x.dtype), w), num.shape)
-    return num / den
+    v = _valid_weights(valid, x.shape[-1], x.dtype)
+    ones = jnp.ones(x.shape[-1:], dtype=x.dtype) if v is None else v
+    num = _conv_same(x if v is None else x * v, w)
+    den = jnp.broadcast_to(_conv_same(ones, w), num.shape)
+    # padded samples have no window weight: keep them finite (they are masked downstream)
+    return num / jnp.where(den > 0, den, 1.0)
 
 
 class PaperStanceConfig(eqx.Module):
@@ -132,16 +149,22 @@ class PaperStanceConfig(eqx.Module):
 
 
 def paper_statistic(
-    acc: ArrayLike, rate_hz: float, config: PaperStanceConfig = PaperStanceConfig()
+    acc: ArrayLike,
+    rate_hz: float,
+    config: PaperStanceConfig = PaperStanceConfig(),
+    valid: ArrayLike | None = None,
 ) -> Float[Array, "*batch time"]:
-    """The filtered accelerometer-norm statistic (m/s²; small in stance) for ``(..., T, 3)``."""
+    """The filtered accelerometer-norm statistic (m/s²; small in stance) for ``(..., T, 3)``.
+
+    ``valid``: ``(T,)`` bool, the samples that exist (default all); see :func:`hamming_smooth`.
+    """
     acc = jnp.asarray(acc)
     norm = acc_norm(acc)
     n = _window_samples(config.window_s, rate_hz, "window_s")
     g = jnp.asarray(config.gravity, dtype=norm.dtype)
     if config.statistic == "deviation":
-        return hamming_smooth(jnp.abs(norm - g), n)
-    return jnp.abs(hamming_smooth(norm, n) - g)
+        return hamming_smooth(jnp.abs(norm - g), n, valid)
+    return jnp.abs(hamming_smooth(norm, n, valid) - g)
 
 
 def hysteresis(
@@ -168,39 +191,51 @@ def hysteresis(
     return jnp.moveaxis(out, 0, -1)
 
 
-def _dilate(mask: Array, n: int) -> Array:
+def _dilate(mask: Array, n: int, valid: Array | None = None) -> Array:
     if n <= 1:
         return mask
-    return _moving_sum(mask.astype(jnp.float32), n) > 0.5
+    out = _moving_sum(mask.astype(jnp.float32), n) > 0.5
+    return out if valid is None else out & valid
 
 
-def _erode(mask: Array, n: int) -> Array:
+def _erode(mask: Array, n: int, valid: Array | None = None) -> Array:
     if n <= 1:
         return mask
     t = mask.shape[-1]
     counts = _moving_sum(mask.astype(jnp.float32), n)
-    full = jnp.broadcast_to(_edge_counts(t, n, jnp.float32), counts.shape)
-    return counts > full - 0.5
+    if valid is None:
+        full = jnp.broadcast_to(_edge_counts(t, n, jnp.float32), counts.shape)
+        return counts > full - 0.5
+    full = jnp.broadcast_to(_moving_sum(valid.astype(jnp.float32), n), counts.shape)
+    return (counts > full - 0.5) & valid
 
 
 def enforce_min_durations(
-    stance: ArrayLike, min_stance: int, min_swing: int
+    stance: ArrayLike, min_stance: int, min_swing: int, valid: ArrayLike | None = None
 ) -> Bool[Array, "*batch time"]:
     """Remove swing gaps shorter than ``min_swing`` samples, then stance runs shorter than
     ``min_stance`` samples (morphological closing then opening along the last axis).
 
-    Windows are rounded up to odd lengths, so runs of exactly the limit survive.
+    Windows are rounded up to odd lengths, so runs of exactly the limit survive. ``valid``
+    (``(T,)`` bool, default all): samples past the end of a padded trial, which count as
+    absent (as beyond the ends of an unpadded one) and come out ``False``.
     """
     m = jnp.asarray(stance, dtype=bool)
+    v = None if valid is None else jnp.asarray(valid, dtype=bool)
+    if v is not None:
+        m = m & v
     ks = int(min_swing) | 1
     kt = int(min_stance) | 1
-    m = _erode(_dilate(m, ks), ks)  # closing fills short swings
-    m = _dilate(_erode(m, kt), kt)  # opening removes short stances
+    m = _erode(_dilate(m, ks, v), ks, v)  # closing fills short swings
+    m = _dilate(_erode(m, kt, v), kt, v)  # opening removes short stances
     return m
 
 
 def paper_stance(
-    acc: ArrayLike, rate_hz: float, config: PaperStanceConfig = PaperStanceConfig()
+    acc: ArrayLike,
+    rate_hz: float,
+    config: PaperStanceConfig = PaperStanceConfig(),
+    valid: ArrayLike | None = None,
 ) -> Bool[Array, "*batch time"]:
     """Stance (``True``) per sample from one foot's accelerometer ``(..., T, 3)`` (paper §2).
 
@@ -208,13 +243,17 @@ def paper_stance(
         acc: specific force in m/s², sensor frame (any orientation: only the norm is used).
         rate_hz: sampling rate (static: sets the window lengths).
         config: thresholds and windows, see :class:`PaperStanceConfig`.
+        valid: ``(T,)`` bool, the samples that exist (default all); padding at the end of a
+            trial (to a bucket length) leaves the valid samples' result unchanged and is
+            ``False``.
     """
-    stat = paper_statistic(acc, rate_hz, config)
+    stat = paper_statistic(acc, rate_hz, config, valid)
     raw = hysteresis(stat, config.enter, config.leave)
     return enforce_min_durations(
         raw,
         _window_samples(config.min_stance_s, rate_hz, "min_stance_s", odd=False),
         _window_samples(config.min_swing_s, rate_hz, "min_swing_s", odd=False),
+        valid,
     )
 
 
@@ -262,26 +301,46 @@ def _min_filter(x: Array, n: int) -> Array:
     return out.reshape(x.shape)
 
 
-def step_minima(stance: ArrayLike, stat: ArrayLike, n_window: int, n_forced: int) -> Array:
+def step_minima(
+    stance: ArrayLike,
+    stat: ArrayLike,
+    n_window: int,
+    n_forced: int,
+    valid: ArrayLike | None = None,
+) -> Array:
     """Stance ``|`` short stances at the window minima of ``stat`` that lie farther than
-    ``n_window // 2`` samples from any detected stance (see ``ShoeConfig.step_window_s``)."""
+    ``n_window // 2`` samples from any detected stance (see ``ShoeConfig.step_window_s``).
+    ``valid``: ``(T,)`` bool, the samples that exist (default all; padding comes out ``False``).
+    """
     st = jnp.asarray(stance, dtype=bool)
     stat = jnp.asarray(stat)
+    v = None if valid is None else jnp.asarray(valid, dtype=bool)
+    if v is not None:
+        # padding is absent, as the +inf beyond the ends of the running minimum
+        st = st & v
+        stat = jnp.where(v, stat, jnp.inf)
     n = int(n_window) | 1
     local_min = stat <= _min_filter(stat, n)
-    far = ~_dilate(st, n)
-    return st | _dilate(local_min & far, int(n_forced) | 1)
+    if v is not None:
+        local_min = local_min & v
+    far = ~_dilate(st, n, v)
+    return st | _dilate(local_min & far, int(n_forced) | 1, v)
 
 
 def shoe_statistic(
-    acc: ArrayLike, gyr: ArrayLike, rate_hz: float, config: ShoeConfig = ShoeConfig()
+    acc: ArrayLike,
+    gyr: ArrayLike,
+    rate_hz: float,
+    config: ShoeConfig = ShoeConfig(),
+    valid: ArrayLike | None = None,
 ) -> Float[Array, "*batch time"]:
     """SHOE generalised likelihood-ratio statistic ``T(k)`` (dimensionless; small at rest).
 
     ``T = 1/W Σ_window [ ‖a − g ā/‖ā‖‖² / σa² + ‖ω‖² / σω² ]`` with ``ā`` the window mean of
     the specific force. With window sums this is exactly
     ``(Σ‖a‖² − 2 g W ‖ā‖ + W g²)/σa² + Σ‖ω‖²/σω²``, all over ``W``, which costs three moving
-    sums. Near the ends ``W`` counts the samples that exist.
+    sums. Near the ends ``W`` counts the samples that exist; ``valid`` (``(T,)`` bool, default
+    all) says which do in a trial padded at the end (the padding's statistic is ``+inf``).
     """
     acc = jnp.asarray(acc)
     gyr = jnp.asarray(gyr, dtype=acc.dtype)
@@ -291,7 +350,14 @@ def shoe_statistic(
         raise ValueError(f"acc and gyr must have the same shape, got {acc.shape} and {gyr.shape}")
     n = _window_samples(config.window_s, rate_hz, "window_s")
     t = acc.shape[-2]
-    w = jnp.broadcast_to(_edge_counts(t, n, acc.dtype), acc.shape[:-1])
+    v = _valid_weights(valid, t, acc.dtype)
+    if v is None:
+        w = jnp.broadcast_to(_edge_counts(t, n, acc.dtype), acc.shape[:-1])
+    else:
+        acc = acc * v[:, None]
+        gyr = gyr * v[:, None]
+        w = jnp.broadcast_to(_moving_sum(v, n), acc.shape[:-1])
+        w = jnp.where(w > 0, w, 1.0)  # no sample in the window: padding, set to +inf below
     a_t = jnp.moveaxis(acc, -1, 0)  # (3, ..., T)
     sum_a = _moving_sum(a_t, n)
     mean_a = sum_a / jnp.broadcast_to(w, sum_a.shape)
@@ -303,19 +369,29 @@ def shoe_statistic(
     sa = jnp.asarray(config.sigma_acc, dtype=acc.dtype)
     sg = jnp.asarray(config.sigma_gyr, dtype=acc.dtype)
     stat = (jnp.maximum(acc_term, 0.0) / sa**2 + sum_w2 / sg**2) / w
-    return stat
+    return stat if v is None else jnp.where(v > 0, stat, jnp.inf)
 
 
 def shoe_stance(
-    acc: ArrayLike, gyr: ArrayLike, rate_hz: float, config: ShoeConfig = ShoeConfig()
+    acc: ArrayLike,
+    gyr: ArrayLike,
+    rate_hz: float,
+    config: ShoeConfig = ShoeConfig(),
+    valid: ArrayLike | None = None,
 ) -> Bool[Array, "*batch time"]:
-    """Stance (``True``) per sample from one foot's accelerometer and gyroscope (SHOE)."""
-    stat = shoe_statistic(acc, gyr, rate_hz, config)
+    """Stance (``True``) per sample from one foot's accelerometer and gyroscope (SHOE).
+
+    ``valid``: ``(T,)`` bool, the samples that exist (default all). A trial padded at the end
+    to a bucket length gives on its valid samples exactly the unpadded result; padding is
+    ``False``.
+    """
+    stat = shoe_statistic(acc, gyr, rate_hz, config, valid)
     raw = stat < jnp.asarray(config.threshold, dtype=stat.dtype)
     st = enforce_min_durations(
         raw,
         _window_samples(config.min_stance_s, rate_hz, "min_stance_s", odd=False),
         _window_samples(config.min_swing_s, rate_hz, "min_swing_s", odd=False),
+        valid,
     )
     if config.step_window_s is None:
         return st
@@ -324,6 +400,7 @@ def shoe_stance(
         stat,
         _window_samples(config.step_window_s, rate_hz, "step_window_s"),
         _window_samples(config.forced_stance_s, rate_hz, "forced_stance_s"),
+        valid,
     )
 
 
