@@ -1,0 +1,851 @@
+"""Cohorts: many trial files through :func:`jaxmocap.pipeline.process`, compiled per length bucket.
+
+``process_cohort(paths, config, out_dir) -> CohortResult`` finds the trials (files, folders,
+glob patterns, manifests), reads each, checks it against the config before any filter runs,
+processes the trials bucket by bucket (:func:`jaxmocap.pipeline.bucket_length`: trials padded
+at the end to the bucket length share each stage's compiled code), writes per-trial results,
+a cohort table (one row per trial, Parquet and CSV) and a cohort report (PNG plots). One bad
+trial never stops the cohort: it gets ``status = "failed"`` and its reason.
+
+Resuming: ``out_dir/done.json`` records, per finished trial, the SHA-256 of its input files, the
+configuration's fingerprint and its cohort row; a trial whose inputs and configuration are
+unchanged and whose result files exist is not processed again (unless ``force``), and the
+cohort table and report are rebuilt from the same rows and result files, so a resumed run
+writes the same output.
+
+Nothing here writes over an input: every output path is checked against the resolved paths of
+all inputs (trial tables, sidecars, manifests, subject records), and files are written to a
+temporary name in the same folder and moved into place (``os.replace``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import dataclasses
+import glob
+import hashlib
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "COHORT_COLUMNS",
+    "CohortResult",
+    "OutputClashError",
+    "TrialSpec",
+    "check_trial",
+    "discover_trials",
+    "process_cohort",
+    "single_output_path",
+    "write_results_safe",
+]
+
+TRIAL_SUFFIXES = (".csv", ".csv.gz", ".parquet")
+DONE_FILE = "done.json"
+
+COHORT_COLUMNS: tuple[str, ...] = (
+    "trial",
+    "subject",
+    "status",
+    "reason",
+    "path",
+    "n_samples",
+    "bucket_samples",
+    "duration_s",
+    "distance_m",
+    "strides",
+    "cadence_steps_min",
+    "stride_length_mean_m",
+    "stride_length_cv",
+    "stance_fraction",
+    "double_support_fraction",
+    "hip_flexion_range_l_deg",
+    "hip_flexion_range_r_deg",
+    "knee_flexion_range_l_deg",
+    "knee_flexion_range_r_deg",
+    "ankle_flexion_range_l_deg",
+    "ankle_flexion_range_r_deg",
+    "n_warnings",
+    "results",
+)
+"""Columns of the cohort table, in order (units in the names; ranges are max − min, degrees;
+``stride_length_cv`` is std/mean of both feet's stride lengths; ``results`` the per-trial table
+relative to the output folder)."""
+
+
+class OutputClashError(ValueError):
+    """An output path would replace an input file."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrialSpec:
+    """One trial of a cohort.
+
+    Attributes:
+        path: the trial table (``.csv``, ``.csv.gz``, ``.parquet``).
+        name: unique output name (the file stem, made unique within the cohort).
+        subject: subject id (manifest or sidecar), or ``None``.
+        sidecar: a sidecar JSON to use instead of the one beside the table, or ``None``.
+        subject_record: a JSON/TOML subject record (``id``, ``height_m``,
+            ``segment_lengths_m``) that replaces the sidecar's ``subject``, or ``None``.
+    """
+
+    path: Path
+    name: str
+    subject: str | None = None
+    sidecar: Path | None = None
+    subject_record: Path | None = None
+
+    def inputs(self) -> tuple[Path, ...]:
+        """Every file this trial reads (those that exist), resolved."""
+        out = [self.path, _sidecar_of(self.path)]
+        out += [p for p in (self.sidecar, self.subject_record) if p is not None]
+        return tuple(p.resolve() for p in out if p.exists())
+
+
+@dataclasses.dataclass(frozen=True)
+class CohortResult:
+    """What :func:`process_cohort` did.
+
+    Attributes:
+        rows: one dict per trial (keys :data:`COHORT_COLUMNS`), in cohort order.
+        out_dir: the output folder.
+        paths: ``{"table_csv", "table_parquet", "report_png", "summary"}`` written.
+        n_processed: trials processed in this run; ``n_resumed``: finished before, skipped.
+        compilations: XLA compilations in this run (backend compiles; persistent-cache hits
+            are not compilations); ``compile_s``: their total seconds.
+        cache_hits: executables loaded from the persistent compilation cache.
+        buckets: bucket length (samples) → number of trials.
+        cache_clears: times the in-memory executables were dropped to stay under
+            ``vm.max_map_count``.
+        wall_s: wall time of the run (s).
+    """
+
+    rows: tuple[dict[str, Any], ...]
+    out_dir: Path
+    paths: dict[str, Path]
+    n_processed: int
+    n_resumed: int
+    compilations: int
+    compile_s: float
+    cache_hits: int
+    buckets: dict[int, int]
+    cache_clears: int
+    wall_s: float
+
+    @property
+    def n_failed(self) -> int:
+        return sum(r["status"] == "failed" for r in self.rows)
+
+    @property
+    def ok(self) -> bool:
+        """``True`` when no trial failed."""
+        return self.n_failed == 0
+
+
+# --------------------------------------------------------------------------------------------
+# finding trials
+# --------------------------------------------------------------------------------------------
+
+
+def _is_trial_file(p: Path) -> bool:
+    name = p.name.lower()
+    if not any(name.endswith(s) for s in TRIAL_SUFFIXES):
+        return False
+    stem = name.split(".")[0]
+    return not stem.endswith("_results") and stem != "cohort"
+
+
+def _sidecar_of(path: Path) -> Path:
+    name = path.name
+    for s in TRIAL_SUFFIXES:
+        if name.lower().endswith(s):
+            return path.with_name(name[: -len(s)] + ".json")
+    return path.with_suffix(".json")
+
+
+def _csv_header(path: Path) -> list[str]:
+    import gzip
+
+    opener = gzip.open if path.name.lower().endswith(".gz") else open
+    with opener(path, "rt", newline="") as f:  # type: ignore[operator]
+        return next(csv.reader(f), [])
+
+
+def _is_manifest(p: Path) -> bool:
+    low = p.name.lower()
+    if low.endswith(".json"):
+        try:
+            d = json.loads(p.read_text())
+        except (OSError, ValueError):
+            return False
+        return isinstance(d, list) or (isinstance(d, dict) and "trials" in d)
+    if low.endswith(".csv"):
+        try:
+            head = _csv_header(p)
+        except (OSError, UnicodeDecodeError):
+            return False
+        return "path" in head and "time_s" not in head
+    return False
+
+
+def _read_manifest(p: Path) -> list[dict[str, Any]]:
+    """Rows ``{"path", "subject"?, "sidecar"?, "subject_record"?}``, paths relative to ``p``."""
+    if p.name.lower().endswith(".json"):
+        d = json.loads(p.read_text())
+        rows = d["trials"] if isinstance(d, dict) else d
+        rows = [{"path": r} if isinstance(r, str) else dict(r) for r in rows]
+    else:
+        with open(p, newline="") as f:
+            rows = [dict(r) for r in csv.DictReader(f)]
+    out = []
+    for i, r in enumerate(rows):
+        if not r.get("path"):
+            raise ValueError(f"manifest {p}: row {i + 1} has no 'path'")
+        row: dict[str, Any] = {"subject": (str(r["subject"]) if r.get("subject") else None)}
+        for k in ("path", "sidecar", "subject_record"):
+            v = r.get(k)
+            row[k] = (
+                None if not v else (p.parent / str(v)) if not Path(v).is_absolute() else Path(v)
+            )
+        out.append(row)
+    return out
+
+
+def discover_trials(paths: Iterable[str | os.PathLike]) -> tuple[list[TrialSpec], list[Path]]:
+    """Trials named by files, folders (their trial files, not recursive), glob patterns or
+    manifests (CSV with a ``path`` column, or JSON: a list of paths or of
+    ``{"path", "subject", "sidecar", "subject_record"}``, or ``{"trials": [...]}``).
+
+    Returns:
+        ``(specs, manifests)``: the trials in the order given (duplicates of one resolved file
+        kept once), and the manifest files read (inputs too, never to be overwritten).
+
+    Raises:
+        FileNotFoundError: a path or pattern that names nothing.
+    """
+    rows: list[dict[str, Any]] = []
+    manifests: list[Path] = []
+    for raw in paths:
+        s = str(raw)
+        if any(c in s for c in "*?["):
+            hits = sorted(Path(h) for h in glob.glob(s, recursive=True))
+            hits = [h for h in hits if h.is_file() and _is_trial_file(h)]
+            if not hits:
+                raise FileNotFoundError(f"no trial files match {s!r}")
+            rows += [{"path": h} for h in hits]
+            continue
+        p = Path(s)
+        if p.is_dir():
+            hits = sorted(h for h in p.iterdir() if h.is_file() and _is_trial_file(h))
+            if not hits:
+                raise FileNotFoundError(f"no trial files ({', '.join(TRIAL_SUFFIXES)}) in {p}")
+            rows += [{"path": h} for h in hits]
+        elif p.is_file() and _is_manifest(p):
+            manifests.append(p)
+            rows += _read_manifest(p)
+        elif p.exists() or p.name.lower().endswith(TRIAL_SUFFIXES):
+            rows.append({"path": p})  # a missing trial file fails as that trial, by name
+        else:
+            raise FileNotFoundError(f"{p}: no such file or folder")
+    specs: list[TrialSpec] = []
+    seen: set[Path] = set()
+    used: set[str] = set()
+    for r in rows:
+        path = Path(r["path"])
+        key = path.resolve()
+        if key in seen:
+            continue
+        seen.add(key)
+        base = path.name
+        for suf in TRIAL_SUFFIXES:
+            if base.lower().endswith(suf):
+                base = base[: -len(suf)]
+                break
+        name = base
+        if name in used:
+            name = f"{path.parent.name}__{base}"
+        k = 2
+        while name in used:
+            name = f"{base}_{k}"
+            k += 1
+        used.add(name)
+        specs.append(
+            TrialSpec(
+                path=path,
+                name=name,
+                subject=r.get("subject"),
+                sidecar=r.get("sidecar"),
+                subject_record=r.get("subject_record"),
+            )
+        )
+    return specs, manifests
+
+
+# --------------------------------------------------------------------------------------------
+# reading and checking one trial
+# --------------------------------------------------------------------------------------------
+
+
+def _read_subject_record(path: Path) -> dict[str, Any]:
+    if path.suffix.lower() == ".toml":
+        import tomllib
+
+        d = tomllib.loads(path.read_text())
+    else:
+        d = json.loads(path.read_text())
+    d = d.get("subject", d)
+    if not isinstance(d, dict):
+        raise ValueError(f"subject record {path}: expected a table of subject keys")
+    return d
+
+
+def read_spec(spec: TrialSpec):
+    """``(trial, reader_warnings)`` of one spec: the table, its sidecar (or the spec's), the
+    subject record and id applied. Raises what the reader raises."""
+    from .io import read_trial_with_report
+
+    trial, report = read_trial_with_report(spec.path)
+    if spec.sidecar is not None:
+        meta = json.loads(Path(spec.sidecar).read_text())
+        if not isinstance(meta, dict):
+            raise ValueError(f"sidecar {spec.sidecar}: expected a JSON object")
+        trial = trial.with_meta(**meta)
+    if spec.subject_record is not None:
+        trial = trial.with_meta(subject=_read_subject_record(Path(spec.subject_record)))
+    if spec.subject is not None:
+        subject = dict(trial.meta.get("subject") or {})
+        subject["id"] = spec.subject
+        trial = trial.with_meta(subject=subject)
+    return trial, [str(w) for w in report.warnings]
+
+
+def check_trial(trial, config, *, require: str = "gait", min_walk_s: float = 2.0) -> None:
+    """Refuse, before any filter runs, a trial that ``config`` cannot process.
+
+    Args:
+        trial: the :class:`~jaxmocap.Trial`.
+        config: :class:`~jaxmocap.pipeline.ProcessConfig`.
+        require: which sensors a trial needs: ``"gait"`` (all seven placements, or both feet:
+            the sets that give stance and a trajectory), ``"seven"`` (all seven) or ``"any"``.
+        min_walk_s: seconds needed after the standing period (``config.standing_s``).
+
+    Raises:
+        ValueError: naming what is missing.
+    """
+    from ._conventions import PLACEMENTS
+
+    have = set(trial.sensors)
+    feet = {"foot_l", "foot_r"}
+    if require not in ("gait", "seven", "any"):
+        raise ValueError(f"require: 'gait', 'seven' or 'any', got {require!r}")
+    if require == "any":
+        need: set[str] = set()
+    elif require == "gait" and have & set(PLACEMENTS) <= feet:
+        need = feet  # a foot-only trial: stance and each foot's trajectory
+    else:
+        need = set(PLACEMENTS)
+    missing = [p for p in PLACEMENTS if p in need and p not in have]
+    if missing:
+        raise ValueError(
+            f"missing sensor(s) {', '.join(missing)}: the pipeline needs "
+            + ("all seven placements" if need == set(PLACEMENTS) else "both feet")
+            + f" for gait and displacement (the trial has {', '.join(sorted(have)) or 'none'})"
+        )
+    if config.stance == "reference" and not all(f"contact_{s}" in trial.reference for s in "lr"):
+        raise ValueError(
+            "--stance reference (ProcessConfig.stance='reference') needs the ref_contact_l/r "
+            "columns, which this trial does not have"
+        )
+    t = np.asarray(trial.time_s)
+    dur = float(t[-1] - t[0]) if t.size > 1 else 0.0
+    need_s = float(config.standing_s) + float(min_walk_s)
+    if dur < need_s:
+        raise ValueError(
+            f"too short: {dur:.2f} s ({t.size} samples); needs at least {need_s:g} s "
+            f"({config.standing_s:g} s standing + {min_walk_s:g} s walking)"
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# safe, atomic writing
+# --------------------------------------------------------------------------------------------
+
+
+def planned_outputs(out: Path, *, plots: bool = True) -> list[Path]:
+    """The files :func:`jaxmocap.pipeline.write_results` writes for table path ``out``."""
+    out = Path(out)
+    if out.suffix not in (".csv", ".parquet"):
+        out = out.with_suffix(".csv")
+    paths = [out, out.with_suffix(".json")]
+    if plots:
+        paths += [out.with_name(out.stem + "_trajectory.png")]
+        paths += [out.with_name(out.stem + "_phases.png")]
+    return paths
+
+
+def _refuse_clash(outputs: Iterable[Path], inputs: Iterable[Path]) -> None:
+    ins = {Path(p).resolve(): Path(p) for p in inputs}
+    for o in outputs:
+        r = Path(o).resolve()
+        if r in ins:
+            raise OutputClashError(
+                f"refusing to write {o}: it is the input file {ins[r]} (resolved {r}); "
+                "choose another --out (a folder, or a name that is not an input's)"
+            )
+
+
+def single_output_path(trial_path: Path, out: str | os.PathLike | None) -> Path:
+    """The results table of one trial: ``TRIAL_results.csv`` beside it by default; inside
+    ``out`` when ``out`` is an existing folder or ends with ``/``; else ``out`` (``.csv``
+    appended when it has neither ``.csv`` nor ``.parquet``)."""
+    trial_path = Path(trial_path)
+    stem = trial_path.name
+    for s in TRIAL_SUFFIXES:
+        if stem.lower().endswith(s):
+            stem = stem[: -len(s)]
+            break
+    if out is None:
+        return trial_path.with_name(stem + "_results.csv")
+    s = os.fspath(out)
+    p = Path(s)
+    if s.endswith(("/", os.sep)) or p.is_dir():
+        return p / (stem + "_results.csv")
+    return p if p.suffix in (".csv", ".parquet") else p.with_name(p.name + ".csv")
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def write_results_safe(
+    result, out: Path, *, inputs: Iterable[Path], plots: bool = True
+) -> dict[str, Path]:
+    """:func:`jaxmocap.pipeline.write_results`, refusing to replace any of ``inputs`` and
+    writing atomically (into a temporary folder beside ``out``, then ``os.replace``).
+
+    Raises:
+        OutputClashError: an output would replace an input (both paths named).
+    """
+    from .pipeline import write_results
+
+    out = Path(out)
+    if out.suffix not in (".csv", ".parquet"):
+        out = out.with_suffix(".csv")
+    _refuse_clash(planned_outputs(out, plots=plots), inputs)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmpdir = Path(tempfile.mkdtemp(prefix=f".{out.stem}.", dir=out.parent))
+    try:
+        written = write_results(result, tmpdir / out.name, plots=plots)
+        final: dict[str, Path] = {}
+        for key, p in written.items():
+            dest = out.parent / Path(p).name
+            os.replace(p, dest)
+            final[key] = dest
+        return final
+    finally:
+        for p in tmpdir.iterdir():
+            with contextlib.suppress(OSError):
+                p.unlink()
+        with contextlib.suppress(OSError):
+            tmpdir.rmdir()
+
+
+def _write_table(rows: Sequence[Mapping[str, Any]], csv_path: Path, pq_path: Path) -> None:
+    import pyarrow as pa
+    import pyarrow.csv as pacsv
+    import pyarrow.parquet as pq
+
+    cols: dict[str, list[Any]] = {c: [r.get(c) for r in rows] for c in COHORT_COLUMNS}
+    types = {
+        "trial": pa.string(),
+        "subject": pa.string(),
+        "status": pa.string(),
+        "reason": pa.string(),
+        "path": pa.string(),
+        "results": pa.string(),
+        "n_samples": pa.int64(),
+        "bucket_samples": pa.int64(),
+        "strides": pa.int64(),
+        "n_warnings": pa.int64(),
+    }
+    table = pa.table({c: pa.array(v, type=types.get(c, pa.float64())) for c, v in cols.items()})
+    sink = pa.BufferOutputStream()
+    pacsv.write_csv(table, sink)
+    _atomic_write_bytes(csv_path, sink.getvalue().to_pybytes())
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink)
+    _atomic_write_bytes(pq_path, sink.getvalue().to_pybytes())
+
+
+# --------------------------------------------------------------------------------------------
+# one row
+# --------------------------------------------------------------------------------------------
+
+
+def _f(x: Any) -> float | None:
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def cohort_row(spec: TrialSpec, result, n: int, bucket: int, results_rel: str) -> dict[str, Any]:
+    """The cohort row of a processed trial (see :data:`COHORT_COLUMNS`)."""
+    from ._conventions import JOINTS
+
+    s = result.summary
+    subj = spec.subject
+    row: dict[str, Any] = {c: None for c in COHORT_COLUMNS}
+    row.update(
+        trial=spec.name,
+        subject=subj,
+        status="ok",
+        reason="",
+        path=str(spec.path),
+        n_samples=int(n),
+        bucket_samples=int(bucket),
+        duration_s=_f(s.get("duration_s")),
+        cadence_steps_min=_f(s.get("cadence_steps_min")),
+        stance_fraction=_f(s.get("stance_fraction")),
+        double_support_fraction=_f(s.get("double_support_fraction")),
+        n_warnings=len(s.get("warnings", [])),
+        results=results_rel,
+    )
+    if "distance_m" in s:
+        row["distance_m"] = _f(s["distance_m"])
+    else:
+        ds = [s[k] for k in ("foot_l_distance_m", "foot_r_distance_m") if k in s]
+        row["distance_m"] = _f(np.mean(ds)) if ds else None
+    if "strides_l" in s:
+        row["strides"] = int(s["strides_l"]) + int(s["strides_r"])
+    lengths = [x for v in (s.get("stride_lengths_m") or {}).values() for x in v]
+    if lengths:
+        a = np.asarray(lengths, float)
+        row["stride_length_mean_m"] = _f(a.mean())
+        row["stride_length_cv"] = _f(a.std() / a.mean()) if a.mean() > 0 else None
+    if result.joint_angles_deg is not None:
+        ang = np.asarray(result.joint_angles_deg)
+        for j, joint in enumerate(JOINTS):
+            name, side = joint.rsplit("_", 1)
+            row[f"{name}_flexion_range_{side}_deg"] = _f(np.ptp(ang[:, j, 0]))
+    return row
+
+
+def _failed_row(spec: TrialSpec, reason: str, status: str = "failed") -> dict[str, Any]:
+    row: dict[str, Any] = {c: None for c in COHORT_COLUMNS}
+    row.update(
+        trial=spec.name, subject=spec.subject, status=status, reason=reason, path=str(spec.path)
+    )
+    return row
+
+
+# --------------------------------------------------------------------------------------------
+# resuming
+# --------------------------------------------------------------------------------------------
+
+
+def _sha256(paths: Iterable[Path]) -> str:
+    h = hashlib.sha256()
+    for p in paths:
+        h.update(str(p.name).encode())
+        with open(p, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()
+
+
+def config_fingerprint(config, extra: Mapping[str, Any] | None = None) -> str:
+    """A stable hash of a :class:`ProcessConfig` (its ``repr``: every leaf and choice) and of
+    the other options that change results."""
+    text = repr(config) + json.dumps(dict(extra or {}), sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _load_done(path: Path) -> dict[str, Any]:
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return d.get("trials", {}) if isinstance(d, dict) else {}
+
+
+# --------------------------------------------------------------------------------------------
+# compilation accounting and the mapping budget
+# --------------------------------------------------------------------------------------------
+
+
+class _CompileCounter:
+    """Counts XLA backend compilations and persistent-cache hits while active."""
+
+    def __init__(self) -> None:
+        self.compilations = 0
+        self.compile_s = 0.0
+        self.cache_hits = 0
+
+    def _duration(self, event: str, duration: float, **kw: Any) -> None:
+        if event == "/jax/core/compile/backend_compile_duration":
+            self.compilations += 1
+            self.compile_s += float(duration)
+
+    def _event(self, event: str, **kw: Any) -> None:
+        if event == "/jax/compilation_cache/cache_hits":
+            self.cache_hits += 1
+
+    def __enter__(self) -> _CompileCounter:
+        import jax.monitoring as mon
+
+        mon.register_event_duration_secs_listener(self._duration)
+        mon.register_event_listener(self._event)
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        import jax.monitoring as mon
+
+        with contextlib.suppress(Exception):
+            mon.unregister_event_duration_listener(self._duration)
+        with contextlib.suppress(Exception):
+            mon.unregister_event_listener(self._event)
+
+
+def map_count() -> tuple[int, int] | None:
+    """``(mappings of this process, vm.max_map_count)`` on Linux, else ``None``."""
+    try:
+        with open("/proc/self/maps", "rb") as f:
+            n = sum(1 for _ in f)
+        limit = int(Path("/proc/sys/vm/max_map_count").read_text())
+    except (OSError, ValueError):
+        return None
+    return n, limit
+
+
+# --------------------------------------------------------------------------------------------
+# the cohort
+# --------------------------------------------------------------------------------------------
+
+
+def _progress(total: int, enabled: bool):
+    if not enabled:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover - tqdm is a dependency of the cli extra
+        return None
+    return tqdm(total=total, unit="trial", file=sys.stderr, dynamic_ncols=True)
+
+
+def process_cohort(
+    paths: Iterable[str | os.PathLike] | Sequence[TrialSpec],
+    config=None,
+    out_dir: str | os.PathLike = "cohort_results",
+    *,
+    force: bool = False,
+    plots: bool = True,
+    report: bool = True,
+    require: str = "gait",
+    bucket: bool = True,
+    progress: bool = False,
+    prepare: Callable[[Any], Any] | None = None,
+    map_fraction: float = 0.5,
+    on_trial: Callable[[dict[str, Any]], None] | None = None,
+    fingerprint_extra: Mapping[str, Any] | None = None,
+) -> CohortResult:
+    """Process every trial of a cohort; one bad trial is reported, never fatal.
+
+    Args:
+        paths: files, folders, glob patterns or manifests (:func:`discover_trials`), or
+            :class:`TrialSpec` s.
+        config: :class:`~jaxmocap.pipeline.ProcessConfig` (default ``ProcessConfig()``).
+        out_dir: output folder: ``trials/<name>.csv|.json|_trajectory.png|_phases.png`` per
+            trial, ``cohort.csv``, ``cohort.parquet``, ``cohort.json``, ``cohort_report.png``,
+            ``done.json``.
+        force: process every trial, even those finished before with the same inputs/config.
+        plots: per-trial plots; ``report``: the cohort report PNG (both need matplotlib).
+        require: sensors a trial needs (:func:`check_trial`).
+        bucket: pad each trial to its length bucket (:func:`jaxmocap.pipeline.bucket_length`).
+        progress: show a tqdm progress bar (rate, ETA) on stderr.
+        prepare: ``trial -> trial`` applied after reading (e.g. sensor calibration).
+        map_fraction: drop compiled executables (``jax.clear_caches()``) between buckets when
+            the process's memory mappings pass this fraction of ``vm.max_map_count``.
+        on_trial: called with each row as it is finished (e.g. to print failures).
+        fingerprint_extra: options outside ``config`` that change results (kept in the
+            resume fingerprint).
+
+    Returns:
+        :class:`CohortResult`.
+
+    Raises:
+        OutputClashError: ``out_dir`` would write over an input file (nothing is processed).
+        FileNotFoundError: a path that names nothing.
+    """
+    import jax
+
+    from .pipeline import ProcessConfig, bucket_length, process
+
+    t_start = time.perf_counter()
+    config = ProcessConfig() if config is None else config
+    items = list(paths)
+    if items and all(isinstance(x, TrialSpec) for x in items):
+        specs, manifests = list(items), []  # type: ignore[arg-type]
+    else:
+        specs, manifests = discover_trials(items)  # type: ignore[arg-type]
+    out_dir = Path(out_dir)
+    all_inputs = [p for s in specs for p in s.inputs()] + [m.resolve() for m in manifests]
+    trials_dir = out_dir / "trials"
+    fixed = [out_dir / n for n in ("cohort.csv", "cohort.parquet", "cohort.json")]
+    fixed += [out_dir / "cohort_report.png", out_dir / DONE_FILE]
+    per_trial = [p for s in specs for p in planned_outputs(trials_dir / f"{s.name}.csv")]
+    _refuse_clash(fixed + per_trial, all_inputs)
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    fp = config_fingerprint(config, {"require": require, **dict(fingerprint_extra or {})})
+    done_path = out_dir / DONE_FILE
+    done = {} if force else _load_done(done_path)
+    rows: dict[str, dict[str, Any]] = {}
+    hashes: dict[str, str] = {}
+    todo: list[TrialSpec] = []
+    n_resumed = 0
+    for s in specs:
+        try:
+            hashes[s.name] = _sha256(s.inputs()) if s.path.exists() else ""
+        except OSError:
+            hashes[s.name] = ""
+        d = done.get(s.name)
+        outs = planned_outputs(trials_dir / f"{s.name}.csv", plots=plots)[:2]
+        if (
+            d is not None
+            and hashes[s.name]
+            and d.get("sha256") == hashes[s.name]
+            and d.get("config") == fp
+            and d.get("row", {}).get("status") == "ok"
+            and all(p.exists() for p in outs)
+        ):
+            rows[s.name] = d["row"]
+            n_resumed += 1
+        else:
+            todo.append(s)
+
+    bar = _progress(len(specs), progress)
+    if bar is not None:
+        bar.update(n_resumed)
+    new_done = {k: v for k, v in done.items() if k in {s.name for s in specs}}
+
+    def finish(spec: TrialSpec, row: dict[str, Any]) -> None:
+        rows[spec.name] = row
+        if row["status"] == "ok":
+            new_done[spec.name] = {"sha256": hashes[spec.name], "config": fp, "row": row}
+        else:
+            new_done.pop(spec.name, None)
+        _atomic_write_bytes(
+            done_path, json.dumps({"trials": new_done}, indent=1, sort_keys=True).encode()
+        )
+        if on_trial is not None:
+            on_trial(row)
+        if bar is not None:
+            bar.update(1)
+
+    # read and check every remaining trial first (cheap, before any filter runs), then
+    # process the readable ones bucket by bucket, shortest first
+    ready: list[tuple[int, TrialSpec]] = []
+    for s in todo:
+        try:
+            trial, _ = read_spec(s)
+            check_trial(trial, config, require=require)
+            ready.append((trial.n_samples, s))
+        except Exception as err:  # noqa: BLE001 - the cohort reports, never dies
+            finish(s, _failed_row(s, _reason(err)))
+        finally:
+            trial = None
+    ready.sort(key=lambda x: (bucket_length(x[0]) if bucket else x[0], x[1].name))
+    buckets: dict[int, int] = {}
+    cache_clears = 0
+    last_bucket = None
+    with _CompileCounter() as cc:
+        for n0, s in ready:
+            b = bucket_length(n0) if bucket else n0
+            buckets[b] = buckets.get(b, 0) + 1
+            if last_bucket is not None and b != last_bucket:
+                mc = map_count()
+                if mc is not None and mc[0] > map_fraction * mc[1]:
+                    jax.clear_caches()  # frees executables (and their mappings)
+                    cache_clears += 1
+            last_bucket = b
+            try:
+                trial, warns = read_spec(s)
+                if prepare is not None:
+                    trial = prepare(trial)
+                res = process(trial, config, bucket=bucket)
+                if warns:
+                    summary = dict(res.summary)
+                    summary["warnings"] = warns + list(summary.get("warnings", []))
+                    res = dataclasses.replace(
+                        res, summary=summary, warnings=tuple(summary["warnings"])
+                    )
+                rel = f"trials/{s.name}.csv"
+                write_results_safe(res, out_dir / rel, inputs=all_inputs, plots=plots)
+                finish(s, cohort_row(s, res, trial.n_samples, b, rel))
+            except Exception as err:  # noqa: BLE001 - the cohort reports, never dies
+                finish(s, _failed_row(s, _reason(err)))
+    if bar is not None:
+        bar.close()
+
+    ordered = tuple(rows[s.name] for s in specs)
+    paths_out = {"table_csv": out_dir / "cohort.csv", "table_parquet": out_dir / "cohort.parquet"}
+    _write_table(ordered, paths_out["table_csv"], paths_out["table_parquet"])
+    if report:
+        try:
+            from ._cohort_report import plot_cohort
+
+            paths_out["report_png"] = plot_cohort(ordered, out_dir, out_dir / "cohort_report.png")
+        except ImportError:  # pragma: no cover - matplotlib missing
+            pass
+    wall = time.perf_counter() - t_start
+    summary = {
+        "trials": len(ordered),
+        "ok": sum(r["status"] == "ok" for r in ordered),
+        "failed": sum(r["status"] == "failed" for r in ordered),
+        "buckets_samples": sorted({r["bucket_samples"] for r in ordered if r["bucket_samples"]}),
+        "config": fp,
+    }
+    # run-specific numbers (compilations, time) are printed and returned, not written, so that
+    # a resumed run writes the same files
+    _atomic_write_bytes(out_dir / "cohort.json", json.dumps(summary, indent=2).encode())
+    paths_out["summary"] = out_dir / "cohort.json"
+    return CohortResult(
+        rows=ordered,
+        out_dir=out_dir,
+        paths=paths_out,
+        n_processed=len(todo),
+        n_resumed=n_resumed,
+        compilations=cc.compilations,
+        compile_s=cc.compile_s,
+        cache_hits=cc.cache_hits,
+        buckets=buckets,
+        cache_clears=cache_clears,
+        wall_s=wall,
+    )
+
+
+def _reason(err: BaseException) -> str:
+    text = str(err).strip().splitlines()[0] if str(err).strip() else ""
+    kind = type(err).__name__
+    return f"{kind}: {text}" if text else kind
