@@ -11,6 +11,8 @@ from . import displacement as displacement  # noqa: F401
 from . import gait as gait  # noqa: F401
 from . import io as io  # noqa: F401
 from . import orientation as orientation  # noqa: F401
+from ._cohort import CohortResult as CohortResult
+from ._cohort import process_cohort as process_cohort
 from ._conventions import PLACEMENTS as PLACEMENTS
 from ._kinematics import ANCHOR_POINTS as ANCHOR_POINTS
 from ._kinematics import JointCentres as JointCentres

@@ -1,74 +1,276 @@
-"""``jaxmocap process TRIAL``: the whole chain on one trial file, results written beside it."""
+"""``jaxmocap process PATH...``: the whole chain on one trial, or on a cohort of trials.
+
+One trial file: results beside it (``TRIAL_results.csv``, ``.json``, plots) or at ``--out``.
+Several trials (files, folders, glob patterns, manifests): an output folder with per-trial
+results, a cohort table and a cohort report (:func:`jaxmocap.process_cohort`). The choices
+offered are read from :class:`jaxmocap.pipeline.ProcessConfig`'s own validation at run time,
+so the command line and Python accept the same values.
+"""
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
+import os
+import re
+import sys
 from pathlib import Path
+
+# ProcessConfig fields offered as options: (option, field, what it chooses)
+_CHOICES = (
+    ("--stance", "stance", "zero-velocity stance detector"),
+    ("--displacement", "displacement", "pelvis trajectory method"),
+    ("--alignment", "alignment", "sensor-to-segment alignment"),
+    ("--knee-zero", "knee_zero", "standing knee flexion"),
+    ("--long-axis", "long_axis", "thigh/shank long axes (functional alignment)"),
+    ("--heading-reference", "heading_reference", "body heading at standing"),
+    ("--foot-heading", "foot_heading", "heading of the fused method's foot INS"),
+    ("--support", "support", "which foot anchors the chain"),
+)
+
+
+@functools.cache
+def accepted_values(field: str) -> tuple[str, ...]:
+    """The values ``ProcessConfig`` accepts for a string choice ``field``, read from its own
+    validation error (so a value added there appears here without a change)."""
+    from ..pipeline import ProcessConfig
+
+    try:
+        ProcessConfig(**{field: "\x00not-a-choice"})
+    except ValueError as err:
+        head = str(err).split("got")[0]
+        return tuple(dict.fromkeys(re.findall(r"'([^'\x00]+)'", head)))
+    return ()  # pragma: no cover - the field accepts anything
+
+
+def orientation_presets() -> tuple[str, ...]:
+    """Names for ``--orientation`` (:data:`jaxmocap.orientation.ORIENTATION_PRESETS`)."""
+    try:
+        from ..orientation import ORIENTATION_PRESETS
+    except ImportError:  # pragma: no cover - older tree without presets
+        return ()
+    return ("auto", *ORIENTATION_PRESETS)
 
 
 def register(sub) -> None:
-    from ..pipeline import DISPLACEMENT_METHODS
+    from ..pipeline import ProcessConfig
 
+    defaults = ProcessConfig()
     p = sub.add_parser(
         "process",
-        help="orientations, joint angles, stance, trajectory of one trial file",
+        help="orientations, joint angles, stance, trajectory of one trial or a cohort",
         description=(
-            "Run load -> calibrate -> orient -> align -> kinematics -> gait -> displacement on a "
-            "jaxmocap-trial/1 file (CSV or Parquet with its JSON sidecar) and write the results "
-            "table, a JSON summary and PNG plots."
+            "Run load -> calibrate -> orient -> align -> kinematics -> gait -> displacement on "
+            "jaxmocap-trial/1 files (CSV or Parquet with their JSON sidecars). One trial file: "
+            "the results table, a JSON summary and PNG plots (TRIAL_results.* beside it, or "
+            "--out). Several trials (files, folders, glob patterns, or a manifest CSV/JSON with "
+            "a 'path' column and optional 'subject', 'sidecar', 'subject_record'): an output "
+            "folder (--out, default cohort_results/) with per-trial results under trials/, "
+            "cohort.csv and cohort.parquet (one row per trial), cohort_report.png, and "
+            "done.json (finished trials are skipped on the next run unless --force). The exit "
+            "code is 1 when any trial failed. Compiled code is cached on disk (JAXMOCAP_CACHE_DIR, "
+            "default ~/.cache/jaxmocap/jax; --no-cache to disable)."
         ),
     )
-    p.add_argument("trial", type=Path, help="trial file (.csv/.parquet, sidecar .json beside it)")
+    p.add_argument("paths", nargs="+", help="trial files, folders, glob patterns or manifests")
     p.add_argument(
-        "--out", type=Path, default=None, help="results table (default TRIAL_results.csv)"
+        "--out",
+        default=None,
+        help=(
+            "one trial: results table (default TRIAL_results.csv; an existing folder or a "
+            "name ending in / writes inside it); a cohort: output folder (default "
+            "cohort_results/). Never replaces an input file."
+        ),
     )
-    p.add_argument("--stance", choices=("shoe", "paper", "reference"), default="shoe")
-    p.add_argument("--displacement", choices=DISPLACEMENT_METHODS, default="fk")
+    for opt, field, what in _CHOICES:
+        vals = accepted_values(field)
+        p.add_argument(
+            opt,
+            default=None,
+            metavar="|".join(vals) if vals else None,
+            help=f"{what} (default {getattr(defaults, field)!r})",
+        )
+    presets = orientation_presets()
     p.add_argument(
-        "--alignment", choices=("functional", "standing", "sidecar", "none"), default="functional"
+        "--orientation",
+        default=None,
+        metavar="|".join(presets) if presets else "NAME",
+        help=f"orientation filter preset (default {defaults.orientation!r})",
     )
-    p.add_argument("--standing-s", type=float, default=1.0, help="still standing at the start (s)")
+    p.add_argument("--standing-s", type=float, default=None, help="still standing at the start (s)")
     p.add_argument(
         "--no-mag", action="store_true", help="6-axis orientation (ignore magnetometers)"
     )
     p.add_argument("--calibration", type=Path, nargs="*", default=(), help="sensor TOML records")
-    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--no-plots", action="store_true", help="no per-trial plots")
+    p.add_argument("--force", action="store_true", help="reprocess finished trials of a cohort")
+    p.add_argument(
+        "--require",
+        choices=("gait", "seven", "any"),
+        default=None,
+        help=(
+            "sensors a trial needs: 'gait' (all seven or both feet; cohort default), 'seven', "
+            "'any' (one-trial default)"
+        ),
+    )
+    p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (cohort)")
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
+def setup_compilation_cache(disabled: bool) -> str | None:
+    """Turn JAX's persistent compilation cache on (every compilation kept, however quick):
+    ``$JAXMOCAP_CACHE_DIR``, else a folder a host program already set, else
+    ``$XDG_CACHE_HOME/jaxmocap/jax`` (``~/.cache/jaxmocap/jax``). Returns the folder."""
+    import jax
+
+    if disabled:
+        return None
+    env = os.environ.get("JAXMOCAP_CACHE_DIR")
+    current = jax.config.jax_compilation_cache_dir
+    if env:
+        path = env
+    elif current:
+        path = current
+    else:
+        base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+        path = str(Path(base) / "jaxmocap" / "jax")
+    Path(path).mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    return path
+
+
+def build_config(args: argparse.Namespace):
+    """The :class:`ProcessConfig` of the options given (the others keep Python's defaults);
+    a bad value raises ``ValueError`` from the config's own validation, before any work."""
     import dataclasses
 
-    from ..io import read_trial_with_report
-    from ..orientation import VqfConfig
-    from ..pipeline import ProcessConfig, process, write_results
+    from ..pipeline import ProcessConfig
 
-    trial, report = read_trial_with_report(args.trial)
-    for issue in getattr(report, "issues", ()):
-        print(f"warning: {issue}")
-    if args.calibration:
-        from ..calibrate import apply_calibration, read_record
-
-        records = {}
-        for path in args.calibration:
-            rec = read_record(path)
-            records[rec.sensor_id if hasattr(rec, "sensor_id") else path.stem] = rec
-        trial = apply_calibration(trial, records)
-    ocfg = VqfConfig()
+    kw = {f: getattr(args, f) for _, f, _ in _CHOICES if getattr(args, f) is not None}
+    if args.standing_s is not None:
+        kw["standing_s"] = args.standing_s
+    if args.orientation is not None:
+        kw["orientation"] = args.orientation
+    cfg = ProcessConfig(**kw)
     if args.no_mag:
-        ocfg = dataclasses.replace(ocfg, use_mag=False)
-    cfg = ProcessConfig(
-        orientation=ocfg,
-        stance=args.stance,
-        displacement=args.displacement,
-        alignment=args.alignment,
-        standing_s=args.standing_s,
+        o = cfg.orientation
+        if isinstance(o, str):
+            from ..orientation import orientation_preset
+
+            o = orientation_preset("vqf" if o == "auto" else o)
+        if hasattr(o, "use_mag"):
+            cfg = dataclasses.replace(cfg, orientation=dataclasses.replace(o, use_mag=False))
+        else:
+            raise ValueError(f"--no-mag: the orientation config {type(o).__name__} has no use_mag")
+    return cfg
+
+
+def _calibrator(paths):
+    if not paths:
+        return None
+    from ..calibrate import apply_calibration, read_record
+
+    records = {}
+    for path in paths:
+        rec = read_record(path)
+        records[rec.sensor_id if hasattr(rec, "sensor_id") else Path(path).stem] = rec
+    return lambda trial: apply_calibration(trial, records)
+
+
+def _is_single(paths: list[str]) -> bool:
+    from .._cohort import _is_manifest
+
+    if len(paths) != 1 or any(c in paths[0] for c in "*?["):
+        return False
+    p = Path(paths[0])
+    return not p.is_dir() and not (p.is_file() and _is_manifest(p))
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = build_config(args)  # refuses an impossible choice before anything is read
+    setup_compilation_cache(args.no_cache)
+    if _is_single(args.paths):
+        return _run_single(args, cfg)
+    return _run_cohort(args, cfg)
+
+
+def _run_single(args: argparse.Namespace, cfg) -> int:
+    from .._cohort import (
+        TrialSpec,
+        _refuse_clash,
+        check_trial,
+        planned_outputs,
+        read_spec,
+        single_output_path,
+        write_results_safe,
     )
-    result = process(trial, cfg)
-    out = args.out or args.trial.with_name(args.trial.stem + "_results.csv")
-    paths = write_results(result, out, plots=not args.no_plots)
+    from ..pipeline import process
+
+    trial_path = Path(args.paths[0])
+    spec = TrialSpec(path=trial_path, name=trial_path.stem)
+    out = single_output_path(trial_path, args.out)
+    inputs = spec.inputs() if trial_path.exists() else ()
+    _refuse_clash(planned_outputs(out, plots=not args.no_plots), inputs)
+    trial, reader_warnings = read_spec(spec)
+    for w in reader_warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    check_trial(trial, cfg, require=args.require or "any")
+    prepare = _calibrator(args.calibration)
+    if prepare is not None:
+        trial = prepare(trial)
+    result = process(trial, cfg, bucket=True)
+    for w in result.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    if reader_warnings:
+        import dataclasses
+
+        summary = dict(result.summary)
+        summary["warnings"] = reader_warnings + list(summary.get("warnings", []))
+        result = dataclasses.replace(result, summary=summary, warnings=tuple(summary["warnings"]))
+    paths = write_results_safe(result, out, inputs=inputs, plots=not args.no_plots)
     print(
         json.dumps({"written": {k: str(v) for k, v in paths.items()}, **result.summary}, indent=2)
     )
     return 0
+
+
+def _run_cohort(args: argparse.Namespace, cfg) -> int:
+    from .._cohort import process_cohort
+
+    def on_trial(row):
+        if row["status"] == "failed":
+            print(f"jaxmocap process: {row['trial']} failed: {row['reason']}", file=sys.stderr)
+
+    out = Path(args.out) if args.out else Path("cohort_results")
+    res = process_cohort(
+        args.paths,
+        cfg,
+        out,
+        force=args.force,
+        plots=not args.no_plots,
+        require=args.require or "gait",
+        progress=not args.no_progress,
+        prepare=_calibrator(args.calibration),
+        on_trial=on_trial,
+        fingerprint_extra={"calibration": [str(p) for p in args.calibration]},
+    )
+    info = {
+        "out": str(res.out_dir),
+        "trials": len(res.rows),
+        "ok": sum(r["status"] == "ok" for r in res.rows),
+        "failed": res.n_failed,
+        "processed": res.n_processed,
+        "resumed": res.n_resumed,
+        "compilations": res.compilations,
+        "compile_s": round(res.compile_s, 2),
+        "cache_hits": res.cache_hits,
+        "buckets": {str(k): v for k, v in sorted(res.buckets.items())},
+        "wall_s": round(res.wall_s, 2),
+        "written": {k: str(v) for k, v in res.paths.items()},
+    }
+    print(json.dumps(info, indent=2))
+    return 0 if res.ok else 1
