@@ -22,6 +22,7 @@ from __future__ import annotations
 import functools
 import math
 import tomllib
+import warnings
 from collections.abc import Mapping
 from importlib import resources
 from typing import Any
@@ -41,7 +42,13 @@ __all__ = [
     "skeleton_to_dict",
     "anthropometric_ratios",
     "plausible_ranges_m",
+    "SegmentLengthsWarning",
 ]
+
+
+class SegmentLengthsWarning(UserWarning):
+    """Segment lengths filled in from anthropometric ratios (:func:`skeleton_from_dict`)."""
+
 
 SKELETON_FIELDS: tuple[str, ...] = (
     "thigh_m",
@@ -264,25 +271,52 @@ _DICT_KEYS = {
 }
 
 
+def _stature_cv() -> dict[str, float]:
+    """``{key: relative spread}`` of stature predicted from one length (see the TOML)."""
+    d = _anthropometrics_toml()["assumption"]["stature_prediction_cv"]
+    return {k: float(v) for k, v in d.items() if k not in ("kind", "reason")}
+
+
 def skeleton_from_dict(
     d: Mapping[str, Any],
     *,
     height_m: float | None = None,
     dtype=None,
     name: str = "segment_lengths_m",
+    notes: list[str] | None = None,
 ) -> Skeleton:
     """Build a skeleton from a dict such as a trial sidecar's ``subject.segment_lengths_m``.
 
     Keys (metres; each a scalar for both sides or ``[left, right]``): ``thigh``, ``shank``,
     ``foot`` (ankle → toe tip, as :attr:`Skeleton.foot_m`), ``heel``, ``ankle_height``,
     ``pelvis_width`` (= ``hip_width``, the distance between the hip joint centres). The field
-    names themselves (``thigh_m`` ...) are accepted too. ``foot_length`` (heel → toe tip, what
-    one measures on a subject) may replace ``foot``/``heel``: it is split with the default heel
-    fraction unless ``heel`` is given. Missing keys come from :func:`default_skeleton`
-    (``height_m``) when a height is given; otherwise they are an error.
+    names themselves (``thigh_m``, ``pelvis_width_m`` ...) are accepted too. ``foot_length``
+    (heel → toe tip, what one measures on a subject) may replace ``foot``/``heel``: it is split
+    with the default heel fraction unless ``heel`` is given.
+
+    Any subset may be given. Missing lengths are ``ratio * stature`` with the ratios of
+    :func:`anthropometric_ratios`: the stature is ``height_m`` when given, otherwise it is
+    estimated from the given lengths as the inverse-variance weighted mean of
+    ``length / ratio`` (mean of both sides), with the relative spreads of
+    ``[assumption.stature_prediction_cv]`` in ``anthropometrics.toml`` (thigh and shank
+    weigh most: long bones predict stature best, Trotter & Gleser 1952,
+    doi:10.1002/ajpa.1330100407). Given values are never changed. What was filled, and from
+    what, is said in one message (``"segment_lengths_m: foot_m, heel_m, ankle_height_m filled
+    from anthropometric ratios of a stature of 1.78 m estimated from thigh_m, shank_m"``):
+    appended to ``notes`` when a list is given, else emitted as a
+    :class:`SegmentLengthsWarning`.
+
+    Args:
+        d: the lengths, metres.
+        height_m: standing body height in metres, or ``None``.
+        dtype: floating dtype of the leaves (default: JAX's default float).
+        name: what error messages and the note call ``d``.
+        notes: a list to append the fill message to (instead of a Python warning).
 
     Raises:
-        ValueError: unknown or missing keys, wrong shapes, implausible values (naming the key).
+        ValueError: unknown keys, wrong shapes, implausible given values (naming the key),
+            an empty dict without ``height_m``, or a stature estimated from the given lengths
+            that is not a plausible human height.
     """
     if not isinstance(d, Mapping):
         raise ValueError(f"{name}: expected a mapping of segment lengths, got {type(d).__name__}")
@@ -290,10 +324,11 @@ def skeleton_from_dict(
     unknown = []
     foot_length = None
     for k, v in d.items():
-        if k == "foot_length":
+        if k in ("foot_length", "foot_length_m"):
             foot_length = (k, v)
             continue
-        field = _DICT_KEYS.get(k, k if k in SKELETON_FIELDS else None)
+        base = k[:-2] if k.endswith("_m") and k[:-2] in _DICT_KEYS else k
+        field = _DICT_KEYS.get(base, k if k in SKELETON_FIELDS else None)
         if field is None:
             unknown.append(k)
             continue
@@ -312,12 +347,17 @@ def skeleton_from_dict(
             raise ValueError(f"{name}.{k}: expected a scalar, got {v!r}")
         vals[field] = arr
     if unknown:
-        raise ValueError(
-            f"{name}: unknown key(s) {unknown}; known: {sorted(_DICT_KEYS) + ['foot_length']}"
-        )
+        known = sorted(_DICT_KEYS) + ["foot_length", "<key>_m"]
+        raise ValueError(f"{name}: unknown key(s) {unknown}; known: {known}")
+    ratios = anthropometric_ratios()
+    given = list(vals)  # fields given as such, in the dict's order
+    filled_from_foot = []
     if foot_length is not None:
         k, v = foot_length
-        arr = np.asarray(v, dtype=np.float64)
+        try:
+            arr = np.asarray(v, dtype=np.float64)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{name}.{k}: expected a number or [left, right], got {v!r}") from e
         arr = np.full((2,), float(arr)) if arr.shape == () else arr
         if arr.shape != (2,):
             raise ValueError(f"{name}.{k}: expected a scalar or [left, right], got {v!r}")
@@ -326,23 +366,74 @@ def skeleton_from_dict(
                 f"{name}: give either 'foot' (ankle to toe) or 'foot_length', not both"
             )
         if "heel_m" not in vals:
-            r = anthropometric_ratios()
-            vals["heel_m"] = arr * r["heel_m"] / (r["heel_m"] + r["foot_m"])
+            vals["heel_m"] = arr * ratios["heel_m"] / (ratios["heel_m"] + ratios["foot_m"])
+            filled_from_foot.append("heel_m")
         vals["foot_m"] = arr - vals["heel_m"]
-    missing = [f for f in SKELETON_FIELDS if f not in vals]
-    if missing:
-        if height_m is None:
-            raise ValueError(
-                f"{name}: missing {missing} and no height_m to fill them from default_skeleton"
-            )
-        default_skeleton(height_m)  # validates the height (raises with a clear message)
-        ratios = anthropometric_ratios()
-        for f in missing:
-            v = ratios[f] * float(height_m)
-            vals[f] = np.full((2,), v) if f in _PER_SIDE else np.asarray(v)
+        filled_from_foot.insert(0, "foot_m")
+    # given values first, each by name (the missing ones are plausible placeholders here)
     dtype = jnp.result_type(float) if dtype is None else dtype
+    _check_given(vals, default_skeleton(1.75), name)
+    missing = [f for f in SKELETON_FIELDS if f not in vals]
+    note = None
+    if missing:
+        if height_m is not None:
+            default_skeleton(height_m)  # validates the height (raises with a clear message)
+            stature = float(height_m)
+            source = f"the given height_m {stature:.2f} m"
+        else:
+            cv = _stature_cv()
+            preds = []  # (label, stature, weight)
+            for f in given:
+                preds.append((f, float(np.mean(vals[f])) / ratios[f], cv[f[:-2]] ** -2))
+            if foot_length is not None:
+                r_fl = ratios["foot_m"] + ratios["heel_m"]
+                fl = float(np.mean(vals["foot_m"] + vals["heel_m"]))
+                preds.append(("foot_length", fl / r_fl, cv["foot_length"] ** -2))
+            if not preds:
+                raise ValueError(
+                    f"{name}: no segment length given and no height_m to scale a default "
+                    "skeleton from"
+                )
+            w = np.array([p[2] for p in preds])
+            stature = float(np.sum(w * np.array([p[1] for p in preds])) / np.sum(w))
+            labels = ", ".join(p[0] for p in preds)
+            lo, hi = plausible_ranges_m()["height_m"]
+            if not lo <= stature <= hi:
+                raise ValueError(
+                    f"{name}: the given {labels} imply a stature of {stature:.2f} m, outside "
+                    f"{lo}..{hi} m; check their units"
+                )
+            source = f"a stature of {stature:.2f} m estimated from {labels}"
+        for f in missing:
+            v = ratios[f] * stature
+            vals[f] = np.full((2,), v) if f in _PER_SIDE else np.asarray(v)
+        note = f"{name}: {', '.join(missing)} filled from anthropometric ratios of {source}"
+    if filled_from_foot:
+        split = (
+            f"{name}: {', '.join(filled_from_foot)} from foot_length split by the heel "
+            f"fraction {ratios['heel_m'] / (ratios['heel_m'] + ratios['foot_m']):.2f}"
+        )
+        note = split if note is None else f"{note}; {split.split(': ', 1)[1]}"
     sk = Skeleton(**{f: jnp.asarray(vals[f], dtype=dtype) for f in SKELETON_FIELDS})
-    return validate_skeleton(sk, name=name)
+    try:
+        validate_skeleton(sk, name=name)
+    except ValueError as err:  # only a filled length can fail here: say so
+        raise ValueError(f"{err} (filled: {note})") from None
+    if note is not None:
+        if notes is not None:
+            notes.append(note)
+        else:
+            warnings.warn(note, SegmentLengthsWarning, stacklevel=2)
+    return sk
+
+
+def _check_given(vals: Mapping[str, np.ndarray], placeholder: Skeleton, name: str) -> None:
+    """:func:`validate_skeleton` on the given lengths alone (plausible placeholders elsewhere),
+    so that an implausible given value is refused by name before anything is estimated."""
+    leaves = {f: vals[f] if f in vals else np.asarray(getattr(placeholder, f)) for f in vals}
+    for f in SKELETON_FIELDS:
+        leaves.setdefault(f, np.asarray(getattr(placeholder, f)))
+    validate_skeleton(Skeleton(**leaves), name=name)
 
 
 def skeleton_to_dict(sk: Skeleton) -> dict[str, Any]:

@@ -10,6 +10,7 @@ from conftest import REPO
 
 from jaxmocap._skeleton import (
     SKELETON_FIELDS,
+    SegmentLengthsWarning,
     Skeleton,
     anthropometric_ratios,
     default_skeleton,
@@ -102,13 +103,13 @@ def test_dict_round_trip_and_scalars_both_sides():
 
 
 def test_dict_sidecar_subset_filled_from_height_and_foot_length_split():
-    sk = skeleton_from_dict({"thigh": 0.45, "foot_length": 0.27}, height_m=1.8)
+    sk = skeleton_from_dict({"thigh": 0.45, "foot_length": 0.27}, height_m=1.8, notes=[])
     np.testing.assert_allclose(sk.thigh_m, [0.45, 0.45])
     np.testing.assert_allclose(sk.foot_m + sk.heel_m, [0.27, 0.27])
     np.testing.assert_allclose(sk.heel_m, [0.054, 0.054])
     np.testing.assert_allclose(sk.shank_m, default_skeleton(1.8).shank_m)
-    with pytest.raises(ValueError, match="missing"):
-        skeleton_from_dict({"thigh": 0.45})
+    with pytest.raises(ValueError, match="no segment length given"):
+        skeleton_from_dict({})
     with pytest.raises(ValueError, match="not both"):
         skeleton_from_dict(_good(foot_length=0.27))
 
@@ -169,8 +170,113 @@ def test_to_dict_rejects_batched():
 
 
 def test_dict_dtype_follows_request(dtype):
-    sk = skeleton_from_dict({"thigh": 0.45}, height_m=1.8, dtype=dtype)
+    sk = skeleton_from_dict({"thigh": 0.45}, height_m=1.8, dtype=dtype, notes=[])
     assert all(getattr(sk, f).dtype == dtype for f in SKELETON_FIELDS)
     np.testing.assert_allclose(sk.shank_m, default_skeleton(1.8).shank_m, rtol=1e-6)
     with pytest.raises(ValueError, match="height_m"):
         skeleton_from_dict({"thigh": 0.45}, height_m=180.0)
+
+
+# --------------------------------------------------------------------------------------------
+# any subset of segment lengths completes (sidecars as labs write them)
+# --------------------------------------------------------------------------------------------
+
+_SIDECAR_KEYS = ("thigh", "shank", "foot", "heel", "ankle_height", "pelvis_width")
+_FIELD = dict(zip(_SIDECAR_KEYS, SKELETON_FIELDS))
+
+
+def _subset_dict(keys, stature, scale, suffix):
+    """Lengths of a ``stature`` skeleton, each scaled by ``scale[key]``, under sidecar keys
+    (with ``_m`` when ``suffix``)."""
+    r = anthropometric_ratios()
+    return {k + ("_m" if suffix else ""): scale[k] * r[_FIELD[k]] * stature for k in keys}
+
+
+@pytest.mark.parametrize("suffix", [False, True], ids=["plain", "_m"])
+@pytest.mark.parametrize("with_height", [False, True], ids=["no_height", "height"])
+@pytest.mark.parametrize("mask", range(1, 64))
+def test_every_subset_of_segment_lengths_completes(mask, with_height, suffix):
+    keys = [k for i, k in enumerate(_SIDECAR_KEYS) if mask >> i & 1]
+    rng = np.random.default_rng(mask)
+    scale = {k: float(rng.uniform(0.93, 1.07)) for k in _SIDECAR_KEYS}  # people differ
+    stature = 1.68
+    d = _subset_dict(keys, stature, scale, suffix)
+    notes: list[str] = []
+    sk = skeleton_from_dict(d, height_m=stature if with_height else None, notes=notes)
+    validate_skeleton(sk)
+    r = anthropometric_ratios()
+    for k in keys:  # given values untouched
+        np.testing.assert_array_equal(
+            np.asarray(getattr(sk, _FIELD[k])),
+            np.broadcast_to(d[k + "_m" * suffix], (2,))
+            if _FIELD[k] != "hip_width_m"
+            else d[k + "_m" * suffix],
+        )
+    filled = [f for f in SKELETON_FIELDS if f not in {_FIELD[k] for k in keys}]
+    if not filled:
+        assert notes == []
+        return
+    (note,) = notes
+    assert note.startswith("segment_lengths_m: " + ", ".join(filled) + " filled from")
+    # the filled ones: ratio * one stature (the given height, or the one the note states)
+    h = np.asarray(getattr(sk, filled[0])).ravel()[0] / r[filled[0]]
+    for f in filled:
+        np.testing.assert_allclose(np.asarray(getattr(sk, f)), r[f] * h, rtol=1e-12)
+    if with_height:
+        assert h == pytest.approx(stature)
+        assert "the given height_m 1.68 m" in note
+    else:
+        assert f"a stature of {h:.2f} m estimated from " in note
+        assert note.endswith(", ".join(_FIELD[k] for k in keys))
+        # within the spread of the given lengths' own predictions
+        preds = [scale[k] * stature for k in keys]
+        assert min(preds) - 1e-9 <= h <= max(preds) + 1e-9
+
+
+def test_stature_estimate_weights_leg_segments():
+    """Thigh and shank predict stature best: a hip width off by 30 % barely moves the
+    estimate, a thigh off by 30 % moves it much more."""
+    r = anthropometric_ratios()
+    h = 1.80
+    legs = {"thigh": r["thigh_m"] * h, "shank": r["shank_m"] * h}
+    n1: list[str] = []
+    skeleton_from_dict({**legs, "pelvis_width": 1.3 * r["hip_width_m"] * h}, notes=n1)
+    n2: list[str] = []
+    skeleton_from_dict(
+        {"thigh": 1.3 * r["thigh_m"] * h, "shank": r["shank_m"] * h, "pelvis_width": 0.178},
+        notes=n2,
+    )
+
+    def stature(note):
+        return float(note.split("a stature of ")[1].split(" m")[0])
+
+    assert abs(stature(n1[0]) - h) < 0.04
+    assert stature(n2[0]) - h > 0.2
+
+
+def test_lab_sidecar_example_and_warning_when_no_notes_list():
+    lab = {"thigh_m": 0.45, "shank_m": 0.43, "pelvis_width_m": 0.25}
+    with pytest.warns(SegmentLengthsWarning, match=r"foot_m, heel_m, ankle_height_m filled"):
+        sk = skeleton_from_dict(lab)
+    np.testing.assert_array_equal(sk.thigh_m, [0.45, 0.45])
+    assert float(sk.hip_width_m) == 0.25
+    notes: list[str] = []
+    skeleton_from_dict(dict(_good()), notes=notes)  # complete: nothing to say
+    assert notes == []
+
+
+@pytest.mark.parametrize(
+    ("d", "height", "match"),
+    [
+        ({"thigh": 45.0}, None, r"thigh_m \(left\).*cm or mm"),
+        ({"thigh_m": 0.45, "shank_m": 4.3}, None, r"shank_m \(left\).*plausible"),
+        ({"pelvis_width": 0.01}, None, r"hip_width_m.*too short"),
+        ({"foot": 0.045}, None, r"the given foot_m imply a stature of 0.37 m"),
+        ({"ankle_height": 0.021}, None, r"thigh_m.*filled: .*estimated from ankle_height_m"),
+        ({"thigh": 0.45}, 18.0, r"height_m"),
+        ({"thigh": 0.45, "thigh_m": 0.45}, None, r"given twice"),
+    ],
+)
+def test_implausible_given_values_refused_by_name(d, height, match):
+    with pytest.raises(ValueError, match=match):
+        skeleton_from_dict(d, height_m=height, notes=[])

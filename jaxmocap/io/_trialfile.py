@@ -107,7 +107,8 @@ class TrialIssue:
 
     Attributes:
         kind: ``"gap"``, ``"non_uniform"``, ``"nonfinite"``, ``"units"``, ``"sampling_rate"``,
-            ``"precision"``, ``"resampled"``, ``"filled"`` or ``"ignored_column"``.
+            ``"precision"``, ``"resampled"``, ``"filled"``, ``"ignored_column"`` or
+            ``"segment_lengths"`` (sidecar segment lengths filled from anthropometric ratios).
         file: the file it is about.
         column: the column (or column pattern such as ``"pelvis_gyr_*"``), or ``None``.
         rows: ``(first, last)`` data rows (0-based, inclusive) of the original file, or ``None``.
@@ -535,7 +536,7 @@ def _read_parquet(path: Path) -> tuple[list[str], _Columns, dict | None]:
     return names, _table_to_columns(table, str(path), names), embedded
 
 
-def _read_sidecar(path: Path) -> dict | None:
+def _read_sidecar(path: Path, notes: list[str] | None = None) -> dict | None:
     side = _stem_path(path).with_suffix(".json")
     if not side.exists():
         return None
@@ -552,7 +553,7 @@ def _read_sidecar(path: Path) -> dict | None:
         raise TrialFormatError(
             f"{side}: key 'format' is {fmt!r}; this reader understands {TRIAL_FORMAT!r}"
         )
-    _validate_sidecar(meta, str(side))
+    _validate_sidecar(meta, str(side), notes)
     return meta
 
 
@@ -560,8 +561,13 @@ def _is_number(v: Any) -> TypeGuard[float]:
     return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
 
 
-def _validate_sidecar(meta: dict, side: str) -> None:
-    """Check the documented sidecar keys (all optional); others pass through untouched."""
+def _validate_sidecar(meta: dict, side: str, notes: list[str] | None = None) -> None:
+    """Check the documented sidecar keys (all optional); others pass through untouched.
+
+    ``subject.segment_lengths_m`` must build a skeleton (:func:`jaxmocap.skeleton_from_dict`,
+    any subset: the rest is filled from anthropometric ratios); what was filled is appended to
+    ``notes``.
+    """
 
     def need(ok: bool, key: str, what: str, value: Any) -> None:
         if not ok:
@@ -584,6 +590,18 @@ def _validate_sidecar(meta: dict, side: str) -> None:
                     "a length in metres, or [left, right] lengths",
                     v,
                 )
+            from .._skeleton import skeleton_from_dict
+
+            height = subj.get("height_m")
+            try:
+                skeleton_from_dict(
+                    seg,
+                    height_m=height,
+                    name="subject.segment_lengths_m",
+                    notes=notes if notes is not None else [],
+                )
+            except ValueError as err:
+                raise TrialFormatError(f"{side}: {err}") from None
     if (s2s := meta.get("sensor_to_segment")) is not None:
         need(isinstance(s2s, dict), "sensor_to_segment", "an object", s2s)
         for k, q in s2s.items():
@@ -905,13 +923,16 @@ def read_trial_with_report(
         names, block, embedded = _read_parquet(path)
     schema = _parse_schema(names, file, strict)
     _check_units_arg(units, list(schema.sensors))
-    side = _read_sidecar(path)
+    side_notes: list[str] = []
+    side = _read_sidecar(path, side_notes)
     meta = dict(side if side is not None else (embedded or {}))
     meta.setdefault("format", TRIAL_FORMAT)
     issues: list[TrialIssue] = [
         TrialIssue("ignored_column", file, names[i], None, "not a trial column; not read")
         for i in schema.ignored
     ]
+    sidecar_file = str(_stem_path(path).with_suffix(".json"))
+    issues += [TrialIssue("segment_lengths", sidecar_file, None, None, m) for m in side_notes]
 
     n_rows = block.shape[0]
     if n_rows == 0:
