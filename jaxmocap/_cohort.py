@@ -818,6 +818,8 @@ def process_cohort(
             paths_out["report_png"] = plot_cohort(ordered, out_dir, out_dir / "cohort_report.png")
         except ImportError:  # pragma: no cover - matplotlib missing
             pass
+        except Exception as err:  # noqa: BLE001 - a plot never loses the cohort's results
+            print(f"jaxmocap: cohort report not written: {_reason(err)}", file=sys.stderr)
     wall = time.perf_counter() - t_start
     summary = {
         "trials": len(ordered),

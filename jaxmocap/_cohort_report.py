@@ -28,6 +28,17 @@ def _trajectory(table: Path) -> np.ndarray | None:
     return None
 
 
+def _hist(ax, values, color: str) -> None:
+    """A histogram that also works for one value or values all (nearly) equal."""
+    v = np.asarray(values, float)
+    if v.size == 0:
+        return
+    lo, hi = float(v.min()), float(v.max())
+    if hi - lo <= 1e-9 * max(1.0, abs(hi)):
+        lo, hi = lo - 0.5 * max(abs(lo) * 0.01, 1e-3), hi + 0.5 * max(abs(hi) * 0.01, 1e-3)
+    ax.hist(v, bins=max(5, min(30, v.size)), range=(lo, hi), color=color, alpha=0.8)
+
+
 def plot_cohort(rows: Sequence[dict[str, Any]], out_dir: Path, path: Path) -> Path:
     """Stride length and cadence distributions, status counts, and every trial's trajectory
     overlaid (start at the origin), from the cohort rows and the per-trial tables.
@@ -46,13 +57,13 @@ def plot_cohort(rows: Sequence[dict[str, Any]], out_dir: Path, path: Path) -> Pa
     fig, axes = plt.subplots(2, 2, figsize=(11, 8.5))
     ax = axes[0, 0]
     sl = [r["stride_length_mean_m"] for r in ok if r["stride_length_mean_m"] is not None]
-    ax.hist(sl, bins=max(5, min(30, len(sl))), color="tab:blue", alpha=0.8)
+    _hist(ax, sl, "tab:blue")
     ax.set_xlabel("mean stride length per trial (m)")
     ax.set_ylabel("trials")
     ax.set_title(f"stride length ({len(sl)} trials)")
     ax = axes[0, 1]
     cad = [r["cadence_steps_min"] for r in ok if r["cadence_steps_min"] is not None]
-    ax.hist(cad, bins=max(5, min(30, len(cad))), color="tab:orange", alpha=0.8)
+    _hist(ax, cad, "tab:orange")
     ax.set_xlabel("cadence (steps/min)")
     ax.set_ylabel("trials")
     ax.set_title(f"cadence ({len(cad)} trials)")
