@@ -53,7 +53,8 @@ from .displacement import (
     support_side,
     zupt_run,
 )
-from .orientation import VqfConfig, run_batched
+from .orientation import ORIENTATION_PRESETS, SmootherConfig, orientation_preset, run_batched
+from .orientation import smooth as _smooth
 
 __all__ = ["ProcessConfig", "Result", "process", "result_columns", "write_results", "summary"]
 
@@ -64,8 +65,14 @@ class ProcessConfig(eqx.Module):
     """What :func:`process` runs. Choices are static; gains and thresholds are traced leaves.
 
     Attributes:
-        orientation: a filter config of :mod:`jaxmocap.orientation` (default: the VQF-class
-            filter with magnetometer if the trial has one).
+        orientation: a filter config of :mod:`jaxmocap.orientation` (run causally over all
+            sensors at once), a :class:`jaxmocap.orientation.SmootherConfig` (the offline
+            smoother, run per sensor), a preset name of
+            :data:`jaxmocap.orientation.ORIENTATION_PRESETS` (``"vqf"``, ``"vqf_tuned"``,
+            ``"smoother"``), or ``"auto"`` (default): the smoother for a single-sensor trial
+            (BROAD through ``process``: see ``benchmarks/results/bench_single_sensor.md``),
+            ``VqfConfig()`` otherwise (the smoother's position prior assumes bounded motion,
+            not a walk). The magnetometer is used where every sensor has one.
         stance: ``"shoe"`` (gyro + accelerometer likelihood ratio, default), ``"paper"`` (the
             method of record's accelerometer norm) or ``"reference"`` (the trial's
             ``contact_l/r`` reference columns, for isolating other stages).
@@ -75,7 +82,10 @@ class ProcessConfig(eqx.Module):
             ``"zupt"`` (the two foot INS alone, pelvis placed from them through the chain),
             ``"signed"``, ``"paper"`` (Eq. 12–15 as printed) or ``"paper_abs"``; every method
             is also reported in :attr:`Result.displacements` for comparison.
-        alignment: ``"functional"`` (default for seven-sensor trials: segment z from gravity in
+        alignment: ``"auto"`` (default): ``"functional"`` for seven-sensor trials, ``"none"``
+            for fewer placements (a tilt-only standing alignment of a lone sensor is worse than
+            its own frame; ``q_world_segment`` is then ``q_world_sensor``).
+            ``"functional"``: segment z from gravity in
             the standing pose, thigh/shank/foot y from their walking rotation axis, pelvis
             forward from the walking direction — :func:`jaxmocap.orientation.align_segments`;
             falls back to ``"standing"`` with a warning when there is no walking),
@@ -122,12 +132,12 @@ class ProcessConfig(eqx.Module):
             heading switches are set from ``foot_heading``).
     """
 
-    orientation: Any = VqfConfig()
+    orientation: Any = "auto"
     stance: str = eqx.field(static=True, default="shoe")
     shoe: _gait.ShoeConfig = _gait.ShoeConfig()
     paper: _gait.PaperStanceConfig = _gait.PaperStanceConfig()
     displacement: str = eqx.field(static=True, default="fk")
-    alignment: str = eqx.field(static=True, default="functional")
+    alignment: str = eqx.field(static=True, default="auto")
     tie_headings: bool = eqx.field(static=True, default=False)
     heading_reference: str = eqx.field(static=True, default="legs")
     long_axis: str = eqx.field(static=True, default="standing")
@@ -169,10 +179,18 @@ class ProcessConfig(eqx.Module):
             raise ValueError(
                 f"ProcessConfig.knee_zero: 'floor' or 'standing', got {self.knee_zero!r}"
             )
-        if self.alignment not in ("functional", "standing", "sidecar", "none"):
+        if self.alignment not in ("auto", "functional", "standing", "sidecar", "none"):
             raise ValueError(
-                "ProcessConfig.alignment: 'functional', 'standing', 'sidecar' or 'none', got "
-                f"{self.alignment!r}"
+                "ProcessConfig.alignment: 'auto', 'functional', 'standing', 'sidecar' or 'none', "
+                f"got {self.alignment!r}"
+            )
+        if isinstance(self.orientation, str) and self.orientation not in (
+            "auto",
+            *ORIENTATION_PRESETS,
+        ):
+            raise ValueError(
+                f"ProcessConfig.orientation: a filter config, 'auto' or one of the presets "
+                f"{', '.join(ORIENTATION_PRESETS)}; got {self.orientation!r}"
             )
 
 
@@ -226,12 +244,57 @@ def _orient(config, acc, gyr, mag, dt):
     return run_batched(config, acc, gyr, mag, dt)
 
 
+def _orientation_config(config: ProcessConfig, n_placements: int) -> Any:
+    """The orientation config that ``config.orientation`` names for a trial of
+    ``n_placements`` sensors (``"auto"``: the smoother for one sensor, else ``VqfConfig()``)."""
+    o = config.orientation
+    if isinstance(o, str):
+        auto = "smoother" if n_placements == 1 else "vqf"
+        return orientation_preset(auto if o == "auto" else o)
+    return o
+
+
+def _orient_trial(ocfg, acc, gyr, mag, dt, warnings: list[str]) -> np.ndarray:
+    """``q_world_sensor`` ``(T, P, 4)`` from ``(T, P, 3)`` samples (``dt`` ``(T,)`` s).
+
+    A causal filter runs over all sensors at once; the smoother runs per sensor. Each trial is
+    padded at the end to a length bucket (at most a quarter longer; the last sample repeated,
+    which never changes a causal filter's earlier outputs and has zero weight in the smoother)
+    so that trials of similar length share one compilation. A smoother solve that did not
+    converge is reported in ``warnings``.
+    """
+    n = acc.shape[0]
+    step = 2 ** max(0, int(np.ceil(np.log2(n))) - 3)
+    pad_to = int(-(-n // step) * step)
+    if not isinstance(ocfg, SmootherConfig):
+
+        def pad(x):
+            return None if x is None else np.concatenate([x, np.repeat(x[-1:], pad_to - n, 0)])
+
+        return np.asarray(_orient(ocfg, pad(acc), pad(gyr), pad(mag), pad(dt)))[:n]
+    import optimistix as optx
+
+    out = []
+    for i in range(acc.shape[1]):
+        r = _smooth(
+            ocfg, acc[:, i], gyr[:, i], None if mag is None else mag[:, i], dt, pad_to=pad_to
+        )
+        if not bool(np.asarray(r.result == optx.RESULTS.successful)):
+            warnings.append(
+                f"orientation smoother, sensor {i}: the last Gauss-Newton solve did not "
+                "converge; its result is used as is"
+            )
+        out.append(np.asarray(r.q_world_sensor))
+    return np.stack(out, axis=1)
+
+
 def _skeleton_for(trial: Trial, warnings: list[str]) -> Skeleton:
     subject = trial.meta.get("subject") or {}
     lengths = subject.get("segment_lengths_m")
     height = subject.get("height_m")
     if lengths:
-        return skeleton_from_dict(lengths, height_m=height)
+        # any subset: the rest from anthropometric ratios, said in the result's warnings
+        return skeleton_from_dict(lengths, height_m=height, notes=warnings)
     if height:
         return default_skeleton(float(height))
     warnings.append(
@@ -383,7 +446,7 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
     acc = np.stack([np.asarray(trial.sensors[p].acc) for p in placements], axis=1)
     gyr = np.stack([np.asarray(trial.sensors[p].gyr) for p in placements], axis=1)
     has_mag = all(trial.sensors[p].mag is not None for p in placements)
-    ocfg = config.orientation
+    ocfg = _orientation_config(config, len(placements))
     if getattr(ocfg, "use_mag", False) and not has_mag:
         ocfg = dataclasses.replace(ocfg, use_mag=False)
         warnings.append("not every sensor has a magnetometer: 6-axis orientation (heading drifts)")
@@ -392,9 +455,12 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
         if getattr(ocfg, "use_mag", False)
         else None
     )
-    q_ws = np.asarray(_orient(ocfg, acc, gyr, mag, dt))  # (T, P, 4)
+    q_ws = _orient_trial(ocfg, acc, gyr, mag, dt, warnings)  # (T, P, 4)
 
     # --- alignment
+    if config.alignment == "auto":  # a lone sensor keeps its own frame (see ProcessConfig)
+        auto = "functional" if placements == PLACEMENTS else "none"
+        config = dataclasses.replace(config, alignment=auto)
     n_stand = max(1, min(t.size, int(round(config.standing_s * rate))))
     nominal = (
         trial.meta.get("sensor_to_segment_nominal") or trial.meta.get("sensor_to_segment") or {}

@@ -36,6 +36,8 @@ from ._mahony import MahonyConfig as MahonyConfig
 from ._mahony import MahonyState as MahonyState
 from ._mahony import mahony_init as mahony_init
 from ._mahony import mahony_step as mahony_step
+from ._presets import ORIENTATION_PRESETS as ORIENTATION_PRESETS
+from ._presets import orientation_preset as orientation_preset
 from ._smoother import BlockBandedNormal as BlockBandedNormal
 from ._smoother import SmootherConfig as SmootherConfig
 from ._smoother import SmootherOut as SmootherOut
