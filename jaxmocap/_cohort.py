@@ -838,7 +838,8 @@ def process_cohort(
         paths=paths_out,
         n_processed=len(todo),
         n_resumed=n_resumed,
-        compilations=cc.compilations,
+        # the backend-compile event also wraps loads from the persistent cache: not compiles
+        compilations=max(0, cc.compilations - cc.cache_hits),
         compile_s=cc.compile_s,
         cache_hits=cc.cache_hits,
         buckets=buckets,
