@@ -536,8 +536,8 @@ def cohort_row(spec: TrialSpec, result, n: int, bucket: int, results_rel: str) -
     else:
         ds = [s[k] for k in ("foot_l_distance_m", "foot_r_distance_m") if k in s]
         row["distance_m"] = _f(np.mean(ds)) if ds else None
-    if "strides_l" in s:
-        row["strides"] = int(s["strides_l"]) + int(s["strides_r"])
+    if "strides_l" in s or "strides_r" in s:  # a foot-only trial may have one foot
+        row["strides"] = sum(int(s[k]) for k in ("strides_l", "strides_r") if k in s)
     lengths = [x for v in (s.get("stride_lengths_m") or {}).values() for x in v]
     if lengths:
         a = np.asarray(lengths, float)

@@ -42,22 +42,32 @@ def plot_trajectory(result, path, reference_m: np.ndarray | None = None) -> Path
 
 
 def plot_phases(result, path, acc_norm: np.ndarray | None = None) -> Path:
-    """Stance of each foot and the three-state phase over time."""
+    """Stance of each foot with a sensor and, when both are known, the three-state phase."""
     t = result.time_s
-    fig, axes = plt.subplots(2 if acc_norm is None else 3, 1, figsize=(9, 5), sharex=True)
+    sides = getattr(result, "contact_sides", ("l", "r"))
+    has_phase = result.phase is not None
+    n_ax = 1 + has_phase + (acc_norm is not None)
+    fig, axes = plt.subplots(n_ax, 1, figsize=(9, 2.5 * n_ax), sharex=True, squeeze=False)
+    axes = axes[:, 0]
     ax = axes[0]
-    ax.step(t, result.contact[:, 0] + 1.2, where="post", label="left stance")
-    ax.step(t, result.contact[:, 1], where="post", label="right stance")
-    ax.set_yticks([0, 1, 1.2, 2.2], ["R swing", "R stance", "L swing", "L stance"])
+    ticks, labels = [], []
+    for i, (s, name, off) in enumerate((("l", "left", 1.2), ("r", "right", 0.0))):
+        if s not in sides:
+            continue  # a foot without a sensor: nothing to draw
+        ax.step(t, result.contact[:, i] + off, where="post", label=f"{name} stance")
+        ticks += [off, off + 1]
+        labels += [f"{name[0].upper()} swing", f"{name[0].upper()} stance"]
+    ax.set_yticks(ticks, labels)
     ax.legend(loc="upper right", fontsize=8)
-    ax = axes[1]
-    ax.step(t, result.phase, where="post", color="k")
-    ax.set_yticks(range(len(PHASE_NAMES)), PHASE_NAMES)
+    if has_phase:
+        ax = axes[1]
+        ax.step(t, result.phase, where="post", color="k")
+        ax.set_yticks(range(len(PHASE_NAMES)), PHASE_NAMES)
     if acc_norm is not None:
-        axes[2].plot(t, acc_norm[:, 0], label="left foot |a|")
-        axes[2].plot(t, acc_norm[:, 1], label="right foot |a|")
-        axes[2].set_ylabel("m/s²")
-        axes[2].legend(fontsize=8)
+        axes[-1].plot(t, acc_norm[:, 0], label="left foot |a|")
+        axes[-1].plot(t, acc_norm[:, 1], label="right foot |a|")
+        axes[-1].set_ylabel("m/s²")
+        axes[-1].legend(fontsize=8)
     axes[-1].set_xlabel("time (s)")
     fig.tight_layout()
     path = Path(path)

@@ -136,6 +136,7 @@ class ProcessConfig(eqx.Module):
     stance: str = eqx.field(static=True, default="shoe")
     shoe: _gait.ShoeConfig = _gait.ShoeConfig()
     paper: _gait.PaperStanceConfig = _gait.PaperStanceConfig()
+    adaptive: _gait.AdaptiveStanceConfig = _gait.AdaptiveStanceConfig()
     displacement: str = eqx.field(static=True, default="fk")
     alignment: str = eqx.field(static=True, default="auto")
     tie_headings: bool = eqx.field(static=True, default=False)
@@ -150,9 +151,10 @@ class ProcessConfig(eqx.Module):
     fused: FusedConfig = FusedConfig()
 
     def __check_init__(self):
-        if self.stance not in ("shoe", "paper", "reference"):
+        if self.stance not in ("shoe", "adaptive", "paper", "reference"):
             raise ValueError(
-                f"ProcessConfig.stance: 'shoe', 'paper' or 'reference', got {self.stance!r}"
+                "ProcessConfig.stance: 'shoe', 'adaptive', 'paper' or 'reference', got "
+                f"{self.stance!r}"
             )
         if self.displacement not in DISPLACEMENT_METHODS:
             raise ValueError(
@@ -226,6 +228,7 @@ class Result:
     displacements: dict[str, np.ndarray]
     summary: dict[str, Any]
     warnings: tuple[str, ...]
+    contact_sides: tuple[str, ...] = ("l", "r")
 
 
 # --------------------------------------------------------------------------------------------
@@ -332,6 +335,13 @@ def _standing_alignment(
     return np.asarray(quat_mul(quat_conj(q_stand), q_wg))
 
 
+_adaptive_jit = eqx.filter_jit(_gait.adaptive_stance)
+
+
+def _adaptive_min_samples(config: "ProcessConfig", rate: float) -> int:
+    return 2 * math.ceil(config.adaptive.max_period_s * rate)
+
+
 def _stance(
     config: ProcessConfig, trial: Trial, rate: float, warnings: list[str]
 ) -> np.ndarray | None:
@@ -353,7 +363,14 @@ def _stance(
             out.append(np.zeros(trial.n_samples, dtype=bool))
             continue
         s = trial.sensors[f]
-        if config.stance == "shoe":
+        if config.stance == "adaptive" and trial.n_samples < _adaptive_min_samples(config, rate):
+            warnings.append(
+                f"{f}: too short for the adaptive stance detector (two strides of "
+                f"{config.adaptive.max_period_s} s): fixed-threshold SHOE used"
+            )
+        if config.stance == "adaptive" and trial.n_samples >= _adaptive_min_samples(config, rate):
+            out.append(np.asarray(_adaptive_jit(s.acc, s.gyr, rate, config.adaptive)))
+        elif config.stance in ("shoe", "adaptive"):
             out.append(np.asarray(_gait.shoe_stance(s.acc, s.gyr, rate, config.shoe)))
         else:
             out.append(np.asarray(_gait.paper_stance(s.acc, rate, config.paper)))
@@ -538,7 +555,13 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
     # contact (initial contact to toe-off, from the foot's sagittal angular rate) is reported
     zv = _stance(config, trial, rate, warnings)
     contact = None if zv is None else _contact_from_events(trial, zv, rate, warnings)
-    phase = None if contact is None else np.asarray(_gait.gait_phase(contact[:, 0], contact[:, 1]))
+    # a foot without a sensor has no contact column and there is no phase (it needs both feet)
+    sides = tuple(s for s in "lr" if config.stance == "reference" or f"foot_{s}" in trial.sensors)
+    phase = (
+        None
+        if contact is None or len(sides) < 2
+        else np.asarray(_gait.gait_phase(contact[:, 0], contact[:, 1]))
+    )
 
     # --- support foot of the chain and the knees' zero from the floor (seven segments)
     full = placements == PLACEMENTS
@@ -616,7 +639,7 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
         for i, pos in fl:
             feet[:, i] = pos
         displacements["zupt"] = feet
-    summ = summary(t, contact, pelvis, feet, warnings, zv)
+    summ = summary(t, contact, pelvis, feet, warnings, zv, sides=sides)
     if knee_zero is not None:
         summ["knee_zero_deg"] = float(np.rad2deg(float(knee_zero)))
     return Result(
@@ -633,6 +656,7 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
         displacements=displacements,
         summary=summ,
         warnings=tuple(warnings),
+        contact_sides=sides,
     )
 
 
@@ -675,8 +699,12 @@ def _stride_lengths(feet: np.ndarray | None, contact: np.ndarray | None, t: np.n
     return out
 
 
-def summary(t, contact, pelvis, feet, warnings, zv=None) -> dict[str, Any]:
+def summary(t, contact, pelvis, feet, warnings, zv=None, sides=("l", "r")) -> dict[str, Any]:
     """The JSON summary: distance, final position, strides, cadence, stride lengths, warnings.
+
+    ``sides``: the feet whose contact is known (``"l"``, ``"r"``); with one foot only its
+    strides, stride time, cadence (two steps per stride) and stance share are reported (no
+    double support, nothing for the absent foot).
 
     Foot distances are sums of stride lengths between consecutive zero-velocity positions (the
     sensor's sample-to-sample path includes its loops in swing and is not a walked distance).
@@ -694,7 +722,20 @@ def summary(t, contact, pelvis, feet, warnings, zv=None) -> dict[str, Any]:
                 fs = foot_strides(feet[:, i], st, t)
                 out[f"foot_{s}_distance_m"] = float(np.sum(fs.length_m))
                 out[f"foot_{s}_final_position_m"] = [float(x) for x in feet[-1, i] - feet[0, i]]
-    if contact is not None:
+    if contact is not None and len(sides) == 1:
+        c = contact[:, "lr".index(sides[0])]
+        g = _gait.summarize(c, c, t)
+        out.update(
+            {
+                f"strides_{sides[0]}": g.n_strides_l,
+                "cadence_steps_min": _finite(g.cadence_steps_min),
+                "stride_time_s": _finite(g.stride_time_s),
+                "stance_fraction": _finite(g.stance_fraction),
+                "stance_to_swing": g.stance_to_swing,
+            }
+        )
+        out["stride_lengths_m"] = _stride_lengths(feet, zv if zv is not None else contact, t)
+    elif contact is not None and sides:
         g = _gait.summarize(contact[:, 0], contact[:, 1], t)
         out.update(
             {
@@ -729,9 +770,10 @@ def result_columns(result: Result) -> dict[str, np.ndarray]:
     if result.heading_rad is not None:
         cols["heading_rad"] = result.heading_rad
     if result.contact is not None:
-        cols["contact_l"] = result.contact[:, 0].astype(np.int8)
-        cols["contact_r"] = result.contact[:, 1].astype(np.int8)
-        if result.phase is not None:  # always set together with contact by process()
+        for i, s in enumerate("lr"):
+            if s in result.contact_sides:  # no column for a foot without a sensor
+                cols[f"contact_{s}"] = result.contact[:, i].astype(np.int8)
+        if result.phase is not None:  # set by process() when both feet's contact is known
             cols["phase"] = result.phase.astype(np.int8)
     if result.joint_angles_deg is not None:
         for j, joint in enumerate(JOINTS):

@@ -4,6 +4,12 @@ Detectors take one foot's ``(..., T, 3)`` streams and return ``(..., T)`` stance
 batch over feet and trials.
 """
 
+from ._adaptive import AdaptiveStanceConfig as AdaptiveStanceConfig
+from ._adaptive import AdaptiveStanceFit as AdaptiveStanceFit
+from ._adaptive import adaptive_stance as adaptive_stance
+from ._adaptive import adaptive_stance_fit as adaptive_stance_fit
+from ._adaptive import adaptive_stance_probability as adaptive_stance_probability
+from ._adaptive import stride_period as stride_period
 from ._events import DOUBLE_SUPPORT as DOUBLE_SUPPORT
 from ._events import LEFT_SWING as LEFT_SWING
 from ._events import NO_SUPPORT as NO_SUPPORT
