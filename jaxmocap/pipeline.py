@@ -58,6 +58,9 @@ from .orientation import smooth as _smooth
 
 __all__ = ["ProcessConfig", "Result", "process", "result_columns", "write_results", "summary"]
 
+KNEE_ZERO_MAX_DEG = 10.0
+"""Largest standing knee flexion (deg) a floor-fitted knee zero may give before it is refused."""
+
 DISPLACEMENT_METHODS = ("fk", "fused", "zupt", "signed", "paper", "paper_abs")
 
 
@@ -77,20 +80,28 @@ class ProcessConfig(eqx.Module):
             method of record's accelerometer norm) or ``"reference"`` (the trial's
             ``contact_l/r`` reference columns, for isolating other stages).
         shoe, paper: detector parameters.
-        displacement: ``"fk"`` (3-D chain from the stance foot), ``"fused"`` (both foot INS
-            fused with the chain, :func:`jaxmocap.displacement.fused_displacement`),
-            ``"zupt"`` (the two foot INS alone, pelvis placed from them through the chain),
+        displacement: ``"zupt"`` (default: the two foot INS alone, pelvis placed from them
+            through the chain; chosen across datasets in ``benchmarks/bench_real_walks.py``:
+            1.2 % path RMSE on the real walks against 2.6 % fused and 9.8 % fk, 0.5 % on the
+            simulated ones against 0.3 % fused), ``"fk"`` (3-D chain from the stance foot),
+            ``"fused"`` (both foot INS fused with the chain and the filter's attitude,
+            :func:`jaxmocap.displacement.fused_displacement`; best on simulated calibrated
+            units, worse where the magnetometers are not calibrated),
             ``"signed"``, ``"paper"`` (Eq. 12–15 as printed) or ``"paper_abs"``; every method
             is also reported in :attr:`Result.displacements` for comparison.
-        alignment: ``"auto"`` (default): ``"functional"`` for seven-sensor trials, ``"none"``
-            for fewer placements (a tilt-only standing alignment of a lone sensor is worse than
-            its own frame; ``q_world_segment`` is then ``q_world_sensor``).
+        alignment: ``"auto"`` (default): for seven-sensor trials ``"standing"`` when the
+            filter uses magnetometers (every segment's heading shared through the field, the
+            forward axis from the walking direction) and ``"functional"`` without them;
+            ``"none"`` for fewer placements (a tilt-only standing alignment of a lone sensor is
+            worse than its own frame; ``q_world_segment`` is then ``q_world_sensor``).
             ``"functional"``: segment z from gravity in
             the standing pose, thigh/shank/foot y from their walking rotation axis, pelvis
             forward from the walking direction — :func:`jaxmocap.orientation.align_segments`;
             falls back to ``"standing"`` with a warning when there is no walking),
-            ``"standing"`` (tilt from the standing pose, one shared heading; mounting heading
-            from the sidecar's nominal ``sensor_to_segment``), ``"sidecar"`` (the sidecar's
+            ``"standing"`` (tilt from the standing pose, one shared heading through each
+            sensor's 9-axis heading: the sidecar's nominal pelvis ``sensor_to_segment`` where
+            given, else the walking direction of the pelvis,
+            :func:`jaxmocap.orientation.align_segments`), ``"sidecar"`` (the sidecar's
             ``sensor_to_segment`` = ``q_segment_sensor`` as is) or ``"none"`` (sensor = segment).
         heading_reference: the body's heading at standing with the functional alignment:
             ``"legs"`` (default: the circular mean of the six leg segments' own headings, each
@@ -112,10 +123,13 @@ class ProcessConfig(eqx.Module):
             zero-velocity stance, :func:`support_contact`, which hands over after the trailing
             toe has lifted, about −2 % of the distance). Methods (a) and (b) always use
             ``"stance"`` (the paper's support leg).
-        knee_zero: ``"floor"`` (default with seven sensors: the standing knee flexion is fitted
-            so that both feet's contact points are level in double support,
-            :func:`jaxmocap.displacement.fit_knee_zero`, and applied to thigh and shank) or
-            ``"standing"`` (segments vertical in the standing pose, as aligned).
+        knee_zero: ``"standing"`` (default: thigh and shank straight in the standing pose, as
+            aligned; on the real walks of ``benchmarks/bench_real_walks.py`` the standing knee
+            then reads within 1° of the markers) or ``"floor"`` (the standing knee flexion
+            fitted so that both feet's contact points are level in double support,
+            :func:`jaxmocap.displacement.fit_knee_zero`, applied to thigh and shank; a fit
+            beyond :data:`KNEE_ZERO_MAX_DEG` contradicts the standing pose and is refused with
+            a warning; on real walks it gave −10° to −50°).
         standing_s: length of the still standing period at the start (s).
         flat_ground: level walking (anchors on the floor plane).
         foot_heading: what holds the heading of the fused method's foot INS:
@@ -137,13 +151,13 @@ class ProcessConfig(eqx.Module):
     shoe: _gait.ShoeConfig = _gait.ShoeConfig()
     paper: _gait.PaperStanceConfig = _gait.PaperStanceConfig()
     adaptive: _gait.AdaptiveStanceConfig = _gait.AdaptiveStanceConfig()
-    displacement: str = eqx.field(static=True, default="fk")
+    displacement: str = eqx.field(static=True, default="zupt")
     alignment: str = eqx.field(static=True, default="auto")
     tie_headings: bool = eqx.field(static=True, default=False)
     heading_reference: str = eqx.field(static=True, default="legs")
     long_axis: str = eqx.field(static=True, default="standing")
     support: str = eqx.field(static=True, default="chain")
-    knee_zero: str = eqx.field(static=True, default="floor")
+    knee_zero: str = eqx.field(static=True, default="standing")
     standing_s: float = eqx.field(static=True, default=1.0)
     flat_ground: bool = eqx.field(static=True, default=True)
     foot_heading: str = eqx.field(static=True, default="auto")
@@ -240,6 +254,82 @@ _fused_jit = eqx.filter_jit(fused_displacement)
 _chain_support_jit = eqx.filter_jit(chain_support)
 _fit_knee_jit = eqx.filter_jit(fit_knee_zero)
 _apply_knee_jit = eqx.filter_jit(apply_knee_zero)
+_shoe_jit = eqx.filter_jit(_gait.shoe_stance)
+_paper_stance_jit = eqx.filter_jit(_gait.paper_stance)
+_adaptive_jit = eqx.filter_jit(_gait.adaptive_stance)
+
+
+def _adaptive_min_samples(config: "ProcessConfig", rate: float) -> int:
+    return 2 * math.ceil(config.adaptive.max_period_s * rate)
+
+
+_phase_jit = jax.jit(_gait.gait_phase)
+_joint_angles_jit = jax.jit(joint_angles)
+_support_side_jit = jax.jit(support_side)
+_heading_jit = jax.jit(pelvis_heading)
+_fk_jit = eqx.filter_jit(fk_displacement)
+_fkin_jit = eqx.filter_jit(forward_kinematics)
+_signed_jit = eqx.filter_jit(signed_displacement)
+_paper_jit = eqx.filter_jit(paper_displacement)
+_zupt_jit = eqx.filter_jit(zupt_run)
+
+BUCKET_RATIO = 1.25
+"""Ratio of consecutive length buckets (:func:`bucket_length`): padding costs at most 25 %."""
+BUCKET_MIN = 256
+"""The smallest bucket (samples)."""
+
+
+def bucket_length(n: int, ratio: float = BUCKET_RATIO, base: int = BUCKET_MIN) -> int:
+    """The length bucket of an ``n``-sample trial: the smallest of ``base, ⌈base·ratio⌉₆₄, ...``
+    (each the previous times ``ratio``, rounded up to a multiple of 64 samples) that is ``≥ n``.
+
+    Trials of one bucket are padded to the same length, so each jitted stage compiles once per
+    bucket (about ``log(T_max / T_min) / log(ratio)`` compilations for a cohort) instead of once
+    per distinct trial length.
+    """
+    if n < 1:
+        raise ValueError(f"bucket_length: n >= 1 samples, got {n}")
+    b = int(base)
+    while b < n:
+        b = max(b + 64, int(-(-math.ceil(b * ratio) // 64) * 64))
+    return b
+
+
+@dataclasses.dataclass(frozen=True)
+class _Pad:
+    """Pad arrays at the end, along time (axis 0), from ``n`` to ``n_pad`` samples, and trim.
+
+    Only the causal stages (the orientation filter, the foot INS and fused filters, the chain's
+    support scan, the anchored chain) and pointwise ones run on padded arrays as they are:
+    nothing before the end depends on what comes after it. Stages that look ahead or aggregate
+    over the trial (stance windows, the knee-zero fit) take :attr:`valid`. Padding repeats the
+    last sample (finite, still) and stance is padded ``False`` (no zero-velocity update there).
+    """
+
+    n: int
+    n_pad: int
+
+    @property
+    def valid(self) -> np.ndarray | None:
+        """``(n_pad,)`` bool, ``True`` on the trial's samples; ``None`` when nothing is padded
+        (the stages then run their unmasked code, exactly as without bucketing)."""
+        if self.n_pad == self.n:
+            return None
+        return np.arange(self.n_pad) < self.n
+
+    def __call__(self, x, fill: Any = None):
+        """``x`` ``(n, ...)`` padded to ``(n_pad, ...)``: last sample repeated, or ``fill``."""
+        if x is None or self.n_pad == self.n:
+            return x
+        x = np.asarray(x)
+        widths = [(0, self.n_pad - self.n)] + [(0, 0)] * (x.ndim - 1)
+        if fill is None:
+            return np.pad(x, widths, mode="edge")
+        return np.pad(x, widths, mode="constant", constant_values=fill)
+
+    def trim(self, x):
+        """The trial's ``n`` samples of a padded ``(n_pad, ...)`` result (NumPy)."""
+        return None if x is None else np.asarray(x)[: self.n]
 
 
 @eqx.filter_jit
@@ -308,14 +398,19 @@ def _skeleton_for(trial: Trial, warnings: list[str]) -> Skeleton:
 
 
 def _standing_alignment(
-    q_ws: np.ndarray, placements: tuple[str, ...], nominal: Mapping[str, Any], n_stand: int
+    q_ws: np.ndarray,
+    placements: tuple[str, ...],
+    nominal: Mapping[str, Any],
+    n_stand: int,
+    forward_heading_rad: float | None = None,
 ) -> np.ndarray:
     """``q_sensor_segment`` per placement ``(P, 4)`` from a standing pose.
 
     Each segment's z axis is made vertical at standing (the accelerometer-based tilt of the
-    filter), and every segment is given the pelvis heading (one shared heading); the nominal
-    mounting (sidecar ``sensor_to_segment`` = ``q_segment_sensor``, identity if absent) fixes
-    the pelvis heading and the starting guess.
+    filter), and every segment is given one shared heading: ``forward_heading_rad`` (the
+    body's forward direction in the world, e.g. the walking direction) where given, else the
+    pelvis heading of the nominal mounting (sidecar ``sensor_to_segment`` =
+    ``q_segment_sensor``, identity if absent), which also gives the starting guess.
     """
     q_stand = np.asarray(
         quat_normalize(np.mean(q_ws[:n_stand] * np.sign(q_ws[:n_stand, :, :1]), axis=0))
@@ -328,6 +423,8 @@ def _standing_alignment(
     )
     psi = np.asarray(pelvis_heading(q_wg))
     ref = psi[placements.index("pelvis")] if "pelvis" in placements else None
+    if forward_heading_rad is not None:
+        ref = float(forward_heading_rad)
     if ref is not None:
         d = ref - psi
         q_yaw = np.stack([np.cos(d / 2), 0 * d, 0 * d, np.sin(d / 2)], -1)
@@ -335,17 +432,69 @@ def _standing_alignment(
     return np.asarray(quat_mul(quat_conj(q_stand), q_wg))
 
 
-_adaptive_jit = eqx.filter_jit(_gait.adaptive_stance)
+def _walking_masks(gyr: np.ndarray, placements: tuple[str, ...], n_stand: int):
+    """Standing (the first ``n_stand`` samples) and walking masks ``(T,)`` for the alignment."""
+    standing = np.zeros(gyr.shape[0], dtype=bool)
+    standing[:n_stand] = True
+    moving = np.linalg.norm(gyr[:, placements.index("thigh_l")], axis=-1) > 0.5
+    return standing, ~standing & moving
 
 
-def _adaptive_min_samples(config: "ProcessConfig", rate: float) -> int:
-    return 2 * math.ceil(config.adaptive.max_period_s * rate)
+def _walking_heading(
+    q_ws: np.ndarray,
+    acc: np.ndarray,
+    gyr: np.ndarray,
+    placements: tuple[str, ...],
+    n_stand: int,
+    rate: float,
+    warnings: list[str],
+) -> float | None:
+    """World heading (rad) of the walking direction at standing, from the pelvis, or None.
+
+    The pelvis' forward axis of :func:`jaxmocap.orientation.align_segments` (its acceleration
+    coherent with its vertical bounce at step frequency, signed by the first strides), taken
+    into the world through the pelvis' standing orientation; ``None`` (with a warning) where
+    the trial has no walking to find it from.
+    """
+    from .orientation import align_segments
+
+    standing, walking = _walking_masks(gyr, placements, n_stand)
+    try:
+        al = align_segments(
+            q_ws,
+            acc,
+            gyr,
+            standing,
+            walking,
+            placements,
+            knee_hinge=False,
+            long_axis="standing",
+            rate_hz=float(rate),
+        )
+    except ValueError as err:
+        warnings.append(f"walking direction not found ({err}): pelvis sensor axes used")
+        return None
+    k = placements.index("pelvis")
+    if not bool(np.asarray(al.ok)[k]):
+        warnings.append(
+            "walking direction poorly defined (pelvis acceleration not coherent with the step): "
+            "the body's forward axis may be off"
+        )
+    q_k = q_ws[:n_stand, k]
+    q_stand = np.asarray(quat_normalize(np.mean(q_k * np.sign(q_k[:, :1]), axis=0)))
+    q_seg = np.asarray(quat_mul(q_stand, np.asarray(al.q_sensor_segment)[k]))
+    return float(np.asarray(pelvis_heading(q_seg)))
 
 
 def _stance(
-    config: ProcessConfig, trial: Trial, rate: float, warnings: list[str]
+    config: ProcessConfig,
+    trial: Trial,
+    rate: float,
+    warnings: list[str],
+    pad: _Pad | None = None,
 ) -> np.ndarray | None:
     feet = ("foot_l", "foot_r")
+    pad = _Pad(trial.n_samples, trial.n_samples) if pad is None else pad
     if config.stance == "reference":
         if all(f"contact_{s}" in trial.reference for s in "lr"):
             return np.stack([np.asarray(trial.reference[f"contact_{s}"]) > 0.5 for s in "lr"], -1)
@@ -369,11 +518,13 @@ def _stance(
                 f"{config.adaptive.max_period_s} s): fixed-threshold SHOE used"
             )
         if config.stance == "adaptive" and trial.n_samples >= _adaptive_min_samples(config, rate):
-            out.append(np.asarray(_adaptive_jit(s.acc, s.gyr, rate, config.adaptive)))
+            st = _adaptive_jit(pad(s.acc), pad(s.gyr), rate, config.adaptive, valid=pad.valid)
+            out.append(pad.trim(st))
         elif config.stance in ("shoe", "adaptive"):
-            out.append(np.asarray(_gait.shoe_stance(s.acc, s.gyr, rate, config.shoe)))
+            st = _shoe_jit(pad(s.acc), pad(s.gyr), rate, config.shoe, valid=pad.valid)
+            out.append(pad.trim(st))
         else:
-            out.append(np.asarray(_gait.paper_stance(s.acc, rate, config.paper)))
+            out.append(pad.trim(_paper_stance_jit(pad(s.acc), rate, config.paper, pad.valid)))
     return np.stack(out, -1)
 
 
@@ -421,17 +572,23 @@ def support_contact(stance: np.ndarray) -> np.ndarray:
     always carries the body (no flight in walking), and the chain's heel/toe points roll.
     """
     st = np.asarray(stance, dtype=bool)
-    side = np.asarray(support_side(st))
+    side = np.asarray(_support_side_jit(st))
     onehot = np.stack([side == 0, side == 1], axis=-1)
     return st | onehot
 
 
-def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
+def process(
+    trial: Trial, config: ProcessConfig = ProcessConfig(), *, bucket: bool = False
+) -> Result:
     """Run the whole chain on one trial (see the module docstring for what runs when).
 
     Args:
         trial: a :class:`jaxmocap.Trial` (e.g. from :func:`jaxmocap.io.read_trial`).
         config: :class:`ProcessConfig`.
+        bucket: pad the jitted stages' inputs at the end to :func:`bucket_length` samples
+            (masked where a stage looks ahead or aggregates), so that trials of similar
+            lengths share compiled code; the results are those of the unpadded trial (to
+            rounding). For cohorts (:func:`jaxmocap.process_cohort` sets it).
 
     Returns:
         :class:`Result`. Raises ``ValueError`` naming the problem for unusable input (no
@@ -447,6 +604,7 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
     t = np.asarray(trial.time_s, dtype=float)
     if t.size < 10:
         raise ValueError(f"trial has only {t.size} samples")
+    pad = _Pad(t.size, bucket_length(t.size) if bucket else t.size)
     rate = trial.sampling_rate_hz
     dt = np.diff(t, prepend=t[0] - 1.0 / rate)
     for p in placements:
@@ -472,11 +630,21 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
         if getattr(ocfg, "use_mag", False)
         else None
     )
-    q_ws = _orient_trial(ocfg, acc, gyr, mag, dt, warnings)  # (T, P, 4)
+    if isinstance(ocfg, SmootherConfig):  # non-causal: pads to its own lengths
+        q_ws = _orient_trial(ocfg, acc, gyr, mag, dt, warnings)  # (T, P, 4)
+    else:  # a causal filter: samples appended at the end change nothing before them
+        q_ws = pad.trim(_orient_trial(ocfg, pad(acc), pad(gyr), pad(mag), pad(dt), warnings))
 
     # --- alignment
     if config.alignment == "auto":  # a lone sensor keeps its own frame (see ProcessConfig)
-        auto = "functional" if placements == PLACEMENTS else "none"
+        # seven sensors: with magnetometers every sensor's heading is shared through the
+        # field, and the standing pose (tilt) plus the walking direction (forward) is the
+        # alignment that held on real walks (benchmarks/results/bench_real_walks.md); without
+        # them the headings are independent and only the functional hinge axes relate them
+        if placements == PLACEMENTS:
+            auto = "standing" if mag is not None else "functional"
+        else:
+            auto = "none"
         config = dataclasses.replace(config, alignment=auto)
     n_stand = max(1, min(t.size, int(round(config.standing_s * rate))))
     nominal = (
@@ -498,10 +666,7 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
         try:
             from .orientation import align_segments
 
-            standing = np.zeros(t.size, dtype=bool)
-            standing[:n_stand] = True
-            moving = np.linalg.norm(gyr[:, placements.index("thigh_l")], axis=-1) > 0.5
-            walking = ~standing & moving
+            standing, walking = _walking_masks(gyr, placements, n_stand)
             al = align_segments(
                 q_ws,
                 acc,
@@ -515,6 +680,18 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
             q_sg = np.asarray(al.q_sensor_segment)
             # one shared heading at standing, as the standing alignment does
             off = np.asarray(al.heading_offset_rad)
+            if mag is not None:
+                # the hinge axis' sign comes from the skew of the swing rotation, which a
+                # near-sinusoidal thigh or a foot's heel-rocker can invert (seen on real fast
+                # walks); with magnetometers each segment's forward at standing must agree
+                # with the body's to within 90° (feet and knees point forward): flip the
+                # segments that point backwards (180° about their long axis)
+                back = np.abs(off) > np.pi / 2
+                back[placements.index("pelvis")] = False
+                if back.any():
+                    flip = np.array([0.0, 0.0, 0.0, 1.0])
+                    q_sg = np.where(back[:, None], np.asarray(quat_mul(q_sg, flip)), q_sg)
+                    off = np.where(back, np.angle(np.exp(1j * (off + np.pi))), off)
             if config.heading_reference == "legs":
                 # each segment's own standing heading (own magnetometer, own mounting): the
                 # body's heading is their mean over the six leg segments instead of the
@@ -543,7 +720,11 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
                 f"the first {config.standing_s:g} s are not still (|gyr| up to {still:.2f} rad/s): "
                 "the standing alignment may be off"
             )
-        q_sg = _standing_alignment(q_ws, placements, nominal, n_stand)
+        forward = None
+        if "pelvis" not in nominal and placements == PLACEMENTS:
+            # no nominal mounting: the body's forward is the walking direction
+            forward = _walking_heading(q_ws, acc, gyr, placements, n_stand, rate, warnings)
+        q_sg = _standing_alignment(q_ws, placements, nominal, n_stand, forward)
     q_wg = np.asarray(quat_canonical(quat_mul(q_ws, np.broadcast_to(q_sg, q_ws.shape))))
     if config.tie_headings and placements == PLACEMENTS:
         from .orientation import tie_headings
@@ -553,14 +734,14 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
 
     # --- gait: zero-velocity stance (foot-flat) drives ZUPT and the support leg; ground
     # contact (initial contact to toe-off, from the foot's sagittal angular rate) is reported
-    zv = _stance(config, trial, rate, warnings)
+    zv = _stance(config, trial, rate, warnings, pad)
     contact = None if zv is None else _contact_from_events(trial, zv, rate, warnings)
     # a foot without a sensor has no contact column and there is no phase (it needs both feet)
     sides = tuple(s for s in "lr" if config.stance == "reference" or f"foot_{s}" in trial.sensors)
     phase = (
         None
         if contact is None or len(sides) < 2
-        else np.asarray(_gait.gait_phase(contact[:, 0], contact[:, 1]))
+        else pad.trim(_phase_jit(pad(contact[:, 0], False), pad(contact[:, 1], False)))
     )
 
     # --- support foot of the chain and the knees' zero from the floor (seven segments)
@@ -569,34 +750,50 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
     support_chain = None
     knee_zero = None
     if sk is not None and zv is not None:
-        support_chain = np.asarray(_chain_support_jit(sk, q_wg, zv, float(rate)))
+        # stance is padded False: the chain's support scan is causal, its look-ahead gate
+        # sees no stance in the padding, and the knee fit is masked
+        support_chain = pad.trim(_chain_support_jit(sk, pad(q_wg), pad(zv, False), float(rate)))
         if config.knee_zero == "floor":
-            knee_zero = _fit_knee_jit(sk, q_wg, support_chain)
-            if not np.isfinite(float(knee_zero)):  # pragma: no cover - degenerate walk
+            knee_zero = _fit_knee_jit(sk, pad(q_wg), pad(support_chain, 0.0), valid=pad.valid)
+            kz_deg = float(np.rad2deg(float(knee_zero)))
+            if not np.isfinite(kz_deg):  # pragma: no cover - degenerate walk
                 warnings.append("knee zero from the floor not found: standing pose kept")
                 knee_zero = None
+            elif abs(kz_deg) > KNEE_ZERO_MAX_DEG:
+                # healthy adults stand with the knees within a few degrees of straight: a
+                # floor fit this far off contradicts the standing pose (on real walks it
+                # absorbed foot-sensor pitch and leg-length errors: 10-50°)
+                warnings.append(
+                    f"knee zero from the floor ({kz_deg:.1f}°) contradicts the standing pose "
+                    f"(|κ| > {KNEE_ZERO_MAX_DEG:g}°): refused, standing pose kept"
+                )
+                knee_zero = None
             else:
-                q_wg = np.asarray(_apply_knee_jit(sk, q_wg, knee_zero))
-                support_chain = np.asarray(_chain_support_jit(sk, q_wg, zv, float(rate)))
+                q_wg = pad.trim(_apply_knee_jit(sk, pad(q_wg), knee_zero))
+                support_chain = pad.trim(
+                    _chain_support_jit(sk, pad(q_wg), pad(zv, False), float(rate))
+                )
 
     # --- kinematics (only with all seven segments)
     angles = None
     if full:
-        angles = np.rad2deg(np.asarray(jax.jit(joint_angles)(q_wg)))
+        angles = np.rad2deg(pad.trim(_joint_angles_jit(pad(q_wg))))
 
     # --- displacement
     displacements: dict[str, np.ndarray] = {}
     pelvis = heading = feet = None
     if sk is not None and support_chain is not None and zv is not None:
-        support = support_contact(zv)
+        support = pad.trim(support_contact(pad(zv, False)))
         fk_support = support_chain if config.support == "chain" else support
-        fk = fk_displacement(sk, q_wg, fk_support, flat_ground=config.flat_ground)
-        displacements["fk"] = np.asarray(fk.pelvis_m)
+        fk = _fk_jit(sk, pad(q_wg), pad(fk_support, 0.0), flat_ground=config.flat_ground)
+        displacements["fk"] = pad.trim(fk.pelvis_m)
         ifeet = [placements.index("foot_l"), placements.index("foot_r")]
         q_ws_feet = np.asarray(quat_mul(q_wg[:, ifeet], quat_conj(q_sg[ifeet])[None]))
         offsets = trial.meta.get("sensor_offset_m") or {}
         off = np.array([offsets.get(f, [0.0, 0.0, 0.0]) for f in ("foot_l", "foot_r")], float)
-        fargs = (sk, q_wg, acc[:, ifeet], gyr[:, ifeet], zv.astype(float), dt)
+        # causal filters on padded arrays: stance (and so every ZUPT) is off in the padding
+        fargs = (sk, pad(q_wg), pad(acc[:, ifeet]), pad(gyr[:, ifeet]), pad(zv.astype(float), 0.0))
+        fargs = (*fargs, pad(dt))
         mag_feet = None if mag is None else mag[:, ifeet]
         fused_cfg = _foot_heading_config(config, trial, mag_feet is not None, warnings)
         for name, fcfg in (
@@ -611,20 +808,21 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
             fu = _fused_jit(
                 *fargs,
                 config=fcfg,
-                q_world_sensor_feet=q_ws_feet,
+                q_world_sensor_feet=pad(q_ws_feet),
                 sensor_offset_m=off,
-                mag_feet=mag_feet if fcfg.use_mag_heading else None,
+                mag_feet=pad(mag_feet) if fcfg.use_mag_heading else None,
             )
-            displacements[name] = np.asarray(fu.pelvis_m)
-        displacements["signed"] = np.asarray(signed_displacement(sk, q_wg, support))
-        displacements["paper"] = np.asarray(paper_displacement(sk, q_wg, support, mode="printed"))
-        displacements["paper_abs"] = np.asarray(paper_displacement(sk, q_wg, support, mode="abs"))
+            displacements[name] = pad.trim(fu.pelvis_m)
+        q_p, sup_p = pad(q_wg), pad(support, False)
+        displacements["signed"] = pad.trim(_signed_jit(sk, q_p, sup_p))
+        displacements["paper"] = pad.trim(_paper_jit(sk, q_p, sup_p, mode="printed"))
+        displacements["paper_abs"] = pad.trim(_paper_jit(sk, q_p, sup_p, mode="abs"))
         chosen = displacements[config.displacement]
         if chosen.shape[1] == 2:  # planar methods: height from the chain
             chosen = np.concatenate([chosen, displacements["fk"][:, 2:]], axis=1)
         pelvis = chosen
-        heading = np.asarray(pelvis_heading(q_wg[:, 0]))
-        feet = np.asarray(forward_kinematics(sk, q_wg, pelvis).ankle)
+        heading = pad.trim(_heading_jit(pad(q_wg[:, 0])))
+        feet = pad.trim(_fkin_jit(sk, pad(q_wg), pad(pelvis)).ankle)
     elif zv is not None:
         fl = []
         for i, f in enumerate(("foot_l", "foot_r")):
@@ -633,8 +831,17 @@ def process(trial: Trial, config: ProcessConfig = ProcessConfig()) -> Result:
             s = trial.sensors[f]
             k = placements.index(f)
             psi0 = float(np.asarray(pelvis_heading(q_wg[0, k])))
-            out = zupt_run(config.zupt, s.acc, s.gyr, zv[:, i], dt, heading_rad=psi0)
-            fl.append((i, np.asarray(out.pos)))
+            # causal (and with the smoother, prediction-only padding: no ZUPT where stance
+            # is padded False); the heading is an array so that it is traced, not static
+            out = _zupt_jit(
+                config.zupt,
+                pad(s.acc),
+                pad(s.gyr),
+                pad(zv[:, i], False),
+                pad(dt),
+                heading_rad=np.asarray(psi0),
+            )
+            fl.append((i, pad.trim(out.pos)))
         feet = np.full((t.size, 2, 3), np.nan)
         for i, pos in fl:
             feet[:, i] = pos
@@ -699,6 +906,55 @@ def _stride_lengths(feet: np.ndarray | None, contact: np.ndarray | None, t: np.n
     return out
 
 
+def walked_distance(t, pelvis, contact) -> tuple[float, float | None]:
+    """Walked distance (m) and gait speed (m/s) of a pelvis path, free of its in-stride sway.
+
+    The pelvis sways side to side once per stride and surges forward once per step, so the
+    sample-to-sample path length of the point grows with the sway (seen on real walks: 13 m
+    for 8 m walked). Gait labs count the distance the body progressed: here the path length
+    of the pelvis averaged over one stride (a centred moving mean of the median stride
+    duration, from the contacts, narrowed symmetrically at the ends so that the first and
+    last positions are kept),
+    which removes every component periodic in the stride. Gait speed is that distance over
+    the time from the first to the last stride boundary of either foot.
+
+    Args:
+        t: ``(T,)`` s. pelvis: ``(T, >=2)`` world positions (m). contact: ``(T, 2)`` bool or
+            None (then the raw path length and no speed).
+
+    Returns:
+        ``(distance_m, gait_speed_m_s or None)``.
+    """
+    t = np.asarray(t, float)
+    p = np.asarray(pelvis, float)[:, :2]
+    raw = float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
+    if contact is None:
+        return raw, None
+    sl = _gait.strides(contact[:, 0], t)
+    sr = _gait.strides(contact[:, 1], t)
+    durs = np.concatenate([sl.duration_s, sr.duration_s])
+    if durs.size == 0:
+        return raw, None
+    rate = (t.size - 1) / max(t[-1] - t[0], 1e-12)
+    n = max(1, int(round(float(np.median(durs)) * rate)))
+    # symmetric window, narrowed at the ends so that the first and last samples stay where
+    # they are (a trial may start or stop mid-walk)
+    i = np.arange(t.size)
+    half = np.minimum(n // 2, np.minimum(i, t.size - 1 - i))
+    cs = np.concatenate([np.zeros((1, 2)), np.cumsum(p, axis=0)])
+    lo, hi = i - half, i + half + 1
+    avg = (cs[hi] - cs[lo]) / (hi - lo)[:, None]
+    walked = float(np.sum(np.linalg.norm(np.diff(avg, axis=0), axis=1)))
+    starts = np.concatenate([sl.start, sr.start]).astype(int)
+    ends = np.concatenate([sl.end, sr.end]).astype(int)
+    a, b = int(starts.min()), int(ends.max())
+    speed = None
+    if b > a:
+        seg = float(np.sum(np.linalg.norm(np.diff(avg[a : b + 1], axis=0), axis=1)))
+        speed = seg / float(t[b] - t[a])
+    return walked, speed
+
+
 def summary(t, contact, pelvis, feet, warnings, zv=None, sides=("l", "r")) -> dict[str, Any]:
     """The JSON summary: distance, final position, strides, cadence, stride lengths, warnings.
 
@@ -706,13 +962,19 @@ def summary(t, contact, pelvis, feet, warnings, zv=None, sides=("l", "r")) -> di
     strides, stride time, cadence (two steps per stride) and stance share are reported (no
     double support, nothing for the absent foot).
 
+    ``distance_m`` is the walked distance of :func:`walked_distance` (the pelvis path averaged
+    over a stride), ``path_length_m`` the raw path length of the pelvis point.
+
     Foot distances are sums of stride lengths between consecutive zero-velocity positions (the
     sensor's sample-to-sample path includes its loops in swing and is not a walked distance).
     """
     out: dict[str, Any] = {"duration_s": float(t[-1] - t[0]), "warnings": list(warnings)}
     if pelvis is not None:
         d = np.linalg.norm(np.diff(pelvis[:, :2], axis=0), axis=1)
-        out["distance_m"] = float(np.sum(d))
+        walked, speed = walked_distance(t, pelvis, contact)
+        out["distance_m"] = walked
+        out["path_length_m"] = float(np.sum(d))
+        out["gait_speed_m_s"] = speed
         out["final_position_m"] = [float(x) for x in pelvis[-1] - pelvis[0]]
         out["net_displacement_m"] = float(np.linalg.norm(pelvis[-1, :2] - pelvis[0, :2]))
     elif feet is not None:

@@ -43,8 +43,8 @@ def test_full_chain_on_simulated_walk(walk, tmp_path):
     assert np.sqrt(np.mean((knee - ref_knee) ** 2)) < 10.0
     assert np.corrcoef(knee, ref_knee)[0, 1] > 0.95
     s = r.summary
-    # the knee zero fitted from the floor (the simulator stands with the knees flexed ~6 deg)
-    assert 1.0 < abs(s["knee_zero_deg"]) < 15.0
+    # the standing pose is the knees' zero by default: nothing fitted from the floor
+    assert "knee_zero_deg" not in s
     assert s["strides_l"] >= 4 and s["strides_r"] >= 4
     assert 80 < s["cadence_steps_min"] < 140
     assert abs(s["net_displacement_m"] - 10.0) < 1.0
@@ -62,6 +62,24 @@ def test_full_chain_on_simulated_walk(walk, tmp_path):
     paths = write_results(r, tmp_path / "walk.csv")
     assert paths["table"].exists() and paths["summary"].exists()
     assert paths["trajectory_png"].stat().st_size > 1000
+
+
+def test_floor_knee_zero_is_bounded_by_the_standing_pose(walk):
+    """A floor-fitted knee zero is applied only within KNEE_ZERO_MAX_DEG of the standing pose;
+    beyond, it is refused with a warning that gives the fitted value."""
+    from jaxmocap.pipeline import KNEE_ZERO_MAX_DEG
+
+    r = process(walk, ProcessConfig(knee_zero="floor"))
+    refused = [w for w in r.warnings if "contradicts the standing pose" in w]
+    if "knee_zero_deg" in r.summary:
+        assert abs(r.summary["knee_zero_deg"]) <= KNEE_ZERO_MAX_DEG and not refused
+    else:
+        assert len(refused) == 1 and "°" in refused[0]
+    # the refusal keeps the standing pose: the joint angles equal the default's
+    if refused:
+        np.testing.assert_allclose(
+            r.joint_angles_deg, process(walk, ProcessConfig()).joint_angles_deg, atol=1e-9
+        )
 
 
 def test_foot_only_trial_gives_foot_trajectories_and_no_pelvis(walk):

@@ -1,0 +1,303 @@
+"""The whole seven-sensor chain on real walks with an optical reference, and the defaults chosen
+across datasets.
+
+Datasets (each one judge among several; the simulator is never the only one):
+
+- ``kiel``: the Kiel Keep Control walks (``../shared/data/kiel-keepcontrol``, Noraxon units at
+  200 Hz, Qualisys markers; :mod:`jaxmocap.io.datasets.kiel`): raw units as recorded, no
+  mounting given, the subject's height only;
+- ``sim``: simulated straight walks (``jaxmocap.sim``, MPU6050/HMC5883L error model, units
+  calibrated from simulated sessions as a careful user does), given to the pipeline as a lab
+  would: the subject's height only (the pipeline's lengths are anthropometric, not the
+  simulator's exact ones) and no mounting.
+
+Per trial and candidate configuration: pelvis path RMSE after the best 2-D rigid fit (% of the
+reference path), knee and hip flexion RMSE with and without the mean offset, the standing knee
+against the reference, strides found against the reference contacts, walked distance against
+the reference path. The choice rule for every default: for each held-out dataset, the option
+with the lowest mean score over the other datasets, and its score on the held-out one (leave
+one dataset out); the default is the option with the smallest worst-case ratio to the best
+option of each dataset (no dataset may lose much). Results:
+``benchmarks/results/bench_real_walks.{md,json}``.
+
+Run: ``.venv/bin/python benchmarks/bench_real_walks.py`` (about 10 min on 2 cores, most of it
+the simulation; ``--sim-walks 0`` for the real walks alone).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+jax.config.update("jax_enable_x64", True)
+
+from jaxmocap import Trial  # noqa: E402
+from jaxmocap._conventions import JOINTS  # noqa: E402
+from jaxmocap._evaluate import angle_errors, path_errors_rigid  # noqa: E402
+from jaxmocap.pipeline import ProcessConfig, process  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+DATA = HERE.parent.parent / "shared" / "data"
+METHODS = ("fk", "fused", "zupt")
+
+# candidate choices, one decision each (the others at the new defaults)
+CANDIDATES = {
+    "alignment": {
+        "standing": ProcessConfig(alignment="standing"),
+        "functional": ProcessConfig(alignment="functional"),
+    },
+    "knee_zero": {
+        "standing": ProcessConfig(knee_zero="standing"),
+        "floor": ProcessConfig(knee_zero="floor"),
+    },
+}
+
+
+def kiel_trials():
+    from jaxmocap.io.datasets import kiel
+
+    root = DATA / "kiel-keepcontrol"
+    if not root.exists():
+        return {}
+    return {f"{s}_{p}": kiel.read_trial(root, s, p) for s, p in kiel.list_trials(root)}
+
+
+def sim_trials(n: int, length_m: float, seed0: int = 0):
+    """Straight simulated walks with calibrated units, sidecar reduced to what a lab knows."""
+    if n <= 0:
+        return {}
+    from jaxmocap.calibrate import apply_calibration
+    from jaxmocap.sim import sample_skeletons, simulate_calibration, simulate_walk
+    from jaxmocap.sim._gait import GaitParams
+    from jaxmocap.sim._routes import straight
+
+    sks, heights = sample_skeletons(n, seed=seed0)
+    out = {}
+    for i, (sk, h) in enumerate(zip(sks, heights)):
+        seed = seed0 + i
+        tr = simulate_walk(sk, GaitParams(), straight(length_m), "mpu6050", 100.0, seed)
+        recs, _ = simulate_calibration(sk, tr.meta["sensor_to_segment"], "mpu6050", 100.0, seed)
+        tr = apply_calibration(tr, recs)
+        meta = dict(tr.meta)
+        for key in ("sensor_to_segment", "sensor_to_segment_nominal", "sensor_offset_m"):
+            meta.pop(key, None)
+        meta["subject"] = {"id": f"sim{i}", "height_m": float(h)}
+        out[f"sim{i}"] = Trial.from_arrays(
+            tr.time_s, tr.sensors, mask=tr.mask, reference=tr.reference, meta=meta
+        )
+    return out
+
+
+def _ref_angle(trial, joint: str) -> np.ndarray | None:
+    name, side = joint.rsplit("_", 1)
+    for key in (f"{name}_{side}_flexion_deg", f"{joint}_flexion_deg"):
+        if key in trial.reference:
+            return np.asarray(trial.reference[key], float)
+    return None
+
+
+def _ref_strides(trial) -> int | None:
+    if "contact_l" not in trial.reference:
+        return None
+    n = 0
+    for s in "lr":
+        c = np.asarray(trial.reference[f"contact_{s}"], float)
+        on = np.nan_to_num(c, nan=-1.0) > 0.5
+        starts = np.flatnonzero(on[1:] & ~on[:-1])  # initial contacts
+        n += max(starts.size - 1, 0)
+    return n
+
+
+def evaluate(trial, cfg: ProcessConfig) -> dict:
+    t0 = time.perf_counter()
+    r = process(trial, cfg)
+    out: dict = {"seconds": time.perf_counter() - t0, "warnings": list(r.warnings)}
+    ref_p = np.asarray(trial.reference["pelvis_m"], float)
+    for m in METHODS:
+        e = path_errors_rigid(r.displacements[m], ref_p)
+        out[f"path_{m}_pct"] = e["rmse_pct"]
+        out[f"path_{m}_m"] = e["rmse_m"]
+    out["path_ref_m"] = path_errors_rigid(r.displacements["fk"], ref_p)["path_m"]
+    ok = np.isfinite(ref_p).all(1)
+    idx = np.flatnonzero(ok)
+    # walked distance over the reference's own span, against the reference path
+    out["distance_m"] = r.summary.get("distance_m")
+    out["ref_distance_m"] = float(np.linalg.norm(ref_p[idx[-1], :2] - ref_p[idx[0], :2]))
+    ja = r.joint_angles_deg
+    knee, hip = [], []
+    for joint in JOINTS:
+        ref = _ref_angle(trial, joint)
+        if ref is None or joint.startswith("ankle"):
+            continue
+        est = ja[:, JOINTS.index(joint), 0]
+        e = angle_errors(est, ref)
+        n_st = int(round(cfg.standing_s * trial.sampling_rate_hz))
+        st_ref = ref[:n_st]
+        st = (
+            float(np.nanmean(est[:n_st]) - np.nanmean(st_ref))
+            if np.isfinite(st_ref).any()
+            else float("nan")
+        )
+        out[f"{joint}_rmse_deg"] = e["rmse_deg"]
+        out[f"{joint}_rmse_no_offset_deg"] = e["rmse_no_offset_deg"]
+        out[f"{joint}_standing_error_deg"] = st
+        (knee if joint.startswith("knee") else hip).append(e["rmse_deg"])
+    out["knee_rmse_deg"] = float(np.nanmean(knee)) if knee else float("nan")
+    out["hip_rmse_deg"] = float(np.nanmean(hip)) if hip else float("nan")
+    out["strides"] = (r.summary.get("strides_l") or 0) + (r.summary.get("strides_r") or 0)
+    out["ref_strides"] = _ref_strides(trial)
+    return out
+
+
+def score(row: dict, decision: str) -> float:
+    """The number a decision is judged by (lower is better)."""
+    if decision == "knee_zero":
+        return row["knee_rmse_deg"]
+    # alignment: knee RMSE (deg) and the best method's path error (%), equally weighted
+    return row["knee_rmse_deg"] / 3.5 + min(row[f"path_{m}_pct"] for m in METHODS) / 1.0
+
+
+def choose(table: dict[str, dict[str, dict[str, dict]]], decision: str) -> dict:
+    """Leave-one-dataset-out choice and the minimax default of one decision."""
+    options = list(next(iter(table.values())).keys())
+    per = {
+        ds: {o: float(np.mean([score(r, decision) for r in rows[o].values()])) for o in options}
+        for ds, rows in table.items()
+    }
+    lodo = {}
+    for held in per:
+        others = [d for d in per if d != held]
+        if not others:
+            continue
+        best = min(options, key=lambda o: np.mean([per[d][o] for d in others]))
+        lodo[held] = {"chosen_on_others": best, "score_on_held_out": per[held][best]}
+    ratio = {o: max(per[d][o] / min(per[d].values()) for d in per) for o in options}
+    return {"scores": per, "lodo": lodo, "worst_ratio": ratio, "default": min(ratio, key=ratio.get)}
+
+
+def displacement_choice(rows: dict[str, dict[str, dict]]) -> dict:
+    per = {
+        ds: {m: float(np.mean([r[f"path_{m}_pct"] for r in trs.values()])) for m in METHODS}
+        for ds, trs in rows.items()
+    }
+    lodo = {}
+    for held in per:
+        others = [d for d in per if d != held]
+        if others:
+            best = min(METHODS, key=lambda m: np.mean([per[d][m] for d in others]))
+            lodo[held] = {"chosen_on_others": best, "score_on_held_out": per[held][best]}
+    ratio = {m: max(per[d][m] / min(per[d].values()) for d in per) for m in METHODS}
+    return {"scores": per, "lodo": lodo, "worst_ratio": ratio, "default": min(ratio, key=ratio.get)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sim-walks", type=int, default=3)
+    ap.add_argument("--sim-length-m", type=float, default=15.0)
+    ap.add_argument("--out", type=Path, default=HERE / "results" / "bench_real_walks")
+    args = ap.parse_args(argv)
+    t_start = time.perf_counter()
+    datasets = {"kiel": kiel_trials(), "sim": sim_trials(args.sim_walks, args.sim_length_m)}
+    datasets = {k: v for k, v in datasets.items() if v}
+    if not datasets:
+        print("no dataset available", file=sys.stderr)
+        return 1
+    default_rows = {
+        ds: {name: evaluate(tr, ProcessConfig()) for name, tr in trs.items()}
+        for ds, trs in datasets.items()
+    }
+    decisions = {}
+    for decision, opts in CANDIDATES.items():
+        table = {
+            ds: {o: {n: evaluate(tr, cfg) for n, tr in trs.items()} for o, cfg in opts.items()}
+            for ds, trs in datasets.items()
+        }
+        decisions[decision] = {"choice": choose(table, decision), "rows": table}
+    decisions["displacement"] = {"choice": displacement_choice(default_rows)}
+    result = {
+        "benchmark": "bench_real_walks",
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "device": str(jax.devices()[0]),
+        "wall_s": time.perf_counter() - t_start,
+        "defaults": default_rows,
+        "decisions": decisions,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.with_suffix(".json").write_text(json.dumps(result, indent=1, default=float))
+    args.out.with_suffix(".md").write_text(markdown(result))
+    print(markdown(result))
+    return 0
+
+
+def _f(x, nd=1):
+    return "–" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:.{nd}f}"
+
+
+def markdown(res: dict) -> str:
+    lines = [
+        "# bench_real_walks: the seven-sensor chain on real walks, defaults across datasets",
+        "",
+        f"`python benchmarks/bench_real_walks.py` · jax {res['jax']} · {res['device']} · "
+        f"{res['wall_s']:.0f} s",
+        "",
+        "## The defaults, per trial",
+        "",
+        "Pelvis path RMSE after a 2-D rigid fit, % of the reference path; flexion RMSE with the "
+        "offset (without it in brackets); standing knee minus reference; walked distance "
+        "(`summary['distance_m']`) beside the reference start-to-end distance.",
+        "",
+        "| trial | fk % | fused % | zupt % | knee L ° | knee R ° | hip L ° | hip R ° | "
+        "stand knee L/R ° | strides (ref) | distance m (ref) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for ds, rows in res["defaults"].items():
+        for name, r in rows.items():
+
+            def ang(j, r=r):
+                return f"{_f(r.get(f'{j}_rmse_deg'))} ({_f(r.get(f'{j}_rmse_no_offset_deg'))})"
+
+            st = (
+                f"{_f(r.get('knee_l_standing_error_deg'))}/{_f(r.get('knee_r_standing_error_deg'))}"
+            )
+            lines.append(
+                f"| {ds}/{name} | {_f(r['path_fk_pct'])} | {_f(r['path_fused_pct'])} | "
+                f"{_f(r['path_zupt_pct'])} | {ang('knee_l')} | {ang('knee_r')} | "
+                f"{ang('hip_l')} | {ang('hip_r')} | {st} | {r['strides']} "
+                f"({r['ref_strides']}) | {_f(r['distance_m'], 2)} ({_f(r['ref_distance_m'], 2)}) |"
+            )
+    lines += ["", "## Decisions (leave one dataset out; default = smallest worst-case ratio)", ""]
+    for decision, d in res["decisions"].items():
+        c = d["choice"]
+        lines.append(f"### {decision}: default `{c['default']}`")
+        lines.append("")
+        opts = list(next(iter(c["scores"].values())).keys())
+        lines.append("| dataset | " + " | ".join(opts) + " |")
+        lines.append("|---|" + "---|" * len(opts))
+        for ds, sc in c["scores"].items():
+            lines.append(f"| {ds} | " + " | ".join(_f(sc[o], 2) for o in opts) + " |")
+        lines.append(
+            "| worst ratio to best | " + " | ".join(_f(c["worst_ratio"][o], 2) for o in opts) + " |"
+        )
+        for held, v in c["lodo"].items():
+            lines.append(
+                f"- held out `{held}`: chosen on the others `{v['chosen_on_others']}`, "
+                f"score there {_f(v['score_on_held_out'], 2)}"
+            )
+        lines.append("")
+    lines.append(
+        "Scores: knee zero = mean knee flexion RMSE (°, with offset); alignment = knee RMSE / 3.5° "
+        "+ best method's path RMSE / 1 %; displacement = path RMSE (%)."
+    )
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    sys.exit(main())
