@@ -23,6 +23,11 @@ from ._events import detect_events as detect_events
 from ._events import gait_phase as gait_phase
 from ._events import strides as strides
 from ._events import summarize as summarize
+from ._outcomes import OUTCOME_DEFINITIONS as OUTCOME_DEFINITIONS
+from ._outcomes import GaitOutcomes as GaitOutcomes
+from ._outcomes import SideOutcomes as SideOutcomes
+from ._outcomes import gait_outcomes as gait_outcomes
+from ._outcomes import symmetry_index as symmetry_index
 from ._stance import PaperStanceConfig as PaperStanceConfig
 from ._stance import ShoeConfig as ShoeConfig
 from ._stance import acc_norm as acc_norm
