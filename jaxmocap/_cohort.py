@@ -68,6 +68,20 @@ COHORT_COLUMNS: tuple[str, ...] = (
     "stride_length_cv",
     "stance_fraction",
     "double_support_fraction",
+    "gait_speed_m_s",
+    "stride_time_s",
+    "step_time_s",
+    "step_length_m",
+    "step_width_m",
+    "stance_pct_l",
+    "stance_pct_r",
+    "swing_pct_l",
+    "swing_pct_r",
+    "double_support_pct",
+    "si_step_time_pct",
+    "si_step_length_pct",
+    "si_stance_time_pct",
+    "si_swing_time_pct",
     "hip_flexion_range_l_deg",
     "hip_flexion_range_r_deg",
     "knee_flexion_range_l_deg",
@@ -79,7 +93,11 @@ COHORT_COLUMNS: tuple[str, ...] = (
 )
 """Columns of the cohort table, in order (units in the names; ranges are max − min, degrees;
 ``stride_length_cv`` is std/mean of both feet's stride lengths; ``results`` the per-trial table
-relative to the output folder)."""
+relative to the output folder). The gait-lab outcomes come from the summary's ``gait`` block
+(:func:`jaxmocap.gait.gait_outcomes`, definitions there): ``gait_speed_m_s`` is the summary's
+walked-distance speed where the pelvis is tracked, else the mean stride velocity of the feet;
+``stride_time_s``, ``step_time_s``, ``step_length_m`` average the per-side means of the known
+sides; ``si_*_pct`` are symmetry indices 100|L-R|/(0.5(L+R)); empty (null) where unknown."""
 
 
 class OutputClashError(ValueError):
@@ -543,12 +561,44 @@ def cohort_row(spec: TrialSpec, result, n: int, bucket: int, results_rel: str) -
         a = np.asarray(lengths, float)
         row["stride_length_mean_m"] = _f(a.mean())
         row["stride_length_cv"] = _f(a.std() / a.mean()) if a.mean() > 0 else None
+    row.update(_gait_columns(s))
     if result.joint_angles_deg is not None:
         ang = np.asarray(result.joint_angles_deg)
         for j, joint in enumerate(JOINTS):
             name, side = joint.rsplit("_", 1)
             row[f"{name}_flexion_range_{side}_deg"] = _f(np.ptp(ang[:, j, 0]))
     return row
+
+
+def _gait_columns(s: Mapping[str, Any]) -> dict[str, float | None]:
+    """The gait-lab outcome columns of one summary (see :data:`COHORT_COLUMNS`)."""
+    g = s.get("gait") or {}
+    sides = {k: g.get(k) for k in ("l", "r") if g.get(k)}
+
+    def mean_of(key: str) -> float | None:
+        v = [_f(side.get(key)) for side in sides.values()]
+        v = [x for x in v if x is not None]
+        return float(np.mean(v)) if v else None
+
+    si = g.get("symmetry_index_pct") or {}
+    speed = _f(s.get("gait_speed_m_s"))
+    out: dict[str, float | None] = {
+        "gait_speed_m_s": speed if speed is not None else _f(g.get("gait_speed_m_s")),
+        "stride_time_s": mean_of("stride_time_s"),
+        "step_time_s": mean_of("step_time_s"),
+        "step_length_m": mean_of("step_length_m"),
+        "step_width_m": _f(g.get("step_width_m")),
+        "double_support_pct": _f(g.get("double_support_pct")),
+        "si_step_time_pct": _f(si.get("step_time_s")),
+        "si_step_length_pct": _f(si.get("step_length_m")),
+        "si_stance_time_pct": _f(si.get("stance_time_s")),
+        "si_swing_time_pct": _f(si.get("swing_time_s")),
+    }
+    for k in ("l", "r"):
+        side = sides.get(k) or {}
+        out[f"stance_pct_{k}"] = _f(side.get("stance_pct"))
+        out[f"swing_pct_{k}"] = _f(side.get("swing_pct"))
+    return out
 
 
 def _failed_row(spec: TrialSpec, reason: str, status: str = "failed") -> dict[str, Any]:

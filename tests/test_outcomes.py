@@ -222,3 +222,37 @@ def test_gaitmap_mocap_events():
     assert out.double_support_pct == pytest.approx(stance_sum - 100, abs=3.0)
     si = out.symmetry_indices()
     assert si["step_time_s"] < 10 and si["stride_time_s"] < 6  # a healthy walker
+
+
+def test_summary_and_cohort_row_carry_the_outcomes():
+    """pipeline.summary() writes the ``gait`` block; the cohort row reads it (nulls stay
+    null, existing keys keep their meaning)."""
+    from types import SimpleNamespace
+
+    from jaxmocap._cohort import COHORT_COLUMNS, TrialSpec, cohort_row
+    from jaxmocap.pipeline import summary
+
+    t, contact, feet, _ = _walk()
+    pelvis = feet.mean(axis=1)
+    s = json.loads(json.dumps(summary(t, contact, pelvis, feet, ["w"], contact)))
+    assert s["gait"]["l"]["n_strides"] == 4 and s["gait"]["r"]["n_strides"] == 3
+    assert s["gait"]["step_width_m"] == pytest.approx(2 * HALF_WIDTH_M)
+    assert {"distance_m", "path_length_m", "gait_speed_m_s", "strides_l", "strides_r"} <= set(s)
+    res = SimpleNamespace(summary=s, joint_angles_deg=None)
+    row = cohort_row(TrialSpec(path="x.csv", name="x"), res, t.size, t.size, "x.csv")
+    assert set(row) == set(COHORT_COLUMNS)
+    assert row["step_length_m"] == pytest.approx(STEP_M)
+    assert row["stance_pct_l"] == pytest.approx(60.0) and row["si_step_time_pct"] == 0.0
+    assert row["gait_speed_m_s"] == pytest.approx(s["gait_speed_m_s"])
+    # one foot: the right-side and two-feet columns are null, not 0
+    one = summary(t, contact, None, feet, [], contact, sides=("l",))
+    row = cohort_row(
+        TrialSpec(path="x.csv", name="x"),
+        SimpleNamespace(summary=one, joint_angles_deg=None),
+        t.size,
+        t.size,
+        "x.csv",
+    )
+    assert row["stance_pct_r"] is None and row["step_width_m"] is None
+    assert row["si_step_time_pct"] is None and row["double_support_pct"] is None
+    assert row["gait_speed_m_s"] == pytest.approx(2 * STEP_M * RATE / STRIDE)
