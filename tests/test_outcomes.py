@@ -256,3 +256,46 @@ def test_summary_and_cohort_row_carry_the_outcomes():
     assert row["stance_pct_r"] is None and row["step_width_m"] is None
     assert row["si_step_time_pct"] is None and row["double_support_pct"] is None
     assert row["gait_speed_m_s"] == pytest.approx(2 * STEP_M * RATE / STRIDE)
+
+
+def test_kiel_marker_events():
+    """Kiel Keep Control pp002 (preferred pace): contacts from the dataset's marker events,
+    footprints from the heel markers. The stride lengths add up to the pelvis markers'
+    progression over the same strides, and the temporal values are those of a healthy
+    walker."""
+    from jaxmocap.io.datasets import kiel
+
+    root = shared_data("kiel-keepcontrol")
+    trial = kiel.read_trial(root, "pp002", "preferred")
+    t = np.asarray(trial.time_s)
+    events = kiel.read_events(root, "pp002", "preferred")
+    contact = np.zeros((t.size, 2), bool)
+    for i, s in enumerate(("left", "right")):
+        c = np.array(trial.reference[f"contact_{s[0]}"], float)
+        ok = np.flatnonzero(np.isfinite(c))
+        c[: ok[0]] = 1.0  # standing before the first event
+        kinds = [k for _, k in events if k.endswith(f"contact_{s}")]
+        c[ok[-1] + 1 :] = 1.0 if kinds[-1].startswith("initial") else 0.0
+        contact[:, i] = c > 0.5
+    feet = np.stack([np.array(trial.reference[f"heel_{s}_m"], float) for s in "lr"], axis=1)
+    for i in range(2):  # marker gaps: linear (footprints are medians over each contact)
+        ok = np.isfinite(feet[:, i]).all(axis=1)
+        for k in range(3):
+            feet[:, i, k] = np.interp(t, t[ok], feet[ok, i, k])
+    out = gait_outcomes(t, contact, feet_m=feet)
+    pelvis = np.asarray(trial.reference["pelvis_m"], float)
+    n_ic = {s: sum(k == f"initial_contact_{s}" for _, k in events) for s in ("left", "right")}
+    for side, name in ((out.left, "left"), (out.right, "right")):
+        assert side.initial_contact_s.size == n_ic[name]
+        assert side.n_strides >= 3
+        # the pelvis progresses by the stride lengths (strides are contiguous here)
+        a, b = np.searchsorted(t, side.stride_start_s[0]), np.searchsorted(t, side.stride_end_s[-1])
+        np.testing.assert_allclose(side.stride_start_s[1:], side.stride_end_s[:-1])
+        prog = float(np.linalg.norm(pelvis[b, :2] - pelvis[a, :2]))
+        assert float(np.sum(side.stride_length_m)) == pytest.approx(prog, abs=0.15)
+        assert 58 < side.mean("stance_pct") < 68
+    assert 95 < out.cadence_steps_min < 125
+    assert 0.9 < out.gait_speed_m_s < 1.7
+    assert 0.03 < out.step_width_m < 0.25
+    stance_sum = out.left.mean("stance_pct") + out.right.mean("stance_pct")
+    assert out.double_support_pct == pytest.approx(stance_sum - 100, abs=3.0)
