@@ -16,9 +16,9 @@ reference path), knee and hip flexion RMSE with and without the mean offset, the
 against the reference, strides found against the reference contacts, walked distance against
 the reference path. The choice rule for every default: for each held-out dataset, the option
 with the lowest mean score over the other datasets, and its score on the held-out one (leave
-one dataset out); the default is the option with the smallest worst-case ratio to the best
-option of each dataset (no dataset may lose much). Results:
-``benchmarks/results/bench_real_walks.{md,json}``.
+one dataset out); the default is the option whose worst dataset scores best (minimax of the
+absolute score: the targets are absolute, e.g. path RMSE below 1 % of the path on every walk).
+Results: ``benchmarks/results/bench_real_walks.{md,json}``.
 
 Run: ``.venv/bin/python benchmarks/bench_real_walks.py`` (about 10 min on 2 cores, most of it
 the simulation; ``--sim-walks 0`` for the real walks alone).
@@ -56,6 +56,10 @@ CANDIDATES = {
     "knee_zero": {
         "standing": ProcessConfig(knee_zero="standing"),
         "floor": ProcessConfig(knee_zero="floor"),
+    },
+    "stance": {
+        "shoe": ProcessConfig(stance="shoe"),
+        "adaptive": ProcessConfig(stance="adaptive"),
     },
 }
 
@@ -160,6 +164,10 @@ def score(row: dict, decision: str) -> float:
     """The number a decision is judged by (lower is better)."""
     if decision == "knee_zero":
         return row["knee_rmse_deg"]
+    if decision == "stance":
+        # the default method's path error (%) and the stride count error (% of the reference)
+        miss = abs(row["strides"] - row["ref_strides"]) / max(row["ref_strides"], 1)
+        return row["path_zupt_pct"] + 100 * miss / 10
     # alignment: knee RMSE (deg) and the best method's path error (%), equally weighted
     return row["knee_rmse_deg"] / 3.5 + min(row[f"path_{m}_pct"] for m in METHODS) / 1.0
 
@@ -178,8 +186,8 @@ def choose(table: dict[str, dict[str, dict[str, dict]]], decision: str) -> dict:
             continue
         best = min(options, key=lambda o: np.mean([per[d][o] for d in others]))
         lodo[held] = {"chosen_on_others": best, "score_on_held_out": per[held][best]}
-    ratio = {o: max(per[d][o] / min(per[d].values()) for d in per) for o in options}
-    return {"scores": per, "lodo": lodo, "worst_ratio": ratio, "default": min(ratio, key=ratio.get)}
+    worst = {o: max(per[d][o] for d in per) for o in options}
+    return {"scores": per, "lodo": lodo, "worst": worst, "default": min(worst, key=worst.get)}
 
 
 def displacement_choice(rows: dict[str, dict[str, dict]]) -> dict:
@@ -193,14 +201,14 @@ def displacement_choice(rows: dict[str, dict[str, dict]]) -> dict:
         if others:
             best = min(METHODS, key=lambda m: np.mean([per[d][m] for d in others]))
             lodo[held] = {"chosen_on_others": best, "score_on_held_out": per[held][best]}
-    ratio = {m: max(per[d][m] / min(per[d].values()) for d in per) for m in METHODS}
-    return {"scores": per, "lodo": lodo, "worst_ratio": ratio, "default": min(ratio, key=ratio.get)}
+    worst = {m: max(per[d][m] for d in per) for m in METHODS}
+    return {"scores": per, "lodo": lodo, "worst": worst, "default": min(worst, key=worst.get)}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sim-walks", type=int, default=3)
-    ap.add_argument("--sim-length-m", type=float, default=15.0)
+    ap.add_argument("--sim-length-m", type=float, default=40.0)
     ap.add_argument("--out", type=Path, default=HERE / "results" / "bench_real_walks")
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
@@ -273,7 +281,11 @@ def markdown(res: dict) -> str:
                 f"{ang('hip_l')} | {ang('hip_r')} | {st} | {r['strides']} "
                 f"({r['ref_strides']}) | {_f(r['distance_m'], 2)} ({_f(r['ref_distance_m'], 2)}) |"
             )
-    lines += ["", "## Decisions (leave one dataset out; default = smallest worst-case ratio)", ""]
+    lines += [
+        "",
+        "## Decisions (leave one dataset out; default = smallest worst-dataset score)",
+        "",
+    ]
     for decision, d in res["decisions"].items():
         c = d["choice"]
         lines.append(f"### {decision}: default `{c['default']}`")
@@ -283,9 +295,7 @@ def markdown(res: dict) -> str:
         lines.append("|---|" + "---|" * len(opts))
         for ds, sc in c["scores"].items():
             lines.append(f"| {ds} | " + " | ".join(_f(sc[o], 2) for o in opts) + " |")
-        lines.append(
-            "| worst ratio to best | " + " | ".join(_f(c["worst_ratio"][o], 2) for o in opts) + " |"
-        )
+        lines.append("| worst dataset | " + " | ".join(_f(c["worst"][o], 2) for o in opts) + " |")
         for held, v in c["lodo"].items():
             lines.append(
                 f"- held out `{held}`: chosen on the others `{v['chosen_on_others']}`, "
@@ -294,7 +304,8 @@ def markdown(res: dict) -> str:
         lines.append("")
     lines.append(
         "Scores: knee zero = mean knee flexion RMSE (°, with offset); alignment = knee RMSE / 3.5° "
-        "+ best method's path RMSE / 1 %; displacement = path RMSE (%)."
+        "+ best method's path RMSE / 1 %; stance = zupt path RMSE (%) + stride count error / 10 "
+        "(% of the reference); displacement = path RMSE (%)."
     )
     return "\n".join(lines) + "\n"
 

@@ -205,3 +205,24 @@ def test_kiel_functional_alignment_signs(kiel_fast):
     errs = _knee_errors(kiel_fast, r)
     for s in "lr":
         assert errs[s]["rmse_no_offset_deg"] < 6.0, errs
+
+
+def test_cli_refuses_seven_sensor_options_on_a_foot_only_trial(tmp_path, capsys):
+    from jaxmocap import Trial
+    from jaxmocap.cli import main
+    from jaxmocap.io import write_trial
+
+    n = 600
+    rng = np.random.default_rng(3)
+    acc = np.tile([0.0, 0.0, 9.81], (n, 1)) + rng.normal(scale=0.05, size=(n, 3))
+    gyr = rng.normal(scale=0.01, size=(n, 3))
+    tr = Trial.from_arrays(np.arange(n) / 100.0, {"foot_r": {"acc": acc, "gyr": gyr}})
+    path = tmp_path / "foot.csv"
+    write_trial(tr, path)
+    before = path.read_bytes()
+    rc = main(["process", str(path), "--displacement", "fused", "--knee-zero", "floor"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "--displacement, --knee-zero need all seven placements" in err and "foot_r" in err
+    assert path.read_bytes() == before
+    assert not (tmp_path / "foot_results.csv").exists()

@@ -219,6 +219,7 @@ def _run_single(args: argparse.Namespace, cfg) -> int:
     for w in reader_warnings:
         print(f"warning: {w}", file=sys.stderr)
     check_trial(trial, cfg, require=args.require or "any")
+    _refuse_inapplicable(args, trial, trial_path)
     prepare = _calibrator(args.calibration)
     if prepare is not None:
         trial = prepare(trial)
@@ -236,6 +237,34 @@ def _run_single(args: argparse.Namespace, cfg) -> int:
         json.dumps({"written": {k: str(v) for k, v in paths.items()}, **result.summary}, indent=2)
     )
     return 0
+
+
+# options that only the seven-sensor chain uses (a trial without all seven placements gives
+# orientations, or per-foot ZUPT trajectories, and would silently ignore them)
+_SEVEN_ONLY = (
+    "displacement",
+    "knee_zero",
+    "long_axis",
+    "heading_reference",
+    "support",
+    "foot_heading",
+)
+
+
+def _refuse_inapplicable(args: argparse.Namespace, trial, path: Path) -> None:
+    """Refuse options given on the command line that this one trial's sensors cannot use."""
+    from .._conventions import PLACEMENTS
+
+    if set(PLACEMENTS) <= set(trial.sensors):
+        return
+    given = [f for f in _SEVEN_ONLY if getattr(args, f, None) is not None]
+    if given:
+        opts = ", ".join("--" + f.replace("_", "-") for f in given)
+        raise ValueError(
+            f"{path}: {opts} need all seven placements {list(PLACEMENTS)}; this trial has "
+            f"{sorted(trial.sensors)} (a foot-only trial gives per-foot ZUPT trajectories, "
+            "fewer sensors give orientations only)"
+        )
 
 
 def _run_cohort(args: argparse.Namespace, cfg) -> int:
