@@ -344,6 +344,8 @@ def read_spec(spec: TrialSpec):
         subject = dict(trial.meta.get("subject") or {})
         subject["id"] = spec.subject
         trial = trial.with_meta(subject=subject)
+    # the file the pipeline's notes name (never written back: results carry no trial meta)
+    trial = trial.with_meta(trial_file=str(spec.path))
     return trial, [str(w) for w in report.warnings]
 
 

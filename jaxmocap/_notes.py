@@ -1,0 +1,76 @@
+"""Warnings that name things: where in the data (file, columns, samples, times) and what was done.
+
+The pipeline is pure and sees a :class:`~jaxmocap.Trial`, not a file; the file is the trial's
+``meta["trial_file"]`` (set in memory by the command line's and the cohort's reader,
+``jaxmocap._cohort.read_spec``), else ``meta["source_file"]`` (dataset readers), else
+``"trial"``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+__all__ = ["masked_samples_note", "runs_text"]
+
+MAX_RUNS = 5
+"""Runs listed one by one in a note; the rest are summarised."""
+
+
+def _runs(bad: np.ndarray) -> np.ndarray:
+    """``(R, 2)`` first and last index (inclusive) of the True runs of a ``(T,)`` mask."""
+    d = np.diff(np.concatenate([[0], bad.astype(np.int8), [0]]))
+    return np.stack([np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1], axis=1)
+
+
+def runs_text(bad, time_s=None, max_runs: int = MAX_RUNS) -> str:
+    """``"samples 120-179 (t 1.200-1.790 s), 300 (t 3.000 s)"`` for a ``(T,)`` bool mask;
+    beyond ``max_runs`` runs, ``"and N more runs (M samples)"``."""
+    b = np.asarray(bad, bool)
+    t = None if time_s is None else np.asarray(time_s, float)
+    runs = _runs(b)
+    parts = []
+    for a, z in runs[:max_runs]:
+        s = f"{a}" if a == z else f"{a}-{z}"
+        if t is not None:
+            s += f" (t {t[a]:.3f} s)" if a == z else f" (t {t[a]:.3f}-{t[z]:.3f} s)"
+        parts.append(s)
+    text = ("sample " if b.sum() == 1 else "samples ") + ", ".join(parts)
+    if len(runs) > max_runs:
+        rest = runs[max_runs:]
+        text += f" and {len(rest)} more runs ({int((rest[:, 1] - rest[:, 0] + 1).sum())} samples)"
+    return text
+
+
+def masked_samples_note(
+    placement: str, valid, time_s, meta: dict[str, Any] | None = None, has_mag: bool = False
+) -> str | None:
+    """The pipeline's note on a sensor's invalid samples, or ``None`` if all are valid.
+
+    Args:
+        placement: e.g. ``"thigh_l"``.
+        valid: ``(T,)`` bool validity mask of that sensor (``Trial.mask[placement]``).
+        time_s: ``(T,)`` sample times (s).
+        meta: the trial's metadata (for ``source_file``).
+        has_mag: the sensor has magnetometer columns.
+
+    Returns:
+        e.g. ``"walk.csv, columns thigh_l_acc_*, thigh_l_gyr_*, samples 120-179 (t 1.200-1.790
+        s): 60 samples marked invalid in the trial; processed with the trial's values there
+        (jaxmocap.io.read_trial fills such samples by linear interpolation in time, held at the
+        ends); nothing masked downstream"``.
+    """
+    bad = ~np.asarray(valid, bool)
+    if not bad.any():
+        return None
+    meta = meta or {}
+    src = meta.get("trial_file") or meta.get("source_file") or "trial"
+    kinds = ("acc", "gyr", "mag") if has_mag else ("acc", "gyr")
+    cols = ", ".join(f"{placement}_{k}_*" for k in kinds)
+    return (
+        f"{src}, columns {cols}, {runs_text(bad, time_s)}: {int(bad.sum())} samples marked "
+        "invalid in the trial; processed with the trial's values there "
+        "(jaxmocap.io.read_trial fills such samples by linear interpolation in time, held at "
+        "the ends); nothing masked downstream"
+    )
