@@ -104,7 +104,7 @@ def main():
     rows = []
     for path in xio.list_walks(fc.DATA / "xio-gait-tracking-ngimu"):
         tr = xio.read_ngimu(path)
-        s = tr.sensors["foot"]
+        s = tr.sensors["foot_r"]
         acc, gyr = np.asarray(s.acc), np.asarray(s.gyr)
         t = np.asarray(tr.time_s)
         rate = tr.sampling_rate_hz

@@ -74,3 +74,23 @@ def masked_samples_note(
         "(jaxmocap.io.read_trial fills such samples by linear interpolation in time, held at "
         "the ends); nothing masked downstream"
     )
+
+
+def missing_outputs_note(placements, all_placements, *, has_stance: bool) -> str | None:
+    """What a trial with only ``placements`` cannot give, and which sensors it would need.
+
+    Joint angles, knee zero and the pelvis trajectory need every one of ``all_placements``
+    (the seven-segment chain); stance, contacts, strides and foot trajectories need a foot
+    sensor (or reference contacts, ``has_stance``). Returns ``None`` when nothing is missing.
+    """
+    have = list(placements)
+    missing = [p for p in all_placements if p not in have]
+    if not missing:
+        return None
+    text = (
+        f"sensors {have}: no joint angles and no pelvis trajectory (they need all seven "
+        f"placements; missing {missing})"
+    )
+    if not has_stance:
+        text += "; no stance, contacts, strides or foot trajectory (they need foot_l and/or foot_r)"
+    return text + "; orientations of the sensors present are given"

@@ -518,7 +518,7 @@ def test_xio_walks_against_source(name, rows, seconds, length_m):
 
 def test_xio_round_trip_and_default_placement(tmp_path):
     t = xio.read_ngimu(shared_data("xio-gait-tracking-ngimu", "short_walk.csv"))
-    assert t.placements == ("foot",)
+    assert t.placements == ("foot_r",)  # a lower-body name: processes as it is
     _round_trip(t, tmp_path, "xio")
 
 
@@ -673,8 +673,8 @@ def test_reader_trial_under_jit_vmap_grad():
     t = xio.read_ngimu(shared_data("xio-gait-tracking-ngimu", "short_walk.csv"))
 
     def mean_norm(trial, scale):
-        a = trial.sensors["foot"].acc * scale
-        w = trial.mask["foot"].astype(a.dtype)
+        a = trial.sensors["foot_r"].acc * scale
+        w = trial.mask["foot_r"].astype(a.dtype)
         return jnp.sum(jnp.linalg.norm(a, axis=1) * w) / jnp.sum(w)
 
     ref = float(mean_norm(t, 1.0))

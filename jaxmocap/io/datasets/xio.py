@@ -111,14 +111,17 @@ def read_ngimu_sensors(
 
 
 def read_ngimu(
-    path: str | os.PathLike, *, placement: str = "foot", fill_gaps: bool = True
+    path: str | os.PathLike, *, placement: str | None = None, fill_gaps: bool = True
 ) -> Trial:
     """Read one x-io Gait-Tracking walk (``short_walk.csv`` or ``long_walk.csv``).
 
     Args:
         path: the CSV file.
-        placement: the placement name to use; the README says only "the subject's foot", so the
-            default is ``"foot"`` (pass ``"foot_r"`` or ``"foot_l"`` if you know it).
+        placement: the placement name to use. The README says only "the subject's foot"; the
+            default (``None``) gives ``"foot_r"``, a lower-body placement, so that the trial
+            processes as it is (``jaxmocap process`` refuses names outside the seven); the
+            sidecar's ``placement_assumed`` says the side was assumed. Pass ``"foot_l"`` if
+            you know it.
         fill_gaps: drop the ~1 % of rows that repeat the previous row exactly and fill timestamp
             gaps (dropped samples, up to 17 ms) with held samples masked ``False``. With
             ``False`` the recorded rows are kept as they are (repeats make ``time_s`` not
@@ -134,6 +137,8 @@ def read_ngimu(
     """
     p = as_file(path, _WHAT)
     t, s, mask, report = read_ngimu_sensors(p, fill_gaps=fill_gaps)
+    assumed = placement is None
+    placement = "foot_r" if placement is None else placement
     walk = WALKS.get(p.stem, {})
     meta: dict[str, Any] = {
         "dataset": "xio-gait-tracking-ngimu",
@@ -145,6 +150,7 @@ def read_ngimu(
         "sensor": {placement: "x-io NGIMU attached to the subject's foot (side not stated)"},
         "axes": {placement: "NGIMU body axes as mounted (not documented further)"},
         "units_in_file": {"acc": "g", "gyr": "deg/s"},
+        "placement_assumed": assumed,
         "g_to_m_s2": G_TO_M_S2,
         **report,
     }
