@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -61,6 +62,11 @@ def test_notebooks_are_plain_json_without_outputs():
         for c in nb["cells"]:
             if c["cell_type"] == "code":
                 assert c["outputs"] == [] and c["execution_count"] is None
+        # nbformat >= 4.5 requires a unique cell id per cell (1-64 of [A-Za-z0-9_-])
+        assert (nb["nbformat"], nb["nbformat_minor"]) >= (4, 5)
+        ids = [c.get("id") for c in nb["cells"]]
+        assert all(isinstance(i, str) and re.fullmatch(r"[A-Za-z0-9_-]{1,64}", i) for i in ids)
+        assert len(set(ids)) == len(ids)
 
 
 @pytest.mark.slow
