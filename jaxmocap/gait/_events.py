@@ -59,6 +59,14 @@ def contact_events(
     return s & ~prev, ~s & prev
 
 
+def contact_events_np(stance: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`contact_events` in NumPy, for summaries of concrete arrays: an eager ``jnp``
+    call compiles anew for every trial length (a cohort of many lengths fills memory)."""
+    s = np.asarray(stance, dtype=bool)
+    prev = np.concatenate([s[..., :1], s[..., :-1]], axis=-1)
+    return s & ~prev, ~s & prev
+
+
 class Strides(NamedTuple):
     """Strides of one foot, from one initial contact to the next (NumPy, outside jit).
 
@@ -88,7 +96,7 @@ def strides(stance, time_s, *, min_duration_s: float = 0.4, max_duration_s: floa
         raise ValueError(
             f"stance and time_s must be (T,) of equal length, got {s.shape}, {t.shape}"
         )
-    ic, to = (np.asarray(e) for e in contact_events(s))
+    ic, to = contact_events_np(s)
     ic_idx = np.flatnonzero(ic)
     to_idx = np.flatnonzero(to)
     starts, ends, toes, durs, fracs = [], [], [], [], []
@@ -132,7 +140,11 @@ def summarize(stance_l, stance_r, time_s) -> GaitSummary:
     stride_t = float(np.median(durs)) if durs.size else float("nan")
     cadence = 120.0 / stride_t if durs.size else float("nan")  # two steps per stride
     frac = float(np.mean(fracs)) if fracs.size else float("nan")
-    phase = np.asarray(gait_phase(stance_l, stance_r))
+    sl_, sr_ = np.asarray(stance_l, bool), np.asarray(stance_r, bool)
+    # gait_phase in NumPy (no compilation per trial length)
+    phase = np.where(
+        sl_ & sr_, DOUBLE_SUPPORT, np.where(sr_, LEFT_SWING, np.where(sl_, RIGHT_SWING, NO_SUPPORT))
+    )
     walking = np.zeros_like(phase, dtype=bool)
     for st in (sl, sr):
         for a, b in zip(st.start, st.end):

@@ -47,7 +47,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from ._events import contact_events, strides
+from ._events import contact_events_np, strides
 
 __all__ = ["SideOutcomes", "GaitOutcomes", "gait_outcomes", "symmetry_index", "OUTCOME_DEFINITIONS"]
 
@@ -279,7 +279,7 @@ def gait_outcomes(
         strides(c[:, i], t, min_duration_s=min_stride_s, max_duration_s=max_stride_s)
         for i in (0, 1)
     ]
-    ev = [tuple(np.flatnonzero(np.asarray(e)) for e in contact_events(c[:, i])) for i in (0, 1)]
+    ev = [tuple(np.flatnonzero(e) for e in contact_events_np(c[:, i])) for i in (0, 1)]
     fp = [_footprints(c[:, i], flat[:, i], pos[i]) for i in (0, 1)]
 
     # which strides count (the closing half stride does not)
