@@ -4,7 +4,7 @@ load → (calibrate) → orient → align → kinematics → gait → displaceme
 function of its own module; this file decides which ones run for the sensors a trial has:
 
 - all seven placements: segment orientations, joint angles, stance from the feet, pelvis
-  trajectory by the chosen method (default: forward kinematics anchored on the stance foot),
+  trajectory by the chosen method (default: the two foot INS placed through the chain),
   and each foot's trajectory from the chain;
 - only foot sensors: stance and a zero-velocity-aided trajectory per foot (no pelvis);
 - anything else: orientations only (and joint angles for the joints whose two segments exist).
@@ -28,6 +28,7 @@ import numpy as np
 from . import gait as _gait
 from ._conventions import JOINT_ANGLE_NAMES, JOINTS, PLACEMENTS
 from ._kinematics import forward_kinematics, joint_angles
+from ._notes import masked_samples_note, missing_outputs_note
 from ._rotations import (
     quat_canonical,
     quat_conj,
@@ -76,7 +77,14 @@ class ProcessConfig(eqx.Module):
             (BROAD through ``process``: see ``benchmarks/results/bench_single_sensor.md``),
             ``VqfConfig()`` otherwise (the smoother's position prior assumes bounded motion,
             not a walk). The magnetometer is used where every sensor has one.
-        stance: ``"shoe"`` (gyro + accelerometer likelihood ratio, default), ``"paper"`` (the
+        use_mag: ``False`` makes whichever orientation config is chosen (a preset, ``"auto"``
+            or one given) 6-axis; ``True`` (default) leaves it as configured.
+        stance: ``"adaptive"`` (default: SHOE with its stride period and threshold fitted to
+            the recording, one stance per stride at any pace,
+            :func:`jaxmocap.gait.adaptive_stance`; trials shorter than two of its longest
+            strides fall back to ``"shoe"`` with a warning; chosen across datasets in
+            ``benchmarks/bench_real_walks.py`` and ``bench_stance_pace.py``), ``"shoe"``
+            (gyro + accelerometer likelihood ratio with a fixed threshold), ``"paper"`` (the
             method of record's accelerometer norm) or ``"reference"`` (the trial's
             ``contact_l/r`` reference columns, for isolating other stages).
         shoe, paper: detector parameters.
@@ -147,7 +155,8 @@ class ProcessConfig(eqx.Module):
     """
 
     orientation: Any = "auto"
-    stance: str = eqx.field(static=True, default="shoe")
+    use_mag: bool = eqx.field(static=True, default=True)
+    stance: str = eqx.field(static=True, default="adaptive")
     shoe: _gait.ShoeConfig = _gait.ShoeConfig()
     paper: _gait.PaperStanceConfig = _gait.PaperStanceConfig()
     adaptive: _gait.AdaptiveStanceConfig = _gait.AdaptiveStanceConfig()
@@ -272,6 +281,13 @@ _fkin_jit = eqx.filter_jit(forward_kinematics)
 _signed_jit = eqx.filter_jit(signed_displacement)
 _paper_jit = eqx.filter_jit(paper_displacement)
 _zupt_jit = eqx.filter_jit(zupt_run)
+_quat_mul_jit = jax.jit(quat_mul)
+
+
+@jax.jit
+def _canonical_mul_jit(q_a, q_b):
+    return quat_canonical(quat_mul(q_a, q_b))
+
 
 BUCKET_RATIO = 1.25
 """Ratio of consecutive length buckets (:func:`bucket_length`): padding costs at most 25 %."""
@@ -343,7 +359,9 @@ def _orientation_config(config: ProcessConfig, n_placements: int) -> Any:
     o = config.orientation
     if isinstance(o, str):
         auto = "smoother" if n_placements == 1 else "vqf"
-        return orientation_preset(auto if o == "auto" else o)
+        o = orientation_preset(auto if o == "auto" else o)
+    if not config.use_mag and getattr(o, "use_mag", False):
+        o = dataclasses.replace(o, use_mag=False)
     return o
 
 
@@ -440,6 +458,35 @@ def _walking_masks(gyr: np.ndarray, placements: tuple[str, ...], n_stand: int):
     return standing, ~standing & moving
 
 
+def _align_padded(
+    q_ws: np.ndarray,
+    acc: np.ndarray,
+    gyr: np.ndarray,
+    placements: tuple[str, ...],
+    n_stand: int,
+    pad: _Pad | None,
+    **kwargs: Any,
+):
+    """:func:`jaxmocap.orientation.align_segments` on ``(T, P, ...)`` arrays, run on the
+    arrays padded by ``pad`` with its validity mask (one compilation per length bucket, the
+    unpadded result to rounding) or, with ``pad=None``, on the arrays as they are."""
+    from .orientation import align_segments
+
+    standing, walking = _walking_masks(gyr, placements, n_stand)
+    if pad is None:
+        return align_segments(q_ws, acc, gyr, standing, walking, placements, **kwargs)
+    return align_segments(
+        pad(q_ws),
+        pad(acc),
+        pad(gyr),
+        pad(standing, False),
+        pad(walking, False),
+        placements,
+        valid=np.arange(pad.n_pad) < pad.n,
+        **kwargs,
+    )
+
+
 def _walking_heading(
     q_ws: np.ndarray,
     acc: np.ndarray,
@@ -448,25 +495,24 @@ def _walking_heading(
     n_stand: int,
     rate: float,
     warnings: list[str],
+    pad: _Pad | None = None,
 ) -> float | None:
     """World heading (rad) of the walking direction at standing, from the pelvis, or None.
 
     The pelvis' forward axis of :func:`jaxmocap.orientation.align_segments` (its acceleration
     coherent with its vertical bounce at step frequency, signed by the first strides), taken
     into the world through the pelvis' standing orientation; ``None`` (with a warning) where
-    the trial has no walking to find it from.
+    the trial has no walking to find it from. ``pad``: run on the trial padded to its length
+    bucket with a validity mask (same result; see :func:`_align_padded`).
     """
-    from .orientation import align_segments
-
-    standing, walking = _walking_masks(gyr, placements, n_stand)
     try:
-        al = align_segments(
+        al = _align_padded(
             q_ws,
             acc,
             gyr,
-            standing,
-            walking,
             placements,
+            n_stand,
+            pad,
             knee_hinge=False,
             long_axis="standing",
             rate_hz=float(rate),
@@ -578,7 +624,11 @@ def support_contact(stance: np.ndarray) -> np.ndarray:
 
 
 def process(
-    trial: Trial, config: ProcessConfig = ProcessConfig(), *, bucket: bool = False
+    trial: Trial,
+    config: ProcessConfig = ProcessConfig(),
+    *,
+    bucket: bool = False,
+    _q_world_sensor: np.ndarray | None = None,
 ) -> Result:
     """Run the whole chain on one trial (see the module docstring for what runs when).
 
@@ -589,6 +639,9 @@ def process(
             (masked where a stage looks ahead or aggregates), so that trials of similar
             lengths share compiled code; the results are those of the unpadded trial (to
             rounding). For cohorts (:func:`jaxmocap.process_cohort` sets it).
+        _q_world_sensor: private: ``(T, P, 4)`` orientations already computed by this
+            trial's causal filter (the cohort runner's batched, sharded call over a bucket,
+            :func:`jaxmocap._bucket.bucket_orientations`), used instead of running it here.
 
     Returns:
         :class:`Result`. Raises ``ValueError`` naming the problem for unusable input (no
@@ -605,12 +658,14 @@ def process(
     if t.size < 10:
         raise ValueError(f"trial has only {t.size} samples")
     pad = _Pad(t.size, bucket_length(t.size) if bucket else t.size)
+    apad = pad if bucket else None  # the alignment's spectra take a validity mask
     rate = trial.sampling_rate_hz
     dt = np.diff(t, prepend=t[0] - 1.0 / rate)
     for p in placements:
         m = np.asarray(trial.mask[p])
-        if not m.all():
-            warnings.append(f"{p}: {int((~m).sum())} samples masked invalid (held values used)")
+        note = masked_samples_note(p, m, t, trial.meta, trial.sensors[p].mag is not None)
+        if note is not None:  # says file, columns, samples and what was done
+            warnings.append(note)
         for k in ("acc", "gyr"):
             arr = np.asarray(getattr(trial.sensors[p], k))
             bad = ~np.isfinite(arr).all(axis=1)
@@ -630,7 +685,14 @@ def process(
         if getattr(ocfg, "use_mag", False)
         else None
     )
-    if isinstance(ocfg, SmootherConfig):  # non-causal: pads to its own lengths
+    if _q_world_sensor is not None:  # the cohort runner's batched call over the bucket
+        q_ws = np.asarray(_q_world_sensor)
+        if q_ws.shape != (t.size, len(placements), 4):
+            raise ValueError(
+                f"_q_world_sensor must be (T, P, 4) = {(t.size, len(placements), 4)}, got "
+                f"{q_ws.shape}"
+            )
+    elif isinstance(ocfg, SmootherConfig):  # non-causal: pads to its own lengths
         q_ws = _orient_trial(ocfg, acc, gyr, mag, dt, warnings)  # (T, P, 4)
     else:  # a causal filter: samples appended at the end change nothing before them
         q_ws = pad.trim(_orient_trial(ocfg, pad(acc), pad(gyr), pad(mag), pad(dt), warnings))
@@ -664,16 +726,13 @@ def process(
     elif config.alignment == "functional" and placements == PLACEMENTS:
         q_sg = None
         try:
-            from .orientation import align_segments
-
-            standing, walking = _walking_masks(gyr, placements, n_stand)
-            al = align_segments(
+            al = _align_padded(
                 q_ws,
                 acc,
                 gyr,
-                standing,
-                walking,
                 placements,
+                n_stand,
+                apad,
                 long_axis=config.long_axis,
                 rate_hz=float(rate),
             )
@@ -706,7 +765,7 @@ def process(
                 d = float(np.angle(np.mean(np.exp(1j * psi[legs])) * np.exp(-1j * psi[0])))
                 off = off + d
             q_off = np.stack([np.cos(off / 2), 0 * off, 0 * off, np.sin(off / 2)], -1)
-            q_ws = np.asarray(quat_mul(np.broadcast_to(q_off, q_ws.shape), q_ws))
+            q_ws = pad.trim(_quat_mul_jit(q_off[None], pad(q_ws)))
             if not np.all(np.asarray(al.ok)):
                 bad = [p for p, ok in zip(placements, np.asarray(al.ok)) if not ok]
                 warnings.append(f"functional alignment: axis poorly defined for {bad}")
@@ -723,9 +782,9 @@ def process(
         forward = None
         if "pelvis" not in nominal and placements == PLACEMENTS:
             # no nominal mounting: the body's forward is the walking direction
-            forward = _walking_heading(q_ws, acc, gyr, placements, n_stand, rate, warnings)
+            forward = _walking_heading(q_ws, acc, gyr, placements, n_stand, rate, warnings, apad)
         q_sg = _standing_alignment(q_ws, placements, nominal, n_stand, forward)
-    q_wg = np.asarray(quat_canonical(quat_mul(q_ws, np.broadcast_to(q_sg, q_ws.shape))))
+    q_wg = pad.trim(_canonical_mul_jit(pad(q_ws), q_sg[None]))
     if config.tie_headings and placements == PLACEMENTS:
         from .orientation import tie_headings
 
@@ -775,6 +834,9 @@ def process(
                 )
 
     # --- kinematics (only with all seven segments)
+    missing = missing_outputs_note(placements, PLACEMENTS, has_stance=zv is not None)
+    if missing is not None:  # say why outputs are absent and what would give them
+        warnings.append(missing)
     angles = None
     if full:
         angles = np.rad2deg(pad.trim(_joint_angles_jit(pad(q_wg))))
@@ -788,7 +850,7 @@ def process(
         fk = _fk_jit(sk, pad(q_wg), pad(fk_support, 0.0), flat_ground=config.flat_ground)
         displacements["fk"] = pad.trim(fk.pelvis_m)
         ifeet = [placements.index("foot_l"), placements.index("foot_r")]
-        q_ws_feet = np.asarray(quat_mul(q_wg[:, ifeet], quat_conj(q_sg[ifeet])[None]))
+        q_ws_feet = pad.trim(_quat_mul_jit(pad(q_wg[:, ifeet]), quat_conj(q_sg[ifeet])[None]))
         offsets = trial.meta.get("sensor_offset_m") or {}
         off = np.array([offsets.get(f, [0.0, 0.0, 0.0]) for f in ("foot_l", "foot_r")], float)
         # causal filters on padded arrays: stance (and so every ZUPT) is off in the padding
@@ -958,6 +1020,10 @@ def walked_distance(t, pelvis, contact) -> tuple[float, float | None]:
 def summary(t, contact, pelvis, feet, warnings, zv=None, sides=("l", "r")) -> dict[str, Any]:
     """The JSON summary: distance, final position, strides, cadence, stride lengths, warnings.
 
+    ``gait``: the outcomes gait labs report (:func:`jaxmocap.gait.gait_outcomes`: per-side
+    stride/step time and length, stance/swing/double-support %, step width, symmetry indices,
+    initial-contact and toe-off times; ``null`` where unknown).
+
     ``sides``: the feet whose contact is known (``"l"``, ``"r"``); with one foot only its
     strides, stride time, cadence (two steps per stride) and stance share are reported (no
     double support, nothing for the absent foot).
@@ -1011,6 +1077,11 @@ def summary(t, contact, pelvis, feet, warnings, zv=None, sides=("l", "r")) -> di
             }
         )
         out["stride_lengths_m"] = _stride_lengths(feet, zv if zv is not None else contact, t)
+    if contact is not None and sides:
+        # the spatiotemporal outcomes of gait labs, defined in jaxmocap.gait._outcomes
+        out["gait"] = _gait.gait_outcomes(
+            t, contact, feet_m=feet, foot_flat=zv, sides=tuple(sides)
+        ).to_json()
     return out
 
 

@@ -146,3 +146,18 @@ def test_sidecar_segment_subset_round_trip_through_file_and_process(tmp_path):
     )
     with pytest.raises(ValueError, match=r"lab\.json: subject\.segment_lengths_m\.shank_m"):
         read_trial_with_report(path)
+
+
+def test_no_mag_reaches_the_filter_auto_picks():
+    """``--no-mag`` (``ProcessConfig(use_mag=False)``) makes the filter that ``"auto"`` picks
+    6-axis: the smoother for one sensor, VQF for seven (it used to turn a lone sensor's
+    smoother into VQF)."""
+    from jaxmocap._commands.process import config_from_argv
+    from jaxmocap.orientation import SmootherConfig, VqfConfig
+    from jaxmocap.pipeline import _orientation_config
+
+    cfg = config_from_argv(["x.csv", "--no-mag"])
+    one, seven = _orientation_config(cfg, 1), _orientation_config(cfg, 7)
+    assert isinstance(one, SmootherConfig) and not one.use_mag
+    assert isinstance(seven, VqfConfig) and not seven.use_mag
+    assert _orientation_config(config_from_argv(["x.csv"]), 1).use_mag

@@ -146,7 +146,6 @@ def setup_compilation_cache(disabled: bool) -> str | None:
 def build_config(args: argparse.Namespace):
     """The :class:`ProcessConfig` of the options given (the others keep Python's defaults);
     a bad value raises ``ValueError`` from the config's own validation, before any work."""
-    import dataclasses
 
     from ..pipeline import ProcessConfig
 
@@ -155,18 +154,18 @@ def build_config(args: argparse.Namespace):
         kw["standing_s"] = args.standing_s
     if args.orientation is not None:
         kw["orientation"] = args.orientation
-    cfg = ProcessConfig(**kw)
     if args.no_mag:
-        o = cfg.orientation
-        if isinstance(o, str):
-            from ..orientation import orientation_preset
+        # applied to whichever filter "auto" picks for the trial (the smoother for one sensor)
+        kw["use_mag"] = False
+    return ProcessConfig(**kw)
 
-            o = orientation_preset("vqf" if o == "auto" else o)
-        if hasattr(o, "use_mag"):
-            cfg = dataclasses.replace(cfg, orientation=dataclasses.replace(o, use_mag=False))
-        else:
-            raise ValueError(f"--no-mag: the orientation config {type(o).__name__} has no use_mag")
-    return cfg
+
+def config_from_argv(argv: list[str]):
+    """The :class:`ProcessConfig` that ``jaxmocap process ARGV`` would run."""
+    sub = argparse.ArgumentParser().add_subparsers()
+    register(sub)
+    args = sub.choices["process"].parse_args(argv)
+    return build_config(args)
 
 
 def _calibrator(paths):
