@@ -720,6 +720,10 @@ def process_cohort(
     map_fraction: float = 0.5,
     on_trial: Callable[[dict[str, Any]], None] | None = None,
     fingerprint_extra: Mapping[str, Any] | None = None,
+    scheduler: Any = None,
+    batch: bool = True,
+    chunk_trials: int = 32,
+    devices: Sequence[Any] | None = None,
 ) -> CohortResult:
     """Process every trial of a cohort; one bad trial is reported, never fatal.
 
@@ -741,6 +745,21 @@ def process_cohort(
         on_trial: called with each row as it is finished (e.g. to print failures).
         fingerprint_extra: options outside ``config`` that change results (kept in the
             resume fingerprint).
+        scheduler: a Dask distributed scheduler address (``"tcp://host:8786"``) or a
+            ``distributed.Client``: the chunks of each bucket are processed on the cluster's
+            workers (same code; each worker turns on float64 if this process computes in it
+            and uses this process's persistent compilation cache folder), which read the
+            trials and write the per-trial results themselves: inputs and ``out_dir`` must be
+            visible to the workers at the same paths (a shared filesystem). The cohort table,
+            report, ``done.json`` and the returned rows are gathered here, as in a local run.
+            ``None`` (default): in this process.
+        batch: with ``bucket``, run the orientation filter of all sensors of all trials of a
+            chunk in one batched call (:func:`jaxmocap._bucket.bucket_orientations`), sharded
+            over ``devices`` where there are several; else per trial.
+        chunk_trials: at most this many trials of one bucket are read, batched and processed
+            together (memory: about ``chunk_trials × T × P × 120`` bytes of inputs and
+            orientations in float64); also the unit of work sent to a Dask worker.
+        devices: JAX devices for the batched orientation (default ``jax.devices()``).
 
     Returns:
         :class:`CohortResult`.
@@ -751,7 +770,7 @@ def process_cohort(
     """
     import jax
 
-    from .pipeline import ProcessConfig, bucket_length, process
+    from .pipeline import ProcessConfig, bucket_length
 
     t_start = time.perf_counter()
     config = ProcessConfig() if config is None else config
@@ -829,34 +848,42 @@ def process_cohort(
             trial = None
     ready.sort(key=lambda x: (bucket_length(x[0]) if bucket else x[0], x[1].name))
     buckets: dict[int, int] = {}
+    chunks: list[tuple[int, list[TrialSpec]]] = []
+    for n0, s in ready:
+        b = bucket_length(n0) if bucket else n0
+        buckets[b] = buckets.get(b, 0) + 1
+        if chunks and chunks[-1][0] == b and len(chunks[-1][1]) < max(1, int(chunk_trials)):
+            chunks[-1][1].append(s)
+        else:
+            chunks.append((b, [s]))
+    by_name = {s.name: s for s in specs}
+    job = _ChunkJob(
+        config=config,
+        out_dir=out_dir,
+        inputs=tuple(all_inputs),
+        plots=plots,
+        prepare=prepare,
+        bucket=bucket,
+        batch=batch,
+        map_fraction=map_fraction,
+    )
     cache_clears = 0
-    last_bucket = None
-    with _CompileCounter() as cc:
-        for n0, s in ready:
-            b = bucket_length(n0) if bucket else n0
-            buckets[b] = buckets.get(b, 0) + 1
-            if last_bucket is not None and b != last_bucket:
-                mc = map_count()
-                if mc is not None and mc[0] > map_fraction * mc[1]:
-                    jax.clear_caches()  # frees executables (and their mappings)
-                    cache_clears += 1
-            last_bucket = b
-            try:
-                trial, warns = read_spec(s)
-                if prepare is not None:
-                    trial = prepare(trial)
-                res = process(trial, config, bucket=bucket)
-                if warns:
-                    summary = dict(res.summary)
-                    summary["warnings"] = warns + list(summary.get("warnings", []))
-                    res = dataclasses.replace(
-                        res, summary=summary, warnings=tuple(summary["warnings"])
-                    )
-                rel = f"trials/{s.name}.csv"
-                write_results_safe(res, out_dir / rel, inputs=all_inputs, plots=plots)
-                finish(s, cohort_row(s, res, trial.n_samples, b, rel))
-            except Exception as err:  # noqa: BLE001 - the cohort reports, never dies
-                finish(s, _failed_row(s, _reason(err)))
+    if scheduler is None:
+        with _CompileCounter() as cc:
+            last_bucket = None
+            for b, members in chunks:
+                if last_bucket is not None and b != last_bucket:
+                    mc = map_count()
+                    if mc is not None and mc[0] > map_fraction * mc[1]:
+                        jax.clear_caches()  # frees executables (and their mappings)
+                        cache_clears += 1
+                last_bucket = b
+                job.run(b, members, devices=devices, finish=lambda n, r: finish(by_name[n], r))
+        n_comp, comp_s, hits = cc.compilations, cc.compile_s, cc.cache_hits
+    else:
+        n_comp, comp_s, hits, cache_clears = _run_on_cluster(
+            scheduler, job, chunks, lambda n, r: finish(by_name[n], r)
+        )
     if bar is not None:
         bar.close()
 
@@ -891,13 +918,151 @@ def process_cohort(
         n_processed=len(todo),
         n_resumed=n_resumed,
         # the backend-compile event also wraps loads from the persistent cache: not compiles
-        compilations=max(0, cc.compilations - cc.cache_hits),
-        compile_s=cc.compile_s,
-        cache_hits=cc.cache_hits,
+        compilations=max(0, n_comp - hits),
+        compile_s=comp_s,
+        cache_hits=hits,
         buckets=buckets,
         cache_clears=cache_clears,
         wall_s=wall,
     )
+
+
+@dataclasses.dataclass(frozen=True)
+class _ChunkJob:
+    """How every chunk of a cohort is processed: the same here and on a Dask worker."""
+
+    config: Any
+    out_dir: Path
+    inputs: tuple[Path, ...]
+    plots: bool
+    prepare: Callable[[Any], Any] | None
+    bucket: bool
+    batch: bool
+    map_fraction: float
+
+    def run(
+        self,
+        b: int,
+        members: Sequence[TrialSpec],
+        *,
+        devices: Sequence[Any] | None = None,
+        finish: Callable[[str, dict[str, Any]], None],
+    ) -> None:
+        """Read, (batch-)orient, process and write the trials ``members`` of bucket ``b``;
+        ``finish(name, row)`` for each, failures included (never raises for one trial)."""
+        from .pipeline import process
+
+        loaded: list[tuple[TrialSpec, Any, list[str]]] = []
+        for s in members:
+            try:
+                trial, warns = read_spec(s)
+                if self.prepare is not None:
+                    trial = self.prepare(trial)
+                loaded.append((s, trial, warns))
+            except Exception as err:  # noqa: BLE001 - the cohort reports, never dies
+                finish(s.name, _failed_row(s, _reason(err)))
+        q_all: list[Any] = [None] * len(loaded)
+        if self.bucket and self.batch and loaded:
+            from ._bucket import bucket_orientations
+
+            try:
+                q_all = bucket_orientations(
+                    [tr for _, tr, _ in loaded], self.config, b, devices=devices
+                )
+            except Exception:  # noqa: BLE001 - per trial instead, where errors are named
+                q_all = [None] * len(loaded)
+        for (s, trial, warns), q in zip(loaded, q_all):
+            try:
+                res = process(trial, self.config, bucket=self.bucket, _q_world_sensor=q)
+                if warns:
+                    summary = dict(res.summary)
+                    summary["warnings"] = warns + list(summary.get("warnings", []))
+                    res = dataclasses.replace(
+                        res, summary=summary, warnings=tuple(summary["warnings"])
+                    )
+                rel = f"trials/{s.name}.csv"
+                write_results_safe(res, self.out_dir / rel, inputs=self.inputs, plots=self.plots)
+                finish(s.name, cohort_row(s, res, trial.n_samples, b, rel))
+            except Exception as err:  # noqa: BLE001 - the cohort reports, never dies
+                finish(s.name, _failed_row(s, _reason(err)))
+
+
+def _worker_setup(x64: bool, cache_dir: str | None) -> None:
+    """On a Dask worker: the driver's float64 choice and persistent compilation cache (as the
+    command line sets them), before any array is made."""
+    import jax
+
+    if x64 and not jax.config.jax_enable_x64:
+        jax.config.update("jax_enable_x64", True)
+    if cache_dir and jax.config.jax_compilation_cache_dir != cache_dir:
+        Path(cache_dir).mkdir(parents=True, exist_ok=True)
+        jax.config.update("jax_compilation_cache_dir", cache_dir)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+
+
+def _cluster_chunk(
+    job: _ChunkJob, b: int, members: list[TrialSpec], x64: bool, cache_dir: str | None
+) -> dict[str, Any]:
+    """One chunk on a Dask worker: ``{"rows": [(name, row)], "compilations", "compile_s",
+    "cache_hits", "cache_clears"}`` (the worker's compilations for this chunk)."""
+    import jax
+
+    _worker_setup(x64, cache_dir)
+    rows: list[tuple[str, dict[str, Any]]] = []
+    with _CompileCounter() as cc:
+        job.run(b, members, finish=lambda n, r: rows.append((n, r)))
+    clears = 0
+    mc = map_count()
+    if mc is not None and mc[0] > job.map_fraction * mc[1]:
+        jax.clear_caches()  # this worker's executables, before its next bucket fills more
+        clears = 1
+    return {
+        "rows": rows,
+        "compilations": cc.compilations,
+        "compile_s": cc.compile_s,
+        "cache_hits": cc.cache_hits,
+        "cache_clears": clears,
+    }
+
+
+def _run_on_cluster(
+    scheduler: Any,
+    job: _ChunkJob,
+    chunks: list[tuple[int, list[TrialSpec]]],
+    finish: Callable[[str, dict[str, Any]], None],
+) -> tuple[int, float, int, int]:
+    """Send the chunks to a Dask cluster (address or ``Client``), finish rows as chunks
+    complete; returns the summed ``(compilations, compile_s, cache_hits, cache_clears)``."""
+    import jax
+
+    try:
+        from distributed import Client, as_completed
+    except ImportError as err:  # pragma: no cover - the dask extra
+        raise ImportError(
+            "scheduler= needs Dask distributed: pip install 'jaxmocap[dask]'"
+        ) from err
+    own = not isinstance(scheduler, Client)
+    client = Client(scheduler) if own else scheduler
+    x64 = bool(jax.config.jax_enable_x64)
+    cache_dir = jax.config.jax_compilation_cache_dir or None
+    totals = [0, 0.0, 0, 0]
+    try:
+        futures = [
+            client.submit(_cluster_chunk, job, b, m, x64, cache_dir, pure=False) for b, m in chunks
+        ]
+        for fut in as_completed(futures):
+            out = fut.result()
+            for name, row in out["rows"]:
+                finish(name, row)
+            totals[0] += out["compilations"]
+            totals[1] += out["compile_s"]
+            totals[2] += out["cache_hits"]
+            totals[3] += out["cache_clears"]
+    finally:
+        if own:
+            client.close()
+    return int(totals[0]), float(totals[1]), int(totals[2]), int(totals[3])
 
 
 def _reason(err: BaseException) -> str:

@@ -107,3 +107,147 @@ def test_chirp_dft_is_the_fft_of_the_valid_samples(n, t):
     assert not np.any(got[n:])
     back = np.asarray(_chirp_dft(np.fft.fft(x[:n], axis=0), n, inverse=True))
     np.testing.assert_allclose(back[:n], x[:n], rtol=0, atol=1e-12)
+
+
+def _cohort_folder(walk, d, lengths=(290, 410, 440)):
+    """Trial files of ``lengths`` samples (two buckets) and one corrupt file in ``d``."""
+    d.mkdir()
+    for n in lengths:
+        write_trial(_head(walk, n), d / f"w{n}.parquet")
+    (d / "corrupt.csv").write_text("time_s,pelvis_acc_x\n0.0,1.0\nnot,a number\n")
+    return d
+
+
+def _assert_same_cohort(a, b, atol=1e-9):
+    """Two cohort output folders: equal tables (numbers to ``atol``) and per-trial tables."""
+    import pyarrow.csv as pacsv
+    import pyarrow.parquet as pq
+
+    ra, rb = (pq.read_table(x / "cohort.parquet").to_pylist() for x in (a, b))
+    assert len(ra) == len(rb)
+    for x, y in zip(ra, rb):
+        assert x.keys() == y.keys()
+        for k in x:
+            if isinstance(x[k], float):
+                assert y[k] == pytest.approx(x[k], abs=atol, nan_ok=True), k
+            else:
+                assert x[k] == y[k], k
+        if x["status"] == "ok":
+            ta, tb = (pacsv.read_csv(z / x["results"]) for z in (a, b))
+            assert ta.column_names == tb.column_names
+            for c in ta.column_names:
+                np.testing.assert_allclose(ta[c].to_numpy(), tb[c].to_numpy(), atol=atol)
+
+
+def test_dask_cluster_gives_the_local_cohort_table(walk, tmp_path, capsys):
+    """Buckets sent to a real two-process LocalCluster (from Python with a Client, and from
+    the command line with --scheduler ADDRESS) give the cohort table of the local run."""
+    distributed = pytest.importorskip("distributed")
+    from jaxmocap.cli import main
+
+    d = _cohort_folder(walk, tmp_path / "walks")
+    local = process_cohort([d], None, tmp_path / "local", plots=False, report=False)
+    assert local.n_failed == 1 and sum(r["status"] == "ok" for r in local.rows) == 3
+    with (
+        distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        on_dask = process_cohort(
+            [d], None, tmp_path / "dask", plots=False, report=False, scheduler=client
+        )
+        rc = main(
+            [
+                "process",
+                str(d),
+                "--out",
+                str(tmp_path / "cli"),
+                "--no-plots",
+                "--no-progress",
+                "--scheduler",
+                cluster.scheduler_address,
+            ]
+        )
+        workers = client.run(lambda: __import__("jax").config.jax_enable_x64)
+    info = json.loads(capsys.readouterr().out)
+    assert rc == 1 and info["ok"] == 3 and info["failed"] == 1  # the corrupt file
+    assert len(workers) == 2 and all(workers.values())  # float64 on every worker
+    _assert_same_cohort(tmp_path / "local", tmp_path / "dask")
+    _assert_same_cohort(tmp_path / "local", tmp_path / "cli")
+    assert on_dask.buckets == local.buckets
+
+
+_SHARDED = r"""
+import json, sys
+import jax
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_compilation_cache_dir", sys.argv[3])
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+import numpy as np
+import jaxmocap.pipeline as pipeline
+from jaxmocap import process_cohort
+from jaxmocap._bucket import bucket_orientations
+from jaxmocap.io import read_trial
+
+devices = jax.devices()
+assert len(devices) == 2, devices
+seen = []
+inner = pipeline._orient
+
+def spy(*args):
+    q = inner(*args)
+    seen.append(len(q.sharding.device_set))
+    return q
+
+pipeline._orient = spy
+folder, out = sys.argv[1], sys.argv[2]
+trials = [read_trial(f"{folder}/w{n}.parquet") for n in (410, 440)]
+cfg = pipeline.ProcessConfig()
+two = bucket_orientations(trials, cfg, 448)
+one = bucket_orientations(trials, cfg, 448, devices=devices[:1])
+diff = max(float(np.max(np.abs(a - b))) for a, b in zip(two, one))
+res2 = process_cohort([folder], None, out + "/two", plots=False, report=False)
+res1 = process_cohort(
+    [folder], None, out + "/one", plots=False, report=False, devices=devices[:1]
+)
+print(json.dumps({"diff": diff, "shards": seen, "ok": [res2.ok, res1.ok]}))
+"""
+
+
+def test_sharded_bucket_orientation_equals_one_device(walk, tmp_path):
+    """With two (forced) host devices the batched orientation of a bucket is sharded over
+    both, and the orientations and the whole cohort output equal one device's."""
+    import os
+    import subprocess
+    import sys
+
+    import jax
+
+    d = tmp_path / "walks"
+    d.mkdir()
+    for n in (410, 440):
+        write_trial(_head(walk, n), d / f"w{n}.parquet")
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    env["JAX_PLATFORMS"] = "cpu"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            _SHARDED,
+            str(d),
+            str(tmp_path),
+            jax.config.jax_compilation_cache_dir,
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["ok"] == [True, True]
+    # the bucket_orientations pair, then one cohort per device count
+    assert out["shards"] == [2, 1, 2, 1], out
+    assert out["diff"] <= 1e-12
+    _assert_same_cohort(tmp_path / "one", tmp_path / "two", atol=1e-12)

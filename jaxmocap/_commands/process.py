@@ -116,6 +116,15 @@ def register(sub) -> None:
     )
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (cohort)")
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        default=None,
+        help=(
+            "Dask distributed scheduler (e.g. tcp://host:8786): a cohort's buckets run on its "
+            "workers, which must see the inputs and --out at the same paths"
+        ),
+    )
     p.set_defaults(func=run)
 
 
@@ -285,6 +294,7 @@ def _run_cohort(args: argparse.Namespace, cfg) -> int:
         prepare=_calibrator(args.calibration),
         on_trial=on_trial,
         fingerprint_extra={"calibration": [str(p) for p in args.calibration]},
+        scheduler=args.scheduler,
     )
     info = {
         "out": str(res.out_dir),

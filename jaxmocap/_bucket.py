@@ -1,0 +1,192 @@
+"""The orientation stage of a length bucket: every sensor of every trial in one filter call.
+
+A cohort's trials of one length bucket (:func:`jaxmocap.pipeline.bucket_length`) are padded at
+the end to the bucket's ``T`` samples and their sensors stacked along the batch axis, so that a
+causal orientation filter runs over all of them in one :func:`jaxmocap.orientation.run_batched`
+call (the batch inside the scan carry): one compilation per bucket and batch size, and one
+long vectorised scan instead of one per trial. Where ``jax.devices()`` has several devices the
+batch axis is sharded over them (``NamedSharding``, ``PartitionSpec(None, "b", None)``); the
+sequences never interact, so the split needs no communication and gives the one-device result.
+
+The orientations are handed to :func:`jaxmocap.pipeline.process` (its private
+``_q_world_sensor``), which runs the remaining stages per trial exactly as without batching.
+Padding repeats each trial's last sample, which never changes a causal filter's earlier
+outputs; the offline smoother is not causal and is left to ``process``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+__all__ = ["bucket_orientations", "orient_batched"]
+
+
+def _mesh_sharding(devices: Sequence[Any], ndim: int):
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    spec = PartitionSpec(None, "b", *([None] * (ndim - 2)))
+    return NamedSharding(Mesh(np.array(list(devices)), ("b",)), spec)
+
+
+def orient_batched(
+    ocfg: Any,
+    acc: np.ndarray,
+    gyr: np.ndarray,
+    mag: np.ndarray | None,
+    dt: np.ndarray,
+    *,
+    devices: Sequence[Any] | None = None,
+) -> np.ndarray:
+    """``q_world_sensor`` ``(T, B, 4)`` of ``B`` sequences by one causal filter call.
+
+    Args:
+        ocfg: a causal filter config of :mod:`jaxmocap.orientation` (not the smoother).
+        acc: ``(T, B, 3)`` specific force, m/s², sensor frames.
+        gyr: ``(T, B, 3)`` angular rate, rad/s, sensor frames.
+        mag: ``(T, B, 3)`` magnetic field (any unit) or ``None`` (6-axis).
+        dt: ``(T, B)`` sampling intervals, s.
+        devices: devices to shard the batch over (default ``jax.devices()``); with one, no
+            sharding.
+
+    ``B`` is padded with copies of the last sequence (dropped from the result) to a power of
+    two, and to a multiple of the number of devices, so that the chunks of a cohort's buckets
+    share a few batch sizes (compilations) instead of one each.
+
+    Returns:
+        ``(T, B, 4)`` NumPy array, ``(w, x, y, z)``; equal to running each sequence alone.
+    """
+    import jax
+
+    from .pipeline import _orient
+
+    devices = list(jax.devices() if devices is None else devices)
+    t, b = acc.shape[:2]
+    if gyr.shape != (t, b, 3) or acc.shape != (t, b, 3) or dt.shape != (t, b):
+        raise ValueError(
+            f"orient_batched: acc, gyr (T, B, 3) and dt (T, B) expected; got {acc.shape}, "
+            f"{gyr.shape}, {dt.shape}"
+        )
+    if mag is not None and mag.shape != (t, b, 3):
+        raise ValueError(f"orient_batched: mag must be (T, B, 3) = {(t, b, 3)}, got {mag.shape}")
+    n_dev = len(devices)
+    width = 1 << max(0, b - 1).bit_length()  # the next power of two >= B
+    width += -width % max(n_dev, 1)
+    extra = width - b
+
+    def widen(x):
+        if x is None or extra == 0:
+            return x
+        return np.concatenate([x, np.repeat(x[:, -1:], extra, axis=1)], axis=1)
+
+    acc, gyr, mag, dt = (widen(x) for x in (acc, gyr, mag, dt))
+    if n_dev <= 1:
+        return np.asarray(_orient(ocfg, acc, gyr, mag, dt))[:, :b]
+    if np.all(dt == dt[:, :1]):
+        dt_d = jax.device_put(dt[:, 0], _replicated(devices))  # one interval for all: (T,)
+    else:
+        dt_d = jax.device_put(dt, _mesh_sharding(devices, 2))
+    sh = _mesh_sharding(devices, 3)
+    args = [jax.device_put(x, sh) if x is not None else None for x in (acc, gyr, mag)]
+    q = _orient(ocfg, args[0], args[1], args[2], dt_d)
+    return np.asarray(q)[:, :b]
+
+
+def _replicated(devices: Sequence[Any]):
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    return NamedSharding(Mesh(np.array(list(devices)), ("b",)), PartitionSpec())
+
+
+def _trial_arrays(
+    trial, config
+) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+    """What :func:`jaxmocap.pipeline.process` gives its orientation filter for ``trial``:
+    ``(ocfg, acc (T, P, 3), gyr (T, P, 3), mag (T, P, 3) | None, dt (T,))``."""
+    from ._conventions import PLACEMENTS
+    from .pipeline import _orientation_config
+
+    placements = tuple(p for p in PLACEMENTS if p in trial.sensors)
+    t = np.asarray(trial.time_s, dtype=float)
+    rate = trial.sampling_rate_hz
+    dt = np.diff(t, prepend=t[0] - 1.0 / rate)
+    acc = np.stack([np.asarray(trial.sensors[p].acc) for p in placements], axis=1)
+    gyr = np.stack([np.asarray(trial.sensors[p].gyr) for p in placements], axis=1)
+    has_mag = all(trial.sensors[p].mag is not None for p in placements)
+    ocfg = _orientation_config(config, len(placements))
+    if getattr(ocfg, "use_mag", False) and not has_mag:
+        ocfg = dataclasses.replace(ocfg, use_mag=False)
+    mag = (
+        np.stack([np.asarray(trial.sensors[p].mag) for p in placements], axis=1)
+        if getattr(ocfg, "use_mag", False)
+        else None
+    )
+    return ocfg, acc, gyr, mag, dt
+
+
+def bucket_orientations(
+    trials: Sequence[Any],
+    config: Any,
+    n_pad: int,
+    *,
+    devices: Sequence[Any] | None = None,
+) -> list[np.ndarray | None]:
+    """Orientations of the trials of one length bucket, all sensors in one batched call.
+
+    Args:
+        trials: :class:`~jaxmocap.Trial` s, each at most ``n_pad`` samples long.
+        config: :class:`~jaxmocap.pipeline.ProcessConfig`.
+        n_pad: the bucket's length (samples); every trial is padded at the end to it (last
+            sample repeated).
+        devices: see :func:`orient_batched`.
+
+    Returns:
+        Per trial, ``q_world_sensor`` ``(T_i, P_i, 4)`` (the trial's own samples and
+        placements, in :data:`jaxmocap.PLACEMENTS` order), or ``None`` where the trial is left
+        to :func:`jaxmocap.pipeline.process` (the offline smoother, non-finite samples, a
+        trial longer than ``n_pad``). Trials whose filter configs differ (e.g. one without
+        magnetometers) run in separate calls, one per config.
+    """
+    from .orientation import SmootherConfig
+
+    out: list[np.ndarray | None] = [None] * len(trials)
+    groups: dict[str, list[tuple[int, Any, tuple[np.ndarray, ...]]]] = {}
+    for i, trial in enumerate(trials):
+        ocfg, acc, gyr, mag, dt = _trial_arrays(trial, config)
+        n = acc.shape[0]
+        if isinstance(ocfg, SmootherConfig) or n > n_pad or n < 2:
+            continue
+        arrays = (acc, gyr) if mag is None else (acc, gyr, mag)
+        if not all(np.isfinite(a).all() for a in arrays):
+            continue  # process() reports it by name
+        key = repr(ocfg)
+        groups.setdefault(key, []).append((i, ocfg, (acc, gyr, mag, dt)))
+    for members in groups.values():
+        ocfg = members[0][1]
+
+        def stack(k, members=members):
+            if members[0][2][k] is None:
+                return None
+            cols = []
+            for _, _, arrs in members:
+                x = arrs[k]
+                x = (
+                    x
+                    if x.ndim == 3
+                    else np.broadcast_to(x[:, None], (x.shape[0], arrs[0].shape[1]))
+                )
+                widths = [(0, n_pad - x.shape[0])] + [(0, 0)] * (x.ndim - 1)
+                cols.append(np.pad(x, widths, mode="edge"))
+            return np.concatenate(cols, axis=1)
+
+        acc, gyr, mag, dt = (stack(k) for k in range(4))
+        q = orient_batched(ocfg, acc, gyr, mag, dt, devices=devices)
+        col = 0
+        for i, _, arrs in members:
+            n, p = arrs[0].shape[:2]
+            out[i] = q[:n, col : col + p]
+            col += p
+    return out
