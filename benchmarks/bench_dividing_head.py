@@ -3,15 +3,23 @@
 Nine runs (30°, 45°, 60° × 3) are simulated with the MPU6050/HMC5883L error model
 (:func:`jaxmocap.sim.dividing_head_trials`). Each is processed like a recording:
 
-1. gyroscope bias from the first ``2 s`` at rest (mean), subtracted;
-2. orientation of every unit by a filter (ours: jaxmocap's VQF-class filter, 9-axis and 6-axis,
+1. sensor calibration, as a lab does it before the experiment and with the toolkit's own
+   fits only (no simulator truth): each run's three units (same seed, hence the same unit
+   errors, as the run) go through a simulated Ferraris session on the fixture
+   (:func:`jaxmocap.sim.ferraris_motion`, fitted by :func:`jaxmocap.calibrate.ferraris_calibrate`)
+   and a magnetometer tumble away from iron (:func:`jaxmocap.sim.tumble_motion`, fitted by
+   :func:`jaxmocap.calibrate.fit_magnetometer` and :func:`jaxmocap.calibrate.fit_mag_alignment`),
+   as :func:`jaxmocap.sim.simulate_calibration` does for the walks; the ``truth iron (oracle)``
+   row removes the simulator's true hard/soft iron instead (a diagnostic, not a result);
+2. gyroscope bias from the first ``2 s`` at rest (mean), subtracted;
+3. orientation of every unit by a filter (ours: jaxmocap's VQF-class filter, 9-axis and 6-axis,
    and Madgwick 9-axis; peer: the reference ``vqf`` 2.1.2 package's ``offlineVQF``, 9-axis, on
    the same data in the same process);
-3. sensor-to-segment from the initial rest: ``q_sensor_segment = q_world_sensor(rest)⁻¹ ⊗
+4. sensor-to-segment from the initial rest: ``q_sensor_segment = q_world_sensor(rest)⁻¹ ⊗
    q_world_segment(rest)`` with the known rest pose (leg hanging, all segments facing ``+x``),
    the N-pose calibration a user performs (this also absorbs the fixture's mounting error and
    the filters' static heading offsets between units);
-4. the paper's joint angles (Eq. 10, roll/pitch/yaw of ``R_parent_child``) for hip (pelvis →
+5. the paper's joint angles (Eq. 10, roll/pitch/yaw of ``R_parent_child``) for hip (pelvis →
    thigh) and knee (thigh → shank), RMSE against the reference over all samples of the run.
 
 Run: ``.venv/bin/python benchmarks/bench_dividing_head.py`` (device-agnostic; CPU here).
@@ -33,14 +41,17 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+import jaxmocap.calibrate as calib  # noqa: E402
 from jaxmocap._conventions import PLACEMENTS  # noqa: E402
 from jaxmocap._kinematics import joint_angles_paper  # noqa: E402
 from jaxmocap._rotations import quat_conj, quat_mul  # noqa: E402
 from jaxmocap._skeleton import default_skeleton  # noqa: E402
 from jaxmocap.orientation import MadgwickConfig, VqfConfig, run  # noqa: E402
+from jaxmocap.sim import ferraris_motion, sensor_model, simulate_motion, tumble_motion  # noqa: E402
 from jaxmocap.sim._dividing_head import (  # noqa: E402
     DIVIDING_HEAD_MOUNT,
     PAPER_TABLE1,
+    dividing_head_mounts,
     dividing_head_trials,
 )
 
@@ -49,18 +60,16 @@ REST_BIAS_S = 2.0  # gyro-bias window (s, from the start)
 REST_CAL = (2.0, 2.8)  # N-pose calibration window (s): after the filters settled, before motion
 UNITS = ("pelvis", "thigh_l", "shank_l")
 HIP, KNEE = 0, 1  # in joint_angles_paper order: hip_l, knee_l
+SEED = 0
+MOUNT_MISALIGNMENT_DEG = 1.0  # dividing_head_trials' default: a fixture, not a strap
 
 
 def _stack(trial, kind):
     return np.stack([np.asarray(getattr(trial.sensors[p], kind)) for p in UNITS], axis=1)
 
 
-def _calibrate_mag(trial, mag):
-    """Remove each unit's hard and soft iron, as a perfect pre-experiment sweep would.
-
-    The parameters are the simulator's truth from the sidecar (an oracle calibration: the
-    dividing head turns about one axis only, too little to fit an ellipsoid on the run itself).
-    """
+def _oracle_mag(trial, mag):
+    """Remove each unit's hard and soft iron with the simulator's truth (oracle diagnostic)."""
     errs = trial.meta["simulator"]["sensor_errors"]
     out = np.empty_like(mag)
     for i, p in enumerate(UNITS):
@@ -70,16 +79,75 @@ def _calibrate_mag(trial, mag):
     return out
 
 
+def _own_calibration(skeleton, model, run_seed, rate_hz):
+    """Per unit (acc, gyr, mag) calibrations fitted from simulated calibration sessions.
+
+    The units of one run (``run_seed``: the same biases, scales and iron) on the dividing
+    head's fixture are put through one Ferraris session (all three share the nominal mounting,
+    so the session's poses hold for each to within the fixture's 1°) and one magnetometer
+    tumble away from the floor's iron. Only the toolkit's fits see the data.
+    """
+    m = model.without("mag_disturbance") if model.mag_disturbance else model
+    mounts = dividing_head_mounts(skeleton)
+    motion, sections = ferraris_motion(np.asarray(DIVIDING_HEAD_MOUNT))
+    sess = simulate_motion(skeleton, motion, m, rate_hz, run_seed, mounts=mounts)
+    sweep = simulate_motion(skeleton, tumble_motion(), m, rate_hz, run_seed, mounts=mounts)
+    labels = calib.section_labels(
+        sess.n_samples,
+        {k: (int(np.ceil(a * rate_hz)), int(b * rate_hz)) for k, (a, b) in sections.items()},
+    )
+    out, check = {}, {}
+    for p in UNITS:
+        su = sess.sensors[p]
+        fr = calib.ferraris_calibrate(np.asarray(su.acc), np.asarray(su.gyr), labels, rate_hz)
+        acc_cal, gyr_cal = fr.acc_calibration(), fr.gyr_calibration()
+        s = sweep.sensors[p]
+        a = calib.apply_acc(acc_cal, np.asarray(s.acc))
+        g = np.asarray(calib.apply_gyr(gyr_cal, np.asarray(s.gyr), a))
+        fit = calib.fit_magnetometer(jnp.asarray(s.mag))
+        mm = np.asarray(calib.apply_mag(fit.calibration, np.asarray(s.mag)))
+        mag_cal = calib.with_alignment(fit.calibration, calib.fit_mag_alignment(g, mm, rate_hz))
+        out[p] = (acc_cal, gyr_cal, mag_cal)
+        errs = sess.meta["simulator"]["sensor_errors"]
+        check[p] = {
+            "hard_iron_fit_uT": np.asarray(fit.calibration.hard_iron).tolist(),
+            "hard_iron_true_uT": np.asarray(errs["hard_iron_uT"][p]).tolist(),
+        }
+    return out, check
+
+
+def _apply_own(cals, acc, gyr, mag):
+    """Apply the fitted calibrations to ``(T, 3 units, 3)`` arrays."""
+    a_out, g_out, m_out = np.empty_like(acc), np.empty_like(gyr), np.empty_like(mag)
+    for i, p in enumerate(UNITS):
+        acc_cal, gyr_cal, mag_cal = cals[p]
+        a_out[:, i] = np.asarray(calib.apply_acc(acc_cal, acc[:, i]))
+        g_out[:, i] = np.asarray(calib.apply_gyr(gyr_cal, gyr[:, i], a_out[:, i]))
+        m_out[:, i] = np.asarray(calib.apply_mag(mag_cal, mag[:, i]))
+    return a_out, g_out, m_out
+
+
+MAIN = "jaxmocap VQF 9D, own calibration"
+
+
 def _filters():
     import vqf
 
     fs = {}
     vq = VqfConfig()
-    fs["jaxmocap VQF 9D, mag calibrated"] = ("jax", vq, "cal")
-    fs["jaxmocap VQF 9D, raw mag"] = ("jax", vq, True)
-    fs["jaxmocap VQF 6D"] = ("jax", VqfConfig(use_mag=False), False)
-    fs["jaxmocap Madgwick 9D"] = ("jax", MadgwickConfig(), True)
-    fs["vqf 2.1.2 offline 9D, mag calibrated (peer)"] = ("vqf", vqf, "cal")
+    # (kind, config, inputs): "own" = the toolkit's calibration of acc, gyr and mag; "oracle" =
+    # raw acc/gyr, the simulator's true iron removed; "own_mag" = raw acc/gyr, the toolkit's
+    # magnetometer fit (ellipsoid + alignment) only; "raw" = raw; "6d" = raw, no magnetometer
+    fs[MAIN] = ("jax", vq, "own")
+    fs["jaxmocap VQF 9D, own mag calibration only, raw acc/gyr"] = ("jax", vq, "own_mag")
+    fs["jaxmocap VQF 9D, truth iron (oracle), raw acc/gyr"] = ("jax", vq, "oracle")
+    fs["jaxmocap VQF 9D, raw mag"] = ("jax", vq, "raw")
+    fs["jaxmocap VQF 6D, own calibration"] = ("jax", VqfConfig(use_mag=False), "own6d")
+    fs["jaxmocap VQF 6D, raw"] = ("jax", VqfConfig(use_mag=False), "6d")
+    fs["jaxmocap Madgwick 9D, own calibration"] = ("jax", MadgwickConfig(), "own")
+    fs["jaxmocap Madgwick 9D, raw mag"] = ("jax", MadgwickConfig(), "raw")
+    fs["vqf 2.1.2 offline 9D, own calibration (peer)"] = ("vqf", vqf, "own")
+    fs["vqf 2.1.2 offline 9D, truth iron (oracle), raw acc/gyr (peer)"] = ("vqf", vqf, "oracle")
     return fs
 
 
@@ -146,21 +214,44 @@ def _rmse_table(trial, q_ws):
 
 def main() -> int:
     sk = default_skeleton(1.75)
+    model = sensor_model("mpu6050").replace(mount_misalignment_deg=MOUNT_MISALIGNMENT_DEG)
     t0 = time.perf_counter()
-    trials = dividing_head_trials(sk, "mpu6050", seed=0)
+    trials = dividing_head_trials(
+        sk, model, seed=SEED, mount_misalignment_deg=MOUNT_MISALIGNMENT_DEG
+    )
     sim_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    own, iron_check = {}, {}
+    for run_name, tr in trials.items():
+        run_seed = int(tr.meta["simulator"]["seed"])
+        own[run_name], iron_check[run_name] = _own_calibration(
+            sk, model, run_seed, tr.sampling_rate_hz
+        )
+        errs = tr.meta["simulator"]["sensor_errors"]["hard_iron_uT"]
+        for p in UNITS:  # the sessions' units must be the run's units
+            if not np.allclose(errs[p], iron_check[run_name][p]["hard_iron_true_uT"]):
+                raise RuntimeError(f"{run_name} {p}: calibration session has other units")
+    cal_s = time.perf_counter() - t0
+    print(f"simulated 9 runs in {sim_s:.0f} s, their calibrations in {cal_s:.0f} s", flush=True)
     filters = _filters()
     results = {name: {} for name in filters}
     timing = {}
-    for name, (kind, cfg, use_mag) in filters.items():
+    for name, (kind, cfg, inputs) in filters.items():
         compile_s, steady = None, []
+        use_mag = inputs not in ("6d", "own6d")
         for run_name, tr in trials.items():
             acc, gyr, mag = _stack(tr, "acc"), _stack(tr, "gyr"), _stack(tr, "mag")
+            if inputs == "own_mag":
+                mag = _apply_own(own[run_name], acc, gyr, mag)[2]
+            elif inputs.startswith("own"):
+                acc, gyr, mag = _apply_own(own[run_name], acc, gyr, mag)
+            elif inputs == "oracle":
+                mag = _oracle_mag(tr, mag)
             dt = 1.0 / tr.sampling_rate_hz
+            # a run-start bias as every lab takes it (also after a Ferraris calibration: the
+            # bias of a real unit moves between power-ups)
             rest = np.asarray(tr.time_s) < REST_BIAS_S
             gyr = gyr - gyr[rest].mean(axis=0, keepdims=True)
-            if use_mag == "cal":
-                mag = _calibrate_mag(tr, mag)
             s = time.perf_counter()
             q = _orient(kind, cfg, use_mag, acc, gyr, mag, dt)
             el = time.perf_counter() - s
@@ -182,14 +273,19 @@ def main() -> int:
         "# Dividing head (Gong & Ding Table 1), simulated MPU6050/HMC5883L units",
         "",
         "RMSE in degrees, per run; `paper` is Table 1 of the paper, `ours` is jaxmocap's "
-        "VQF-class filter (9D, magnetometer iron removed) + N-pose calibration + the paper's "
-        "Eq. 10 angles. Simulated "
-        "data, not the paper's recordings: the comparison is of magnitude, not a replication.",
+        "VQF-class filter (9D) on units calibrated by the toolkit's own fits (a simulated "
+        "Ferraris session and magnetometer tumble of the run's units: ellipsoid, alignment to "
+        "the gyroscope, Ferraris acc/gyr; no simulator truth) + N-pose calibration + the "
+        "paper's Eq. 10 angles. Simulated data, not the paper's recordings: the comparison is "
+        "of magnitude, not a replication. Rows marked `oracle` remove the simulator's true "
+        "iron from the magnetometer (accelerometer and gyroscope raw, as this benchmark did "
+        "before): a diagnostic, not a result. `own mag calibration only` is its fair "
+        "counterpart (the toolkit's ellipsoid + alignment, accelerometer and gyroscope raw).",
         "",
         "| run | | " + " | ".join(cols) + " |",
         "|---|---|" + "---|" * len(cols),
     ]
-    main_name = "jaxmocap VQF 9D, mag calibrated"
+    main_name = MAIN
     for run_name in trials:
         p = PAPER_TABLE1[run_name]
         o = results[main_name][run_name]
@@ -213,7 +309,20 @@ def main() -> int:
             f"{rate:,.0f} |"
         )
     md.append("")
-    md.append(f"Simulating the nine runs (plain MuJoCo + sensor model) took {sim_s:.1f} s.")
+    hard = [
+        np.linalg.norm(np.subtract(c["hard_iron_fit_uT"], c["hard_iron_true_uT"]))
+        for chk in iron_check.values()
+        for c in chk.values()
+    ]
+    md.append(
+        f"Own calibration: hard iron off the truth by {np.median(hard):.2f} µT median, "
+        f"{np.max(hard):.2f} µT max over the 27 units."
+    )
+    md.append("")
+    md.append(
+        f"Simulating the nine runs (plain MuJoCo + sensor model) took {sim_s:.1f} s, their "
+        f"calibration sessions and fits {cal_s:.1f} s ({jax.devices()[0]}, shared 2-core CPU)."
+    )
     text = "\n".join(md)
     print(text)
     import mujoco
@@ -229,8 +338,12 @@ def main() -> int:
                 "rmse_deg": results,
                 "timing": timing,
                 "simulate_s": sim_s,
+                "calibration_s": cal_s,
+                "own_calibration_hard_iron_check": iron_check,
                 "settings": {
                     "sensor_model": "mpu6050 (mount_misalignment_deg=1)",
+                    "calibration": "own: simulated Ferraris session + magnetometer tumble per "
+                    "run (seed of the run), fitted by jaxmocap.calibrate; oracle rows: true iron",
                     "rate_hz": 100.0,
                     "gyro_bias_window_s": REST_BIAS_S,
                     "calibration_window_s": REST_CAL,
