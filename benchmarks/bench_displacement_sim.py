@@ -1,11 +1,16 @@
 """Root displacement on simulated walks: the paper's Table 2 protocol, our methods beside it.
 
-Three simulated testers (different heights, gait seeds and sensor-error draws) each walk three
-50 m straight routes and one circle. Each trial goes through the whole pipeline
-(``jaxmocap.pipeline.process`` defaults: VQF-class orientation, functional alignment with the
-body heading from the six leg units, knee zero from the floor, SHOE stance, touch-down support
-hand-over) and the pelvis trajectory of every displacement method is compared with the
-simulator's truth:
+Three simulated testers (statures 1.62, 1.75, 1.88 m; each segment a few per cent off the
+stature ratios, :func:`jaxmocap.sim.sample_skeletons`; different gait seeds and sensor-error
+draws) each walk three 50 m straight routes and one circle. The pipeline is told only what a
+lab knows: the subject's height. The simulator's segment lengths and its mountings
+(``sensor_to_segment``, ``sensor_to_segment_nominal``, ``sensor_offset_m``) are removed from the
+sidecar, so the segment lengths come from the stature ratios and the sensor-to-segment
+alignment from the pipeline's own default (as ``sim_trials`` in ``bench_real_walks.py``).
+Each trial goes through ``jaxmocap.pipeline.process`` with its defaults (``ProcessConfig()``:
+standing alignment with a shared 9-axis heading, knee zero from the standing pose, adaptive
+stance, ``zupt`` summary displacement) and the pelvis trajectory of every displacement method
+is compared with the simulator's truth:
 
 - (a) ``paper``: Gong & Ding Eq. 12-15 as printed; ``paper_abs``: its charitable reading;
 - (b) ``signed``: signed sagittal angles of the support leg;
@@ -13,32 +18,36 @@ simulator's truth:
 - (d) ``zupt``: the two foot INS alone (15-state ESKF, ZUPT), pelvis placed from them;
 - (d)+(c) ``fused``: both foot INS fused with the chain (inter-foot vector, foot attitude).
 
-Configurations: ``9D`` (uncalibrated units as the mpu6050 preset draws them, subject's own
-segment lengths from the sidecar), ``9D_calibrated`` (what a user does first: gyroscope bias
-from the standing second of each trial, and magnetometer hard/soft iron fitted by
-``jaxmocap.calibrate.fit_magnetometer`` to a *simulated calibration sweep* of the same units —
-the whole body tumbled through all orientations away from the floor's field, same seed so the
-same unit errors; the fitted, not the true, calibration is applied), ``9D_default_skeleton``
-(calibrated, but segment lengths from a 1.75 m default skeleton instead of the subject's),
-``9D_calibrated_pelvis_heading`` (calibrated, body heading from the pelvis unit, the previous
-default), ``9D_calibrated_joint_centres`` (calibrated, thigh and shank long axes through the
-joint centres by the alignment's acceleration constraint instead of vertical in standing, no
-knee zero from the floor), ``6D`` (no magnetometer), ``9D_full_calibration`` (every unit
-calibrated as a careful user does before the walks, each part fitted, no truth used: a
+Configurations: ``9D`` (uncalibrated units as the mpu6050 preset draws them),
+``9D_calibrated`` (what a user does first: gyroscope bias from the standing second of each
+trial, and magnetometer hard/soft iron fitted by ``jaxmocap.calibrate.fit_magnetometer`` to a
+*simulated calibration sweep* of the same units — the whole body tumbled through all
+orientations away from the floor's field, same seed so the same unit errors; the fitted, not
+the true, calibration is applied), ``6D`` (no magnetometer), ``9D_full_calibration`` (every
+unit calibrated as a careful user does before the walks, each part fitted, no truth used: a
 simulated Ferraris session of each unit for accelerometer bias/scale/misalignment and
 gyroscope scale/misalignment, the magnetometer ellipsoid on the tumble sweep and then its
 alignment to the gyroscope axes, ``jaxmocap.calibrate.fit_mag_alignment``; the records applied
 with ``apply_calibration``, so the pipeline's ``foot_heading="auto"`` takes each foot INS's
 heading from its own magnetometer) and ``9D_full_calibration_filter_heading`` (the same
 units, the fused foot INS held in heading by the orientation filter as in the other configs).
+``oracle_exact_lengths`` (a diagnostic, not a result: the fully calibrated units with the
+simulator's exact segment lengths, side means, in the sidecar) isolates what the stature
+ratios cost.
 
-A diagnosis table (one walk per tester, straight) isolates the error sources with the truth:
-true vs estimated segment orientations, reference vs detected contacts.
+A diagnosis table (one walk per tester, straight, fully calibrated units) isolates the error
+sources with the truth: true vs estimated segment orientations, reference vs detected contacts,
+the simulator's exact skeleton in the chain.
+
+Circles are closed loops (the final error says little): their headline is the RMSE along the
+path (the paper's measure, 1.3 m), raw, start-aligned and after the oracle rotation.
 
 Errors are reported as estimated (world frame, heading errors count) and after the rotation
 about the start that best fits the truth (``rot``), as trajectory plots usually align them.
 
     python benchmarks/bench_displacement_sim.py [--quick] [--noise mpu6050]
+
+``--quick``: one tester, one 20 m straight walk and the circle.
 """
 
 from __future__ import annotations
@@ -64,19 +73,18 @@ import jaxmocap  # noqa: E402
 from jaxmocap import calibrate  # noqa: E402
 from jaxmocap._conventions import PLACEMENTS  # noqa: E402
 from jaxmocap._evaluate import trajectory_errors  # noqa: E402
-from jaxmocap._skeleton import default_skeleton  # noqa: E402
 from jaxmocap._trial import Trial  # noqa: E402
 from jaxmocap.displacement import chain_support, fk_displacement  # noqa: E402
 from jaxmocap.orientation import VqfConfig  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, _stance, process, support_contact  # noqa: E402
 from jaxmocap.sim import (  # noqa: E402
+    sample_skeletons,
     sensor_model,
     simulate_calibration,
     simulate_motion,
     simulate_walk,
     tumble_motion,
 )
-from jaxmocap.sim import sensor_model as _sensor_model  # noqa: E402
 from jaxmocap.sim._gait import GaitParams  # noqa: E402
 from jaxmocap.sim._routes import circle, straight  # noqa: E402
 
@@ -91,6 +99,17 @@ CACHE = Path(os.environ.get("JAXMOCAP_BENCH_CACHE", "/tmp/jaxmocap_bench_cache")
 BUCKET = 1000  # trial lengths padded (longer final standing) to multiples: one compile each
 START_M = 2.0  # "start-aligned": heading of the first START_M metres of the path
 TESTERS = [(1.62, 11, 116.0), (1.75, 22, 110.0), (1.88, 33, 104.0)]  # height m, seed, cadence
+# sidecar keys a lab does not have: the simulator's true and nominal mountings and lever arms
+SIM_ONLY_META = ("sensor_to_segment", "sensor_to_segment_nominal", "sensor_offset_m")
+
+
+def tester_skeleton(height: float, seed: int):
+    """The tester's body: ``height`` exactly, each segment scattered about the stature ratios
+    (:func:`jaxmocap.sim.sample_skeletons`: 3 % per segment, 0.5 % per side)."""
+    sks, _ = sample_skeletons(1, seed=seed, height_mean_m=height, height_sd_m=0.0)
+    return sks[0]
+
+
 METHODS = ("paper", "paper_abs", "signed", "fk", "zupt", "fused")
 
 
@@ -150,7 +169,9 @@ def start_aligned_errors(est, ref, start_m: float = START_M) -> dict:
 
 
 def errors(est, ref) -> dict:
-    return {**trajectory_errors(est, ref), **start_aligned_errors(est, ref)}
+    e = {**trajectory_errors(est, ref), **start_aligned_errors(est, ref)}
+    e["rmse_pct"] = 100 * e["rmse_m"] / e["distance_m"]  # RMSE along the path, % of its length
+    return e
 
 
 def calibrate_trial(trial: Trial, sk, noise: str, seed: int, rate_hz: float) -> tuple[Trial, dict]:
@@ -274,9 +295,16 @@ def simulate_bucketed(sk, gp, route, noise, rate_hz, seed) -> Trial:
     return _cut(trial, n)
 
 
-def without_lengths(trial: Trial) -> Trial:
-    meta = dict(trial.meta)
-    meta["subject"] = {"id": meta["subject"].get("id", "sim")}
+def lab_view(trial: Trial, height_m: float, exact_lengths: bool = False) -> Trial:
+    """The trial as a lab would have it: the subject's height, none of the simulator's
+    mountings or lever arms (:data:`SIM_ONLY_META`); ``exact_lengths`` keeps the simulator's
+    segment lengths too (the oracle diagnostic)."""
+    meta = {k: v for k, v in trial.meta.items() if k not in SIM_ONLY_META}
+    sim_subject = trial.meta["subject"]
+    subject = {"id": sim_subject.get("id", "sim"), "height_m": float(height_m)}
+    if exact_lengths:
+        subject["segment_lengths_m"] = sim_subject["segment_lengths_m"]
+    meta["subject"] = subject
     return Trial.from_arrays(
         np.asarray(trial.time_s),
         {
@@ -300,14 +328,13 @@ def _with_heading(q, psi) -> np.ndarray:
     return np.asarray(jaxmocap.quat_mul(np.stack([np.cos(d / 2), z, z, np.sin(d / 2)], -1), q))
 
 
-def diagnose(trial: Trial, sk, res, res_standing, res_pelvis, cfg) -> dict:
+def diagnose(trial: Trial, sk, res, res_pelvis, cfg) -> dict:
     """FK error with truth substituted for one input at a time (straight walk).
 
-    ``res``: the default pipeline (knee zero from the floor, legs heading); ``res_standing``:
-    with ``knee_zero="standing"``; ``res_pelvis``: with ``heading_reference="pelvis"``.
+    ``res``: the default pipeline; ``res_pelvis``: with ``heading_reference="pelvis"``. ``sk``
+    is the simulator's exact skeleton (the pipeline's own FK uses stature-ratio lengths).
     Supports: the simulator's contacts, the zero-velocity stance hand-over
-    (:func:`support_contact`, the old default) and the touch-down hand-over
-    (:func:`chain_support`, the new default)."""
+    (:func:`support_contact`) and the touch-down hand-over (:func:`chain_support`)."""
     ref = np.asarray(trial.reference["pelvis_m"])
     rate = trial.sampling_rate_hz
     q_true = np.stack([np.asarray(trial.reference[f"{p}_q"]) for p in PLACEMENTS], 1)
@@ -317,7 +344,6 @@ def diagnose(trial: Trial, sk, res, res_standing, res_pelvis, cfg) -> dict:
     qs = {
         "true_q": q_true,
         "est_q": q_est,
-        "est_q_knee_standing": res_standing.q_world_segment,
         "est_q_pelvis_heading": res_pelvis.q_world_segment,
         "est_q_true_heading": _with_heading(q_est, _heading(q_true)),
     }
@@ -344,7 +370,7 @@ def diagnose(trial: Trial, sk, res, res_standing, res_pelvis, cfg) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true", help="one tester, 20 m, for a smoke run")
+    ap.add_argument("--quick", action="store_true", help="one tester, one 20 m walk and the circle")
     ap.add_argument("--noise", default="mpu6050", choices=("ideal", "mpu6050", "noisy"))
     ap.add_argument("--rate-hz", type=float, default=100.0)
     ap.add_argument("--reps", type=int, default=3, help="straight routes per tester")
@@ -357,20 +383,16 @@ def main() -> None:
     configs = {
         "9D": ProcessConfig(),
         "9D_calibrated": ProcessConfig(),
-        "9D_default_skeleton": ProcessConfig(),
-        "9D_calibrated_pelvis_heading": ProcessConfig(heading_reference="pelvis"),
-        "9D_calibrated_joint_centres": ProcessConfig(
-            long_axis="joint_centres", knee_zero="standing"
-        ),
         "6D": ProcessConfig(orientation=dataclasses.replace(VqfConfig(), use_mag=False)),
         "9D_full_calibration": ProcessConfig(),
         "9D_full_calibration_filter_heading": ProcessConfig(foot_heading="filter"),
+        "oracle_exact_lengths": ProcessConfig(),
     }
     rows = []
     diag_rows = []
     cal_info = []
     for ti, (height, seed, cadence) in enumerate(testers):
-        sk = default_skeleton(height)
+        sk = tester_skeleton(height, seed)
         for kind, rep, route in routes:
             t0 = time.perf_counter()
             gp = GaitParams(seed=seed + rep, variability=0.02, cadence_steps_min=cadence)
@@ -403,52 +425,23 @@ def main() -> None:
             )
             cal_info.append({"calibrated": info, "full_calibration": full_info})
             inputs = {
-                "9D": trial,
-                "9D_calibrated": cal,
-                "9D_default_skeleton": without_lengths(cal),
-                "9D_calibrated_pelvis_heading": cal,
-                "9D_calibrated_joint_centres": cal,
-                "6D": trial,
-                "9D_full_calibration": full,
-                "9D_full_calibration_filter_heading": full,
+                "9D": lab_view(trial, height),
+                "9D_calibrated": lab_view(cal, height),
+                "6D": lab_view(trial, height),
+                "9D_full_calibration": lab_view(full, height),
+                "9D_full_calibration_filter_heading": lab_view(full, height),
+                "oracle_exact_lengths": lab_view(full, height, exact_lengths=True),
             }
             for cname, cfg in configs.items():
                 t0 = time.perf_counter()
                 res = process(inputs[cname], cfg)
                 t_proc = time.perf_counter() - t0
-                if kind == "straight" and rep == 0 and cname in ("9D", "9D_calibrated"):
-                    res_st = process(inputs[cname], dataclasses.replace(cfg, knee_zero="standing"))
+                if kind == "straight" and rep == 0 and cname == "9D_full_calibration":
                     res_pv = process(
                         inputs[cname], dataclasses.replace(cfg, heading_reference="pelvis")
                     )
-                    for k, e in diagnose(inputs[cname], sk, res, res_st, res_pv, cfg).items():
+                    for k, e in diagnose(inputs[cname], sk, res, res_pv, cfg).items():
                         diag_rows.append({"tester": ti + 1, "config": cname, "case": k, **e})
-                    if cname == "9D_calibrated":  # the same walk without the floor's dipoles
-                        model = _sensor_model(args.noise).without("mag_disturbance")
-                        nd = cached(
-                            {**key, "what": "walk without dipoles"},
-                            simulate_bucketed,
-                            *(sk, gp, route, model, args.rate_hz, seed + 100 * rep),
-                        )
-                        nd_cal, _ = cached(
-                            {**key, "what": "calibrated walk without dipoles"},
-                            calibrate_trial,
-                            *(nd, sk, args.noise, seed + 100 * rep, args.rate_hz),
-                        )
-                        r_nd = process(nd_cal, cfg)
-                        r_nd_st = process(nd_cal, dataclasses.replace(cfg, knee_zero="standing"))
-                        r_nd_pv = process(
-                            nd_cal, dataclasses.replace(cfg, heading_reference="pelvis")
-                        )
-                        for k, e in diagnose(nd_cal, sk, r_nd, r_nd_st, r_nd_pv, cfg).items():
-                            diag_rows.append(
-                                {
-                                    "tester": ti + 1,
-                                    "config": "9D_calibrated_no_dipoles",
-                                    "case": k,
-                                    **e,
-                                }
-                            )
                 for method, est in res.displacements.items():
                     e = errors(est, ref)
                     rows.append(
@@ -494,6 +487,7 @@ def main() -> None:
                         "rmse_m",
                         "final_error_rot_pct",
                         "rmse_rot_m",
+                        "rmse_pct",
                         "final_error_start_pct",
                         "rmse_start_m",
                         "distance_error_pct",
@@ -545,9 +539,44 @@ def main() -> None:
     lines = [
         f"# Root displacement on simulated walks ({args.noise} sensors, {args.rate_hz:g} Hz)",
         "",
-        f"{len(testers)} testers x {len([r for r in routes if r[0] == 'straight'])} straight "
-        f"{length:g} m routes + 1 circle (r = 5 m) each. Paper: {PAPER['straight']}; "
-        f"{PAPER['circle']}.",
+        f"{len(testers)} tester(s) x {len([r for r in routes if r[0] == 'straight'])} straight "
+        f"{length:g} m route(s) + 1 circle (r = 5 m) each"
+        + (" (`--quick`)" if args.quick else "")
+        + f". Paper: {PAPER['straight']}; {PAPER['circle']}. Subjects with anthropometric "
+        "scatter (`sample_skeletons`: segments 3 % about the stature ratios); the pipeline "
+        "gets only the height (stature-ratio lengths, its own sensor-to-segment alignment, "
+        "`ProcessConfig()` defaults). `oracle_exact_lengths` = fully calibrated units with "
+        "the simulator's exact segment lengths in the sidecar: a diagnostic, not a result. "
+        f"Code: {meta['code']}. Wall time {meta['wall_s']:.0f} s ({meta['device']}, shared "
+        "2-core CPU, simulations cached).",
+        "",
+        "## Headline (mean over walks; max in brackets)",
+        "",
+        "Straight: final error (% of the walked distance), raw and start-aligned, and RMSE "
+        "along the path. Circle (closed loop): RMSE along the path (the paper's measure), raw, "
+        "start-aligned and after the oracle rotation, and as % of the path length.",
+        "",
+        "| config | method | straight final raw (%) | straight final start (%) | straight "
+        "RMSE raw (m) | circle RMSE raw (m) | circle RMSE start (m) | circle RMSE rot (m) | "
+        "circle RMSE raw (% of path) | circle path length err (%) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for cname in configs:
+        for method in ("fk", "zupt", "fused"):
+            st = summary.get(f"straight/{cname}/{method}")
+            ci = summary.get(f"circle/{cname}/{method}")
+            if st is None or ci is None:
+                continue
+            lines.append(
+                f"| {cname} | {method} | {st['final_error_pct']:.2f} "
+                f"({st['max_final_error_pct']:.2f}) | {st['final_error_start_pct']:.2f} "
+                f"({st['max_final_error_start_pct']:.2f}) | {st['rmse_m']:.2f} | "
+                f"{ci['rmse_m']:.2f} | {ci['rmse_start_m']:.2f} | {ci['rmse_rot_m']:.2f} | "
+                f"{ci['rmse_pct']:.2f} | {ci['distance_error_pct']:+.2f} |"
+            )
+    lines += [
+        "",
+        "## Every configuration and method",
         "",
         "Mean over trials. Final error as a % of the walked distance: **raw** = as estimated "
         "(world frame, magnetometer heading); **start** = start-aligned, the estimate turned "
@@ -572,25 +601,25 @@ def main() -> None:
         )
     lines += [
         "",
-        "## Diagnosis: FK (c) with truth substituted (straight walk 1 of each tester; mean)",
+        "## Diagnosis: FK (c) with truth substituted (straight walk 1 of each tester, fully "
+        "calibrated units; mean)",
         "",
-        "`true_q` = the simulator's segment orientations; `est_q` = the pipeline's (knee zero "
-        "from the floor, the default); `est_q_knee_standing` = segments vertical in standing "
-        "(the previous default); `est_q_pelvis_heading` = body heading from the pelvis unit "
-        "(the previous default); `est_q_true_heading` = estimated tilt, true heading. "
+        "Every case runs the chain with the simulator's exact skeleton (the pipeline's own FK "
+        "row above uses stature-ratio lengths). `true_q` = the simulator's segment "
+        "orientations; `est_q` = the pipeline's (defaults); `est_q_pelvis_heading` = body "
+        "heading from the pelvis unit; `est_q_true_heading` = estimated tilt, true heading. "
         "`ref_contact` = the simulator's contacts; `stance_support` = zero-velocity stance "
-        "hand-over (the previous default); `chain_support` = touch-down hand-over (the new "
-        "default). `9D_calibrated_no_dipoles` = the same walks simulated without the floor's "
-        "magnetic dipoles. Heading columns: estimated minus true segment heading (mean of the "
-        "seven segments) in the standing second and while walking, the pelvis alone in "
-        "standing, and the fitted knee zero.",
+        "hand-over; `chain_support` = touch-down hand-over. Heading columns: estimated minus "
+        "true segment heading (mean of the seven segments) in the standing second and while "
+        "walking, the pelvis alone in standing, and the floor-fitted knee zero (nan: the "
+        "default standing zero fits none).",
         "",
         "| config | case | final raw (%) | final start (%) | final rot (%) | path heading (deg) "
         "| path length err (%) | seg heading standing (deg) | pelvis heading standing (deg) "
         "| seg heading walking (deg) | knee zero (deg) |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for cname in ("9D", "9D_calibrated", "9D_calibrated_no_dipoles"):
+    for cname in ("9D_full_calibration",):
         for case in sorted({r["case"] for r in diag_rows}):
             sel = [r for r in diag_rows if r["config"] == cname and r["case"] == case]
             if sel:
