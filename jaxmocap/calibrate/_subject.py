@@ -1,0 +1,969 @@
+"""Subject calibration on the pipeline's own outputs: leg scale and stance threshold.
+
+A calibration walk is a straight walk of known length (e.g. between two floor marks). The
+chain's forward-kinematics distance (method (c), :func:`jaxmocap.displacement.fk_displacement`)
+scales with the thigh and shank lengths; the two foot INS of the default ``"zupt"``
+displacement do not depend on them, but on where the stance detector puts the zero-velocity
+updates. So one straight walk gives two residuals,
+
+    r_fk = (d_fk(s_thigh, s_shank) − L) / σ_L,        r_zupt = (d_zupt(θ) − L) / σ_L,
+
+with ``d`` the net horizontal displacement of the pelvis from the first to the last sample,
+``s_thigh, s_shank`` scales of the prior's thigh and shank lengths, and ``θ`` the stance
+detector's threshold parameter (the adaptive detector's ``threshold_frac``, or SHOE's
+``log threshold``), fed through a soft stance probability
+(:func:`jaxmocap.gait.stance_probability` and its adaptive counterpart) so that the loss is
+differentiable. Everything upstream (orientation filter, alignment, the chain's support foot)
+is the pipeline's own output for that trial, computed once by :func:`prepare_walk`; nothing is
+taken from reference columns.
+
+One straight walk fixes only a combination of thigh and shank (their effect on the stride
+differs only through the knee angle): the anthropometric prior (``calibration/
+anthropometrics.toml``, Winter 2009 ratios, doi:10.1002/9780470549148; between-subject
+spread of the ratios ~3-4 %, Trotter & Gleser 1952, doi:10.1002/ajpa.1330100407) enters as
+regularising residuals, and :class:`SubjectFit` reports what the data identified: the
+singular values and right singular vectors of the whitened data Jacobian, the Gauss–Newton
+posterior covariance ``(JᵀJ)⁻¹`` (priors included) and its correlations, and per parameter
+whether the walks carry more information about it than the prior.
+
+Solved with Levenberg–Marquardt (:class:`optimistix.LevenbergMarquardt`), ``throw=False``;
+the optimistix result code is returned. :func:`fit_subjects` maps the same compiled fit over
+a cohort (``lax.map``: under ``vmap`` LM pays for both branches of each accept/reject).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optimistix as optx
+
+from .._custom_types import Array, ArrayLike, Bool, Float, Int
+from .._rotations import quat_conj, quat_mul
+from .._skeleton import Skeleton, default_skeleton, skeleton_from_dict
+from ..displacement import FusedConfig, chain_support, fk_displacement, fused_displacement
+from ..gait import AdaptiveStanceConfig, ShoeConfig, shoe_statistic, stance_probability
+from ..gait._adaptive import _prepare, _run_min
+
+__all__ = [
+    "PARAMETER_NAMES",
+    "SUBJECT_RECORD_FORMAT",
+    "CalibrationWalk",
+    "SubjectFit",
+    "SubjectFitConfig",
+    "SubjectPrior",
+    "SubjectRecord",
+    "apply_subject",
+    "fit_subject",
+    "fit_subjects",
+    "prepare_walk",
+    "read_subject_record",
+    "stack_walks",
+    "subject_prior",
+    "subject_record",
+    "subject_residuals",
+    "walk_distances",
+    "write_subject_record",
+]
+
+PARAMETER_NAMES = ("thigh_scale", "shank_scale", "stance_threshold")
+"""Order of the fitted parameter vector: thigh and shank scales of the prior's lengths
+(dimensionless), and the stance detector's threshold parameter (``threshold_frac`` for the
+adaptive detector, ``log threshold`` for SHOE)."""
+
+_HALF_VAR = 1.0 / math.sqrt(2.0)
+"""A parameter is *identified* when its posterior sd is below ``prior sd / √2``: the walks
+carry more information about it than the prior does."""
+
+_FEET = (3, 6)  # foot_l, foot_r in PLACEMENTS / SEGMENTS order
+
+
+class SubjectFitConfig(eqx.Module):
+    """How :func:`fit_subject` weighs data and priors (static choices, traced spreads).
+
+    Attributes:
+        stance: the detector whose threshold is fitted: ``"adaptive"`` (the pipeline's
+            default, :func:`jaxmocap.gait.adaptive_stance`; parameter ``threshold_frac``) or
+            ``"shoe"`` (fixed-threshold SHOE; parameter ``log threshold``).
+        adaptive, shoe: the detectors' other parameters (as in ``ProcessConfig``).
+        temperature: softness of the stance probability (log units of the SHOE statistic).
+        distance_sd_frac: standard deviation of one walk's distance residual, as a fraction
+            of the route length: the route's measurement error plus the methods' per-walk
+            error (orientation and heading errors, not modelled); 2 % by default: on 15 m
+            simulated walks the fk distance at the true lengths was off by −1.8 % and +2.1 %
+            (two subjects), the real walks' path error of
+            ``benchmarks/results/bench_real_walks.md`` is 1-3 %.
+        length_cv: between-subject spread of the thigh/shank-to-stature ratios (4 %,
+            :func:`jaxmocap.calibrate.stature_prior`'s assumption).
+        height_sd_m: measurement error of a given height (m).
+        stature_cv: spread of stature when no height is given (0.09 m / 1.70 m: adult
+            stature, NCD-RisC 2016, doi:10.7554/eLife.13410).
+        stance_prior_sd: prior standard deviation of the stance parameter around the
+            detector's default; ``None``: 0.25 (``threshold_frac``) or 1.0 (SHOE, log units:
+            a factor e either way).
+        max_steps: Levenberg–Marquardt steps.
+        rtol, atol: its tolerances.
+    """
+
+    stance: str = eqx.field(static=True, default="adaptive")
+    adaptive: AdaptiveStanceConfig = AdaptiveStanceConfig()
+    shoe: ShoeConfig = ShoeConfig()
+    temperature: Float[Array, ""] | float = 0.25
+    distance_sd_frac: Float[Array, ""] | float = 0.02
+    length_cv: float = eqx.field(static=True, default=0.04)
+    height_sd_m: float = eqx.field(static=True, default=0.01)
+    stature_cv: float = eqx.field(static=True, default=0.09 / 1.70)
+    stance_prior_sd: float | None = eqx.field(static=True, default=None)
+    max_steps: int = eqx.field(static=True, default=40)
+    rtol: float = eqx.field(static=True, default=1e-8)
+    atol: float = eqx.field(static=True, default=1e-8)
+
+    def __check_init__(self):
+        if self.stance not in ("adaptive", "shoe"):
+            raise ValueError(f"SubjectFitConfig.stance: 'adaptive' or 'shoe', got {self.stance!r}")
+        for name in ("length_cv", "height_sd_m", "stature_cv", "stance_prior_sd"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"SubjectFitConfig.{name} must be > 0, got {v!r}")
+
+    def stance_sd(self) -> float:
+        """The prior standard deviation of ``stance_threshold``."""
+        if self.stance_prior_sd is not None:
+            return float(self.stance_prior_sd)
+        return 0.25 if self.stance == "adaptive" else 1.0
+
+    def stance_default(self) -> float:
+        """The detector's own threshold parameter (the prior mean of ``stance_threshold``)."""
+        if self.stance == "adaptive":
+            return float(self.adaptive.threshold_frac)
+        return float(np.log(float(self.shoe.threshold)))
+
+
+class CalibrationWalk(eqx.Module):
+    """One calibration walk as the pipeline saw it (leading axes: walks, subjects).
+
+    Built by :func:`prepare_walk`; trials may be padded at the end (``valid``) so that walks
+    of different lengths stack and share one compilation.
+
+    Attributes:
+        q_world_segment: ``(T, 7, 4)`` segment orientations of :func:`jaxmocap.process`.
+        q_world_sensor_feet: ``(T, 2, 4)`` foot sensor orientations (the INS's attitude).
+        acc_feet, gyr_feet: ``(T, 2, 3)`` foot specific force (m/s²) and rate (rad/s).
+        dt: ``(T,)`` sample intervals (s).
+        support: ``(T, 2)`` the chain's support foot for the fk method (held fixed: a
+            discrete decision, :func:`jaxmocap.displacement.chain_support`).
+        sensor_offset_m: ``(2, 3)`` foot sensor offsets (foot frame, m).
+        valid: ``(T,)`` bool, the trial's own samples.
+        last: ``()`` int, index of the last valid sample.
+        route_length_m: ``()`` the known straight-line length walked (m).
+        rate_hz: sampling rate (Hz; static).
+    """
+
+    q_world_segment: Float[Array, "*batch time 7 4"]
+    q_world_sensor_feet: Float[Array, "*batch time 2 4"]
+    acc_feet: Float[Array, "*batch time 2 3"]
+    gyr_feet: Float[Array, "*batch time 2 3"]
+    dt: Float[Array, "*batch time"]
+    support: Float[Array, "*batch time 2"]
+    sensor_offset_m: Float[Array, "*batch 2 3"]
+    valid: Bool[Array, "*batch time"]
+    last: Int[Array, "*batch"]
+    route_length_m: Float[Array, "*batch"]
+    rate_hz: float = eqx.field(static=True)
+
+
+class SubjectPrior(eqx.Module):
+    """Prior of one subject: the base skeleton the scales multiply, and parameter spreads.
+
+    Attributes:
+        skeleton: base :class:`jaxmocap.Skeleton` (height-based lengths, or the sidecar's).
+        mean: ``(3,)`` prior mean of :data:`PARAMETER_NAMES`.
+        sqrt_info: ``(3, 3)`` upper-triangular ``R`` with ``RᵀR`` the prior information
+            (inverse covariance): the prior residual is ``R (y − mean)``.
+        covariance: ``(3, 3)`` the prior covariance.
+    """
+
+    skeleton: Skeleton
+    mean: Float[Array, "*batch 3"]
+    sqrt_info: Float[Array, "*batch 3 3"]
+    covariance: Float[Array, "*batch 3 3"]
+
+
+class SubjectFit(eqx.Module):
+    """Result of :func:`fit_subject` (leading axes: subjects, for :func:`fit_subjects`).
+
+    Attributes:
+        params: ``(3,)`` estimates of :data:`PARAMETER_NAMES`.
+        std_err: ``(3,)`` Gauss–Newton standard errors (priors included).
+        covariance: ``(3, 3)`` posterior covariance ``(JᵀJ)⁻¹`` of the whitened residuals.
+        correlation: ``(3, 3)``.
+        prior_sd: ``(3,)`` prior standard deviations.
+        identified: ``(3,)`` bool: posterior sd < prior sd / √2 (the walks carry more
+            information about it than the prior).
+        singular_values: ``(3,)`` of the whitened data Jacobian (descending; a zero one is a
+            direction the walks do not see).
+        singular_vectors: ``(3, 3)`` rows: the matching parameter directions.
+        skeleton: the fitted :class:`jaxmocap.Skeleton` (thigh, shank scaled).
+        thigh_plus_shank_m: ``(2,)`` fitted thigh + shank per side (m), with
+            ``thigh_plus_shank_sd_m`` ``(2,)`` its standard error, ``thigh_plus_shank_prior_sd_m``
+            its prior sd and ``thigh_plus_shank_identified`` ``()`` bool (the same criterion for
+            the sum: what a straight walk can identify).
+        distances_prior_m, distances_fit_m: ``(W, 2)`` (fk, zupt) distances of each walk at
+            the prior mean and at the estimate (soft stance).
+        route_length_m: ``(W,)``.
+        result: optimistix ``RESULTS`` (``successful``, ``nonlinear_max_steps_reached``...).
+        steps: LM steps taken.
+    """
+
+    params: Float[Array, "*batch 3"]
+    std_err: Float[Array, "*batch 3"]
+    covariance: Float[Array, "*batch 3 3"]
+    correlation: Float[Array, "*batch 3 3"]
+    prior_sd: Float[Array, "*batch 3"]
+    identified: Bool[Array, "*batch 3"]
+    singular_values: Float[Array, "*batch 3"]
+    singular_vectors: Float[Array, "*batch 3 3"]
+    skeleton: Skeleton
+    thigh_plus_shank_m: Float[Array, "*batch 2"]
+    thigh_plus_shank_sd_m: Float[Array, "*batch 2"]
+    thigh_plus_shank_prior_sd_m: Float[Array, "*batch 2"]
+    thigh_plus_shank_identified: Bool[Array, "*batch"]
+    distances_prior_m: Float[Array, "*batch walks 2"]
+    distances_fit_m: Float[Array, "*batch walks 2"]
+    route_length_m: Float[Array, "*batch walks"]
+    result: optx.RESULTS
+    steps: Int[Array, "*batch"]
+
+    @property
+    def ok(self) -> Bool[Array, "*batch"]:
+        """The solve converged (``result == RESULTS.successful``)."""
+        return self.result == optx.RESULTS.successful
+
+
+# --------------------------------------------------------------------------------------------
+# priors and prepared walks (NumPy, outside jit)
+# --------------------------------------------------------------------------------------------
+
+
+def subject_prior(
+    config: SubjectFitConfig = SubjectFitConfig(),
+    *,
+    height_m: float | None = None,
+    skeleton: Skeleton | None = None,
+) -> SubjectPrior:
+    """Prior of one subject's parameters.
+
+    With ``height_m`` the base skeleton is :func:`jaxmocap.default_skeleton` of that height
+    and the thigh and shank scales are independent ``N(1, cv²)`` with
+    ``cv = hypot(length_cv, height_sd_m / height_m)``. Without it the base is ``skeleton``
+    (e.g. the sidecar's, default 1.75 m) and both scales also share an unknown stature factor
+    of spread ``stature_cv`` (covariance ``stature_cv² 11ᵀ + length_cv² I``): a walk that
+    fixes their sum then also moves the split only as the prior's correlation says. The
+    stance parameter is ``N(detector default, stance_prior_sd²)``.
+    """
+    if height_m is not None:
+        h = float(height_m)
+        if not (math.isfinite(h) and 0.5 <= h <= 2.6):
+            raise ValueError(f"subject_prior: height_m outside 0.5..2.6 m, got {height_m!r}")
+        base = default_skeleton(h)
+        cv = math.hypot(config.length_cv, config.height_sd_m / h)
+        cov_len = np.eye(2) * cv**2
+    else:
+        base = default_skeleton(1.75) if skeleton is None else skeleton
+        cov_len = np.full((2, 2), config.stature_cv**2) + np.eye(2) * config.length_cv**2
+    cov = np.zeros((3, 3))
+    cov[:2, :2] = cov_len
+    cov[2, 2] = config.stance_sd() ** 2
+    # R with RᵀR = cov⁻¹: the transposed inverse of cov's lower Cholesky factor
+    chol = np.linalg.cholesky(cov)
+    sqrt_info = np.linalg.inv(chol)  # whitening: r = L⁻¹ (y − μ)
+    mean = np.array([1.0, 1.0, config.stance_default()])
+    return SubjectPrior(
+        skeleton=base,
+        mean=jnp.asarray(mean),
+        sqrt_info=jnp.asarray(sqrt_info),
+        covariance=jnp.asarray(cov),
+    )
+
+
+def _trial_skeleton(trial) -> Skeleton:
+    """The skeleton ``process`` uses for ``trial`` (sidecar lengths, height, or 1.75 m)."""
+    subject = trial.meta.get("subject") or {}
+    lengths = subject.get("segment_lengths_m")
+    height = subject.get("height_m")
+    if lengths:
+        return skeleton_from_dict(lengths, height_m=height, notes=[])
+    return default_skeleton(float(height) if height else 1.75)
+
+
+def prepare_walk(
+    trial,
+    route_length_m: float,
+    process_config=None,
+    *,
+    result=None,
+    pad_to: int | None = None,
+) -> CalibrationWalk:
+    """The pipeline's outputs of one calibration walk, for :func:`fit_subject`.
+
+    Runs :func:`jaxmocap.process` (unless its ``result`` is given) for the segment and sensor
+    orientations, and the chain's support foot from the configured hard stance, exactly as
+    ``process`` computes them. Nothing is read from the trial's reference columns.
+
+    Args:
+        trial: a seven-sensor :class:`jaxmocap.Trial`.
+        route_length_m: the straight-line distance walked (m).
+        process_config: :class:`jaxmocap.ProcessConfig` (default ``ProcessConfig()``).
+        result: the trial's :class:`jaxmocap.Result` under that config, if already computed.
+        pad_to: pad at the end to this many samples (``≥ T``), e.g. the longest walk of a
+            cohort, so that walks stack (the fit's scans are causal and the distance is read
+            at the last valid sample; the stance statistic is masked).
+
+    Raises:
+        ValueError: not seven sensors, a non-positive length, ``pad_to < T``.
+    """
+    from .._conventions import PLACEMENTS
+    from ..gait import adaptive_stance, shoe_stance
+    from ..pipeline import ProcessConfig, process
+
+    cfg = ProcessConfig() if process_config is None else process_config
+    if tuple(p for p in PLACEMENTS if p in trial.sensors) != PLACEMENTS:
+        raise ValueError(
+            f"prepare_walk: a calibration walk needs all seven placements {PLACEMENTS}; the "
+            f"trial has {sorted(trial.sensors)}"
+        )
+    length = float(route_length_m)
+    if not (math.isfinite(length) and length > 0):
+        raise ValueError(f"prepare_walk: route_length_m must be > 0, got {route_length_m!r}")
+    if result is None:
+        result = process(trial, cfg)
+    q_wg = np.asarray(result.q_world_segment)
+    q_ws = np.asarray(result.q_world_sensor)
+    # the constant sensor-to-segment rotation process used, from its own two outputs
+    q_sg = np.asarray(quat_mul(quat_conj(q_ws[0]), q_wg[0]))  # (7, 4)
+    feet = list(_FEET)
+    q_ws_feet = np.asarray(quat_mul(q_wg[:, feet], quat_conj(q_sg[feet])[None]))
+    rate = float(trial.sampling_rate_hz)
+    t = np.asarray(trial.time_s, float)
+    n = t.size
+    dt = np.diff(t, prepend=t[0] - 1.0 / rate)
+    acc = np.stack([np.asarray(trial.sensors[f].acc) for f in ("foot_l", "foot_r")], 1)
+    gyr = np.stack([np.asarray(trial.sensors[f].gyr) for f in ("foot_l", "foot_r")], 1)
+    zv = []
+    for i in range(2):
+        if cfg.stance == "adaptive" and n >= 2 * math.ceil(cfg.adaptive.max_period_s * rate):
+            zv.append(np.asarray(adaptive_stance(acc[:, i], gyr[:, i], rate, cfg.adaptive)))
+        else:
+            zv.append(np.asarray(shoe_stance(acc[:, i], gyr[:, i], rate, cfg.shoe)))
+    zv = np.stack(zv, -1)
+    sk = _trial_skeleton(trial)
+    support = np.asarray(chain_support(sk, q_wg, zv, rate))
+    offsets = trial.meta.get("sensor_offset_m") or {}
+    off = np.array([offsets.get(f, [0.0, 0.0, 0.0]) for f in ("foot_l", "foot_r")], float)
+    m = n if pad_to is None else int(pad_to)
+    if m < n:
+        raise ValueError(f"prepare_walk: pad_to={pad_to} is shorter than the trial ({n})")
+
+    def pad(x, fill=None):
+        widths = [(0, m - n)] + [(0, 0)] * (x.ndim - 1)
+        if fill is None:
+            return np.pad(x, widths, mode="edge")
+        return np.pad(x, widths, mode="constant", constant_values=fill)
+
+    return CalibrationWalk(
+        q_world_segment=jnp.asarray(pad(q_wg)),
+        q_world_sensor_feet=jnp.asarray(pad(q_ws_feet)),
+        acc_feet=jnp.asarray(pad(acc)),
+        gyr_feet=jnp.asarray(pad(gyr)),
+        dt=jnp.asarray(pad(dt)),
+        support=jnp.asarray(pad(support, 0.0)),
+        sensor_offset_m=jnp.asarray(off),
+        valid=jnp.asarray(np.arange(m) < n),
+        last=jnp.asarray(n - 1),
+        route_length_m=jnp.asarray(length),
+        rate_hz=rate,
+    )
+
+
+def stack_walks(walks: Sequence[CalibrationWalk]) -> CalibrationWalk:
+    """Stack walks of equal padded length along a new leading axis (same ``rate_hz``)."""
+    if not walks:
+        raise ValueError("stack_walks: no walks")
+    shapes = {w.dt.shape for w in walks}
+    rates = {w.rate_hz for w in walks}
+    if len(shapes) != 1 or len(rates) != 1:
+        raise ValueError(
+            f"stack_walks: walks need one length and rate (pad with prepare_walk(pad_to=)); "
+            f"got lengths {sorted(s[-1] for s in shapes)} and rates {sorted(rates)}"
+        )
+    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *walks)
+
+
+# --------------------------------------------------------------------------------------------
+# the differentiable model (pure, jit / vmap / grad)
+# --------------------------------------------------------------------------------------------
+
+
+def _scaled_skeleton(base: Skeleton, scales: Array) -> Skeleton:
+    return dataclasses.replace(
+        base, thigh_m=base.thigh_m * scales[0], shank_m=base.shank_m * scales[1]
+    )
+
+
+def _soft_stance(walk: CalibrationWalk, theta: Array, config: SubjectFitConfig) -> Array:
+    """``(T, 2)`` stance probability of both feet at stance parameter ``theta``."""
+    acc = jnp.moveaxis(walk.acc_feet, 1, 0)  # (2, T, 3)
+    gyr = jnp.moveaxis(walk.gyr_feet, 1, 0)
+    tau = jnp.asarray(config.temperature, acc.dtype)
+    if config.stance == "shoe":
+        stat = jax.vmap(lambda a, g: shoe_statistic(a, g, walk.rate_hz, config.shoe, walk.valid))(
+            acc, gyr
+        )
+        return stance_probability(stat, jnp.exp(theta), tau).T
+    # the soft adaptive detector (as jaxmocap.gait.adaptive_stance_probability, here with the
+    # validity mask of a padded walk and the threshold fraction as a traced argument)
+    acfg = dataclasses.replace(config.adaptive, threshold_frac=theta)
+    rate = walk.rate_hz
+    max_half = int(np.ceil(acfg.max_period_s * rate / 2))
+
+    def one(a, g):
+        ls, period, strength, lg = _prepare(a, g, rate, acfg, walk.valid)
+        h = jnp.round(0.5 * jax.lax.stop_gradient(period) * rate).astype(jnp.int32)
+        q = jax.nn.sigmoid((lg - ls) / tau)
+        q_near = -_run_min(-q, h, max_half)
+        gate = jax.nn.sigmoid((strength - acfg.min_strength) / 0.02)
+        m = jnp.asarray(acfg.margin, ls.dtype)
+        # padding has log T = +inf: both terms are 0 there
+        p_min = jax.nn.sigmoid((m + _run_min(ls, h, max_half) - ls) / tau)
+        return jnp.maximum(q, gate * (1.0 - q_near) * p_min)
+
+    return jax.vmap(one)(acc, gyr).T
+
+
+def _net(p: Array, last: Array) -> Array:
+    d = p[last, :2] - p[0, :2]
+    # +tiny: finite gradient of the norm at a zero displacement (never reached by a walk)
+    return jnp.sqrt(jnp.sum(d * d) + jnp.finfo(p.dtype).tiny)
+
+
+def walk_distances(
+    params: Float[Array, "3"],
+    walk: CalibrationWalk,
+    skeleton: Skeleton,
+    config: SubjectFitConfig = SubjectFitConfig(),
+) -> Float[Array, "2"]:
+    """Net horizontal pelvis displacement (m) of one walk by ``(fk, zupt)`` at ``params``.
+
+    ``fk``: :func:`jaxmocap.displacement.fk_displacement` with the thigh and shank of
+    ``skeleton`` scaled by ``params[:2]``, on the walk's fixed support foot. ``zupt``: the two
+    foot INS of :func:`jaxmocap.displacement.fused_displacement` (no chain, no attitude: the
+    pipeline's ``"zupt"`` method) with zero-velocity weights from the soft stance at
+    ``params[2]``. Differentiable in ``params``.
+    """
+    sk = _scaled_skeleton(skeleton, params[:2])
+    fk = fk_displacement(sk, walk.q_world_segment, walk.support)
+    w = _soft_stance(walk, params[2], config)
+    w = jnp.where(walk.valid[:, None], w, 0.0)
+    zcfg = dataclasses.replace(
+        FusedConfig(), use_chain=False, use_attitude=False, use_mag_heading=False
+    )
+    zu = fused_displacement(
+        sk,
+        walk.q_world_segment,
+        walk.acc_feet,
+        walk.gyr_feet,
+        w,
+        walk.dt,
+        config=zcfg,
+        q_world_sensor_feet=walk.q_world_sensor_feet,
+        sensor_offset_m=walk.sensor_offset_m,
+    )
+    return jnp.stack([_net(fk.pelvis_m, walk.last), _net(zu.pelvis_m, walk.last)])
+
+
+def _data_residuals(params, walks, skeleton, config):
+    d = jax.vmap(lambda w: walk_distances(params, w, skeleton, config))(walks)  # (W, 2)
+    sd = jnp.asarray(config.distance_sd_frac, d.dtype) * walks.route_length_m
+    return ((d - walks.route_length_m[:, None]) / sd[:, None]).reshape(-1), d
+
+
+def subject_residuals(
+    params: Float[Array, "3"],
+    walks: CalibrationWalk,
+    prior: SubjectPrior,
+    config: SubjectFitConfig = SubjectFitConfig(),
+) -> Float[Array, " 2*walks+3"]:
+    """Whitened residuals: ``2 W`` distance residuals (fk, zupt per walk), then 3 prior ones.
+
+    ``walks`` carries a leading walk axis (:func:`stack_walks`). The sum of squares is
+    ``−2 log posterior`` up to a constant under Gaussian errors.
+    """
+    r, _ = _data_residuals(params, walks, prior.skeleton, config)
+    return jnp.concatenate([r, prior.sqrt_info @ (params - prior.mean)])
+
+
+def _fit_one(walks: CalibrationWalk, prior: SubjectPrior, config: SubjectFitConfig):
+    def fn(y, _):
+        return subject_residuals(y, walks, prior, config)
+
+    solver = optx.LevenbergMarquardt(rtol=config.rtol, atol=config.atol)
+    sol = optx.least_squares(fn, solver, prior.mean, None, max_steps=config.max_steps, throw=False)
+    y = sol.value
+    jac = jax.jacfwd(fn)(y, None)  # (2W + 3, 3)
+    n_data = jac.shape[0] - 3
+    cov = jnp.linalg.inv(jac.T @ jac)
+    se = jnp.sqrt(jnp.diag(cov))
+    prior_sd = jnp.sqrt(jnp.diag(prior.covariance))
+    _, sv, vt = jnp.linalg.svd(jac[:n_data], full_matrices=False)
+    sv = jnp.concatenate([sv, jnp.zeros(3 - sv.shape[0], sv.dtype)])
+    if vt.shape[0] < 3:  # fewer data residuals than parameters: complete the basis
+        _, _, vt_full = jnp.linalg.svd(jac[:n_data], full_matrices=True)
+        vt = vt_full
+    sk = _scaled_skeleton(prior.skeleton, y[:2])
+    # thigh + shank per side and its sd, from the 2×2 length block of the covariance
+    a = jnp.stack([prior.skeleton.thigh_m, prior.skeleton.shank_m], -1)  # (2 sides, 2)
+    ts = jnp.sum(a * y[None, :2], -1)
+    ts_sd = jnp.sqrt(jnp.einsum("si,ij,sj->s", a, cov[:2, :2], a))
+    ts_prior = jnp.sqrt(jnp.einsum("si,ij,sj->s", a, prior.covariance[:2, :2], a))
+    _, d0 = _data_residuals(prior.mean, walks, prior.skeleton, config)
+    _, d1 = _data_residuals(y, walks, prior.skeleton, config)
+    return SubjectFit(
+        params=y,
+        std_err=se,
+        covariance=cov,
+        correlation=cov / (se[:, None] * se[None, :]),
+        prior_sd=prior_sd,
+        identified=se < prior_sd * _HALF_VAR,
+        singular_values=sv,
+        singular_vectors=vt,
+        skeleton=sk,
+        thigh_plus_shank_m=ts,
+        thigh_plus_shank_sd_m=ts_sd,
+        thigh_plus_shank_prior_sd_m=ts_prior,
+        thigh_plus_shank_identified=jnp.all(ts_sd < ts_prior * _HALF_VAR),
+        distances_prior_m=d0,
+        distances_fit_m=d1,
+        route_length_m=walks.route_length_m,
+        result=sol.result,
+        steps=sol.stats["num_steps"],
+    )
+
+
+_fit_one_jit = eqx.filter_jit(_fit_one)
+
+
+def _traced(config: SubjectFitConfig) -> SubjectFitConfig:
+    """Python-number leaves as arrays, so that ``filter_jit`` traces them: another
+    temperature or distance weight reuses the compiled fit."""
+    return jax.tree_util.tree_map(
+        lambda x: jnp.asarray(x) if isinstance(x, float | int) and not isinstance(x, bool) else x,
+        config,
+    )
+
+
+def fit_subject(
+    walks: CalibrationWalk | Sequence[CalibrationWalk],
+    prior: SubjectPrior,
+    config: SubjectFitConfig = SubjectFitConfig(),
+) -> SubjectFit:
+    """Fit thigh and shank scales and the stance threshold of one subject (LM, ``throw=False``).
+
+    Args:
+        walks: the subject's calibration walks (:func:`prepare_walk`), a list (stacked here;
+            pad them to one length) or already stacked with a leading walk axis.
+        prior: :func:`subject_prior`.
+        config: :class:`SubjectFitConfig`.
+
+    Returns:
+        :class:`SubjectFit`; ``fit.result`` is optimistix's result code (check ``fit.ok``).
+    """
+    if not isinstance(walks, CalibrationWalk):
+        walks = stack_walks(list(walks))
+    elif walks.dt.ndim == 1:
+        walks = stack_walks([walks])
+    return _fit_one_jit(walks, prior, _traced(config))
+
+
+@eqx.filter_jit
+def _fit_many(walks, priors, config):
+    dyn_w, st_w = eqx.partition(walks, eqx.is_array)
+    dyn_p, st_p = eqx.partition(priors, eqx.is_array)
+
+    def one(args):
+        w, p = args
+        return _fit_one(eqx.combine(w, st_w), eqx.combine(p, st_p), config)
+
+    return jax.lax.map(one, (dyn_w, dyn_p))
+
+
+def fit_subjects(
+    walks: CalibrationWalk, priors: SubjectPrior, config: SubjectFitConfig = SubjectFitConfig()
+) -> SubjectFit:
+    """:func:`fit_subject` over a cohort in one compiled call (``lax.map`` over subjects).
+
+    Args:
+        walks: leading axes ``(subjects, walks)``, all padded to one length.
+        priors: leading axis ``(subjects,)`` (e.g. ``jax.tree.map(jnp.stack, *priors)``).
+
+    Returns:
+        :class:`SubjectFit` with a leading subject axis; one subject that does not converge
+        is reported in its ``result`` and does not stop the others.
+    """
+    return _fit_many(walks, priors, _traced(config))
+
+
+def stance_config_values(fit_params: ArrayLike, config: SubjectFitConfig) -> dict[str, Any]:
+    """The process-config values of a fitted stance parameter, e.g.
+    ``{"detector": "adaptive", "threshold_frac": 0.42}`` or ``{"detector": "shoe",
+    "threshold": 61.0}``."""
+    theta = float(np.asarray(fit_params)[2])
+    if config.stance == "adaptive":
+        return {"detector": "adaptive", "threshold_frac": theta}
+    return {"detector": "shoe", "threshold": float(np.exp(theta))}
+
+
+# --------------------------------------------------------------------------------------------
+# subject records: calibration/subjects/<id>.toml
+# --------------------------------------------------------------------------------------------
+
+SUBJECT_RECORD_FORMAT = "jaxmocap-subject-calibration/1"
+_Z90 = 1.6448536269514722  # two-sided 90 % normal quantile
+_RECORD_KEYS = {
+    "format",
+    "date",
+    "subject",
+    "stance",
+    "estimates",
+    "identifiability",
+    "fit",
+    "walks",
+    "provenance",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class SubjectRecord:
+    """A subject calibration record (TOML ``jaxmocap-subject-calibration/1``).
+
+    The ``[subject]`` table (``id``, ``height_m`` if given, ``segment_lengths_m``) is what
+    the cohort manifest's ``subject_record`` column reads (it replaces the sidecar's
+    ``subject``), so a cohort gets the fitted lengths too; :func:`apply_subject` also sets the
+    stance threshold.
+
+    Attributes:
+        subject_id: the subject's id.
+        date: ISO date of the fit.
+        height_m: the measured height used as prior, or ``None``.
+        segment_lengths_m: the full skeleton in sidecar keys (``thigh``, ``shank``, ``foot``,
+            ``heel``, ``ankle_height`` as ``[left, right]``, ``pelvis_width``), what
+            :func:`apply_subject` puts into the trial's ``subject.segment_lengths_m``.
+        stance: ``{"detector": "adaptive", "threshold_frac": x}`` or ``{"detector": "shoe",
+            "threshold": x}``.
+        estimates: per parameter ``{value, std_err, ci90, prior_mean, prior_sd,
+            identified}``, plus ``thigh_plus_shank_m`` (per side).
+        identifiability: singular values and vectors of the whitened data Jacobian, the
+            posterior correlation, and a sentence saying what the walks fixed.
+        fit: solver, optimistix result, steps, weights.
+        walks: one table per calibration walk: file, SHA-256, route, length, distances.
+        provenance: code version, height given, command.
+    """
+
+    subject_id: str
+    date: str
+    height_m: float | None
+    segment_lengths_m: dict[str, Any]
+    stance: dict[str, Any]
+    estimates: dict[str, Any]
+    identifiability: dict[str, Any]
+    fit: dict[str, Any]
+    walks: tuple[dict[str, Any], ...]
+    provenance: dict[str, Any]
+
+    def skeleton(self) -> Skeleton:
+        """The recorded segment lengths as a :class:`jaxmocap.Skeleton`."""
+        return skeleton_from_dict(self.segment_lengths_m, notes=[])
+
+
+def _identifiability_note(fit: SubjectFit) -> str:
+    names = PARAMETER_NAMES
+    ident = [n for n, i in zip(names, np.asarray(fit.identified)) if i]
+    if bool(np.asarray(fit.thigh_plus_shank_identified)):
+        ident.append("thigh+shank (their sum)")
+    sv = np.asarray(fit.singular_values)
+    vt = np.asarray(fit.singular_vectors)
+    parts = []
+    if ident:
+        parts.append("identified by the walks: " + ", ".join(ident))
+    else:
+        parts.append("no single parameter identified by the walks")
+    tol = 1e-6 * max(float(sv[0]), 1e-300)
+    null = [v for s, v in zip(sv, vt) if s <= tol]
+    for v in null:
+        terms = " ".join(f"{c:+.2f}*{n}" for c, n in zip(v, names) if abs(c) > 0.05)
+        parts.append(f"unseen direction (singular value ~0): {terms} (from the prior)")
+    strong = vt[0]
+    terms = " ".join(f"{c:+.2f}*{n}" for c, n in zip(strong, names) if abs(c) > 0.05)
+    parts.append(f"best-determined combination: {terms} (singular value {sv[0]:.3g})")
+    rho = float(np.asarray(fit.correlation)[0, 1])
+    parts.append(f"posterior correlation thigh/shank {rho:+.2f}")
+    return "; ".join(parts)
+
+
+def subject_record(
+    fit: SubjectFit,
+    config: SubjectFitConfig,
+    prior: SubjectPrior,
+    *,
+    subject_id: str,
+    walks: Sequence[Mapping[str, Any]] = (),
+    height_m: float | None = None,
+    command: str | None = None,
+    date: str | None = None,
+) -> SubjectRecord:
+    """A :class:`SubjectRecord` from one subject's :class:`SubjectFit` (unbatched).
+
+    ``walks``: per calibration walk, what to record of its input (``path``, ``sha256``,
+    ``route``, ``length_m``); the fitted distances are added here.
+    """
+    import datetime as _dt
+
+    from .._skeleton import skeleton_to_dict
+    from .._version import __version__
+
+    if np.ndim(np.asarray(fit.params)) != 1:
+        raise ValueError("subject_record: one subject's fit (unbatched) expected")
+    y = np.asarray(fit.params, float)
+    se = np.asarray(fit.std_err, float)
+    mean = np.asarray(prior.mean, float)
+    psd = np.asarray(fit.prior_sd, float)
+    ident = np.asarray(fit.identified)
+    est: dict[str, Any] = {}
+    for i, name in enumerate(PARAMETER_NAMES):
+        est[name] = {
+            "value": float(y[i]),
+            "std_err": float(se[i]),
+            "ci90": [float(y[i] - _Z90 * se[i]), float(y[i] + _Z90 * se[i])],
+            "prior_mean": float(mean[i]),
+            "prior_sd": float(psd[i]),
+            "identified": bool(ident[i]),
+        }
+    ts = np.asarray(fit.thigh_plus_shank_m, float)
+    ts_sd = np.asarray(fit.thigh_plus_shank_sd_m, float)
+    est["thigh_plus_shank_m"] = {
+        "value": ts.tolist(),
+        "std_err": ts_sd.tolist(),
+        "ci90": [[float(a - _Z90 * s), float(a + _Z90 * s)] for a, s in zip(ts, ts_sd)],
+        "prior_sd": np.asarray(fit.thigh_plus_shank_prior_sd_m, float).tolist(),
+        "identified": bool(np.asarray(fit.thigh_plus_shank_identified)),
+    }
+    d0 = np.asarray(fit.distances_prior_m, float)
+    d1 = np.asarray(fit.distances_fit_m, float)
+    lengths = np.asarray(fit.route_length_m, float)
+    walk_tables = []
+    for k in range(d0.shape[0]):
+        w = dict(walks[k]) if k < len(walks) else {}
+        w.setdefault("route", "straight")
+        w.setdefault("length_m", float(lengths[k]))
+        w["fk_distance_prior_m"] = float(d0[k, 0])
+        w["fk_distance_fit_m"] = float(d1[k, 0])
+        w["zupt_distance_prior_m"] = float(d0[k, 1])
+        w["zupt_distance_fit_m"] = float(d1[k, 1])
+        walk_tables.append(w)
+    prov: dict[str, Any] = {"jaxmocap_version": __version__, "source": "pipeline outputs"}
+    if height_m is not None:
+        prov["height_m"] = float(height_m)
+    if command:
+        prov["command"] = command
+    commit = _git_commit()
+    if commit:
+        prov["git_commit"] = commit
+    return SubjectRecord(
+        subject_id=str(subject_id),
+        date=date or _dt.date.today().isoformat(),
+        height_m=None if height_m is None else float(height_m),
+        segment_lengths_m=skeleton_to_dict(fit.skeleton),
+        stance=stance_config_values(y, config),
+        estimates=est,
+        identifiability={
+            "parameter_names": list(PARAMETER_NAMES),
+            "singular_values": np.asarray(fit.singular_values, float).tolist(),
+            "singular_vectors": np.asarray(fit.singular_vectors, float).tolist(),
+            "correlation": np.asarray(fit.correlation, float).tolist(),
+            "note": _identifiability_note(fit),
+        },
+        fit={
+            "solver": "optimistix.LevenbergMarquardt",
+            "result": _result_name(fit.result),
+            "successful": bool(np.asarray(fit.ok)),
+            "steps": int(np.asarray(fit.steps)),
+            "stance_detector": config.stance,
+            "temperature": float(config.temperature),
+            "distance_sd_frac": float(config.distance_sd_frac),
+            "length_cv": float(config.length_cv),
+        },
+        walks=tuple(walk_tables),
+        provenance=prov,
+    )
+
+
+def _result_name(result) -> str:
+    """The optimistix result's message, e.g. ``"successful"``."""
+    for name in ("successful", "nonlinear_max_steps_reached", "nonlinear_divergence"):
+        if bool(np.asarray(result == getattr(optx.RESULTS, name))):
+            return name
+    return "failed"
+
+
+def _git_commit() -> str | None:
+    import subprocess
+    from pathlib import Path
+
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if out.returncode != 0:
+        return None
+    return out.stdout.strip() or None
+
+
+def _record_to_toml(rec: SubjectRecord) -> dict[str, Any]:
+    subject: dict[str, Any] = {"id": rec.subject_id}
+    if rec.height_m is not None:
+        subject["height_m"] = rec.height_m
+    subject["segment_lengths_m"] = rec.segment_lengths_m
+    return {
+        "format": SUBJECT_RECORD_FORMAT,
+        "date": rec.date,
+        "subject": subject,
+        "stance": rec.stance,
+        "estimates": rec.estimates,
+        "identifiability": rec.identifiability,
+        "fit": rec.fit,
+        "walks": list(rec.walks),
+        "provenance": rec.provenance,
+    }
+
+
+def _parse_record(d: Mapping[str, Any], path) -> SubjectRecord:
+    where = f"{path}: " if path else ""
+    fmt = d.get("format", SUBJECT_RECORD_FORMAT)
+    if fmt != SUBJECT_RECORD_FORMAT:
+        raise ValueError(f"{where}format {fmt!r}, expected {SUBJECT_RECORD_FORMAT!r}")
+    unknown = set(d) - _RECORD_KEYS
+    if unknown:
+        raise ValueError(f"{where}unknown keys {sorted(unknown)}")
+    for key in ("subject", "stance"):
+        if key not in d:
+            raise ValueError(f"{where}missing key {key!r}")
+    subj = dict(d["subject"])
+    for key in ("id", "segment_lengths_m"):
+        if key not in subj:
+            raise ValueError(f"{where}missing key 'subject.{key}'")
+    try:
+        skeleton_from_dict(subj["segment_lengths_m"], notes=[])
+    except ValueError as err:
+        raise ValueError(f"{where}key 'subject.segment_lengths_m': {err}") from err
+    h = subj.get("height_m")
+    if h is not None and not (isinstance(h, int | float) and 0.5 <= h <= 2.6):
+        raise ValueError(f"{where}key 'subject.height_m': 0.5..2.6 m, got {h!r}")
+    st = dict(d["stance"])
+    det = st.get("detector")
+    need = {"adaptive": "threshold_frac", "shoe": "threshold"}
+    if det not in need or need[det] not in st:
+        raise ValueError(
+            f"{where}key 'stance': detector 'adaptive' with threshold_frac or 'shoe' with "
+            f"threshold, got {st}"
+        )
+    val = st[need[det]]
+    if not (isinstance(val, int | float) and math.isfinite(val)):
+        raise ValueError(f"{where}key 'stance.{need[det]}': a finite number, got {val!r}")
+    if det == "shoe" and not val > 0:
+        raise ValueError(f"{where}key 'stance.threshold': must be > 0, got {val!r}")
+    return SubjectRecord(
+        subject_id=str(subj["id"]),
+        date=str(d.get("date", "")),
+        height_m=None if h is None else float(h),
+        segment_lengths_m=dict(subj["segment_lengths_m"]),
+        stance=st,
+        estimates=dict(d.get("estimates", {})),
+        identifiability=dict(d.get("identifiability", {})),
+        fit=dict(d.get("fit", {})),
+        walks=tuple(dict(w) for w in d.get("walks", ())),
+        provenance=dict(d.get("provenance", {})),
+    )
+
+
+def write_subject_record(path, record: SubjectRecord) -> Any:
+    """Write ``record`` as TOML (floats in full precision); validated before writing."""
+    from pathlib import Path
+
+    import tomli_w
+
+    path = Path(path)
+    d = _record_to_toml(record)
+    _parse_record(d, path)  # never write what could not be read back
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("wb") as f:
+        tomli_w.dump(d, f)
+    tmp.replace(path)
+    return path
+
+
+def read_subject_record(path) -> SubjectRecord:
+    """Read and validate a subject record; errors name the file and the key."""
+    import tomllib
+    from pathlib import Path
+
+    path = Path(path)
+    with path.open("rb") as f:
+        try:
+            d = tomllib.load(f)
+        except tomllib.TOMLDecodeError as err:
+            raise ValueError(f"{path}: not valid TOML ({err})") from err
+    return _parse_record(d, path)
+
+
+def apply_subject(trial, config, record: SubjectRecord):
+    """A trial and process config with a subject record applied (outside ``process``).
+
+    The record's segment lengths replace the trial's ``subject.segment_lengths_m`` (its
+    ``height_m`` is kept); the fitted stance threshold goes into the config's detector
+    (``config.adaptive.threshold_frac`` or ``config.shoe.threshold``).
+
+    Args:
+        trial: :class:`jaxmocap.Trial`.
+        config: :class:`jaxmocap.ProcessConfig`.
+        record: :class:`SubjectRecord`.
+
+    Returns:
+        ``(trial, config)``, both new objects.
+    """
+    subject = dict(trial.meta.get("subject") or {})
+    subject["segment_lengths_m"] = dict(record.segment_lengths_m)
+    subject.setdefault("id", record.subject_id)
+    subject["calibration_record"] = record.subject_id
+    trial = trial.with_meta(subject=subject)
+    st = record.stance
+    if st["detector"] == "adaptive":
+        v = jnp.asarray(float(st["threshold_frac"]))
+        config = eqx.tree_at(lambda c: c.adaptive.threshold_frac, config, v)
+    else:
+        v = jnp.asarray(float(st["threshold"]))
+        config = eqx.tree_at(lambda c: c.shoe.threshold, config, v)
+    return trial, config
