@@ -103,6 +103,18 @@ def register(sub) -> None:
         "--no-mag", action="store_true", help="6-axis orientation (ignore magnetometers)"
     )
     p.add_argument("--calibration", type=Path, nargs="*", default=(), help="sensor TOML records")
+    p.add_argument(
+        "--subject",
+        type=Path,
+        default=None,
+        help="subject record of 'jaxmocap calibrate subject' (lengths, stance threshold)",
+    )
+    p.add_argument(
+        "--mot", action="store_true", help="also write <out>.mot (OpenSim Rajagopal coordinates)"
+    )
+    p.add_argument(
+        "--c3d", action="store_true", help="also write <out>.c3d (virtual markers, gait events)"
+    )
     p.add_argument("--no-plots", action="store_true", help="no per-trial plots")
     p.add_argument("--force", action="store_true", help="reprocess finished trials of a cohort")
     p.add_argument(
@@ -231,6 +243,10 @@ def _run_single(args: argparse.Namespace, cfg) -> int:
     prepare = _calibrator(args.calibration)
     if prepare is not None:
         trial = prepare(trial)
+    if args.subject is not None:  # fitted segment lengths into the trial, threshold into cfg
+        from ..calibrate._subject import apply_subject, read_subject_record
+
+        trial, cfg = apply_subject(trial, cfg, read_subject_record(args.subject))
     result = process(trial, cfg, bucket=True)
     for w in result.warnings:
         print(f"warning: {w}", file=sys.stderr)
@@ -241,6 +257,10 @@ def _run_single(args: argparse.Namespace, cfg) -> int:
         summary["warnings"] = reader_warnings + list(summary.get("warnings", []))
         result = dataclasses.replace(result, summary=summary, warnings=tuple(summary["warnings"]))
     paths = write_results_safe(result, out, inputs=inputs, plots=not args.no_plots)
+    if args.mot or args.c3d:
+        from .._exports import write_exchange_files
+
+        paths.update(write_exchange_files(result, trial, out, mot=args.mot, c3d=args.c3d))
     print(
         json.dumps({"written": {k: str(v) for k, v in paths.items()}, **result.summary}, indent=2)
     )
@@ -277,6 +297,12 @@ def _refuse_inapplicable(args: argparse.Namespace, trial, path: Path) -> None:
 
 def _run_cohort(args: argparse.Namespace, cfg) -> int:
     from .._cohort import process_cohort
+
+    if getattr(args, "subject", None) is not None:
+        raise ValueError(
+            "--subject applies to one trial; for a cohort give each trial's record in the "
+            "manifest's subject_record column"
+        )
 
     def on_trial(row):
         if row["status"] == "failed":
