@@ -487,6 +487,47 @@ def _align_padded(
     )
 
 
+def stride_heading_offsets(
+    feet_m: np.ndarray,
+    stance: np.ndarray,
+    forward_rad: float,
+    warnings: list[str] | None = None,
+    strides: int = 3,
+) -> np.ndarray:
+    """Heading corrections ``(2,)`` (rad) that turn each foot's first strides to ``forward_rad``.
+
+    Each foot's stride direction is the horizontal displacement between the middle of its
+    second zero-velocity stance (the first after the standing one) and that of up to
+    ``strides`` stances later; the correction is ``forward_rad`` minus that direction
+    (wrapped). A foot with fewer than three stances or less than 0.5 m of progression gets 0.
+
+    Args:
+        feet_m: ``(T, 2, 3)`` foot trajectories (m, world) of two foot INS.
+        stance: ``(T, 2)`` bool zero-velocity stance.
+        forward_rad: the body's walking direction (world heading, rad).
+        warnings: where a correction beyond 30° is reported (the walk may start with a turn).
+    """
+    out = np.zeros(2)
+    for i in range(2):
+        st = np.asarray(stance[:, i], bool)
+        edges = np.flatnonzero(np.diff(st.astype(np.int8)) != 0) + 1
+        runs = [r for r in np.split(np.arange(st.size), edges) if r.size and st[r[0]]]
+        if len(runs) < 3:
+            continue
+        mids = [int(r[r.size // 2]) for r in runs]
+        a, b = mids[1], mids[min(1 + strides, len(mids) - 1)]
+        d = np.asarray(feet_m[b, i, :2] - feet_m[a, i, :2], float)
+        if not np.isfinite(d).all() or np.hypot(*d) < 0.5:
+            continue
+        out[i] = np.angle(np.exp(1j * (forward_rad - np.arctan2(d[1], d[0]))))
+        if warnings is not None and abs(out[i]) > np.deg2rad(30.0):
+            warnings.append(
+                f"foot {'lr'[i]}: its first strides head {np.rad2deg(out[i]):+.0f}° off the "
+                "walking direction; turned to it (does the walk start with a turn?)"
+            )
+    return out
+
+
 def _walking_heading(
     q_ws: np.ndarray,
     acc: np.ndarray,
@@ -712,6 +753,7 @@ def process(
     nominal = (
         trial.meta.get("sensor_to_segment_nominal") or trial.meta.get("sensor_to_segment") or {}
     )
+    forward: float | None = None  # the walking direction (standing alignment), world rad
     if config.alignment == "none":
         q_sg = np.tile([1.0, 0.0, 0.0, 0.0], (len(placements), 1))
     elif config.alignment == "sidecar":
@@ -779,11 +821,16 @@ def process(
                 f"the first {config.standing_s:g} s are not still (|gyr| up to {still:.2f} rad/s): "
                 "the standing alignment may be off"
             )
-        forward = None
         if "pelvis" not in nominal and placements == PLACEMENTS:
             # no nominal mounting: the body's forward is the walking direction
             forward = _walking_heading(q_ws, acc, gyr, placements, n_stand, rate, warnings, apad)
         q_sg = _standing_alignment(q_ws, placements, nominal, n_stand, forward)
+        if forward is None and "pelvis" in placements:
+            # the shared heading the segments were given (from the nominal pelvis mounting)
+            k = placements.index("pelvis")
+            q_k = q_ws[:n_stand, k]
+            q_stand = np.asarray(quat_normalize(np.mean(q_k * np.sign(q_k[:, :1]), axis=0)))
+            forward = float(np.asarray(pelvis_heading(quat_mul(q_stand, q_sg[k]))))
     q_wg = pad.trim(_canonical_mul_jit(pad(q_ws), q_sg[None]))
     if config.tie_headings and placements == PLACEMENTS:
         from .orientation import tie_headings
@@ -858,15 +905,29 @@ def process(
         fargs = (*fargs, pad(dt))
         mag_feet = None if mag is None else mag[:, ifeet]
         fused_cfg = _foot_heading_config(config, trial, mag_feet is not None, warnings)
-        for name, fcfg in (
-            ("fused", fused_cfg),
-            (
-                "zupt",
-                dataclasses.replace(
-                    config.fused, use_chain=False, use_attitude=False, use_mag_heading=False
-                ),
-            ),
-        ):
+        zupt_cfg = dataclasses.replace(
+            config.fused, use_chain=False, use_attitude=False, use_mag_heading=False
+        )
+        if forward is not None:
+            # with the standing alignment each foot's q_sensor_segment absorbs its
+            # magnetometer's heading error (the feet are near the floor's iron), so the foot
+            # sensors' own headings disagree with the body's: each foot INS is turned so that
+            # its first strides go the way the pelvis walks. An INS is yaw-invariant (gravity,
+            # the level floor and the ZUPTs do not change under a turn about the vertical),
+            # so turning its start turns its whole trajectory, nothing else.
+            probe = _fused_jit(
+                *fargs,
+                config=zupt_cfg,
+                q_world_sensor_feet=pad(q_ws_feet),
+                sensor_offset_m=off,
+                mag_feet=None,
+            )
+            dpsi = stride_heading_offsets(pad.trim(probe.feet_m), zv, forward, warnings)
+            q_yaw = np.stack([np.cos(dpsi / 2), 0 * dpsi, 0 * dpsi, np.sin(dpsi / 2)], -1)
+            q_ws_feet = np.asarray(
+                quat_normalize(quat_mul(np.broadcast_to(q_yaw, q_ws_feet.shape), q_ws_feet))
+            )
+        for name, fcfg in (("fused", fused_cfg), ("zupt", zupt_cfg)):
             fu = _fused_jit(
                 *fargs,
                 config=fcfg,

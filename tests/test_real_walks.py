@@ -226,3 +226,26 @@ def test_cli_refuses_seven_sensor_options_on_a_foot_only_trial(tmp_path, capsys)
     assert "--displacement, --knee-zero need all seven placements" in err and "foot_r" in err
     assert path.read_bytes() == before
     assert not (tmp_path / "foot_results.csv").exists()
+
+
+def test_stride_heading_offsets_turn_each_foot_to_the_walking_direction():
+    from jaxmocap.pipeline import stride_heading_offsets
+
+    t = np.arange(0, 10, 0.01)
+    phase = (t / 1.1) % 1.0
+    stance = np.stack([phase < 0.6, ((phase + 0.5) % 1.0) < 0.6], 1)
+    stance[:150] = True  # standing
+    feet = np.zeros((t.size, 2, 3))
+    for i, head in enumerate(np.deg2rad([25.0, -10.0])):
+        prog = np.maximum(t - 1.5, 0) * 1.2  # 1.2 m/s along the foot's own heading
+        feet[:, i, 0] = prog * np.cos(head)
+        feet[:, i, 1] = prog * np.sin(head)
+    warnings: list[str] = []
+    d = stride_heading_offsets(feet, stance, np.deg2rad(5.0), warnings)
+    np.testing.assert_allclose(np.rad2deg(d), [-20.0, 15.0], atol=1e-6)
+    assert not warnings
+    d = stride_heading_offsets(feet, stance, np.deg2rad(90.0), warnings)
+    assert len(warnings) == 2 and "walking direction" in warnings[0]
+    # too few stances or no progression: no correction
+    assert np.all(stride_heading_offsets(np.zeros_like(feet), stance, 1.0) == 0.0)
+    assert np.all(stride_heading_offsets(feet, np.ones_like(stance), 1.0) == 0.0)
