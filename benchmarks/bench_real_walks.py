@@ -14,10 +14,14 @@ Datasets (each one judge among several; the simulator is never the only one):
 Per trial and candidate configuration: pelvis path RMSE after the best 2-D rigid fit (% of the
 reference path), knee and hip flexion RMSE with and without the mean offset, the standing knee
 against the reference, strides found against the reference contacts, walked distance against
-the reference path. The choice rule for every default: for each held-out dataset, the option
-with the lowest mean score over the other datasets, and its score on the held-out one (leave
-one dataset out); the default is the option whose worst dataset scores best (minimax of the
-absolute score: the targets are absolute, e.g. path RMSE below 1 % of the path on every walk).
+the reference path. The choice rule for every default (:func:`_decide`): real recordings
+judge — the option with the best worst-case absolute score over the real datasets (the targets
+are absolute, e.g. path RMSE below 1 % of the path on every walk), options within 5 % of it
+tying; the simulator breaks such ties and never decides alone ("a default that wins on the
+simulator and loses on real walks is not a default"). Leave-one-dataset-out is reported beside
+(for each held-out dataset, the option the others pick and its score there). Stance detectors
+are also judged on the real foot datasets of ``bench_stance_pace.py``. Strides are counted
+inside the reference's event window (the optical events cover only the capture volume).
 Results: ``benchmarks/results/bench_real_walks.{md,json}``.
 
 Run: ``.venv/bin/python benchmarks/bench_real_walks.py`` (about 10 min on 2 cores, most of it
@@ -107,16 +111,27 @@ def _ref_angle(trial, joint: str) -> np.ndarray | None:
     return None
 
 
-def _ref_strides(trial) -> int | None:
-    if "contact_l" not in trial.reference:
-        return None
-    n = 0
-    for s in "lr":
+def _strides_in_window(contact: np.ndarray, window: np.ndarray) -> int:
+    """Strides (initial contact to the next one) whose both contacts lie in ``window``."""
+    on = np.asarray(contact, bool) & window
+    ics = np.flatnonzero(on[1:] & ~on[:-1]) + 1
+    return max(ics.size - 1, 0)
+
+
+def _stride_counts(trial, result) -> tuple[int | None, int | None]:
+    """Estimated and reference strides, both counted inside the reference's event window.
+
+    The optical events cover only the capture volume (the IMUs also see the steps before and
+    after it), so both counts use the span where the reference contact is defined."""
+    if "contact_l" not in trial.reference or result.contact is None:
+        return None, None
+    n_est = n_ref = 0
+    for i, s in enumerate("lr"):
         c = np.asarray(trial.reference[f"contact_{s}"], float)
-        on = np.nan_to_num(c, nan=-1.0) > 0.5
-        starts = np.flatnonzero(on[1:] & ~on[:-1])  # initial contacts
-        n += max(starts.size - 1, 0)
-    return n
+        window = np.isfinite(c)
+        n_ref += _strides_in_window(np.nan_to_num(c, nan=0.0) > 0.5, window)
+        n_est += _strides_in_window(result.contact[:, i], window)
+    return n_est, n_ref
 
 
 def evaluate(trial, cfg: ProcessConfig) -> dict:
@@ -155,8 +170,7 @@ def evaluate(trial, cfg: ProcessConfig) -> dict:
         (knee if joint.startswith("knee") else hip).append(e["rmse_deg"])
     out["knee_rmse_deg"] = float(np.nanmean(knee)) if knee else float("nan")
     out["hip_rmse_deg"] = float(np.nanmean(hip)) if hip else float("nan")
-    out["strides"] = (r.summary.get("strides_l") or 0) + (r.summary.get("strides_r") or 0)
-    out["ref_strides"] = _ref_strides(trial)
+    out["strides"], out["ref_strides"] = _stride_counts(trial, r)
     return out
 
 
@@ -166,28 +180,64 @@ def score(row: dict, decision: str) -> float:
         return row["knee_rmse_deg"]
     if decision == "stance":
         # the default method's path error (%) and the stride count error (% of the reference)
+        if row["ref_strides"] is None:
+            return row["path_zupt_pct"]
         miss = abs(row["strides"] - row["ref_strides"]) / max(row["ref_strides"], 1)
         return row["path_zupt_pct"] + 100 * miss / 10
     # alignment: knee RMSE (deg) and the best method's path error (%), equally weighted
     return row["knee_rmse_deg"] / 3.5 + min(row[f"path_{m}_pct"] for m in METHODS) / 1.0
 
 
-def choose(table: dict[str, dict[str, dict[str, dict]]], decision: str) -> dict:
-    """Leave-one-dataset-out choice and the minimax default of one decision."""
-    options = list(next(iter(table.values())).keys())
-    per = {
-        ds: {o: float(np.mean([score(r, decision) for r in rows[o].values()])) for o in options}
-        for ds, rows in table.items()
-    }
+REAL = ("kiel",)
+"""Datasets recorded from people (the judges); the others (the simulator) break near-ties."""
+
+NEAR_TIE = 1.05
+"""Options whose worst real-dataset score is within this factor of the best one tie."""
+
+
+def _decide(per: dict[str, dict[str, float]], options: list[str]) -> dict:
+    """The rule: real recordings judge, the simulator breaks near-ties, never alone.
+
+    1. each option's worst score over the real datasets; 2. the options within
+    :data:`NEAR_TIE` of the best of those; 3. among them, the lexicographic minimax over every
+    dataset (the worst dataset first, then the next). Leave-one-dataset-out is reported beside:
+    for each held-out dataset, the option that the others would pick and its score there.
+    """
+    real = [d for d in per if d in REAL] or list(per)
+    real_worst = {o: max(per[d][o] for d in real) for o in options}
+    best = min(real_worst.values())
+    tied = [o for o in options if real_worst[o] <= best * NEAR_TIE]
+
+    def key(o):
+        return sorted((per[d][o] for d in per), reverse=True)
+
+    default = min(tied, key=key)
     lodo = {}
     for held in per:
         others = [d for d in per if d != held]
         if not others:
             continue
-        best = min(options, key=lambda o: np.mean([per[d][o] for d in others]))
-        lodo[held] = {"chosen_on_others": best, "score_on_held_out": per[held][best]}
+        pick = min(options, key=lambda o: np.mean([per[d][o] for d in others]))
+        lodo[held] = {"chosen_on_others": pick, "score_on_held_out": per[held][pick]}
     worst = {o: max(per[d][o] for d in per) for o in options}
-    return {"scores": per, "lodo": lodo, "worst": worst, "default": min(worst, key=worst.get)}
+    return {
+        "scores": per,
+        "lodo": lodo,
+        "worst": worst,
+        "real_worst": real_worst,
+        "tied_on_real": tied,
+        "default": default,
+    }
+
+
+def choose(table: dict[str, dict[str, dict[str, dict]]], decision: str) -> dict:
+    """The default of one decision from its per-trial rows (see :func:`_decide`)."""
+    options = list(next(iter(table.values())).keys())
+    per = {
+        ds: {o: float(np.mean([score(r, decision) for r in rows[o].values()])) for o in options}
+        for ds, rows in table.items()
+    }
+    return _decide(per, options)
 
 
 def displacement_choice(rows: dict[str, dict[str, dict]]) -> dict:
@@ -195,14 +245,7 @@ def displacement_choice(rows: dict[str, dict[str, dict]]) -> dict:
         ds: {m: float(np.mean([r[f"path_{m}_pct"] for r in trs.values()])) for m in METHODS}
         for ds, trs in rows.items()
     }
-    lodo = {}
-    for held in per:
-        others = [d for d in per if d != held]
-        if others:
-            best = min(METHODS, key=lambda m: np.mean([per[d][m] for d in others]))
-            lodo[held] = {"chosen_on_others": best, "score_on_held_out": per[held][best]}
-    worst = {m: max(per[d][m] for d in per) for m in METHODS}
-    return {"scores": per, "lodo": lodo, "worst": worst, "default": min(worst, key=worst.get)}
+    return _decide(per, list(METHODS))
 
 
 def main(argv=None) -> int:
@@ -210,7 +253,16 @@ def main(argv=None) -> int:
     ap.add_argument("--sim-walks", type=int, default=3)
     ap.add_argument("--sim-length-m", type=float, default=40.0)
     ap.add_argument("--out", type=Path, default=HERE / "results" / "bench_real_walks")
+    ap.add_argument(
+        "--markdown-only",
+        action="store_true",
+        help="rewrite the .md from the committed .json (no processing)",
+    )
     args = ap.parse_args(argv)
+    if args.markdown_only:
+        res = json.loads(args.out.with_suffix(".json").read_text())
+        args.out.with_suffix(".md").write_text(markdown(res))
+        return 0
     t_start = time.perf_counter()
     datasets = {"kiel": kiel_trials(), "sim": sim_trials(args.sim_walks, args.sim_length_m)}
     datasets = {k: v for k, v in datasets.items() if v}
@@ -283,7 +335,13 @@ def markdown(res: dict) -> str:
             )
     lines += [
         "",
-        "## Decisions (leave one dataset out; default = smallest worst-dataset score)",
+        "## Decisions",
+        "",
+        "Rule (`_decide`): real recordings judge (the best worst-case score over the real "
+        f"datasets `{', '.join(REAL)}`; options within {NEAR_TIE:g}x of it tie); the simulator "
+        "only breaks ties (lexicographic minimax over every dataset), never alone. Leave one "
+        "dataset out is shown beside: where it disagrees, the simulator would have picked "
+        "against the real walks.",
         "",
     ]
     for decision, d in res["decisions"].items():
@@ -295,6 +353,12 @@ def markdown(res: dict) -> str:
         lines.append("|---|" + "---|" * len(opts))
         for ds, sc in c["scores"].items():
             lines.append(f"| {ds} | " + " | ".join(_f(sc[o], 2) for o in opts) + " |")
+        if "real_worst" in c:
+            lines.append(
+                "| worst real dataset | "
+                + " | ".join(_f(c["real_worst"][o], 2) for o in opts)
+                + " |"
+            )
         lines.append("| worst dataset | " + " | ".join(_f(c["worst"][o], 2) for o in opts) + " |")
         for held, v in c["lodo"].items():
             lines.append(
