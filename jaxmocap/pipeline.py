@@ -289,6 +289,12 @@ def _canonical_mul_jit(q_a, q_b):
     return quat_canonical(quat_mul(q_a, q_b))
 
 
+@jax.jit
+def _normalized_mul_jit(q_a, q_b):
+    # jitted on the bucket-padded arrays: an eager product compiles anew per trial length
+    return quat_normalize(quat_mul(q_a, q_b))
+
+
 BUCKET_RATIO = 1.25
 """Ratio of consecutive length buckets (:func:`bucket_length`): padding costs at most 25 %."""
 BUCKET_MIN = 256
@@ -490,40 +496,45 @@ def _align_padded(
 def stride_heading_offsets(
     feet_m: np.ndarray,
     stance: np.ndarray,
-    forward_rad: float,
+    body_heading_rad: np.ndarray,
     warnings: list[str] | None = None,
-    strides: int = 3,
+    min_stride_m: float = 0.3,
 ) -> np.ndarray:
-    """Heading corrections ``(2,)`` (rad) that turn each foot's first strides to ``forward_rad``.
+    """Heading corrections ``(2,)`` (rad) that turn each foot's strides to the body's heading.
 
-    Each foot's stride direction is the horizontal displacement between the middle of its
-    second zero-velocity stance (the first after the standing one) and that of up to
-    ``strides`` stances later; the correction is ``forward_rad`` minus that direction
-    (wrapped). A foot with fewer than three stances or less than 0.5 m of progression gets 0.
+    For every stride of a foot (the horizontal displacement between the middles of two
+    consecutive zero-velocity stances, at least ``min_stride_m`` long) the offset is the
+    body's mean heading over that stride minus the stride's direction; the foot's correction
+    is the median over its strides (walking turns with the body, so curves and turns count
+    like straight strides; a sidestep is outvoted). A foot with no such stride gets 0.
 
     Args:
         feet_m: ``(T, 2, 3)`` foot trajectories (m, world) of two foot INS.
         stance: ``(T, 2)`` bool zero-velocity stance.
-        forward_rad: the body's walking direction (world heading, rad).
-        warnings: where a correction beyond 30° is reported (the walk may start with a turn).
+        body_heading_rad: ``(T,)`` the body's heading (world, rad), e.g. the pelvis segment's.
+        warnings: where a correction beyond 30° is reported.
     """
+    h = np.asarray(body_heading_rad, float)
     out = np.zeros(2)
     for i in range(2):
         st = np.asarray(stance[:, i], bool)
         edges = np.flatnonzero(np.diff(st.astype(np.int8)) != 0) + 1
         runs = [r for r in np.split(np.arange(st.size), edges) if r.size and st[r[0]]]
-        if len(runs) < 3:
-            continue
         mids = [int(r[r.size // 2]) for r in runs]
-        a, b = mids[1], mids[min(1 + strides, len(mids) - 1)]
-        d = np.asarray(feet_m[b, i, :2] - feet_m[a, i, :2], float)
-        if not np.isfinite(d).all() or np.hypot(*d) < 0.5:
+        offs = []
+        for a, b in zip(mids[:-1], mids[1:]):
+            d = np.asarray(feet_m[b, i, :2] - feet_m[a, i, :2], float)
+            if not np.isfinite(d).all() or np.hypot(*d) < min_stride_m:
+                continue
+            body = np.angle(np.mean(np.exp(1j * h[a : b + 1])))
+            offs.append(np.angle(np.exp(1j * (body - np.arctan2(d[1], d[0])))))
+        if not offs:
             continue
-        out[i] = np.angle(np.exp(1j * (forward_rad - np.arctan2(d[1], d[0]))))
+        out[i] = float(np.median(offs))
         if warnings is not None and abs(out[i]) > np.deg2rad(30.0):
             warnings.append(
-                f"foot {'lr'[i]}: its first strides head {np.rad2deg(out[i]):+.0f}° off the "
-                "walking direction; turned to it (does the walk start with a turn?)"
+                f"foot {'lr'[i]}: its strides head {np.rad2deg(-out[i]):+.0f}° off the body's "
+                "heading (from the pelvis); its INS was turned to the body's"
             )
     return out
 
@@ -825,12 +836,6 @@ def process(
             # no nominal mounting: the body's forward is the walking direction
             forward = _walking_heading(q_ws, acc, gyr, placements, n_stand, rate, warnings, apad)
         q_sg = _standing_alignment(q_ws, placements, nominal, n_stand, forward)
-        if forward is None and "pelvis" in placements:
-            # the shared heading the segments were given (from the nominal pelvis mounting)
-            k = placements.index("pelvis")
-            q_k = q_ws[:n_stand, k]
-            q_stand = np.asarray(quat_normalize(np.mean(q_k * np.sign(q_k[:, :1]), axis=0)))
-            forward = float(np.asarray(pelvis_heading(quat_mul(q_stand, q_sg[k]))))
     q_wg = pad.trim(_canonical_mul_jit(pad(q_ws), q_sg[None]))
     if config.tie_headings and placements == PLACEMENTS:
         from .orientation import tie_headings
@@ -908,13 +913,15 @@ def process(
         zupt_cfg = dataclasses.replace(
             config.fused, use_chain=False, use_attitude=False, use_mag_heading=False
         )
-        if forward is not None:
+        q_ws_zupt = q_ws_feet
+        if config.alignment == "standing":
             # with the standing alignment each foot's q_sensor_segment absorbs its
-            # magnetometer's heading error (the feet are near the floor's iron), so the foot
+            # magnetometer's heading error (the feet are nearest the floor's iron), so the foot
             # sensors' own headings disagree with the body's: each foot INS is turned so that
-            # its first strides go the way the pelvis walks. An INS is yaw-invariant (gravity,
-            # the level floor and the ZUPTs do not change under a turn about the vertical),
-            # so turning its start turns its whole trajectory, nothing else.
+            # its strides go the way the pelvis faces while they are taken. An INS is
+            # yaw-invariant (gravity, the level floor and the ZUPTs do not change under a turn
+            # about the vertical), so turning its start turns its trajectory, nothing else.
+            # (The fused method keeps the filter's foot attitudes: it measures them.)
             probe = _fused_jit(
                 *fargs,
                 config=zupt_cfg,
@@ -922,16 +929,20 @@ def process(
                 sensor_offset_m=off,
                 mag_feet=None,
             )
-            dpsi = stride_heading_offsets(pad.trim(probe.feet_m), zv, forward, warnings)
+            body = pad.trim(_heading_jit(pad(q_wg[:, placements.index("pelvis")])))
+            dpsi = stride_heading_offsets(pad.trim(probe.feet_m), zv, body, warnings)
             q_yaw = np.stack([np.cos(dpsi / 2), 0 * dpsi, 0 * dpsi, np.sin(dpsi / 2)], -1)
-            q_ws_feet = np.asarray(
+            q_ws_zupt = np.asarray(
                 quat_normalize(quat_mul(np.broadcast_to(q_yaw, q_ws_feet.shape), q_ws_feet))
             )
-        for name, fcfg in (("fused", fused_cfg), ("zupt", zupt_cfg)):
+        for name, fcfg, q_feet in (
+            ("fused", fused_cfg, q_ws_feet),
+            ("zupt", zupt_cfg, q_ws_zupt),
+        ):
             fu = _fused_jit(
                 *fargs,
                 config=fcfg,
-                q_world_sensor_feet=pad(q_ws_feet),
+                q_world_sensor_feet=pad(q_feet),
                 sensor_offset_m=off,
                 mag_feet=pad(mag_feet) if fcfg.use_mag_heading else None,
             )

@@ -54,7 +54,9 @@ def test_padded_alignment_equals_unpadded(walk, alignment, monkeypatch):
     padded = process(trial, cfg, bucket=True)
     assert calls == [False, True]  # the alignment ran, once unpadded and once padded
     _assert_results_equal(plain, padded, atol=1e-9)
-    assert not any("alignment" in w or "walking direction" in w for w in padded.warnings)
+    # the alignment itself found its axes (its own warnings are absent)
+    own = ("walking direction not found", "walking direction poorly", "functional alignment")
+    assert not any(w.startswith(own) for w in padded.warnings), padded.warnings
 
 
 def test_cohort_compiles_once_per_bucket(walk, tmp_path):
