@@ -932,9 +932,7 @@ def process(
             body = pad.trim(_heading_jit(pad(q_wg[:, placements.index("pelvis")])))
             dpsi = stride_heading_offsets(pad.trim(probe.feet_m), zv, body, warnings)
             q_yaw = np.stack([np.cos(dpsi / 2), 0 * dpsi, 0 * dpsi, np.sin(dpsi / 2)], -1)
-            q_ws_zupt = np.asarray(
-                quat_normalize(quat_mul(np.broadcast_to(q_yaw, q_ws_feet.shape), q_ws_feet))
-            )
+            q_ws_zupt = pad.trim(_normalized_mul_jit(q_yaw[None], pad(q_ws_feet)))
         for name, fcfg, q_feet in (
             ("fused", fused_cfg, q_ws_feet),
             ("zupt", zupt_cfg, q_ws_zupt),
