@@ -89,9 +89,9 @@ def test_fit_recovers_identified_combination(walk):
 
 
 def test_fit_on_true_route_moves_toward_truth(walk, fitted):
-    """The real setting: the known 15 m, height prior. fk's own bias on this walk (~+2 % at
-    the true lengths) limits what is reachable; the fitted thigh+shank is closer to the
-    truth than the height ratios (measured: see the assertion's bound)."""
+    """The real setting: the known 15 m, height prior. fk's own per-walk bias (about ±2 % at
+    the true lengths on simulated 15 m walks) limits what is reachable: the fitted
+    thigh+shank is closer to the truth than the height ratios, within 45 mm (of ~0.91 m)."""
     true = walk[3]
     cfg, prior, fit = fitted
     assert fit.result == optx.RESULTS.successful

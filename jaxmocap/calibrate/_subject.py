@@ -162,7 +162,8 @@ class CalibrationWalk(eqx.Module):
             discrete decision, :func:`jaxmocap.displacement.chain_support`).
         sensor_offset_m: ``(2, 3)`` foot sensor offsets (foot frame, m).
         valid: ``(T,)`` bool, the trial's own samples.
-        last: ``()`` int, index of the last valid sample.
+        first, last: ``()`` int, the samples between which the distance is measured (default
+            the trial's first and last).
         route_length_m: ``()`` the known straight-line length walked (m).
         rate_hz: sampling rate (Hz; static).
     """
@@ -175,6 +176,7 @@ class CalibrationWalk(eqx.Module):
     support: Float[Array, "*batch time 2"]
     sensor_offset_m: Float[Array, "*batch 2 3"]
     valid: Bool[Array, "*batch time"]
+    first: Int[Array, "*batch"]
     last: Int[Array, "*batch"]
     route_length_m: Float[Array, "*batch"]
     rate_hz: float = eqx.field(static=True)
@@ -186,7 +188,7 @@ class SubjectPrior(eqx.Module):
     Attributes:
         skeleton: base :class:`jaxmocap.Skeleton` (height-based lengths, or the sidecar's).
         mean: ``(3,)`` prior mean of :data:`PARAMETER_NAMES`.
-        sqrt_info: ``(3, 3)`` upper-triangular ``R`` with ``RᵀR`` the prior information
+        sqrt_info: ``(3, 3)`` lower-triangular ``R`` with ``RᵀR`` the prior information
             (inverse covariance): the prior residual is ``R (y − mean)``.
         covariance: ``(3, 3)`` the prior covariance.
     """
@@ -282,9 +284,8 @@ def subject_prior(
     cov = np.zeros((3, 3))
     cov[:2, :2] = cov_len
     cov[2, 2] = config.stance_sd() ** 2
-    # R with RᵀR = cov⁻¹: the transposed inverse of cov's lower Cholesky factor
-    chol = np.linalg.cholesky(cov)
-    sqrt_info = np.linalg.inv(chol)  # whitening: r = L⁻¹ (y − μ)
+    # R = L⁻¹ with L the lower Cholesky factor of cov: RᵀR = (L Lᵀ)⁻¹ = cov⁻¹ (whitening)
+    sqrt_info = np.linalg.inv(np.linalg.cholesky(cov))
     mean = np.array([1.0, 1.0, config.stance_default()])
     return SubjectPrior(
         skeleton=base,
@@ -311,6 +312,7 @@ def prepare_walk(
     *,
     result=None,
     pad_to: int | None = None,
+    window: tuple[int, int] | None = None,
 ) -> CalibrationWalk:
     """The pipeline's outputs of one calibration walk, for :func:`fit_subject`.
 
@@ -326,6 +328,8 @@ def prepare_walk(
         pad_to: pad at the end to this many samples (``≥ T``), e.g. the longest walk of a
             cohort, so that walks stack (the fit's scans are causal and the distance is read
             at the last valid sample; the stance statistic is masked).
+        window: ``(first, last)`` sample indices between which ``route_length_m`` was walked
+            (e.g. where a reference system saw the walker); default the whole trial.
 
     Raises:
         ValueError: not seven sensors, a non-positive length, ``pad_to < T``.
@@ -368,6 +372,10 @@ def prepare_walk(
     support = np.asarray(chain_support(sk, q_wg, zv, rate))
     offsets = trial.meta.get("sensor_offset_m") or {}
     off = np.array([offsets.get(f, [0.0, 0.0, 0.0]) for f in ("foot_l", "foot_r")], float)
+    q_ws_feet = _turn_feet_like_process(cfg, trial, sk, q_wg, q_ws_feet, acc, gyr, zv, dt, off)
+    a, b = (0, n - 1) if window is None else (int(window[0]), int(window[1]))
+    if not 0 <= a < b < n:
+        raise ValueError(f"prepare_walk: window needs 0 <= first < last < {n}, got {window}")
     m = n if pad_to is None else int(pad_to)
     if m < n:
         raise ValueError(f"prepare_walk: pad_to={pad_to} is shorter than the trial ({n})")
@@ -387,10 +395,54 @@ def prepare_walk(
         support=jnp.asarray(pad(support, 0.0)),
         sensor_offset_m=jnp.asarray(off),
         valid=jnp.asarray(np.arange(m) < n),
-        last=jnp.asarray(n - 1),
+        first=jnp.asarray(a),
+        last=jnp.asarray(b),
         route_length_m=jnp.asarray(length),
         rate_hz=rate,
     )
+
+
+def _turn_feet_like_process(cfg, trial, sk, q_wg, q_ws_feet, acc, gyr, zv, dt, off):
+    """The foot INS attitudes ``(T, 2, 4)`` as ``process`` starts them: with the standing
+    alignment each foot INS is turned so that its first strides go the body's way
+    (:func:`jaxmocap.pipeline.stride_heading_offsets`; the body's heading at standing is the
+    aligned pelvis'). Unchanged where ``process`` does not turn them."""
+    try:
+        from ..pipeline import stride_heading_offsets
+    except ImportError:  # pragma: no cover - a pipeline without the turn
+        return q_ws_feet
+    from .._conventions import PLACEMENTS
+    from ..displacement import pelvis_heading
+
+    alignment = cfg.alignment
+    if alignment == "auto":
+        has_mag = all(trial.sensors[p].mag is not None for p in PLACEMENTS)
+        alignment = "standing" if has_mag and cfg.use_mag else "functional"
+    if alignment != "standing":
+        return q_ws_feet
+    rate = float(trial.sampling_rate_hz)
+    n_stand = max(1, min(q_wg.shape[0], int(round(cfg.standing_s * rate))))
+    q_p = q_wg[:n_stand, 0]
+    q_p = np.mean(q_p * np.sign(q_p[:, :1]), axis=0)
+    forward = float(np.asarray(pelvis_heading(q_p / np.linalg.norm(q_p))))
+    zcfg = dataclasses.replace(
+        cfg.fused, use_chain=False, use_attitude=False, use_mag_heading=False
+    )
+    probe = fused_displacement(
+        sk,
+        q_wg,
+        acc,
+        gyr,
+        zv.astype(float),
+        dt,
+        config=zcfg,
+        q_world_sensor_feet=q_ws_feet,
+        sensor_offset_m=off,
+    )
+    dpsi = stride_heading_offsets(np.asarray(probe.feet_m), zv, forward)
+    q_yaw = np.stack([np.cos(dpsi / 2), 0 * dpsi, 0 * dpsi, np.sin(dpsi / 2)], -1)
+    q = np.asarray(quat_mul(np.broadcast_to(q_yaw, q_ws_feet.shape), q_ws_feet))
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
 def stack_walks(walks: Sequence[CalibrationWalk]) -> CalibrationWalk:
@@ -448,8 +500,8 @@ def _soft_stance(walk: CalibrationWalk, theta: Array, config: SubjectFitConfig) 
     return jax.vmap(one)(acc, gyr).T
 
 
-def _net(p: Array, last: Array) -> Array:
-    d = p[last, :2] - p[0, :2]
+def _net(p: Array, first: Array, last: Array) -> Array:
+    d = p[last, :2] - p[first, :2]
     # +tiny: finite gradient of the norm at a zero displacement (never reached by a walk)
     return jnp.sqrt(jnp.sum(d * d) + jnp.finfo(p.dtype).tiny)
 
@@ -460,13 +512,16 @@ def walk_distances(
     skeleton: Skeleton,
     config: SubjectFitConfig = SubjectFitConfig(),
 ) -> Float[Array, "2"]:
-    """Net horizontal pelvis displacement (m) of one walk by ``(fk, zupt)`` at ``params``.
+    """Net horizontal pelvis displacement (m) of one walk by ``(fk, zupt)`` at ``params``,
+    from sample ``walk.first`` to ``walk.last``.
 
     ``fk``: :func:`jaxmocap.displacement.fk_displacement` with the thigh and shank of
     ``skeleton`` scaled by ``params[:2]``, on the walk's fixed support foot. ``zupt``: the two
     foot INS of :func:`jaxmocap.displacement.fused_displacement` (no chain, no attitude: the
     pipeline's ``"zupt"`` method) with zero-velocity weights from the soft stance at
-    ``params[2]``. Differentiable in ``params``.
+    ``params[2]``, placed through the unscaled ``skeleton`` (its lengths move only the
+    pelvis' offset from the feet, the same at the standing start and end). Differentiable
+    in ``params``.
     """
     sk = _scaled_skeleton(skeleton, params[:2])
     fk = fk_displacement(sk, walk.q_world_segment, walk.support)
@@ -475,8 +530,11 @@ def walk_distances(
     zcfg = dataclasses.replace(
         FusedConfig(), use_chain=False, use_attitude=False, use_mag_heading=False
     )
+    # the zupt branch keeps the base skeleton: its lengths enter only the pelvis' offset from
+    # the feet, which cancels between the standing start and end to millimetres, and with it
+    # the distance residuals split into a lengths block (fk) and a threshold block (zupt)
     zu = fused_displacement(
-        sk,
+        skeleton,
         walk.q_world_segment,
         walk.acc_feet,
         walk.gyr_feet,
@@ -486,7 +544,8 @@ def walk_distances(
         q_world_sensor_feet=walk.q_world_sensor_feet,
         sensor_offset_m=walk.sensor_offset_m,
     )
-    return jnp.stack([_net(fk.pelvis_m, walk.last), _net(zu.pelvis_m, walk.last)])
+    net_fk = _net(fk.pelvis_m, walk.first, walk.last)
+    return jnp.stack([net_fk, _net(zu.pelvis_m, walk.first, walk.last)])
 
 
 def _data_residuals(params, walks, skeleton, config):
@@ -564,9 +623,20 @@ def _traced(config: SubjectFitConfig) -> SubjectFitConfig:
     """Python-number leaves as arrays, so that ``filter_jit`` traces them: another
     temperature or distance weight reuses the compiled fit."""
     return jax.tree_util.tree_map(
-        lambda x: jnp.asarray(x) if isinstance(x, float | int) and not isinstance(x, bool) else x,
+        lambda x: _strong(x) if isinstance(x, float | int) and not isinstance(x, bool) else x,
         config,
     )
+
+
+def _strong(x):
+    """``x`` as an array of its own dtype, never weakly typed: a Python float and a computed
+    float64 would otherwise be two compilation keys of the same fit."""
+    x = jnp.asarray(x)
+    return jnp.asarray(x, dtype=x.dtype)
+
+
+def _strong_arrays(tree):
+    return jax.tree_util.tree_map(lambda x: _strong(x) if eqx.is_array(x) else x, tree)
 
 
 def fit_subject(
@@ -589,7 +659,7 @@ def fit_subject(
         walks = stack_walks(list(walks))
     elif walks.dt.ndim == 1:
         walks = stack_walks([walks])
-    return _fit_one_jit(walks, prior, _traced(config))
+    return _fit_one_jit(_strong_arrays(walks), _strong_arrays(prior), _traced(config))
 
 
 @eqx.filter_jit
@@ -617,7 +687,7 @@ def fit_subjects(
         :class:`SubjectFit` with a leading subject axis; one subject that does not converge
         is reported in its ``result`` and does not stop the others.
     """
-    return _fit_many(walks, priors, _traced(config))
+    return _fit_many(_strong_arrays(walks), _strong_arrays(priors), _traced(config))
 
 
 def stance_config_values(fit_params: ArrayLike, config: SubjectFitConfig) -> dict[str, Any]:
@@ -667,7 +737,7 @@ class SubjectRecord:
             :func:`apply_subject` puts into the trial's ``subject.segment_lengths_m``.
         stance: ``{"detector": "adaptive", "threshold_frac": x}`` or ``{"detector": "shoe",
             "threshold": x}``.
-        estimates: per parameter ``{value, std_err, ci90, prior_mean, prior_sd,
+        estimates: per parameter ``{value, std_err, ci90, prior_mean, prior_sd, prior_z,
             identified}``, plus ``thigh_plus_shank_m`` (per side).
         identifiability: singular values and vectors of the whitened data Jacobian, the
             posterior correlation, and a sentence saying what the walks fixed.
@@ -692,7 +762,7 @@ class SubjectRecord:
         return skeleton_from_dict(self.segment_lengths_m, notes=[])
 
 
-def _identifiability_note(fit: SubjectFit) -> str:
+def _identifiability_note(fit: SubjectFit, prior_mean) -> str:
     names = PARAMETER_NAMES
     ident = [n for n, i in zip(names, np.asarray(fit.identified)) if i]
     if bool(np.asarray(fit.thigh_plus_shank_identified)):
@@ -714,7 +784,22 @@ def _identifiability_note(fit: SubjectFit) -> str:
     parts.append(f"best-determined combination: {terms} (singular value {sv[0]:.3g})")
     rho = float(np.asarray(fit.correlation)[0, 1])
     parts.append(f"posterior correlation thigh/shank {rho:+.2f}")
+    z = _prior_z(fit, prior_mean)
+    far = [f"{n} {v:+.1f}" for n, v in zip(names, z) if abs(v) > 3.0]
+    if far:
+        # seen on the real Kiel walks: the fk distance's pace-dependent bias (-3 % to -26 %)
+        # went into the legs (thigh+shank +16 %); such lengths are not anatomical
+        parts.append(
+            "WARNING: the walks pull " + ", ".join(far) + " prior sd from the prior: the "
+            "distance likely carries a bias the parameters absorb"
+        )
     return "; ".join(parts)
+
+
+def _prior_z(fit: SubjectFit, prior_mean) -> np.ndarray:
+    """``(estimate − prior mean) / prior sd`` per parameter."""
+    y = np.asarray(fit.params, float)
+    return (y - np.asarray(prior_mean, float)) / np.asarray(fit.prior_sd, float)
 
 
 def subject_record(
@@ -753,6 +838,7 @@ def subject_record(
             "ci90": [float(y[i] - _Z90 * se[i]), float(y[i] + _Z90 * se[i])],
             "prior_mean": float(mean[i]),
             "prior_sd": float(psd[i]),
+            "prior_z": float((y[i] - mean[i]) / psd[i]),
             "identified": bool(ident[i]),
         }
     ts = np.asarray(fit.thigh_plus_shank_m, float)
@@ -797,7 +883,7 @@ def subject_record(
             "singular_values": np.asarray(fit.singular_values, float).tolist(),
             "singular_vectors": np.asarray(fit.singular_vectors, float).tolist(),
             "correlation": np.asarray(fit.correlation, float).tolist(),
-            "note": _identifiability_note(fit),
+            "note": _identifiability_note(fit, mean),
         },
         fit={
             "solver": "optimistix.LevenbergMarquardt",
@@ -944,7 +1030,9 @@ def apply_subject(trial, config, record: SubjectRecord):
 
     The record's segment lengths replace the trial's ``subject.segment_lengths_m`` (its
     ``height_m`` is kept); the fitted stance threshold goes into the config's detector
-    (``config.adaptive.threshold_frac`` or ``config.shoe.threshold``).
+    (``config.adaptive.threshold_frac`` or ``config.shoe.threshold``), and the config's
+    ``stance`` becomes the record's detector (a threshold fitted for one detector means
+    nothing to another).
 
     Args:
         trial: :class:`jaxmocap.Trial`.
@@ -960,6 +1048,8 @@ def apply_subject(trial, config, record: SubjectRecord):
     subject["calibration_record"] = record.subject_id
     trial = trial.with_meta(subject=subject)
     st = record.stance
+    if config.stance != st["detector"]:  # the threshold means something to its detector only
+        config = dataclasses.replace(config, stance=st["detector"])
     if st["detector"] == "adaptive":
         v = jnp.asarray(float(st["threshold_frac"]))
         config = eqx.tree_at(lambda c: c.adaptive.threshold_frac, config, v)
