@@ -228,24 +228,32 @@ def test_cli_refuses_seven_sensor_options_on_a_foot_only_trial(tmp_path, capsys)
     assert not (tmp_path / "foot_results.csv").exists()
 
 
-def test_stride_heading_offsets_turn_each_foot_to_the_walking_direction():
+def test_stride_heading_offsets_turn_each_foot_to_the_body_heading():
     from jaxmocap.pipeline import stride_heading_offsets
 
-    t = np.arange(0, 10, 0.01)
+    rate = 100.0
+    t = np.arange(0, 20, 1 / rate)
     phase = (t / 1.1) % 1.0
     stance = np.stack([phase < 0.6, ((phase + 0.5) % 1.0) < 0.6], 1)
     stance[:150] = True  # standing
+    # the body walks a circle (r = 5 m at 1.2 m/s, starting at heading 5°); each foot's INS
+    # sees the same path turned by its own heading error (+25°, -10°)
+    s_path = np.maximum(t - 1.5, 0) * 1.2
+    body = np.deg2rad(5.0) + s_path / 5.0
     feet = np.zeros((t.size, 2, 3))
-    for i, head in enumerate(np.deg2rad([25.0, -10.0])):
-        prog = np.maximum(t - 1.5, 0) * 1.2  # 1.2 m/s along the foot's own heading
-        feet[:, i, 0] = prog * np.cos(head)
-        feet[:, i, 1] = prog * np.sin(head)
+    for i, err in enumerate(np.deg2rad([25.0, -10.0])):
+        x = 5.0 * np.sin(s_path / 5.0)
+        y = 5.0 * (1 - np.cos(s_path / 5.0))
+        c, s = np.cos(np.deg2rad(5.0) + err), np.sin(np.deg2rad(5.0) + err)
+        feet[:, i, 0] = c * x - s * y
+        feet[:, i, 1] = s * x + c * y
     warnings: list[str] = []
-    d = stride_heading_offsets(feet, stance, np.deg2rad(5.0), warnings)
-    np.testing.assert_allclose(np.rad2deg(d), [-20.0, 15.0], atol=1e-6)
+    d = stride_heading_offsets(feet, stance, body, warnings)
+    # per stride, the chord of the arc and the mean heading over it agree to rounding
+    np.testing.assert_allclose(np.rad2deg(d), [-25.0, 10.0], atol=0.2)
     assert not warnings
-    d = stride_heading_offsets(feet, stance, np.deg2rad(90.0), warnings)
-    assert len(warnings) == 2 and "walking direction" in warnings[0]
-    # too few stances or no progression: no correction
-    assert np.all(stride_heading_offsets(np.zeros_like(feet), stance, 1.0) == 0.0)
-    assert np.all(stride_heading_offsets(feet, np.ones_like(stance), 1.0) == 0.0)
+    d = stride_heading_offsets(feet, stance, body + np.pi / 2, warnings)
+    assert len(warnings) == 2 and "body's heading" in warnings[0]
+    # no stride long enough: no correction
+    assert np.all(stride_heading_offsets(np.zeros_like(feet), stance, body) == 0.0)
+    assert np.all(stride_heading_offsets(feet, np.ones_like(stance), body) == 0.0)
