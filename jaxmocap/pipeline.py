@@ -511,10 +511,13 @@ def stride_heading_offsets(
     Args:
         feet_m: ``(T, 2, 3)`` foot trajectories (m, world) of two foot INS.
         stance: ``(T, 2)`` bool zero-velocity stance.
-        body_heading_rad: ``(T,)`` the body's heading (world, rad), e.g. the pelvis segment's.
+        body_heading_rad: ``(T,)`` the body's heading (world, rad), e.g. the pelvis segment's,
+            or one heading for the whole walk.
         warnings: where a correction beyond 30° is reported.
     """
     h = np.asarray(body_heading_rad, float)
+    if h.ndim == 0:  # one heading for the whole walk (a straight walk's direction)
+        h = np.full(np.shape(feet_m)[0], float(h))
     out = np.zeros(2)
     for i in range(2):
         st = np.asarray(stance[:, i], bool)
