@@ -404,9 +404,9 @@ def prepare_walk(
 
 def _turn_feet_like_process(cfg, trial, sk, q_wg, q_ws_feet, acc, gyr, zv, dt, off):
     """The foot INS attitudes ``(T, 2, 4)`` as ``process`` starts them: with the standing
-    alignment each foot INS is turned so that its first strides go the body's way
-    (:func:`jaxmocap.pipeline.stride_heading_offsets`; the body's heading at standing is the
-    aligned pelvis'). Unchanged where ``process`` does not turn them."""
+    alignment each foot INS is turned so that its strides go the way the pelvis faces
+    (:func:`jaxmocap.pipeline.stride_heading_offsets`). Unchanged where ``process`` does not
+    turn them."""
     try:
         from ..pipeline import stride_heading_offsets
     except ImportError:  # pragma: no cover - a pipeline without the turn
@@ -420,11 +420,7 @@ def _turn_feet_like_process(cfg, trial, sk, q_wg, q_ws_feet, acc, gyr, zv, dt, o
         alignment = "standing" if has_mag and cfg.use_mag else "functional"
     if alignment != "standing":
         return q_ws_feet
-    rate = float(trial.sampling_rate_hz)
-    n_stand = max(1, min(q_wg.shape[0], int(round(cfg.standing_s * rate))))
-    q_p = q_wg[:n_stand, 0]
-    q_p = np.mean(q_p * np.sign(q_p[:, :1]), axis=0)
-    forward = float(np.asarray(pelvis_heading(q_p / np.linalg.norm(q_p))))
+    body = np.asarray(pelvis_heading(q_wg[:, 0]))  # (T,) the pelvis' heading, as process
     zcfg = dataclasses.replace(
         cfg.fused, use_chain=False, use_attitude=False, use_mag_heading=False
     )
@@ -439,7 +435,7 @@ def _turn_feet_like_process(cfg, trial, sk, q_wg, q_ws_feet, acc, gyr, zv, dt, o
         q_world_sensor_feet=q_ws_feet,
         sensor_offset_m=off,
     )
-    dpsi = stride_heading_offsets(np.asarray(probe.feet_m), zv, forward)
+    dpsi = stride_heading_offsets(np.asarray(probe.feet_m), zv, body)
     q_yaw = np.stack([np.cos(dpsi / 2), 0 * dpsi, 0 * dpsi, np.sin(dpsi / 2)], -1)
     q = np.asarray(quat_mul(np.broadcast_to(q_yaw, q_ws_feet.shape), q_ws_feet))
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
