@@ -116,7 +116,11 @@ def test_round_trip_exact(tmp_path, fmt, with_mag, with_refs):
     path = write_trial(trial, tmp_path / f"trial.{fmt}")
     assert (tmp_path / "trial.json").exists()
     back, report = read_trial_with_report(path)
-    assert report.warnings == ()
+    # the sidecar gives the thigh only: the reader says which lengths it completed (the
+    # sidecar itself is kept as written), and nothing else
+    kinds = [w.kind for w in report.warnings]
+    assert kinds == ["segment_lengths"], report.warnings
+    assert "filled from anthropometric ratios" in report.warnings[0].message
     assert report.ok and report.n_rows == report.n_samples == trial.n_samples
     assert_trials_equal(trial, back)
 

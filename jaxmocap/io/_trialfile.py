@@ -154,8 +154,9 @@ class TrialReport:
 
     @property
     def ok(self) -> bool:
-        """``True`` when nothing but requested actions (resampling, filling) was reported."""
-        return all(w.kind in ("resampled", "filled") for w in self.warnings)
+        """``True`` when nothing but requested actions (resampling, filling) and the documented
+        completion of partial segment lengths from anthropometric ratios was reported."""
+        return all(w.kind in ("resampled", "filled", "segment_lengths") for w in self.warnings)
 
     def of_kind(self, kind: str) -> tuple[TrialIssue, ...]:
         return tuple(w for w in self.warnings if w.kind == kind)
