@@ -16,7 +16,6 @@ outputs; the offline smoother is not causal and is left to ``process``.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
@@ -107,23 +106,12 @@ def _trial_arrays(
     """What :func:`jaxmocap.pipeline.process` gives its orientation filter for ``trial``:
     ``(ocfg, acc (T, P, 3), gyr (T, P, 3), mag (T, P, 3) | None, dt (T,))``."""
     from ._conventions import PLACEMENTS
-    from .pipeline import _orientation_config
+    from .pipeline import orientation_inputs
 
     placements = tuple(p for p in PLACEMENTS if p in trial.sensors)
     t = np.asarray(trial.time_s, dtype=float)
-    rate = trial.sampling_rate_hz
-    dt = np.diff(t, prepend=t[0] - 1.0 / rate)
-    acc = np.stack([np.asarray(trial.sensors[p].acc) for p in placements], axis=1)
-    gyr = np.stack([np.asarray(trial.sensors[p].gyr) for p in placements], axis=1)
-    has_mag = all(trial.sensors[p].mag is not None for p in placements)
-    ocfg = _orientation_config(config, len(placements))
-    if getattr(ocfg, "use_mag", False) and not has_mag:
-        ocfg = dataclasses.replace(ocfg, use_mag=False)
-    mag = (
-        np.stack([np.asarray(trial.sensors[p].mag) for p in placements], axis=1)
-        if getattr(ocfg, "use_mag", False)
-        else None
-    )
+    dt = np.diff(t, prepend=t[0] - 1.0 / trial.sampling_rate_hz)
+    ocfg, acc, gyr, mag = orientation_inputs(trial, config, placements)
     return ocfg, acc, gyr, mag, dt
 
 

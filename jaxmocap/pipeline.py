@@ -371,6 +371,37 @@ def _orientation_config(config: ProcessConfig, n_placements: int) -> Any:
     return o
 
 
+def orientation_inputs(
+    trial: Trial,
+    config: ProcessConfig,
+    placements: tuple[str, ...],
+    warnings: list[str] | None = None,
+) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray | None]:
+    """What the orientation stage of :func:`process` runs on: ``(ocfg, acc (T, P, 3) m/s²,
+    gyr (T, P, 3) rad/s, mag (T, P, 3) | None)`` for ``placements`` (sensor frames).
+
+    The magnetometer is used where the config asks for it and every sensor has one (else the
+    config is made 6-axis, with a note in ``warnings``). The cohort runner's batched call
+    (:func:`jaxmocap._bucket.bucket_orientations`) takes the same inputs from here.
+    """
+    acc = np.stack([np.asarray(trial.sensors[p].acc) for p in placements], axis=1)
+    gyr = np.stack([np.asarray(trial.sensors[p].gyr) for p in placements], axis=1)
+    has_mag = all(trial.sensors[p].mag is not None for p in placements)
+    ocfg = _orientation_config(config, len(placements))
+    if getattr(ocfg, "use_mag", False) and not has_mag:
+        ocfg = dataclasses.replace(ocfg, use_mag=False)
+        if warnings is not None:
+            warnings.append(
+                "not every sensor has a magnetometer: 6-axis orientation (heading drifts)"
+            )
+    mag = (
+        np.stack([np.asarray(trial.sensors[p].mag) for p in placements], axis=1)
+        if getattr(ocfg, "use_mag", False)
+        else None
+    )
+    return ocfg, acc, gyr, mag
+
+
 def _orient_trial(ocfg, acc, gyr, mag, dt, warnings: list[str]) -> np.ndarray:
     """``q_world_sensor`` ``(T, P, 4)`` from ``(T, P, 3)`` samples (``dt`` ``(T,)`` s).
 
@@ -728,18 +759,7 @@ def process(
                 raise ValueError(f"{p}_{k}: non-finite value at sample {int(np.argmax(bad))}")
 
     # --- orientation: one batched filter run over all sensors (batch inside the scan carry)
-    acc = np.stack([np.asarray(trial.sensors[p].acc) for p in placements], axis=1)
-    gyr = np.stack([np.asarray(trial.sensors[p].gyr) for p in placements], axis=1)
-    has_mag = all(trial.sensors[p].mag is not None for p in placements)
-    ocfg = _orientation_config(config, len(placements))
-    if getattr(ocfg, "use_mag", False) and not has_mag:
-        ocfg = dataclasses.replace(ocfg, use_mag=False)
-        warnings.append("not every sensor has a magnetometer: 6-axis orientation (heading drifts)")
-    mag = (
-        np.stack([np.asarray(trial.sensors[p].mag) for p in placements], axis=1)
-        if getattr(ocfg, "use_mag", False)
-        else None
-    )
+    ocfg, acc, gyr, mag = orientation_inputs(trial, config, placements, warnings)
     if _q_world_sensor is not None:  # the cohort runner's batched call over the bucket
         q_ws = np.asarray(_q_world_sensor)
         if q_ws.shape != (t.size, len(placements), 4):
@@ -1123,32 +1143,28 @@ def summary(t, contact, pelvis, feet, warnings, zv=None, sides=("l", "r")) -> di
                 fs = foot_strides(feet[:, i], st, t)
                 out[f"foot_{s}_distance_m"] = float(np.sum(fs.length_m))
                 out[f"foot_{s}_final_position_m"] = [float(x) for x in feet[-1, i] - feet[0, i]]
-    if contact is not None and len(sides) == 1:
-        c = contact[:, "lr".index(sides[0])]
-        g = _gait.summarize(c, c, t)
-        out.update(
-            {
-                f"strides_{sides[0]}": g.n_strides_l,
-                "cadence_steps_min": _finite(g.cadence_steps_min),
-                "stride_time_s": _finite(g.stride_time_s),
-                "stance_fraction": _finite(g.stance_fraction),
-                "stance_to_swing": g.stance_to_swing,
-            }
+    if contact is not None and sides:
+        one = len(sides) == 1
+        # one foot: its own strides twice (no double support without the other foot)
+        c_l, c_r = (
+            (contact[:, "lr".index(sides[0])],) * 2 if one else (contact[:, 0], contact[:, 1])
         )
-        out["stride_lengths_m"] = _stride_lengths(feet, zv if zv is not None else contact, t)
-    elif contact is not None and sides:
-        g = _gait.summarize(contact[:, 0], contact[:, 1], t)
-        out.update(
-            {
+        g = _gait.summarize(c_l, c_r, t)
+        strides = (
+            {f"strides_{sides[0]}": g.n_strides_l}
+            if one
+            else {
                 "strides_l": g.n_strides_l,
                 "strides_r": g.n_strides_r,
-                "cadence_steps_min": _finite(g.cadence_steps_min),
-                "stride_time_s": _finite(g.stride_time_s),
-                "stance_fraction": _finite(g.stance_fraction),
-                "double_support_fraction": _finite(g.double_support_fraction),
-                "stance_to_swing": g.stance_to_swing,
             }
         )
+        out.update(strides)
+        out["cadence_steps_min"] = _finite(g.cadence_steps_min)
+        out["stride_time_s"] = _finite(g.stride_time_s)
+        out["stance_fraction"] = _finite(g.stance_fraction)
+        if not one:
+            out["double_support_fraction"] = _finite(g.double_support_fraction)
+        out["stance_to_swing"] = g.stance_to_swing
         out["stride_lengths_m"] = _stride_lengths(feet, zv if zv is not None else contact, t)
     if contact is not None and sides:
         # the spatiotemporal outcomes of gait labs, defined in jaxmocap.gait._outcomes

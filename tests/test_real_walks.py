@@ -144,15 +144,9 @@ def kiel_fast():
 
 def test_kiel_reader(kiel_fast):
     tr = kiel_fast
-    assert set(tr.sensors) == {
-        "pelvis",
-        "thigh_l",
-        "shank_l",
-        "foot_l",
-        "thigh_r",
-        "shank_r",
-        "foot_r",
-    }
+    from jaxmocap._conventions import PLACEMENTS
+
+    assert set(tr.sensors) == set(PLACEMENTS)
     assert tr.sampling_rate_hz == pytest.approx(200.0)
     acc = np.asarray(tr.sensors["shank_l"].acc)
     assert np.linalg.norm(acc[:100], axis=1).mean() == pytest.approx(9.8, abs=0.3)
