@@ -152,6 +152,30 @@ def test_journal_blocks_survive_torn_tail_and_damage(tmp_path):
     (tmp_path / "x.journal").write_bytes(b"hello")
     with pytest.raises(ValueError, match="not a jaxmocap journal"):
         read_journal(tmp_path / "x.journal")
+    (tmp_path / "empty.journal").write_bytes(b"")
+    with pytest.raises(ValueError, match="empty journal.*no sensor data"):
+        read_journal(tmp_path / "empty.journal")
+
+
+def test_journal_appears_with_its_whole_header(tmp_path, monkeypatch):
+    """A reader polling for the journal never finds it without its header (the race CI met)."""
+    import os
+
+    seen = []
+    real_link = os.link
+
+    def spy_link(src, dst, *a, **k):
+        seen.append(Path(dst).exists())  # the journal must not exist before the link
+        real_link(src, dst, *a, **k)
+        seen.append(read_journal(dst)[0]["rate"])
+
+    monkeypatch.setattr(os, "link", spy_link)
+    j = Journal.create(tmp_path / "b.journal", {"rate": 100})
+    j.append(b"abc")
+    j.close()
+    assert seen == [False, 100]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.journal"]  # no temporary left
+    assert read_journal(tmp_path / "b.journal")[1] == b"abc"
 
 
 def test_flush_policy_exactly(tmp_path):

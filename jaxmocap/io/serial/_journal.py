@@ -62,12 +62,35 @@ class Journal:
         """
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND, 0o644)
+        if path.exists():
+            raise FileExistsError(f"{path}: a journal exists (recover it first)")
         text = json.dumps({"format": JOURNAL_FORMAT, **header}, sort_keys=True).encode()
-        _write_all(
-            fd, _MAGIC + struct.pack("<I", len(text)) + text + struct.pack("<I", zlib.crc32(text))
-        )
-        os.fsync(fd)
+        # The header goes to a private file first, which is then linked into place: a reader
+        # (or a recovery after a kill) never sees a journal without its whole header.
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.new")
+        tfd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+        try:
+            _write_all(
+                tfd,
+                _MAGIC + struct.pack("<I", len(text)) + text + struct.pack("<I", zlib.crc32(text)),
+            )
+            os.fsync(tfd)
+        finally:
+            os.close(tfd)
+        try:
+            os.link(tmp, path)  # atomic, and refuses an existing journal
+        except FileExistsError:
+            raise FileExistsError(f"{path}: a journal exists (recover it first)") from None
+        except OSError:  # a file system without hard links: exclusive create, then the header
+            fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND, 0o644)
+            try:
+                _write_all(fd, tmp.read_bytes())
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+        finally:
+            tmp.unlink(missing_ok=True)
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND)
         try:  # make the new directory entry durable too
             dfd = os.open(path.parent, os.O_RDONLY)
             try:
@@ -107,6 +130,11 @@ def read_journal(path: str | Path) -> tuple[dict[str, Any], bytes, dict[str, Any
     """
     path = Path(path)
     raw = path.read_bytes()
+    if not raw:
+        raise ValueError(
+            f"{path}: empty journal (its recorder stopped before the header was written; "
+            "it holds no sensor data)"
+        )
     if raw[:8] != _MAGIC:
         raise ValueError(f"{path}: not a jaxmocap journal (bad magic {raw[:8]!r})")
     if len(raw) < 12:
