@@ -196,6 +196,91 @@ def _mag_heading(q: Array, m: Array, norm_ref: Array, dip_ref: Array, config: Fu
     return innov, jnp.exp(-0.5 * (k_n**2 + k_d**2))
 
 
+def _scan_feet(config: FusedConfig, n_feet: int, xs, per_foot, dtype):
+    """The Kalman scan over ``n_feet`` foot INS in one error state (``n_feet * 15``).
+
+    ``xs``: ``(acc, gyr, w, s, q_sf, mag, dt)``, time first, feet second (``n_feet`` of them;
+    ``s`` is not used without the chain); ``per_foot``: ``(p0 (n, 3), q0 (n, 4), mag norm
+    (n,), mag dip (n,), mag heading offset (n,))``. Returns ``(feet, std, bias)``, each
+    ``(T, n_feet, 3)``."""
+    zc = config.zupt
+    p0, q0, mag_norm, mag_dip, offset = per_foot
+    P1 = initial_covariance(zc, dtype)
+    n = n_feet * N_ERR
+    P0 = jax.scipy.linalg.block_diag(*([P1] * n_feet))
+    z3 = jnp.zeros((n_feet, 3), dtype)
+    eye3 = jnp.eye(3, dtype=dtype)
+
+    def sel(i: int, k: int) -> Array:
+        """(3, n) selector of block k (0 p, 1 v, 2 θ, 3 b_a) of foot i."""
+        return jnp.zeros((3, n), dtype).at[:, N_ERR * i + 3 * k : N_ERR * i + 3 * k + 3].set(eye3)
+
+    H_v = [sel(i, 1) for i in range(n_feet)]
+    H_th = [sel(i, 2) for i in range(n_feet)]
+    H_z = [sel(i, 0)[2:3] for i in range(n_feet)]
+    H_chain = sel(1, 0) - sel(0, 0) if n_feet == 2 else None
+    prop = jax.vmap(propagate, in_axes=(None, 0, 0, 0, 0, 0, 0, 0, None))
+
+    def step(carry, x):
+        pos, vel, qn, ba, bg, P = carry
+        a_t, g_t, w_t, s_t, qm_t, m_t, dt_t = x
+        pos, vel, qn, F2, Q2 = prop(zc, pos, vel, qn, ba, bg, a_t, g_t, dt_t)
+        F = jax.scipy.linalg.block_diag(*[F2[i] for i in range(n_feet)])
+        Q = jax.scipy.linalg.block_diag(*[Q2[i] for i in range(n_feet)])
+        P = F @ P @ F.T + Q
+        dx = jnp.zeros(n, dtype)
+        for i in range(n_feet):
+            act, r = soft_noise(zc.sigma_zupt, w_t[i], dtype)
+            dx, P = kalman_update(P, dx, H_v[i], -vel[i], eye3 * r, act)
+            if zc.level_floor:
+                act_f, rf = soft_noise(zc.sigma_floor, w_t[i], dtype)
+                dx, P = kalman_update(
+                    P, dx, H_z[i], (p0[i, 2] - pos[i, 2])[None], rf[None, None], act_f
+                )
+        if config.use_attitude:
+            tau = jnp.asarray(config.attitude_correlation_s, dtype)
+            r_att = jnp.asarray(config.sigma_attitude_rad, dtype) ** 2 * tau / dt_t
+            for i in range(n_feet):
+                dx, P = kalman_update(
+                    P, dx, H_th[i], _att_innovation(qm_t[i], qn[i]), eye3 * r_att, True
+                )
+        if config.use_mag_heading:
+            tau = jnp.asarray(config.mag_heading_correlation_s, dtype)
+            r_m = jnp.asarray(config.sigma_mag_heading_rad, dtype) ** 2 * tau / dt_t
+            for i in range(n_feet):
+                # the nominal attitude with the corrections so far (tilt from this sample's ZUPT)
+                q_i = quat_mul(quat_exp(dx[N_ERR * i + 6 : N_ERR * i + 9]), qn[i])
+                innov, gate = _mag_heading(q_i, m_t[i], mag_norm[i], mag_dip[i], config)
+                innov = jnp.arctan2(jnp.sin(innov - offset[i]), jnp.cos(innov - offset[i]))
+                if config.mag_heading_stance_only:
+                    gate = gate * w_t[i]
+                c_in = jnp.asarray(config.mag_gate_innovation_rad, dtype)
+                c_safe = jnp.where(c_in > 0, c_in, 1.0)
+                gate = jnp.where(c_in > 0, gate / (1.0 + (innov / c_safe) ** 2), gate)
+                act, r = soft_noise(1.0, gate, dtype)
+                dx, P = kalman_update(
+                    P, dx, H_th[i][2:3], innov[None] + H_th[i][2:3] @ dx, (r_m * r)[None, None], act
+                )
+        if H_chain is not None:
+            tau = jnp.asarray(config.chain_correlation_s, dtype)
+            r_ch = jnp.asarray(config.sigma_chain_m, dtype) ** 2 * tau / dt_t
+            innov = (s_t[1] - s_t[0]) - (pos[1] - pos[0])
+            dx, P = kalman_update(P, dx, H_chain, innov, eye3 * r_ch, True)
+        new = [
+            inject(pos[i], vel[i], qn[i], ba[i], bg[i], dx[N_ERR * i : N_ERR * (i + 1)])
+            for i in range(n_feet)
+        ]
+        pos, vel, qn, ba, bg = (jnp.stack([nw[k] for nw in new]) for k in range(5))
+        P = 0.5 * (P + P.T)
+        d = jnp.diagonal(P)
+        var = jnp.stack([d[N_ERR * i : N_ERR * i + 3] for i in range(n_feet)])
+        return (pos, vel, qn, ba, bg, P), (pos, jnp.sqrt(jnp.maximum(var, 0.0)), ba)
+
+    carry0 = (p0, z3, q0, z3, z3, P0)
+    _, out = jax.lax.scan(step, carry0, xs)
+    return out
+
+
 def fused_displacement(
     skeleton: Skeleton,
     q_world_segment: ArrayLike,
@@ -264,7 +349,6 @@ def fused_displacement(
                 f"{q_sf.shape}"
             )
     dt = jnp.broadcast_to(jnp.asarray(dt, dtype), (t,))
-    zc = config.zupt
     if config.use_mag_heading:
         if mag_feet is None:
             raise ValueError("fused_displacement: config.use_mag_heading needs mag_feet (T, 2, 3)")
@@ -305,79 +389,20 @@ def fused_displacement(
     floor = jnp.asarray(floor_z_m, dtype)
     pelvis0 = jnp.stack([start[0], start[1], floor - lowest])
     p0 = pelvis0[None, :] + s[0]  # (2, 3)
-    P1 = initial_covariance(zc, dtype)
-    zero12 = jnp.zeros((N_ERR, N_ERR), dtype)
-    P0 = jnp.block([[P1, zero12], [zero12, P1]])
-    z23 = jnp.zeros((2, 3), dtype)
-    eye3 = jnp.eye(3, dtype=dtype)
-    n = 2 * N_ERR
+    xs = (acc, gyr, w, s, q_sf, mag, dt)
+    per_foot = (p0, q_sf[0], mag_ref[0], mag_ref[1], offset)
+    if config.use_chain:  # the chain ties the feet: one filter of both (30 error states)
+        feet, std, bias = _scan_feet(config, 2, xs, per_foot, dtype)
+    else:
+        # without the chain every measurement is one foot's, P stays block-diagonal: two
+        # 15-state filters (vmapped) give the 30-state one's result at an eighth of the
+        # covariance arithmetic (the cost of every method built on the foot INS alone)
+        def one(xi, pf):
+            xi = (*(x[:, None] for x in xi[:-1]), xi[-1])  # this foot as a filter of one
+            return _scan_feet(config, 1, xi, tuple(v[None] for v in pf), dtype)
 
-    def sel(i: int, k: int) -> Array:
-        """(3, 24) selector of block k (0 p, 1 v, 2 θ, 3 b_a) of foot i."""
-        return jnp.zeros((3, n), dtype).at[:, N_ERR * i + 3 * k : N_ERR * i + 3 * k + 3].set(eye3)
-
-    H_v = (sel(0, 1), sel(1, 1))
-    H_th = (sel(0, 2), sel(1, 2))
-    H_chain = sel(1, 0) - sel(0, 0)
-    H_z = (sel(0, 0)[2:3], sel(1, 0)[2:3])
-    prop = jax.vmap(propagate, in_axes=(None, 0, 0, 0, 0, 0, 0, 0, None))
-
-    def step(carry, x):
-        pos, vel, qn, ba, bg, P = carry
-        a_t, g_t, w_t, s_t, qm_t, m_t, dt_t = x
-        pos, vel, qn, F2, Q2 = prop(zc, pos, vel, qn, ba, bg, a_t, g_t, dt_t)
-        F = jax.scipy.linalg.block_diag(F2[0], F2[1])
-        Q = jax.scipy.linalg.block_diag(Q2[0], Q2[1])
-        P = F @ P @ F.T + Q
-        dx = jnp.zeros(n, dtype)
-        for i in range(2):
-            act, r = soft_noise(zc.sigma_zupt, w_t[i], dtype)
-            dx, P = kalman_update(P, dx, H_v[i], -vel[i], eye3 * r, act)
-            if zc.level_floor:
-                act_f, rf = soft_noise(zc.sigma_floor, w_t[i], dtype)
-                dx, P = kalman_update(
-                    P, dx, H_z[i], (p0[i, 2] - pos[i, 2])[None], rf[None, None], act_f
-                )
-        if config.use_attitude:
-            tau = jnp.asarray(config.attitude_correlation_s, dtype)
-            r_att = jnp.asarray(config.sigma_attitude_rad, dtype) ** 2 * tau / dt_t
-            for i in range(2):
-                dx, P = kalman_update(
-                    P, dx, H_th[i], _att_innovation(qm_t[i], qn[i]), eye3 * r_att, True
-                )
-        if config.use_mag_heading:
-            tau = jnp.asarray(config.mag_heading_correlation_s, dtype)
-            r_m = jnp.asarray(config.sigma_mag_heading_rad, dtype) ** 2 * tau / dt_t
-            for i in range(2):
-                # the nominal attitude with the corrections so far (tilt from this sample's ZUPT)
-                q_i = quat_mul(quat_exp(dx[N_ERR * i + 6 : N_ERR * i + 9]), qn[i])
-                innov, gate = _mag_heading(q_i, m_t[i], mag_ref[0][i], mag_ref[1][i], config)
-                innov = jnp.arctan2(jnp.sin(innov - offset[i]), jnp.cos(innov - offset[i]))
-                if config.mag_heading_stance_only:
-                    gate = gate * w_t[i]
-                c_in = jnp.asarray(config.mag_gate_innovation_rad, dtype)
-                c_safe = jnp.where(c_in > 0, c_in, 1.0)
-                gate = jnp.where(c_in > 0, gate / (1.0 + (innov / c_safe) ** 2), gate)
-                act, r = soft_noise(1.0, gate, dtype)
-                dx, P = kalman_update(
-                    P, dx, H_th[i][2:3], innov[None] + H_th[i][2:3] @ dx, (r_m * r)[None, None], act
-                )
-        if config.use_chain:
-            tau = jnp.asarray(config.chain_correlation_s, dtype)
-            r_ch = jnp.asarray(config.sigma_chain_m, dtype) ** 2 * tau / dt_t
-            innov = (s_t[1] - s_t[0]) - (pos[1] - pos[0])
-            dx, P = kalman_update(P, dx, H_chain, innov, eye3 * r_ch, True)
-        new = [
-            inject(pos[i], vel[i], qn[i], ba[i], bg[i], dx[N_ERR * i : N_ERR * (i + 1)])
-            for i in (0, 1)
-        ]
-        pos, vel, qn, ba, bg = (jnp.stack([new[0][k], new[1][k]]) for k in range(5))
-        P = 0.5 * (P + P.T)
-        var = jnp.stack([jnp.diagonal(P)[0:3], jnp.diagonal(P)[N_ERR : N_ERR + 3]])
-        return (pos, vel, qn, ba, bg, P), (pos, jnp.sqrt(jnp.maximum(var, 0.0)), ba)
-
-    carry0 = (p0, z23, q_sf[0], z23, z23, P0)
-    _, (feet, std, bias) = jax.lax.scan(step, carry0, (acc, gyr, w, s, q_sf, mag, dt))
+        feet, std, bias = jax.vmap(one, in_axes=((1,) * 6 + (None,), 0), out_axes=1)(xs, per_foot)
+        feet, std, bias = (x[:, :, 0] for x in (feet, std, bias))
     # pelvis from each foot, inverse-variance weighted on the horizontal position variance
     var_h = std[..., 0] ** 2 + std[..., 1] ** 2 + jnp.asarray(1e-8, dtype)  # (T, 2)
     wt = (1.0 / var_h) / jnp.sum(1.0 / var_h, axis=1, keepdims=True)
