@@ -1219,8 +1219,9 @@ def write_results(result: Result, out: str | Path, *, plots: bool = True) -> dic
     Args:
         result: from :func:`process`.
         out: output path; its suffix picks the table format (``.csv`` default, ``.parquet``).
-        plots: also write ``<stem>_trajectory.png`` and ``<stem>_phases.png`` (needs
-            matplotlib, the ``plot`` extra; skipped with a warning if missing).
+        plots: also write ``<stem>_trajectory.png``, ``<stem>_phases.png`` and, with joint
+            angles, ``<stem>_gait_cycles.png`` (needs matplotlib, the ``plot`` extra; skipped
+            with a warning if missing).
 
     Returns:
         ``{"table": path, "summary": path, ...}``.
@@ -1247,7 +1248,7 @@ def write_results(result: Result, out: str | Path, *, plots: bool = True) -> dic
     paths["summary"] = js
     if plots:
         try:
-            from ._plots import plot_phases, plot_trajectory
+            from ._plots import plot_gait_cycles, plot_phases, plot_trajectory
         except ImportError:  # pragma: no cover - matplotlib missing
             result.summary.setdefault("warnings", []).append("matplotlib missing: no plots")
         else:
@@ -1256,4 +1257,7 @@ def write_results(result: Result, out: str | Path, *, plots: bool = True) -> dic
             )
             if result.contact is not None:
                 paths["phases_png"] = plot_phases(result, out.with_name(out.stem + "_phases.png"))
+            if result.joint_angles_deg is not None and result.contact is not None:
+                gc = out.with_name(out.stem + "_gait_cycles.png")
+                paths["gait_cycles_png"] = plot_gait_cycles(result, gc)
     return paths

@@ -14,8 +14,9 @@ from jaxmocap.cli import main
 from jaxmocap.io import write_trial
 
 
-def _excerpt(trial: Trial, seconds: float) -> Trial:
-    """The first ``seconds`` of a trial (sensors, masks, meta; references dropped)."""
+def _excerpt(trial: Trial, seconds: float, *, keep_reference: bool = False) -> Trial:
+    """The first ``seconds`` of a trial (sensors, masks, meta; references dropped unless
+    ``keep_reference``: then its per-sample ones are cut alike)."""
     t = np.asarray(trial.time_s)
     n = int(np.searchsorted(t, t[0] + seconds))
     sensors = {
@@ -26,7 +27,14 @@ def _excerpt(trial: Trial, seconds: float) -> Trial:
         for p, s in trial.sensors.items()
     }
     mask = {p: np.asarray(m)[:n] for p, m in trial.mask.items()}
-    return Trial.from_arrays(t[:n], sensors, mask=mask, meta=dict(trial.meta))
+    reference = None
+    if keep_reference:
+        reference = {
+            k: np.asarray(v)[:n]
+            for k, v in trial.reference.items()
+            if np.ndim(v) >= 1 and np.shape(v)[0] == t.size
+        }
+    return Trial.from_arrays(t[:n], sensors, mask=mask, reference=reference, meta=dict(trial.meta))
 
 
 def _process(tmp_path, trial: Trial, capsys) -> dict:

@@ -257,6 +257,12 @@ def _run_single(args: argparse.Namespace, cfg) -> int:
         summary["warnings"] = reader_warnings + list(summary.get("warnings", []))
         result = dataclasses.replace(result, summary=summary, warnings=tuple(summary["warnings"]))
     paths = write_results_safe(result, out, inputs=inputs, plots=not args.no_plots)
+    if "trajectory_png" in paths:  # redrawn with the trial's reference paths, if it has any
+        from .._plots import plot_trajectory, trajectory_references
+
+        refs = trajectory_references(result, trial.reference)
+        if refs:
+            plot_trajectory(result, paths["trajectory_png"], references=refs)
     if args.mot or args.c3d:
         from .._exports import write_exchange_files
 
