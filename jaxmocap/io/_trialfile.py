@@ -259,7 +259,9 @@ def _parse_schema(names: list[str], file: str, strict: bool) -> _Schema:
                 raise TrialFormatError(
                     f"{file}: column {n!r}: unknown placement {p!r} (known: "
                     f"{', '.join(PLACEMENTS)}){_suggest(n, _CANONICAL)} "
-                    "Pass strict=False to accept other placement names."
+                    "To process it, name the sensor after the segment it sits on (rename the "
+                    "columns, or pass placement='pelvis' etc. to the dataset reader before "
+                    "write_trial); in Python, strict=False accepts other placement names."
                 )
             sensors.setdefault(p, {}).setdefault(m["k"], {})[m["a"]] = i
             continue

@@ -101,11 +101,15 @@ def _groups(path: Path) -> list[str] | None:
     return None
 
 
-def read_trial(path: str | os.PathLike) -> Trial:
+def read_trial(path: str | os.PathLike, *, placement: str = PLACEMENT) -> Trial:
     """Read one BROAD trial (``.hdf5``/``.h5`` or ``.mat``) into a :class:`jaxmocap.Trial`.
 
     Args:
         path: the trial file, e.g. ``data_hdf5/02_undisturbed_slow_rotation_B.hdf5``.
+        placement: the sensor's name (default ``"imu"``; the reference keys follow it). A
+            lower-body name such as ``"pelvis"`` lets the trial be written with
+            :func:`jaxmocap.io.write_trial` and run through ``jaxmocap process``, which gives
+            its orientation (the hand-held body is no segment: nothing else).
 
     Returns:
         A trial with placement ``"imu"`` (``acc`` m/s², ``gyr`` rad/s, ``mag`` µT, each ``(N, 3)``),
@@ -153,11 +157,11 @@ def read_trial(path: str | os.PathLike) -> Trial:
     }
     return Trial.from_arrays(
         np.arange(n, dtype=np.float64) / rate,
-        {PLACEMENT: {k.removeprefix("imu_"): data[k].astype(np.float64) for k in _IMU}},
+        {placement: {k.removeprefix("imu_"): data[k].astype(np.float64) for k in _IMU}},
         reference={
-            "imu_q": q,
-            "imu_q_valid": valid,
-            "imu_m": data["opt_pos"].astype(np.float64),
+            f"{placement}_q": q,
+            f"{placement}_q_valid": valid,
+            f"{placement}_m": data["opt_pos"].astype(np.float64),
             "movement": data["movement"].astype(bool),
         },
         meta=meta,

@@ -87,6 +87,7 @@ def read_session(
     sections: str | Path | Mapping | None = None,
     sampling_rate_hz: float | None = None,
     sensor_id: str | None = None,
+    placement: str = "imu",
 ) -> Trial:
     """Read an imucal Ferraris session as a one-placement (``"imu"``) :class:`Trial`.
 
@@ -99,6 +100,9 @@ def read_session(
         sampling_rate_hz: default 102.4 (continuous) / 204.8 (annotated), the rates imucal's
             own example and test use.
         sensor_id: id put in the sidecar ``sensors`` entry (default ``"imucal:<stem>"``).
+        placement: the sensor's name (default ``"imu"``); a lower-body name such as
+            ``"pelvis"`` lets the trial go through :func:`jaxmocap.io.write_trial` and
+            ``jaxmocap process`` (orientation only: a calibration session is no walk).
 
     Raises:
         ValueError: unknown layout, non-numeric cell (names row and column), bad sections.
@@ -157,11 +161,13 @@ def read_session(
         "sampling_rate_hz": rate,
         "sections": secs,
         "units": units,
-        "sensors": {"imu": {"id": sid}},
+        "sensors": {placement: {"id": sid}},
         "source": {"dataset": "imucal-ferraris-calibration", "file": path.name},
     }
     return Trial.from_arrays(
-        jnp.asarray(time_s), {"imu": {"acc": jnp.asarray(acc), "gyr": jnp.asarray(gyr)}}, meta=meta
+        jnp.asarray(time_s),
+        {placement: {"acc": jnp.asarray(acc), "gyr": jnp.asarray(gyr)}},
+        meta=meta,
     )
 
 

@@ -109,7 +109,11 @@ def read_magnetometer(path: str | Path, *, time_base: str = "uniform"):
 
 
 def read_log(
-    path: str | Path, *, time_base: str = "uniform", sensor_id: str | None = None
+    path: str | Path,
+    *,
+    time_base: str = "uniform",
+    sensor_id: str | None = None,
+    placement: str = "imu",
 ) -> Trial:
     """Read one set-2 recording folder as a one-placement (``"imu"``) :class:`Trial`.
 
@@ -117,6 +121,9 @@ def read_log(
         path: a recording folder, e.g. ``.../set-2/full-sphere``.
         time_base: ``"uniform"`` (default; see module doc) or ``"timestamps"``.
         sensor_id: sidecar id of the unit (default ``"sunsided-mpu6050-hmc5883l"``).
+        placement: the sensor's name (default ``"imu"``); a lower-body name such as
+            ``"pelvis"`` lets the trial go through :func:`jaxmocap.io.write_trial` and
+            ``jaxmocap process`` (orientation only).
 
     Returns:
         Trial with ``acc`` (m/s², specific force), ``gyr`` (rad/s), ``mag`` (µT) on the IMU
@@ -146,7 +153,7 @@ def read_log(
     meta = {
         "sampling_rate_hz": float(rate) if time_base == "uniform" else None,
         "saturated": {"gyr": sat},
-        "sensors": {"imu": {"id": sensor_id or "sunsided-mpu6050-hmc5883l"}},
+        "sensors": {placement: {"id": sensor_id or "sunsided-mpu6050-hmc5883l"}},
         "source": {
             "dataset": "mpu6050-hmc5883l-sunsided",
             "recording": folder.name,
@@ -157,7 +164,7 @@ def read_log(
     return Trial.from_arrays(
         jnp.asarray(t - t[0]),
         {
-            "imu": {
+            placement: {
                 "acc": jnp.asarray(acc_si),
                 "gyr": jnp.asarray(gyr_si),
                 "mag": jnp.asarray(mag_i),
