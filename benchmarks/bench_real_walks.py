@@ -37,6 +37,7 @@ import sys
 import time
 from pathlib import Path
 
+import equinox as eqx
 import jax
 import numpy as np
 
@@ -136,7 +137,7 @@ def _stride_counts(trial, result) -> tuple[int | None, int | None]:
 
 def evaluate(trial, cfg: ProcessConfig) -> dict:
     t0 = time.perf_counter()
-    r = process(trial, cfg)
+    r = process(trial, eqx.tree_at(lambda c: c.all_displacements, cfg, True))  # every method
     out: dict = {"seconds": time.perf_counter() - t0, "warnings": list(r.warnings)}
     ref_p = np.asarray(trial.reference["pelvis_m"], float)
     for m in METHODS:

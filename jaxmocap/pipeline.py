@@ -95,8 +95,13 @@ class ProcessConfig(eqx.Module):
             ``"fused"`` (both foot INS fused with the chain and the filter's attitude,
             :func:`jaxmocap.displacement.fused_displacement`; best on simulated calibrated
             units, worse where the magnetometers are not calibrated),
-            ``"signed"``, ``"paper"`` (Eq. 12–15 as printed) or ``"paper_abs"``; every method
-            is also reported in :attr:`Result.displacements` for comparison.
+            ``"signed"``, ``"paper"`` (Eq. 12–15 as printed) or ``"paper_abs"``. The chain
+            methods (``fk``, ``signed``, ``paper``, ``paper_abs``: milliseconds) are always
+            reported in :attr:`Result.displacements` for comparison; the foot-INS methods
+            (``fused``, ``zupt``: a Kalman filter over every sample) only when chosen or with
+            ``all_displacements``.
+        all_displacements: also run the foot-INS methods that were not chosen (for comparing
+            methods; about doubles the time of the displacement stage).
         alignment: ``"auto"`` (default): for seven-sensor trials ``"standing"`` when the
             filter uses magnetometers (every segment's heading shared through the field, the
             forward axis from the walking direction) and ``"functional"`` without them;
@@ -161,6 +166,7 @@ class ProcessConfig(eqx.Module):
     paper: _gait.PaperStanceConfig = _gait.PaperStanceConfig()
     adaptive: _gait.AdaptiveStanceConfig = _gait.AdaptiveStanceConfig()
     displacement: str = eqx.field(static=True, default="zupt")
+    all_displacements: bool = eqx.field(static=True, default=False)
     alignment: str = eqx.field(static=True, default="auto")
     tie_headings: bool = eqx.field(static=True, default=False)
     heading_reference: str = eqx.field(static=True, default="legs")
@@ -937,7 +943,12 @@ def process(
             config.fused, use_chain=False, use_attitude=False, use_mag_heading=False
         )
         q_ws_zupt = q_ws_feet
-        if config.alignment == "standing":
+        wanted = {
+            m
+            for m in ("fused", "zupt")
+            if config.all_displacements or config.displacement == m
+        }
+        if config.alignment == "standing" and "zupt" in wanted:
             # with the standing alignment each foot's q_sensor_segment absorbs its
             # magnetometer's heading error (the feet are nearest the floor's iron), so the foot
             # sensors' own headings disagree with the body's: each foot INS is turned so that
@@ -960,6 +971,8 @@ def process(
             ("fused", fused_cfg, q_ws_feet),
             ("zupt", zupt_cfg, q_ws_zupt),
         ):
+            if name not in wanted:
+                continue
             fu = _fused_jit(
                 *fargs,
                 config=fcfg,
@@ -1002,6 +1015,14 @@ def process(
             feet[:, i] = pos
         displacements["zupt"] = feet
     summ = summary(t, contact, pelvis, feet, warnings, zv, sides=sides)
+    if pelvis is not None:  # every method computed, side by side (its own walked distance)
+        summ["displacement_methods"] = {
+            m: {
+                "walked_m": _finite(walked_distance(t, d, contact)[0]),
+                "net_m": _finite(float(np.linalg.norm(d[-1, :2] - d[0, :2]))),
+            }
+            for m, d in displacements.items()
+        }
     if knee_zero is not None:
         summ["knee_zero_deg"] = float(np.rad2deg(float(knee_zero)))
     return Result(

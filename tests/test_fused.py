@@ -90,7 +90,7 @@ def test_beats_both_inputs_on_noisy_walk(noisy_walk):
         reference={k: np.asarray(v) for k, v in noisy_walk.reference.items()},
         meta=meta,
     )
-    res = process(trial, ProcessConfig())
+    res = process(trial, ProcessConfig(all_displacements=True))
     ref = np.asarray(trial.reference["pelvis_m"])
     err = {k: trajectory_errors(res.displacements[k], ref) for k in ("fk", "zupt", "fused")}
     for metric in ("rmse_rot_m", "final_error_rot_m"):

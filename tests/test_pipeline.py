@@ -64,6 +64,26 @@ def test_full_chain_on_simulated_walk(walk, tmp_path):
     assert paths["trajectory_png"].stat().st_size > 1000
 
 
+def test_only_the_chosen_foot_ins_method_runs_unless_all_are_asked(walk):
+    """The foot-INS methods cost a Kalman filter each: the default runs the chosen one only;
+    ``all_displacements`` adds the others without changing the chosen one's result."""
+    one = process(walk, ProcessConfig())
+    both = process(walk, ProcessConfig(all_displacements=True))
+    cheap = {"fk", "signed", "paper", "paper_abs"}
+    assert set(one.displacements) == cheap | {"zupt"}
+    assert set(both.displacements) == cheap | {"zupt", "fused"}
+    np.testing.assert_array_equal(one.pelvis_m, both.pelvis_m)
+    for m, d in both.displacements.items():
+        np.testing.assert_array_equal(d, one.displacements.get(m, d))
+    side = both.summary["displacement_methods"]
+    assert set(side) == set(both.displacements)
+    assert side["zupt"]["walked_m"] == pytest.approx(both.summary["distance_m"])
+    assert abs(side["fused"]["net_m"] - 10.0) < 1.0
+    fused = process(walk, ProcessConfig(displacement="fused"))
+    assert "zupt" not in fused.displacements
+    np.testing.assert_array_equal(fused.displacements["fused"], both.displacements["fused"])
+
+
 def test_floor_knee_zero_is_bounded_by_the_standing_pose(walk):
     """A floor-fitted knee zero is applied only within KNEE_ZERO_MAX_DEG of the standing pose;
     beyond, it is refused with a warning that gives the fitted value."""

@@ -164,7 +164,7 @@ def run(args: argparse.Namespace) -> int:
                     path = args.out / "calibration" / f"{placement}.toml"
                     record_files.append(write_record(path, rec))
             trial = apply_calibration(trial, records[mounts])
-        result = process(trial, ProcessConfig())
+        result = process(trial, ProcessConfig(all_displacements=True))  # every method
         ref = np.asarray(trial.reference["pelvis_m"])
         write_results(result, args.out / f"{name}_results.csv")
         rows = {m: trajectory_errors(v, ref) for m, v in result.displacements.items()}

@@ -102,6 +102,13 @@ def register(sub) -> None:
     p.add_argument(
         "--no-mag", action="store_true", help="6-axis orientation (ignore magnetometers)"
     )
+    p.add_argument(
+        "--all-displacements",
+        action="store_true",
+        help="also run the foot-INS displacement methods not chosen (fused, zupt); the summary's "
+        "displacement_methods gives every method's walked and net distance (about doubles "
+        "the displacement stage)",
+    )
     p.add_argument("--calibration", type=Path, nargs="*", default=(), help="sensor TOML records")
     p.add_argument(
         "--subject",
@@ -175,6 +182,8 @@ def build_config(args: argparse.Namespace):
         kw["standing_s"] = args.standing_s
     if args.orientation is not None:
         kw["orientation"] = args.orientation
+    if args.all_displacements:
+        kw["all_displacements"] = True
     if args.no_mag:
         # applied to whichever filter "auto" picks for the trial (the smoother for one sensor)
         kw["use_mag"] = False
