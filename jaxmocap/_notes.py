@@ -12,7 +12,13 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["masked_samples_note", "runs_text"]
+__all__ = [
+    "masked_samples_note",
+    "missing_mag_note",
+    "missing_outputs_note",
+    "named",
+    "runs_text",
+]
 
 MAX_RUNS = 5
 """Runs listed one by one in a note; the rest are summarised."""
@@ -58,21 +64,20 @@ def masked_samples_note(
     Returns:
         e.g. ``"walk.csv, columns thigh_l_acc_*, thigh_l_gyr_*, samples 120-179 (t 1.200-1.790
         s): 60 samples marked invalid in the trial; processed with the trial's values there
-        (jaxmocap.io.read_trial fills such samples by linear interpolation in time, held at the
-        ends); nothing masked downstream"``.
+        (...); nothing masked downstream"``.
     """
     bad = ~np.asarray(valid, bool)
     if not bad.any():
         return None
-    meta = meta or {}
-    src = meta.get("trial_file") or meta.get("source_file") or "trial"
+    src = _source(meta)
     kinds = ("acc", "gyr", "mag") if has_mag else ("acc", "gyr")
     cols = ", ".join(f"{placement}_{k}_*" for k in kinds)
     return (
         f"{src}, columns {cols}, {runs_text(bad, time_s)}: {int(bad.sum())} samples marked "
-        "invalid in the trial; processed with the trial's values there "
-        "(jaxmocap.io.read_trial fills such samples by linear interpolation in time, held at "
-        "the ends); nothing masked downstream"
+        "invalid in the trial; processed with the trial's values there (the recorded ones "
+        "where a validity column marked them; jaxmocap.io.read_trial fills empty or "
+        "non-finite cells by linear interpolation in time, held at the ends); nothing masked "
+        "downstream"
     )
 
 
@@ -94,3 +99,29 @@ def missing_outputs_note(placements, all_placements, *, has_stance: bool) -> str
     if not has_stance:
         text += "; no stance, contacts, strides or foot trajectory (they need foot_l and/or foot_r)"
     return text + "; orientations of the sensors present are given"
+
+
+def missing_mag_note(placements, has_mag, meta: dict[str, Any] | None = None) -> str:
+    """The note that magnetometers are not used because some sensors have none.
+
+    Args:
+        placements: the sensors run together.
+        has_mag: one bool per placement: it has magnetometer columns.
+        meta: the trial's metadata (for the file name).
+    """
+    without = [p for p, h in zip(placements, has_mag) if not h]
+    cols = ", ".join(f"{p}_mag_*" for p in without)
+    return (
+        f"{_source(meta)}, columns {cols}: absent (sensors {without} have no magnetometer); "
+        "every sensor's orientation is 6-axis, its heading drifts"
+    )
+
+
+def _source(meta: dict[str, Any] | None) -> str:
+    meta = meta or {}
+    return str(meta.get("trial_file") or meta.get("source_file") or "trial")
+
+
+def named(warning: str, source: str) -> str:
+    """``warning`` prefixed with ``source`` (the trial file) unless it names it already."""
+    return warning if warning.startswith(source) else f"{source}: {warning}"

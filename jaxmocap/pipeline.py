@@ -28,7 +28,7 @@ import numpy as np
 from . import gait as _gait
 from ._conventions import JOINT_ANGLE_NAMES, JOINTS, PLACEMENTS
 from ._kinematics import forward_kinematics, joint_angles
-from ._notes import masked_samples_note, missing_outputs_note
+from ._notes import masked_samples_note, missing_mag_note, missing_outputs_note
 from ._rotations import (
     quat_canonical,
     quat_conj,
@@ -397,9 +397,8 @@ def orientation_inputs(
     if getattr(ocfg, "use_mag", False) and not has_mag:
         ocfg = dataclasses.replace(ocfg, use_mag=False)
         if warnings is not None:
-            warnings.append(
-                "not every sensor has a magnetometer: 6-axis orientation (heading drifts)"
-            )
+            has = [trial.sensors[p].mag is not None for p in placements]
+            warnings.append(missing_mag_note(placements, has, trial.meta))
     mag = (
         np.stack([np.asarray(trial.sensors[p].mag) for p in placements], axis=1)
         if getattr(ocfg, "use_mag", False)

@@ -257,14 +257,9 @@ def _run_single(args: argparse.Namespace, cfg) -> int:
 
         trial, cfg = apply_subject(trial, cfg, read_subject_record(args.subject))
     result = process(trial, cfg, bucket=True)
-    for w in result.warnings:
+    result = _with_named_warnings(result, reader_warnings, str(trial_path))
+    for w in result.warnings[len(reader_warnings) :]:  # the reader's were printed above
         print(f"warning: {w}", file=sys.stderr)
-    if reader_warnings:
-        import dataclasses
-
-        summary = dict(result.summary)
-        summary["warnings"] = reader_warnings + list(summary.get("warnings", []))
-        result = dataclasses.replace(result, summary=summary, warnings=tuple(summary["warnings"]))
     paths = write_results_safe(result, out, inputs=inputs, plots=not args.no_plots)
     if "trajectory_png" in paths:  # redrawn with the trial's reference paths, if it has any
         from .._plots import plot_trajectory, trajectory_references
@@ -280,6 +275,18 @@ def _run_single(args: argparse.Namespace, cfg) -> int:
         json.dumps({"written": {k: str(v) for k, v in paths.items()}, **result.summary}, indent=2)
     )
     return 0
+
+
+def _with_named_warnings(result, reader_warnings: list[str], source: str):
+    """``result`` whose warnings (and summary's) are the reader's then the pipeline's, each
+    naming the trial file (a pipeline note about the whole trial gets it as a prefix)."""
+    import dataclasses
+
+    from .._notes import named
+
+    warnings = [*reader_warnings, *(named(w, source) for w in result.warnings)]
+    summary = {**result.summary, "warnings": warnings}
+    return dataclasses.replace(result, summary=summary, warnings=tuple(warnings))
 
 
 # options that only the seven-sensor chain uses (a trial without all seven placements gives

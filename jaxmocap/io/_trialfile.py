@@ -774,7 +774,8 @@ def _detect_units(
                 (a, b),
                 f"|angular rate| stays above {GYR_DEG_S_THRESHOLD_RAD_S:g} rad/s for "
                 f"{length[k]} samples (max {np.sqrt(sq[a : b + 1].max()):.4g}){hint}; no human "
-                "segment turns that fast, the gyroscope is probably in deg/s",
+                "segment turns that fast, the gyroscope is probably in deg/s; values kept as "
+                "read (not converted)",
                 None if given else "units={'gyr': 'deg/s'}",
             )
         ]
@@ -798,7 +799,8 @@ def _detect_units(
                 file,
                 col,
                 whole,
-                f"median |specific force| is {med:.4g}{hint}, expected about 9.81 m/s²: {msg}",
+                f"median |specific force| is {med:.4g}{hint}, expected about 9.81 m/s²: {msg}; "
+                "values kept as read (not converted)",
                 None if given else fix,
             )
         ]
@@ -816,7 +818,8 @@ def _detect_units(
             file,
             col,
             whole,
-            f"median |magnetic field| is {med:.4g}{hint}, Earth's field is 25-65 µT: {msg}",
+            f"median |magnetic field| is {med:.4g}{hint}, Earth's field is 25-65 µT: {msg}; "
+            "values kept as read (not converted)",
             None if given else fix,
         )
     ]
@@ -935,7 +938,16 @@ def read_trial_with_report(
         for i in schema.ignored
     ]
     sidecar_file = str(_stem_path(path).with_suffix(".json"))
-    issues += [TrialIssue("segment_lengths", sidecar_file, None, None, m) for m in side_notes]
+    issues += [
+        TrialIssue(
+            "segment_lengths",
+            sidecar_file,
+            "subject.segment_lengths_m",
+            None,
+            m.removeprefix("subject.segment_lengths_m: "),
+        )
+        for m in side_notes
+    ]
 
     n_rows = block.shape[0]
     if n_rows == 0:
@@ -975,7 +987,7 @@ def read_trial_with_report(
                 "time_s",
                 (0, n_rows - 1),
                 f"median sample period is {med:.4g} s ({rate:.4g} Hz), slow for an IMU: "
-                "time_s is probably in milliseconds",
+                "time_s is probably in milliseconds; read as seconds",
                 "units={'time': 'ms'}",
             )
         )
@@ -989,7 +1001,8 @@ def read_trial_with_report(
                 "time_s",
                 (int(i), int(i) + 1),
                 f"gap of {dt[i]:.6g} s between t={t[i]:.6g} and t={t[i + 1]:.6g} s "
-                f"(about {missing} missing samples at {rate:.6g} Hz)",
+                f"(about {missing} missing samples at {rate:.6g} Hz); kept as recorded: no "
+                "samples inserted, the filters step across it",
                 "on_gap='fill' or resample_hz=...",
             )
         )
@@ -1019,7 +1032,7 @@ def read_trial_with_report(
                 (int(r[0]), int(r[-1]) + 1),
                 f"{r.size} sample intervals deviate more than {JITTER_TOL:.0%} from the median "
                 f"period {med:.6g} s (worst {rel.max():.1%}, between rows {r[:5].tolist()}"
-                f"{'...' if r.size > 5 else ''})",
+                f"{'...' if r.size > 5 else ''}); time stamps used as recorded",
                 "resample_hz=...",
             )
         )
@@ -1033,7 +1046,8 @@ def read_trial_with_report(
                 file,
                 "time_s",
                 (0, n_rows - 1),
-                f"sidecar says sampling_rate_hz={side_rate}, time_s gives {rate:.6g} Hz",
+                f"sidecar says sampling_rate_hz={side_rate}, time_s gives {rate:.6g} Hz; "
+                "time_s used",
             )
         )
 
