@@ -83,8 +83,13 @@ def _simulate_one(job: tuple[int, str, float, float, float]) -> str:
     return str(path)
 
 
-def ensure_walks(n: int, cache: Path, minutes: float, rate: float, workers: int) -> list[Path]:
-    """The first ``n`` cached walks, simulating the missing ones (``workers`` processes)."""
+def ensure_walks(
+    n: int, cache: Path, minutes: float, rate: float, workers: int, show_progress: bool = False
+) -> list[Path]:
+    """The first ``n`` cached walks, simulating the missing ones (``workers`` processes; a
+    progress bar over walks when ``show_progress`` and stderr is a terminal)."""
+    from jaxmocap._progress import progress
+
     cache.mkdir(parents=True, exist_ok=True)
     missing = [i for i in range(n) if not _walk_file(cache, i).exists()]
     if missing:
@@ -103,6 +108,7 @@ def ensure_walks(n: int, cache: Path, minutes: float, rate: float, workers: int)
         jobs = [(i, str(cache), minutes, rate, length) for i in missing]
         t0 = time.perf_counter()
         print(f"simulating {len(jobs)} walks ({length:.0f} m) in {workers} processes", flush=True)
+        bar = progress(len(jobs), "simulating", unit="walk", enabled=show_progress)
         if workers > 1:
             import multiprocessing as mp
 
@@ -111,7 +117,8 @@ def ensure_walks(n: int, cache: Path, minutes: float, rate: float, workers: int)
             try:
                 with mp.get_context("spawn").Pool(workers) as pool:
                     for k, _ in enumerate(pool.imap_unordered(_simulate_one, jobs)):
-                        if (k + 1) % 10 == 0:
+                        bar.update()
+                        if (k + 1) % 10 == 0 and not bar.shown:  # the log's progress
                             print(f"  {k + 1} walks, {time.perf_counter() - t0:.0f} s", flush=True)
             finally:
                 if old is None:
@@ -121,6 +128,8 @@ def ensure_walks(n: int, cache: Path, minutes: float, rate: float, workers: int)
         else:
             for job in jobs:
                 _simulate_one(job)
+                bar.update()
+        bar.close()
         print(f"simulated in {time.perf_counter() - t0:.0f} s", flush=True)
     return [_walk_file(cache, i) for i in range(n)]
 
@@ -252,6 +261,11 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--vqf-repeats", type=int, default=2)
     ap.add_argument("--_one", help=argparse.SUPPRESS)
+    ap.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no progress bar (none either when stderr is not a terminal)",
+    )
     args = ap.parse_args(argv)
     if args._one:
         spec = json.loads(Path(args._one).read_text())
@@ -264,7 +278,9 @@ def main(argv=None) -> int:
     jax.config.update("jax_enable_x64", True)  # as the command line; the peer reads float64
     sizes = [int(s) for s in args.sizes.split(",") if s]
     cache = args.cache / f"{args.minutes:g}min_{args.rate:g}hz"
-    paths = ensure_walks(max(sizes), cache, args.minutes, args.rate, args.workers)
+    paths = ensure_walks(
+        max(sizes), cache, args.minutes, args.rate, args.workers, not args.no_progress
+    )
     dev = jax.devices()[0]
     gpu = dev.platform == "gpu"
     suffix = args.suffix if args.suffix is not None else ("_gpu" if gpu else "")

@@ -73,6 +73,7 @@ import jaxmocap  # noqa: E402
 from jaxmocap import calibrate  # noqa: E402
 from jaxmocap._conventions import PLACEMENTS  # noqa: E402
 from jaxmocap._evaluate import trajectory_errors  # noqa: E402
+from jaxmocap._progress import add_progress_option, progress  # noqa: E402
 from jaxmocap._trial import Trial  # noqa: E402
 from jaxmocap.displacement import chain_support, fk_displacement  # noqa: E402
 from jaxmocap.orientation import VqfConfig  # noqa: E402
@@ -374,6 +375,7 @@ def main() -> None:
     ap.add_argument("--noise", default="mpu6050", choices=("ideal", "mpu6050", "noisy"))
     ap.add_argument("--rate-hz", type=float, default=100.0)
     ap.add_argument("--reps", type=int, default=3, help="straight routes per tester")
+    add_progress_option(ap)
     args = ap.parse_args()
     t_start = time.perf_counter()
     length = 20.0 if args.quick else 50.0
@@ -391,9 +393,12 @@ def main() -> None:
     rows = []
     diag_rows = []
     cal_info = []
+    n_runs = len(testers) * len(routes) * len(configs)
+    bar = progress(n_runs, "bench_displacement_sim", unit="run", enabled=not args.no_progress)
     for ti, (height, seed, cadence) in enumerate(testers):
         sk = tester_skeleton(height, seed)
         for kind, rep, route in routes:
+            bar.stage(f"tester {ti + 1} {kind} {rep + 1}: simulating, calibrating")
             t0 = time.perf_counter()
             gp = GaitParams(seed=seed + rep, variability=0.02, cadence_steps_min=cadence)
             key = {
@@ -433,6 +438,7 @@ def main() -> None:
                 "oracle_exact_lengths": lab_view(full, height, exact_lengths=True),
             }
             for cname, cfg in configs.items():
+                bar.stage(f"tester {ti + 1} {kind} {rep + 1}: {cname}")
                 t0 = time.perf_counter()
                 res = process(inputs[cname], cfg)
                 t_proc = time.perf_counter() - t0
@@ -457,7 +463,7 @@ def main() -> None:
                             **e,
                         }
                     )
-                print(
+                bar.write(
                     f"tester {ti + 1} {kind} {rep + 1} {cname}: fk final "
                     f"{[r for r in rows if r['method'] == 'fk'][-1]['final_error_pct']:.2f} %, "
                     "fused "
@@ -466,8 +472,9 @@ def main() -> None:
                     f"{[r for r in rows if r['method'] == 'fk'][-1]['final_error_start_pct']:.2f} "
                     f"%, path length "
                     f"{[r for r in rows if r['method'] == 'fk'][-1]['distance_error_pct']:+.2f} %)",
-                    flush=True,
                 )
+                bar.update()
+    bar.close()
     summary = {}
     for kind in ("straight", "circle"):
         for cname in configs:

@@ -46,6 +46,7 @@ jax.config.update("jax_enable_x64", True)
 from jaxmocap import Trial  # noqa: E402
 from jaxmocap._conventions import JOINTS  # noqa: E402
 from jaxmocap._evaluate import angle_errors, path_errors_rigid  # noqa: E402
+from jaxmocap._progress import add_progress_option, progress  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, process  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -78,7 +79,7 @@ def kiel_trials():
     return {f"{s}_{p}": kiel.read_trial(root, s, p) for s, p in kiel.list_trials(root)}
 
 
-def sim_trials(n: int, length_m: float, seed0: int = 0):
+def sim_trials(n: int, length_m: float, seed0: int = 0, *, show_progress: bool = False):
     """Straight simulated walks with calibrated units, sidecar reduced to what a lab knows."""
     if n <= 0:
         return {}
@@ -89,6 +90,7 @@ def sim_trials(n: int, length_m: float, seed0: int = 0):
 
     sks, heights = sample_skeletons(n, seed=seed0)
     out = {}
+    bar = progress(n, "simulating", unit="walk", enabled=show_progress)
     for i, (sk, h) in enumerate(zip(sks, heights)):
         seed = seed0 + i
         tr = simulate_walk(sk, GaitParams(), straight(length_m), "mpu6050", 100.0, seed)
@@ -101,6 +103,8 @@ def sim_trials(n: int, length_m: float, seed0: int = 0):
         out[f"sim{i}"] = Trial.from_arrays(
             tr.time_s, tr.sensors, mask=tr.mask, reference=tr.reference, meta=meta
         )
+        bar.update()
+    bar.close()
     return out
 
 
@@ -259,28 +263,41 @@ def main(argv=None) -> int:
         action="store_true",
         help="rewrite the .md from the committed .json (no processing)",
     )
+    add_progress_option(ap)
     args = ap.parse_args(argv)
     if args.markdown_only:
         res = json.loads(args.out.with_suffix(".json").read_text())
         args.out.with_suffix(".md").write_text(markdown(res))
         return 0
     t_start = time.perf_counter()
-    datasets = {"kiel": kiel_trials(), "sim": sim_trials(args.sim_walks, args.sim_length_m)}
+    show = not args.no_progress
+    sims = sim_trials(args.sim_walks, args.sim_length_m, show_progress=show)
+    datasets = {"kiel": kiel_trials(), "sim": sims}
     datasets = {k: v for k, v in datasets.items() if v}
     if not datasets:
         print("no dataset available", file=sys.stderr)
         return 1
+    n_runs = sum(map(len, datasets.values())) * (1 + sum(map(len, CANDIDATES.values())))
+    bar = progress(n_runs, "bench_real_walks", unit="run", enabled=show)
+
+    def run(tr, cfg) -> dict:
+        row = evaluate(tr, cfg)
+        bar.update()
+        return row
+
     default_rows = {
-        ds: {name: evaluate(tr, ProcessConfig()) for name, tr in trs.items()}
+        ds: {name: run(tr, ProcessConfig()) for name, tr in trs.items()}
         for ds, trs in datasets.items()
     }
     decisions = {}
     for decision, opts in CANDIDATES.items():
+        bar.stage(decision)
         table = {
-            ds: {o: {n: evaluate(tr, cfg) for n, tr in trs.items()} for o, cfg in opts.items()}
+            ds: {o: {n: run(tr, cfg) for n, tr in trs.items()} for o, cfg in opts.items()}
             for ds, trs in datasets.items()
         }
         decisions[decision] = {"choice": choose(table, decision), "rows": table}
+    bar.close()
     decisions["displacement"] = {"choice": displacement_choice(default_rows)}
     result = {
         "benchmark": "bench_real_walks",

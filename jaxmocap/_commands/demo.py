@@ -7,6 +7,8 @@ import json
 import shlex
 from pathlib import Path
 
+from .._progress import add_progress_option, progress
+
 PAPER = {"straight": "0.5-0.9 m RMSE over 50 m (Table 2)", "circle": "1.3 m RMSE (abstract)"}
 
 
@@ -48,6 +50,7 @@ def register(sub) -> None:
         help="simulate nothing: recompute every row from the tables that the commands in "
         "OUT/commands.sh wrote and compare them with OUT/demo_errors.json",
     )
+    add_progress_option(p)
     p.set_defaults(func=run)
 
 
@@ -144,15 +147,21 @@ def run(args: argparse.Namespace) -> int:
     report = {}
     records: dict[str, dict] = {}
     record_files: list[Path] = []
+    calibrating = args.calibration == "full" and args.noise != "ideal"
+    # stages: simulate, process, write per walk; calibrate once
+    bar = progress(3 * len(routes) + calibrating, "demo", enabled=not args.no_progress)
     for name, route in routes.items():
-        print(f"simulating {name} walk ...", flush=True)
+        bar.write(f"simulating {name} walk ...")
+        bar.stage(f"simulating the {name} walk")
         trial = simulate_walk(sk, GaitParams(), route, args.noise, args.rate_hz, args.seed)
         write_trial(trial, args.out / f"{name}.parquet")
-        if args.calibration == "full" and args.noise != "ideal":
+        bar.update()
+        if calibrating:
             # the same seed draws the same units (errors and mountings) for both walks
             mounts = json.dumps(trial.meta["sensor_to_segment"], sort_keys=True)
             if mounts not in records:
-                print("  calibrating the units (simulated Ferraris sessions, tumble) ...")
+                bar.write("  calibrating the units (simulated Ferraris sessions, tumble) ...")
+                bar.stage("calibrating the units")
                 records[mounts], _ = simulate_calibration(
                     sk, trial.meta["sensor_to_segment"], args.noise, args.rate_hz, args.seed
                 )
@@ -163,14 +172,20 @@ def run(args: argparse.Namespace) -> int:
                 for placement, rec in records[mounts].items():
                     path = args.out / "calibration" / f"{placement}.toml"
                     record_files.append(write_record(path, rec))
+                bar.update()
             trial = apply_calibration(trial, records[mounts])
+        bar.stage(f"processing the {name} walk")
         result = process(trial, ProcessConfig(all_displacements=True))  # every method
+        bar.update()
         ref = np.asarray(trial.reference["pelvis_m"])
+        bar.stage(f"writing the {name} results")
         write_results(result, args.out / f"{name}_results.csv")
+        bar.update()
         rows = {m: trajectory_errors(v, ref) for m, v in result.displacements.items()}
         report[name] = rows
-        print(f"\n{name}: {rows['fk']['distance_m']:.1f} m walked   (paper: {PAPER[name]})")
-        print("\n".join(_row_table(rows)))
+        bar.write(f"\n{name}: {rows['fk']['distance_m']:.1f} m walked   (paper: {PAPER[name]})")
+        bar.write("\n".join(_row_table(rows)))
+    bar.close()
     print("\n(* after the rotation about the start that best fits the reference)")
     (args.out / "demo_errors.json").write_text(json.dumps(report, indent=2))
     methods = list(next(iter(report.values()))) if report else []

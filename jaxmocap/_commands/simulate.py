@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from .._progress import add_progress_option, progress
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -34,14 +36,16 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--engine", choices=("mujoco", "mjx"), default="mujoco")
     p.add_argument("--out", type=Path, default=Path("walk.parquet"), help=".parquet or .csv")
+    add_progress_option(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from .._skeleton import default_skeleton
     from ..io import write_trial
-    from ..sim import simulate_walk
+    from ..sim import generate_walk, simulate_motion
     from ..sim._routes import circle, straight
+    from ..sim._simulate import _route_meta
 
     if args.route == "straight":
         route = straight(50.0 if args.length_m is None else args.length_m)
@@ -49,19 +53,29 @@ def run(args: argparse.Namespace) -> int:
         route = circle(args.radius_m)
     else:
         route = circle(args.radius_m, None, length_m=args.length_m)
+    if int(args.oversample) < 1:
+        raise ValueError(f"--oversample must be a positive integer, got {args.oversample}")
     sk = default_skeleton(args.height_m)
-    trial = simulate_walk(
-        sk,
-        None,
-        route,
-        args.noise,
-        args.rate_hz,
-        args.seed,
-        oversample=args.oversample,
-        backend=args.engine,
-        subject={"id": "sim-0", "height_m": float(args.height_m)},
-    )
-    path = write_trial(trial, args.out)
+    # jaxmocap.sim.simulate_walk's two steps, one bar stage each (the same calls, same result)
+    with progress(3, "simulate", enabled=not args.no_progress) as bar:
+        bar.stage("gait generator")
+        motion = generate_walk(sk, None, route, float(args.rate_hz) * int(args.oversample))
+        bar.update()
+        bar.stage(f"{args.engine} playback, sensor model")
+        trial = simulate_motion(
+            sk,
+            motion,
+            args.noise,
+            args.rate_hz,
+            args.seed,
+            backend=args.engine,
+            subject={"id": "sim-0", "height_m": float(args.height_m)},
+            route=_route_meta(motion, route),
+        )
+        bar.update()
+        bar.stage("writing the trial")
+        path = write_trial(trial, args.out)
+        bar.update()
     summary = {
         "out": str(path),
         "samples": trial.n_samples,
