@@ -755,7 +755,8 @@ def process_cohort(
             ``None`` (default): in this process.
         batch: with ``bucket``, run the orientation filter of all sensors of all trials of a
             chunk in one batched call (:func:`jaxmocap._bucket.bucket_orientations`), sharded
-            over ``devices`` where there are several; else per trial.
+            over ``devices`` where there are several, and the chunk's foot INS in one vmapped
+            call per stage (:func:`jaxmocap.pipeline.process_batch`); else per trial.
         chunk_trials: at most this many trials of one bucket are read, batched and processed
             together (memory: about ``chunk_trials × T × P × 120`` bytes of inputs and
             orientations in float64); also the unit of work sent to a Dask worker.
@@ -950,7 +951,7 @@ class _ChunkJob:
     ) -> None:
         """Read, (batch-)orient, process and write the trials ``members`` of bucket ``b``;
         ``finish(name, row)`` for each, failures included (never raises for one trial)."""
-        from .pipeline import process
+        from .pipeline import process, process_batch
 
         loaded: list[tuple[TrialSpec, Any, list[str]]] = []
         for s in members:
@@ -971,9 +972,22 @@ class _ChunkJob:
                 )
             except Exception:  # noqa: BLE001 - per trial instead, where errors are named
                 q_all = [None] * len(loaded)
-        for (s, trial, warns), q in zip(loaded, q_all):
+        trials = [tr for _, tr, _ in loaded]
+        if self.bucket and self.batch and len(trials) > 1:  # the chunk's foot INS vmapped
+            results = process_batch(trials, self.config, bucket=self.bucket, q_world_sensors=q_all)
+        else:
+            results = []
+            for trial, q in zip(trials, q_all):
+                try:
+                    results.append(
+                        process(trial, self.config, bucket=self.bucket, _q_world_sensor=q)
+                    )
+                except Exception as err:  # noqa: BLE001 - the cohort reports, never dies
+                    results.append(err)
+        for (s, trial, warns), res in zip(loaded, results):
             try:
-                res = process(trial, self.config, bucket=self.bucket, _q_world_sensor=q)
+                if isinstance(res, Exception):
+                    raise res
                 if warns:
                     summary = dict(res.summary)
                     summary["warnings"] = warns + list(summary.get("warnings", []))

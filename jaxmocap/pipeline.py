@@ -19,10 +19,11 @@ import json
 import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from . import gait as _gait
@@ -57,7 +58,15 @@ from .displacement import (
 from .orientation import ORIENTATION_PRESETS, SmootherConfig, orientation_preset, run_batched
 from .orientation import smooth as _smooth
 
-__all__ = ["ProcessConfig", "Result", "process", "result_columns", "write_results", "summary"]
+__all__ = [
+    "ProcessConfig",
+    "Result",
+    "process",
+    "process_batch",
+    "result_columns",
+    "write_results",
+    "summary",
+]
 
 KNEE_ZERO_MAX_DEG = 10.0
 """Largest standing knee flexion (deg) a floor-fitted knee zero may give before it is refused."""
@@ -472,24 +481,30 @@ def _standing_alignment(
     pelvis heading of the nominal mounting (sidecar ``sensor_to_segment`` =
     ``q_segment_sensor``, identity if absent), which also gives the starting guess.
     """
-    q_stand = np.asarray(
-        quat_normalize(np.mean(q_ws[:n_stand] * np.sign(q_ws[:n_stand, :, :1]), axis=0))
-    )
+    q_mean = np.mean(q_ws[:n_stand] * np.sign(q_ws[:n_stand, :, :1]), axis=0)
     q_gs = np.array([nominal.get(p, [1.0, 0.0, 0.0, 0.0]) for p in placements], dtype=float)
-    q_wg = np.asarray(quat_mul(q_stand, quat_conj(q_gs)))
-    z = np.asarray(quat_rotate(q_wg, np.tile([0.0, 0.0, 1.0], (len(placements), 1))))
-    q_wg = np.asarray(
-        quat_mul(quat_from_two_vectors(z, np.tile([0.0, 0.0, 1.0], (len(placements), 1))), q_wg)
-    )
-    psi = np.asarray(pelvis_heading(q_wg))
-    ref = psi[placements.index("pelvis")] if "pelvis" in placements else None
-    if forward_heading_rad is not None:
-        ref = float(forward_heading_rad)
+    pelvis = placements.index("pelvis") if "pelvis" in placements else None
+    forward = None if forward_heading_rad is None else np.asarray(float(forward_heading_rad))
+    return np.asarray(_standing_core_jit(q_mean, q_gs, pelvis, forward))
+
+
+def _standing_core(q_mean, q_gs, pelvis: int | None, forward):
+    """The rotations of :func:`_standing_alignment` (one compiled call instead of a few dozen
+    eager operations): ``q_sensor_segment (P, 4)`` from the mean standing attitude."""
+    q_stand = quat_normalize(q_mean)
+    up = jnp.broadcast_to(jnp.asarray([0.0, 0.0, 1.0], q_stand.dtype), q_stand.shape[:-1] + (3,))
+    q_wg = quat_mul(q_stand, quat_conj(q_gs))
+    q_wg = quat_mul(quat_from_two_vectors(quat_rotate(q_wg, up), up), q_wg)
+    psi = pelvis_heading(q_wg)
+    ref = forward if forward is not None else (None if pelvis is None else psi[pelvis])
     if ref is not None:
         d = ref - psi
-        q_yaw = np.stack([np.cos(d / 2), 0 * d, 0 * d, np.sin(d / 2)], -1)
-        q_wg = np.asarray(quat_mul(q_yaw, q_wg))
-    return np.asarray(quat_mul(quat_conj(q_stand), q_wg))
+        z = jnp.zeros_like(d)
+        q_wg = quat_mul(jnp.stack([jnp.cos(d / 2), z, z, jnp.sin(d / 2)], -1), q_wg)
+    return quat_mul(quat_conj(q_stand), q_wg)
+
+
+_standing_core_jit = eqx.filter_jit(_standing_core)
 
 
 def _walking_masks(gyr: np.ndarray, placements: tuple[str, ...], n_stand: int):
@@ -714,6 +729,55 @@ def support_contact(stance: np.ndarray) -> np.ndarray:
     return st | onehot
 
 
+class _Request(NamedTuple):
+    """A heavy jitted call of one trial's chain, which a driver may batch across trials:
+    ``fn(*args, **kwargs)`` (``fn`` un-jitted; :data:`_BATCHABLE` holds its one-trial jit)."""
+
+    fn: Any
+    args: tuple
+    kwargs: dict
+
+
+_BATCHABLE = {fused_displacement: _fused_jit}
+_VMAPPED: dict[Any, Any] = {}
+
+
+def _request_key(req: _Request):
+    """Requests with equal keys can run as one vmapped call: same function, same static
+    configuration (tree structure, non-array leaves) and same array shapes and dtypes."""
+    leaves, tree = jax.tree.flatten((req.args, req.kwargs))
+    sig = tuple(
+        (np.shape(x), np.dtype(x.dtype).str)
+        if isinstance(x, (np.ndarray, jax.Array))
+        else ("value", type(x).__name__, repr(x))
+        for x in leaves
+    )
+    return req.fn, tree, sig
+
+
+def _run_batched(reqs: list[_Request]) -> list[Any]:
+    """Results of requests that share a :func:`_request_key`, through one vmapped jit (the
+    array leaves stacked along a new leading axis; the others are equal by the key)."""
+    if len(reqs) == 1:
+        r = reqs[0]
+        return [_BATCHABLE[r.fn](*r.args, **r.kwargs)]
+    fn = reqs[0].fn
+    if fn not in _VMAPPED:
+        _VMAPPED[fn] = eqx.filter_jit(eqx.filter_vmap(lambda a, k, fn=fn: fn(*a, **k)))
+    trees = [(r.args, r.kwargs) for r in reqs]
+    leaves0, tree = jax.tree.flatten(trees[0])
+    cols = [jax.tree.flatten(t)[0] for t in trees]
+    stacked = [
+        np.stack([np.asarray(c[k]) for c in cols])
+        if isinstance(leaves0[k], (np.ndarray, jax.Array))
+        else leaves0[k]
+        for k in range(len(leaves0))
+    ]
+    args, kwargs = jax.tree.unflatten(tree, stacked)
+    out = jax.tree.map(np.asarray, _VMAPPED[fn](args, kwargs))
+    return [jax.tree.map(lambda x, i=i: x[i], out) for i in range(len(reqs))]
+
+
 def process(
     trial: Trial,
     config: ProcessConfig = ProcessConfig(),
@@ -737,6 +801,85 @@ def process(
     Returns:
         :class:`Result`. Raises ``ValueError`` naming the problem for unusable input (no
         sensors, too few samples, non-finite samples outside the masks).
+    """
+    steps = _process_steps(trial, config, bucket=bucket, _q_world_sensor=_q_world_sensor)
+    try:
+        req = next(steps)
+        while True:
+            req = steps.send(_run_batched([req])[0])
+    except StopIteration as done:
+        return done.value
+
+
+def process_batch(
+    trials: list[Trial],
+    config: ProcessConfig = ProcessConfig(),
+    *,
+    bucket: bool = True,
+    q_world_sensors: list[np.ndarray | None] | None = None,
+) -> list[Result | Exception]:
+    """:func:`process` of several trials, their heavy stages (the foot INS) in one vmapped
+    call per group of trials whose padded shapes and static choices agree (with
+    ``bucket=True``, the trials of one :func:`bucket_length`).
+
+    Each trial's chain runs as in :func:`process` up to a heavy call; the calls of all trials
+    are then grouped and run together, and every chain goes on with its result. The results
+    equal :func:`process`'s to rounding.
+
+    Returns:
+        Per trial, its :class:`Result`, or the exception that stopped its chain (the other
+        trials go on).
+    """
+    qs = q_world_sensors if q_world_sensors is not None else [None] * len(trials)
+    out: list[Any] = [None] * len(trials)
+    pending: dict[int, tuple[Any, _Request]] = {}
+
+    def advance(i: int, gen, value=None, first=False) -> None:
+        try:
+            req = next(gen) if first else gen.send(value)
+        except StopIteration as done:
+            out[i] = done.value
+        except Exception as err:  # noqa: BLE001 - one trial's failure is its own
+            out[i] = err
+        else:
+            pending[i] = (gen, req)
+
+    for i, (trial, q) in enumerate(zip(trials, qs)):
+        advance(i, _process_steps(trial, config, bucket=bucket, _q_world_sensor=q), first=True)
+    while pending:
+        groups: dict[Any, list[int]] = {}
+        for i, (_, req) in pending.items():
+            groups.setdefault(_request_key(req), []).append(i)
+        for members in groups.values():
+            batch = {i: pending.pop(i) for i in members}
+            try:
+                results = _run_batched([req for _, req in batch.values()])
+            except Exception:  # noqa: BLE001 - then each alone, errors by trial
+                results = []
+                for _, req in batch.values():
+                    try:
+                        results.append(_run_batched([req])[0])
+                    except Exception as e:  # noqa: BLE001
+                        results.append(e)
+            for (i, (gen, _)), res in zip(batch.items(), results):
+                if isinstance(res, Exception):
+                    gen.close()
+                    out[i] = res
+                else:
+                    advance(i, gen, res)
+    return out
+
+
+def _process_steps(
+    trial: Trial,
+    config: ProcessConfig = ProcessConfig(),
+    *,
+    bucket: bool = False,
+    _q_world_sensor: np.ndarray | None = None,
+):
+    """The chain of :func:`process` as a generator: it yields each :class:`_Request` (a
+    heavy call a driver may batch across trials), is sent its result, and returns the
+    :class:`Result` (arguments as there).
     """
     warnings: list[str] = []
     placements = tuple(p for p in PLACEMENTS if p in trial.sensors)
@@ -930,7 +1073,8 @@ def process(
         fk = _fk_jit(sk, pad(q_wg), pad(fk_support, 0.0), flat_ground=config.flat_ground)
         displacements["fk"] = pad.trim(fk.pelvis_m)
         ifeet = [placements.index("foot_l"), placements.index("foot_r")]
-        q_ws_feet = pad.trim(_quat_mul_jit(pad(q_wg[:, ifeet]), quat_conj(q_sg[ifeet])[None]))
+        q_gs_feet = np.asarray(q_sg[ifeet]) * np.array([1.0, -1.0, -1.0, -1.0])  # conjugate
+        q_ws_feet = pad.trim(_quat_mul_jit(pad(q_wg[:, ifeet]), q_gs_feet[None]))
         offsets = trial.meta.get("sensor_offset_m") or {}
         off = np.array([offsets.get(f, [0.0, 0.0, 0.0]) for f in ("foot_l", "foot_r")], float)
         # causal filters on padded arrays: stance (and so every ZUPT) is off in the padding
@@ -943,9 +1087,7 @@ def process(
         )
         q_ws_zupt = q_ws_feet
         wanted = {
-            m
-            for m in ("fused", "zupt")
-            if config.all_displacements or config.displacement == m
+            m for m in ("fused", "zupt") if config.all_displacements or config.displacement == m
         }
         if config.alignment == "standing" and "zupt" in wanted:
             # with the standing alignment each foot's q_sensor_segment absorbs its
@@ -955,12 +1097,15 @@ def process(
             # yaw-invariant (gravity, the level floor and the ZUPTs do not change under a turn
             # about the vertical), so turning its start turns its trajectory, nothing else.
             # (The fused method keeps the filter's foot attitudes: it measures them.)
-            probe = _fused_jit(
-                *fargs,
-                config=zupt_cfg,
-                q_world_sensor_feet=pad(q_ws_feet),
-                sensor_offset_m=off,
-                mag_feet=None,
+            probe = yield _Request(
+                fused_displacement,
+                fargs,
+                dict(
+                    config=zupt_cfg,
+                    q_world_sensor_feet=pad(q_ws_feet),
+                    sensor_offset_m=off,
+                    mag_feet=None,
+                ),
             )
             body = pad.trim(_heading_jit(pad(q_wg[:, placements.index("pelvis")])))
             dpsi = stride_heading_offsets(pad.trim(probe.feet_m), zv, body, warnings)
@@ -972,12 +1117,15 @@ def process(
         ):
             if name not in wanted:
                 continue
-            fu = _fused_jit(
-                *fargs,
-                config=fcfg,
-                q_world_sensor_feet=pad(q_feet),
-                sensor_offset_m=off,
-                mag_feet=pad(mag_feet) if fcfg.use_mag_heading else None,
+            fu = yield _Request(
+                fused_displacement,
+                fargs,
+                dict(
+                    config=fcfg,
+                    q_world_sensor_feet=pad(q_feet),
+                    sensor_offset_m=off,
+                    mag_feet=pad(mag_feet) if fcfg.use_mag_heading else None,
+                ),
             )
             displacements[name] = pad.trim(fu.pelvis_m)
         q_p, sup_p = pad(q_wg), pad(support, False)

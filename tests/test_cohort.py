@@ -98,6 +98,25 @@ def test_bucketed_equals_unbucketed(walk, feet_only):
     assert padded.time_s.shape == (n,)
 
 
+def test_process_batch_equals_process_and_isolates_a_failure(walk):
+    """The batch driver runs the trials' foot INS in one vmapped call: each result equals the
+    trial's own :func:`process` (bucketed), and a trial that fails is its own exception."""
+    from jaxmocap.pipeline import process_batch
+
+    trials = [_head(walk, n) for n in (400, 380, 430)]  # one bucket (448 samples)
+    assert len({bucket_length(t.n_samples) for t in trials}) == 1
+    out = process_batch([trials[0], _head(walk, 5), trials[1], trials[2]], ProcessConfig())
+    assert isinstance(out[1], ValueError) and "only 5 samples" in str(out[1])
+    for trial, res in zip(trials, (out[0], out[2], out[3])):
+        _assert_results_equal(process(trial, bucket=True), res, atol=1e-8)
+    both = process_batch(trials, ProcessConfig(all_displacements=True, displacement="fused"))
+    for trial, res in zip(trials, both):
+        ref = process(
+            trial, ProcessConfig(all_displacements=True, displacement="fused"), bucket=True
+        )
+        _assert_results_equal(ref, res, atol=1e-8)
+
+
 def test_bucket_lengths_are_geometric():
     b = [bucket_length(n) for n in range(1, 200_000, 97)]
     edges = sorted(set(b))
