@@ -134,6 +134,43 @@ def ensure_walks(
     return [_walk_file(cache, i) for i in range(n)]
 
 
+def derived_walks(sources: list[Path], n: int, cache: Path) -> list[Path]:
+    """``n`` trials cut from the simulated ``sources``: trial ``i`` is source ``i mod K`` cut
+    at the end to its own 85-100 % (seeded by ``i``), so that a large cohort of distinct
+    lengths needs only ``K`` simulations. Each keeps its source's standing start."""
+    from jaxmocap._trial import Trial
+    from jaxmocap.io import read_trial, write_trial
+
+    cache.mkdir(parents=True, exist_ok=True)
+    out, loaded = [], {}
+    for i in range(n):
+        path = cache / f"cut_{i:04d}.parquet"
+        out.append(path)
+        if path.exists():
+            continue
+        k = i % len(sources)
+        if k not in loaded:
+            loaded[k] = read_trial(sources[k])
+        tr = loaded[k]
+        m = int(round(np.random.default_rng(100_000 + i).uniform(0.85, 1.0) * tr.n_samples))
+        sensors = {
+            p: {
+                "acc": np.asarray(s.acc)[:m],
+                "gyr": np.asarray(s.gyr)[:m],
+                "mag": None if s.mag is None else np.asarray(s.mag)[:m],
+            }
+            for p, s in tr.sensors.items()
+        }
+        ref = {key: np.asarray(v)[:m] for key, v in tr.reference.items()}
+        meta = dict(tr.meta)
+        meta["subject"] = {**(meta.get("subject") or {}), "id": f"cut-{i:04d}"}
+        cut = Trial.from_arrays(np.asarray(tr.time_s)[:m], sensors, reference=ref, meta=meta)
+        tmp = path.with_name(path.stem + ".tmp.parquet")
+        write_trial(cut, tmp)
+        os.replace(tmp, path)  # (the sidecar is written as cut_i.json directly)
+    return out
+
+
 def _one_size(paths: list[str], out: str, chunk: int, warm_trials: int | None) -> dict:
     """In a fresh process: the cohort cold and warm (the first ``warm_trials`` walks, or
     all), and the orientation stage alone (warm, the same walks)."""
@@ -260,6 +297,13 @@ def main(argv=None) -> int:
         help="warm run over the first K walks of each cohort (default: all)",
     )
     ap.add_argument("--vqf-repeats", type=int, default=2)
+    ap.add_argument(
+        "--from-walks",
+        type=int,
+        default=None,
+        help="simulate only K walks and cut the cohort's trials from them, each to its own "
+        "length (default: one simulation per trial)",
+    )
     ap.add_argument("--_one", help=argparse.SUPPRESS)
     ap.add_argument(
         "--no-progress",
@@ -278,9 +322,10 @@ def main(argv=None) -> int:
     jax.config.update("jax_enable_x64", True)  # as the command line; the peer reads float64
     sizes = [int(s) for s in args.sizes.split(",") if s]
     cache = args.cache / f"{args.minutes:g}min_{args.rate:g}hz"
-    paths = ensure_walks(
-        max(sizes), cache, args.minutes, args.rate, args.workers, not args.no_progress
-    )
+    n_sim = max(sizes) if args.from_walks is None else min(max(sizes), args.from_walks)
+    paths = ensure_walks(n_sim, cache, args.minutes, args.rate, args.workers, not args.no_progress)
+    if len(paths) < max(sizes):
+        paths = derived_walks(paths, max(sizes), cache / f"cut_from_{len(paths)}")
     dev = jax.devices()[0]
     gpu = dev.platform == "gpu"
     suffix = args.suffix if args.suffix is not None else ("_gpu" if gpu else "")
@@ -324,6 +369,7 @@ def main(argv=None) -> int:
         "rate_hz": args.rate,
         "chunk_trials": args.chunk,
         "sizes": sizes,
+        "simulated_walks": n_sim,
         "rows": rows,
         "h100_memory_roofline_samples_per_s": roofline,
     }
@@ -334,6 +380,13 @@ def main(argv=None) -> int:
         "through `process_cohort`",
         "",
         f"Device: {device_line}.",
+        "",
+        f"Walks: {n_sim} simulations"
+        + (
+            "; the cohorts' trials are cut from them, each to its own 85-100 % length."
+            if n_sim < max(sizes)
+            else ", one per trial."
+        ),
         "",
         "Warm = a second run of the same cohort (or of its first `warm trials`) in the same "
         "process (executables in memory); rates are the warm run's; "
