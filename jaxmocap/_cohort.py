@@ -410,6 +410,7 @@ def planned_outputs(out: Path, *, plots: bool = True) -> list[Path]:
     if plots:
         paths += [out.with_name(out.stem + "_trajectory.png")]
         paths += [out.with_name(out.stem + "_phases.png")]
+        paths += [out.with_name(out.stem + "_gait_cycles.png")]
     return paths
 
 
@@ -951,6 +952,7 @@ class _ChunkJob:
     ) -> None:
         """Read, (batch-)orient, process and write the trials ``members`` of bucket ``b``;
         ``finish(name, row)`` for each, failures included (never raises for one trial)."""
+        from ._notes import named
         from .pipeline import process, process_batch
 
         loaded: list[tuple[TrialSpec, Any, list[str]]] = []
@@ -988,12 +990,11 @@ class _ChunkJob:
             try:
                 if isinstance(res, Exception):
                     raise res
-                if warns:
-                    summary = dict(res.summary)
-                    summary["warnings"] = warns + list(summary.get("warnings", []))
-                    res = dataclasses.replace(
-                        res, summary=summary, warnings=tuple(summary["warnings"])
-                    )
+                # the reader's findings, then the pipeline's, each naming the trial file (as
+                # the one-trial command does)
+                named_w = [*warns, *(named(w, str(s.path)) for w in res.warnings)]
+                summary = {**res.summary, "warnings": named_w}
+                res = dataclasses.replace(res, summary=summary, warnings=tuple(named_w))
                 rel = f"trials/{s.name}.csv"
                 write_results_safe(res, self.out_dir / rel, inputs=self.inputs, plots=self.plots)
                 finish(s.name, cohort_row(s, res, trial.n_samples, b, rel))
