@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["bucket_orientations", "orient_batched"]
+__all__ = ["batch_width", "bucket_orientations", "orient_batched"]
 
 
 def _mesh_sharding(devices: Sequence[Any], ndim: int):
@@ -51,9 +51,10 @@ def orient_batched(
         devices: devices to shard the batch over (default ``jax.devices()``); with one, no
             sharding.
 
-    ``B`` is padded with copies of the last sequence (dropped from the result) to a power of
-    two, and to a multiple of the number of devices, so that the chunks of a cohort's buckets
-    share a few batch sizes (compilations) instead of one each.
+    ``B`` is padded with copies of the last sequence (dropped from the result) to
+    :func:`batch_width` (at most 25 % more, four widths per doubling) and to a multiple of the
+    number of devices, so that the chunks of a cohort's buckets share a few batch sizes
+    (compilations) instead of one each.
 
     Returns:
         ``(T, B, 4)`` NumPy array, ``(w, x, y, z)``; equal to running each sequence alone.
@@ -72,7 +73,7 @@ def orient_batched(
     if mag is not None and mag.shape != (t, b, 3):
         raise ValueError(f"orient_batched: mag must be (T, B, 3) = {(t, b, 3)}, got {mag.shape}")
     n_dev = len(devices)
-    width = 1 << max(0, b - 1).bit_length()  # the next power of two >= B
+    width = batch_width(b)
     width += -width % max(n_dev, 1)
     extra = width - b
 
@@ -92,6 +93,16 @@ def orient_batched(
     args = [jax.device_put(x, sh) if x is not None else None for x in (acc, gyr, mag)]
     q = _orient(ocfg, args[0], args[1], args[2], dt_d)
     return np.asarray(q)[:, :b]
+
+
+def batch_width(b: int) -> int:
+    """The batch width ``>= b`` that ``b`` sequences are padded to: ``b`` itself up to 8, else
+    the smallest of ``5/8, 6/8, 7/8, 1`` times the next power of two (padding at most 25 %:
+    a power of two alone wasted up to half of a batch's filter work)."""
+    if b <= 8:
+        return max(1, b)
+    p = 1 << (b - 1).bit_length()
+    return next(w for w in (5 * p // 8, 6 * p // 8, 7 * p // 8, p) if w >= b)
 
 
 def _replicated(devices: Sequence[Any]):

@@ -253,3 +253,14 @@ def test_sharded_bucket_orientation_equals_one_device(walk, tmp_path):
     assert out["shards"] == [2, 1, 2, 1], out
     assert out["diff"] <= 1e-12
     _assert_same_cohort(tmp_path / "one", tmp_path / "two", atol=1e-12)
+
+
+def test_batch_widths_waste_at_most_a_quarter_and_are_few():
+    from jaxmocap._bucket import batch_width
+
+    widths = [batch_width(b) for b in range(1, 2049)]
+    assert all(w >= b for b, w in zip(range(1, 2049), widths))
+    assert all(w <= max(8, 1.25 * b) for b, w in zip(range(1, 2049), widths))
+    assert batch_width(35) == 40 and batch_width(64) == 64 and batch_width(65) == 80
+    # four widths per doubling beyond 8: few compilations for a cohort of any size
+    assert len(set(widths[8:])) <= 4 * 8
