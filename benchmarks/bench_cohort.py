@@ -334,6 +334,70 @@ def main(argv=None) -> int:
         f"host {platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores, "
         f"load {os.getloadavg()[0]:.1f}; jax {jax.__version__}, Python {platform.python_version()}"
     )
+
+    def write(rows):
+        """The results files of the rows so far (rewritten after each size)."""
+        roofline = H100_BYTES_S / BYTES_PER_SAMPLE
+        out = {
+            "device": device_line,
+            "minutes": args.minutes,
+            "rate_hz": args.rate,
+            "chunk_trials": args.chunk,
+            "sizes": sizes,
+            "simulated_walks": n_sim,
+            "rows": rows,
+            "h100_memory_roofline_samples_per_s": roofline,
+        }
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        (RESULTS / f"bench_cohort{suffix}.json").write_text(json.dumps(out, indent=2, default=str))
+        lines = [
+            f"# Cohort throughput: {args.minutes:g}-min, 7-sensor, {args.rate:g} Hz simulated "
+            "walks through `process_cohort`",
+            "",
+            f"Device: {device_line}.",
+            "",
+            f"Walks: {n_sim} simulations"
+            + (
+                "; the cohorts' trials are cut from them, each to its own 85-100 % length."
+                if n_sim < max(sizes)
+                else ", one per trial."
+            ),
+            "",
+            "Warm = a second run of the same cohort (or of its first `warm trials`) in the same "
+            "process (executables in memory); rates are the warm run's; "
+            "compile = the cold run's XLA compile seconds; sensor-samples = samples x 7 sensors. "
+            "Orientation alone: the batched bucket call of the cohort runner, warm. vqf: "
+            "`vqf.VQF(dt).updateBatch` per sensor sequence, same data, this process (orientation "
+            "stage only).",
+            "",
+            "| walks | warm trials | distinct lengths | buckets | compilations (cold / warm) "
+            "| compile s | cold wall s | warm wall s | walk-min/s | sensor-samples/s "
+            "| orientation alone samples/s | vqf samples/s | pipeline / vqf | peak RSS GiB |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for r in rows:
+            v = r["vqf"]
+            lines.append(
+                f"| {r['ok']}/{r['trials']} | {r['warm_trials']} | {r['distinct_lengths']} | "
+                f"{len(r['buckets'])} | "
+                f"{r['compilations']} / {r['compilations_warm']} | {r['compile_s']:.0f} | "
+                f"{r['cold_wall_s']:.0f} | {r['warm_wall_s']:.1f} | "
+                f"{r['walk_minutes_per_s']:.2f} | "
+                f"{r['sensor_samples_per_s'] / 1e6:.2f} M | "
+                f"{r['orientation_only_samples_per_s'] / 1e6:.1f} M | "
+                f"{(v['samples_per_s'] / 1e6) if v else float('nan'):.2f} M | "
+                f"{r['pipeline_over_vqf'] if r['pipeline_over_vqf'] else float('nan'):.2f}x | "
+                f"{r['peak_rss_gib']:.1f} |"
+            )
+        lines += [
+            "",
+            f"Memory roofline of one H100 (~{H100_BYTES_S / 1e12:.2f} TB/s, ~{BYTES_PER_SAMPLE:g} "
+            f"bytes per sensor-sample in and out): ~{roofline:.1e} sensor-samples/s.",
+            "",
+        ]
+        (RESULTS / f"bench_cohort{suffix}.md").write_text("\n".join(lines))
+        print("\n".join(lines))
+
     rows = []
     for n in sizes:
         with tempfile.TemporaryDirectory() as tmp:
@@ -361,66 +425,8 @@ def main(argv=None) -> int:
         )
         rows.append(r)
         print(json.dumps({k: v for k, v in r.items() if k != "failed"}, default=str), flush=True)
+        write(rows)
 
-    roofline = H100_BYTES_S / BYTES_PER_SAMPLE
-    out = {
-        "device": device_line,
-        "minutes": args.minutes,
-        "rate_hz": args.rate,
-        "chunk_trials": args.chunk,
-        "sizes": sizes,
-        "simulated_walks": n_sim,
-        "rows": rows,
-        "h100_memory_roofline_samples_per_s": roofline,
-    }
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"bench_cohort{suffix}.json").write_text(json.dumps(out, indent=2, default=str))
-    lines = [
-        f"# Cohort throughput: {args.minutes:g}-min, 7-sensor, {args.rate:g} Hz simulated walks "
-        "through `process_cohort`",
-        "",
-        f"Device: {device_line}.",
-        "",
-        f"Walks: {n_sim} simulations"
-        + (
-            "; the cohorts' trials are cut from them, each to its own 85-100 % length."
-            if n_sim < max(sizes)
-            else ", one per trial."
-        ),
-        "",
-        "Warm = a second run of the same cohort (or of its first `warm trials`) in the same "
-        "process (executables in memory); rates are the warm run's; "
-        "compile = the cold run's XLA compile seconds; sensor-samples = samples x 7 sensors. "
-        "Orientation alone: the batched bucket call of the cohort runner, warm. vqf: "
-        "`vqf.VQF(dt).updateBatch` per sensor sequence, same data, this process (orientation "
-        "stage only).",
-        "",
-        "| walks | warm trials | distinct lengths | buckets | compilations (cold / warm) "
-        "| compile s | cold wall s | warm wall s | walk-min/s | sensor-samples/s "
-        "| orientation alone samples/s | vqf samples/s | pipeline / vqf | peak RSS GiB |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        v = r["vqf"]
-        lines.append(
-            f"| {r['ok']}/{r['trials']} | {r['warm_trials']} | {r['distinct_lengths']} | "
-            f"{len(r['buckets'])} | "
-            f"{r['compilations']} / {r['compilations_warm']} | {r['compile_s']:.0f} | "
-            f"{r['cold_wall_s']:.0f} | {r['warm_wall_s']:.1f} | {r['walk_minutes_per_s']:.2f} | "
-            f"{r['sensor_samples_per_s'] / 1e6:.2f} M | "
-            f"{r['orientation_only_samples_per_s'] / 1e6:.1f} M | "
-            f"{(v['samples_per_s'] / 1e6) if v else float('nan'):.2f} M | "
-            f"{r['pipeline_over_vqf'] if r['pipeline_over_vqf'] else float('nan'):.2f}x | "
-            f"{r['peak_rss_gib']:.1f} |"
-        )
-    lines += [
-        "",
-        f"Memory roofline of one H100 (~{H100_BYTES_S / 1e12:.2f} TB/s, ~{BYTES_PER_SAMPLE:g} "
-        f"bytes per sensor-sample in and out): ~{roofline:.1e} sensor-samples/s.",
-        "",
-    ]
-    (RESULTS / f"bench_cohort{suffix}.md").write_text("\n".join(lines))
-    print("\n".join(lines))
     return 0
 
 
