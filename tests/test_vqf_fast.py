@@ -1,8 +1,8 @@
 """The VQF cohort scan of ``run_batched`` (``_vqf_fast``): its vectorised float32
-transcendentals against NumPy (float64), and the scan against the ``vmap``-ed one-sample update
-it replaces (``_common._scan_prepared`` over ``_vqf._vqf_update``), for every feature switch and
-output mode, under ``jit`` and ``grad``. (``tests/test_orientation.py`` checks ``run_batched``
-against ``run`` per sequence, on synthetic data and a BROAD trial.)
+transcendentals (``_vqf_ops``) against NumPy (float64), and the scan against the ``vmap``-ed
+one-sample update it replaces (``_run._scan_prepared`` over ``_vqf_step._vqf_update``), for
+every feature switch and output mode, under ``jit`` and ``grad``. (``tests/test_orientation.py``
+checks ``run_batched`` against ``run`` per sequence, on synthetic data and a BROAD trial.)
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from jaxmocap import orientation as ori
-from jaxmocap.orientation import _common, _vqf_fast
+from jaxmocap.orientation import _run, _vqf_ops
 
 F32_EPS = float(np.finfo(np.float32).eps)
 
@@ -38,7 +38,7 @@ def test_sincos_float32_within_rounding_of_float64():
             [0.0, -0.0, 1e-30, -1e-30, 1e-8],
         ]
     ).astype(np.float32)
-    s, c = jax.jit(_vqf_fast._sincos)(jnp.asarray(x))
+    s, c = jax.jit(_vqf_ops.sincos)(jnp.asarray(x))
     x64 = x.astype(np.float64)  # the float32 input, exactly
     # 2 ulp of the result, plus the rounding of the reduced argument (|x| ulp-sized)
     bound = 2 * F32_EPS * 1.0 + 1e-7 * np.abs(x64) * F32_EPS
@@ -55,7 +55,7 @@ def test_atan2_float32_within_rounding_of_float64():
     special_x = np.array([1.0, 0.0, 0.0, 1.0, -1.0, -1.0, 1e-30, 3.0, -3.0, -1.0, -2.0])
     y32 = np.concatenate([y, special]).astype(np.float32)
     x32 = np.concatenate([x, special_x]).astype(np.float32)
-    a = np.asarray(jax.jit(_vqf_fast._atan2)(jnp.asarray(y32), jnp.asarray(x32)), np.float64)
+    a = np.asarray(jax.jit(_vqf_ops.atan2)(jnp.asarray(y32), jnp.asarray(x32)), np.float64)
     ref = np.arctan2(y32.astype(np.float64), x32.astype(np.float64))
     err = np.abs(a - ref)
     assert err.max() <= 3 * F32_EPS * np.pi, err.max()
@@ -66,7 +66,7 @@ def test_atan2_float32_within_rounding_of_float64():
 @settings(max_examples=60, deadline=None)
 @given(st.floats(-0.9990000128746033, 0.9990000128746033, width=32))
 def test_arcsin_float32_matches_numpy(v):
-    got = float(_vqf_fast._arcsin(jnp.float32(v)))
+    got = float(_vqf_ops.arcsin(jnp.float32(v)))
     assert abs(got - np.arcsin(np.float64(np.float32(v)))) <= 4 * F32_EPS
 
 
@@ -76,7 +76,7 @@ def test_arcsin_float32_matches_numpy(v):
     st.floats(-1000.0, 1000.0, width=32).filter(lambda v: abs(v) > 1e-3),
 )
 def test_atan2_gradient_float32_is_the_analytic_one(y, x):
-    gy, gx = jax.grad(_vqf_fast._atan2, argnums=(0, 1))(jnp.float32(y), jnp.float32(x))
+    gy, gx = jax.grad(_vqf_ops.atan2, argnums=(0, 1))(jnp.float32(y), jnp.float32(x))
     r2 = float(np.float32(x)) ** 2 + float(np.float32(y)) ** 2
     np.testing.assert_allclose(float(gy), x / r2, rtol=2e-5, atol=1e-12)
     np.testing.assert_allclose(float(gx), -y / r2, rtol=2e-5, atol=1e-12)
@@ -84,8 +84,8 @@ def test_atan2_gradient_float32_is_the_analytic_one(y, x):
 
 def test_sincos_gradient_and_vmap_float32():
     x = jnp.linspace(-7.0, 7.0, 101, dtype=jnp.float32)
-    ds = jax.vmap(jax.grad(lambda v: _vqf_fast._sincos(v)[0]))(x)
-    dc = jax.vmap(jax.grad(lambda v: _vqf_fast._sincos(v)[1]))(x)
+    ds = jax.vmap(jax.grad(lambda v: _vqf_ops.sincos(v)[0]))(x)
+    dc = jax.vmap(jax.grad(lambda v: _vqf_ops.sincos(v)[1]))(x)
     np.testing.assert_allclose(np.asarray(ds), np.cos(np.asarray(x, np.float64)), atol=3e-7)
     np.testing.assert_allclose(np.asarray(dc), -np.sin(np.asarray(x, np.float64)), atol=3e-7)
 
@@ -93,11 +93,11 @@ def test_sincos_gradient_and_vmap_float32():
 def test_float64_uses_xla_transcendentals_exactly():
     x = jnp.linspace(-9.0, 9.0, 1001)
     assert x.dtype == jnp.float64
-    s, c = _vqf_fast._sincos(x)
+    s, c = _vqf_ops.sincos(x)
     np.testing.assert_array_equal(np.asarray(s), np.asarray(jnp.sin(x)))
     np.testing.assert_array_equal(np.asarray(c), np.asarray(jnp.cos(x)))
     np.testing.assert_array_equal(
-        np.asarray(_vqf_fast._atan2(x, x[::-1])), np.asarray(jnp.arctan2(x, x[::-1]))
+        np.asarray(_vqf_ops.atan2(x, x[::-1])), np.asarray(jnp.arctan2(x, x[::-1]))
     )
 
 
@@ -132,12 +132,11 @@ def cohort(n=500, b=3, seed=0):
 
 
 def vmapped(cfg, acc, gyr, mag, dt, outputs):
-    acc, gyr, mag, dt = _common._check_inputs(acc, gyr, mag, dt, batch=True)
+    acc, gyr, mag, dt = _run._check_inputs(acc, gyr, mag, dt, batch=True)
     if np.all(np.asarray(dt) == np.asarray(dt)[:, :1]):
         dt = dt[:, 0]
-    init_fn, _ = _common._lookup(cfg)
-    batched = _common._lookup_batched(cfg)
-    return _common._scan_prepared(init_fn, batched, cfg, acc, gyr, mag, dt, outputs)
+    fd = _run.FILTER_TABLE[type(cfg)]
+    return _run._scan_prepared(fd.init, fd.batched, cfg, acc, gyr, mag, dt, outputs)
 
 
 CONFIGS = {  # with the output-mode test below, every static switch is off at least once

@@ -3,7 +3,8 @@
 Every filter is a config ``eqx.Module`` plus ``init(config, sample) -> state`` and
 ``step(config, state, sample) -> (state, FilterOut)``; :func:`run` scans one sequence and
 :func:`run_batched` scans a cohort with the batch inside the carry. Outputs are
-``q_world_sensor`` in the ENU world, ``(w, x, y, z)``. See :mod:`._common` for the contract.
+``q_world_sensor`` in the ENU world, ``(w, x, y, z)``. See :mod:`._common` for the contract
+and :mod:`._run` for the table of filters that these functions dispatch on.
 
 Filters:
 
@@ -13,7 +14,6 @@ Filters:
   Kalman gyroscope bias, rest detection, magnetic-disturbance rejection. The most accurate.
 """
 
-from . import _vqf_fast as _vqf_fast  # noqa: F401  (registers run_batched's VQF scan)
 from ._alignment import AlignmentOut as AlignmentOut
 from ._alignment import align_segments as align_segments
 from ._alignment import detect_still as detect_still
@@ -22,12 +22,7 @@ from ._alignment import segment_orientations as segment_orientations
 from ._alignment import tie_headings as tie_headings
 from ._common import FilterOut as FilterOut
 from ._common import ImuSample as ImuSample
-from ._common import init as init
 from ._common import quat_from_acc_mag as quat_from_acc_mag
-from ._common import register_filter as register_filter
-from ._common import run as run
-from ._common import run_batched as run_batched
-from ._common import step as step
 from ._madgwick import MadgwickConfig as MadgwickConfig
 from ._madgwick import MadgwickState as MadgwickState
 from ._madgwick import madgwick_init as madgwick_init
@@ -38,6 +33,11 @@ from ._mahony import mahony_init as mahony_init
 from ._mahony import mahony_step as mahony_step
 from ._presets import ORIENTATION_PRESETS as ORIENTATION_PRESETS
 from ._presets import orientation_preset as orientation_preset
+from ._run import FILTERS as FILTERS
+from ._run import init as init
+from ._run import run as run
+from ._run import run_batched as run_batched
+from ._run import step as step
 from ._smoother import BlockBandedNormal as BlockBandedNormal
 from ._smoother import SmootherConfig as SmootherConfig
 from ._smoother import SmootherOut as SmootherOut
@@ -46,8 +46,5 @@ from ._vqf import VqfConfig as VqfConfig
 from ._vqf import VqfState as VqfState
 from ._vqf import vqf_init as vqf_init
 from ._vqf import vqf_step as vqf_step
-
-FILTERS = (MadgwickConfig, MahonyConfig, VqfConfig)
-"""The filter config types shipped here (the contract test runs over all of them)."""
 
 __all__ = [name for name in dir() if not name.startswith("_")]

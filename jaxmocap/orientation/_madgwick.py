@@ -33,17 +33,17 @@ import jax.numpy as jnp
 from .._custom_types import Array, Float
 from .._rotations import quat_canonical, quat_mul, quat_normalize
 from ._common import (
+    FilterDef,
     FilterOut,
     ImuSample,
     back_rotate,
     quat_from_acc_mag,
     quat_rotate_fast,
-    register_filter,
     safe_norm,
     safe_unit,
 )
 
-__all__ = ["MadgwickConfig", "MadgwickState", "madgwick_init", "madgwick_step"]
+__all__ = ["MadgwickConfig", "MadgwickState", "madgwick_init", "madgwick_step", "MADGWICK"]
 
 
 class MadgwickConfig(eqx.Module):
@@ -152,4 +152,5 @@ def madgwick_step(
     return MadgwickState(q=q_new), out
 
 
-register_filter(MadgwickConfig, madgwick_init, madgwick_step)
+MADGWICK = FilterDef(MadgwickConfig, madgwick_init, madgwick_step)
+"""The filter's contract (see :class:`~._common.FilterDef`)."""

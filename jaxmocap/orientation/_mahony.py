@@ -27,6 +27,7 @@ import jax.numpy as jnp
 from .._custom_types import Array, Float
 from .._rotations import quat_canonical
 from ._common import (
+    FilterDef,
     FilterOut,
     ImuSample,
     back_rotate,
@@ -34,12 +35,11 @@ from ._common import (
     quat_from_acc_mag,
     quat_rotate_fast,
     quat_rotate_inv,
-    register_filter,
     safe_norm,
     safe_unit,
 )
 
-__all__ = ["MahonyConfig", "MahonyState", "mahony_init", "mahony_step"]
+__all__ = ["MahonyConfig", "MahonyState", "mahony_init", "mahony_step", "MAHONY"]
 
 
 class MahonyConfig(eqx.Module):
@@ -115,4 +115,5 @@ def mahony_step(
     return MahonyState(q=q_new, bias=bias), out
 
 
-register_filter(MahonyConfig, mahony_init, mahony_step)
+MAHONY = FilterDef(MahonyConfig, mahony_init, mahony_step)
+"""The filter's contract (see :class:`~._common.FilterDef`)."""

@@ -53,13 +53,8 @@ from jax import lax
 
 from .._custom_types import Array, ArrayLike, Float
 from .._rotations import quat_canonical, quat_conj, quat_exp, quat_log, quat_mul, quat_normalize
-from ._common import (
-    _check_inputs,
-    quat_rotate_fast,
-    run,
-    safe_atan2,
-    safe_norm,
-)
+from ._common import quat_rotate_fast, safe_atan2, safe_norm
+from ._run import _check_inputs, run
 from ._vqf import VqfConfig
 
 __all__ = ["SmootherConfig", "SmootherOut", "smooth", "BlockBandedNormal"]

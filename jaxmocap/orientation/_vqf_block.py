@@ -1,6 +1,6 @@
 """The VQF-class filter with its corrections at block rate: ``VqfConfig(correction_every=K)``.
 
-The gyroscope is integrated at every sample; everything else of :mod:`._vqf` (the
+The gyroscope is integrated at every sample; everything else of :mod:`._vqf_step` (the
 accelerometer low-pass in the almost-inertial frame, the inclination correction, the bias
 Kalman filter, rest detection, the heading update and magnetic-disturbance handling) runs once
 per block of ``K`` samples, on a summary of the block:
@@ -20,10 +20,10 @@ per block of ``K`` samples, on a summary of the block:
   mean, ``|mean − lp|² + var``);
 - the block duration ``Σ dt_j``, which is the ``dt`` of the block-rate update.
 
-Samples whose accelerometer (magnetometer) is all zero carry no weight, as in :mod:`._vqf`;
-a block without a valid one skips that correction. Within a block the output is
-``R_z(δ) ⊗ q_E6_I ⊗ q_I_S ⊗ Exp(−J_j b) ⊗ C_j`` with the state of the block's start; at the
-block's last sample the corrected state. With ``K = 1`` the per-sample filter itself runs.
+Samples whose accelerometer (magnetometer) is all zero carry no weight, as in
+:mod:`._vqf_step`; a block without a valid one skips that correction. Within a block the
+output is ``R_z(δ) ⊗ q_E6_I ⊗ q_I_S ⊗ Exp(−J_j b) ⊗ C_j`` with the state of the block's start;
+at the block's last sample the corrected state. With ``K = 1`` the per-sample filter itself runs.
 
 Why: the per-sample corrections are most of the filter's arithmetic (two hundred-odd
 elementwise kernels per step in the cohort scan), while their low-pass time constants are
@@ -48,67 +48,36 @@ import jax.numpy as jnp
 from jax import lax
 
 from .._custom_types import Array
+from . import _vqf_ops as ops
 from ._common import FilterOut, ImuSample
-from ._vqf import VqfConfig, VqfState, _vqf_consts, vqf_init
 from ._vqf_fast import (
-    Vec,
     _bias_corrected,
-    _dot,
     _flat_state,
-    _matvec,
     _output,
     _pack,
     _pack_rows,
-    _qexp,
-    _qmat,
-    _qmul,
-    _qnormalize,
-    _qrot,
-    _qz,
     _small_exp,
     _state_from_flat,
     _unpack,
     _unpack_rows,
     _update,
-    _where,
 )
+from ._vqf_ops import Vec
+from ._vqf_step import VqfConfig, VqfState, _vqf_consts, vqf_init, zero_summary
 
-__all__ = ["block_step", "vqf_scan_blocks", "zero_summary"]
+__all__ = ["block_step", "vqf_scan_blocks", "accumulate", "summarise"]
 
 
 # ---------------------------------------------------------------------------------------------
-# the running block summary (a dict of () or (B,)-shaped arrays and lists of them)
+# the running block summary (a dict of () or (B,)-shaped arrays and lists of them; the empty
+# one, _vqf_step.zero_summary, is where vqf_init starts)
 # ---------------------------------------------------------------------------------------------
-
-
-def zero_summary(like: Array, use_mag: bool) -> dict[str, Any]:
-    """An empty block summary shaped like ``like`` (``()`` for one sequence, ``(B,)``)."""
-    z = jnp.zeros_like(like)
-    o = jnp.ones_like(like)
-    out = {
-        "dq": [o, z, z, z],
-        "jac": [z] * 9,
-        "a_loc": [z] * 3,
-        "a_shift": [z] * 3,
-        "a_s1": [z] * 3,
-        "a_s2": z,
-        "w_a": z,
-        "g_shift": [z] * 3,
-        "g_s1": [z] * 3,
-        "g_s2": z,
-        "t": z,
-        "n": z,
-    }
-    if use_mag:
-        out["m_loc"] = [z] * 3
-        out["w_m"] = z
-    return out
 
 
 def _rotation_part(sm: dict[str, Any], gyr: Vec, dt: Array) -> tuple[Vec, Vec, list[Vec]]:
     """``C_j`` and ``J_j`` after one more sample (and ``R(C_j)``)."""
-    dq = _qnormalize(_qmul(sm["dq"], _qexp([g * dt for g in gyr])))
-    r = _qmat(dq)
+    dq = ops.qnormalize(ops.qmul(sm["dq"], ops.qexp([g * dt for g in gyr], ops.sincos)))
+    r = ops.qmat(dq)
     jac = [sm["jac"][3 * i + j] + r[i][j] * dt for i in range(3) for j in range(3)]
     return dq, jac, r
 
@@ -125,21 +94,21 @@ def accumulate(sm: dict[str, Any], acc: Vec, gyr: Vec, mag: Vec | None, dt: Arra
     wa = jnp.where(acc_ok, dt, 0.0)
     a_shift = [jnp.where(first, a, s) for a, s in zip(acc, sm["a_shift"])]
     da = [a - s for a, s in zip(acc, a_shift)]
-    ra = _matvec(r, acc)
+    ra = ops.matvec(r, acc)
     out["a_shift"] = a_shift
     out["a_s1"] = [s + wa * d for s, d in zip(sm["a_s1"], da)]
-    out["a_s2"] = sm["a_s2"] + wa * _dot(da, da)
+    out["a_s2"] = sm["a_s2"] + wa * ops.dot(da, da)
     out["a_loc"] = [s + wa * x for s, x in zip(sm["a_loc"], ra)]
     out["w_a"] = sm["w_a"] + wa
     g_shift = [jnp.where(first, g, s) for g, s in zip(gyr, sm["g_shift"])]
     dg = [g - s for g, s in zip(gyr, g_shift)]
     out["g_shift"] = g_shift
     out["g_s1"] = [s + dt * d for s, d in zip(sm["g_s1"], dg)]
-    out["g_s2"] = sm["g_s2"] + dt * _dot(dg, dg)
+    out["g_s2"] = sm["g_s2"] + dt * ops.dot(dg, dg)
     if mag is not None:
         mag_ok = (mag[0] != 0.0) | (mag[1] != 0.0) | (mag[2] != 0.0)
         wm = jnp.where(mag_ok, dt, 0.0)
-        rm = _matvec(r, mag)
+        rm = ops.matvec(r, mag)
         out["m_loc"] = [s + wm * x for s, x in zip(sm["m_loc"], rm)]
         out["w_m"] = sm["w_m"] + wm
     return out
@@ -153,12 +122,12 @@ def summarise(sm: dict[str, Any]) -> tuple[Vec, Vec, Array, dict[str, Any]]:
     wa = jnp.where(acc_ok, w_a, 1.0)
     m1 = [s / wa for s in sm["a_s1"]]
     a_mean = [s + m for s, m in zip(sm["a_shift"], m1)]
-    a_var = jnp.maximum(sm["a_s2"] / wa - _dot(m1, m1), 0.0)
+    a_var = jnp.maximum(sm["a_s2"] / wa - ops.dot(m1, m1), 0.0)
     t = sm["t"]
     tg = jnp.where(t > 0.0, t, 1.0)
     g1 = [s / tg for s in sm["g_s1"]]
     g_mean = [s + m for s, m in zip(sm["g_shift"], g1)]
-    g_var = jnp.maximum(sm["g_s2"] / tg - _dot(g1, g1), 0.0)
+    g_var = jnp.maximum(sm["g_s2"] / tg - ops.dot(g1, g1), 0.0)
     blk = {
         "dq": sm["dq"],
         "jac": sm["jac"],
@@ -177,7 +146,7 @@ def summarise(sm: dict[str, Any]) -> tuple[Vec, Vec, Array, dict[str, Any]]:
 
 def _quat_out(c: VqfConfig, s: dict[str, Any], dq: Vec, jac: Vec) -> dict[str, Any]:
     """The output of state ``s`` part-way into a block (``C_j``, ``J_j`` so far)."""
-    q_gyr = _qmul(s["q_gyr"], _bias_corrected(dq, jac, s["bias"]))
+    q_gyr = ops.qmul(s["q_gyr"], _bias_corrected(dq, jac, s["bias"]))
     return _output(c, dict(s, q_gyr=q_gyr))
 
 
@@ -187,9 +156,9 @@ def _quat_out(c: VqfConfig, s: dict[str, Any], dq: Vec, jac: Vec) -> dict[str, A
 
 
 def block_step(config: VqfConfig, s: VqfState, sample: ImuSample) -> tuple[VqfState, FilterOut]:
-    """:func:`._vqf.vqf_step` for ``correction_every = K > 1``: add the sample to the block
-    summary; when it holds ``K`` samples, run the block-rate update and start a new block.
-    One sample (``acc (3,)``; batch with ``vmap``)."""
+    """:func:`~jaxmocap.orientation.vqf_step` for ``correction_every = K > 1``: add the sample
+    to the block summary; when it holds ``K`` samples, run the block-rate update and start a
+    new block. One sample (``acc (3,)``; batch with ``vmap``)."""
     if s.block is None:
         raise ValueError(
             "VqfConfig.correction_every > 1 needs a state from vqf_init with the same config"
@@ -209,8 +178,8 @@ def block_step(config: VqfConfig, s: VqfState, sample: ImuSample) -> tuple[VqfSt
     kc = _vqf_consts(config, t, dtype)
     upd = _update(config, kc, flat, a_mean, g_mean, None, t, blk)
     fire = sm["n"] >= config.correction_every
-    flat = _where(fire, upd, flat)
-    sm = _where(fire, zero_summary(t, config.use_mag), sm)
+    flat = ops.select(fire, upd, flat)
+    sm = ops.select(fire, zero_summary(t, config.use_mag), sm)
     out = _quat_out(config, flat, sm["dq"], sm["jac"])
     squeeze = lambda x: x[0]  # noqa: E731
     new = jax.tree.map(squeeze, _state_from_flat(flat, block=sm))
@@ -294,14 +263,17 @@ def vqf_scan_blocks(
 
     def prefix_of(s):
         """``R_z(δ) ⊗ q_E6_I ⊗ q_I_S`` of the state ``s`` before a block."""
-        return _qmul(_qmul(_qz(s["delta"]), s["q_acc"]) if use_mag else s["q_acc"], s["q_gyr"])
+        return ops.qmul(
+            ops.qmul(ops.qz(s["delta"], ops.sincos), s["q_acc"]) if use_mag else s["q_acc"],
+            s["q_gyr"],
+        )
 
     def pre_q(prefix, bias, jb, dq, d):
         """The output of the sample with rotation ``dq`` = ``C_j`` (and interval ``d``) of a
         block whose pre-block product is ``prefix``: ``prefix ⊗ Exp(−J_j b) ⊗ C_j``, with
         ``J_j b = Σ_{i≤j} (C_i b) dt_i`` accumulated in ``jb``. Returns ``(jb, q)``."""
-        jb = [a + x * d for a, x in zip(jb, _qrot(dq, bias))]
-        q = _qmul(prefix, _qmul(_small_exp([-x for x in jb]), dq))
+        jb = [a + x * d for a, x in zip(jb, ops.qrot(dq, bias))]
+        q = ops.qmul(prefix, ops.qmul(_small_exp([-x for x in jb]), dq))
         neg = q[0] < 0.0
         return jb, [jnp.where(neg, -x, x) for x in q]
 

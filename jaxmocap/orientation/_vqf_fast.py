@@ -1,7 +1,7 @@
 """The cohort scan of the VQF-class filter on a batch-last state.
 
 :func:`jaxmocap.orientation.run_batched` with a :class:`VqfConfig` runs this scan. It is the
-update of :mod:`._vqf` (same operations in the same order, so float64 results agree to
+update of :mod:`._vqf_step` (same operations in the same order, so float64 results agree to
 rounding), laid out so that XLA:CPU vectorises it:
 
 - every vector/quaternion/matrix component is its own contiguous ``(B,)`` row (a quaternion is
@@ -14,8 +14,11 @@ rounding), laid out so that XLA:CPU vectorises it:
 - outputs are computed from the carried state, not inside the update (otherwise each of the
   four output components recomputes the heading and quaternion products);
 - in float32, ``sin``/``cos``/``atan2``/``arcsin`` are polynomial approximations accurate to
-  float32 rounding (:func:`_sincos`, :func:`_atan2`): XLA:CPU calls scalar libm for them
-  (measured 6.6, 6.6, 22 and 14 ns per element). float64 keeps XLA's own functions.
+  float32 rounding (:func:`._vqf_ops.sincos`, :func:`._vqf_ops.atan2`): XLA:CPU calls scalar
+  libm for them. float64 keeps XLA's own functions.
+
+The algebra (component lists) is :mod:`._vqf_ops`, shared with :mod:`._vqf_step` and
+:mod:`._vqf_block`.
 
 Measured (2-core CPU, jax 0.10.2, B = 2000, float32, loaded host): the ``vmap``-ed one-sample
 update ran ~0.8 µs per sequence and step in ~170 mostly scalar kernels; this scan ~0.25-0.3 µs
@@ -34,237 +37,24 @@ from typing import Any
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax import lax
 
 from .._custom_types import Array
-from ._common import FilterOut, ImuSample, register_filter
-from ._vqf import (
-    _SCALE,
-    LowPass,
-    VqfConfig,
-    VqfState,
-    _mag_reference,
-    _vqf_consts,
-    _vqf_update,
-    vqf_init,
-    vqf_step,
-)
+from . import _vqf_ops as ops
+from ._common import FilterOut, ImuSample, wrap_pi
+from ._vqf_ops import Vec
+from ._vqf_step import _SCALE, LowPass, VqfConfig, VqfState, _mag_reference, _vqf_consts, vqf_init
 
 __all__ = ["vqf_scan_batch_last"]
 
-# a list of (B,) arrays: one vector, quaternion or row-major matrix, component by component
-Vec = list
-
-_TWO_PI = 2.0 * np.pi
-
 
 # ---------------------------------------------------------------------------------------------
-# elementwise transcendentals: polynomial in float32 (vectorised), XLA's own in float64
-# ---------------------------------------------------------------------------------------------
-
-
-def _sincos(x: Array) -> tuple[Array, Array]:
-    """``(sin x, cos x)``. float32: Cody-Waite reduction by π/2 (three-part constant) and the
-    minimax polynomials of Cephes' ``sinf``/``cosf`` on ``[-π/4, π/4]`` (max error ~1 ulp for
-    ``|x| < 8192``); other dtypes: ``jnp.sin``, ``jnp.cos``."""
-    if x.dtype != jnp.float32:
-        return jnp.sin(x), jnp.cos(x)
-    j = jnp.round(x * np.float32(2.0 / np.pi))
-    # π/2 split so that j * part is exact in float32 for |j| < 2**12
-    r = x - j * np.float32(1.5703125)
-    r = r - j * np.float32(4.837512969970703125e-4)
-    r = r - j * np.float32(7.549789948768648e-8)
-    z = r * r
-    s = ((-1.9515295891e-4 * z + 8.3321608736e-3) * z - 1.6666654611e-1) * z * r + r
-    c = ((2.443315711809948e-5 * z - 1.388731625493765e-3) * z + 4.166664568298827e-2) * z * z
-    c = c - 0.5 * z + 1.0
-    n = j.astype(jnp.int32) & 3
-    sin = jnp.where(n == 0, s, jnp.where(n == 1, c, jnp.where(n == 2, -s, -c)))
-    cos = jnp.where(n == 0, c, jnp.where(n == 1, -s, jnp.where(n == 2, -c, s)))
-    return sin, cos
-
-
-def _atan2(y: Array, x: Array) -> Array:
-    """``atan2(y, x)`` in ``(-π, π]``. float32: reduction of ``|y|/|x|`` (or its inverse) to
-    ``[0, 1]``, then to ``[-(√2−1), √2−1]`` by ``atan t = π/4 + atan((t−1)/(t+1))``, and Cephes'
-    ``atanf`` polynomial there (max error ~2 ulp); other dtypes: ``jnp.arctan2``. Callers keep
-    ``(0, 0)`` away (see :func:`_safe_atan2`)."""
-    if y.dtype != jnp.float32:
-        return jnp.arctan2(y, x)
-    ax, ay = jnp.abs(x), jnp.abs(y)
-    swap = ay > ax
-    num = jnp.where(swap, ax, ay)
-    den = jnp.where(swap, ay, ax)
-    t = num / jnp.where(den > 0, den, 1.0)  # in [0, 1]
-    big = t > np.float32(0.41421356237309503)
-    u = jnp.where(big, (t - 1.0) / (t + 1.0), t)
-    z = u * u
-    p = (((8.05374449538e-2 * z - 1.38776856032e-1) * z + 1.99777106478e-1) * z) - 3.33329491539e-1
-    a = p * z * u + u
-    a = jnp.where(big, a + np.float32(np.pi / 4), a)
-    a = jnp.where(swap, np.float32(np.pi / 2) - a, a)
-    a = jnp.where(x < 0, np.float32(np.pi) - a, a)
-    return jnp.where(y < 0, -a, a)
-
-
-def _safe_atan2(y: Array, x: Array) -> Array:
-    # atan2's gradient is nan at (0, 0); substitute (0, 1) there (value 0, finite gradient).
-    tiny = jnp.finfo(y.dtype).tiny
-    bad = (jnp.abs(y) <= tiny) & (jnp.abs(x) <= tiny)
-    return jnp.where(bad, 0.0, _atan2(jnp.where(bad, 0.0, y), jnp.where(bad, 1.0, x)))
-
-
-def _arcsin(x: Array) -> Array:
-    """``arcsin x`` for ``|x| < 1`` as ``atan2(x, √(1−x²))`` (exact identity; vectorised)."""
-    if x.dtype != jnp.float32:
-        return jnp.arcsin(x)
-    return _atan2(x, jnp.sqrt((1.0 - x) * (1.0 + x)))
-
-
-def _wrap_pi(a: Array) -> Array:
-    return a - _TWO_PI * jnp.round(a / _TWO_PI)
-
-
-# ---------------------------------------------------------------------------------------------
-# component lists: the algebra of _vqf.py, one (B,) array per component
-# ---------------------------------------------------------------------------------------------
-
-
-def _dot(a: Vec, b: Vec) -> Array:
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-def _cross(a: Vec, b: Vec) -> Vec:
-    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-
-
-def _norm(v: Vec) -> Array:
-    sq = _dot(v, v)
-    zero = sq <= jnp.finfo(sq.dtype).tiny
-    return jnp.where(zero, 0.0, jnp.sqrt(jnp.where(zero, 1.0, sq)))
-
-
-def _unit(v: Vec) -> Vec:
-    n = _norm(v)
-    d = jnp.where(n > 0, n, 1.0)
-    return [x / d for x in v]
-
-
-def _qmul(p: Vec, q: Vec) -> Vec:
-    pw, px, py, pz = p
-    qw, qx, qy, qz = q
-    return [
-        pw * qw - px * qx - py * qy - pz * qz,
-        pw * qx + px * qw + py * qz - pz * qy,
-        pw * qy - px * qz + py * qw + pz * qx,
-        pw * qz + px * qy - py * qx + pz * qw,
-    ]
-
-
-def _qnormalize(q: Vec) -> Vec:
-    n = jnp.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    d = jnp.where(n > 0, n, 1.0)
-    return [x / d for x in q]
-
-
-def _qrot(q: Vec, v: Vec) -> Vec:
-    u = q[1:]
-    t = [2.0 * x for x in _cross(u, v)]
-    ut = _cross(u, t)
-    return [v[i] + q[0] * t[i] + ut[i] for i in range(3)]
-
-
-def _qexp(rv: Vec) -> Vec:
-    a2 = _dot(rv, rv)
-    small = a2 < jnp.sqrt(jnp.finfo(a2.dtype).eps)
-    a = jnp.sqrt(jnp.where(small, 1.0, a2))
-    s, c = _sincos(0.5 * a)
-    half_sinc = jnp.where(small, 0.5 - a2 / 48.0, s / a)
-    cos_half = jnp.where(small, 1.0 - a2 / 8.0 + a2 * a2 / 384.0, c)
-    return [cos_half] + [half_sinc * x for x in rv]
-
-
-def _qz(angle: Array) -> Vec:
-    s, c = _sincos(0.5 * angle)
-    z = jnp.zeros_like(angle)
-    return [c, z, z, s]
-
-
-def _qmat(q: Vec) -> list[Vec]:
-    w, x, y, z = q
-    return [
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ]
-
-
-def _matvec(m: list[Vec], v: Vec) -> Vec:
-    return [m[i][0] * v[0] + m[i][1] * v[1] + m[i][2] * v[2] for i in range(3)]
-
-
-def _matmul(a: list[Vec], b: list[Vec]) -> list[Vec]:
-    return [
-        [a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j] for j in range(3)]
-        for i in range(3)
-    ]
-
-
-def _transpose(m: list[Vec]) -> list[Vec]:
-    return [[m[j][i] for j in range(3)] for i in range(3)]
-
-
-def _inv_sym3(m: list[Vec]) -> list[Vec]:
-    a, b, c = m[0][0], m[0][1], m[0][2]
-    d, e, f = m[1][1], m[1][2], m[2][2]
-    c00 = d * f - e * e
-    c01 = c * e - b * f
-    c02 = b * e - c * d
-    c11 = a * f - c * c
-    c12 = b * c - a * e
-    c22 = a * d - b * b
-    det = a * c00 + b * c01 + c * c02
-    return [
-        [c00 / det, c01 / det, c02 / det],
-        [c01 / det, c11 / det, c12 / det],
-        [
-            c02 / det,
-            c12 / det,
-            c22 / det,
-        ],
-    ]
-
-
-def _where(pred: Array, a, b):
-    """``a`` where ``pred`` else ``b``, leaf by leaf (nested lists/dicts of ``(B,)`` or
-    ``(N, B)`` arrays; ``pred`` ``()`` or ``(B,)``)."""
-
-    def sel(x, y):
-        p = pred[None] if pred.ndim == 1 and x.ndim == 2 else pred
-        return jnp.where(p, x, y)
-
-    return jax.tree.map(sel, a, b)
-
-
-def _inclination_correction(a_e: Vec) -> Vec:
-    w2 = 0.5 * (a_e[2] + 1.0)
-    ok = w2 > 1e-12
-    w = jnp.sqrt(jnp.where(ok, w2, 1.0))
-    zero = jnp.zeros_like(w)
-    one = jnp.ones_like(w)
-    q = [w, 0.5 * a_e[1] / w, -0.5 * a_e[0] / w, zero]
-    flip = [zero, one, zero, zero]  # 180° about x: exactly downward
-    return [jnp.where(ok, a, b) for a, b in zip(q, flip)]
-
-
-# ---------------------------------------------------------------------------------------------
-# the second-order low-pass of _vqf._lp_step, per component
+# the second-order low-pass of _vqf_step._lp_step, per component
 # ---------------------------------------------------------------------------------------------
 
 
 def _lp_flat(lp) -> dict[str, Any]:
-    """A batched :class:`_vqf.LowPass` (leaves ``(B, ...)``) with channels first: ``z0``,
+    """A batched :class:`._vqf_step.LowPass` (leaves ``(B, ...)``) with channels first: ``z0``,
     ``z1``, ``total`` ``(N, B)``; ``count``, ``elapsed``, ``ready`` ``(B,)``."""
     return {
         "z0": lp.z[:, 0].T,
@@ -282,7 +72,7 @@ def _row(x: Array) -> Array:
 
 
 def _lp_step(lp: dict, x: Vec, coeffs, tau: Array, dt: Array) -> tuple[dict, Vec]:
-    """:func:`_vqf._lp_step` with the ``N`` channels as one ``(N, B)`` array (one kernel per
+    """:func:`._vqf_step._lp_step` with the ``N`` channels as one ``(N, B)`` array (one kernel per
     state array instead of one per channel)."""
     b0, b1, b2, a1, a2 = (_row(k) for k in coeffs)
     xa = jnp.stack(x)
@@ -366,7 +156,7 @@ def _update(
     dt,
     blk: dict[str, Any] | None = None,
 ):
-    """:func:`_vqf._vqf_update` on the flat state (same operations, same order).
+    """:func:`._vqf_step._vqf_update` on the flat state (same operations, same order).
 
     With ``blk`` (the block summary of :func:`._vqf_block.summarise`; ``acc``, ``gyr``,
     ``mag`` are then its means and ``dt`` the block's duration) it is the block-rate correction
@@ -387,7 +177,7 @@ def _update(
         new["rest_gyr_lp"], rest_gyr_mean = _lp_step(s["rest_gyr_lp"], gyr, co_rest, tau_rest, dt)
         dev = [g - m for g, m in zip(gyr, rest_gyr_mean)]
         g_abs = [jnp.abs(m) for m in rest_gyr_mean]
-        dev2 = _dot(dev, dev) if blk is None else _dot(dev, dev) + blk["g_var"]
+        dev2 = ops.dot(dev, dev) if blk is None else ops.dot(dev, dev) + blk["g_var"]
         moving = (dev2 >= kc["rest_th_gyr2"]) | (
             jnp.maximum(g_abs[0], jnp.maximum(g_abs[1], g_abs[2])) > bias_clip
         )
@@ -397,51 +187,52 @@ def _update(
     # --- gyroscope strapdown integration in I
     bias = s["bias"]
     if blk is None:
-        q_gyr = _qnormalize(_qmul(s["q_gyr"], _qexp([(g - b) * dt for g, b in zip(gyr, bias)])))
+        rv = [(g - b) * dt for g, b in zip(gyr, bias)]
+        q_gyr = ops.qnormalize(ops.qmul(s["q_gyr"], ops.qexp(rv, ops.sincos)))
         acc_ok = (acc[0] != 0.0) | (acc[1] != 0.0) | (acc[2] != 0.0)
     else:
-        q_gyr = _qnormalize(_qmul(s["q_gyr"], _bias_corrected(blk["dq"], blk["jac"], bias)))
+        q_gyr = ops.qnormalize(ops.qmul(s["q_gyr"], _bias_corrected(blk["dq"], blk["jac"], bias)))
         acc_ok = blk["acc_ok"]
 
     # --- inclination correction
     if c.rest_bias:
         rest_acc_lp_new, acc_mean = _lp_step(s["rest_acc_lp"], acc, co_rest, tau_rest, dt)
         dev = [a - m for a, m in zip(acc, acc_mean)]
-        dev2 = _dot(dev, dev) if blk is None else _dot(dev, dev) + blk["a_var"]
+        dev2 = ops.dot(dev, dev) if blk is None else ops.dot(dev, dev) + blk["a_var"]
         quiet = dev2 < kc["rest_th_acc2"]
         rest_t_new = jnp.where(quiet, rest_t + dt, 0.0)
         rest_new = jnp.where(quiet, rest | (rest_t_new >= kc["rest_min_t"]), False)
-        new["rest_acc_lp"] = _where(acc_ok, rest_acc_lp_new, s["rest_acc_lp"])
+        new["rest_acc_lp"] = ops.select(acc_ok, rest_acc_lp_new, s["rest_acc_lp"])
         rest_t = jnp.where(acc_ok, rest_t_new, rest_t)
         rest = jnp.where(acc_ok, rest_new, rest)
 
-    a_in = _qrot(q_gyr, acc) if blk is None else _qrot(s["q_gyr"], blk["a_loc"])
+    a_in = ops.qrot(q_gyr, acc) if blk is None else ops.qrot(s["q_gyr"], blk["a_loc"])
     acc_lp_new, a_i = _lp_step(s["acc_lp"], a_in, co_acc, tau_acc, dt)
-    a_e = _unit(_qrot(s["q_acc"], a_i))
-    q_acc_new = _qnormalize(_qmul(_inclination_correction(a_e), s["q_acc"]))
-    q_acc = _where(acc_ok, q_acc_new, s["q_acc"])
-    new["acc_lp"] = _where(acc_ok, acc_lp_new, s["acc_lp"])
+    a_e = ops.unit(ops.qrot(s["q_acc"], a_i))
+    q_acc_new = ops.qnormalize(ops.qmul(ops.inclination_correction(a_e), s["q_acc"]))
+    q_acc = ops.select(acc_ok, q_acc_new, s["q_acc"])
+    new["acc_lp"] = ops.select(acc_ok, acc_lp_new, s["acc_lp"])
 
     # --- gyroscope bias (Kalman filter)
-    q6 = _qmul(q_acc, q_gyr)
+    q6 = ops.qmul(q_acc, q_gyr)
     if c.motion_bias or c.rest_bias:
-        rot = _qmat(q6)
+        rot = ops.qmat(q6)
         r_lp_new, r_f = _lp_step(s["r_lp"], [x for row in rot for x in row], co_acc, tau_acc, dt)
-        rb_lp_new, rb_f = _lp_step(s["rb_lp"], _matvec(rot, bias)[:2], co_acc, tau_acc, dt)
+        rb_lp_new, rb_f = _lp_step(s["rb_lp"], ops.matvec(rot, bias)[:2], co_acc, tau_acc, dt)
         r_f = [r_f[0:3], r_f[3:6], r_f[6:9]]
         p0, v = kc["p0"], kc["v"]
         w_motion, w_vert, w_rest = kc["w_motion"], kc["w_vert"], kc["w_rest"]
 
         zero = jnp.zeros_like(a_e[0])
         corr = [-a_e[1] / dt + rb_f[0], a_e[0] / dt + rb_f[1], zero]
-        rb = _matvec(r_f, bias)
+        rb = ops.matvec(r_f, bias)
         e_motion = [a - b for a, b in zip(corr, rb)]
         e_rest = [m - b for m, b in zip(rest_gyr_mean, bias)]
         at_rest = rest if c.rest_bias else jnp.zeros_like(rest)
         one, nil = jnp.ones_like(zero), jnp.zeros_like(zero)
         eye = [[one if i == j else nil for j in range(3)] for i in range(3)]
-        h = _where(at_rest, eye, r_f)
-        e = _where(at_rest, e_rest, e_motion)
+        h = ops.select(at_rest, eye, r_f)
+        e = ops.select(at_rest, e_rest, e_motion)
         w_r = jnp.where(at_rest, w_rest, w_motion)
         w = [w_r, w_r, jnp.where(at_rest, w_rest, w_vert)]
 
@@ -451,35 +242,35 @@ def _update(
             for i in range(3)
         ]
         e = [jnp.clip(x, -bias_clip, bias_clip) * _SCALE for x in e]
-        hp = _matmul(h, p)
-        s_mat = _matmul(hp, _transpose(h))
+        hp = ops.matmul(h, p)
+        s_mat = ops.matmul(hp, ops.transpose(h))
         s_mat = [
             [s_mat[i][j] + w[i] if i == j else s_mat[i][j] for j in range(3)] for i in range(3)
         ]
-        k = _transpose(_matmul(_inv_sym3(s_mat), hp))
-        ke = _matvec(k, e)
+        k = ops.transpose(ops.matmul(ops.inv_sym3(s_mat), hp))
+        ke = ops.matvec(k, e)
         bias_upd = [jnp.clip(b + x / _SCALE, -bias_clip, bias_clip) for b, x in zip(bias, ke)]
-        khp = _matmul(k, hp)
+        khp = ops.matmul(k, hp)
         p_upd = [[p[i][j] - khp[i][j] for j in range(3)] for i in range(3)]
         if c.motion_bias:  # update = at_rest | motion_bias is always true
             bias_new, p_new = bias_upd, p_upd
         else:
-            bias_new = _where(at_rest, bias_upd, bias)
-            p_new = _where(at_rest, p_upd, p)
-        new["bias"] = bias = _where(acc_ok, bias_new, bias)
-        new["bias_p"] = _where(acc_ok, p_new, pp)
-        new["r_lp"] = _where(acc_ok, r_lp_new, s["r_lp"])
-        new["rb_lp"] = _where(acc_ok, rb_lp_new, s["rb_lp"])
+            bias_new = ops.select(at_rest, bias_upd, bias)
+            p_new = ops.select(at_rest, p_upd, p)
+        new["bias"] = bias = ops.select(acc_ok, bias_new, bias)
+        new["bias_p"] = ops.select(acc_ok, p_new, pp)
+        new["r_lp"] = ops.select(acc_ok, r_lp_new, s["r_lp"])
+        new["rb_lp"] = ops.select(acc_ok, rb_lp_new, s["rb_lp"])
 
     # --- heading (magnetometer)
     if c.use_mag:
         delta, k_mag_init = s["delta"], s["k_mag_init"]
         if blk is None:
             mag_ok = (mag[0] != 0.0) | (mag[1] != 0.0) | (mag[2] != 0.0)
-            m_e = _qrot(q6, mag)
+            m_e = ops.qrot(q6, mag)
         else:
             mag_ok = blk["mag_ok"]
-            m_e = _qrot(_qmul(q_acc, s["q_gyr"]), blk["m_loc"])
+            m_e = ops.qrot(ops.qmul(q_acc, s["q_gyr"]), blk["m_loc"])
         names = (
             "mag_dist",
             "mag_ref_norm",
@@ -496,14 +287,14 @@ def _update(
         k = kc["k_mag"]
         if c.mag_rejection:
             new_mag, k = _mag_disturbance(kc, old_mag, m_e, rest_gyr_mean, k, dt)
-        dis = _wrap_pi(_safe_atan2(m_e[0], m_e[1]) - delta)
+        dis = wrap_pi(ops.safe_atan2(m_e[0], m_e[1]) - delta)
         k = jnp.where(k_mag_init != 0.0, jnp.maximum(k, k_mag_init), k)
         k_next = k_mag_init / (k_mag_init + 1.0)
         k_next = jnp.where(k_next * kc["tau_mag"] < dt, 0.0, k_next)
         new["k_mag_init"] = jnp.where(mag_ok & (k_mag_init != 0.0), k_next, k_mag_init)
-        new["delta"] = delta = jnp.where(mag_ok, _wrap_pi(delta + k * dis), delta)
+        new["delta"] = delta = jnp.where(mag_ok, wrap_pi(delta + k * dis), delta)
         for n, a, b in zip(names, new_mag, old_mag):
-            new[n] = _where(mag_ok, a, b)
+            new[n] = ops.select(mag_ok, a, b)
 
     new.update(q_gyr=q_gyr, q_acc=q_acc, rest=rest, rest_t=rest_t, rest_gyr_mean=rest_gyr_mean)
     return new
@@ -518,23 +309,22 @@ def _bias_corrected(dq: Vec, jac: Vec, bias: Vec) -> Vec:
     jb = [
         jac[3 * i] * bias[0] + jac[3 * i + 1] * bias[1] + jac[3 * i + 2] * bias[2] for i in range(3)
     ]
-    return _qmul(_small_exp([-x for x in jb]), dq)
+    return ops.qmul(_small_exp([-x for x in jb]), dq)
 
 
 def _small_exp(rv: Vec) -> Vec:
     """``Exp(rv)`` for a rotation vector of a few mrad (a bias over one block): the normalised
     ``(1, rv/2)``, which errs by ``|rv|³/48`` rad (< 1e-10 rad for 2 °/s over 40 ms)."""
-    return _qnormalize([jnp.ones_like(rv[0])] + [0.5 * x for x in rv])
+    return ops.qnormalize([jnp.ones_like(rv[0])] + [0.5 * x for x in rv])
 
 
 def _output(c: VqfConfig, s: dict[str, Any]) -> dict[str, Any]:
-    """What :func:`_vqf._vqf_update` reports, from the state it returns (the same operations:
+    """What :func:`._vqf_step._vqf_update` reports, from the state it returns (the same operations:
     ``q6 = q_acc ⊗ q_gyr``, heading ``R_z(δ) ⊗ q6``, ``w >= 0``)."""
-    q6 = _qmul(s["q_acc"], s["q_gyr"])
-    q_out = _qmul(_qz(s["delta"]), q6) if c.use_mag else q6
-    neg = q_out[0] < 0.0
+    q6 = ops.qmul(s["q_acc"], s["q_gyr"])
+    q_out = ops.qmul(ops.qz(s["delta"], ops.sincos), q6) if c.use_mag else q6
     return {
-        "q": [jnp.where(neg, -x, x) for x in q_out],
+        "q": ops.canonical(q_out),
         "bias": s["bias"],
         "rest": s["rest"],
         "mag_dist": s["mag_dist"] if c.use_mag else jnp.zeros_like(s["rest"]),
@@ -542,17 +332,17 @@ def _output(c: VqfConfig, s: dict[str, Any]) -> dict[str, Any]:
 
 
 def _mag_disturbance(kc, st, m_e: Vec, gyr_lp: Vec, k: Array, dt: Array):
-    """:func:`_vqf._mag_disturbance` on the flat state."""
+    """:func:`._vqf_step._mag_disturbance` on the flat state."""
     dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t, nd_lp = st
-    norm = _norm(m_e)
-    dip = -_arcsin(jnp.clip(m_e[2] / jnp.where(norm > 0, norm, 1.0), -1.0 + 1e-7, 1.0 - 1e-7))
+    norm = ops.norm(m_e)
+    dip = -ops.arcsin(jnp.clip(m_e[2] / jnp.where(norm > 0, norm, 1.0), -1.0 + 1e-7, 1.0 - 1e-7))
     nd = [norm, dip]
     tau_cur = kc["tau_cur"]
     nd_lp_new, nd_f = _lp_step(nd_lp, nd, kc["co_cur"], tau_cur, dt)
     use_lp = tau_cur > 0
-    nd = _where(use_lp, nd_f, nd)
-    nd_lp = _where(use_lp, nd_lp_new, nd_lp)
-    turning = _norm(gyr_lp) >= kc["new_min_gyr"]
+    nd = ops.select(use_lp, nd_f, nd)
+    nd_lp = ops.select(use_lp, nd_lp_new, nd_lp)
+    turning = ops.norm(gyr_lp) >= kc["new_min_gyr"]
     (dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t), k = _mag_reference(
         kc, nd[0], nd[1], turning, (dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t), k, dt
     )
@@ -674,36 +464,3 @@ def vqf_scan_batch_last(
         return jnp.stack(shifted, axis=-1)  # four (T, B) -> (T, B, 4)
     out = shifted
     return pack(out)  # lists of (T, B) -> (T, B, 4), (T, B, 3)
-
-
-def _batch_scan(config: VqfConfig, acc, gyr, mag, dt, outputs):
-    """``run_batched``'s VQF path: per-sample corrections, or block-rate ones (``K > 1``)."""
-    if config.correction_every > 1:
-        from ._vqf_block import vqf_scan_blocks
-
-        return vqf_scan_blocks(config, acc, gyr, mag, dt, outputs)
-    return vqf_scan_batch_last(config, acc, gyr, mag, dt, outputs)
-
-
-def _single_scan(config: VqfConfig, acc, gyr, mag, dt, outputs):
-    """``run``'s VQF path for block-rate corrections: the cohort scan with ``B = 1`` (the
-    scan of the one-sample ``block_step`` would run the block update at every sample)."""
-    if config.correction_every == 1:
-        return None
-    from ._vqf_block import vqf_scan_blocks
-
-    m = None if mag is None else mag[:, None]
-    ys = vqf_scan_blocks(config, acc[:, None], gyr[:, None], m, dt, outputs)
-    if outputs == "last":
-        return jax.tree.map(lambda x: x[0], ys)
-    return jax.tree.map(lambda x: x[:, 0], ys)
-
-
-register_filter(
-    VqfConfig,
-    vqf_init,
-    vqf_step,
-    batched=(_vqf_consts, _vqf_update),
-    batch_scan=_batch_scan,
-    single_scan=_single_scan,
-)
