@@ -3,7 +3,8 @@
 - :mod:`._root`: the paper's support-leg method (Eq. 12-15), a signed version, and 3-D forward
   kinematics anchored on the stance foot.
 - :mod:`._zupt`: zero-velocity-aided foot INS (per foot; optional accelerometer-bias states and
-  level-floor prior).
+  level-floor prior); :mod:`._smooth`: its offline RTS smoother; :mod:`._zupt_run`: either
+  over a whole recording (``zupt_run``).
 - :mod:`._fused`: both feet's INS fused with the leg chain (inter-foot vector and foot attitude
   as measurements) — method (d)+(c).
 """
@@ -31,7 +32,7 @@ from ._zupt import ZuptConfig as ZuptConfig
 from ._zupt import ZuptOutput as ZuptOutput
 from ._zupt import ZuptState as ZuptState
 from ._zupt import zupt_init as zupt_init
-from ._zupt import zupt_run as zupt_run
 from ._zupt import zupt_step as zupt_step
+from ._zupt_run import zupt_run as zupt_run
 
 __all__ = [n for n in dir() if not n.startswith("_")]

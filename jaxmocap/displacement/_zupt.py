@@ -47,7 +47,6 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 
 from .._conventions import GRAVITY_M_S2
@@ -61,7 +60,7 @@ from .._rotations import (
     quat_to_matrix,
 )
 
-__all__ = ["ZuptConfig", "ZuptState", "ZuptOutput", "zupt_init", "zupt_step", "zupt_run"]
+__all__ = ["ZuptConfig", "ZuptState", "ZuptOutput", "zupt_init", "zupt_step"]
 
 N_ERR = 15  # error states per foot: δp, δv, δθ, δb_a, δb_g
 
@@ -92,9 +91,9 @@ class ZuptConfig(eqx.Module):
             the change of the reading (rank-one covariance of the world-frame vector, as the
             integration error of that sample does); ``"isotropic"``: the same variance on
             every axis (static).
-        smoother: :func:`zupt_run` returns the offline Rauch-Tung-Striebel smoothed
-            trajectory (:func:`~jaxmocap.displacement.zupt_smooth`) instead of the causal
-            filter's (static).
+        smoother: :func:`~jaxmocap.displacement.zupt_run` returns the offline
+            Rauch-Tung-Striebel smoothed trajectory
+            (:func:`~jaxmocap.displacement.zupt_smooth`) instead of the causal filter's (static).
         init_tilt_samples: how many leading samples (assumed still) set the initial tilt (static).
     """
 
@@ -398,42 +397,3 @@ def check_inputs(acc: ArrayLike, gyr: ArrayLike, stance: ArrayLike, dt: ArrayLik
     if dt.ndim > 1 or (dt.ndim == 1 and dt.shape != (t,)):
         raise ValueError(f"dt must be a scalar or have shape ({t},), got {tuple(dt.shape)}")
     return acc, gyr, w, jnp.broadcast_to(dt, (t,))
-
-
-def zupt_run(
-    config: ZuptConfig,
-    acc: ArrayLike,
-    gyr: ArrayLike,
-    stance: ArrayLike,
-    dt: ArrayLike,
-    *,
-    heading_rad: ArrayLike = 0.0,
-    pos0: ArrayLike | None = None,
-) -> ZuptOutput:
-    """Run the foot INS over a whole recording (``lax.scan`` of :func:`zupt_step`).
-
-    Args:
-        config: noise parameters.
-        acc: ``(T, 3)`` specific force (m/s², sensor frame).
-        gyr: ``(T, 3)`` angular rate (rad/s, sensor frame).
-        stance: ``(T,)`` bool mask or weights in ``[0, 1]`` (1 = foot still).
-        dt: scalar sample interval (s) or ``(T,)`` intervals (variable sampling).
-        heading_rad: initial yaw (rad) about world ``z``.
-        pos0: initial position (m, world).
-
-    Returns:
-        :class:`ZuptOutput` with ``(T, ·)`` arrays. Differentiable with respect to the
-        config's noise levels, soft stance weights and the inputs.
-    """
-    if config.smoother:
-        from ._smooth import zupt_smooth  # the smoother builds on this module
-
-        return zupt_smooth(config, acc, gyr, stance, dt, heading_rad=heading_rad, pos0=pos0)
-    acc, gyr, w, dt = check_inputs(acc, gyr, stance, dt)
-    state = zupt_init(config, acc, heading_rad, pos0, gyr)
-
-    def body(s, x):
-        return zupt_step(config, s, *x)
-
-    _, (pos, vel, q, std, ba) = jax.lax.scan(body, state, (acc, gyr, dt, w))
-    return ZuptOutput(pos, vel, q, std, ba)
