@@ -723,7 +723,7 @@ def process_cohort(
     fingerprint_extra: Mapping[str, Any] | None = None,
     scheduler: Any = None,
     batch: bool = True,
-    chunk_trials: int = 32,
+    chunk_trials: int = 16,
     devices: Sequence[Any] | None = None,
 ) -> CohortResult:
     """Process every trial of a cohort; one bad trial is reported, never fatal.
@@ -759,8 +759,12 @@ def process_cohort(
             over ``devices`` where there are several, and the chunk's foot INS in one vmapped
             call per stage (:func:`jaxmocap.pipeline.process_batch`); else per trial.
         chunk_trials: at most this many trials of one bucket are read, batched and processed
-            together (memory: about ``chunk_trials × T × P × 120`` bytes of inputs and
-            orientations in float64); also the unit of work sent to a Dask worker.
+            together; also the unit of work sent to a Dask worker. Memory grows with it: every
+            trial of a chunk holds its inputs and intermediate stages while the chunk's batched
+            calls run (measured: 11.3 GB peak for chunks of 32 five-minute, seven-sensor,
+            100 Hz trials, about 0.35 GB a trial; ``benchmarks/results/bench_cohort.md``). On
+            a CPU the batched filters are compute-bound beyond a few trials; a GPU gains from
+            larger chunks.
         devices: JAX devices for the batched orientation (default ``jax.devices()``).
 
     Returns:

@@ -264,7 +264,8 @@ def test_cli_on_folder_and_manifest(cohort_dir, tmp_path, capsys):
         json.dumps({"trials": [{"path": str(cohort_dir / "good.parquet"), "subject": "S7"}]})
     )
     out2 = tmp_path / "cli_out2"
-    rc = main(["process", str(manifest), "--out", str(out2), "--no-plots", "--no-progress"])
+    argv = ["process", str(manifest), "--out", str(out2), "--no-plots", "--no-progress"]
+    rc = main([*argv, "--chunk-trials", "1"])
     info = json.loads(capsys.readouterr().out)
     assert rc == 0 and info["ok"] == 1
     rows = pq.read_table(out2 / "cohort.parquet").to_pylist()

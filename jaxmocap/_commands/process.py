@@ -136,6 +136,15 @@ def register(sub) -> None:
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (cohort)")
     p.add_argument(
+        "--chunk-trials",
+        type=int,
+        default=16,
+        metavar="N",
+        help="cohort: trials of one length bucket processed together, their filters batched "
+        "(memory grows with N: about 0.35 GB per 5-min seven-sensor trial; default 16; larger "
+        "batches pay on a GPU)",
+    )
+    p.add_argument(
         "--scheduler",
         metavar="ADDRESS",
         default=None,
@@ -343,6 +352,7 @@ def _run_cohort(args: argparse.Namespace, cfg) -> int:
         on_trial=on_trial,
         fingerprint_extra={"calibration": [str(p) for p in args.calibration]},
         scheduler=args.scheduler,
+        chunk_trials=args.chunk_trials,
     )
     info = {
         "out": str(res.out_dir),
