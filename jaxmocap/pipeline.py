@@ -17,46 +17,39 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from . import gait as _gait
 from ._conventions import JOINT_ANGLE_NAMES, JOINTS, PLACEMENTS
 from ._kinematics import forward_kinematics, joint_angles
 from ._notes import masked_samples_note, missing_mag_note, missing_outputs_note
-from ._rotations import (
-    quat_canonical,
-    quat_conj,
-    quat_from_two_vectors,
-    quat_mul,
-    quat_normalize,
-    quat_rotate,
-)
+from ._rotations import quat_canonical, quat_mul, quat_normalize
 from ._skeleton import Skeleton, default_skeleton, skeleton_from_dict
 from ._trial import Trial
 from .displacement import (
     FusedConfig,
     ZuptConfig,
-    apply_knee_zero,
-    chain_support,
-    fit_knee_zero,
     fk_displacement,
-    foot_strides,
     fused_displacement,
     paper_displacement,
     pelvis_heading,
     signed_displacement,
-    support_side,
     zupt_run,
 )
+from .displacement._stride_heading import stride_heading_offsets
+from .displacement._summary import displacement_method_summary, summary
+from .displacement._summary import walked_distance as walked_distance  # importable from here
+from .displacement._support import KNEE_ZERO_MAX_DEG as KNEE_ZERO_MAX_DEG  # importable here
+from .displacement._support import chain_support_knee_zero, support_contact
+from .gait._contact import contact_from_events, zero_velocity_stance
 from .orientation import ORIENTATION_PRESETS, SmootherConfig, orientation_preset, run_batched
 from .orientation import smooth as _smooth
+from .orientation._segment_alignment import align_trial
 
 __all__ = [
     "ProcessConfig",
@@ -67,9 +60,6 @@ __all__ = [
     "write_results",
     "summary",
 ]
-
-KNEE_ZERO_MAX_DEG = 10.0
-"""Largest standing knee flexion (deg) a floor-fitted knee zero may give before it is refused."""
 
 DISPLACEMENT_METHODS = ("fk", "fused", "zupt", "signed", "paper", "paper_abs")
 
@@ -275,21 +265,8 @@ class Result:
 
 
 _fused_jit = eqx.filter_jit(fused_displacement)
-_chain_support_jit = eqx.filter_jit(chain_support)
-_fit_knee_jit = eqx.filter_jit(fit_knee_zero)
-_apply_knee_jit = eqx.filter_jit(apply_knee_zero)
-_shoe_jit = eqx.filter_jit(_gait.shoe_stance)
-_paper_stance_jit = eqx.filter_jit(_gait.paper_stance)
-_adaptive_jit = eqx.filter_jit(_gait.adaptive_stance)
-
-
-def _adaptive_min_samples(config: "ProcessConfig", rate: float) -> int:
-    return 2 * math.ceil(config.adaptive.max_period_s * rate)
-
-
 _phase_jit = jax.jit(_gait.gait_phase)
 _joint_angles_jit = jax.jit(joint_angles)
-_support_side_jit = jax.jit(support_side)
 _heading_jit = jax.jit(pelvis_heading)
 _fk_jit = eqx.filter_jit(fk_displacement)
 _fkin_jit = eqx.filter_jit(forward_kinematics)
@@ -466,178 +443,6 @@ def _skeleton_for(trial: Trial, warnings: list[str]) -> Skeleton:
     return default_skeleton(1.75)
 
 
-def _standing_alignment(
-    q_ws: np.ndarray,
-    placements: tuple[str, ...],
-    nominal: Mapping[str, Any],
-    n_stand: int,
-    forward_heading_rad: float | None = None,
-) -> np.ndarray:
-    """``q_sensor_segment`` per placement ``(P, 4)`` from a standing pose.
-
-    Each segment's z axis is made vertical at standing (the accelerometer-based tilt of the
-    filter), and every segment is given one shared heading: ``forward_heading_rad`` (the
-    body's forward direction in the world, e.g. the walking direction) where given, else the
-    pelvis heading of the nominal mounting (sidecar ``sensor_to_segment`` =
-    ``q_segment_sensor``, identity if absent), which also gives the starting guess.
-    """
-    q_mean = np.mean(q_ws[:n_stand] * np.sign(q_ws[:n_stand, :, :1]), axis=0)
-    q_gs = np.array([nominal.get(p, [1.0, 0.0, 0.0, 0.0]) for p in placements], dtype=float)
-    pelvis = placements.index("pelvis") if "pelvis" in placements else None
-    forward = None if forward_heading_rad is None else np.asarray(float(forward_heading_rad))
-    return np.asarray(_standing_core_jit(q_mean, q_gs, pelvis, forward))
-
-
-def _standing_core(q_mean, q_gs, pelvis: int | None, forward):
-    """The rotations of :func:`_standing_alignment` (one compiled call instead of a few dozen
-    eager operations): ``q_sensor_segment (P, 4)`` from the mean standing attitude."""
-    q_stand = quat_normalize(q_mean)
-    up = jnp.broadcast_to(jnp.asarray([0.0, 0.0, 1.0], q_stand.dtype), q_stand.shape[:-1] + (3,))
-    q_wg = quat_mul(q_stand, quat_conj(q_gs))
-    q_wg = quat_mul(quat_from_two_vectors(quat_rotate(q_wg, up), up), q_wg)
-    psi = pelvis_heading(q_wg)
-    ref = forward if forward is not None else (None if pelvis is None else psi[pelvis])
-    if ref is not None:
-        d = ref - psi
-        z = jnp.zeros_like(d)
-        q_wg = quat_mul(jnp.stack([jnp.cos(d / 2), z, z, jnp.sin(d / 2)], -1), q_wg)
-    return quat_mul(quat_conj(q_stand), q_wg)
-
-
-_standing_core_jit = eqx.filter_jit(_standing_core)
-
-
-def _walking_masks(gyr: np.ndarray, placements: tuple[str, ...], n_stand: int):
-    """Standing (the first ``n_stand`` samples) and walking masks ``(T,)`` for the alignment."""
-    standing = np.zeros(gyr.shape[0], dtype=bool)
-    standing[:n_stand] = True
-    moving = np.linalg.norm(gyr[:, placements.index("thigh_l")], axis=-1) > 0.5
-    return standing, ~standing & moving
-
-
-def _align_padded(
-    q_ws: np.ndarray,
-    acc: np.ndarray,
-    gyr: np.ndarray,
-    placements: tuple[str, ...],
-    n_stand: int,
-    pad: _Pad | None,
-    **kwargs: Any,
-):
-    """:func:`jaxmocap.orientation.align_segments` on ``(T, P, ...)`` arrays, run on the
-    arrays padded by ``pad`` with its validity mask (one compilation per length bucket, the
-    unpadded result to rounding) or, with ``pad=None``, on the arrays as they are."""
-    from .orientation import align_segments
-
-    standing, walking = _walking_masks(gyr, placements, n_stand)
-    if pad is None:
-        return align_segments(q_ws, acc, gyr, standing, walking, placements, **kwargs)
-    return align_segments(
-        pad(q_ws),
-        pad(acc),
-        pad(gyr),
-        pad(standing, False),
-        pad(walking, False),
-        placements,
-        valid=np.arange(pad.n_pad) < pad.n,
-        **kwargs,
-    )
-
-
-def stride_heading_offsets(
-    feet_m: np.ndarray,
-    stance: np.ndarray,
-    body_heading_rad: np.ndarray,
-    warnings: list[str] | None = None,
-    min_stride_m: float = 0.3,
-) -> np.ndarray:
-    """Heading corrections ``(2,)`` (rad) that turn each foot's strides to the body's heading.
-
-    For every stride of a foot (the horizontal displacement between the middles of two
-    consecutive zero-velocity stances, at least ``min_stride_m`` long) the offset is the
-    body's mean heading over that stride minus the stride's direction; the foot's correction
-    is the median over its strides (walking turns with the body, so curves and turns count
-    like straight strides; a sidestep is outvoted). A foot with no such stride gets 0.
-
-    Args:
-        feet_m: ``(T, 2, 3)`` foot trajectories (m, world) of two foot INS.
-        stance: ``(T, 2)`` bool zero-velocity stance.
-        body_heading_rad: ``(T,)`` the body's heading (world, rad), e.g. the pelvis segment's,
-            or one heading for the whole walk.
-        warnings: where a correction beyond 30° is reported.
-    """
-    h = np.asarray(body_heading_rad, float)
-    if h.ndim == 0:  # one heading for the whole walk (a straight walk's direction)
-        h = np.full(np.shape(feet_m)[0], float(h))
-    out = np.zeros(2)
-    for i in range(2):
-        st = np.asarray(stance[:, i], bool)
-        edges = np.flatnonzero(np.diff(st.astype(np.int8)) != 0) + 1
-        runs = [r for r in np.split(np.arange(st.size), edges) if r.size and st[r[0]]]
-        mids = [int(r[r.size // 2]) for r in runs]
-        offs = []
-        for a, b in zip(mids[:-1], mids[1:]):
-            d = np.asarray(feet_m[b, i, :2] - feet_m[a, i, :2], float)
-            if not np.isfinite(d).all() or np.hypot(*d) < min_stride_m:
-                continue
-            body = np.angle(np.mean(np.exp(1j * h[a : b + 1])))
-            offs.append(np.angle(np.exp(1j * (body - np.arctan2(d[1], d[0])))))
-        if not offs:
-            continue
-        out[i] = float(np.median(offs))
-        if warnings is not None and abs(out[i]) > np.deg2rad(30.0):
-            warnings.append(
-                f"foot {'lr'[i]}: its strides head {np.rad2deg(-out[i]):+.0f}° off the body's "
-                "heading (from the pelvis); its INS was turned to the body's"
-            )
-    return out
-
-
-def _walking_heading(
-    q_ws: np.ndarray,
-    acc: np.ndarray,
-    gyr: np.ndarray,
-    placements: tuple[str, ...],
-    n_stand: int,
-    rate: float,
-    warnings: list[str],
-    pad: _Pad | None = None,
-) -> float | None:
-    """World heading (rad) of the walking direction at standing, from the pelvis, or None.
-
-    The pelvis' forward axis of :func:`jaxmocap.orientation.align_segments` (its acceleration
-    coherent with its vertical bounce at step frequency, signed by the first strides), taken
-    into the world through the pelvis' standing orientation; ``None`` (with a warning) where
-    the trial has no walking to find it from. ``pad``: run on the trial padded to its length
-    bucket with a validity mask (same result; see :func:`_align_padded`).
-    """
-    try:
-        al = _align_padded(
-            q_ws,
-            acc,
-            gyr,
-            placements,
-            n_stand,
-            pad,
-            knee_hinge=False,
-            long_axis="standing",
-            rate_hz=float(rate),
-        )
-    except ValueError as err:
-        warnings.append(f"walking direction not found ({err}): pelvis sensor axes used")
-        return None
-    k = placements.index("pelvis")
-    if not bool(np.asarray(al.ok)[k]):
-        warnings.append(
-            "walking direction poorly defined (pelvis acceleration not coherent with the step): "
-            "the body's forward axis may be off"
-        )
-    q_k = q_ws[:n_stand, k]
-    q_stand = np.asarray(quat_normalize(np.mean(q_k * np.sign(q_k[:, :1]), axis=0)))
-    q_seg = np.asarray(quat_mul(q_stand, np.asarray(al.q_sensor_segment)[k]))
-    return float(np.asarray(pelvis_heading(q_seg)))
-
-
 def _stance(
     config: ProcessConfig,
     trial: Trial,
@@ -645,88 +450,19 @@ def _stance(
     warnings: list[str],
     pad: _Pad | None = None,
 ) -> np.ndarray | None:
-    feet = ("foot_l", "foot_r")
+    """Zero-velocity stance ``(T, 2)`` of ``config.stance`` (or ``None`` without foot sensors):
+    :func:`jaxmocap.gait._contact.zero_velocity_stance` on the trial padded by ``pad``."""
     pad = _Pad(trial.n_samples, trial.n_samples) if pad is None else pad
-    if config.stance == "reference":
-        if all(f"contact_{s}" in trial.reference for s in "lr"):
-            return np.stack([np.asarray(trial.reference[f"contact_{s}"]) > 0.5 for s in "lr"], -1)
-        raise ValueError(
-            "ProcessConfig.stance='reference' but the trial has no ref_contact_l/r columns"
-        )
-    if not all(f in trial.sensors for f in feet):
-        present = [f for f in feet if f in trial.sensors]
-        if not present:
-            return None
-        warnings.append(f"only {present} has a foot sensor: contact of the other foot is unknown")
-    out = []
-    for f in feet:
-        if f not in trial.sensors:
-            out.append(np.zeros(trial.n_samples, dtype=bool))
-            continue
-        s = trial.sensors[f]
-        if config.stance == "adaptive" and trial.n_samples < _adaptive_min_samples(config, rate):
-            warnings.append(
-                f"{f}: too short for the adaptive stance detector (two strides of "
-                f"{config.adaptive.max_period_s} s): fixed-threshold SHOE used"
-            )
-        if config.stance == "adaptive" and trial.n_samples >= _adaptive_min_samples(config, rate):
-            st = _adaptive_jit(pad(s.acc), pad(s.gyr), rate, config.adaptive, valid=pad.valid)
-            out.append(pad.trim(st))
-        elif config.stance in ("shoe", "adaptive"):
-            st = _shoe_jit(pad(s.acc), pad(s.gyr), rate, config.shoe, valid=pad.valid)
-            out.append(pad.trim(st))
-        else:
-            out.append(pad.trim(_paper_stance_jit(pad(s.acc), rate, config.paper, pad.valid)))
-    return np.stack(out, -1)
-
-
-def _contact_from_events(
-    trial: Trial, zv: np.ndarray, rate: float, warnings: list[str]
-) -> np.ndarray:
-    """Ground contact ``(T, 2)``: every sample except the swings from toe-off to initial contact.
-
-    Zero-velocity stance is foot-flat only; the events of :func:`jaxmocap.gait.detect_events`
-    (the foot's sagittal angular rate) bound the real swing. Where a foot has no sensor or its
-    events cannot be found, its zero-velocity stance is used (with a warning).
-    """
-    contact = zv.copy()
-    for i, f in enumerate(("foot_l", "foot_r")):
-        if f not in trial.sensors or not zv[:, i].any() or zv[:, i].all():
-            continue
-        try:
-            ev = _gait.detect_events(trial.sensors[f].gyr, rate, zv[:, i])
-        except ValueError as err:
-            warnings.append(f"{f}: no gait events ({err}); contact = zero-velocity stance")
-            continue
-        c = zv[:, i].copy()
-        for to, ic, mid in zip(ev.to, ev.ic, ev.mid_swing):
-            if to < 0 or ic < 0 or not to < mid < ic:
-                continue
-            # the zero-velocity gap around this swing is on the ground outside [to, ic)
-            lo = mid
-            while lo > 0 and not zv[lo - 1, i]:
-                lo -= 1
-            hi = mid
-            while hi < len(c) and not zv[hi, i]:
-                hi += 1
-            c[lo:hi] = True
-            c[to:ic] = False
-        contact[:, i] = c
-    return contact
-
-
-def support_contact(stance: np.ndarray) -> np.ndarray:
-    """Ground contact for the anchored chain from zero-velocity stance ``(T, 2)``.
-
-    Zero-velocity detectors (SHOE, the accelerometer norm) find the foot-flat part of stance;
-    a walking foot is on the ground longer (heel strike before, push-off on the toe after).
-    The last foot found still keeps support until the other foot is found still, so some foot
-    always carries the body (no flight in walking), and the chain's heel/toe points roll.
-    """
-    st = np.asarray(stance, dtype=bool)
-    side = np.asarray(_support_side_jit(st))
-    onehot = np.stack([side == 0, side == 1], axis=-1)
-    return st | onehot
+    return zero_velocity_stance(
+        trial,
+        config.stance,
+        rate,
+        warnings,
+        pad,
+        shoe=config.shoe,
+        paper=config.paper,
+        adaptive=config.adaptive,
+    )
 
 
 class _Request(NamedTuple):
@@ -935,78 +671,28 @@ def _process_steps(
     nominal = (
         trial.meta.get("sensor_to_segment_nominal") or trial.meta.get("sensor_to_segment") or {}
     )
-    forward: float | None = None  # the walking direction (standing alignment), world rad
-    if config.alignment == "none":
-        q_sg = np.tile([1.0, 0.0, 0.0, 0.0], (len(placements), 1))
-    elif config.alignment == "sidecar":
-        s2s = trial.meta.get("sensor_to_segment")
-        if not s2s:
-            raise ValueError(
-                "ProcessConfig.alignment='sidecar' but the sidecar has no sensor_to_segment"
-            )
-        q_sg = np.asarray(
-            quat_conj(np.array([s2s.get(p, [1, 0, 0, 0]) for p in placements], float))
-        )
-    elif config.alignment == "functional" and placements == PLACEMENTS:
-        q_sg = None
-        try:
-            al = _align_padded(
-                q_ws,
-                acc,
-                gyr,
-                placements,
-                n_stand,
-                apad,
-                long_axis=config.long_axis,
-                rate_hz=float(rate),
-            )
-            q_sg = np.asarray(al.q_sensor_segment)
-            # one shared heading at standing, as the standing alignment does
-            off = np.asarray(al.heading_offset_rad)
-            if mag is not None:
-                # the hinge axis' sign comes from the skew of the swing rotation, which a
-                # near-sinusoidal thigh or a foot's heel-rocker can invert (seen on real fast
-                # walks); with magnetometers each segment's forward at standing must agree
-                # with the body's to within 90° (feet and knees point forward): flip the
-                # segments that point backwards (180° about their long axis)
-                back = np.abs(off) > np.pi / 2
-                back[placements.index("pelvis")] = False
-                if back.any():
-                    flip = np.array([0.0, 0.0, 0.0, 1.0])
-                    q_sg = np.where(back[:, None], np.asarray(quat_mul(q_sg, flip)), q_sg)
-                    off = np.where(back, np.angle(np.exp(1j * (off + np.pi))), off)
-            if config.heading_reference == "legs":
-                # each segment's own standing heading (own magnetometer, own mounting): the
-                # body's heading is their mean over the six leg segments instead of the
-                # pelvis unit's alone (unit heading errors are independent: they average)
-                own = np.asarray(
-                    pelvis_heading(
-                        quat_mul(q_ws[:n_stand], np.broadcast_to(q_sg, q_ws[:n_stand].shape))
-                    )
-                )  # (n_stand, P)
-                psi = np.angle(np.mean(np.exp(1j * own), axis=0))
-                legs = [i for i, p in enumerate(placements) if p != "pelvis"]
-                d = float(np.angle(np.mean(np.exp(1j * psi[legs])) * np.exp(-1j * psi[0])))
-                off = off + d
-            q_off = np.stack([np.cos(off / 2), 0 * off, 0 * off, np.sin(off / 2)], -1)
-            q_ws = pad.trim(_quat_mul_jit(q_off[None], pad(q_ws)))
-            if not np.all(np.asarray(al.ok)):
-                bad = [p for p, ok in zip(placements, np.asarray(al.ok)) if not ok]
-                warnings.append(f"functional alignment: axis poorly defined for {bad}")
-        except ValueError as err:
-            warnings.append(f"functional alignment not possible ({err}); standing alignment used")
-            q_sg = _standing_alignment(q_ws, placements, nominal, n_stand)
-    else:
-        still = np.max(np.linalg.norm(gyr[:n_stand], axis=-1)) if n_stand > 1 else 0.0
-        if still > 0.5:
-            warnings.append(
-                f"the first {config.standing_s:g} s are not still (|gyr| up to {still:.2f} rad/s): "
-                "the standing alignment may be off"
-            )
-        if "pelvis" not in nominal and placements == PLACEMENTS:
-            # no nominal mounting: the body's forward is the walking direction
-            forward = _walking_heading(q_ws, acc, gyr, placements, n_stand, rate, warnings, apad)
-        q_sg = _standing_alignment(q_ws, placements, nominal, n_stand, forward)
+    al = align_trial(
+        config.alignment,
+        q_ws,
+        acc,
+        gyr,
+        placements,
+        n_stand,
+        rate,
+        nominal=nominal,
+        sensor_to_segment=trial.meta.get("sensor_to_segment"),
+        has_mag=mag is not None,
+        long_axis=config.long_axis,
+        heading_reference=config.heading_reference,
+        standing_s=config.standing_s,
+        pad=apad,
+    )
+    q_sg = al.q_sensor_segment
+    if al.heading_offset_rad is not None:  # the functional alignment's one body heading
+        off = al.heading_offset_rad
+        q_off = np.stack([np.cos(off / 2), 0 * off, 0 * off, np.sin(off / 2)], -1)
+        q_ws = pad.trim(_quat_mul_jit(q_off[None], pad(q_ws)))
+    warnings.extend(al.warnings)
     q_wg = pad.trim(_canonical_mul_jit(pad(q_ws), q_sg[None]))
     if config.tie_headings and placements == PLACEMENTS:
         from .orientation import tie_headings
@@ -1017,7 +703,7 @@ def _process_steps(
     # --- gait: zero-velocity stance (foot-flat) drives ZUPT and the support leg; ground
     # contact (initial contact to toe-off, from the foot's sagittal angular rate) is reported
     zv = _stance(config, trial, rate, warnings, pad)
-    contact = None if zv is None else _contact_from_events(trial, zv, rate, warnings)
+    contact = None if zv is None else contact_from_events(trial, zv, rate, warnings)
     # a foot without a sensor has no contact column and there is no phase (it needs both feet)
     sides = tuple(s for s in "lr" if config.stance == "reference" or f"foot_{s}" in trial.sensors)
     phase = (
@@ -1034,27 +720,9 @@ def _process_steps(
     if sk is not None and zv is not None:
         # stance is padded False: the chain's support scan is causal, its look-ahead gate
         # sees no stance in the padding, and the knee fit is masked
-        support_chain = pad.trim(_chain_support_jit(sk, pad(q_wg), pad(zv, False), float(rate)))
-        if config.knee_zero == "floor":
-            knee_zero = _fit_knee_jit(sk, pad(q_wg), pad(support_chain, 0.0), valid=pad.valid)
-            kz_deg = float(np.rad2deg(float(knee_zero)))
-            if not np.isfinite(kz_deg):  # pragma: no cover - degenerate walk
-                warnings.append("knee zero from the floor not found: standing pose kept")
-                knee_zero = None
-            elif abs(kz_deg) > KNEE_ZERO_MAX_DEG:
-                # healthy adults stand with the knees within a few degrees of straight: a
-                # floor fit this far off contradicts the standing pose (on real walks it
-                # absorbed foot-sensor pitch and leg-length errors: 10-50°)
-                warnings.append(
-                    f"knee zero from the floor ({kz_deg:.1f}°) contradicts the standing pose "
-                    f"(|κ| > {KNEE_ZERO_MAX_DEG:g}°): refused, standing pose kept"
-                )
-                knee_zero = None
-            else:
-                q_wg = pad.trim(_apply_knee_jit(sk, pad(q_wg), knee_zero))
-                support_chain = pad.trim(
-                    _chain_support_jit(sk, pad(q_wg), pad(zv, False), float(rate))
-                )
+        q_wg, support_chain, knee_zero = chain_support_knee_zero(
+            sk, q_wg, zv, rate, config.knee_zero, warnings, pad
+        )
 
     # --- kinematics (only with all seven segments)
     missing = missing_outputs_note(placements, PLACEMENTS, has_stance=zv is not None)
@@ -1163,13 +831,7 @@ def _process_steps(
         displacements["zupt"] = feet
     summ = summary(t, contact, pelvis, feet, warnings, zv, sides=sides)
     if pelvis is not None:  # every method computed, side by side (its own walked distance)
-        summ["displacement_methods"] = {
-            m: {
-                "walked_m": _finite(walked_distance(t, d, contact)[0]),
-                "net_m": _finite(float(np.linalg.norm(d[-1, :2] - d[0, :2]))),
-            }
-            for m, d in displacements.items()
-        }
+        summ["displacement_methods"] = displacement_method_summary(t, displacements, contact)
     if knee_zero is not None:
         summ["knee_zero_deg"] = float(np.rad2deg(float(knee_zero)))
     return Result(
@@ -1211,139 +873,6 @@ def _foot_heading_config(
             )
         return dataclasses.replace(config.fused, use_mag_heading=True, use_attitude=False)
     return dataclasses.replace(config.fused, use_mag_heading=False)
-
-
-def _stride_lengths(feet: np.ndarray | None, contact: np.ndarray | None, t: np.ndarray) -> dict:
-    out: dict[str, list[float]] = {}
-    if feet is None or contact is None:
-        return out
-    for i, s in enumerate("lr"):
-        if not np.isfinite(feet[:, i]).all():
-            continue
-        st = _gait.strides(contact[:, i], t)
-        # foot position at the middle of the stance that starts each stride
-        lengths = []
-        for a, b in zip(st.start, st.end):
-            lengths.append(float(np.linalg.norm(feet[b, i, :2] - feet[a, i, :2])))
-        out[s] = lengths
-    return out
-
-
-def walked_distance(t, pelvis, contact) -> tuple[float, float | None]:
-    """Walked distance (m) and gait speed (m/s) of a pelvis path, free of its in-stride sway.
-
-    The pelvis sways side to side once per stride and surges forward once per step, so the
-    sample-to-sample path length of the point grows with the sway (seen on real walks: 13 m
-    for 8 m walked). Gait labs count the distance the body progressed: here the path length
-    of the pelvis averaged over one stride (a centred moving mean of the median stride
-    duration, from the contacts, narrowed symmetrically at the ends so that the first and
-    last positions are kept),
-    which removes every component periodic in the stride. Gait speed is that distance over
-    the time from the first to the last stride boundary of either foot.
-
-    Args:
-        t: ``(T,)`` s. pelvis: ``(T, >=2)`` world positions (m). contact: ``(T, 2)`` bool or
-            None (then the raw path length and no speed).
-
-    Returns:
-        ``(distance_m, gait_speed_m_s or None)``.
-    """
-    t = np.asarray(t, float)
-    p = np.asarray(pelvis, float)[:, :2]
-    raw = float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
-    if contact is None:
-        return raw, None
-    sl = _gait.strides(contact[:, 0], t)
-    sr = _gait.strides(contact[:, 1], t)
-    durs = np.concatenate([sl.duration_s, sr.duration_s])
-    if durs.size == 0:
-        return raw, None
-    rate = (t.size - 1) / max(t[-1] - t[0], 1e-12)
-    n = max(1, int(round(float(np.median(durs)) * rate)))
-    # symmetric window, narrowed at the ends so that the first and last samples stay where
-    # they are (a trial may start or stop mid-walk)
-    i = np.arange(t.size)
-    half = np.minimum(n // 2, np.minimum(i, t.size - 1 - i))
-    cs = np.concatenate([np.zeros((1, 2)), np.cumsum(p, axis=0)])
-    lo, hi = i - half, i + half + 1
-    avg = (cs[hi] - cs[lo]) / (hi - lo)[:, None]
-    walked = float(np.sum(np.linalg.norm(np.diff(avg, axis=0), axis=1)))
-    starts = np.concatenate([sl.start, sr.start]).astype(int)
-    ends = np.concatenate([sl.end, sr.end]).astype(int)
-    a, b = int(starts.min()), int(ends.max())
-    speed = None
-    if b > a:
-        seg = float(np.sum(np.linalg.norm(np.diff(avg[a : b + 1], axis=0), axis=1)))
-        speed = seg / float(t[b] - t[a])
-    return walked, speed
-
-
-def summary(t, contact, pelvis, feet, warnings, zv=None, sides=("l", "r")) -> dict[str, Any]:
-    """The JSON summary: distance, final position, strides, cadence, stride lengths, warnings.
-
-    ``gait``: the outcomes gait labs report (:func:`jaxmocap.gait.gait_outcomes`: per-side
-    stride/step time and length, stance/swing/double-support %, step width, symmetry indices,
-    initial-contact and toe-off times; ``null`` where unknown).
-
-    ``sides``: the feet whose contact is known (``"l"``, ``"r"``); with one foot only its
-    strides, stride time, cadence (two steps per stride) and stance share are reported (no
-    double support, nothing for the absent foot).
-
-    ``distance_m`` is the walked distance of :func:`walked_distance` (the pelvis path averaged
-    over a stride), ``path_length_m`` the raw path length of the pelvis point.
-
-    Foot distances are sums of stride lengths between consecutive zero-velocity positions (the
-    sensor's sample-to-sample path includes its loops in swing and is not a walked distance).
-    """
-    out: dict[str, Any] = {"duration_s": float(t[-1] - t[0]), "warnings": list(warnings)}
-    if pelvis is not None:
-        d = np.linalg.norm(np.diff(pelvis[:, :2], axis=0), axis=1)
-        walked, speed = walked_distance(t, pelvis, contact)
-        out["distance_m"] = walked
-        out["path_length_m"] = float(np.sum(d))
-        out["gait_speed_m_s"] = speed
-        out["final_position_m"] = [float(x) for x in pelvis[-1] - pelvis[0]]
-        out["net_displacement_m"] = float(np.linalg.norm(pelvis[-1, :2] - pelvis[0, :2]))
-    elif feet is not None:
-        for i, s in enumerate("lr"):
-            if np.isfinite(feet[:, i]).all():
-                st = zv[:, i] if zv is not None else contact[:, i]
-                fs = foot_strides(feet[:, i], st, t)
-                out[f"foot_{s}_distance_m"] = float(np.sum(fs.length_m))
-                out[f"foot_{s}_final_position_m"] = [float(x) for x in feet[-1, i] - feet[0, i]]
-    if contact is not None and sides:
-        one = len(sides) == 1
-        # one foot: its own strides twice (no double support without the other foot)
-        c_l, c_r = (
-            (contact[:, "lr".index(sides[0])],) * 2 if one else (contact[:, 0], contact[:, 1])
-        )
-        g = _gait.summarize(c_l, c_r, t)
-        strides = (
-            {f"strides_{sides[0]}": g.n_strides_l}
-            if one
-            else {
-                "strides_l": g.n_strides_l,
-                "strides_r": g.n_strides_r,
-            }
-        )
-        out.update(strides)
-        out["cadence_steps_min"] = _finite(g.cadence_steps_min)
-        out["stride_time_s"] = _finite(g.stride_time_s)
-        out["stance_fraction"] = _finite(g.stance_fraction)
-        if not one:
-            out["double_support_fraction"] = _finite(g.double_support_fraction)
-        out["stance_to_swing"] = g.stance_to_swing
-        out["stride_lengths_m"] = _stride_lengths(feet, zv if zv is not None else contact, t)
-    if contact is not None and sides:
-        # the spatiotemporal outcomes of gait labs, defined in jaxmocap.gait._outcomes
-        out["gait"] = _gait.gait_outcomes(
-            t, contact, feet_m=feet, foot_flat=zv, sides=tuple(sides)
-        ).to_json()
-    return out
-
-
-def _finite(x: float) -> float | None:
-    return float(x) if math.isfinite(x) else None
 
 
 # --------------------------------------------------------------------------------------------

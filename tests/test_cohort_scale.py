@@ -12,7 +12,6 @@ pytest.importorskip("mujoco")
 
 from test_cohort import _assert_results_equal, _head  # noqa: E402
 
-import jaxmocap.pipeline as pipeline  # noqa: E402
 from jaxmocap import process_cohort  # noqa: E402
 from jaxmocap._skeleton import default_skeleton  # noqa: E402
 from jaxmocap.io import write_trial  # noqa: E402
@@ -23,7 +22,7 @@ from jaxmocap.pipeline import ProcessConfig, bucket_length, process  # noqa: E40
 def walk():
     """A short simulated seven-sensor walk (50 Hz, ~9 s) without a nominal mounting in its
     sidecar, so that the default alignment takes the body's forward from the walking direction
-    (``_walking_heading``)."""
+    (``orientation._segment_alignment.walking_heading``)."""
     from jaxmocap.sim import simulate_walk
     from jaxmocap.sim._gait import GaitParams
     from jaxmocap.sim._routes import straight
@@ -38,14 +37,16 @@ def walk():
 def test_padded_alignment_equals_unpadded(walk, alignment, monkeypatch):
     """The walking-direction and functional alignments run on the bucket-padded arrays with a
     validity mask (their spectra over the trial's own samples) and give the unpadded result."""
+    from jaxmocap.orientation import _segment_alignment
+
     calls = []
-    inner = pipeline._align_padded
+    inner = _segment_alignment.align_padded
 
     def spy(*args, **kwargs):
         calls.append(args[5] is not None)  # padded with a mask?
         return inner(*args, **kwargs)
 
-    monkeypatch.setattr(pipeline, "_align_padded", spy)
+    monkeypatch.setattr(_segment_alignment, "align_padded", spy)
     n = 400  # bucket 448
     trial = _head(walk, n)
     assert bucket_length(n) > n and not any(k.startswith("sensor_to") for k in trial.meta)

@@ -405,14 +405,11 @@ def prepare_walk(
 def _turn_feet_like_process(cfg, trial, sk, q_wg, q_ws_feet, acc, gyr, zv, dt, off):
     """The foot INS attitudes ``(T, 2, 4)`` as ``process`` starts them: with the standing
     alignment each foot INS is turned so that its strides go the way the pelvis faces
-    (:func:`jaxmocap.pipeline.stride_heading_offsets`). Unchanged where ``process`` does not
-    turn them."""
-    try:
-        from ..pipeline import stride_heading_offsets
-    except ImportError:  # pragma: no cover - a pipeline without the turn
-        return q_ws_feet
+    (:func:`jaxmocap.displacement._stride_heading.stride_heading_offsets`). Unchanged where
+    ``process`` does not turn them."""
     from .._conventions import PLACEMENTS
     from ..displacement import pelvis_heading
+    from ..displacement._stride_heading import stride_heading_offsets
 
     alignment = cfg.alignment
     if alignment == "auto":
