@@ -136,6 +136,14 @@ def register(sub) -> None:
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (cohort)")
     p.add_argument(
+        "--set",
+        action="append",
+        metavar="FIELD=VALUE",
+        help="set any ProcessConfig field by its dotted path, e.g. --set shoe.threshold=3e4, "
+        "--set fused.sigma_chain_m=0.05, --set zupt.sigma_zupt=0.02, or with --orientation vqf "
+        "--set orientation.tau_acc=2 (repeatable; checked before any work)",
+    )
+    p.add_argument(
         "--chunk-trials",
         type=int,
         default=16,
@@ -196,7 +204,82 @@ def build_config(args: argparse.Namespace):
     if args.no_mag:
         # applied to whichever filter "auto" picks for the trial (the smoother for one sensor)
         kw["use_mag"] = False
-    return ProcessConfig(**kw)
+    cfg = ProcessConfig(**kw)
+    for item in args.set or ():
+        cfg = set_field(cfg, item)
+    return cfg
+
+
+def _parse_value(text: str):
+    """A ``--set`` value: JSON (``3e4``, ``true``, ``"shoe"``, ``[0, 1]``) or else the raw
+    text (``--set stance=shoe``)."""
+    import json
+
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def set_field(cfg, item: str):
+    """``cfg`` with one field set from ``"dotted.path=value"`` (``--set``), rebuilt through
+    each config's own constructor so that its validation runs (a bad choice is refused before
+    any work). A string orientation preset (``--orientation vqf``) is expanded to its config
+    when a field below it is set.
+
+    Raises:
+        ValueError: no ``=``, an unknown field (the known ones are listed), or a value of the
+            wrong kind (e.g. text for a number), naming the option.
+    """
+    import dataclasses
+
+    from ..orientation import orientation_preset
+
+    path, eq, text = item.partition("=")
+    if not eq or not path:
+        raise ValueError(f"--set {item!r}: expected FIELD=VALUE, e.g. shoe.threshold=3e4")
+    parts = path.split(".")
+    value = _parse_value(text)
+
+    def replace(obj, k: int):
+        name = parts[k]
+        if isinstance(obj, str) and k > 0 and parts[k - 1] == "orientation":
+            if obj == "auto":
+                raise ValueError(
+                    f"--set {item}: the orientation is 'auto' (chosen per trial); pick a "
+                    "preset first, e.g. --orientation vqf, to change its fields"
+                )
+            obj = orientation_preset(obj)
+        if not dataclasses.is_dataclass(obj):
+            raise ValueError(f"--set {item}: {'.'.join(parts[:k])} has no fields")
+        names = [f.name for f in dataclasses.fields(obj)]
+        if name not in names:
+            raise ValueError(
+                f"--set {item}: {type(obj).__name__} has no field {name!r}; its fields: "
+                + ", ".join(names)
+            )
+        old = getattr(obj, name)
+        if k + 1 < len(parts):
+            new = replace(old, k + 1)
+        else:
+            new = value
+            if isinstance(old, bool) and not isinstance(new, bool):
+                raise ValueError(f"--set {item}: {path} is true or false, got {text!r}")
+            if isinstance(old, (int, float)) and not isinstance(old, bool):
+                if isinstance(new, bool) or not isinstance(new, (int, float)):
+                    raise ValueError(f"--set {item}: {path} is a number, got {text!r}")
+                new = float(new) if isinstance(old, float) else new
+            elif hasattr(old, "shape") and isinstance(new, (int, float, list)):
+                import numpy as np
+
+                new = np.asarray(new, dtype=float)
+                if new.shape != old.shape:
+                    raise ValueError(
+                        f"--set {item}: {path} has shape {tuple(old.shape)}, got {new.shape}"
+                    )
+        return dataclasses.replace(obj, **{name: new})
+
+    return replace(cfg, 0)
 
 
 def config_from_argv(argv: list[str]):
