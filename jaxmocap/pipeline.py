@@ -39,8 +39,8 @@ from .displacement import (
     paper_displacement,
     pelvis_heading,
     signed_displacement,
-    zupt_run,
 )
+from .displacement._foot_ins import foot_ins_trajectories
 from .displacement._stride_heading import stride_heading_offsets
 from .displacement._summary import displacement_method_summary, summary
 from .displacement._summary import walked_distance as walked_distance  # importable from here
@@ -272,7 +272,6 @@ _fk_jit = eqx.filter_jit(fk_displacement)
 _fkin_jit = eqx.filter_jit(forward_kinematics)
 _signed_jit = eqx.filter_jit(signed_displacement)
 _paper_jit = eqx.filter_jit(paper_displacement)
-_zupt_jit = eqx.filter_jit(zupt_run)
 _quat_mul_jit = jax.jit(quat_mul)
 
 
@@ -806,28 +805,8 @@ def _process_steps(
         pelvis = chosen
         heading = pad.trim(_heading_jit(pad(q_wg[:, 0])))
         feet = pad.trim(_fkin_jit(sk, pad(q_wg), pad(pelvis)).ankle)
-    elif zv is not None:
-        fl = []
-        for i, f in enumerate(("foot_l", "foot_r")):
-            if f not in trial.sensors:
-                continue
-            s = trial.sensors[f]
-            k = placements.index(f)
-            psi0 = float(np.asarray(pelvis_heading(q_wg[0, k])))
-            # causal (and with the smoother, prediction-only padding: no ZUPT where stance
-            # is padded False); the heading is an array so that it is traced, not static
-            out = _zupt_jit(
-                config.zupt,
-                pad(s.acc),
-                pad(s.gyr),
-                pad(zv[:, i], False),
-                pad(dt),
-                heading_rad=np.asarray(psi0),
-            )
-            fl.append((i, pad.trim(out.pos)))
-        feet = np.full((t.size, 2, 3), np.nan)
-        for i, pos in fl:
-            feet[:, i] = pos
+    elif zv is not None:  # foot sensors without the chain: each foot's own INS
+        feet = foot_ins_trajectories(config.zupt, trial, placements, q_wg, zv, dt, pad)
         displacements["zupt"] = feet
     summ = summary(t, contact, pelvis, feet, warnings, zv, sides=sides)
     if pelvis is not None:  # every method computed, side by side (its own walked distance)
