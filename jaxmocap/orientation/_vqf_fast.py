@@ -66,37 +66,12 @@ def _lp_flat(lp) -> dict[str, Any]:
     }
 
 
-def _row(x: Array) -> Array:
-    """A ``()`` or ``(B,)`` array that broadcasts against ``(N, B)`` channels."""
-    return x if x.ndim == 0 else x[None]
-
-
 def _lp_step(lp: dict, x: Vec, coeffs, tau: Array, dt: Array) -> tuple[dict, Vec]:
-    """:func:`._vqf_step._lp_step` with the ``N`` channels as one ``(N, B)`` array (one kernel per
-    state array instead of one per channel)."""
-    b0, b1, b2, a1, a2 = (_row(k) for k in coeffs)
-    xa = jnp.stack(x)
-    ready = _row(lp["ready"])
-    y_reg = b0 * xa + lp["z0"]
-    z0_reg = b1 * xa - a1 * y_reg + lp["z1"]
-    z1_reg = b2 * xa - a2 * y_reg
-    total = lp["total"] + xa
-    count = lp["count"] + 1.0
-    elapsed = lp["elapsed"] + dt
-    y_mean = total / _row(count)
-    start = elapsed >= tau
-    z0_init = jnp.where(_row(start), y_mean * (1.0 - b0), lp["z0"])
-    z1_init = jnp.where(_row(start), y_mean * (b2 - a2), lp["z1"])
-    y = jnp.where(ready, y_reg, y_mean)
-    new = {
-        "z0": jnp.where(ready, z0_reg, z0_init),
-        "z1": jnp.where(ready, z1_reg, z1_init),
-        "total": jnp.where(ready, lp["total"], total),
-        "count": jnp.where(lp["ready"], lp["count"], count),
-        "elapsed": jnp.where(lp["ready"], lp["elapsed"], elapsed),
-        "ready": lp["ready"] | start,
-    }
-    return new, [y[i] for i in range(len(x))]
+    """:func:`._vqf_ops.lowpass_step` on the flat state, the ``N`` channels as one ``(N, B)``
+    array (one kernel per state array instead of one per channel)."""
+    keys = ("z0", "z1", "total", "count", "elapsed", "ready")
+    new, y = ops.lowpass_step(*(lp[k] for k in keys), jnp.stack(x), coeffs, tau, dt)
+    return dict(zip(keys, new)), [y[i] for i in range(len(x))]
 
 
 # ---------------------------------------------------------------------------------------------

@@ -60,6 +60,7 @@ __all__ = [
     "inv_sym3",
     "inclination_correction",
     "canonical",
+    "lowpass_step",
 ]
 
 
@@ -302,3 +303,56 @@ def canonical(q: Vec) -> Vec:
     """``q`` or ``-q``, whichever has ``w >= 0``."""
     neg = q[0] < 0.0
     return _as(_is_array(q), [jnp.where(neg, -q[i], q[i]) for i in range(4)])
+
+
+# ---------------------------------------------------------------------------------------------
+# the second-order Butterworth low-pass with mean initialisation (coefficients: _vqf_step._butter)
+# ---------------------------------------------------------------------------------------------
+
+
+def lowpass_step(
+    z0: Array,
+    z1: Array,
+    total: Array,
+    count: Array,
+    elapsed: Array,
+    ready: Array,
+    x: Array,
+    coeffs: Sequence[Array],
+    tau: Array,
+    dt: Array,
+) -> tuple[tuple[Array, ...], Array]:
+    """One sample of a vector low-pass, channels first: ``x``, ``z0``, ``z1`` (the
+    direct-form-II-transposed state) and ``total`` are ``(N, *B)``; ``count``, ``elapsed``,
+    ``ready`` and ``tau``, ``dt`` and the coefficients ``b0, b1, b2, a1, a2`` broadcast against
+    ``(*B)``. Until ``tau`` has elapsed the output is the running mean, then the filter starts
+    in steady state at that mean.
+
+    Returns:
+        ``((z0, z1, total, count, elapsed, ready), y)``, the new state and the output
+        ``(N, *B)``.
+    """
+    b0, b1, b2, a1, a2 = (lead(k, x) for k in coeffs)
+    r = lead(ready, x)
+    # regular filtering
+    y_reg = b0 * x + z0
+    z0_reg = b1 * x - a1 * y_reg + z1
+    z1_reg = b2 * x - a2 * y_reg
+    # start-up: output the running mean for tau seconds, then start the filter in steady state
+    total_new = total + x
+    count_new = count + 1.0
+    elapsed_new = elapsed + dt
+    y_mean = total_new / lead(count_new, x)
+    start = elapsed_new >= tau
+    z0_init = jnp.where(lead(start, x), y_mean * (1.0 - b0), z0)
+    z1_init = jnp.where(lead(start, x), y_mean * (b2 - a2), z1)
+    y = jnp.where(r, y_reg, y_mean)
+    new = (
+        jnp.where(r, z0_reg, z0_init),
+        jnp.where(r, z1_reg, z1_init),
+        jnp.where(r, total, total_new),
+        jnp.where(ready, count, count_new),
+        jnp.where(ready, elapsed, elapsed_new),
+        ready | start,
+    )
+    return new, y

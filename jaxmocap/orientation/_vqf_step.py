@@ -184,28 +184,9 @@ def _butter(tau: Array, dt: Array) -> tuple[Array, Array, Array, Array, Array]:
 
 
 def _lp_step(lp: LowPass, x: Array, coeffs, tau: Array, dt: Array) -> tuple[LowPass, Array]:
-    b0, b1, b2, a1, a2 = (ops.lead(k, x) for k in coeffs)
-    # regular filtering
-    y_reg = b0 * x + lp.z[0]
-    z_reg = jnp.stack([b1 * x - a1 * y_reg + lp.z[1], b2 * x - a2 * y_reg])
-    # start-up: output the running mean for tau seconds, then start the filter in steady state
-    total = lp.total + x
-    count = lp.count + 1.0
-    elapsed = lp.elapsed + dt
-    y_mean = total / ops.lead(count, x)
-    start = elapsed >= tau
-    z_start = jnp.stack([y_mean * (1.0 - b0), y_mean * (b2 - a2)])
-    z_init = ops.select(start, z_start, lp.z)
-    y = ops.select(lp.ready, y_reg, y_mean)
-    z = ops.select(lp.ready, z_reg, z_init)
-    new = LowPass(
-        z=z,
-        total=ops.select(lp.ready, lp.total, total),
-        count=jnp.where(lp.ready, lp.count, count),
-        elapsed=jnp.where(lp.ready, lp.elapsed, elapsed),
-        ready=lp.ready | start,
-    )
-    return new, y
+    """:func:`._vqf_ops.lowpass_step` on a :class:`LowPass` (``x`` ``(N, *B)``)."""
+    (z0, z1, *rest), y = ops.lowpass_step(lp.z[0], lp.z[1], *lp[1:], x, coeffs, tau, dt)
+    return LowPass(jnp.stack([z0, z1]), *rest), y
 
 
 # ---------------------------------------------------------------------------------------------
