@@ -37,6 +37,8 @@ from typing import Any
 
 import numpy as np
 
+from ._atomic import atomic_write_bytes as _atomic_write_bytes
+
 __all__ = [
     "COHORT_COLUMNS",
     "CohortResult",
@@ -442,19 +444,6 @@ def single_output_path(trial_path: Path, out: str | os.PathLike | None) -> Path:
     if s.endswith(("/", os.sep)) or p.is_dir():
         return p / (stem + "_results.csv")
     return p if p.suffix in (".csv", ".parquet") else p.with_name(p.name + ".csv")
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
 
 
 def write_results_safe(

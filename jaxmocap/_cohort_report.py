@@ -51,7 +51,7 @@ def plot_cohort(rows: Sequence[dict[str, Any]], out_dir: Path, path: Path) -> Pa
     Returns:
         ``path``.
     """
-    from ._cohort import _atomic_write_bytes
+    from ._atomic import atomic_write_bytes as _atomic_write_bytes
 
     ok = [r for r in rows if r["status"] == "ok"]
     fig, axes = plt.subplots(2, 2, figsize=(11, 8.5))

@@ -123,12 +123,9 @@ def test_cycles_finds_a_circle_and_a_self_import():
     assert cycles({"a": {"b"}, "b": set()}) == []
 
 
-# Circles outside orientation/ and displacement/ that are known and not yet undone (issue 14):
-# listed, so that a new one fails the test and these stay in view (reported as a warning).
-KNOWN_CIRCLES = [
-    # _cohort_report imports _cohort._atomic_write_bytes; _cohort imports plot_cohort back
-    ["jaxmocap._cohort", "jaxmocap._cohort_report"],
-]
+# Circles known and not yet undone would be listed here (reported as a warning), so that a new
+# one fails the test; none remain.
+KNOWN_CIRCLES: list[list[str]] = []
 
 
 def test_no_import_circles():
