@@ -61,7 +61,7 @@ def orient_batched(
     """
     import jax
 
-    from .pipeline import _orient
+    from .orientation._trial_orientation import run_batched_jit
 
     devices = list(jax.devices() if devices is None else devices)
     t, b = acc.shape[:2]
@@ -84,14 +84,14 @@ def orient_batched(
 
     acc, gyr, mag, dt = (widen(x) for x in (acc, gyr, mag, dt))
     if n_dev <= 1:
-        return np.asarray(_orient(ocfg, acc, gyr, mag, dt))[:, :b]
+        return np.asarray(run_batched_jit(ocfg, acc, gyr, mag, dt))[:, :b]
     if np.all(dt == dt[:, :1]):
         dt_d = jax.device_put(dt[:, 0], _replicated(devices))  # one interval for all: (T,)
     else:
         dt_d = jax.device_put(dt, _mesh_sharding(devices, 2))
     sh = _mesh_sharding(devices, 3)
     args = [jax.device_put(x, sh) if x is not None else None for x in (acc, gyr, mag)]
-    q = _orient(ocfg, args[0], args[1], args[2], dt_d)
+    q = run_batched_jit(ocfg, args[0], args[1], args[2], dt_d)
     return np.asarray(q)[:, :b]
 
 
@@ -117,12 +117,12 @@ def _trial_arrays(
     """What :func:`jaxmocap.pipeline.process` gives its orientation filter for ``trial``:
     ``(ocfg, acc (T, P, 3), gyr (T, P, 3), mag (T, P, 3) | None, dt (T,))``."""
     from ._conventions import PLACEMENTS
-    from .pipeline import orientation_inputs
+    from .orientation._trial_orientation import orientation_inputs
 
     placements = tuple(p for p in PLACEMENTS if p in trial.sensors)
     t = np.asarray(trial.time_s, dtype=float)
     dt = np.diff(t, prepend=t[0] - 1.0 / trial.sampling_rate_hz)
-    ocfg, acc, gyr, mag = orientation_inputs(trial, config, placements)
+    ocfg, acc, gyr, mag = orientation_inputs(trial, config.orientation, config.use_mag, placements)
     return ocfg, acc, gyr, mag, dt
 
 

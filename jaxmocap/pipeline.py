@@ -27,7 +27,7 @@ import numpy as np
 from . import gait as _gait
 from ._conventions import JOINT_ANGLE_NAMES, JOINTS, PLACEMENTS
 from ._kinematics import forward_kinematics, joint_angles
-from ._notes import masked_samples_note, missing_mag_note, missing_outputs_note
+from ._notes import masked_samples_note, missing_outputs_note
 from ._rotations import quat_canonical, quat_mul, quat_normalize
 from ._skeleton import Skeleton, default_skeleton, skeleton_from_dict
 from ._trial import Trial
@@ -47,9 +47,9 @@ from .displacement._summary import walked_distance as walked_distance  # importa
 from .displacement._support import KNEE_ZERO_MAX_DEG as KNEE_ZERO_MAX_DEG  # importable here
 from .displacement._support import chain_support_knee_zero, support_contact
 from .gait._contact import contact_from_events, zero_velocity_stance
-from .orientation import ORIENTATION_PRESETS, SmootherConfig, orientation_preset, run_batched
-from .orientation import smooth as _smooth
+from .orientation import ORIENTATION_PRESETS, SmootherConfig
 from .orientation._segment_alignment import align_trial
+from .orientation._trial_orientation import orient_trial, orientation_config, orientation_inputs
 
 __all__ = [
     "ProcessConfig",
@@ -345,85 +345,11 @@ class _Pad:
         return None if x is None else np.asarray(x)[: self.n]
 
 
-@eqx.filter_jit
-def _orient(config, acc, gyr, mag, dt):
-    return run_batched(config, acc, gyr, mag, dt)
-
-
 def _orientation_config(config: ProcessConfig, n_placements: int) -> Any:
     """The orientation config that ``config.orientation`` names for a trial of
-    ``n_placements`` sensors (``"auto"``: the smoother for one sensor, else ``VqfConfig()``)."""
-    o = config.orientation
-    if isinstance(o, str):
-        auto = "smoother" if n_placements == 1 else "vqf"
-        o = orientation_preset(auto if o == "auto" else o)
-    if not config.use_mag and getattr(o, "use_mag", False):
-        o = dataclasses.replace(o, use_mag=False)
-    return o
-
-
-def orientation_inputs(
-    trial: Trial,
-    config: ProcessConfig,
-    placements: tuple[str, ...],
-    warnings: list[str] | None = None,
-) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray | None]:
-    """What the orientation stage of :func:`process` runs on: ``(ocfg, acc (T, P, 3) m/s²,
-    gyr (T, P, 3) rad/s, mag (T, P, 3) | None)`` for ``placements`` (sensor frames).
-
-    The magnetometer is used where the config asks for it and every sensor has one (else the
-    config is made 6-axis, with a note in ``warnings``). The cohort runner's batched call
-    (:func:`jaxmocap._bucket.bucket_orientations`) takes the same inputs from here.
-    """
-    acc = np.stack([np.asarray(trial.sensors[p].acc) for p in placements], axis=1)
-    gyr = np.stack([np.asarray(trial.sensors[p].gyr) for p in placements], axis=1)
-    has_mag = all(trial.sensors[p].mag is not None for p in placements)
-    ocfg = _orientation_config(config, len(placements))
-    if getattr(ocfg, "use_mag", False) and not has_mag:
-        ocfg = dataclasses.replace(ocfg, use_mag=False)
-        if warnings is not None:
-            has = [trial.sensors[p].mag is not None for p in placements]
-            warnings.append(missing_mag_note(placements, has, trial.meta))
-    mag = (
-        np.stack([np.asarray(trial.sensors[p].mag) for p in placements], axis=1)
-        if getattr(ocfg, "use_mag", False)
-        else None
-    )
-    return ocfg, acc, gyr, mag
-
-
-def _orient_trial(ocfg, acc, gyr, mag, dt, warnings: list[str]) -> np.ndarray:
-    """``q_world_sensor`` ``(T, P, 4)`` from ``(T, P, 3)`` samples (``dt`` ``(T,)`` s).
-
-    A causal filter runs over all sensors at once; the smoother runs per sensor. Each trial is
-    padded at the end to a length bucket (at most a quarter longer; the last sample repeated,
-    which never changes a causal filter's earlier outputs and has zero weight in the smoother)
-    so that trials of similar length share one compilation. A smoother solve that did not
-    converge is reported in ``warnings``.
-    """
-    n = acc.shape[0]
-    step = 2 ** max(0, int(np.ceil(np.log2(n))) - 3)
-    pad_to = int(-(-n // step) * step)
-    if not isinstance(ocfg, SmootherConfig):
-
-        def pad(x):
-            return None if x is None else np.concatenate([x, np.repeat(x[-1:], pad_to - n, 0)])
-
-        return np.asarray(_orient(ocfg, pad(acc), pad(gyr), pad(mag), pad(dt)))[:n]
-    import optimistix as optx
-
-    out = []
-    for i in range(acc.shape[1]):
-        r = _smooth(
-            ocfg, acc[:, i], gyr[:, i], None if mag is None else mag[:, i], dt, pad_to=pad_to
-        )
-        if not bool(np.asarray(r.result == optx.RESULTS.successful)):
-            warnings.append(
-                f"orientation smoother, sensor {i}: the last Gauss-Newton solve did not "
-                "converge; its result is used as is"
-            )
-        out.append(np.asarray(r.q_world_sensor))
-    return np.stack(out, axis=1)
+    ``n_placements`` sensors (``"auto"``: the smoother for one sensor, else ``VqfConfig()``;
+    :func:`jaxmocap.orientation._trial_orientation.orientation_config`)."""
+    return orientation_config(config.orientation, config.use_mag, n_placements)
 
 
 def _skeleton_for(trial: Trial, warnings: list[str]) -> Skeleton:
@@ -642,7 +568,9 @@ def _process_steps(
                 raise ValueError(f"{p}_{k}: non-finite value at sample {int(np.argmax(bad))}")
 
     # --- orientation: one batched filter run over all sensors (batch inside the scan carry)
-    ocfg, acc, gyr, mag = orientation_inputs(trial, config, placements, warnings)
+    ocfg, acc, gyr, mag = orientation_inputs(
+        trial, config.orientation, config.use_mag, placements, warnings
+    )
     if _q_world_sensor is not None:  # the cohort runner's batched call over the bucket
         q_ws = np.asarray(_q_world_sensor)
         if q_ws.shape != (t.size, len(placements), 4):
@@ -651,9 +579,9 @@ def _process_steps(
                 f"{q_ws.shape}"
             )
     elif isinstance(ocfg, SmootherConfig):  # non-causal: pads to its own lengths
-        q_ws = _orient_trial(ocfg, acc, gyr, mag, dt, warnings)  # (T, P, 4)
+        q_ws = orient_trial(ocfg, acc, gyr, mag, dt, warnings)  # (T, P, 4)
     else:  # a causal filter: samples appended at the end change nothing before them
-        q_ws = pad.trim(_orient_trial(ocfg, pad(acc), pad(gyr), pad(mag), pad(dt), warnings))
+        q_ws = pad.trim(orient_trial(ocfg, pad(acc), pad(gyr), pad(mag), pad(dt), warnings))
 
     # --- alignment
     if config.alignment == "auto":  # a lone sensor keeps its own frame (see ProcessConfig)

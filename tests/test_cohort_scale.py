@@ -188,6 +188,7 @@ jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_compilation_cache_dir", sys.argv[3])
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 import numpy as np
+import jaxmocap.orientation._trial_orientation as orientation_stage
 import jaxmocap.pipeline as pipeline
 from jaxmocap import process_cohort
 from jaxmocap._bucket import bucket_orientations
@@ -196,14 +197,14 @@ from jaxmocap.io import read_trial
 devices = jax.devices()
 assert len(devices) == 2, devices
 seen = []
-inner = pipeline._orient
+inner = orientation_stage.run_batched_jit
 
 def spy(*args):
     q = inner(*args)
     seen.append(len(q.sharding.device_set))
     return q
 
-pipeline._orient = spy
+orientation_stage.run_batched_jit = spy
 folder, out = sys.argv[1], sys.argv[2]
 trials = [read_trial(f"{folder}/w{n}.parquet") for n in (410, 440)]
 cfg = pipeline.ProcessConfig()
