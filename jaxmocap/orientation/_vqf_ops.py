@@ -8,7 +8,9 @@ every component is its own contiguous array and nothing slices a minor axis), or
 with the components on the leading axes (``(3, *B)``, ``(4, *B)``, ``(3, 3, *B)``, the layout
 of the one-sample update). Every function returns the layout it is given (an array as soon as
 one argument is an array), and does the same elementwise operations in the same order in both,
-so the implementations agree to rounding. Nothing here is a dot/solve kernel: inside a scan
+so the implementations agree to rounding. (On arrays, the whole-array form of the same
+expression is used where there is one, e.g. ``v / |v|`` rather than a stack of components:
+XLA fuses it into fewer kernels.) Nothing here is a dot/solve kernel: inside a scan
 body XLA:CPU vectorises elementwise code, not small reductions. (:mod:`jaxmocap._rotations`
 works on the last axis, ``(..., 4)``, for users; these are the filter's inner loop.)
 
@@ -189,7 +191,9 @@ def unit(v: Vec) -> Vec:
     """``v/|v|`` (0 where ``v`` is 0)."""
     n = norm(v)
     d = jnp.where(n > 0, n, 1.0)
-    return _as(_is_array(v), [v[i] / d for i in range(3)])
+    if _is_array(v):
+        return v / lead(d, v)
+    return [v[i] / d for i in range(3)]
 
 
 def qmul(p: Vec, q: Vec) -> Vec:
@@ -208,11 +212,17 @@ def qmul(p: Vec, q: Vec) -> Vec:
 def qnormalize(q: Vec) -> Vec:
     n = jnp.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     d = jnp.where(n > 0, n, 1.0)
-    return _as(_is_array(q), [q[i] / d for i in range(4)])
+    if _is_array(q):
+        return q / lead(d, q)
+    return [q[i] / d for i in range(4)]
 
 
 def qrot(q: Vec, v: Vec) -> Vec:
     """``q ⊗ v ⊗ q*``."""
+    if _is_array(q) and _is_array(v):
+        u = q[1:]
+        t = 2.0 * cross(u, v)
+        return v + lead(q[0], v) * t + cross(u, t)
     u = [q[1], q[2], q[3]]
     c = cross(u, v)
     t = [2.0 * c[i] for i in range(3)]
@@ -228,7 +238,9 @@ def qexp(rv: Vec, sincos: Callable[[Array], tuple[Array, Array]] = xla_sincos) -
     s, c = sincos(0.5 * a)
     half_sinc = jnp.where(small, 0.5 - a2 / 48.0, s / a)
     cos_half = jnp.where(small, 1.0 - a2 / 8.0 + a2 * a2 / 384.0, c)
-    return _as(_is_array(rv), [cos_half] + [half_sinc * rv[i] for i in range(3)])
+    if _is_array(rv):
+        return jnp.concatenate([cos_half[None], lead(half_sinc, rv) * rv])
+    return [cos_half] + [half_sinc * rv[i] for i in range(3)]
 
 
 def qz(angle: Array, sincos: Callable[[Array], tuple[Array, Array]] = xla_sincos) -> list:
@@ -250,11 +262,19 @@ def qmat(q: Vec) -> Vec:
 
 
 def matvec(m: Vec, v: Vec) -> Vec:
+    if _is_array(m) and _is_array(v):
+        return m[:, 0] * v[0][None] + m[:, 1] * v[1][None] + m[:, 2] * v[2][None]
     r = [m[i][0] * v[0] + m[i][1] * v[1] + m[i][2] * v[2] for i in range(3)]
     return _as(_is_array(m, v), r)
 
 
 def matmul(a: Vec, b: Vec) -> Vec:
+    if _is_array(a) and _is_array(b):
+        return (
+            a[:, 0][:, None] * b[0][None]
+            + a[:, 1][:, None] * b[1][None]
+            + a[:, 2][:, None] * b[2][None]
+        )
     rows = [
         [a[i][0] * b[0][j] + a[i][1] * b[1][j] + a[i][2] * b[2][j] for j in range(3)]
         for i in range(3)
@@ -279,6 +299,11 @@ def inv_sym3(m: Vec) -> Vec:
     c12 = b * c - a * e
     c22 = a * d - b * b
     det = a * c00 + b * c01 + c * c02
+    if _is_array(m):
+        adj = jnp.stack(
+            [jnp.stack([c00, c01, c02]), jnp.stack([c01, c11, c12]), jnp.stack([c02, c12, c22])]
+        )
+        return adj / lead(det, adj)
     rows = [
         [c00 / det, c01 / det, c02 / det],
         [c01 / det, c11 / det, c12 / det],
@@ -296,13 +321,17 @@ def inclination_correction(a_e: Vec) -> Vec:
     one = jnp.ones_like(w)
     q = [w, 0.5 * a_e[1] / w, -0.5 * a_e[0] / w, zero]
     flip = [zero, one, zero, zero]  # 180° about x: exactly downward
-    return _as(_is_array(a_e), [jnp.where(ok, a, b) for a, b in zip(q, flip)])
+    if _is_array(a_e):
+        return select(ok, jnp.stack(q), jnp.stack(flip))
+    return [jnp.where(ok, a, b) for a, b in zip(q, flip)]
 
 
 def canonical(q: Vec) -> Vec:
     """``q`` or ``-q``, whichever has ``w >= 0``."""
     neg = q[0] < 0.0
-    return _as(_is_array(q), [jnp.where(neg, -q[i], q[i]) for i in range(4)])
+    if _is_array(q):
+        return select(neg, -q, q)
+    return [jnp.where(neg, -q[i], q[i]) for i in range(4)]
 
 
 # ---------------------------------------------------------------------------------------------

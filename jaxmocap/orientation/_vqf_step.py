@@ -511,7 +511,7 @@ def _vqf_update(
         k_mag_init = jnp.where(mag_ok & (k_mag_init != 0.0), k_next, k_mag_init)
         delta = jnp.where(mag_ok, wrap_pi(delta + k * dis), delta)
         mag_state = tuple(ops.select(mag_ok, n, o) for n, o in zip(new_mag_state, mag_state))
-        q_out = ops.qmul(ops.qz(delta), q6)
+        q_out = ops.qmul(jnp.stack(ops.qz(delta)), q6)
     else:
         q_out = q6
 
