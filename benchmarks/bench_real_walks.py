@@ -31,13 +31,13 @@ the simulation; ``--sim-walks 0`` for the real walks alone).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import sys
 import time
 from pathlib import Path
 
-import equinox as eqx
 import jax
 import numpy as np
 
@@ -141,7 +141,7 @@ def _stride_counts(trial, result) -> tuple[int | None, int | None]:
 
 def evaluate(trial, cfg: ProcessConfig) -> dict:
     t0 = time.perf_counter()
-    r = process(trial, eqx.tree_at(lambda c: c.all_displacements, cfg, True))  # every method
+    r = process(trial, dataclasses.replace(cfg, all_displacements=True))  # every method
     out: dict = {"seconds": time.perf_counter() - t0, "warnings": list(r.warnings)}
     ref_p = np.asarray(trial.reference["pelvis_m"], float)
     for m in METHODS:
