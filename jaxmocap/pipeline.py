@@ -88,9 +88,10 @@ class ProcessConfig(eqx.Module):
             ``contact_l/r`` reference columns, for isolating other stages).
         shoe, paper: detector parameters.
         displacement: ``"zupt"`` (default: the two foot INS alone, pelvis placed from them
-            through the chain; chosen across datasets in ``benchmarks/bench_real_walks.py``:
-            1.2 % path RMSE on the real walks against 2.6 % fused and 9.8 % fk, 0.5 % on the
-            simulated ones against 0.3 % fused), ``"fk"`` (3-D chain from the stance foot),
+            through the chain; chosen across datasets in ``benchmarks/bench_real_walks.py``,
+            whose results file ``benchmarks/results/bench_real_walks.md`` has every method's
+            path error on the real and the simulated walks: it wins on the real ones, the fused
+            method on the simulated), ``"fk"`` (3-D chain from the stance foot),
             ``"fused"`` (both foot INS fused with the chain and the filter's attitude,
             :func:`jaxmocap.displacement.fused_displacement`; best on simulated calibrated
             units, worse where the magnetometers are not calibrated),
@@ -120,15 +121,14 @@ class ProcessConfig(eqx.Module):
             from its own magnetometer and hinge-axis mounting, given to every segment; unit
             heading errors of a few degrees, from the magnetometer's soft-iron rotation and
             cross-axis errors that an ellipsoid fit cannot see, average out) or ``"pelvis"``
-            (the pelvis unit's heading and its forward axis from the walking direction; in
-            the simulated benchmark 3.3° off on average after calibration, against 0.6° for
-            ``"legs"``).
+            (the pelvis unit's heading and its forward axis from the walking direction: one
+            unit's heading error, not averaged).
         long_axis: thigh and shank long axes with the functional alignment: ``"standing"``
             (vertical in the standing pose) or ``"joint_centres"`` (through the joint centres
             from the acceleration constraint, :func:`jaxmocap.orientation.align_segments`).
         tie_headings: remove slow heading drift of each segment relative to the pelvis while
-            walking (:func:`jaxmocap.orientation.tie_headings`; halves strong magnetic drift
-            between segments, adds ≈0.7° where there is none).
+            walking (:func:`jaxmocap.orientation.tie_headings`; it reduces strong magnetic
+            drift between segments and adds a small error where there is none).
         support: which foot anchors the chain (``"chain"``, default: the landing foot takes
             over at touch-down, when its contact point is still relative to the support point,
             :func:`jaxmocap.displacement.chain_support`; ``"stance"``: the last foot found in
