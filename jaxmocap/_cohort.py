@@ -695,6 +695,22 @@ def _progress(total: int, enabled: bool):
     return tqdm(total=total, unit="trial", file=sys.stderr, dynamic_ncols=True)
 
 
+PRELOAD_BYTES = 2 * 2**30
+"""Trials read by the cohort's first check are kept for processing up to this many bytes of
+sensor arrays (so that a cohort of this size is read once)."""
+
+
+def _trial_bytes(trial) -> int:
+    """Bytes of a trial's sensor and reference arrays."""
+    n = 0
+    for sen in trial.sensors.values():
+        for x in (sen.acc, sen.gyr, sen.mag):
+            n += 0 if x is None else int(np.asarray(x).nbytes)
+    for x in trial.reference.values():
+        n += int(np.asarray(x).nbytes)
+    return n
+
+
 def process_cohort(
     paths: Iterable[str | os.PathLike] | Sequence[TrialSpec],
     config=None,
@@ -832,11 +848,20 @@ def process_cohort(
     # read and check every remaining trial first (cheap, before any filter runs), then
     # process the readable ones bucket by bucket, shortest first
     ready: list[tuple[int, TrialSpec]] = []
+    # trials read by this check are kept for their chunk, up to PRELOAD_BYTES (a local run;
+    # Dask workers read their own): a cohort that fits is read once, a larger one re-reads
+    # the rest in its chunks
+    preloaded: dict[str, tuple[Any, list[str]]] = {}
+    kept = 0
     for s in todo:
         try:
-            trial, _ = read_spec(s)
+            trial, warns = read_spec(s)
             check_trial(trial, config, require=require)
             ready.append((trial.n_samples, s))
+            size = _trial_bytes(trial)
+            if scheduler is None and kept + size <= PRELOAD_BYTES:
+                preloaded[s.name] = (trial, warns)
+                kept += size
         except Exception as err:  # noqa: BLE001 - the cohort reports, never dies
             finish(s, _failed_row(s, _reason(err)))
         finally:
@@ -873,7 +898,13 @@ def process_cohort(
                         jax.clear_caches()  # frees executables (and their mappings)
                         cache_clears += 1
                 last_bucket = b
-                job.run(b, members, devices=devices, finish=lambda n, r: finish(by_name[n], r))
+                job.run(
+                    b,
+                    members,
+                    devices=devices,
+                    finish=lambda n, r: finish(by_name[n], r),
+                    preloaded=preloaded,
+                )
         n_comp, comp_s, hits = cc.compilations, cc.compile_s, cc.cache_hits
     else:
         n_comp, comp_s, hits, cache_clears = _run_on_cluster(
@@ -942,6 +973,7 @@ class _ChunkJob:
         *,
         devices: Sequence[Any] | None = None,
         finish: Callable[[str, dict[str, Any]], None],
+        preloaded: dict[str, tuple[Any, list[str]]] | None = None,
     ) -> None:
         """Read, (batch-)orient, process and write the trials ``members`` of bucket ``b``;
         ``finish(name, row)`` for each, failures included (never raises for one trial)."""
@@ -951,7 +983,9 @@ class _ChunkJob:
         loaded: list[tuple[TrialSpec, Any, list[str]]] = []
         for s in members:
             try:
-                trial, warns = read_spec(s)
+                # read by the cohort's check already (popped: memory goes with the chunk)
+                got = None if preloaded is None else preloaded.pop(s.name, None)
+                trial, warns = got if got is not None else read_spec(s)
                 if self.prepare is not None:
                     trial = self.prepare(trial)
                 loaded.append((s, trial, warns))

@@ -247,6 +247,37 @@ def test_impossible_choice_refused_before_work(walk, tmp_path, capsys):
     assert not (tmp_path / "noref_results.csv").exists()
 
 
+def test_trials_read_once_when_they_fit_and_the_same_results_when_not(
+    cohort_dir, tmp_path, monkeypatch
+):
+    import jaxmocap._cohort as co
+
+    reads: list[str] = []
+    real = co.read_spec
+
+    def counting(spec):
+        reads.append(spec.name)
+        return real(spec)
+
+    monkeypatch.setattr(co, "read_spec", counting)
+    once = process_cohort([cohort_dir], ProcessConfig(), tmp_path / "a", plots=False)
+    assert sorted(reads) == sorted(r["trial"] for r in once.rows)
+    reads.clear()
+    monkeypatch.setattr(co, "PRELOAD_BYTES", 0)  # nothing kept: the readable ones read again
+    twice = process_cohort([cohort_dir], ProcessConfig(), tmp_path / "b", plots=False)
+    ok = [r["trial"] for r in twice.rows if r["status"] == "ok"]
+    assert sorted(reads) == sorted([r["trial"] for r in twice.rows] + ok)
+    for a, b in zip(once.rows, twice.rows):
+        _assert_close(
+            {k: v for k, v in a.items() if k != "results"},
+            {k: v for k, v in b.items() if k != "results"},
+            1e-12,
+        )
+    assert (tmp_path / "a" / "trials" / "good.csv").read_bytes() == (
+        tmp_path / "b" / "trials" / "good.csv"
+    ).read_bytes()
+
+
 def test_cli_on_folder_and_manifest(cohort_dir, tmp_path, capsys):
     out = tmp_path / "cli_out"
     rc = main(["process", str(cohort_dir), "--out", str(out), "--no-plots", "--no-progress"])
