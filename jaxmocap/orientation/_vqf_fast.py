@@ -69,8 +69,11 @@ def _lp_flat(lp) -> dict[str, Any]:
 def _lp_step(lp: dict, x: Vec, coeffs, tau: Array, dt: Array) -> tuple[dict, Vec]:
     """:func:`._vqf_ops.lowpass_step` on the flat state, the ``N`` channels as one ``(N, B)``
     array (one kernel per state array instead of one per channel)."""
+    z0, z1, total, count, elapsed, ready = (
+        lp[k] for k in ("z0", "z1", "total", "count", "elapsed", "ready")
+    )
+    new, y = ops.lowpass_step(z0, z1, total, count, elapsed, ready, jnp.stack(x), coeffs, tau, dt)
     keys = ("z0", "z1", "total", "count", "elapsed", "ready")
-    new, y = ops.lowpass_step(*(lp[k] for k in keys), jnp.stack(x), coeffs, tau, dt)
     return dict(zip(keys, new)), [y[i] for i in range(len(x))]
 
 

@@ -185,8 +185,10 @@ def _butter(tau: Array, dt: Array) -> tuple[Array, Array, Array, Array, Array]:
 
 def _lp_step(lp: LowPass, x: Array, coeffs, tau: Array, dt: Array) -> tuple[LowPass, Array]:
     """:func:`._vqf_ops.lowpass_step` on a :class:`LowPass` (``x`` ``(N, *B)``)."""
-    (z0, z1, *rest), y = ops.lowpass_step(lp.z[0], lp.z[1], *lp[1:], x, coeffs, tau, dt)
-    return LowPass(jnp.stack([z0, z1]), *rest), y
+    (z0, z1, total, count, elapsed, ready), y = ops.lowpass_step(
+        lp.z[0], lp.z[1], lp.total, lp.count, lp.elapsed, lp.ready, x, coeffs, tau, dt
+    )
+    return LowPass(jnp.stack([z0, z1]), total, count, elapsed, ready), y
 
 
 # ---------------------------------------------------------------------------------------------
