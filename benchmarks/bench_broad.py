@@ -102,7 +102,7 @@ def broad_errors(q_est, q_ref, movement, remove_heading=False):
 
 def load():
     trials = []
-    for p in broad.trial_paths(DATA):
+    for p in broad.list_trials(DATA):
         t = broad.read_trial(p)
         s = t.sensors["imu"]
         trials.append(

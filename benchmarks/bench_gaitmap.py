@@ -152,7 +152,7 @@ def innovation_regression(pos, vel, st, events, refs):
 
 def main():
     folder = fc.DATA / "gaitmap-example"
-    tr = gaitmap.read_example(folder, "healthy")
+    tr = gaitmap.read_trial(folder, "healthy")
     ref = gaitmap.read_stride_reference(folder)
     events = tr.meta["stride_events"]
     t = np.asarray(tr.time_s)

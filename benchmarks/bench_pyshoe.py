@@ -85,7 +85,7 @@ def main(argv=None):
     compile_s, steady_s, samples = [], [], 0
     t_all = time.perf_counter()
     for f in files:
-        tr = pyshoe.read_vicon(f)
+        tr = pyshoe.read_trial(f)
         s = tr.sensors["foot_r"]
         acc, gyr = np.asarray(s.acc), np.asarray(s.gyr)
         rate = tr.sampling_rate_hz

@@ -69,7 +69,7 @@ def dt_of(t, rate):
 def run_pyshoe():
     rows = []
     for f in pyshoe.list_trials(fc.DATA / "pyshoe-vicon"):
-        tr = pyshoe.read_vicon(f)
+        tr = pyshoe.read_trial(f)
         s = tr.sensors["foot_r"]
         acc, gyr, rate = np.asarray(s.acc), np.asarray(s.gyr), tr.sampling_rate_hz
         t = np.asarray(tr.time_s)
@@ -107,7 +107,7 @@ def run_gaitmap():
     import bench_gaitmap as bg
 
     folder = fc.DATA / "gaitmap-example"
-    tr = gaitmap.read_example(folder, "healthy")
+    tr = gaitmap.read_trial(folder, "healthy")
     ref = gaitmap.read_stride_reference(folder)
     events = tr.meta["stride_events"]
     borders = tr.meta["stride_borders"]
@@ -168,8 +168,8 @@ def run_ipol():
 
 def run_xio():
     rows = []
-    for path in xio.list_walks(fc.DATA / "xio-gait-tracking-ngimu"):
-        tr = xio.read_ngimu(path)
+    for path in xio.list_trials(fc.DATA / "xio-gait-tracking-ngimu"):
+        tr = xio.read_trial(path)
         foot = next(p for p in tr.sensors if p.startswith("foot"))
         s = tr.sensors[foot]
         acc, gyr, rate = np.asarray(s.acc), np.asarray(s.gyr), tr.sampling_rate_hz

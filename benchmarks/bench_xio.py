@@ -102,8 +102,8 @@ def xio_peer(t, acc, gyr):
 
 def main():
     rows = []
-    for path in xio.list_walks(fc.DATA / "xio-gait-tracking-ngimu"):
-        tr = xio.read_ngimu(path)
+    for path in xio.list_trials(fc.DATA / "xio-gait-tracking-ngimu"):
+        tr = xio.read_trial(path)
         s = tr.sensors["foot_r"]
         acc, gyr = np.asarray(s.acc), np.asarray(s.gyr)
         t = np.asarray(tr.time_s)

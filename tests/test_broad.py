@@ -58,7 +58,7 @@ def test_mat_file_reads_like_hdf5():
 
 def test_trial_paths_lists_all_ten():
     root = shared_data("broad")
-    names = [p.stem for p in broad.trial_paths(root)]
+    names = [p.stem for p in broad.list_trials(root)]
     assert len(names) == 10 and names[0].startswith("02_") and names[-1].startswith("34_")
 
 

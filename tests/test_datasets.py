@@ -109,7 +109,7 @@ def _round_trip(trial, tmp_path, name):
 
 def test_gaitmap_healthy_walk_against_source():
     folder = shared_data("gaitmap-example")
-    t = gaitmap.read_example(folder)
+    t = gaitmap.read_trial(folder)
     meta = t.meta
     assert t.placements == ("foot_l", "foot_r")
     assert t.n_samples == 7928  # SOURCE: 7928 samples (38.7 s) at 204.8 Hz
@@ -145,7 +145,7 @@ def test_gaitmap_heel_marker_matches_per_stride_position():
     ``position_sample.csv`` (100 Hz, starts at 0 at each stride start) equals the heel marker
     displacement of ``mocap_sample.csv`` from that stride start (both mocap, different files)."""
     folder = shared_data("gaitmap-example")
-    t = gaitmap.read_example(folder)
+    t = gaitmap.read_trial(folder)
     ref = gaitmap.read_stride_reference(folder)
     assert [len(ref[f]) for f in ("foot_l", "foot_r")] == [28, 29]
     s = ref["foot_l"][3]
@@ -163,7 +163,7 @@ def test_gaitmap_stride_orientation_timing_matches_gyro():
     """Per-stride mocap orientation (100 Hz) against the IMU gyro on the trial time base: the
     rotation rate magnitudes agree once stride k is placed at stride_events start / 204.8 s."""
     folder = shared_data("gaitmap-example")
-    t = gaitmap.read_example(folder)
+    t = gaitmap.read_trial(folder)
     ref = gaitmap.read_stride_reference(folder)
     ev = {e["s_id"]: e for e in t.meta["stride_events"]["foot_r"]}
     gyr = np.asarray(t.sensors["foot_r"].gyr)
@@ -187,54 +187,54 @@ def test_gaitmap_stride_orientation_timing_matches_gyro():
 
 def test_gaitmap_other_recordings():
     folder = shared_data("gaitmap-example")
-    assert gaitmap.list_recordings(folder) == gaitmap.list_recordings()
-    raw = gaitmap.read_example(folder, "not_rotated")
-    aligned = gaitmap.read_example(folder, "healthy")
+    assert gaitmap.list_trials(folder) == gaitmap.list_trials()
+    raw = gaitmap.read_trial(folder, "not_rotated")
+    aligned = gaitmap.read_trial(folder, "healthy")
     # The raw file is the same recording in other axes: same norms, different components.
     for p in ("foot_l", "foot_r"):
         a = np.asarray(aligned.sensors[p].acc)
         b = np.asarray(raw.sensors[p].acc)
         np.testing.assert_allclose(np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1), rtol=1e-9)
         assert np.abs(a - b).max() > 1.0
-    ic = gaitmap.read_example(folder, "ic_stride")
+    ic = gaitmap.read_trial(folder, "ic_stride")
     assert ic.sampling_rate_hz == 102.4
     assert abs(ic.n_samples / 102.4 - 39.6) < 0.1  # SOURCE: 39.6 s
     assert sum(len(v) for v in ic.meta["stride_borders"].values()) == 14  # SOURCE: 14 strides
     for name in ("stair_up", "stair_down"):
-        s = gaitmap.read_example(folder, name)
+        s = gaitmap.read_trial(folder, name)
         assert s.sampling_rate_hz == 204.8 and s.placements == ("foot_l", "foot_r")
         assert abs(_acc_norm(s, "foot_l", slice(0, 50)) - G) < 0.5
     for name, p in (("ms_left", "foot_l"), ("ms_right", "foot_r")):
-        s = gaitmap.read_example(folder, name)
+        s = gaitmap.read_trial(folder, name)
         assert s.placements == (p,) and s.n_samples == 7000  # SOURCE: 7000 samples each
         assert s.meta["source_first_sample"] == 23000
         assert 5.0 < _gyr_max(s, p) < 25.0
 
 
 def test_gaitmap_round_trip(tmp_path):
-    t = gaitmap.read_example(shared_data("gaitmap-example"))
+    t = gaitmap.read_trial(shared_data("gaitmap-example"))
     _round_trip(t, tmp_path, "gaitmap")
 
 
 def test_gaitmap_bad_input(tmp_path):
     folder = shared_data("gaitmap-example")
     with pytest.raises(ValueError, match="unknown recording"):
-        gaitmap.read_example(folder, "marathon")
+        gaitmap.read_trial(folder, "marathon")
     with pytest.raises(DatasetFileNotFoundError, match="folder not found"):
-        gaitmap.read_example(tmp_path / "nowhere")
+        gaitmap.read_trial(tmp_path / "nowhere")
     with pytest.raises(FileNotFoundError, match="imu_sample.csv"):
-        gaitmap.read_example(tmp_path)
+        gaitmap.read_trial(tmp_path)
     # A file of another dataset under the expected name.
     shutil.copy(
         shared_data("xio-gait-tracking-ngimu", "short_walk.csv"), tmp_path / "imu_sample.csv"
     )
     with pytest.raises(ValueError, match="imu_sample.csv"):
-        gaitmap.read_example(tmp_path, with_reference=False)
+        gaitmap.read_trial(tmp_path, with_reference=False)
     # A truncated file: the last line is cut in the middle.
     text = (folder / "imu_sample.csv").read_text()
     (tmp_path / "imu_sample.csv").write_text(_cut_mid_line(text, ","))
     with pytest.raises(ValueError, match=r"imu_sample.csv: line \d+ has \d+ fields, expected 13"):
-        gaitmap.read_example(tmp_path, with_reference=False)
+        gaitmap.read_trial(tmp_path, with_reference=False)
 
 
 # ------------------------------------------------------------------------------------------
@@ -246,7 +246,7 @@ def test_pyshoe_trials_against_source():
     folder = shared_data("pyshoe-vicon")
     files = pyshoe.list_trials(folder)
     assert len(files) == 34 and set(f.stem for f in files) == set(pyshoe.STRIDE_COUNTS)
-    t = pyshoe.read_vicon(files[0])  # exp 1: 6490 samples, 32.4 s, best shoe 0.032 m, 22 strides
+    t = pyshoe.read_trial(files[0])  # exp 1: 6490 samples, 32.4 s, best shoe 0.032 m, 22 strides
     m = t.meta
     assert t.placements == ("foot_r",)
     assert t.n_samples == 6490
@@ -272,7 +272,7 @@ def test_pyshoe_trials_against_source():
     zv = np.asarray(t.reference["contact_r"])[1:] == 1
     assert np.median(speed[zv]) < 0.1 < np.median(speed[~zv])
     # Another trial, with a different best detector (exp 12: vicon, 5696 samples, 22 strides).
-    t2 = pyshoe.read_vicon(folder / "vicon" / "processed" / "2017-11-22-11-36-45.mat")
+    t2 = pyshoe.read_trial(folder / "vicon" / "processed" / "2017-11-22-11-36-45.mat")
     assert (t2.n_samples, t2.meta["best_detector"], t2.meta["stride_count_manual"]) == (
         5696,
         "vicon",
@@ -302,7 +302,7 @@ def test_pyshoe_all_trials_against_source_table():
     table = _source_table(folder / "SOURCE.md")
     assert len(table) == 34
     for exp, fname, dur, samples, best, rmse, strides, corrected in table:
-        t = pyshoe.read_vicon(folder / "vicon" / "processed" / fname)
+        t = pyshoe.read_trial(folder / "vicon" / "processed" / fname)
         m = t.meta
         assert t.n_samples == int(samples), fname
         assert abs(_duration(t) - float(dur)) < 0.1, fname
@@ -314,31 +314,31 @@ def test_pyshoe_all_trials_against_source_table():
 
 def test_pyshoe_round_trip(tmp_path):
     files = pyshoe.list_trials(shared_data("pyshoe-vicon"))
-    _round_trip(pyshoe.read_vicon(files[-1]), tmp_path, "pyshoe")
+    _round_trip(pyshoe.read_trial(files[-1]), tmp_path, "pyshoe")
 
 
 def test_pyshoe_bad_input(tmp_path):
     import scipy.io
 
     with pytest.raises(FileNotFoundError, match="missing.mat"):
-        pyshoe.read_vicon(tmp_path / "missing.mat")
+        pyshoe.read_trial(tmp_path / "missing.mat")
     (tmp_path / "text.mat").write_text("not a mat file")
     with pytest.raises(ValueError, match="text.mat: not a readable MATLAB file"):
-        pyshoe.read_vicon(tmp_path / "text.mat")
+        pyshoe.read_trial(tmp_path / "text.mat")
     scipy.io.savemat(tmp_path / "other.mat", {"acc": np.zeros((3, 3))})
     with pytest.raises(ValueError, match="other.mat: variable 'imu' missing"):
-        pyshoe.read_vicon(tmp_path / "other.mat")
+        pyshoe.read_trial(tmp_path / "other.mat")
     src = pyshoe.list_trials(shared_data("pyshoe-vicon"))[0]
     data = scipy.io.loadmat(src)
     data = {k: v for k, v in data.items() if not k.startswith("__")}
     data["imu"] = data["imu"][:-10]  # a truncated IMU block
     scipy.io.savemat(tmp_path / "short.mat", data)
     with pytest.raises(ValueError, match=r"short.mat: 'imu' has shape \(6480, 6\), expected"):
-        pyshoe.read_vicon(tmp_path / "short.mat")
+        pyshoe.read_trial(tmp_path / "short.mat")
     raw = src.read_bytes()
     (tmp_path / "cut.mat").write_bytes(raw[: len(raw) // 3])
     with pytest.raises(ValueError, match="cut.mat"):
-        pyshoe.read_vicon(tmp_path / "cut.mat")
+        pyshoe.read_trial(tmp_path / "cut.mat")
     with pytest.raises(ValueError, match="no .mat trial files"):
         pyshoe.list_trials(_empty(tmp_path))
 
@@ -498,7 +498,7 @@ def test_ipol_bad_input(tmp_path):
 )
 def test_xio_walks_against_source(name, rows, seconds, length_m):
     path = shared_data("xio-gait-tracking-ngimu", f"{name}.csv")
-    t = xio.read_ngimu(path, placement="foot_r")
+    t = xio.read_trial(path, placement="foot_r")
     m = t.meta
     assert t.placements == ("foot_r",)
     assert m["nominal_sampling_rate_hz"] == 400.0
@@ -517,23 +517,23 @@ def test_xio_walks_against_source(name, rows, seconds, length_m):
 
 
 def test_xio_round_trip_and_default_placement(tmp_path):
-    t = xio.read_ngimu(shared_data("xio-gait-tracking-ngimu", "short_walk.csv"))
+    t = xio.read_trial(shared_data("xio-gait-tracking-ngimu", "short_walk.csv"))
     assert t.placements == ("foot_r",)  # a lower-body name: processes as it is
     _round_trip(t, tmp_path, "xio")
 
 
 def test_xio_bad_input(tmp_path):
     with pytest.raises(FileNotFoundError, match="walk.csv"):
-        xio.read_ngimu(tmp_path / "walk.csv")
+        xio.read_trial(tmp_path / "walk.csv")
     shutil.copy(shared_data("gaitmap-example", "imu_sample.csv"), tmp_path / "walk.csv")
     with pytest.raises(ValueError, match=r"walk.csv: missing column\(s\) \['Time \(s\)'"):
-        xio.read_ngimu(tmp_path / "walk.csv")
+        xio.read_trial(tmp_path / "walk.csv")
     text = shared_data("xio-gait-tracking-ngimu", "short_walk.csv").read_text()
     (tmp_path / "walk.csv").write_text(_cut_mid_line(text, ","))
     with pytest.raises(ValueError, match=r"walk.csv: line \d+ has \d+ fields, expected 7"):
-        xio.read_ngimu(tmp_path / "walk.csv")
+        xio.read_trial(tmp_path / "walk.csv")
     with pytest.raises(ValueError, match="not increasing"):
-        xio.read_ngimu(shared_data("xio-gait-tracking-ngimu", "short_walk.csv"), fill_gaps=False)
+        xio.read_trial(shared_data("xio-gait-tracking-ngimu", "short_walk.csv"), fill_gaps=False)
 
 
 # ------------------------------------------------------------------------------------------
@@ -670,7 +670,7 @@ def test_skkinematics_bad_input(tmp_path):
 
 
 def test_reader_trial_under_jit_vmap_grad():
-    t = xio.read_ngimu(shared_data("xio-gait-tracking-ngimu", "short_walk.csv"))
+    t = xio.read_trial(shared_data("xio-gait-tracking-ngimu", "short_walk.csv"))
 
     def mean_norm(trial, scale):
         a = trial.sensors["foot_r"].acc * scale
@@ -733,3 +733,48 @@ def test_fill_gaps_by_time():
     v[2] = 7.0
     with pytest.raises(ValueError, match="row 2 repeats the previous timestamp with other"):
         fill_gaps_by_time(t, v, 0.01)
+
+
+# one name per concept (issue 14): every module of walks or trials lists them with list_trials
+# and reads one with read_trial; the older names stay as the same objects
+_TRIAL_DATASETS = {
+    "broad": ("broad", lambda m, root, item: m.read_trial(item, placement="pelvis")),
+    "gaitmap": ("gaitmap-example", lambda m, root, item: m.read_trial(root, item)),
+    "ipol": ("ipol-gait-voisard2023", lambda m, root, item: m.read_trial(item, folder=root)),
+    "kiel": ("kiel-keepcontrol", lambda m, root, item: m.read_trial(root, *item)),
+    "pyshoe": ("pyshoe-vicon", lambda m, root, item: m.read_trial(item)),
+    "xio": ("xio-gait-tracking-ngimu", lambda m, root, item: m.read_trial(item)),
+}
+_OLDER_NAMES = {
+    "broad": {"trial_paths": "list_trials"},
+    "gaitmap": {"list_recordings": "list_trials", "read_example": "read_trial"},
+    "pyshoe": {"read_vicon": "read_trial"},
+    "xio": {"list_walks": "list_trials", "read_ngimu": "read_trial"},
+}
+
+
+@pytest.mark.parametrize("name", sorted(_TRIAL_DATASETS))
+def test_trial_datasets_share_list_trials_and_read_trial(name):
+    import importlib
+
+    m = importlib.import_module(f"jaxmocap.io.datasets.{name}")
+    assert {"list_trials", "read_trial"} <= set(m.__all__)
+    assert callable(m.list_trials) and callable(m.read_trial)
+    for old, new in _OLDER_NAMES.get(name, {}).items():
+        assert getattr(m, old) is getattr(m, new), old
+
+
+@pytest.mark.parametrize("name", sorted(_TRIAL_DATASETS))
+def test_first_listed_trial_reads(name):
+    import importlib
+
+    from jaxmocap import PLACEMENTS, Trial
+
+    folder, read = _TRIAL_DATASETS[name]
+    root = shared_data(folder)
+    m = importlib.import_module(f"jaxmocap.io.datasets.{name}")
+    items = m.list_trials(root)
+    assert items, f"{name}: list_trials found nothing under {root}"
+    trial = read(m, root, items[0])
+    assert isinstance(trial, Trial) and trial.n_samples > 100
+    assert set(trial.sensors) <= set(PLACEMENTS)

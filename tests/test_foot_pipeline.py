@@ -80,7 +80,7 @@ def test_gaitmap_excerpt_stance_zupt_strides():
     folder = shared_data("gaitmap-example")
     from jaxmocap.io.datasets import gaitmap
 
-    tr = gaitmap.read_example(folder, "healthy")
+    tr = gaitmap.read_trial(folder, "healthy")
     ref = {r["s_id"]: r for r in gaitmap.read_stride_reference(folder)["foot_l"]}
     n = 2300  # ~11 s: standing, then about 7 strides
     rate = tr.sampling_rate_hz
@@ -110,7 +110,7 @@ def test_pyshoe_excerpt_trajectory_and_stride_count():
     folder = shared_data("pyshoe-vicon")
     from jaxmocap.io.datasets import pyshoe
 
-    tr = pyshoe.read_vicon(pyshoe.list_trials(folder)[0])
+    tr = pyshoe.read_trial(pyshoe.list_trials(folder)[0])
     n = 3000  # 15 s at 200 Hz
     acc = np.asarray(tr.sensors["foot_r"].acc)[:n]
     gyr = np.asarray(tr.sensors["foot_r"].gyr)[:n]

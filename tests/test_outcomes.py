@@ -163,7 +163,7 @@ def test_gaitmap_mocap_events():
     from jaxmocap.io.datasets import gaitmap
 
     folder = shared_data("gaitmap-example")
-    trial = gaitmap.read_example(folder, "healthy")
+    trial = gaitmap.read_trial(folder, "healthy")
     ref = gaitmap.read_stride_reference(folder)
     rate = trial.sampling_rate_hz
     t = np.asarray(trial.time_s)

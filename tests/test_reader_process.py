@@ -47,7 +47,7 @@ def _process(tmp_path, trial: Trial, capsys) -> dict:
 def test_xio_ngimu_processes(tmp_path, capsys):
     from jaxmocap.io.datasets import xio
 
-    trial = xio.read_ngimu(shared_data("xio-gait-tracking-ngimu", "short_walk.csv"))
+    trial = xio.read_trial(shared_data("xio-gait-tracking-ngimu", "short_walk.csv"))
     assert trial.placements == ("foot_r",) and trial.meta["placement_assumed"]
     s = _process(tmp_path, _excerpt(trial, 8.0), capsys)
     assert "foot_r_distance_m" in s and s["gait"]["l"] is None
@@ -99,7 +99,7 @@ def test_broad_processes_with_a_placement_and_says_what_it_needs(tmp_path, capsy
 def test_gaitmap_feet_process_with_both_sides(tmp_path, capsys):
     from jaxmocap.io.datasets import gaitmap
 
-    trial = gaitmap.read_example(shared_data("gaitmap-example"))
+    trial = gaitmap.read_trial(shared_data("gaitmap-example"))
     s = _process(tmp_path, _excerpt(trial, 12.0), capsys)
     assert s["gait"]["l"]["n_strides"] > 0 and s["gait"]["r"]["n_strides"] > 0
     assert "foot_l_distance_m" in s and "foot_r_distance_m" in s
@@ -140,7 +140,7 @@ def test_kiel_seven_sensors_give_every_output(tmp_path, capsys):
 def test_pyshoe_right_foot_processes(tmp_path, capsys):
     from jaxmocap.io.datasets import pyshoe
 
-    trial = pyshoe.read_vicon(pyshoe.list_trials(shared_data("pyshoe-vicon"))[0])
+    trial = pyshoe.read_trial(pyshoe.list_trials(shared_data("pyshoe-vicon"))[0])
     s = _process(tmp_path, _excerpt(trial, 10.0), capsys)
     assert s["gait"]["l"] is None and s["gait"]["r"]["n_strides"] > 0
     assert "foot_r_distance_m" in s

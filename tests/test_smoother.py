@@ -169,7 +169,7 @@ def test_broad_trial_smoke():
 
     from jaxmocap.io.datasets import broad
 
-    p = [x for x in broad.trial_paths(root) if x.stem.startswith("02_")][0]
+    p = [x for x in broad.list_trials(root) if x.stem.startswith("02_")][0]
     tr = broad.read_trial(p)
     s = tr.sensors["imu"]
     n = int(20 * tr.sampling_rate_hz)

@@ -32,7 +32,7 @@ import numpy as np
 
 from ..._trial import Trial
 
-__all__ = ["read_trial", "trial_paths", "SAMPLING_RATE_HZ", "PLACEMENT"]
+__all__ = ["list_trials", "read_trial", "trial_paths", "SAMPLING_RATE_HZ", "PLACEMENT"]
 
 SAMPLING_RATE_HZ = 2000.0 / 7.0
 """BROAD's sampling rate, 285.714… Hz (every trial)."""
@@ -45,7 +45,7 @@ _REQUIRED = (*_IMU, "opt_quat", "opt_pos", "movement")
 DOI = "10.3390/data6070072"
 
 
-def trial_paths(root: str | os.PathLike) -> list[Path]:
+def list_trials(root: str | os.PathLike) -> list[Path]:
     """All BROAD trial files under ``root`` (a ``data_hdf5``/``data_mat`` folder or the
     dataset's top folder), sorted by trial name; HDF5 preferred where both exist."""
     root = Path(root)
@@ -166,3 +166,8 @@ def read_trial(path: str | os.PathLike, *, placement: str = PLACEMENT) -> Trial:
         },
         meta=meta,
     )
+
+
+# older names, kept so that existing scripts run (one name per concept: list_trials,
+# read_trial)
+trial_paths = list_trials

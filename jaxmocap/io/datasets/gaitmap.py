@@ -4,7 +4,7 @@ The example folder of ``mad-lab-fau/gaitmap`` (commit ``05ad971``; MIT, Copyrigh
 MaD-Lab Erlangen) holds excerpts of the MaD-Lab / Fraunhofer sensor-position-comparison data:
 one foot IMU on each shoe. See the folder's ``SOURCE.md`` for the provenance of every file.
 
-Recordings (``list_recordings``):
+Recordings (``list_trials``):
 
 ========================= ================================ ========== ======================
 name                      file                             rate       reference
@@ -36,7 +36,13 @@ import numpy as np
 from ..._trial import Trial
 from ._common import DEG_TO_RAD, as_dir, as_file, check_finite, make_trial, read_delimited
 
-__all__ = ["list_recordings", "read_example", "read_stride_reference"]
+__all__ = [
+    "list_recordings",
+    "list_trials",
+    "read_example",
+    "read_stride_reference",
+    "read_trial",
+]
 
 _WHAT = "gaitmap example"
 _SIDES = {"left_sensor": "foot_l", "right_sensor": "foot_r"}
@@ -120,8 +126,8 @@ _RECORDINGS: dict[str, dict[str, Any]] = {
 _MARKERS = {"TOE": "toe", "FCC": "heel", "FM5": "fm5"}
 
 
-def list_recordings(folder: str | os.PathLike | None = None) -> list[str]:
-    """Names of the recordings :func:`read_example` reads; with ``folder``, only those present."""
+def list_trials(folder: str | os.PathLike | None = None) -> list[str]:
+    """Names of the recordings :func:`read_trial` reads; with ``folder``, only those present."""
     names = list(_RECORDINGS)
     if folder is None:
         return names
@@ -230,14 +236,14 @@ def _read_mocap(path: Path, t_imu: np.ndarray) -> tuple[dict[str, np.ndarray], d
     return ref, info
 
 
-def read_example(
+def read_trial(
     folder: str | os.PathLike, recording: str = "healthy", *, with_reference: bool = True
 ) -> Trial:
     """Read one gaitmap example recording as a :class:`jaxmocap.Trial`.
 
     Args:
         folder: the gaitmap ``example_data`` folder (``.../shared/data/gaitmap-example``).
-        recording: one of :func:`list_recordings` (default ``"healthy"``: the 2 x 20 m walk).
+        recording: one of :func:`list_trials` (default ``"healthy"``: the 2 x 20 m walk).
         with_reference: attach the mocap markers (``healthy``, ``not_rotated``) and stride lists.
 
     Returns:
@@ -342,7 +348,7 @@ def read_stride_reference(folder: str | os.PathLike) -> dict[str, list[dict[str,
         ``{"foot_l": [...], "foot_r": [...]}``, each a list of ``{"s_id": int,
         "q_wxyz": (n, 4) ndarray (scalar first; the file stores scalar last), "pos_m": (n, 3)
         ndarray, "sampling_rate_hz": 100.0}`` in ``s_id`` order; ``s_id`` matches
-        ``meta["stride_events"]`` of :func:`read_example`.
+        ``meta["stride_events"]`` of :func:`read_trial`.
     """
     d = as_dir(folder, _WHAT)
     parts = {}
@@ -378,3 +384,9 @@ def read_stride_reference(folder: str | os.PathLike) -> dict[str, list[dict[str,
             {"s_id": key[1], "q_wxyz": q[:, [3, 0, 1, 2]], "pos_m": pos, "sampling_rate_hz": 100.0}
         )
     return out
+
+
+# older names, kept so that existing scripts run (one name per concept: list_trials,
+# read_trial)
+list_recordings = list_trials
+read_example = read_trial

@@ -21,7 +21,7 @@ import numpy as np
 from ..._trial import Trial
 from ._common import as_dir, as_file, check_finite, make_trial
 
-__all__ = ["DETECTORS", "STRIDE_COUNTS", "list_trials", "read_vicon"]
+__all__ = ["DETECTORS", "STRIDE_COUNTS", "list_trials", "read_trial", "read_vicon"]
 
 _WHAT = "pyshoe VICON"
 
@@ -95,7 +95,7 @@ def _field(data: dict, key: str, path: Path) -> np.ndarray:
     return np.asarray(data[key])
 
 
-def read_vicon(path: str | os.PathLike) -> Trial:
+def read_trial(path: str | os.PathLike) -> Trial:
     """Read one PyShoe processed VICON trial (``vicon/processed/<timestamp>.mat``).
 
     Args:
@@ -192,3 +192,8 @@ def read_vicon(path: str | os.PathLike) -> Trial:
         reference=reference,
         meta=meta,
     )
+
+
+# older names, kept so that existing scripts run (one name per concept: list_trials,
+# read_trial)
+read_vicon = read_trial

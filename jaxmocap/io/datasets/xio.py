@@ -30,7 +30,7 @@ from ._common import (
     read_delimited,
 )
 
-__all__ = ["WALKS", "list_walks", "read_ngimu", "read_ngimu_sensors"]
+__all__ = ["WALKS", "list_trials", "list_walks", "read_ngimu", "read_ngimu_sensors", "read_trial"]
 
 _WHAT = "x-io NGIMU"
 _NOMINAL_HZ = 400.0
@@ -46,7 +46,7 @@ WALKS: dict[str, dict[str, Any]] = {
 """The two walks: approximate path length (README) and x-io's published final foot displacement."""
 
 
-def list_walks(folder: str | os.PathLike) -> list[Path]:
+def list_trials(folder: str | os.PathLike) -> list[Path]:
     """The walk files (``short_walk.csv``, ``long_walk.csv``) present in ``folder``."""
     d = as_dir(folder, _WHAT)
     return [d / f"{w}.csv" for w in WALKS if (d / f"{w}.csv").is_file()]
@@ -110,7 +110,7 @@ def read_ngimu_sensors(
     return t, out, mask, report
 
 
-def read_ngimu(
+def read_trial(
     path: str | os.PathLike, *, placement: str | None = None, fill_gaps: bool = True
 ) -> Trial:
     """Read one x-io Gait-Tracking walk (``short_walk.csv`` or ``long_walk.csv``).
@@ -164,3 +164,9 @@ def read_ngimu(
         meta["xio_reference_final_error_m"] = walk["xio_final_error_m"]
     sensors = {placement: {"acc": s["acc"], "gyr": s["gyr"], "mag": s["mag"]}}
     return make_trial(t, sensors, mask={placement: mask}, meta=meta)
+
+
+# older names, kept so that existing scripts run (one name per concept: list_trials,
+# read_trial)
+list_walks = list_trials
+read_ngimu = read_trial
