@@ -84,5 +84,8 @@ from ._subject import subject_record as subject_record
 from ._subject import subject_residuals as subject_residuals
 from ._subject import walk_distances as walk_distances
 from ._subject import write_subject_record as write_subject_record
+from ._subject_posterior import SubjectPosterior as SubjectPosterior
+from ._subject_posterior import subject_log_posterior as subject_log_posterior
+from ._subject_posterior import subject_posterior as subject_posterior
 
 __all__ = [name for name in dir() if not name.startswith("_")]
