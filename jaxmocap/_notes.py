@@ -17,6 +17,7 @@ __all__ = [
     "missing_mag_note",
     "missing_outputs_note",
     "named",
+    "source_of",
     "runs_text",
 ]
 
@@ -117,9 +118,14 @@ def missing_mag_note(placements, has_mag, meta: dict[str, Any] | None = None) ->
     )
 
 
-def _source(meta: dict[str, Any] | None) -> str:
+def source_of(meta: dict[str, Any] | None) -> str:
+    """The trial's file for messages: ``meta["trial_file"]``, else ``meta["source_file"]``,
+    else ``"trial"``."""
     meta = meta or {}
     return str(meta.get("trial_file") or meta.get("source_file") or "trial")
+
+
+_source = source_of
 
 
 def named(warning: str, source: str) -> str:

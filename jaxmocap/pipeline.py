@@ -31,6 +31,7 @@ from ._notes import masked_samples_note, missing_outputs_note
 from ._rotations import quat_canonical, quat_mul, quat_normalize
 from ._skeleton import Skeleton, default_skeleton, skeleton_from_dict
 from ._trial import Trial
+from ._trial_record import TrialRecord, trial_record
 from .displacement import (
     FusedConfig,
     ZuptConfig,
@@ -352,10 +353,12 @@ def _orientation_config(config: ProcessConfig, n_placements: int) -> Any:
     return orientation_config(config.orientation, config.use_mag, n_placements)
 
 
-def _skeleton_for(trial: Trial, warnings: list[str]) -> Skeleton:
-    subject = trial.meta.get("subject") or {}
-    lengths = subject.get("segment_lengths_m")
-    height = subject.get("height_m")
+def _skeleton_for(trial: Trial, warnings: list[str], record: TrialRecord | None = None) -> Skeleton:
+    """The skeleton of the trial's subject: its measured segment lengths (any subset), else
+    its height through anthropometric ratios, else a 1.75 m default (with a warning)."""
+    rec = trial_record(trial) if record is None else record
+    lengths = dict(rec.segment_lengths_m)
+    height = rec.height_m
     if lengths:
         # any subset: the rest from anthropometric ratios, said in the result's warnings
         return skeleton_from_dict(lengths, height_m=height, notes=warnings)
@@ -552,6 +555,7 @@ def _process_steps(
     t = np.asarray(trial.time_s, dtype=float)
     if t.size < 10:
         raise ValueError(f"trial has only {t.size} samples")
+    record = trial_record(trial)  # the sidecar, parsed and checked once, before any filter
     pad = _Pad(t.size, bucket_length(t.size) if bucket else t.size)
     apad = pad if bucket else None  # the alignment's spectra take a validity mask
     rate = trial.sampling_rate_hz
@@ -595,9 +599,7 @@ def _process_steps(
             auto = "none"
         config = dataclasses.replace(config, alignment=auto)
     n_stand = max(1, min(t.size, int(round(config.standing_s * rate))))
-    nominal = (
-        trial.meta.get("sensor_to_segment_nominal") or trial.meta.get("sensor_to_segment") or {}
-    )
+    nominal = {p: q.tolist() for p, q in record.mounting.items()}
     al = align_trial(
         config.alignment,
         q_ws,
@@ -607,7 +609,7 @@ def _process_steps(
         n_stand,
         rate,
         nominal=nominal,
-        sensor_to_segment=trial.meta.get("sensor_to_segment"),
+        sensor_to_segment={p: q.tolist() for p, q in record.sensor_to_segment.items()} or None,
         has_mag=mag is not None,
         long_axis=config.long_axis,
         heading_reference=config.heading_reference,
@@ -641,7 +643,7 @@ def _process_steps(
 
     # --- support foot of the chain and the knees' zero from the floor (seven segments)
     full = placements == PLACEMENTS
-    sk = _skeleton_for(trial, warnings) if full and zv is not None else None
+    sk = _skeleton_for(trial, warnings, record) if full and zv is not None else None
     support_chain = None
     knee_zero = None
     if sk is not None and zv is not None:
@@ -670,8 +672,8 @@ def _process_steps(
         ifeet = [placements.index("foot_l"), placements.index("foot_r")]
         q_gs_feet = np.asarray(q_sg[ifeet]) * np.array([1.0, -1.0, -1.0, -1.0])  # conjugate
         q_ws_feet = pad.trim(_quat_mul_jit(pad(q_wg[:, ifeet]), q_gs_feet[None]))
-        offsets = trial.meta.get("sensor_offset_m") or {}
-        off = np.array([offsets.get(f, [0.0, 0.0, 0.0]) for f in ("foot_l", "foot_r")], float)
+        offsets = record.sensor_offset_m
+        off = np.array([offsets.get(f, np.zeros(3)) for f in ("foot_l", "foot_r")], float)
         # causal filters on padded arrays: stance (and so every ZUPT) is off in the padding
         fargs = (sk, pad(q_wg), pad(acc[:, ifeet]), pad(gyr[:, ifeet]), pad(zv.astype(float), 0.0))
         fargs = (*fargs, pad(dt))
@@ -763,8 +765,7 @@ def _foot_heading_config(
     config: ProcessConfig, trial: Trial, has_mag: bool, warnings: list[str]
 ) -> FusedConfig:
     """The fused method's heading switches from ``config.foot_heading`` (see there)."""
-    cal = trial.meta.get("calibration") or {}
-    aligned = all(bool((cal.get(f) or {}).get("mag_aligned")) for f in ("foot_l", "foot_r"))
+    aligned = all(trial_record(trial).mag_aligned.get(f, False) for f in ("foot_l", "foot_r"))
     mode = config.foot_heading
     if mode == "auto":
         mode = "magnetometer" if has_mag and aligned else "filter"

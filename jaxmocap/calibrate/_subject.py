@@ -47,6 +47,7 @@ import optimistix as optx
 from .._custom_types import Array, ArrayLike, Bool, Float, Int
 from .._rotations import quat_conj, quat_mul
 from .._skeleton import Skeleton, default_skeleton, skeleton_from_dict
+from .._trial_record import trial_record
 from ..displacement import FusedConfig, chain_support, fk_displacement, fused_displacement
 from ..gait import AdaptiveStanceConfig, ShoeConfig, shoe_statistic, stance_probability
 from ..gait._adaptive import _prepare, _run_min
@@ -370,8 +371,8 @@ def prepare_walk(
     zv = np.stack(zv, -1)
     sk = _trial_skeleton(trial)
     support = np.asarray(chain_support(sk, q_wg, zv, rate))
-    offsets = trial.meta.get("sensor_offset_m") or {}
-    off = np.array([offsets.get(f, [0.0, 0.0, 0.0]) for f in ("foot_l", "foot_r")], float)
+    offsets = trial_record(trial).sensor_offset_m  # as process() reads the sidecar
+    off = np.array([offsets.get(f, np.zeros(3)) for f in ("foot_l", "foot_r")], float)
     q_ws_feet = _turn_feet_like_process(cfg, trial, sk, q_wg, q_ws_feet, acc, gyr, zv, dt, off)
     a, b = (0, n - 1) if window is None else (int(window[0]), int(window[1]))
     if not 0 <= a < b < n:
