@@ -153,6 +153,35 @@ def test_without_chain_measurements_the_feet_are_independent(ideal_walk):
     assert not np.allclose(a.feet_m[:, 1], b.feet_m[:, 1])
 
 
+def test_two_15_state_filters_equal_the_joint_filter_without_the_chain(ideal_walk):
+    """Without the chain the feet run as two vmapped 15-state filters; the reference is the
+    joint 30-state filter of the chain path with the chain measurement made uninformative."""
+    sk, q, acc, gyr, q_ws, off, zv = _small(ideal_walk)
+    kw = dict(q_world_sensor_feet=q_ws, sensor_offset_m=off)
+    for att in (False, True):
+        two = fused_displacement(
+            sk, q, acc, gyr, zv, 0.01, config=FusedConfig(use_chain=False, use_attitude=att), **kw
+        )
+        ref_cfg = FusedConfig(use_chain=True, use_attitude=att, sigma_chain_m=1e7)
+        joint = fused_displacement(sk, q, acc, gyr, zv, 0.01, config=ref_cfg, **kw)
+        np.testing.assert_allclose(two.feet_m, joint.feet_m, atol=1e-9)
+        np.testing.assert_allclose(two.feet_std_m, joint.feet_std_m, rtol=1e-7, atol=1e-12)
+        np.testing.assert_allclose(two.acc_bias, joint.acc_bias, atol=1e-9)
+    cfg = FusedConfig(use_chain=False, use_attitude=False)
+
+    def final(thigh, acc):
+        s = dataclasses.replace(sk, thigh_m=jnp.stack([thigh, thigh]))
+        out = fused_displacement(s, q, acc, gyr, zv, 0.01, config=cfg, **kw)
+        return out.pelvis_m[-1, 0] + out.feet_m[-1, 1, 1]
+
+    th0 = float(np.mean(sk.thigh_m))
+    g = jax.jit(jax.grad(final))(th0, acc)
+    h = 1e-6
+    np.testing.assert_allclose(g, (final(th0 + h, acc) - final(th0 - h, acc)) / (2 * h), rtol=1e-4)
+    both = jax.vmap(jax.jit(final), in_axes=(None, 0))(th0, jnp.stack([acc, acc * 1.001]))
+    np.testing.assert_allclose(both[0], final(th0, acc), atol=1e-10)
+
+
 def test_bad_shapes(ideal_walk):
     sk, q, acc, gyr, q_ws, off, zv = _small(ideal_walk, 50)
     with pytest.raises(ValueError, match=r"acc_feet must have shape \(50, 2, 3\)"):

@@ -196,13 +196,13 @@ def _mag_heading(q: Array, m: Array, norm_ref: Array, dip_ref: Array, config: Fu
     return innov, jnp.exp(-0.5 * (k_n**2 + k_d**2))
 
 
-def _scan_feet(config: FusedConfig, n_feet: int, xs, per_foot, dtype):
+def _scan_feet(config: FusedConfig, n_feet: int, xs, per_foot, dtype, chain: bool = False):
     """The Kalman scan over ``n_feet`` foot INS in one error state (``n_feet * 15``).
 
     ``xs``: ``(acc, gyr, w, s, q_sf, mag, dt)``, time first, feet second (``n_feet`` of them;
     ``s`` is not used without the chain); ``per_foot``: ``(p0 (n, 3), q0 (n, 4), mag norm
-    (n,), mag dip (n,), mag heading offset (n,))``. Returns ``(feet, std, bias)``, each
-    ``(T, n_feet, 3)``."""
+    (n,), mag dip (n,), mag heading offset (n,))``; ``chain``: apply the chain's inter-foot
+    measurement (two feet). Returns ``(feet, std, bias)``, each ``(T, n_feet, 3)``."""
     zc = config.zupt
     p0, q0, mag_norm, mag_dip, offset = per_foot
     P1 = initial_covariance(zc, dtype)
@@ -218,7 +218,7 @@ def _scan_feet(config: FusedConfig, n_feet: int, xs, per_foot, dtype):
     H_v = [sel(i, 1) for i in range(n_feet)]
     H_th = [sel(i, 2) for i in range(n_feet)]
     H_z = [sel(i, 0)[2:3] for i in range(n_feet)]
-    H_chain = sel(1, 0) - sel(0, 0) if n_feet == 2 else None
+    H_chain = sel(1, 0) - sel(0, 0) if chain and n_feet == 2 else None
     prop = jax.vmap(propagate, in_axes=(None, 0, 0, 0, 0, 0, 0, 0, None))
 
     def step(carry, x):
@@ -392,7 +392,7 @@ def fused_displacement(
     xs = (acc, gyr, w, s, q_sf, mag, dt)
     per_foot = (p0, q_sf[0], mag_ref[0], mag_ref[1], offset)
     if config.use_chain:  # the chain ties the feet: one filter of both (30 error states)
-        feet, std, bias = _scan_feet(config, 2, xs, per_foot, dtype)
+        feet, std, bias = _scan_feet(config, 2, xs, per_foot, dtype, chain=True)
     else:
         # without the chain every measurement is one foot's, P stays block-diagonal: two
         # 15-state filters (vmapped) give the 30-state one's result at an eighth of the
