@@ -1,0 +1,441 @@
+"""Coverage of the subject posterior's 90 % credible intervals over simulated subjects.
+
+For each simulated subject (``jaxmocap.sim.sample_skeletons(seed=1313)``: height and
+per-segment ratios scattered, left/right asymmetry), one straight walk of known length
+(``ROUTE_M``, 50 Hz, realistic uncalibrated ``mpu6050`` units); the sidecar carries only the
+measured height (none of the simulator's lengths or mountings: the default standing
+alignment runs as on real walks). Everything the posterior sees is ``jaxmocap.process``'s
+output (``prepare_walk``), never the reference columns. Per subject: ``fit_subject`` (the MAP),
+``subject_posterior`` (emcee, 32 walkers × 3000 steps), and whether each 90 % interval
+contains the truth:
+
+- leg = thigh + shank, mean of the two sides (what one straight walk identifies), and
+  per side;
+- thigh and shank scales (the model's single scale per segment against the mean over sides
+  of true / prior length; not identified by one walk: their intervals are mostly the prior's);
+- for comparison, the fit's Laplace interval of the leg (MAP ± 1.645 Gauss–Newton sd).
+
+Diagnostic of a miss: the fk distance at the *true* lengths against the route length (the
+per-walk error the likelihood states as ``distance_sd_frac`` = 2 %).
+
+Two noise settings, each subject fitted and sampled under both: ``stated`` (the documented
+default ``SubjectFitConfig.distance_sd_frac`` = 2 %) and ``calibrated`` (the rms fk distance
+error at the true lengths measured on a *disjoint* calibration cohort of ``N_CAL`` simulated
+subjects, ``sample_skeletons(seed=2626)``, other walk seeds; never on the subjects whose
+coverage is reported).
+
+Simulations are cached under ``~/.cache/jaxmocap-bench/subject_coverage``. Results are
+written every few subjects, with the number that ran: a partial run reports itself as such.
+
+Run: ``JAXMOCAP_BENCH_COVERAGE_N=100 .venv/bin/python benchmarks/bench_subject_coverage.py``
+(default 100 subjects). Device-agnostic; the numbers committed are from a shared 2-core CPU.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pickle
+import platform
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+_cache = Path.home() / ".cache" / "jaxmocap-tests" / "jax"
+jax.config.update("jax_compilation_cache_dir", str(_cache))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+
+import emcee  # noqa: E402
+import equinox as eqx  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import jaxmocap as jm  # noqa: E402
+import jaxmocap.sim as sim  # noqa: E402
+from jaxmocap.calibrate import _subject as subj  # noqa: E402
+from jaxmocap.calibrate import _subject_posterior as sp  # noqa: E402
+from jaxmocap.pipeline import ProcessConfig, process  # noqa: E402
+from jaxmocap.sim._routes import straight  # noqa: E402
+
+OUT = Path(__file__).parent / "results"
+SIM_CACHE = Path.home() / ".cache" / "jaxmocap-bench" / "subject_coverage"
+N = int(os.environ.get("JAXMOCAP_BENCH_COVERAGE_N", "100"))
+ROUTE_M, RATE, PAD, SENSORS, SEED = 10.0, 50.0, 1024, "mpu6050", 1313
+N_WALKERS, N_STEPS = 32, 3000
+WRITE_EVERY = 5
+N_CAL, CAL_SEED = int(os.environ.get("JAXMOCAP_BENCH_COVERAGE_NCAL", "30")), 2626
+Z90 = 1.6448536269514722
+SIM_ONLY_META = ("sensor_to_segment", "sensor_to_segment_nominal", "sensor_offset_m")
+
+
+def _walk(i: int, sk, h: float, tag: int = SEED, walk_seed: int | None = None):
+    """Subject ``i``'s walk, simulated once and cached (the simulator is deterministic in its
+    arguments; the key names all of them)."""
+    SIM_CACHE.mkdir(parents=True, exist_ok=True)
+    ws = 100 + i if walk_seed is None else walk_seed
+    key = SIM_CACHE / f"s{tag}_{i:04d}_{ROUTE_M:g}m_{RATE:g}hz_{SENSORS}_w{ws}.pkl"
+    if key.exists():
+        with key.open("rb") as f:
+            tr = pickle.load(f)
+    else:
+        tr = sim.simulate_walk(sk, None, straight(ROUTE_M), SENSORS, RATE, ws)
+        with key.open("wb") as f:
+            pickle.dump(tr, f)
+    meta = tr.meta
+    for k in SIM_ONLY_META:
+        meta.pop(k, None)
+    meta["subject"] = {"id": f"sim-{i}", "height_m": float(h)}
+    return dataclasses.replace(tr, sidecar_json=json.dumps(meta, sort_keys=True))
+
+
+_fk_at = eqx.filter_jit(sp._fk_vectors)
+
+
+def _inside(lo_hi, x) -> bool:
+    return bool(lo_hi[0] <= x <= lo_hi[1])
+
+
+def _rate(rows, key) -> dict:
+    hits = [r[key] for r in rows]
+    n = len(hits)
+    p = float(np.mean(hits)) if n else float("nan")
+    # binomial standard error of the coverage estimate
+    se = float(np.sqrt(p * (1 - p) / n)) if n else float("nan")
+    return {"coverage": p, "se": se, "hits": int(np.sum(hits)), "n": n}
+
+
+def _summarise(rows) -> dict:
+    keys = {
+        "leg (thigh+shank, mean of sides)": "cov_leg",
+        "leg left": "cov_leg_l",
+        "leg right": "cov_leg_r",
+        "thigh_scale": "cov_thigh",
+        "shank_scale": "cov_shank",
+        "leg, Laplace interval of the fit": "cov_leg_laplace",
+    }
+    n = len(rows)
+    arr = lambda k: np.array([r[k] for r in rows], float)  # noqa: E731
+    leg_err = 1e3 * (arr("leg_mean_m") - arr("true_leg_m"))
+    leg_sd = 1e3 * arr("leg_sd_m")
+    return {
+        "distance_sd_frac": rows[0]["distance_sd_frac"] if rows else None,
+        "coverage_90": {name: _rate(rows, k) for name, k in keys.items()},
+        "leg_error_mm": {"mean": float(leg_err.mean()), "sd": float(leg_err.std(ddof=1))}
+        if n > 1
+        else None,
+        "leg_mae_mm": float(np.mean(np.abs(leg_err))) if n else None,
+        "leg_posterior_sd_mm_mean": float(leg_sd.mean()) if n else None,
+        "leg_z_sd": float((leg_err / leg_sd).std(ddof=1)) if n > 1 else None,
+        "chains_too_short": int(sum(r["chain_too_short"] for r in rows)),
+        "fits_unsuccessful": int(sum(r["fit_result"] != "successful" for r in rows)),
+        "methods": sorted({r["method"] for r in rows}),
+        "acceptance_fraction_mean": float(arr("acceptance_fraction_mean").mean()) if n else None,
+        "autocorr_time_max_median": float(np.median([max(r["autocorr_time"]) for r in rows]))
+        if n
+        else None,
+        "stance_threshold_sd_over_prior_median": float(
+            np.median([r["params_std"][2] / 0.25 for r in rows])
+        )
+        if n
+        else None,
+        "thigh_shank_correlation_median": float(np.median(arr("thigh_shank_correlation")))
+        if n
+        else None,
+    }
+
+
+def _write(rows_by, fk_err, cal, timing, command, done: bool) -> None:
+    n = len(fk_err)
+    settings = {k: _summarise(v) for k, v in rows_by.items()}
+    fe = np.asarray(fk_err, float)
+    summary = {
+        "n_subjects_run": n,
+        "n_subjects_planned": N,
+        "complete": done and n == N,
+        "route_m": ROUTE_M,
+        "rate_hz": RATE,
+        "sensors": SENSORS,
+        "n_walkers": N_WALKERS,
+        "n_steps": N_STEPS,
+        "settings": settings,
+        "calibration_cohort": cal,
+        "fk_error_at_true_lengths_pct": {
+            "mean": float(fe.mean()),
+            "sd": float(fe.std(ddof=1)),
+            "rms": float(np.sqrt(np.mean(fe**2))),
+            "frac_beyond_4pct": float(np.mean(np.abs(fe) > 4.0)),
+        }
+        if n > 1
+        else None,
+        "timing": timing,
+        "command": command,
+        "device": str(jax.devices()[0]),
+        "host": "shared 2-core CPU" if os.cpu_count() == 2 else f"{os.cpu_count()} CPUs",
+        "versions": {
+            "jax": jax.__version__,
+            "emcee": emcee.__version__,
+            "numpy": np.__version__,
+            "python": platform.python_version(),
+            "jaxmocap": jm.__version__,
+        },
+    }
+    OUT.mkdir(exist_ok=True)
+    (OUT / "bench_subject_coverage.json").write_text(
+        json.dumps({"summary": summary, "rows": rows_by}, indent=2)
+    )
+    s = summary
+    status = f"**{n} of {N} planned subjects ran**" + ("" if s["complete"] else " (partial run)")
+    names = list(settings)
+    sd_txt = ", ".join(f"{k} {100 * settings[k]['distance_sd_frac']:.2f} %" for k in names)
+    lines = [
+        "# bench_subject_coverage: are the subject posterior's 90 % intervals calibrated?",
+        "",
+        f"{status}. Simulated subjects `sample_skeletons({N}, seed={SEED})` (height, per-"
+        "segment ratios ±3 %, sides ±0.5 %), one "
+        f"{ROUTE_M:g} m straight walk each at {RATE:g} Hz with uncalibrated `{SENSORS}` "
+        "units; the sidecar carries the height only. Everything comes from "
+        "`jaxmocap.process` (`prepare_walk`), never the reference columns; `fit_subject` "
+        f"(MAP), then `subject_posterior` ({N_WALKERS} walkers × {N_STEPS} steps, height "
+        "prior of `subject_prior`), under two walk-distance noise settings "
+        f"(`distance_sd_frac`: {sd_txt}). Target: 85–95 %.",
+        "",
+        "| quantity | "
+        + " | ".join(f"{k}: 90 % interval contains truth (se)" for k in names)
+        + " |",
+        "|---|" + "---|" * len(names),
+    ]
+    for q in settings[names[0]]["coverage_90"]:
+        cells = []
+        for k in names:
+            c = settings[k]["coverage_90"][q]
+            cells.append(
+                f"{c['hits']}/{c['n']} = {100 * c['coverage']:.0f} % ({100 * c['se']:.0f} %)"
+            )
+        lines.append(f"| {q} | " + " | ".join(cells) + " |")
+    if n > 1:
+        f = s["fk_error_at_true_lengths_pct"]
+        lines += ["", "| per setting | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+        rows_txt = [
+            (
+                "leg error (posterior mean − truth), mean ± sd mm",
+                lambda v: f"{v['leg_error_mm']['mean']:+.1f} ± {v['leg_error_mm']['sd']:.1f}",
+            ),
+            ("leg MAE mm", lambda v: f"{v['leg_mae_mm']:.1f}"),
+            ("leg posterior sd, mean mm", lambda v: f"{v['leg_posterior_sd_mm_mean']:.1f}"),
+            ("sd of leg z-scores (1 if calibrated)", lambda v: f"{v['leg_z_sd']:.2f}"),
+            (
+                "thigh/shank posterior correlation, median",
+                lambda v: f"{v['thigh_shank_correlation_median']:+.2f}",
+            ),
+            (
+                "stance threshold posterior sd / prior sd, median",
+                lambda v: f"{v['stance_threshold_sd_over_prior_median']:.2f}",
+            ),
+            ("emcee acceptance, mean", lambda v: f"{v['acceptance_fraction_mean']:.2f}"),
+            ("max τ (steps), median", lambda v: f"{v['autocorr_time_max_median']:.0f}"),
+            ("chains < 50 τ", lambda v: f"{v['chains_too_short']}/{n}"),
+            ("fits not successful", lambda v: f"{v['fits_unsuccessful']}/{n}"),
+            ("sampled form", lambda v: ", ".join(v["methods"])),
+        ]
+        for label, fn in rows_txt:
+            lines.append(f"| {label} | " + " | ".join(fn(settings[k]) for k in names) + " |")
+        lines += [
+            "",
+            f"Diagnostic: the fk distance at the *true* lengths is off the route by "
+            f"{f['mean']:+.2f} ± {f['sd']:.2f} % (mean ± sd over these subjects; rms "
+            f"{f['rms']:.2f} %; beyond ±4 % in {100 * f['frac_beyond_4pct']:.0f} % of walks), "
+            "against the stated 2 %.",
+        ]
+        if cal:
+            lines.append(
+                f"Calibration cohort (disjoint: `sample_skeletons({cal['n']}, seed={CAL_SEED})`, "
+                f"walk seeds {cal['walk_seed0']}+): fk error at the true lengths "
+                f"{cal['mean_pct']:+.2f} ± {cal['sd_pct']:.2f} %, rms {cal['rms_pct']:.2f} % "
+                "= the `calibrated` setting's `distance_sd_frac`."
+            )
+    t = timing
+    if t.get("fit_median_s") is not None:
+        lines += [
+            "",
+            f"Timing ({s['device']}, {s['host']}, other work running beside it): "
+            f"`fit_subject` first call {t['fit_first_s']:.1f} s "
+            f"(compilation or persistent-cache load), then median "
+            f"{t['fit_median_s']:.2f} s per subject; `subject_posterior` first call "
+            f"{t['posterior_first_s']:.1f} s, then median {t['posterior_median_s']:.2f} s per "
+            f"subject, of which emcee {t['emcee_per_1000_steps_median_s']:.2f} s per 1000 "
+            f"steps ({N_WALKERS} walkers, one jitted vectorised log-posterior call per step) and "
+            "the stance grid and predictive bands the rest.",
+        ]
+    lines += [
+        "",
+        f"Command: `{command}`",
+        "",
+        "Versions: " + ", ".join(f"{k} {v}" for k, v in s["versions"].items()) + ".",
+        "",
+        "Per subject and setting: `bench_subject_coverage.json` (`rows`).",
+    ]
+    (OUT / "bench_subject_coverage.md").write_text("\n".join(lines) + "\n")
+
+
+def _prepared(tr, pcfg):
+    res = process(tr, pcfg, bucket=True)
+    return subj.prepare_walk(tr, ROUTE_M, pcfg, result=res, pad_to=max(PAD, tr.n_samples))
+
+
+def _truth(sk, base):
+    t_th, t_sh = np.asarray(sk.thigh_m, float), np.asarray(sk.shank_m, float)
+    b_th, b_sh = np.asarray(base.thigh_m, float), np.asarray(base.shank_m, float)
+    return t_th + t_sh, np.array([np.mean(t_th / b_th), np.mean(t_sh / b_sh)])
+
+
+def _fk_error_pct(w, base, true_scales) -> float:
+    """The fk distance at the true lengths against the route (% of it)."""
+    ws = subj.stack_walks([w])
+    v = np.asarray(_fk_at(jnp.asarray(true_scales), ws, base))[0]
+    return float(100 * (np.linalg.norm(v) - ROUTE_M) / ROUTE_M)
+
+
+def _calibration_cohort(cfg, pcfg) -> dict:
+    skeletons, heights = sim.sample_skeletons(N_CAL, seed=CAL_SEED)
+    errs = []
+    for j, (sk, h) in enumerate(zip(skeletons, heights)):
+        tr = _walk(j, sk, float(h), tag=CAL_SEED, walk_seed=5000 + j)
+        w = _prepared(tr, pcfg)
+        base = subj.subject_prior(cfg, height_m=float(h)).skeleton
+        errs.append(_fk_error_pct(w, base, _truth(sk, base)[1]))
+        print(json.dumps({"calibration_subject": j, "fk_err_true_pct": errs[-1]}), flush=True)
+    e = np.asarray(errs)
+    return {
+        "n": N_CAL,
+        "walk_seed0": 5000,
+        "mean_pct": float(e.mean()),
+        "sd_pct": float(e.std(ddof=1)),
+        "rms_pct": float(np.sqrt(np.mean(e**2))),
+        "errors_pct": e.tolist(),
+    }
+
+
+def _one(w, prior, cfg, fit_cfg_name, i, true_leg_sides, true_scales, timing_lists):
+    t0 = time.perf_counter()
+    fit = subj.fit_subject([w], prior, cfg)
+    jax.block_until_ready(fit.params)
+    dt_fit = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    post = sp.subject_posterior(
+        [w], prior, cfg, fit=fit, n_walkers=N_WALKERS, n_steps=N_STEPS, seed=i
+    )
+    dt_post = time.perf_counter() - t0
+    timing_lists.append((dt_fit, dt_post, 1000 * post.sampler_s / N_STEPS))
+    true_leg = float(true_leg_sides.mean())
+    ts = post.thigh_plus_shank_m  # (N, 2 sides)
+    ci_l = np.quantile(ts[:, 0], [0.05, 0.95])
+    ci_r = np.quantile(ts[:, 1], [0.05, 0.95])
+    leg = post.leg_summary
+    laplace_mean = float(np.mean(np.asarray(fit.thigh_plus_shank_m)))
+    laplace_sd = float(np.mean(np.asarray(fit.thigh_plus_shank_sd_m)))
+    return {
+        "subject": i,
+        "setting": fit_cfg_name,
+        "true_leg_m": true_leg,
+        "true_leg_sides_m": true_leg_sides.tolist(),
+        "true_scales": true_scales.tolist(),
+        "prior_leg_m": leg["prior_mean"],
+        "leg_map_m": leg["map"],
+        "leg_mean_m": leg["mean"],
+        "leg_sd_m": leg["std"],
+        "leg_ci90_m": leg["ci90"],
+        "leg_prior_sd_m": leg["prior_sd"],
+        "leg_identified": leg["identified"],
+        "cov_leg": _inside(leg["ci90"], true_leg),
+        "cov_leg_l": _inside(ci_l, true_leg_sides[0]),
+        "cov_leg_r": _inside(ci_r, true_leg_sides[1]),
+        "cov_thigh": _inside(post.ci90[0], true_scales[0]),
+        "cov_shank": _inside(post.ci90[1], true_scales[1]),
+        "cov_leg_laplace": _inside(
+            (laplace_mean - Z90 * laplace_sd, laplace_mean + Z90 * laplace_sd), true_leg
+        ),
+        "params_map": post.map.tolist(),
+        "params_mean": post.mean.tolist(),
+        "params_std": post.std.tolist(),
+        "params_ci90": post.ci90.tolist(),
+        "identified": post.identified.tolist(),
+        "thigh_shank_correlation": float(post.correlation[0, 1]),
+        "autocorr_time": post.autocorr_time.tolist(),
+        "effective_samples": post.effective_samples.tolist(),
+        "acceptance_fraction_mean": float(post.acceptance_fraction.mean()),
+        "chain_too_short": post.chain_too_short,
+        "message": post.message,
+        "method": post.method,
+        "fit_result": subj._result_name(fit.result),
+        "distance_sd_frac": post.distance_sd_frac,
+        "distance_fk_m": post.distance_fk_m.tolist(),
+        "distance_fk_predictive_m": post.distance_fk_predictive_m.tolist(),
+        "distance_zupt_m": None if post.distance_zupt_m is None else post.distance_zupt_m.tolist(),
+        "stride_length_m_median": {k: v[:, 1].tolist() for k, v in post.stride_length_m.items()},
+        "fit_s": dt_fit,
+        "posterior_s": dt_post,
+        "emcee_s": post.sampler_s,
+    }
+
+
+def main() -> None:
+    command = f"JAXMOCAP_BENCH_COVERAGE_N={N} JAXMOCAP_BENCH_COVERAGE_NCAL={N_CAL} " + (
+        ".venv/bin/python benchmarks/bench_subject_coverage.py"
+    )
+    cfg = subj.SubjectFitConfig()
+    pcfg = ProcessConfig()
+    cal = _calibration_cohort(cfg, pcfg) if N_CAL > 1 else None
+    configs = {"stated": cfg}
+    if cal:
+        configs["calibrated"] = dataclasses.replace(cfg, distance_sd_frac=cal["rms_pct"] / 100)
+    skeletons, heights = sim.sample_skeletons(N, seed=SEED)
+    rows_by: dict[str, list] = {k: [] for k in configs}
+    fk_err: list[float] = []
+    timing: dict = {}
+    lists: list = []
+    for i, (sk, h) in enumerate(zip(skeletons, heights)):
+        t_sub = time.perf_counter()
+        tr = _walk(i, sk, float(h))
+        w = _prepared(tr, pcfg)
+        prior = subj.subject_prior(cfg, height_m=float(h))
+        sides, scales = _truth(sk, prior.skeleton)
+        fk_err.append(_fk_error_pct(w, prior.skeleton, scales))
+        for name, c in configs.items():
+            row = _one(w, prior, c, name, i, sides, scales, lists)
+            row["fk_err_true_pct"] = fk_err[-1]
+            row["height_m"] = float(h)
+            row["n_samples"] = int(tr.n_samples)
+            rows_by[name].append(row)
+        if i == 0:
+            timing["fit_first_s"], timing["posterior_first_s"] = lists[0][0], lists[0][1]
+        steady = lists[len(configs) :]
+        if steady:
+            timing.update(
+                fit_median_s=float(np.median([x[0] for x in steady])),
+                posterior_median_s=float(np.median([x[1] for x in steady])),
+                emcee_per_1000_steps_median_s=float(np.median([x[2] for x in steady])),
+            )
+        timing["subject_wall_s_last"] = time.perf_counter() - t_sub
+        print(
+            json.dumps(
+                {
+                    "subject": i,
+                    "fk_err_true_pct": fk_err[-1],
+                    "true_leg_m": float(sides.mean()),
+                    **{f"{k}_ci90": rows_by[k][-1]["leg_ci90_m"] for k in configs},
+                    "wall_s": timing["subject_wall_s_last"],
+                }
+            ),
+            flush=True,
+        )
+        if (i + 1) % WRITE_EVERY == 0:
+            _write(rows_by, fk_err, cal, timing, command, done=False)
+    _write(rows_by, fk_err, cal, timing, command, done=True)
+    print((OUT / "bench_subject_coverage.md").read_text())
+
+
+if __name__ == "__main__":
+    main()
