@@ -25,6 +25,7 @@ from jaxmocap.calibrate import _subject_posterior as sp  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, bucket_length, process  # noqa: E402
 
 HEIGHT, LONG, ROUTE_M = 1.75, 1.03, 8.0
+GRID = 33  # stance grid nodes in these tests
 
 
 # --------------------------------------------------------------------------------------------
@@ -145,8 +146,9 @@ def _tables(walk):
     pr = subj._strong_arrays(prior)
     lo, hi = (np.asarray(b) for b in sp._bounds(pr, cfg, jnp.float64))
     tables, _, misfit, grid, _ = sp._build_tables(
-        ws, pr, subj._traced(cfg), np.asarray(fit.params), 33, lo, hi
+        ws, pr, subj._traced(cfg), np.asarray(fit.params), GRID, lo, hi
     )
+    assert tables is not None
     return ws, pr, tables, misfit, np.asarray(grid)
 
 
@@ -155,7 +157,17 @@ def test_fast_log_posterior_is_the_exact_one(walk):
     ws, pr, tables, misfit, grid = _tables(walk)
     assert tables is not None and misfit < 1e-9  # the fk chain is affine in the lengths
     # at grid nodes the interpolation is exact: fast == −½‖subject_residuals‖²
-    ys = jnp.asarray([[1.0, 1.02, grid[3]], [0.97, 1.06, grid[16]], [1.05, 0.98, grid[30]]])
+    # six points: the walker count of test_exact_form_samples (one compilation)
+    ys = jnp.asarray(
+        [
+            [1.0, 1.02, grid[3]],
+            [0.97, 1.06, grid[16]],
+            [1.05, 0.98, grid[30]],
+            [0.92, 1.1, grid[1]],
+            [1.1, 0.9, grid[-2]],
+            [1.01, 1.0, grid[20]],
+        ]
+    )
     exact = np.asarray(sp._exact_batch(ys, ws, pr, subj._traced(cfg)))
     fast = np.asarray(sp._fast_batch(ys, tables))
     assert np.isfinite(fast).all()
@@ -191,7 +203,10 @@ def test_fast_log_posterior_jit_vmap_grad(walk):
 
 def test_posterior_of_a_short_walk(walk):
     w, cfg, prior, fit, true = walk
-    post = sp.subject_posterior([w], prior, cfg, fit=fit, n_walkers=24, n_steps=2000, seed=4)
+    # the grid of _tables (one compilation of the stance term for both tests)
+    post = sp.subject_posterior(
+        [w], prior, cfg, fit=fit, n_walkers=24, n_steps=2000, seed=4, stance_grid=GRID
+    )
     assert post.method == "factorised"
     assert post.samples.shape[1] == 3 and np.isfinite(post.samples).all()
     assert 0.2 < post.acceptance_fraction.mean() < 0.9
@@ -210,14 +225,33 @@ def test_posterior_of_a_short_walk(walk):
     assert post.std[2] > 0.7 * post.prior_sd[2]
     assert leg["std"] < leg["prior_sd"]
     # predictive bands are ordered; strides found on both feet
+    assert post.distance_zupt_m is not None
     for band in (post.distance_fk_m, post.distance_fk_predictive_m, post.distance_zupt_m):
         assert np.all(np.diff(band, axis=-1) >= 0)
     assert post.stride_length_m["l"].shape[0] >= 2 and post.stride_length_m["r"].shape[0] >= 2
     assert "mean" in post.summary()["leg"]
 
 
+def test_exact_form_samples(walk):
+    """``stance_grid=None``: the full residuals at every step (slow: a short chain), which
+    must say that it is too short."""
+    w, cfg, prior, fit, _ = walk
+    post = sp.subject_posterior(
+        [w], prior, cfg, fit=fit, n_walkers=6, n_steps=12, seed=0, stance_grid=None
+    )
+    assert post.method == "exact" and post.distance_zupt_m is None
+    assert np.isfinite(post.log_prob).all()
+    assert post.chain_too_short and post.message.startswith("WARNING")
+
+
 def test_rejects_bad_arguments(walk):
     w, cfg, prior, fit, _ = walk
-    for kw in ({"n_walkers": 5}, {"n_steps": 3}, {"stance_grid": 2}, {"burn_in": 10**6}):
-        with pytest.raises(ValueError, match=next(iter(kw))):
+    bad: list[tuple[str, dict]] = [
+        ("n_walkers", {"n_walkers": 5}),
+        ("n_steps", {"n_steps": 3}),
+        ("stance_grid", {"stance_grid": 2}),
+        ("burn_in", {"burn_in": 10**6}),
+    ]
+    for name, kw in bad:
+        with pytest.raises(ValueError, match=name):
             sp.subject_posterior([w], prior, cfg, fit=fit, **kw)

@@ -37,7 +37,8 @@ check fails the chain is evaluated directly at every step). The stance term runs
 foot INS of the ``zupt`` method per value, ~10 ms per walker on a 2-core CPU: it is
 evaluated on ``stance_grid`` nodes across the support and interpolated linearly between them
 (its prior part is added exactly). ``stance_grid=None`` evaluates the full
-:func:`subject_residuals` for every walker at every step instead (exact, ~30× slower).
+:func:`subject_residuals` for every walker at every step instead (exact; 0.35 s per step of
+32 walkers on a shared 2-core CPU against ~1.5 ms for the fast form).
 
 Sampler: emcee's affine-invariant ensemble (Foreman-Mackey et al. 2013,
 doi:10.1086/670067), all walkers in one jitted, ``vmap``-ed call per step
