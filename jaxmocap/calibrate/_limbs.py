@@ -83,6 +83,7 @@ from .._skeleton import (
     plausible_ranges_m,
 )
 from ..displacement import fk_displacement, support_side
+from ._ensemble import run_ensemble
 
 __all__ = [
     "LimbData",
@@ -882,7 +883,7 @@ def sample_limb_lengths(
             starting ball outside the support.
     """
     try:
-        import emcee
+        import emcee  # noqa: F401 - refused before any work, not after the fit
     except ImportError as e:  # pragma: no cover
         raise ImportError("sample_limb_lengths needs emcee: pip install jaxmocap[mcmc]") from e
     if fit is None:
@@ -923,39 +924,23 @@ def sample_limb_lengths(
         raise ValueError(
             "sample_limb_lengths: some starting walkers are outside the support; lower init_scale"
         )
-    sampler = emcee.EnsembleSampler(n_walkers, p, log_prob, vectorize=True)
-    sampler.random_state = np.random.RandomState(seed).get_state()
-    sampler.run_mcmc(p0, n_steps, progress=progress)
-    tau = np.asarray(sampler.get_autocorr_time(tol=0), dtype=float)
-    tau_max = float(np.nanmax(tau))
-    if burn_in is None:
-        burn_in = int(min(n_steps // 2, max(n_steps // 4, math.ceil(3 * tau_max))))
-    if thin is None:
-        thin = max(1, int(np.nanmin(tau) // 2))
-    kept = n_steps - burn_in
-    too_short = bool(kept < 50 * tau_max)
-    if too_short:
-        msg = (
-            f"chain too short: {kept} steps after burn-in < 50 x tau_max = {50 * tau_max:.0f}; "
-            f"run about {int(math.ceil(50 * tau_max + burn_in))} steps for reliable tails"
-        )
-    else:
-        msg = f"chain length ok: {kept} steps after burn-in >= 50 x tau_max ({tau_max:.1f})"
-    flat = np.asarray(sampler.get_chain(discard=burn_in, thin=thin, flat=True))
-    lp = np.asarray(sampler.get_log_prob(discard=burn_in, thin=thin, flat=True))
+    ch = run_ensemble(
+        log_prob, p0, n_steps, seed=seed, burn_in=burn_in, thin=thin, progress=progress
+    )
+    flat, lp = ch.samples, ch.log_prob
     mean = flat.mean(axis=0)
     std = flat.std(axis=0, ddof=1)
     return LimbPosterior(
         names=names,
         samples=flat,
         log_prob=lp,
-        chain=np.asarray(sampler.get_chain()),
-        acceptance_fraction=np.asarray(sampler.acceptance_fraction),
-        autocorr_time=tau,
-        chain_too_short=too_short,
-        message=msg,
-        burn_in=burn_in,
-        thin=thin,
+        chain=ch.chain,
+        acceptance_fraction=ch.acceptance_fraction,
+        autocorr_time=ch.autocorr_time,
+        chain_too_short=ch.chain_too_short,
+        message=ch.message,
+        burn_in=ch.burn_in,
+        thin=ch.thin,
         mean={n: float(v) for n, v in zip(names, mean)},
         std={n: float(v) for n, v in zip(names, std)},
     )
