@@ -17,7 +17,27 @@ from collections.abc import Callable
 
 import numpy as np
 
-__all__ = ["EnsembleChain", "run_ensemble"]
+__all__ = ["EnsembleChain", "check_sampler_arguments", "run_ensemble"]
+
+
+def check_sampler_arguments(what: str, n_params: int, n_walkers, n_steps, burn_in, thin) -> None:
+    """Refuse sampler settings emcee cannot use, naming the calling function ``what``.
+
+    Raises:
+        ValueError: ``n_walkers`` not an even integer >= 2 x ``n_params``, ``n_steps`` < 10,
+            ``burn_in`` outside ``[0, n_steps - 1)``, or ``thin`` < 1.
+    """
+    p = n_params
+    if not (isinstance(n_walkers, int) and n_walkers >= 2 * p and n_walkers % 2 == 0):
+        raise ValueError(
+            f"{what}: n_walkers must be an even integer >= 2 x {p} parameters, got {n_walkers!r}"
+        )
+    if not (isinstance(n_steps, int) and n_steps >= 10):
+        raise ValueError(f"{what}: n_steps must be an integer >= 10, got {n_steps!r}")
+    if burn_in is not None and not (isinstance(burn_in, int) and 0 <= burn_in < n_steps - 1):
+        raise ValueError(f"{what}: burn_in must be an integer in [0, n_steps-1), got {burn_in!r}")
+    if thin is not None and not (isinstance(thin, int) and thin >= 1):
+        raise ValueError(f"{what}: thin must be a positive integer, got {thin!r}")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -83,7 +83,7 @@ from .._skeleton import (
     plausible_ranges_m,
 )
 from ..displacement import fk_displacement, support_side
-from ._ensemble import run_ensemble
+from ._ensemble import check_sampler_arguments, run_ensemble
 
 __all__ = [
     "LimbData",
@@ -893,19 +893,7 @@ def sample_limb_lengths(
     p = len(names)
     if fit.theta.shape != (p,):
         raise ValueError(f"sample_limb_lengths: fit has {fit.theta.shape[0]} parameters, model {p}")
-    if not (isinstance(n_walkers, int) and n_walkers >= 2 * p and n_walkers % 2 == 0):
-        raise ValueError(
-            f"sample_limb_lengths: n_walkers must be an even integer >= 2 x {p} parameters, "
-            f"got {n_walkers!r}"
-        )
-    if not (isinstance(n_steps, int) and n_steps >= 10):
-        raise ValueError(f"sample_limb_lengths: n_steps must be an integer >= 10, got {n_steps!r}")
-    if burn_in is not None and not (isinstance(burn_in, int) and 0 <= burn_in < n_steps - 1):
-        raise ValueError(
-            f"sample_limb_lengths: burn_in must be an integer in [0, n_steps-1), got {burn_in!r}"
-        )
-    if thin is not None and not (isinstance(thin, int) and thin >= 1):
-        raise ValueError(f"sample_limb_lengths: thin must be a positive integer, got {thin!r}")
+    check_sampler_arguments("sample_limb_lengths", p, n_walkers, n_steps, burn_in, thin)
     if not (init_scale > 0):
         raise ValueError(f"sample_limb_lengths: init_scale must be positive, got {init_scale!r}")
     dtype = data.q_world_segment.dtype

@@ -70,6 +70,7 @@ import numpy as np
 from .._custom_types import Array, ArrayLike, Float
 from .._skeleton import Skeleton
 from ..displacement import fk_displacement
+from ._ensemble import check_sampler_arguments
 from ._ensemble import run_ensemble as _run_ensemble
 from ._limbs import _stance_mids
 from ._subject import (
@@ -524,18 +525,7 @@ def subject_posterior(
     elif walks.dt.ndim == 1:
         walks = stack_walks([walks])
     p = len(PARAMETER_NAMES)
-    if not (isinstance(n_walkers, int) and n_walkers >= 2 * p and n_walkers % 2 == 0):
-        raise ValueError(
-            f"subject_posterior: n_walkers must be an even integer >= {2 * p}, got {n_walkers!r}"
-        )
-    if not (isinstance(n_steps, int) and n_steps >= 10):
-        raise ValueError(f"subject_posterior: n_steps must be an integer >= 10, got {n_steps!r}")
-    if burn_in is not None and not (isinstance(burn_in, int) and 0 <= burn_in < n_steps - 1):
-        raise ValueError(
-            f"subject_posterior: burn_in must be an integer in [0, n_steps-1), got {burn_in!r}"
-        )
-    if thin is not None and not (isinstance(thin, int) and thin >= 1):
-        raise ValueError(f"subject_posterior: thin must be a positive integer, got {thin!r}")
+    check_sampler_arguments("subject_posterior", p, n_walkers, n_steps, burn_in, thin)
     if stance_grid is not None and not (isinstance(stance_grid, int) and stance_grid >= 9):
         raise ValueError(
             f"subject_posterior: stance_grid must be an integer >= 9 or None, got {stance_grid!r}"
