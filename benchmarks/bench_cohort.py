@@ -134,24 +134,15 @@ def ensure_walks(
     return [_walk_file(cache, i) for i in range(n)]
 
 
-def derived_walks(sources: list[Path], n: int, cache: Path) -> list[Path]:
-    """``n`` trials cut from the simulated ``sources``: trial ``i`` is source ``i mod K`` cut
-    at the end to its own 85-100 % (seeded by ``i``), so that a large cohort of distinct
-    lengths needs only ``K`` simulations. Each keeps its source's standing start."""
+def _cut_some(job: tuple[str, list[int], str]) -> int:
+    """Cut the trials ``indices`` from one source walk (a worker process: read once)."""
     from jaxmocap._trial import Trial
     from jaxmocap.io import read_trial, write_trial
 
-    cache.mkdir(parents=True, exist_ok=True)
-    out, loaded = [], {}
-    for i in range(n):
-        path = cache / f"cut_{i:04d}.parquet"
-        out.append(path)
-        if path.exists():
-            continue
-        k = i % len(sources)
-        if k not in loaded:
-            loaded[k] = read_trial(sources[k])
-        tr = loaded[k]
+    source, indices, cache = job
+    tr = read_trial(source)
+    for i in indices:
+        path = Path(cache) / f"cut_{i:04d}.parquet"
         m = int(round(np.random.default_rng(100_000 + i).uniform(0.85, 1.0) * tr.n_samples))
         sensors = {
             p: {
@@ -168,6 +159,47 @@ def derived_walks(sources: list[Path], n: int, cache: Path) -> list[Path]:
         tmp = path.with_name(path.stem + ".tmp.parquet")
         write_trial(cut, tmp)
         os.replace(tmp, path)  # (the sidecar is written as cut_i.json directly)
+    return len(indices)
+
+
+def derived_walks(sources: list[Path], n: int, cache: Path, workers: int = 1) -> list[Path]:
+    """``n`` trials cut from the simulated ``sources``: trial ``i`` is source ``i mod K`` cut
+    at the end to its own 85-100 % (seeded by ``i``), so that a large cohort of distinct
+    lengths needs only ``K`` simulations. Each keeps its source's standing start. The missing
+    cuts are written by ``workers`` processes, in jobs of at most 25 cuts of one source."""
+    cache.mkdir(parents=True, exist_ok=True)
+    out = [cache / f"cut_{i:04d}.parquet" for i in range(n)]
+    by_source: dict[int, list[int]] = {}
+    for i, path in enumerate(out):
+        if not path.exists():
+            by_source.setdefault(i % len(sources), []).append(i)
+    jobs = [
+        (str(sources[k]), idx[j : j + 25], str(cache))
+        for k, idx in sorted(by_source.items())
+        for j in range(0, len(idx), 25)
+    ]
+    if not jobs:
+        return out
+    t0 = time.perf_counter()
+    print(f"cutting {sum(len(j[1]) for j in jobs)} trials in {workers} processes", flush=True)
+    if workers > 1:
+        import multiprocessing as mp
+
+        old = os.environ.get("JAX_PLATFORMS")
+        os.environ["JAX_PLATFORMS"] = "cpu"  # the cutting workers leave the GPU alone
+        try:
+            with mp.get_context("spawn").Pool(workers) as pool:
+                for _ in pool.imap_unordered(_cut_some, jobs):
+                    pass
+        finally:
+            if old is None:
+                os.environ.pop("JAX_PLATFORMS", None)
+            else:
+                os.environ["JAX_PLATFORMS"] = old
+    else:
+        for job in jobs:
+            _cut_some(job)
+    print(f"cut in {time.perf_counter() - t0:.0f} s", flush=True)
     return out
 
 
@@ -325,7 +357,7 @@ def main(argv=None) -> int:
     n_sim = max(sizes) if args.from_walks is None else min(max(sizes), args.from_walks)
     paths = ensure_walks(n_sim, cache, args.minutes, args.rate, args.workers, not args.no_progress)
     if len(paths) < max(sizes):
-        paths = derived_walks(paths, max(sizes), cache / f"cut_from_{len(paths)}")
+        paths = derived_walks(paths, max(sizes), cache / f"cut_from_{len(paths)}", args.workers)
     dev = jax.devices()[0]
     gpu = dev.platform == "gpu"
     suffix = args.suffix if args.suffix is not None else ("_gpu" if gpu else "")
