@@ -8,14 +8,14 @@
 """
 
 from . import opensim as opensim
-from ._trialfile import TrialFormatError as TrialFormatError
-from ._trialfile import TrialIssue as TrialIssue
-from ._trialfile import TrialReport as TrialReport
-from ._trialfile import TrialWarning as TrialWarning
+from ._trial_issues import TrialFormatError as TrialFormatError
+from ._trial_issues import TrialIssue as TrialIssue
+from ._trial_issues import TrialReport as TrialReport
+from ._trial_issues import TrialWarning as TrialWarning
+from ._trial_writer import trial_columns as trial_columns
+from ._trial_writer import write_trial as write_trial
 from ._trialfile import read_trial as read_trial
 from ._trialfile import read_trial_with_report as read_trial_with_report
-from ._trialfile import trial_columns as trial_columns
-from ._trialfile import write_trial as write_trial
 
 __all__ = [
     "opensim",
