@@ -120,9 +120,16 @@ def quat_mul(p: ArrayLike, q: ArrayLike) -> Float[Array, "*batch 4"]:
     _check_last(p, 4, "quat_mul", "p")
     _check_last(q, 4, "quat_mul", "q")
     p, q = _broadcast(p, q, core=(1, 1))
-    pw, px, py, pz = jnp.moveaxis(p, -1, 0)
-    qw, qx, qy, qz = jnp.moveaxis(q, -1, 0)
-    return jnp.stack(
+    return _hamilton(p, q, jnp)
+
+
+def _hamilton(p, q, xp):
+    """The Hamilton product's arithmetic on ``(..., 4)`` wxyz arrays of the array namespace
+    ``xp`` (``jax.numpy``, or ``numpy`` for the host-side float64 code of the simulator and
+    the OpenSim writer, which must not depend on ``jax_enable_x64``): one formula for both."""
+    pw, px, py, pz = xp.moveaxis(p, -1, 0)
+    qw, qx, qy, qz = xp.moveaxis(q, -1, 0)
+    return xp.stack(
         [
             pw * qw - px * qx - py * qy - pz * qz,
             pw * qx + px * qw + py * qz - pz * qy,
@@ -203,10 +210,16 @@ def matrix_to_quat(R: ArrayLike) -> Float[Array, "*batch 4"]:
     """
     R = _as_float(R)
     _check_mat(R, "matrix_to_quat", "R")
+    return quat_canonical(quat_normalize(_shepperd(R, jnp)))
+
+
+def _shepperd(R, xp):
+    """Shepperd's quaternion of ``(..., 3, 3)`` matrices in the array namespace ``xp``, before
+    normalisation and sign choice: the component of the largest pivot is positive."""
     r00, r01, r02 = R[..., 0, 0], R[..., 0, 1], R[..., 0, 2]
     r10, r11, r12 = R[..., 1, 0], R[..., 1, 1], R[..., 1, 2]
     r20, r21, r22 = R[..., 2, 0], R[..., 2, 1], R[..., 2, 2]
-    pivots = jnp.stack(
+    pivots = xp.stack(
         [
             1.0 + r00 + r11 + r22,
             1.0 + r00 - r11 - r22,
@@ -215,17 +228,16 @@ def matrix_to_quat(R: ArrayLike) -> Float[Array, "*batch 4"]:
         ],
         axis=-1,
     )
-    floor = jnp.finfo(R.dtype).eps
-    s = 0.5 / jnp.sqrt(jnp.maximum(pivots, floor))  # (..., 4)
-    t = jnp.maximum(pivots, floor)
-    c0 = jnp.stack([t[..., 0], r21 - r12, r02 - r20, r10 - r01], axis=-1) * s[..., :1]
-    c1 = jnp.stack([r21 - r12, t[..., 1], r01 + r10, r02 + r20], axis=-1) * s[..., 1:2]
-    c2 = jnp.stack([r02 - r20, r01 + r10, t[..., 2], r12 + r21], axis=-1) * s[..., 2:3]
-    c3 = jnp.stack([r10 - r01, r02 + r20, r12 + r21, t[..., 3]], axis=-1) * s[..., 3:4]
-    cands = jnp.stack([c0, c1, c2, c3], axis=-2)  # (..., 4 candidates, 4)
-    best = jnp.argmax(pivots, axis=-1)
-    q = jnp.take_along_axis(cands, best[..., None, None], axis=-2)[..., 0, :]
-    return quat_canonical(quat_normalize(q))
+    floor = xp.finfo(R.dtype).eps
+    s = 0.5 / xp.sqrt(xp.maximum(pivots, floor))  # (..., 4)
+    t = xp.maximum(pivots, floor)
+    c0 = xp.stack([t[..., 0], r21 - r12, r02 - r20, r10 - r01], axis=-1) * s[..., :1]
+    c1 = xp.stack([r21 - r12, t[..., 1], r01 + r10, r02 + r20], axis=-1) * s[..., 1:2]
+    c2 = xp.stack([r02 - r20, r01 + r10, t[..., 2], r12 + r21], axis=-1) * s[..., 2:3]
+    c3 = xp.stack([r10 - r01, r02 + r20, r12 + r21, t[..., 3]], axis=-1) * s[..., 3:4]
+    cands = xp.stack([c0, c1, c2, c3], axis=-2)  # (..., 4 candidates, 4)
+    best = xp.argmax(pivots, axis=-1)
+    return xp.take_along_axis(cands, best[..., None, None], axis=-2)[..., 0, :]
 
 
 def quat_canonical(q: ArrayLike) -> Float[Array, "*batch 4"]:
@@ -397,16 +409,18 @@ def validate_quaternions(q, name: str = "q", atol: float = 1e-3) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 
 
-def _elementary(angle: Array, axis: int) -> Array:
-    c, s = jnp.cos(angle), jnp.sin(angle)
-    o, z = jnp.ones_like(angle), jnp.zeros_like(angle)
+def _elementary(angle: Array, axis: int, xp=jnp) -> Array:
+    """Rotation matrices ``(..., 3, 3)`` about coordinate ``axis`` (0, 1, 2), in the array
+    namespace ``xp`` (``numpy`` for host-side float64 code)."""
+    c, s = xp.cos(angle), xp.sin(angle)
+    o, z = xp.ones_like(angle), xp.zeros_like(angle)
     if axis == 0:
         rows = [[o, z, z], [z, c, -s], [z, s, c]]
     elif axis == 1:
         rows = [[c, z, s], [z, o, z], [-s, z, c]]
     else:
         rows = [[c, -s, z], [s, c, z], [z, z, o]]
-    return jnp.stack([jnp.stack(r, axis=-1) for r in rows], axis=-2)
+    return xp.stack([xp.stack(r, axis=-1) for r in rows], axis=-2)
 
 
 def rot_x(angle_rad: ArrayLike) -> Float[Array, "*batch 3 3"]:

@@ -399,3 +399,38 @@ def test_dtype_follows_input():
         assert fn(q32).dtype == jnp.float32
     assert jm.quat_exp(jnp.zeros(3, jnp.float32)).dtype == jnp.float32
     assert jm.quat_identity((2,), jnp.float32).dtype == jnp.float32
+
+
+def test_host_side_kernels_are_the_jax_formulas_in_numpy():
+    """The simulator and the OpenSim writer compute in NumPy float64 on the host (whatever
+    ``jax_enable_x64`` says) through the very kernels of the JAX functions, with ``xp=numpy``:
+    same values as the JAX functions and as SciPy, and NumPy arrays out (no device trip)."""
+    from jaxmocap._rotations import _elementary, _hamilton, _shepperd
+
+    p, q = random_quats(64, 1), random_quats(64, 2)
+    prod = _hamilton(p, q, np)
+    assert isinstance(prod, np.ndarray) and prod.dtype == np.float64
+    np.testing.assert_allclose(prod, np.asarray(jm.quat_mul(p, q)), **tol(jnp.result_type(float)))
+    sp = (Rotation.from_quat(p[:, [1, 2, 3, 0]]) * Rotation.from_quat(q[:, [1, 2, 3, 0]])).as_quat()
+    same_rotation(prod, sp[:, [3, 0, 1, 2]], atol=1e-12)
+    # Shepperd's quaternion, every pivot branch (angles near pi included): the chosen component
+    # is positive; normalised and made w >= 0 it is matrix_to_quat's and SciPy's rotation
+    R = Rotation.from_quat(
+        np.concatenate([p, [[0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]])[:, [1, 2, 3, 0]]
+    ).as_matrix()
+    raw = _shepperd(R, np)
+    assert isinstance(raw, np.ndarray)
+    assert (np.take_along_axis(raw, np.abs(raw).argmax(-1)[:, None], -1) > 0).all()
+    unit = raw / np.linalg.norm(raw, axis=-1, keepdims=True)
+    np.testing.assert_allclose(
+        np.where(unit[:, :1] < 0, -unit, unit),
+        np.asarray(jm.matrix_to_quat(R)),
+        **tol(jnp.result_type(float)),
+    )
+    same_rotation(unit, Rotation.from_matrix(R).as_quat()[:, [3, 0, 1, 2]], atol=1e-12)
+    a = np.linspace(-3.0, 3.0, 7)
+    for axis, fn, name in ((0, jm.rot_x, "x"), (1, jm.rot_y, "y"), (2, jm.rot_z, "z")):
+        host = _elementary(a, axis, np)
+        assert isinstance(host, np.ndarray)
+        np.testing.assert_allclose(host, np.asarray(fn(a)), **tol(jnp.result_type(float)))
+        np.testing.assert_allclose(host, Rotation.from_euler(name, a[:, None]).as_matrix(), atol=1e-12)

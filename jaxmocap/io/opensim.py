@@ -56,6 +56,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from .._rotations import _hamilton
+
 __all__ = [
     "OPENSIM_IMU_NAMES",
     "OpenSimFormatError",
@@ -145,19 +147,10 @@ class MotTable(NamedTuple):
     header: dict[str, str]
 
 
-def _qmul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Hamilton product of ``(..., 4)`` wxyz quaternions."""
-    pw, px, py, pz = np.moveaxis(p, -1, 0)
-    qw, qx, qy, qz = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            pw * qw - px * qx - py * qy - pz * qz,
-            pw * qx + px * qw + py * qz - pz * qy,
-            pw * qy - px * qz + py * qw + pz * qx,
-            pw * qz + px * qy - py * qx + pz * qw,
-        ],
-        axis=-1,
-    )
+def _quat_mul_np(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Hamilton product of ``(..., 4)`` wxyz float64 quaternions, on the host (the tables are
+    written in float64 whatever ``jax_enable_x64`` says)."""
+    return _hamilton(p, q, np)
 
 
 def _world_rotation(world_rotation) -> np.ndarray:
@@ -238,7 +231,7 @@ def write_sto(
         if "\t" in name or "," in name or not name:
             raise ValueError(f"{path}: column name {name!r} cannot hold tabs or commas")
         names.append(name)
-        blocks.append(_qmul(np.broadcast_to(qw, q.shape), q))
+        blocks.append(_quat_mul_np(np.broadcast_to(qw, q.shape), q))
     if len(set(names)) != len(names):
         raise ValueError(f"{path}: two columns would both be named {sorted(names)}")
     if data_rate_hz is None:
@@ -384,7 +377,7 @@ def read_sto(
         # 17-digit files) untouched so that a round trip is exact.
         q = np.where((np.abs(norm - 1.0) <= 4e-16)[:, None], q, q / norm[:, None])
         if not np.array_equal(qw_inv, [1.0, 0.0, 0.0, 0.0]):
-            q = _qmul(np.broadcast_to(qw_inv, q.shape), q)
+            q = _quat_mul_np(np.broadcast_to(qw_inv, q.shape), q)
         key = PLACEMENT_FROM_OPENSIM.get(name, name) if placements else name
         out[key] = q
     return OrientationTable(time_s=t, q_world_sensor=out, header=header)

@@ -64,6 +64,7 @@ from scipy.interpolate import make_interp_spline
 from scipy.ndimage import minimum_filter1d
 
 from .._conventions import PLACEMENTS
+from .._rotations import _elementary, _hamilton, _shepperd
 from .._skeleton import Skeleton, validate_skeleton
 from ._routes import Route
 
@@ -323,28 +324,20 @@ def _smooth5(x):
     return x**3 * (10.0 - 15.0 * x + 6.0 * x**2)
 
 
-def _rz(psi):
-    c, s = np.cos(psi), np.sin(psi)
-    o, i = np.zeros_like(psi), np.ones_like(psi)
-    return np.stack(
-        [np.stack([c, -s, o], -1), np.stack([s, c, o], -1), np.stack([o, o, i], -1)], -2
-    )
+def _rot_x(angle):
+    return _elementary(angle, 0, np)
 
 
-def _ry(th):
-    c, s = np.cos(th), np.sin(th)
-    o, i = np.zeros_like(th), np.ones_like(th)
-    return np.stack(
-        [np.stack([c, o, s], -1), np.stack([o, i, o], -1), np.stack([-s, o, c], -1)], -2
-    )
+def _rot_y(angle):
+    return _elementary(angle, 1, np)
 
 
-def _rx(ph):
-    c, s = np.cos(ph), np.sin(ph)
-    o, i = np.zeros_like(ph), np.ones_like(ph)
-    return np.stack(
-        [np.stack([i, o, o], -1), np.stack([o, c, -s], -1), np.stack([o, s, c], -1)], -2
-    )
+def _rot_z(angle):
+    return _elementary(angle, 2, np)
+
+
+def _quat_mul_np(p, q):
+    return _hamilton(p, q, np)
 
 
 def _pivot_state(pivot_w, psi, r_foot, th, dth, ddth):
@@ -354,7 +347,7 @@ def _pivot_state(pivot_w, psi, r_foot, th, dth, ddth):
     frame; psi constant.
     """
     c, s = math.cos(th), math.sin(th)
-    Rz = _rz(np.asarray(psi))
+    Rz = _rot_z(np.asarray(psi))
     r = np.asarray(r_foot)
     Ry = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
     dRy = np.array([[-s, 0, c], [0, 0, 0], [-c, 0, -s]])
@@ -549,7 +542,7 @@ def _foot_track(t, side, plan, skel, params):
         )
 
     def pose_pts(xy, yw):
-        Rz = _rz(np.asarray(yw))
+        Rz = _rot_z(np.asarray(yw))
         heel = np.array([xy[0], xy[1], 0.0]) + Rz @ np.array([-lh, 0.0, 0.0])
         toe = np.array([xy[0], xy[1], 0.0]) + Rz @ np.array([lf, 0.0, 0.0])
         return heel, toe
@@ -572,8 +565,8 @@ def _foot_track(t, side, plan, skel, params):
             on_toe = tt >= t_hr_start
             piv[on_toe] = toe_w
             rr[on_toe] = r_toe
-        Rz = _rz(np.full(tt.shape, st["yaw"]))
-        Ry = _ry(th)
+        Rz = _rot_z(np.full(tt.shape, st["yaw"]))
+        Ry = _rot_y(th)
         ankle[m] = piv + np.einsum("tij,tjk,tk->ti", Rz, Ry, rr)
         pitch[m] = th
         yaw[m] = st["yaw"]
@@ -629,7 +622,7 @@ def _foot_track(t, side, plan, skel, params):
         yaw[m] = a_st["yaw"] + dyaw * _smooth5(u)
         contact[m] = False
     # contact point in swing: the lower of heel and toe
-    Rf = np.einsum("tij,tjk->tik", _rz(yaw), _ry(pitch))
+    Rf = np.einsum("tij,tjk->tik", _rot_z(yaw), _rot_y(pitch))
     heel_pts = ankle + np.einsum("tij,j->ti", Rf, np.array([-lh, 0.0, -h]))
     toe_pts = ankle + np.einsum("tij,j->ti", Rf, np.array([lf, 0.0, -h]))
     sw = ~contact
@@ -750,40 +743,9 @@ def _frame_from_z_fwd(z_axis, fwd):
     return np.stack([x, y, z], axis=-1)
 
 
-def _matrix_to_quat(R):
-    """wxyz quaternions of proper rotation matrices ``(..., 3, 3)`` by Shepperd's method
-    (J. Guidance Control 1(3), 1978, doi:10.2514/3.55767b): the component chosen by the largest
-    of the diagonal and the trace is taken by square root and is positive, the other three
-    follow from the off-diagonal sums, so the division is never by a small number. The same
-    choice and sign as SciPy's ``Rotation.from_matrix`` for orthonormal input (which the
-    generator builds), at a fraction of its cost (no orthonormalisation checks)."""
-    m00, m11, m22 = R[..., 0, 0], R[..., 1, 1], R[..., 2, 2]
-    tr = m00 + m11 + m22
-    pick = np.argmax(np.stack([m00, m11, m22, tr], axis=-1), axis=-1)
-    k = np.where(pick == 3, 0, pick + 1)  # index of the chosen component in (w, x, y, z)
-    # 4 q_k² - 1 for k = w, x, y, z
-    cand = np.stack([tr, 2 * m00 - tr, 2 * m11 - tr, 2 * m22 - tr], axis=-1)
-    r = np.sqrt(1.0 + np.take_along_axis(cand, k[..., None], axis=-1)[..., 0])  # 2 q_k
-    s = 0.5 / r
-    half = 0.5 * r
-    d21 = (R[..., 2, 1] - R[..., 1, 2]) * s
-    d02 = (R[..., 0, 2] - R[..., 2, 0]) * s
-    d10 = (R[..., 1, 0] - R[..., 0, 1]) * s
-    s21 = (R[..., 2, 1] + R[..., 1, 2]) * s
-    s02 = (R[..., 0, 2] + R[..., 2, 0]) * s
-    s10 = (R[..., 1, 0] + R[..., 0, 1]) * s
-    rows = [
-        np.stack([half, d21, d02, d10], axis=-1),
-        np.stack([d21, half, s10, s02], axis=-1),
-        np.stack([d02, s10, half, s21], axis=-1),
-        np.stack([d10, s02, s21, half], axis=-1),
-    ]
-    q = np.choose(k[..., None], rows)
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
-
-
 def _quat_continuous(R):
-    q = _matrix_to_quat(R)
+    q = _shepperd(R, np)  # Shepperd's method, the largest-pivot component positive
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     # make the sign continuous in time (the simulator differentiates it)
     d = np.sum(q[1:] * q[:-1], axis=-1)
     flips = np.cumprod(np.where(d < 0, -1.0, 1.0), axis=0)
@@ -913,7 +875,7 @@ def generate_walk(
     roll = params.pelvis_obliquity_rad * env * sgn0 * np.cos(np.pi * (ph + 0.2))
     pitch = params.pelvis_tilt_rad * env * np.cos(2 * np.pi * (ph + 0.25))
     yaw = heading + params.pelvis_rotation_rad * env * sgn0 * np.sin(np.pi * ph)
-    R_p = np.einsum("tij,tjk,tkl->til", _rz(yaw), _ry(pitch), _rx(roll))
+    R_p = np.einsum("tij,tjk,tkl->til", _rot_z(yaw), _rot_y(pitch), _rot_x(roll))
 
     l1, l2 = skel["thigh"], skel["shank"]
 
@@ -992,9 +954,14 @@ def generate_walk(
     dq = _central_diff(q, h, 1)
     ddq = _central_diff(q, h, 2)
     qc = q * np.array([1.0, -1.0, -1.0, -1.0])
-    omega = 2.0 * _qmul(dq, qc)[..., 1:]
+    omega = 2.0 * _quat_mul_np(dq, qc)[..., 1:]
     # d/dt (2 dq q*) = 2 (ddq q* + dq dq*)
-    alpha = 2.0 * (_qmul(ddq, qc) + _qmul(dq, dq * np.array([1.0, -1.0, -1.0, -1.0])))[..., 1:]
+    alpha = (
+        2.0
+        * (_quat_mul_np(ddq, qc) + _quat_mul_np(dq, dq * np.array([1.0, -1.0, -1.0, -1.0])))[
+            ..., 1:
+        ]
+    )
 
     sel = slice(None, None, mult)
     t_out = t[sel]
@@ -1052,20 +1019,6 @@ def generate_walk(
         internal_rate_hz=fs,
         stance_fraction=np.asarray(sfr),
         meta=meta,
-    )
-
-
-def _qmul(p, q):
-    pw, px, py, pz = np.moveaxis(p, -1, 0)
-    qw, qx, qy, qz = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            pw * qw - px * qx - py * qy - pz * qz,
-            pw * qx + px * qw + py * qz - pz * qy,
-            pw * qy - px * qz + py * qw + pz * qx,
-            pw * qz + px * qy - py * qx + pz * qw,
-        ],
-        -1,
     )
 
 
