@@ -1,12 +1,13 @@
-"""Every ```python block of README.md runs as printed (issue 16, item 1).
+"""Every ```python block of README.md and of the documentation pages runs as printed.
 
 The blocks run top to bottom, each in a fresh Python process (as a newcomer pastes them into a
-script), all in one temporary folder: a block may read a file an earlier block wrote (the
-Python API block simulates and writes ``walk.parquet``, later blocks read it), as the README
-says. A block preceded by ``<!-- readme-test: compile-only (REASON) -->`` needs something a
-test machine does not have (a serial device, the development datasets); it is compiled only.
-The child processes share the tests' persistent compilation cache, so a warm run costs mostly
-the one short simulated walk and the imports.
+script), all in one temporary folder: README.md first, then the pages of ``jaxmocap/docs/`` in
+the order of its ``mkdocs.yml`` nav. A block may read a file an earlier block wrote (the
+README's Python API tour simulates and writes ``walk.parquet``, the pages' blocks read it), as
+the pages say. A block preceded by ``<!-- docs-test: compile-only (REASON) -->`` (or the older
+``readme-test:``) needs something a test machine does not have (a serial device, the
+development datasets); it is compiled only. The child processes share the tests' persistent
+compilation cache, so a warm run costs mostly the one short simulated walk and the imports.
 """
 
 from __future__ import annotations
@@ -20,11 +21,25 @@ from pathlib import Path
 
 import pytest
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+ROOT = Path(__file__).resolve().parents[1]
+README = ROOT / "README.md"
+DOCS_CONFIG = ROOT / "jaxmocap" / "docs" / "mkdocs.yml"
+PAGES = DOCS_CONFIG.parent / "pages"
 _FENCE = re.compile(r"^```python\s*$")
-_MARKER = re.compile(r"^<!--\s*readme-test:\s*compile-only\s*\((?P<why>[^)]+)\)\s*-->\s*$")
+_MARKER = re.compile(r"^<!--\s*(?:docs|readme)-test:\s*compile-only\s*\((?P<why>[^)]+)\)\s*-->\s*$")
+_NAV_PAGE = re.compile(r"^\s*-\s*(?:[^:]+:\s*)?(?P<page>[\w./-]+\.md)\s*$")
 # reasons a block may be compile-only; anything else should be made to run
 _ALLOWED_REASONS = ("needs ../shared/data", "needs a serial device")
+MAX_COMPILE_ONLY = 4
+
+
+def nav_pages(config: Path = DOCS_CONFIG) -> list[Path]:
+    """The pages of the docs' ``nav``, in its order (read without YAML: one page a line)."""
+    return [
+        PAGES / m["page"]
+        for line in config.read_text().splitlines()
+        if (m := _NAV_PAGE.match(line))
+    ]
 
 
 def _blocks(text: str) -> list[tuple[int, str, str | None]]:
@@ -46,17 +61,34 @@ def _blocks(text: str) -> list[tuple[int, str, str | None]]:
     return out
 
 
-BLOCKS = _blocks(README.read_text())
+DOCUMENTS = [README, *nav_pages()]
+# (where, e.g. "README.md:160" or "jaxmocap/docs/pages/orientation.md:40", source, reason)
+BLOCKS = [
+    (f"{doc.relative_to(ROOT)}:{line}", src, why)
+    for doc in DOCUMENTS
+    for line, src, why in _blocks(doc.read_text())
+]
 
 
 def test_blocks_compile_and_markers_are_few():
-    assert len(BLOCKS) >= 10, "README python blocks not found"
-    for line, src, _ in BLOCKS:
-        compile(src, f"README.md:{line}", "exec")
-    marked = [(line, why) for line, _, why in BLOCKS if why is not None]
-    assert len(marked) <= 4, f"too many compile-only README blocks: {marked}"
-    for line, why in marked:
-        assert why.startswith(_ALLOWED_REASONS), f"README.md:{line}: compile-only because {why!r}"
+    assert len(BLOCKS) >= 10, "python blocks of README.md and the docs pages not found"
+    assert any(where.startswith("README.md:") for where, _, _ in BLOCKS), "README has no block"
+    for where, src, _ in BLOCKS:
+        compile(src, where, "exec")
+    marked = [(where, why) for where, _, why in BLOCKS if why is not None]
+    assert len(marked) <= MAX_COMPILE_ONLY, f"too many compile-only blocks: {marked}"
+    for where, why in marked:
+        assert why.startswith(_ALLOWED_REASONS), f"{where}: compile-only because {why!r}"
+
+
+def test_every_page_is_in_the_nav():
+    """A page left out of the nav would have its blocks skipped here (mkdocs warns too)."""
+    in_nav = {p.name for p in nav_pages()}
+    on_disk = {p.name for p in PAGES.glob("*.md")}
+    assert on_disk == in_nav, f"pages not in the nav: {sorted(on_disk - in_nav)}; " + (
+        f"nav entries without a page: {sorted(in_nav - on_disk)}"
+    )
+    assert len(nav_pages()) == len(in_nav), "a page appears twice in the nav"
 
 
 def _child_env() -> dict[str, str]:
@@ -72,14 +104,14 @@ def _child_env() -> dict[str, str]:
 
 
 @pytest.mark.slow
-def test_readme_blocks_run_as_printed(tmp_path):
+def test_doc_blocks_run_as_printed(tmp_path):
     pytest.importorskip("jaxmocap.sim")
     env = _child_env()
     failures, timings = [], []
-    for line, src, why in BLOCKS:
+    for k, (where, src, why) in enumerate(BLOCKS):
         if why is not None:
             continue
-        script = tmp_path / f"readme_block_{line}.py"
+        script = tmp_path / f"block_{k:02d}_{Path(where.split(':')[0]).stem}.py"
         script.write_text(src)
         t0 = time.perf_counter()
         proc = subprocess.run(
@@ -90,8 +122,8 @@ def test_readme_blocks_run_as_printed(tmp_path):
             text=True,
             timeout=600,
         )
-        timings.append(f"README.md:{line} {time.perf_counter() - t0:.1f} s")
+        timings.append(f"{where} {time.perf_counter() - t0:.1f} s")
         if proc.returncode != 0:
-            failures.append(f"README.md:{line} exit {proc.returncode}\n{proc.stderr[-3000:]}")
+            failures.append(f"{where} exit {proc.returncode}\n{proc.stderr[-3000:]}")
     print("\n".join(timings))
     assert not failures, "\n\n".join(failures)
