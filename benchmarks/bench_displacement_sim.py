@@ -326,7 +326,9 @@ def _with_heading(q, psi) -> np.ndarray:
     """``q`` turned about the vertical so that its forward axis has heading ``psi``."""
     d = psi - _heading(q)
     z = np.zeros_like(d)
-    return np.asarray(jaxmocap.quat_mul(np.stack([np.cos(d / 2), z, z, np.sin(d / 2)], -1), q))
+    return np.asarray(
+        jaxmocap.rotations.quat_mul(np.stack([np.cos(d / 2), z, z, np.sin(d / 2)], -1), q)
+    )
 
 
 def diagnose(trial: Trial, sk, res, res_pelvis, cfg) -> dict:

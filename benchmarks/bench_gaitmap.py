@@ -39,10 +39,11 @@ import _foot_common as fc
 import jax.numpy as jnp
 import numpy as np
 
-from jaxmocap import gait, quat_to_matrix
+from jaxmocap import gait
 from jaxmocap.displacement import ZuptConfig
 from jaxmocap.displacement._foot import foot_strides
 from jaxmocap.io.datasets import gaitmap
+from jaxmocap.rotations import quat_to_matrix
 
 NAME = "bench_gaitmap"
 # a config, or ("calibrated", fields): the sampling-noise factor from the recording's own ZUPT

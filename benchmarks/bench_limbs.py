@@ -49,7 +49,7 @@ import jaxmocap as jm  # noqa: E402
 import jaxmocap.calibrate as cal  # noqa: E402
 import jaxmocap.sim as sim  # noqa: E402
 
-quat_mul = jm.quat_mul
+quat_mul = jm.rotations.quat_mul
 
 OUT = Path(__file__).parent / "results"
 N = int(os.environ.get("JAXMOCAP_BENCH_LIMBS_N", "4"))

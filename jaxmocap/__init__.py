@@ -1,6 +1,8 @@
 """jaxmocap: inertial motion capture of the human lower body in pure, differentiable JAX.
 
-The public face only re-exports; implementations live in private modules. Optional parts
+The public face only re-exports what a user reaches for (``process``, ``process_cohort``,
+trials, skeletons, kinematics); rotations are under :mod:`jaxmocap.rotations`, and each stage
+under its own subpackage. Implementations live in private modules. Optional parts
 (``jaxmocap.sim`` needs MuJoCo, ``jaxmocap.io.serial`` needs pyserial, ``jaxmocap.mcmc`` needs
 emcee) are never imported from here.
 """
@@ -11,6 +13,7 @@ from . import displacement as displacement  # noqa: F401
 from . import gait as gait  # noqa: F401
 from . import io as io  # noqa: F401
 from . import orientation as orientation  # noqa: F401
+from . import rotations as rotations  # noqa: F401
 from ._cohort import CohortResult as CohortResult
 from ._cohort import process_cohort as process_cohort
 from ._conventions import PLACEMENTS as PLACEMENTS
@@ -30,34 +33,6 @@ from ._kinematics import stack_segments as stack_segments
 from ._kinematics import unstack_segments as unstack_segments
 from ._kinematics import vector_plane_angles as vector_plane_angles
 from ._kinematics import vector_plane_angles_signed as vector_plane_angles_signed
-from ._rotations import euler_to_matrix as euler_to_matrix
-from ._rotations import matrix_to_euler as matrix_to_euler
-from ._rotations import matrix_to_quat as matrix_to_quat
-from ._rotations import paper_attitude_matrix as paper_attitude_matrix
-from ._rotations import quat_angle as quat_angle
-from ._rotations import quat_angle_between as quat_angle_between
-from ._rotations import quat_canonical as quat_canonical
-from ._rotations import quat_conj as quat_conj
-from ._rotations import quat_exp as quat_exp
-from ._rotations import quat_from_axis_angle as quat_from_axis_angle
-from ._rotations import quat_from_euler as quat_from_euler
-from ._rotations import quat_from_two_vectors as quat_from_two_vectors
-from ._rotations import quat_from_xyzw as quat_from_xyzw
-from ._rotations import quat_identity as quat_identity
-from ._rotations import quat_inv as quat_inv
-from ._rotations import quat_log as quat_log
-from ._rotations import quat_mul as quat_mul
-from ._rotations import quat_normalize as quat_normalize
-from ._rotations import quat_rotate as quat_rotate
-from ._rotations import quat_slerp as quat_slerp
-from ._rotations import quat_to_axis_angle as quat_to_axis_angle
-from ._rotations import quat_to_euler as quat_to_euler
-from ._rotations import quat_to_matrix as quat_to_matrix
-from ._rotations import quat_to_xyzw as quat_to_xyzw
-from ._rotations import rot_x as rot_x
-from ._rotations import rot_y as rot_y
-from ._rotations import rot_z as rot_z
-from ._rotations import validate_quaternions as validate_quaternions
 from ._skeleton import Skeleton as Skeleton
 from ._skeleton import anthropometric_ratios as anthropometric_ratios
 from ._skeleton import default_skeleton as default_skeleton
@@ -72,3 +47,20 @@ from .pipeline import Result as Result
 from .pipeline import process as process
 
 __all__ = [name for name in dir() if not name.startswith("_")]
+
+# The rotation helpers were top-level names in 0.1.0; they live in jaxmocap.rotations now.
+# The old names still resolve, with a warning that says where they went.
+_MOVED_TO_ROTATIONS = frozenset(rotations.__all__)
+
+
+def __getattr__(name: str):
+    if name in _MOVED_TO_ROTATIONS:
+        import warnings
+
+        warnings.warn(
+            f"jaxmocap.{name} moved to jaxmocap.rotations.{name}; the top-level name will go",
+            FutureWarning,
+            stacklevel=2,
+        )
+        return getattr(rotations, name)
+    raise AttributeError(f"module 'jaxmocap' has no attribute {name!r}")

@@ -9,8 +9,8 @@ World frame
 Quaternions
     ``(w, x, y, z)``, Hamilton product, unit norm. ``q_world_sensor`` rotates a vector expressed
     in the sensor frame into the world frame: ``v_world = q ⊗ v_sensor ⊗ q*``. Scalar-last
-    ``(x, y, z, w)`` only appears at edges, through :func:`jaxmocap.quat_to_xyzw` and
-    :func:`jaxmocap.quat_from_xyzw`.
+    ``(x, y, z, w)`` only appears at edges, through :func:`jaxmocap.rotations.quat_to_xyzw` and
+    :func:`jaxmocap.rotations.quat_from_xyzw`.
 
 Sensors
     Accelerometers read specific force in m/s² (a sensor at rest with ``+z`` up reads about

@@ -244,7 +244,7 @@ def check_orientations(
     """Check concrete segment orientations outside ``jit``; raise naming the segment and sample.
 
     Flags a wrong shape, non-finite quaternions and quaternions whose norm differs from 1 by more
-    than ``atol`` (via :func:`jaxmocap.validate_quaternions`), e.g.
+    than ``atol`` (via :func:`jaxmocap.rotations.validate_quaternions`), e.g.
     ``q_world_segment[shank_r]: non-finite quaternion at sample (41,) ...``.
 
     Returns:
@@ -302,7 +302,7 @@ def joint_angles_paper(q_world_segment: ArrayLike) -> Float[Array, "*batch 6 3"]
     """The paper's three Euler angles per joint (Eq. 10, corrected), rad.
 
     ``(roll φ, pitch θ, yaw ψ)`` of ``R_parent_child = Rz(ψ) Ry(θ) Rx(φ)`` by
-    :func:`jaxmocap.matrix_to_euler` (the paper's ``θ3, θ1, θ2`` for the hip, and so on).
+    :func:`jaxmocap.rotations.matrix_to_euler` (the paper's ``θ3, θ1, θ2`` for the hip, and so on).
     Pitch is in ``[-π/2, π/2]``; at gimbal lock (pitch ±90°, e.g. a hip flexed 90° — the
     segment ``y`` axis is the pitch axis) roll is set to 0, and values and gradients stay finite.
 

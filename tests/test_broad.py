@@ -40,7 +40,7 @@ def test_hdf5_counts_rate_and_reference(name):
     assert meta["trial"] == name and "all_trials" in meta["groups"]
     # at rest (first samples), the reference rotates the accelerometer onto +z (ENU, specific force)
     i = np.flatnonzero(valid)[:50]
-    from jaxmocap import quat_rotate
+    from jaxmocap.rotations import quat_rotate
 
     up = np.asarray(quat_rotate(q[i], np.asarray(s.acc)[i])).mean(axis=0)
     assert up[2] > 9.5 and np.hypot(up[0], up[1]) < 0.5

@@ -19,13 +19,13 @@ from conftest import shared_data
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from jaxmocap import quat_conj, quat_mul
 from jaxmocap.io.datasets import gaitmap, ipol, pyshoe, skkinematics, xio
 from jaxmocap.io.datasets._common import (
     DatasetFileNotFoundError,
     fill_gaps_by_counter,
     fill_gaps_by_time,
 )
+from jaxmocap.rotations import quat_conj, quat_mul
 
 G = 9.80665
 

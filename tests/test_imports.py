@@ -113,7 +113,8 @@ def test_the_graph_sees_relative_and_deferred_imports():
     # relative, module level
     assert "jaxmocap.orientation._common" in g["jaxmocap.orientation._madgwick"]
     # "from . import x" and "from .. import x" of modules, and of names in an __init__
-    assert "jaxmocap._rotations" in g["jaxmocap"]
+    assert "jaxmocap._rotations" in g["jaxmocap.rotations"]
+    assert "jaxmocap.rotations" in g["jaxmocap"]
     assert "jaxmocap.orientation" in g["jaxmocap.pipeline"]
 
 

@@ -19,7 +19,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from jaxmocap import quat_exp, quat_from_axis_angle, quat_mul
 from jaxmocap._conventions import JOINTS, SEGMENTS
 from jaxmocap._kinematics import (
     ANCHOR_POINTS,
@@ -40,6 +39,7 @@ from jaxmocap._kinematics import (
     vector_plane_angles_signed,
 )
 from jaxmocap._skeleton import SKELETON_FIELDS, Skeleton, default_skeleton
+from jaxmocap.rotations import quat_exp, quat_from_axis_angle, quat_mul
 
 mujoco = pytest.importorskip("mujoco")
 

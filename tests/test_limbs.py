@@ -17,7 +17,6 @@ import optimistix as optx
 import pytest
 from conftest import tol
 
-from jaxmocap import quat_mul
 from jaxmocap.calibrate import (
     LimbModel,
     fit_limb_lengths,
@@ -30,6 +29,7 @@ from jaxmocap.calibrate import (
     stature_prior,
     theta_to_skeleton,
 )
+from jaxmocap.rotations import quat_mul
 
 sim = pytest.importorskip("jaxmocap.sim")
 

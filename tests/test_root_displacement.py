@@ -46,7 +46,7 @@ def compass_walk(n_steps=6, amp_deg=20.0, rate=100.0, step_s=0.6, heading=0.0, s
     ql, qr = leg_q(th_l), leg_q(th_r)
     ident = np.tile(np.array([1.0, 0, 0, 0]), (n, 1))
     segs = np.stack([ident, ql, ql, ident, qr, qr, ident], axis=1)  # feet flat
-    q = np.asarray(jm.quat_mul(np.broadcast_to(qz, segs.shape), segs))
+    q = np.asarray(jm.rotations.quat_mul(np.broadcast_to(qz, segs.shape), segs))
     leg = float(sk.thigh_m[0] + sk.shank_m[0])
     # pelvis travels 2 L sin(a) per step, horizontally L sin(a) - L sin(theta_st) in a step
     prog = k * 2 * leg * np.sin(a) + leg * (np.sin(a) - np.sin(theta_st))

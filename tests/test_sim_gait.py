@@ -281,7 +281,7 @@ def test_standing_pose(straight_walk):
         assert np.abs(p - p[0]).max() < 1e-12
         assert np.abs(m.pelvis_vel_m_s[sel]).max() < 1e-9
     # segments vertical within a few degrees, one shared heading
-    from jaxmocap import quat_rotate
+    from jaxmocap.rotations import quat_rotate
 
     q0 = m.q_world_segment[0]
     z = np.asarray(quat_rotate(q0, np.broadcast_to([0.0, 0.0, 1.0], (7, 3))))

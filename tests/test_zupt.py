@@ -55,9 +55,9 @@ def analytic_foot(n_steps=10, step_m=1.3, stride_s=1.1, stance_frac=0.6, heading
         [np.cos(heading / 2) * np.ones_like(t), 0 * t, 0 * t, np.sin(heading / 2) + 0 * t], -1
     )
     q_pitch = np.stack([np.cos(th / 2), 0 * t, np.sin(th / 2), 0 * t], -1)
-    q = np.asarray(jm.quat_mul(q_yaw, q_pitch))
+    q = np.asarray(jm.rotations.quat_mul(q_yaw, q_pitch))
     f_world = acc_w + np.array([0, 0, GRAVITY_M_S2])
-    acc = np.asarray(jm.quat_rotate(jm.quat_conj(q), f_world))
+    acc = np.asarray(jm.rotations.quat_rotate(jm.rotations.quat_conj(q), f_world))
     gyr = np.zeros((t.size, 3))
     gyr[:, 1] = th_d  # body rate of a pure pitch about body y
     del left
@@ -72,7 +72,7 @@ def test_noise_free_walk_is_tracked():
     assert dist == pytest.approx(13.0)
     assert err / dist < 0.005
     np.testing.assert_allclose(np.asarray(out.vel)[stance], 0.0, atol=0.02)
-    assert np.max(np.asarray(jm.quat_angle_between(out.q, q))) < np.deg2rad(1.0)
+    assert np.max(np.asarray(jm.rotations.quat_angle_between(out.q, q))) < np.deg2rad(1.0)
 
 
 def test_noise_and_bias_drift_is_bounded_by_zupts():
