@@ -8,7 +8,7 @@ metadata. It is an ``equinox.Module``: arrays are leaves (so a padded cohort of 
 stacked and ``vmap``-ed), the metadata is static.
 
 Reference arrays are keyed by the grouping rule of the trial format
-(``jaxmocap-trial/1``, see ``DESIGN.md``):
+(``jaxmocap-trial/1``, see ``jaxmocap/docs/pages/trial-format.md``):
 
 - ``ref_<name>_x_m, ref_<name>_y_m, ref_<name>_z_m`` → ``reference["<name>_m"]`` of shape ``(T, 3)``
   (e.g. ``pelvis_m``, ``foot_r_m``);

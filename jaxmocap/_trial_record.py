@@ -1,7 +1,8 @@
 """The sidecar of a trial as one typed record, parsed and checked once.
 
-A trial's metadata (``Trial.meta``, the sidecar JSON of ``DESIGN.md``) is a free-form dict that
-dataset readers, the simulator and users fill. The stages need a few of its entries: who walked
+A trial's metadata (``Trial.meta``, the sidecar JSON of the trial format,
+``jaxmocap/docs/pages/trial-format.md``) is a free-form dict that dataset readers, the
+simulator and users fill. The stages need a few of its entries: who walked
 (subject id, height, measured segment lengths), how the sensors sit on the segments (the true
 or nominal ``sensor_to_segment`` quaternions and the sensors' offsets on the feet) and which
 units were calibrated how (``calibration[placement]["mag_aligned"]``). :func:`trial_record`

@@ -1,7 +1,8 @@
 """Trial files, OpenSim files and dataset readers.
 
 - :func:`read_trial`, :func:`read_trial_with_report`, :func:`write_trial`: the
-  ``jaxmocap-trial/1`` format (CSV or Parquet + JSON sidecar, see ``DESIGN.md``).
+  ``jaxmocap-trial/1`` format (CSV or Parquet + JSON sidecar; see
+  ``jaxmocap/docs/pages/trial-format.md``).
 - :mod:`jaxmocap.io.opensim`: OpenSense ``.sto`` orientation tables and ``.mot`` joint angles.
 - :mod:`jaxmocap.io.datasets`: readers for public datasets (imported on demand).
 - :mod:`jaxmocap.io.serial`: serial recording (needs pyserial; never imported from here).

@@ -1,13 +1,13 @@
 """Reading trial files in the ``jaxmocap-trial/1`` format (CSV or Parquet + JSON).
 
-One row per sample, one column per channel (see ``DESIGN.md``, "The trial format"):
+One row per sample, one column per channel (``jaxmocap/docs/pages/trial-format.md``):
 
 - ``time_s`` — seconds, strictly increasing;
 - ``<P>_acc_x .. _z`` (m/s², specific force), ``<P>_gyr_x .. _z`` (rad/s) and optionally
   ``<P>_mag_x .. _z`` (µT) for any subset of the placements ``pelvis, thigh_l, shank_l, foot_l,
   thigh_r, shank_r, foot_r`` (other names only with ``strict=False``);
 - optionally ``<P>_valid`` (0/1): the sensor's mask, written only where some sample is invalid,
-  so that masks survive a round trip (an extension of the DESIGN schema, read and written here);
+  so that masks survive a round trip (read and written here);
 - reference columns ``ref_*`` grouped by the rule in :mod:`jaxmocap._trial`:
   ``ref_<n>_x_m, _y_m, _z_m`` → ``reference["<n>_m"]`` ``(T, 3)``; ``ref_<n>_qw .. _qz`` →
   ``reference["<n>_q"]`` ``(T, 4)``; any other ``ref_<n>`` → ``reference["<n>"]`` ``(T,)``.
