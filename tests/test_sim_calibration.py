@@ -7,14 +7,14 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from jaxmocap import (  # noqa: E402
-    calibrate,
+from jaxmocap import calibrate  # noqa: E402
+from jaxmocap._skeleton import default_skeleton  # noqa: E402
+from jaxmocap.rotations import (  # noqa: E402
     quat_conj,
     quat_mul,
     quat_rotate,
     quat_to_axis_angle,
 )
-from jaxmocap._skeleton import default_skeleton  # noqa: E402
 from jaxmocap.sim import (  # noqa: E402
     ferraris_motion,
     sensor_model,
