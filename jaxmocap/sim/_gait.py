@@ -386,6 +386,52 @@ class _Step:
     clearance_m: float
 
 
+@dataclasses.dataclass(frozen=True)
+class _Legs:
+    """The skeleton's lengths the gait generator needs, float64 NumPy, ``(2,)`` = (left,
+    right) per side (m)."""
+
+    thigh: np.ndarray
+    shank: np.ndarray
+    foot: np.ndarray
+    heel: np.ndarray
+    ankle_height: np.ndarray
+    hip_width: float
+    leg: float  # mean hip-to-ground length (thigh + shank + ankle height)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Plan:
+    """The footstep plan of a walk (:func:`_plan`)."""
+
+    steps: list[_Step]  # every foothold in order (the standing start's feet excluded)
+    a: np.ndarray  # arc length of each foothold along the route (m)
+    lens: np.ndarray  # step lengths (m)
+    n: int  # the number of walking steps
+    lead: int  # the foot that steps first
+    trail: int
+    t0: float  # gait initiation (s)
+    t_step0: float  # the nominal step period (s)
+    tsteps: np.ndarray  # the period of each step (s)
+    shape: np.ndarray  # (n + 2, 4) per-step factors: heel strike, toe off, clearance, sway
+    stand_xy: dict[int, np.ndarray]  # standing start: each foot's ground point (2,)
+    stand_yaw: dict[int, float]
+    first_toe_off: dict[int, float]  # each foot's toe-off angle leaving the standing start
+
+
+@dataclasses.dataclass(frozen=True)
+class _PelvisPlan:
+    """The pelvis progression and step phase of a walk (:func:`_pelvis_plan`)."""
+
+    kt: np.ndarray  # progression knots: times (s)
+    ks: np.ndarray  # and arc lengths (m)
+    w: float  # width of the progression's smoothing kernel (s)
+    ph_spl: Any  # quintic spline of the step phase over time
+    ct: np.ndarray  # mid single-support times (s), the phase's integer knots
+    v0: float  # phase rate at the first and last knot (1/s)
+    v1: float
+
+
 def _foothold(route: Route, a: float, side: int, half_width: float, toe_out: float):
     xy, psi = route.at(np.asarray(a))
     n = np.array([-math.sin(psi), math.cos(psi)])
@@ -393,11 +439,11 @@ def _foothold(route: Route, a: float, side: int, half_width: float, toe_out: flo
     return xy + sgn * half_width * n, float(psi + sgn * toe_out)
 
 
-def _plan(skel: dict, params: GaitParams, route: Route) -> dict[str, Any]:
+def _plan(skel: _Legs, params: GaitParams, route: Route) -> _Plan:
     rng = np.random.default_rng(int(params.seed))
     cv = float(params.variability)
     D = route.length_m
-    stride0 = params.resolved_stride_length_m(skel["leg"])
+    stride0 = params.resolved_stride_length_m(skel.leg)
     step0 = stride0 / 2.0
     # steps are counted in "step units": a nominal step is 1 on a straight and shrinks in
     # bends, by 1 / (1 + c |kappa| step0) (people shorten their steps to turn)
@@ -418,7 +464,7 @@ def _plan(skel: dict, params: GaitParams, route: Route) -> dict[str, Any]:
     sf = float(params.stance_fraction)
     lead = _RIGHT if params.first_foot == "right" else _LEFT
     trail = 1 - lead
-    hw_stand = skel["hip_width"] / 2.0
+    hw_stand = skel.hip_width / 2.0
     hw_walk = params.step_width_m / 2.0
     # the feet and pelvis start moving 2 w after the requested standing, because the height
     # smoothing (support 2 w) anticipates them: the pose is constant over [0, stand_start_s]
@@ -480,7 +526,7 @@ def _plan(skel: dict, params: GaitParams, route: Route) -> dict[str, Any]:
         first = next(s for s in steps if s.foot == side)
         idx = steps.index(first)
         first_toe_off[side] = params.toe_off_rad * stride_scale[idx] * shape[idx + 1, 1]
-    return dict(
+    return _Plan(
         steps=steps,
         a=a,
         lens=lens,
@@ -502,15 +548,15 @@ def _plan(skel: dict, params: GaitParams, route: Route) -> dict[str, Any]:
 # --------------------------------------------------------------------------------------------
 
 
-def _foot_track(t, side, plan, skel, params):
+def _foot_track(t: np.ndarray, side: int, plan: _Plan, skel: _Legs, params: GaitParams):
     """Ankle position (T,3), pitch (T,), yaw (T,), contact (T,), contact point (T,3), events."""
     T = t.shape[0]
-    h = skel["ankle_height"][side]
-    lf = skel["foot"][side]
-    lh = skel["heel"][side]
+    h = skel.ankle_height[side]
+    lf = skel.foot[side]
+    lh = skel.heel[side]
     r_heel = np.array([lh, 0.0, h])  # heel -> ankle, foot frame
     r_toe = np.array([-lf, 0.0, h])  # toe -> ankle
-    tstride = 2.0 * plan["t_step0"]
+    tstride = 2.0 * plan.t_step0
     t_hr = params.foot_flat_fraction * tstride
     t_roll = (params.stance_fraction - params.heel_rise_fraction) * tstride
 
@@ -519,11 +565,11 @@ def _foot_track(t, side, plan, skel, params):
     yaw = np.zeros(T)
     contact = np.zeros(T, bool)
     cpoint = np.zeros((T, 3))
-    mine = [s for s in plan["steps"] if s.foot == side]
+    mine = [s for s in plan.steps if s.foot == side]
 
     # stances: start/end times, foothold, yaw, heel-strike pitch (0: none), toe-off pitch (0: stays)
     stances = []
-    xy0, yaw0 = plan["stand_xy"][side], plan["stand_yaw"][side]
+    xy0, yaw0 = plan.stand_xy[side], plan.stand_yaw[side]
     stances.append(
         dict(
             t0=-np.inf,
@@ -531,7 +577,7 @@ def _foot_track(t, side, plan, skel, params):
             xy=xy0,
             yaw=yaw0,
             th_hs=0.0,
-            th_to=plan["first_toe_off"][side],
+            th_to=plan.first_toe_off[side],
         )
     )
     for i, s in enumerate(mine):
@@ -649,11 +695,11 @@ def _foot_track(t, side, plan, skel, params):
 # --------------------------------------------------------------------------------------------
 
 
-def _pelvis_plan(plan, params, t_end_walk) -> dict[str, Any]:
-    steps = plan["steps"]
-    n = plan["n"]
-    a = plan["a"]
-    t0 = plan["t0"]
+def _pelvis_plan(plan: _Plan, params: GaitParams, t_end_walk: float) -> _PelvisPlan:
+    steps = plan.steps
+    n = plan.n
+    a = plan.a
+    t0 = plan.t0
     # progression knots: the pelvis a fraction _PELVIS_AT_DS of the step ahead of the trailing
     # foot in the middle of each double support, at rest at both ends. The speed is constant
     # between knots and then smoothed by a C2 kernel: the progression is monotone, C3, and
@@ -680,17 +726,17 @@ def _pelvis_plan(plan, params, t_end_walk) -> dict[str, Any]:
     v0 = 1.0 / (ct[1] - ct[0])
     v1 = 1.0 / (ct[-1] - ct[-2])
     ph_spl = make_interp_spline(ct, kk, k=5, bc_type=([(1, v0), (2, 0.0)], [(1, v1), (2, 0.0)]))
-    return dict(kt=kt, ks=ks, w=w, ph_spl=ph_spl, ct=ct, v0=v0, v1=v1)
+    return _PelvisPlan(kt=kt, ks=ks, w=w, ph_spl=ph_spl, ct=ct, v0=v0, v1=v1)
 
 
 def _progression(t, pp, length_m, fs):
     """Arc length of the pelvis along the route at times ``t`` (uniform grid at ``fs``)."""
-    kt, ks = pp["kt"], pp["ks"]
+    kt, ks = pp.kt, pp.ks
     speed = np.diff(ks) / np.diff(kt)
     idx = np.searchsorted(kt, t, side="right") - 1
     inside = (idx >= 0) & (idx < speed.size)
     v = np.where(inside, speed[np.clip(idx, 0, speed.size - 1)], 0.0)
-    w = max(1, int(round(pp["w"] * fs)))
+    w = max(1, int(round(pp.w * fs)))
     ker = (1.0 - (np.arange(-w, w + 1) / (w + 1.0)) ** 2) ** 3
     v = np.convolve(v, ker / ker.sum(), mode="same")
     s = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]))]) / fs
@@ -715,8 +761,8 @@ def _sway(t, ct, t_start, t_end, sgn0, gains):
 
 
 def _phase(t, pp):
-    ct, v0, v1 = pp["ct"], pp["v0"], pp["v1"]
-    ph = pp["ph_spl"](np.clip(t, ct[0], ct[-1]))
+    ct, v0, v1 = pp.ct, pp.v0, pp.v1
+    ph = pp.ph_spl(np.clip(t, ct[0], ct[-1]))
     ph = np.where(t < ct[0], (t - ct[0]) * v0, ph)
     ph = np.where(t > ct[-1], ct.size - 1 + (t - ct[-1]) * v1, ph)
     return ph
@@ -823,24 +869,27 @@ def generate_walk(
         raise ValueError(f"generate_walk: rate_hz must be positive, got {rate_hz!r}")
     mult = max(1, int(math.ceil(float(internal_rate_hz) / rate - 1e-9)))
     fs = rate * mult
-    skel = {
-        "thigh": np.asarray(skeleton.thigh_m, np.float64),
-        "shank": np.asarray(skeleton.shank_m, np.float64),
-        "foot": np.asarray(skeleton.foot_m, np.float64),
-        "heel": np.asarray(skeleton.heel_m, np.float64),
-        "ankle_height": np.asarray(skeleton.ankle_height_m, np.float64),
-        "hip_width": float(np.asarray(skeleton.hip_width_m)),
-    }
-    skel["leg"] = float(np.mean(skel["thigh"] + skel["shank"] + skel["ankle_height"]))
-    stride0 = params.resolved_stride_length_m(skel["leg"])
+    thigh = np.asarray(skeleton.thigh_m, np.float64)
+    shank = np.asarray(skeleton.shank_m, np.float64)
+    ankle_height = np.asarray(skeleton.ankle_height_m, np.float64)
+    skel = _Legs(
+        thigh=thigh,
+        shank=shank,
+        foot=np.asarray(skeleton.foot_m, np.float64),
+        heel=np.asarray(skeleton.heel_m, np.float64),
+        ankle_height=ankle_height,
+        hip_width=float(np.asarray(skeleton.hip_width_m)),
+        leg=float(np.mean(thigh + shank + ankle_height)),
+    )
+    stride0 = params.resolved_stride_length_m(skel.leg)
     if route.length_m < 0.5 * stride0:
         raise ValueError(
             f"generate_walk: route of {route.length_m:.3f} m is shorter than one step "
             f"({0.5 * stride0:.3f} m)"
         )
     plan = _plan(skel, params, route)
-    steps = plan["steps"]
-    t_settle = 0.6 * plan["t_step0"]
+    steps = plan.steps
+    t_settle = 0.6 * plan.t_step0
     t_end_motion = steps[-1].t_hs + t_settle
     t_end_walk = t_end_motion + 2.0 * _HEIGHT_SMOOTH_S
     t_total = t_end_walk + float(params.stand_end_s)
@@ -849,35 +898,35 @@ def generate_walk(
 
     feet = [_foot_track(t, side, plan, skel, params) for side in (_LEFT, _RIGHT)]
     pp = _pelvis_plan(plan, params, t_end_motion)
-    t0 = plan["t0"]
+    t0 = plan.t0
     s_p = _progression(t, pp, route.length_m, fs)
     if np.any(np.diff(s_p) < -1e-6):
         i = int(np.argmax(np.diff(s_p) < -1e-6))
         raise ValueError(f"generate_walk: pelvis progression goes backwards at t={t[i]:.3f} s")
     ph = _phase(t, pp)
-    ct = pp["ct"]
+    ct = pp.ct
     # envelope of the pelvis oscillations: it opens where the sway toward the first stance foot
     # starts (phase -1/2, so the pelvis never sways the wrong way first) and closes likewise
-    t_a = max(t0, ct[0] - 0.5 / pp["v0"])
-    t_b = min(t_end_motion, ct[-1] + 0.5 / pp["v1"])
+    t_a = max(t0, ct[0] - 0.5 / pp.v0)
+    t_b = min(t_end_motion, ct[-1] + 0.5 / pp.v1)
     env = _smooth7((t - t_a) / (ct[0] - t_a)) * _smooth7((t_b - t) / (t_b - ct[-1]))
-    sgn0 = _SIDE_SIGN[plan["trail"]]  # the stance side at phase 0
+    sgn0 = _SIDE_SIGN[plan.trail]  # the stance side at phase 0
     # forward speed dips in mid single support and peaks in double support (inverted
     # pendulum): +-pelvis_speed_fluctuation of the mean, as a position oscillation
-    step_len = plan["lens"].mean()
+    step_len = plan.lens.mean()
     s_p = s_p - params.pelvis_speed_fluctuation * step_len / (2 * np.pi) * env * np.sin(
         2 * np.pi * ph
     )
     xy_r, heading = route.at(s_p)
     normal = np.stack([-np.sin(heading), np.cos(heading)], -1)
-    lateral = params.pelvis_lateral_m * _sway(t, ct, t0, t_end_motion, sgn0, plan["shape"][:, 3])
+    lateral = params.pelvis_lateral_m * _sway(t, ct, t0, t_end_motion, sgn0, plan.shape[:, 3])
     pel_xy = xy_r + lateral[:, None] * normal
     roll = params.pelvis_obliquity_rad * env * sgn0 * np.cos(np.pi * (ph + 0.2))
     pitch = params.pelvis_tilt_rad * env * np.cos(2 * np.pi * (ph + 0.25))
     yaw = heading + params.pelvis_rotation_rad * env * sgn0 * np.sin(np.pi * ph)
     R_p = np.einsum("tij,tjk,tkl->til", _rot_z(yaw), _rot_y(pitch), _rot_x(roll))
 
-    l1, l2 = skel["thigh"], skel["shank"]
+    l1, l2 = skel.thigh, skel.shank
 
     def reach(kappa):
         return np.sqrt(l1**2 + l2**2 + 2 * l1 * l2 * np.cos(kappa))
@@ -885,7 +934,7 @@ def generate_walk(
     r_max = reach(params.min_knee_flexion_rad)
     hip_off = np.stack(
         [
-            np.einsum("tij,j->ti", R_p, np.array([0.0, _SIDE_SIGN[s] * skel["hip_width"] / 2, 0.0]))
+            np.einsum("tij,j->ti", R_p, np.array([0.0, _SIDE_SIGN[s] * skel.hip_width / 2, 0.0]))
             for s in (0, 1)
         ],
         1,
