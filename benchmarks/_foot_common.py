@@ -1,75 +1,46 @@
-"""Shared helpers of the foot-sensor benchmarks (pyshoe, gaitmap, xio, ipol).
+"""Shared helpers of the foot-sensor benchmarks (pyshoe, gaitmap, xio, ipol, stance_pace).
 
 One parameter set for every dataset (:data:`SHOE`, :data:`PAPER`, :data:`ZUPT`); the only
-per-recording input is the sampling rate (windows are in seconds, so they scale with it).
-Everything here runs on concrete arrays; the numeric core (detectors, foot INS) is jaxmocap's.
+per-recording input is the sampling rate (windows are in seconds, so they scale with it). The
+sets themselves are the library's (:mod:`jaxmocap.presets`), so a user reproduces the published
+numbers without this file. Everything here runs on concrete arrays; the numeric core
+(detectors, foot INS) is jaxmocap's; environment, timing and the results files are
+``_harness``'s.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
-import platform
-import sys
-import time
-from pathlib import Path
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import _harness  # noqa: E402
 import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from jaxmocap import gait  # noqa: E402
-from jaxmocap.displacement import ZuptConfig, zupt_run  # noqa: E402
-from jaxmocap.displacement._smooth import calibrate_sampling_noise  # noqa: E402
+from jaxmocap import gait, presets  # noqa: E402
+from jaxmocap.displacement import ZuptConfig, calibrate_sampling_noise, zupt_run  # noqa: E402
 
-HERE = Path(__file__).resolve().parent
-REPO = HERE.parent
-DATA = Path(os.environ.get("JAXMOCAP_SHARED_DATA", REPO.parent / "shared" / "data"))
-OUT = HERE / "results"
+DATA = _harness.DATA
+PEERS = ("scipy", "imufusion")
+"""Peers whose versions every foot benchmark records."""
 
-# One parameter set for all datasets (not fitted per file): jaxmocap's SHOE defaults (50 ms
-# window, sigma_acc 0.4 m/s², sigma_gyr 0.1 rad/s, threshold 50) plus one forced zero-velocity
-# update per step where the fixed threshold finds none within ±0.3 s (running, see
-# ShoeConfig.step_window_s); windows are in seconds, so they scale with the sampling rate.
-SHOE = gait.ShoeConfig(step_window_s=0.6)
+# One parameter set for all datasets (not fitted per file), jaxmocap.presets: SHOE stance with
+# one forced zero-velocity update per step (FOOT_STANCE); the foot INS with the sampling noise,
+# c = 1/2 (FOOT_INS; stride results are flat for c in [1/4, 2], bench_gaitmap.md), and the same
+# with the offline RTS smoother (FOOT_INS_SMOOTH). ZUPT_WHITE is the previous parameter set
+# (white noise only). calibrated(...) replaces the fixed 1/2 by the factor that makes the
+# recording's own ZUPT innovations consistent (median NIS at the stance onsets = chi2(3)
+# median; IMU data only, no reference): the size of the landing error is a property of the
+# sensor and its sampling.
+SHOE = presets.FOOT_STANCE
 PAPER = gait.PaperStanceConfig()
-# Foot INS: the white-noise levels as before plus the sampling noise (ZuptConfig docs): each
-# sample's accelerometer/gyroscope variance grows by c^2 |x_k - x_{k-1}|^2 with c = 1/2, the
-# rectangle-rule integration error of a signal linear between samples (not fitted; stride results
-# are flat for c in [1/4, 2], bench_gaitmap.md). ZUPT is the causal filter, ZUPT_SMOOTH the same
-# with the offline RTS smoother. ZUPT_WHITE is the previous parameter set (white noise only).
-# calibrated(...) replaces the fixed 1/2 by the factor that makes the recording's own ZUPT
-# innovations consistent (median NIS at the stance onsets = chi2(3) median; IMU data only, no
-# reference): the size of the landing error is a property of the sensor and its sampling.
 ZUPT_WHITE = ZuptConfig()
-ZUPT = ZuptConfig(acc_sampling_noise=0.5, gyr_sampling_noise=0.5)
-ZUPT_SMOOTH = ZuptConfig(acc_sampling_noise=0.5, gyr_sampling_noise=0.5, smoother=True)
-
-
-def versions() -> dict:
-    import scipy
-
-    out = {
-        "python": sys.version.split()[0],
-        "platform": platform.platform(),
-        "jax": jax.__version__,
-        "numpy": np.__version__,
-        "scipy": scipy.__version__,
-        "device": str(jax.devices()[0]),
-        "x64": bool(jax.config.jax_enable_x64),
-    }
-    try:
-        import imufusion
-
-        out["imufusion"] = getattr(imufusion, "__version__", "1.3.3 (no __version__)")
-    except ImportError:
-        pass
-    return out
+ZUPT = presets.FOOT_INS
+ZUPT_SMOOTH = presets.FOOT_INS_SMOOTH
 
 
 _zupt_jit = eqx.filter_jit(zupt_run)
@@ -77,15 +48,8 @@ _zupt_jit = eqx.filter_jit(zupt_run)
 
 def timed(fn, *args, repeats: int = 3, **kw):
     """(result, first-call seconds (compile + run), steady seconds (min of repeats))."""
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(fn(*args, **kw))
-    first = time.perf_counter() - t0
-    best = np.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn(*args, **kw))
-        best = min(best, time.perf_counter() - t0)
-    return out, first, best
+    t = _harness.best_time(lambda: fn(*args, **kw), repeats=repeats, warmup=1)
+    return t.value, t.first_s, t.best_s
 
 
 _cal_jit = eqx.filter_jit(calibrate_sampling_noise)
@@ -190,9 +154,26 @@ def summary_stats(x) -> dict:
     }
 
 
-def write(name: str, result: dict, md_lines: list[str]) -> None:
-    OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / f"{name}.json").write_text(json.dumps(result, indent=1, default=float) + "\n")
-    (OUT / f"{name}.md").write_text("\n".join(md_lines) + "\n")
-    print("\n".join(md_lines))
-    print(f"wrote {OUT / (name + '.json')} and .md")
+def options(description: str, argv=None, add=None):
+    """The foot benchmarks' options: ``--out-dir``, ``--suffix`` (:mod:`_harness`) and what
+    ``add(parser)`` adds."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=description.splitlines()[0])
+    if add is not None:
+        add(ap)
+    return _harness.add_common_options(ap).parse_args(argv)
+
+
+def write(name: str, result: dict, md_lines: list[str], *, env: dict, args, argv=None) -> None:
+    """``<out-dir>/<name><suffix>.json|md`` through :func:`_harness.write_results`."""
+    _harness.write_results(
+        name,
+        markdown=md_lines,
+        results=result,
+        env=env,
+        argv=argv,
+        suffix=_harness.results_suffix(args.suffix),
+        out_dir=args.out_dir,
+        echo=True,
+    )

@@ -32,6 +32,7 @@ from __future__ import annotations
 import time
 
 import _foot_common as fc
+import _harness as harness
 import numpy as np
 
 from jaxmocap.io.datasets import xio
@@ -61,8 +62,7 @@ VARIANTS = {
 
 def xio_peer(t, acc, gyr):
     """x-io's Gait-Tracking method with imufusion; returns ``(T, 3)`` positions (m)."""
-    import imufusion
-
+    imufusion = harness.require_module("imufusion", "bench_xio's x-io peer")
     rate = 1.0 / float(np.median(np.diff(t)))
     dt = np.diff(t, prepend=t[0] - 1.0 / rate)
     acc_g = acc / G
@@ -100,9 +100,12 @@ def xio_peer(t, acc, gyr):
     return pos, moving
 
 
-def main():
+def main(argv=None):
+    args = fc.options(__doc__, argv)
+    env = harness.environment(fc.PEERS)
+    folder = harness.require_data(fc.DATA / "xio-gait-tracking-ngimu", NAME)
     rows = []
-    for path in xio.list_trials(fc.DATA / "xio-gait-tracking-ngimu"):
+    for path in xio.list_trials(folder):
         tr = xio.read_trial(path)
         s = tr.sensors["foot_r"]
         acc, gyr = np.asarray(s.acc), np.asarray(s.gyr)
@@ -152,11 +155,9 @@ def main():
         rows.append(row)
         print(path.stem, row, flush=True)
     result = {
-        "benchmark": NAME,
         "data": "xio-gait-tracking-ngimu (x-io Gait-Tracking, MIT)",
         "config": {"shoe": repr(fc.SHOE), "zupt": {k: repr(v) for k, v in VARIANTS.items()}},
         "walks": rows,
-        "versions": fc.versions(),
     }
     md = [
         f"# {NAME}: loop closure, x-io NGIMU foot walks",
@@ -185,9 +186,9 @@ def main():
         "(ins / ins+floor, 3-D), long 0.692 / 0.305 m. The RTS rows close the loop exactly as "
         "the causal filter (the smoother's last sample is the filter's); only the path differs.",
         "",
-        f"Device: {result['versions']['device']}; float64.",
+        "All in float64.",
     ]
-    fc.write(NAME, result, md)
+    fc.write(NAME, result, md, env=env, args=args, argv=argv)
 
 
 if __name__ == "__main__":
