@@ -78,6 +78,17 @@ def _version(module: str) -> str | None:
         return "installed (version unknown)"
 
 
+def _cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo`` on Linux), else what :mod:`platform` says."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def environment(extra_modules: Iterable[str] = ()) -> dict[str, Any]:
     """Where and with what a benchmark runs; call it at the start (the load average is now's).
 
@@ -106,7 +117,7 @@ def environment(extra_modules: Iterable[str] = ()) -> dict[str, Any]:
         },
         "host": {
             "machine": platform.machine(),
-            "processor": platform.processor() or platform.machine(),
+            "processor": _cpu_model(),
             "cpu_count": os.cpu_count(),
             "platform": platform.platform(),
             "load_average_at_start": load,
@@ -339,6 +350,7 @@ def add_common_options(
     repeats_aliases: Sequence[str] = (),
     progress: bool = False,
     out_dir_aliases: Sequence[str] = (),
+    suffix_aliases: Sequence[str] = (),
 ) -> argparse.ArgumentParser:
     """Add the options every benchmark spells the same way.
 
@@ -347,7 +359,7 @@ def add_common_options(
     - ``--out-dir DIR``: where the results files go (default ``benchmarks/results``; use a
       temporary folder for smoke runs); ``out_dir_aliases`` likewise;
     - ``--suffix S``: appended to the results file names (default ``""`` on CPU, ``"_gpu"`` on a
-      GPU, :func:`results_suffix`);
+      GPU, :func:`results_suffix`); ``suffix_aliases`` likewise (``--tag``);
     - ``--no-progress`` (where ``progress``): no progress bar, even on a terminal.
     """
     if repeats is not None:
@@ -369,6 +381,8 @@ def add_common_options(
     )
     ap.add_argument(
         "--suffix",
+        *suffix_aliases,
+        dest="suffix",
         default=None,
         help="suffix of the results file names (default '' on CPU, '_gpu' on a GPU)",
     )

@@ -31,18 +31,13 @@ or e.g. ``python benchmarks/bench_filter_speed.py --batch 10000 --steps 6000 --t
 from __future__ import annotations
 
 import argparse
-import json
+import dataclasses
 import multiprocessing
 import os
-import platform
-import sys
 import time
-from pathlib import Path
 
+import _harness as harness
 import numpy as np
-
-HERE = Path(__file__).resolve().parent
-OUT = HERE / "results"
 
 
 def synthetic(batch, steps, rate, seed=0):
@@ -74,22 +69,12 @@ CPU_S = {}  # process CPU time of the fastest repeat, by the last timed() call
 
 
 def timed(fn, repeats):
-    """(compile s, steady wall s); the CPU time (all threads, ``time.process_time``) of the
-    repeat with the least wall time goes to ``CPU_S["last"]`` (the machine is shared: wall time
-    includes waiting for a core, CPU time does not)."""
-    import jax
-
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn())
-    first = time.perf_counter() - t0
-    ts = []
-    for _ in range(repeats):
-        t0, c0 = time.perf_counter(), time.process_time()
-        jax.block_until_ready(fn())
-        ts.append((time.perf_counter() - t0, time.process_time() - c0))
-    steady, cpu = min(ts)
-    CPU_S["last"] = min(c for _, c in ts)
-    return max(first - steady, 0.0), steady
+    """(compile s, steady wall s); the least CPU time (all threads, ``time.process_time``) of
+    the repeats goes to ``CPU_S["last"]`` (the machine is shared: wall time includes waiting
+    for a core, CPU time does not)."""
+    t = harness.best_time(fn, repeats=repeats, warmup=1)
+    CPU_S["last"] = t.best_cpu_s
+    return t.compile_s, t.best_s
 
 
 def main(argv=None):
@@ -98,7 +83,6 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=6000)
     ap.add_argument("--rate", type=float, default=100.0)
     ap.add_argument("--dtype", choices=["float32", "float64"], default="float32")
-    ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument(
         "--peer-batch",
         type=int,
@@ -106,7 +90,7 @@ def main(argv=None):
         help="sequences given to the vqf peers (default: all; their rate is per sample)",
     )
     ap.add_argument("--peer-repeats", type=int, default=2, help="repeats of the vqf peers")
-    ap.add_argument("--tag", default="")
+    ap.add_argument("--tag", default="", help="old spelling of --suffix _<tag> (e.g. --tag h100)")
     ap.add_argument(
         "--host-devices",
         type=int,
@@ -126,7 +110,9 @@ def main(argv=None):
         default="0.05,0.06",
         help="other correction blocks of the best config to time (run_batched only; '' = none)",
     )
+    harness.add_common_options(ap, repeats=3)
     args = ap.parse_args(argv)
+    suffix = args.suffix if args.suffix is not None else (f"_{args.tag}" if args.tag else None)
     B, T, dt = args.batch, args.steps, 1.0 / args.rate
     acc64, gyr64, mag64 = synthetic(B, T, args.rate)
     try:
@@ -165,6 +151,8 @@ def main(argv=None):
 
     from jaxmocap import orientation as ori
 
+    env = harness.environment(extra_modules=("scipy", "vqf"))
+
     print(f"device {jax.devices()[0]}, B={B}, T={T}, {args.dtype}", flush=True)
     dtype = np.dtype(args.dtype)
     acc, gyr, mag = (jnp.asarray(x.astype(dtype)) for x in (acc64, gyr64, mag64))
@@ -199,8 +187,11 @@ def main(argv=None):
         "madgwick": ori.MadgwickConfig(beta=0.1),
         "mahony": ori.MahonyConfig(),
         "vqf": ori.VqfConfig(),
-        # the best causal filter on BROAD (bench_broad.md): tau_mag = 25 s, corrections per block
-        "vqf_best": ori.VqfConfig(tau_mag=25.0, correction_every=k_blk),
+        # the best causal filter on BROAD (bench_broad.md): the library's "vqf_tuned" preset
+        # (tau_mag = 25 s, corrections per block) with this rate's block
+        "vqf_best": dataclasses.replace(
+            ori.orientation_preset("vqf_tuned"), correction_every=k_blk
+        ),
     }
     if args.only_vqf:
         configs = {k: v for k, v in configs.items() if k.startswith("vqf")}
@@ -209,7 +200,7 @@ def main(argv=None):
         k = max(1, round(args.rate * b_s))
         if k != k_blk:
             extra.add(f"vqf_best_K{k}")
-            configs[f"vqf_best_K{k}"] = ori.VqfConfig(tau_mag=25.0, correction_every=k)
+            configs[f"vqf_best_K{k}"] = dataclasses.replace(configs["vqf_best"], correction_every=k)
     for name, cfg in configs.items():
         if name in extra:
             rows = (
@@ -337,44 +328,28 @@ def main(argv=None):
                 ours_nq, peer_n, "samples_per_s"
             ),
         }
-    try:
-        load = os.getloadavg()
-    except OSError:
-        load = None
     summary = {
-        "benchmark": "bench_filter_speed",
         "batch": B,
         "steps": T,
         "dtype": args.dtype,
-        "device": f"{jax.devices()[0].platform}: {jax.devices()[0].device_kind}",
-        "host": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus",
-        "load_average_at_end": load,
-        "versions": {
-            "python": sys.version.split()[0],
-            "jax": jax.__version__,
-            "numpy": np.__version__,
-            "vqf": "2.1.2",
-        },
         "host_devices": args.host_devices,
         "configs": {k: repr(v) for k, v in configs.items()},
         "correction_every_of_vqf_best": k_blk,
         "results": results,
         "ratios_ours_vqf_over_vqf_updateBatch": ratios,
     }
-    OUT.mkdir(exist_ok=True)
-    stem = "bench_filter_speed" + (f"_{args.tag}" if args.tag else "")
-    (OUT / f"{stem}.json").write_text(json.dumps(summary, indent=1))
+    d, h = env["device"], env["host"]
 
     def fmt(x):
         return "n/a" if x is None else f"{x:.2f}×"
 
-    load_txt = "n/a" if load is None else ", ".join(f"{v:.2f}" for v in load)
     lines = [
-        f"# Orientation filter throughput ({summary['device']}, {summary['host']})",
+        f"# Orientation filter throughput ({d['platform']}: {d['kind']}; "
+        f"{h['processor']}, {h['cpu_count']} cpus)",
         "",
         f"B={B} sequences × T={T} steps, {args.dtype}; compile time apart; steady = min of "
         f"{args.repeats} repeats; CPU = process CPU time of that repeat (all threads, and the "
-        f"pool's worker processes). Load average (1, 5, 15 min) at end: {load_txt}.",
+        "pool's worker processes).",
         "",
         "Filters: `vqf` = `VqfConfig()` (paper defaults, corrections every sample); "
         f"`vqf_best` = `VqfConfig(tau_mag=25, correction_every={k_blk})` (the best causal "
@@ -417,8 +392,15 @@ def main(argv=None):
             f"| {r['cpu_s']:.4f} | {r['samples_per_s'] / 1e6:.2f} "
             f"| {r['samples_per_cpu_s'] / 1e6:.2f} |"
         )
-    (OUT / f"{stem}.md").write_text("\n".join(lines) + "\n")
-    print(f"wrote {OUT / (stem + '.json')}")
+    harness.write_results(
+        "bench_filter_speed",
+        markdown=lines,
+        results=summary,
+        env=env,
+        argv=argv,
+        suffix=harness.results_suffix(suffix),
+        out_dir=args.out_dir,
+    )
 
 
 _PEER: dict = {}  # the vqf peers' data, inherited by the forked pool workers

@@ -16,9 +16,6 @@ holds the final arrays).
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
 import sys
 import tempfile
 import time
@@ -29,16 +26,14 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import _harness as harness  # noqa: E402
 import numpy as np  # noqa: E402
-import pyarrow  # noqa: E402
 import pyarrow.csv as pacsv  # noqa: E402
 import pyarrow.parquet as pq  # noqa: E402
 
 from jaxmocap._conventions import PLACEMENTS  # noqa: E402
 from jaxmocap._trial import Trial  # noqa: E402
 from jaxmocap.io import read_trial, write_trial  # noqa: E402
-
-RESULTS = Path(__file__).resolve().parent / "results"
 
 
 def synthetic_trial(minutes: float, rate_hz: float, decimals: int | None, seed: int = 0) -> Trial:
@@ -63,27 +58,20 @@ def best_of(fn, repeats: int) -> tuple[float, list[float]]:
     """Min wall time of ``repeats`` calls (and the min process CPU time, all threads, in
     ``CPU_S[id(fn)]``: on a shared machine it says how much work a call is, whatever the load).
     """
-    times, cpu = [], []
-    for _ in range(repeats):
-        c0, t0 = time.process_time(), time.perf_counter()
-        out = fn()
-        if isinstance(out, Trial):
-            jax.block_until_ready(out)
-        times.append(time.perf_counter() - t0)
-        cpu.append(time.process_time() - c0)
-    CPU_S[id(fn)] = min(cpu)
-    return min(times), times
+    t = harness.best_time(fn, repeats=repeats, warmup=0)
+    CPU_S[id(fn)] = t.best_cpu_s
+    return t.best_s, list(t.times)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=5)
+    harness.add_common_options(ap, repeats=5)
     ap.add_argument("--minutes", type=float, default=30.0)
     ap.add_argument("--rate", type=float, default=100.0)
     ap.add_argument("--no-loadtxt", action="store_true", help="skip the slow numpy.loadtxt peer")
     args = ap.parse_args(argv)
 
-    load_start = os.getloadavg()[0]
+    env = harness.environment(extra_modules=("pyarrow",))
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         # One-time costs (pyarrow.csv/parquet imports, thread pools): the first read of a
@@ -151,39 +139,18 @@ def main(argv=None) -> int:
                 )
 
     result = {
-        "benchmark": "bench_io",
         "trial": f"{args.minutes:g} min, {len(PLACEMENTS)} sensors (acc+gyr+mag), {args.rate:g} Hz",
         "repeats": args.repeats,
         "first_read_in_process_s": first_read_s,
         "warm_read_10_row_trial_s": warm_tiny_s,
         "rows": rows,
-        "versions": {
-            "python": sys.version.split()[0],
-            "numpy": np.__version__,
-            "pyarrow": pyarrow.__version__,
-            "jax": jax.__version__,
-        },
-        "device": {
-            "platform": platform.platform(),
-            "processor": platform.processor() or platform.machine(),
-            "cpu_count": os.cpu_count(),
-            # Shared machine: the load at the start and end says how far to trust the times.
-            "loadavg_1min_start_end": [load_start, os.getloadavg()[0]],
-            "jax_devices": [str(d) for d in jax.devices()],
-        },
-        "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "bench_io.json").write_text(json.dumps(result, indent=2) + "\n")
     md = [
         f"# bench_io — {result['trial']}, min of {args.repeats}",
         "",
-        f"{result['device']['cpu_count']} CPU cores, {result['device']['platform']}; "
-        f"pyarrow {pyarrow.__version__}, numpy {np.__version__}, jax {jax.__version__}. "
         f"One-time cost: first read of a 10-row trial in the process {first_read_s:.3f} s, "
-        f"then {warm_tiny_s * 1e3:.1f} ms. 1-min load average at start/end: "
-        f"{result['device']['loadavg_1min_start_end'][0]:.1f} / "
-        f"{result['device']['loadavg_1min_start_end'][1]:.1f} (shared machine).",
+        f"then {warm_tiny_s * 1e3:.1f} ms (the device line gives the load average at the start; "
+        "the JSON's environment the one at the end: a shared machine).",
         "",
         "| values | format | MB | write_trial s | read_trial s (CPU s) | bare pyarrow read s "
         "(CPU s) | numpy.loadtxt s | exact |",
@@ -205,7 +172,15 @@ def main(argv=None) -> int:
         "Wall times are the min over repeats; CPU s is process CPU time summed over threads "
         "(pyarrow parses on 2 threads), less sensitive to other users of a shared machine.",
     ]
-    (RESULTS / "bench_io.md").write_text("\n".join(md) + "\n")
+    harness.write_results(
+        "bench_io",
+        markdown=md,
+        results=result,
+        env=env,
+        argv=argv,
+        suffix=harness.results_suffix(args.suffix),
+        out_dir=args.out_dir,
+    )
     return 0
 
 

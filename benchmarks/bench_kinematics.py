@@ -25,17 +25,13 @@ from __future__ import annotations
 
 import argparse
 import functools
-import json
-import os
-import platform
-import sys
 import time
-from pathlib import Path
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import _harness as harness  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy  # noqa: E402
@@ -45,7 +41,6 @@ from jaxmocap._conventions import JOINT_CHILD, JOINT_PARENT, JOINTS, SEGMENTS  #
 from jaxmocap._kinematics import forward_kinematics, joint_angles  # noqa: E402
 from jaxmocap._skeleton import SKELETON_FIELDS, Skeleton, default_skeleton  # noqa: E402
 
-RESULTS = Path(__file__).resolve().parent / "results"
 POINTS = ("hip", "knee", "ankle", "toe", "heel")
 
 
@@ -78,13 +73,8 @@ cohort_fn = jax.jit(jax.vmap(_one_trial))
 
 def best_of(fn, repeats):
     """(min wall s, wall times, min process CPU s): CPU time shows the cost on a shared host."""
-    times, cpu = [], []
-    for _ in range(repeats):
-        t0, c0 = time.perf_counter(), time.process_time()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - t0)
-        cpu.append(time.process_time() - c0)
-    return min(times), times, min(cpu)
+    t = harness.best_time(fn, repeats=repeats, warmup=0)
+    return t.best_s, list(t.times), t.best_cpu_s
 
 
 # ---- peers ----------------------------------------------------------------------------------
@@ -176,11 +166,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, nargs="+", default=[64, 256])
     ap.add_argument("--samples", type=int, default=6000)
-    ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--dtypes", nargs="+", default=["float32", "float64"])
     ap.add_argument("--peer-trials", type=int, default=4, help="trials the peers process")
-    ap.add_argument("--out", type=Path, default=RESULTS)
+    harness.add_common_options(ap, repeats=5, out_dir_aliases=("--out",))
     args = ap.parse_args(argv)
+    env = harness.environment(extra_modules=("scipy", "mujoco"))
 
     dev = jax.devices()[0]
     rows = []
@@ -291,29 +281,9 @@ def main(argv=None) -> int:
         except ImportError:
             print("mujoco not installed: peer skipped", flush=True)
 
-    meta = {
-        "device": str(dev),
-        "device_kind": getattr(dev, "device_kind", dev.platform),
-        "platform": platform.platform(),
-        "cpu_count": os.cpu_count(),
-        "python": sys.version.split()[0],
-        "jax": jax.__version__,
-        "numpy": np.__version__,
-        "scipy": scipy.__version__,
-        "repeats": args.repeats,
-        "load_average_1_5_15": list(os.getloadavg()),  # others share this machine's cores
-    }
-    args.out.mkdir(parents=True, exist_ok=True)
-    suffix = "" if dev.platform == "cpu" else f"_{dev.platform}"
-    (args.out / f"bench_kinematics{suffix}.json").write_text(
-        json.dumps({"meta": meta, "jaxmocap": rows, "peers": peers}, indent=2)
-    )
     lines = [
         f"# bench_kinematics — joint angles + forward kinematics, cohort, min of {args.repeats}",
         "",
-        f"Device {meta['device_kind']} ({meta['device']}), {meta['cpu_count']} CPU cores, "
-        f"{meta['platform']}; jax {meta['jax']}, numpy {meta['numpy']}, scipy {meta['scipy']}; "
-        f"load average at the end {meta['load_average_1_5_15'][0]:.1f} (shared machine).",
         "A sample = one time step of one trial (7 segment orientations in; 18 angles and 10 "
         "points out). steady = min wall time of the repeats; CPU s = process CPU time of the "
         "best repeat (all threads; less sensitive to other users of a shared machine).",
@@ -339,8 +309,16 @@ def main(argv=None) -> int:
     for r in peers:
         diffs = ", ".join(f"{k} {v:.1e}" for k, v in r.items() if k.startswith("max_abs"))
         lines.append(f"- {r['impl']}: agreement with jaxmocap (float64): {diffs}.")
-    (args.out / f"bench_kinematics{suffix}.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    harness.write_results(
+        "bench_kinematics",
+        markdown=lines,
+        results={"repeats": args.repeats, "jaxmocap": rows, "peers": peers},
+        env=env,
+        argv=argv,
+        suffix=harness.results_suffix(args.suffix),
+        out_dir=args.out_dir,
+        echo=True,
+    )
     return 0
 
 

@@ -24,9 +24,6 @@ reported apart; every time is the minimum over repeats of a fresh parser on the 
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import platform
 import struct
 import sys
 import tempfile
@@ -34,6 +31,7 @@ import threading
 import time
 from pathlib import Path
 
+import _harness as harness
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,7 +52,6 @@ from jaxmocap.io.serial._frame import _TABLE_LIST  # noqa: E402
 from jaxmocap.io.serial._recorder import _read_chunk  # noqa: E402
 
 TARGET_FPS = 7000.0
-RESULTS = ROOT / "benchmarks" / "results"
 
 
 def naive_parse(data: bytes) -> list[tuple]:
@@ -84,12 +81,8 @@ def naive_parse(data: bytes) -> list[tuple]:
 
 
 def timeit(fn, repeats):
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return min(ts), float(np.median(ts))
+    t = harness.best_time(fn, repeats=repeats, warmup=0)
+    return t.best_s, t.median_s
 
 
 def feed_all(make, data, chunk):
@@ -112,11 +105,12 @@ def feed_frames(make, data, chunk):
     return run
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser()
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="seconds of 7 x 1 kHz data")
-    ap.add_argument("--repeats", type=int, default=5)
-    args = ap.parse_args()
+    harness.add_common_options(ap, repeats=5)
+    args = ap.parse_args(argv)
+    env = harness.environment(extra_modules=("serial", "pyarrow"))
 
     rate = 1000.0
     src = synthetic_source(rate, args.seconds, 7)
@@ -249,11 +243,7 @@ def main() -> int:
         )
         print(f"pty end-to-end: {got}/{n_frames} frames in {t_io:.3f} s = {got / t_io:,.0f} fr/s")
 
-    import pyarrow
-    import serial
-
     result = {
-        "benchmark": "bench_serial",
         "target_frames_per_s": TARGET_FPS,
         "stream": {
             "sensors": 7,
@@ -266,29 +256,12 @@ def main() -> int:
         "rows": rows,
         "compile_s": None,
         "note": "no JIT in this path: NumPy/Python only; times are min over repeats",
-        "versions": {
-            "python": sys.version.split()[0],
-            "numpy": np.__version__,
-            "pyserial": serial.__version__,
-            "pyarrow": pyarrow.__version__,
-        },
-        "device": {
-            "machine": platform.machine(),
-            "processor": platform.processor() or _cpu_model(),
-            "cpu_count": os.cpu_count(),
-            "load_avg_1min": os.getloadavg()[0],
-        },
-        "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "bench_serial.json").write_text(json.dumps(result, indent=2) + "\n")
     lines = [
         "# bench_serial: decoder throughput vs a 7-sensor unit at 1 kHz (7000 frames/s)",
         "",
         f"{n_frames} frames ({args.seconds:g} s x 7 sensors x 1 kHz, {frame_bytes} B each); "
-        f"min of {args.repeats} repeats; {result['device']['processor']}, "
-        f"{os.cpu_count()} cores (1-min load {result['device']['load_avg_1min']:.1f}); "
-        f"Python {result['versions']['python']}, NumPy {np.__version__}. No JIT in this path.",
+        f"min of {args.repeats} repeats. No JIT in this path.",
         "",
         "On a shared 2-core machine (load as given) timings move by up to about 2x between runs;",
         "what matters is the margin over 7000 frames/s. `1 ms` chunks are the worst case of a",
@@ -302,18 +275,16 @@ def main() -> int:
             f"| {r['case']} | {r['chunk']} | {r['frames_per_s']:,.0f} | "
             f"{r['x_realtime_7x1kHz']:.1f} |"
         )
-    (RESULTS / "bench_serial.md").write_text("\n".join(lines) + "\n")
+    harness.write_results(
+        "bench_serial",
+        markdown=lines,
+        results=result,
+        env=env,
+        argv=argv,
+        suffix=harness.results_suffix(args.suffix),
+        out_dir=args.out_dir,
+    )
     return 0
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown"
 
 
 if __name__ == "__main__":
