@@ -68,7 +68,7 @@ from jaxmocap.orientation import (  # noqa: E402
     segment_orientations,
     tie_headings,
 )
-from jaxmocap.sim._gait import sample_gait_params  # noqa: E402
+from jaxmocap.sim import sample_gait_params  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "results"
 RATE = 100.0

@@ -53,8 +53,7 @@ def _simulate_one(job: tuple[int, str, float, float, float]) -> str:
 
     jax.config.update("jax_enable_x64", True)
     from jaxmocap.io import write_trial
-    from jaxmocap.sim import sample_skeletons, simulate_walk
-    from jaxmocap.sim._gait import GaitParams
+    from jaxmocap.sim import GaitParams, sample_skeletons, simulate_walk
     from jaxmocap.sim._routes import straight
 
     sks, heights = sample_skeletons(1, 10_000 + i)
@@ -93,8 +92,7 @@ def ensure_walks(
     cache.mkdir(parents=True, exist_ok=True)
     missing = [i for i in range(n) if not _walk_file(cache, i).exists()]
     if missing:
-        from jaxmocap.sim import sample_skeletons
-        from jaxmocap.sim._gait import GaitParams, generate_walk
+        from jaxmocap.sim import GaitParams, generate_walk, sample_skeletons
         from jaxmocap.sim._routes import straight
 
         # route length for the duration: steady speed from two probes (as bench_sim does)

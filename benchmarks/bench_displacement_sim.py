@@ -79,6 +79,7 @@ from jaxmocap.displacement import chain_support, fk_displacement  # noqa: E402
 from jaxmocap.orientation import VqfConfig  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, _stance, process, support_contact  # noqa: E402
 from jaxmocap.sim import (  # noqa: E402
+    GaitParams,  # noqa: E402
     sample_skeletons,
     sensor_model,
     simulate_calibration,
@@ -86,7 +87,6 @@ from jaxmocap.sim import (  # noqa: E402
     simulate_walk,
     tumble_motion,
 )
-from jaxmocap.sim._gait import GaitParams  # noqa: E402
 from jaxmocap.sim._routes import circle, straight  # noqa: E402
 
 OUT = Path(__file__).parent / "results"

@@ -94,7 +94,7 @@ def main():
     OUT.mkdir(exist_ok=True)
     skeletons, heights = sim.sample_skeletons(N, seed=11)
     # the gait generator's per-subject cadence/stride/step-width sampler (not re-exported)
-    from jaxmocap.sim._gait import sample_gait_params
+    from jaxmocap.sim import sample_gait_params
 
     gaits = sample_gait_params(N, seed=11)
     rows, timings = [], {"fit_first_s": [], "fit_steady_s": [], "emcee_s_per_step": []}

@@ -34,8 +34,13 @@ jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
 
-from jaxmocap.sim import sample_skeletons, simulate_cohort, simulate_motion  # noqa: E402
-from jaxmocap.sim._gait import GaitParams, generate_walk  # noqa: E402
+from jaxmocap.sim import (  # noqa: E402  # noqa: E402
+    GaitParams,
+    generate_walk,
+    sample_skeletons,
+    simulate_cohort,
+    simulate_motion,
+)
 from jaxmocap.sim._routes import straight  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "results"

@@ -151,8 +151,7 @@ def test_pyshoe_excerpt_trajectory_and_stride_count():
 def sim_walk():
     pytest.importorskip("mujoco")
     from jaxmocap._skeleton import default_skeleton
-    from jaxmocap.sim import simulate_walk
-    from jaxmocap.sim._gait import GaitParams
+    from jaxmocap.sim import GaitParams, simulate_walk
     from jaxmocap.sim._routes import straight
 
     # the lead's pipeline case: 10 m straight, "mpu6050" preset, 50 Hz

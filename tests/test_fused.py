@@ -28,8 +28,7 @@ FEET = ("foot_l", "foot_r")
 
 
 def _walk(noise: str, seed: int):
-    from jaxmocap.sim import simulate_walk
-    from jaxmocap.sim._gait import GaitParams
+    from jaxmocap.sim import GaitParams, simulate_walk
     from jaxmocap.sim._routes import straight
 
     gp = GaitParams(seed=seed, variability=0.02, cadence_steps_min=110.0)

@@ -167,8 +167,7 @@ def sim_walk():
     pytest.importorskip("mujoco")
     from jaxmocap._conventions import PLACEMENTS
     from jaxmocap.pipeline import ProcessConfig, _stance
-    from jaxmocap.sim import simulate_walk
-    from jaxmocap.sim._gait import GaitParams
+    from jaxmocap.sim import GaitParams, simulate_walk
     from jaxmocap.sim._routes import straight
 
     sk = default_skeleton(1.70)

@@ -16,13 +16,13 @@ from jaxmocap.rotations import (  # noqa: E402
     quat_to_axis_angle,
 )
 from jaxmocap.sim import (  # noqa: E402
+    GaitParams,  # noqa: E402
     ferraris_motion,
     sensor_model,
     simulate_calibration,
     simulate_walk,
     straight,
 )
-from jaxmocap.sim._gait import GaitParams  # noqa: E402
 
 SEED = 3
 

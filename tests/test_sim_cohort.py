@@ -13,10 +13,12 @@ import jax.numpy as jnp  # noqa: E402
 
 from jaxmocap._conventions import PLACEMENTS  # noqa: E402
 from jaxmocap._skeleton import default_skeleton  # noqa: E402
-from jaxmocap.sim import (  # noqa: E402
+from jaxmocap.sim import (  # noqa: E402  # noqa: E402
+    GaitParams,
     _simulate,  # noqa: E402
     build_model,
     default_mounts,
+    generate_walk,
     model_layout,
     motion_qpos,
     sample_skeletons,
@@ -24,7 +26,6 @@ from jaxmocap.sim import (  # noqa: E402
     simulate_motion,
     simulate_walk,
 )
-from jaxmocap.sim._gait import GaitParams, generate_walk  # noqa: E402
 from jaxmocap.sim._playback import differentiate_qpos_mujoco, playback_mujoco  # noqa: E402
 from jaxmocap.sim._routes import straight  # noqa: E402
 

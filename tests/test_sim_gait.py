@@ -18,8 +18,8 @@ from hypothesis import strategies as st
 
 from jaxmocap._kinematics import forward_kinematics
 from jaxmocap._skeleton import default_skeleton
+from jaxmocap.sim import GaitParams, Motion, generate_walk
 from jaxmocap.sim import _routes as routes
-from jaxmocap.sim._gait import GaitParams, Motion, generate_walk
 
 RATE = 100.0
 SK = default_skeleton(1.75)
@@ -456,7 +456,7 @@ def test_pelvis_speed_fluctuates_like_a_pendulum(straight_walk):
 
 
 def test_sample_gait_params_cohort():
-    from jaxmocap.sim._gait import sample_gait_params
+    from jaxmocap.sim import sample_gait_params
 
     ps = sample_gait_params(4, seed=2)
     assert ps == sample_gait_params(4, seed=2)

@@ -134,8 +134,7 @@ def run(args: argparse.Namespace) -> int:
     from ..calibrate import apply_calibration, write_record
     from ..io import write_trial
     from ..pipeline import ProcessConfig, process, write_results
-    from ..sim import simulate_calibration, simulate_walk
-    from ..sim._gait import GaitParams
+    from ..sim import GaitParams, simulate_calibration, simulate_walk
     from ..sim._routes import circle, straight
 
     if args.compare:

@@ -21,10 +21,10 @@ from ._calibration import tumble_motion as tumble_motion
 from ._dividing_head import PAPER_TABLE1 as PAPER_TABLE1
 from ._dividing_head import dividing_head_motion as dividing_head_motion
 from ._dividing_head import dividing_head_trials as dividing_head_trials
-from ._gait import GaitParams as GaitParams
 from ._gait import Motion as Motion
 from ._gait import generate_walk as generate_walk
-from ._gait import sample_gait_params as sample_gait_params
+from ._gait_params import GaitParams as GaitParams
+from ._gait_params import sample_gait_params as sample_gait_params
 from ._model import DEFAULT_MAGNETIC_FIELD_UT as DEFAULT_MAGNETIC_FIELD_UT
 from ._model import ModelLayout as ModelLayout
 from ._model import Mounts as Mounts

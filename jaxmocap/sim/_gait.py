@@ -45,6 +45,9 @@ dorsiflexion late in stance (more than the ~10 deg of normative data: the rigid 
 about the toe tip, not the metatarsal heads); pelvis vertical excursion ~1.2 cm (less than
 the 2.5-5 cm measured in adults). The tests check these ranges.
 
+The footstep and pelvis plans live in :mod:`._gait_plan`, the parameters in
+:mod:`._gait_params`; this module turns the plans into feet, pelvis and legs.
+
 Generation runs in NumPy (float64) once per trial at an internal rate (``internal_rate_hz``,
 at least 1 kHz) and is decimated to ``rate_hz``. Velocities and accelerations in the returned
 :class:`Motion` (``pelvis_vel_m_s``, ``pelvis_acc_m_s2``, ``omega_world_rad_s``,
@@ -66,20 +69,24 @@ from scipy.ndimage import minimum_filter1d
 from .._conventions import PLACEMENTS
 from .._rotations import _elementary, _hamilton, _shepperd
 from .._skeleton import Skeleton, validate_skeleton
+from ._gait_params import GaitParams
+from ._gait_plan import (
+    _HEIGHT_SMOOTH_S,
+    _LEFT,
+    _RIGHT,
+    _SIDE_SIGN,
+    _Legs,
+    _pelvis_plan,
+    _Plan,
+    _plan,
+)
 from ._routes import Route
 
-__all__ = ["GaitParams", "Motion", "generate_walk", "sample_gait_params"]
+__all__ = ["Motion", "generate_walk"]
 
-_LEFT, _RIGHT = 0, 1
-_SIDE_SIGN = (1.0, -1.0)  # +y is left in segment and route-normal frames
-_HEIGHT_SMOOTH_S = 0.08  # half width of the pelvis-height smoothing (s)
 # foot pitch rates at toe off and heel strike, in units of (angle / rocker duration): the foot
 # leaves and meets the floor while rotating (no stop), with zero angular acceleration
 _TOE_RATE = 1.0
-# pelvis progression at mid double support, as a fraction of the step from the trailing foot
-_PELVIS_AT_DS = 0.72
-_PELVIS_AT_DS_FIRST = 0.62
-_PELVIS_AT_DS_LAST = 0.68
 # swing via points (at 1/4, 1/2, 3/4 of the swing time): fraction of the ankle's path covered;
 # foot pitch early and at mid swing as fractions of the toe-off angle (the foot keeps pointing
 # down after toe off, Winter 2009) and late as a fraction of the heel-strike angle; toe height
@@ -91,149 +98,7 @@ _SWING_EARLY_TOE = 0.8
 _SWING_LATE_HEEL = 1.5
 # longest allowed crouch of the pelvis below standing height, fraction of that height
 _MAX_LOWERING = 0.12
-# half width of the kernel smoothing the pelvis speed (s)
-_PROGRESSION_SMOOTH_S = 0.25
 _HEEL_RATE = 1.5
-
-
-@dataclasses.dataclass(frozen=True)
-class GaitParams:
-    """Walking parameters (plain numbers; one instance per trial).
-
-    Speed is set by two of ``cadence_steps_min``, ``stride_length_m`` and ``speed_m_s``
-    (``speed = stride_length * cadence / 120``): give the cadence and at most one of the others
-    (default: a stride of 1.5 leg lengths, about 0.8 body height, at 110 steps/min).
-
-    Attributes:
-        cadence_steps_min: steps per minute (two steps per stride); 80–140 is walking.
-        stride_length_m: stride length (one foot's heel strike to its next), metres; default
-            ``1.5 ×`` the skeleton's leg length (1.39 m for a 1.75 m default skeleton).
-        speed_m_s: walking speed, m/s; when given, the stride length is derived from it.
-        stride_scale: factor on the default (leg-length based) stride, when neither
-            ``stride_length_m`` nor ``speed_m_s`` is given (per-subject variation).
-        step_width_m: lateral distance between left and right foot centres while walking.
-        stance_fraction: fraction of the stride a foot is on the floor (0.55–0.7; ~0.6 at
-            normal speed, Perry & Burnfield 2010); double support is ``stance_fraction - 0.5``
-            of the stride on each side.
-        stand_start_s, stand_end_s: quiet standing before the first and after the last step.
-        first_foot: ``"right"`` or ``"left"`` — the foot of the first step.
-        variability: stride-to-stride coefficient of variation of step length and step time
-            (e.g. 0.02); curve-shape knobs (strike and toe-off angles, toe clearance, pelvis
-            amplitudes) vary step to step with twice this CV. 0 = perfectly periodic.
-        seed: seed of the variability (the walk is deterministic given it).
-        toe_out_rad: foot progression angle while walking (outward, both feet; 0 in standing).
-        heel_strike_rad: foot–floor angle at heel strike (toes up), radians, at the nominal
-            stride (each step scales it by its stride / the nominal stride).
-        toe_off_rad: foot–floor angle at toe off (heel up), radians, scaled likewise.
-        foot_flat_fraction: end of the heel rocker (foot flat), stride fraction after heel strike.
-        heel_rise_fraction: start of the toe rocker (heel off), stride fraction after heel strike.
-        toe_clearance_m: height of the lowest sole point above the floor at mid swing, metres.
-        pelvis_lateral_m: half amplitude of the pelvis sway toward the stance foot, metres (its
-            vertical motion is not prescribed: it follows from the legs, see the module doc).
-        pelvis_speed_fluctuation: forward speed oscillation within a step, fraction of the mean
-            (slowest in mid single support; ~0.05-0.1 in adults, Perry & Burnfield 2010).
-        pelvis_obliquity_rad, pelvis_tilt_rad, pelvis_rotation_rad: half amplitudes, radians.
-        min_knee_flexion_rad: the legs never straighten beyond this knee flexion.
-        turn_step_shortening: in bends steps shrink by ``1 / (1 + c |curvature| step)``
-            (``c`` this value; 0 keeps the straight-walk step length; people shorten and slow
-            their steps to turn, cadence is kept).
-        stance_knee_margin_m: the pelvis stays this far below the height at which the
-            stance leg would reach ``min_knee_flexion_rad`` (more margin, more stance knee
-            flexion).
-    """
-
-    cadence_steps_min: float = 110.0
-    stride_length_m: float | None = None
-    speed_m_s: float | None = None
-    stride_scale: float = 1.0
-    step_width_m: float = 0.10
-    stance_fraction: float = 0.60
-    stand_start_s: float = 2.0
-    stand_end_s: float = 2.0
-    first_foot: str = "right"
-    variability: float = 0.0
-    seed: int = 0
-    toe_out_rad: float = 0.10
-    heel_strike_rad: float = 0.35
-    toe_off_rad: float = 1.1
-    foot_flat_fraction: float = 0.10
-    heel_rise_fraction: float = 0.30
-    toe_clearance_m: float = 0.02
-    pelvis_lateral_m: float = 0.02
-    pelvis_speed_fluctuation: float = 0.08
-    pelvis_obliquity_rad: float = 0.06
-    pelvis_tilt_rad: float = 0.02
-    pelvis_rotation_rad: float = 0.07
-    min_knee_flexion_rad: float = 0.05
-    stance_knee_margin_m: float = 0.001
-    turn_step_shortening: float = 0.5
-
-    def resolved_stride_length_m(self, leg_length_m: float | None = None) -> float:
-        """Stride length in metres: ``stride_length_m``, or from ``speed_m_s`` and the cadence.
-
-        With neither given, ``1.5 * leg_length_m`` (hip joint centre to sole; ~0.8 body height,
-        the usual stride at comfortable speed), or 1.4 m without a leg length.
-        """
-        if self.stride_length_m is not None and self.speed_m_s is not None:
-            raise ValueError("GaitParams: give stride_length_m or speed_m_s, not both")
-        if self.speed_m_s is not None:
-            return float(self.speed_m_s) * 120.0 / float(self.cadence_steps_min)
-        if self.stride_length_m is not None:
-            return float(self.stride_length_m)
-        base = 1.4 if leg_length_m is None else 1.5 * float(leg_length_m)
-        return base * float(self.stride_scale)
-
-    def speed_m_s_for(self, leg_length_m: float | None = None) -> float:
-        """Nominal walking speed, m/s (stride length × cadence / 120)."""
-        return self.resolved_stride_length_m(leg_length_m) * float(self.cadence_steps_min) / 120.0
-
-    def validate(self) -> GaitParams:
-        """Raise ``ValueError`` naming the parameter for values outside walking ranges."""
-        checks = {
-            "cadence_steps_min": (40.0, 180.0),
-            "stride_scale": (0.3, 1.6),
-            "step_width_m": (0.0, 0.4),
-            "stance_fraction": (0.52, 0.75),
-            "stand_start_s": (0.0, 600.0),
-            "stand_end_s": (0.0, 600.0),
-            "variability": (0.0, 0.15),
-            "toe_out_rad": (-0.4, 0.5),
-            "heel_strike_rad": (0.0, 0.6),
-            "toe_off_rad": (0.0, 1.3),
-            "foot_flat_fraction": (0.0, 0.25),
-            "heel_rise_fraction": (0.1, 0.5),
-            "toe_clearance_m": (0.0, 0.15),
-            "pelvis_lateral_m": (0.0, 0.08),
-            "pelvis_speed_fluctuation": (0.0, 0.3),
-            "pelvis_obliquity_rad": (0.0, 0.25),
-            "pelvis_tilt_rad": (0.0, 0.2),
-            "pelvis_rotation_rad": (0.0, 0.3),
-            "min_knee_flexion_rad": (0.0, 0.5),
-            "stance_knee_margin_m": (0.0, 0.1),
-            "turn_step_shortening": (0.0, 5.0),
-        }
-        for name, (lo, hi) in checks.items():
-            v = getattr(self, name)
-            try:
-                fv = float(v)
-            except (TypeError, ValueError) as e:
-                raise ValueError(f"GaitParams.{name}: expected a number, got {v!r}") from e
-            if not math.isfinite(fv) or not lo <= fv <= hi:
-                raise ValueError(f"GaitParams.{name}={v!r} outside the walking range [{lo}, {hi}]")
-        stride = self.resolved_stride_length_m()
-        if not math.isfinite(stride) or not 0.2 <= stride <= 2.5:
-            raise ValueError(f"GaitParams: stride length {stride!r} m outside [0.2, 2.5] m")
-        if self.first_foot not in ("left", "right"):
-            raise ValueError(
-                f"GaitParams.first_foot must be 'left' or 'right', got {self.first_foot!r}"
-            )
-        if self.foot_flat_fraction >= self.heel_rise_fraction:
-            raise ValueError("GaitParams: foot_flat_fraction must be below heel_rise_fraction")
-        if self.heel_rise_fraction >= self.stance_fraction - 0.05:
-            raise ValueError("GaitParams: heel_rise_fraction must end >= 0.05 before toe off")
-        if int(self.seed) != self.seed:
-            raise ValueError(f"GaitParams.seed must be an integer, got {self.seed!r}")
-        return self
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -371,176 +236,6 @@ def _central_diff(x, h, order):
 # --------------------------------------------------------------------------------------------
 # plan
 # --------------------------------------------------------------------------------------------
-
-
-@dataclasses.dataclass
-class _Step:
-    foot: int  # 0 left, 1 right
-    a_m: float  # arc length of the foothold
-    xy: np.ndarray  # ankle ground projection (2,)
-    yaw: float
-    t_hs: float
-    t_to: float  # toe off of the *previous* foothold of this foot (start of this swing)
-    heel_strike_rad: float
-    toe_off_rad: float  # toe-off angle when this foothold is left
-    clearance_m: float
-
-
-@dataclasses.dataclass(frozen=True)
-class _Legs:
-    """The skeleton's lengths the gait generator needs, float64 NumPy, ``(2,)`` = (left,
-    right) per side (m)."""
-
-    thigh: np.ndarray
-    shank: np.ndarray
-    foot: np.ndarray
-    heel: np.ndarray
-    ankle_height: np.ndarray
-    hip_width: float
-    leg: float  # mean hip-to-ground length (thigh + shank + ankle height)
-
-
-@dataclasses.dataclass(frozen=True)
-class _Plan:
-    """The footstep plan of a walk (:func:`_plan`)."""
-
-    steps: list[_Step]  # every foothold in order (the standing start's feet excluded)
-    a: np.ndarray  # arc length of each foothold along the route (m)
-    lens: np.ndarray  # step lengths (m)
-    n: int  # the number of walking steps
-    lead: int  # the foot that steps first
-    trail: int
-    t0: float  # gait initiation (s)
-    t_step0: float  # the nominal step period (s)
-    tsteps: np.ndarray  # the period of each step (s)
-    shape: np.ndarray  # (n + 2, 4) per-step factors: heel strike, toe off, clearance, sway
-    stand_xy: dict[int, np.ndarray]  # standing start: each foot's ground point (2,)
-    stand_yaw: dict[int, float]
-    first_toe_off: dict[int, float]  # each foot's toe-off angle leaving the standing start
-
-
-@dataclasses.dataclass(frozen=True)
-class _PelvisPlan:
-    """The pelvis progression and step phase of a walk (:func:`_pelvis_plan`)."""
-
-    kt: np.ndarray  # progression knots: times (s)
-    ks: np.ndarray  # and arc lengths (m)
-    w: float  # width of the progression's smoothing kernel (s)
-    ph_spl: Any  # quintic spline of the step phase over time
-    ct: np.ndarray  # mid single-support times (s), the phase's integer knots
-    v0: float  # phase rate at the first and last knot (1/s)
-    v1: float
-
-
-def _foothold(route: Route, a: float, side: int, half_width: float, toe_out: float):
-    xy, psi = route.at(np.asarray(a))
-    n = np.array([-math.sin(psi), math.cos(psi)])
-    sgn = _SIDE_SIGN[side]
-    return xy + sgn * half_width * n, float(psi + sgn * toe_out)
-
-
-def _plan(skel: _Legs, params: GaitParams, route: Route) -> _Plan:
-    rng = np.random.default_rng(int(params.seed))
-    cv = float(params.variability)
-    D = route.length_m
-    stride0 = params.resolved_stride_length_m(skel.leg)
-    step0 = stride0 / 2.0
-    # steps are counted in "step units": a nominal step is 1 on a straight and shrinks in
-    # bends, by 1 / (1 + c |kappa| step0) (people shorten their steps to turn)
-    sg = route.s_m
-    dens = 1.0 + params.turn_step_shortening * np.abs(route.curvature_1_m) * step0
-    units = np.concatenate([[0.0], np.cumsum(0.5 * (dens[1:] + dens[:-1]) * np.diff(sg))]) / step0
-    n = max(2, int(round(units[-1])))
-    inc = np.clip(1.0 + cv * rng.standard_normal(n), 0.3, 2.0)
-    cum = np.concatenate([[0.0], np.cumsum(inc)]) * (units[-1] / inc.sum())
-    a = np.interp(cum, units, sg)
-    a[0], a[-1] = 0.0, D
-    lens = np.diff(a)
-    t_step0 = 60.0 / float(params.cadence_steps_min)
-    tsteps = t_step0 * np.clip(1.0 + cv * rng.standard_normal(n + 1), 0.7, 1.3)
-    # per-step shape factors: heel-strike angle, toe-off angle, clearance, sway amplitude
-    shape = np.clip(1.0 + 2 * cv * rng.standard_normal((n + 2, 4)), 0.5, 1.5)
-
-    sf = float(params.stance_fraction)
-    lead = _RIGHT if params.first_foot == "right" else _LEFT
-    trail = 1 - lead
-    hw_stand = skel.hip_width / 2.0
-    hw_walk = params.step_width_m / 2.0
-    # the feet and pelvis start moving 2 w after the requested standing, because the height
-    # smoothing (support 2 w) anticipates them: the pose is constant over [0, stand_start_s]
-    t0 = float(params.stand_start_s) + 2.0 * _HEIGHT_SMOOTH_S
-
-    # the foot of step k (k = 1..n lands at a[k]; k = n+1 brings the other foot to a[n])
-    feet = [lead if k % 2 == 1 else trail for k in range(n + 2)]
-    stand_xy, stand_yaw = {}, {}
-    for side in (_LEFT, _RIGHT):
-        stand_xy[side], stand_yaw[side] = _foothold(route, 0.0, side, hw_stand, 0.0)
-    steps: list[_Step] = []
-    stride_scale = []
-    t_prev_hs = None
-    t_roll = (sf - params.heel_rise_fraction) * 2 * t_step0
-    for k in range(1, n + 2):
-        ts = tsteps[k - 1]
-        t_sw = (1.0 - sf) * 2.0 * ts
-        if k == 1:
-            t_to = t0 + t_roll + 0.15 * t_step0
-        else:
-            t_to = t_prev_hs + (2.0 * sf - 1.0) * ts
-        t_hs = t_to + t_sw
-        t_prev_hs = t_hs
-        foot = feet[k]
-        if k < n:
-            xy, yaw = _foothold(route, a[k], foot, hw_walk, params.toe_out_rad)
-            prev_a = a[k - 2] if k >= 2 else 0.0
-            this_stride = a[k] - prev_a
-        elif k == n:
-            # the last full step already lands under its hip: the walk ends in quiet standing
-            xy, yaw = _foothold(route, a[k], foot, hw_stand, 0.0)
-            prev_a = a[k - 2] if k >= 2 else 0.0
-            this_stride = a[k] - prev_a
-        else:
-            xy, yaw = _foothold(route, a[n], foot, hw_stand, 0.0)
-            this_stride = a[n] - a[n - 1]
-        stride_scale.append(np.clip(this_stride / stride0, 0.3, 1.5))
-        steps.append(
-            _Step(
-                foot=foot,
-                a_m=float(a[k] if k <= n else a[n]),
-                xy=xy,
-                yaw=yaw,
-                t_hs=t_hs,
-                t_to=t_to,
-                heel_strike_rad=params.heel_strike_rad * stride_scale[-1] * shape[k, 0],
-                toe_off_rad=0.0,  # filled below: the angle at which this foothold is left
-                clearance_m=params.toe_clearance_m * shape[k, 2],
-            )
-        )
-    # toe-off angle of a foothold is set by the stride of the step that leaves it
-    for i, st in enumerate(steps):
-        nxt = next((s for s in steps[i + 1 :] if s.foot == st.foot), None)
-        if nxt is not None:
-            idx = steps.index(nxt)
-            st.toe_off_rad = params.toe_off_rad * stride_scale[idx] * shape[idx + 1, 1]
-    first_toe_off = {}
-    for side in (_LEFT, _RIGHT):
-        first = next(s for s in steps if s.foot == side)
-        idx = steps.index(first)
-        first_toe_off[side] = params.toe_off_rad * stride_scale[idx] * shape[idx + 1, 1]
-    return _Plan(
-        steps=steps,
-        a=a,
-        lens=lens,
-        n=n,
-        lead=lead,
-        trail=trail,
-        t0=t0,
-        t_step0=t_step0,
-        tsteps=tsteps,
-        shape=shape,
-        stand_xy=stand_xy,
-        stand_yaw=stand_yaw,
-        first_toe_off=first_toe_off,
-    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -693,40 +388,6 @@ def _foot_track(t: np.ndarray, side: int, plan: _Plan, skel: _Legs, params: Gait
 # --------------------------------------------------------------------------------------------
 # pelvis and legs
 # --------------------------------------------------------------------------------------------
-
-
-def _pelvis_plan(plan: _Plan, params: GaitParams, t_end_walk: float) -> _PelvisPlan:
-    steps = plan.steps
-    n = plan.n
-    a = plan.a
-    t0 = plan.t0
-    # progression knots: the pelvis a fraction _PELVIS_AT_DS of the step ahead of the trailing
-    # foot in the middle of each double support, at rest at both ends. The speed is constant
-    # between knots and then smoothed by a C2 kernel: the progression is monotone, C3, and
-    # reaches the route end exactly (the kernel keeps the integral).
-    kt, ks = [], []
-    for k in range(1, n + 1):
-        st = steps[k - 1]
-        nxt = steps[k]
-        kt.append(0.5 * (st.t_hs + nxt.t_to))
-        # the first and last steps are slower (the walker accelerates / brakes): the pelvis
-        # is further behind at their heel strike, as in gait initiation and termination
-        frac = _PELVIS_AT_DS_FIRST if k == 1 else _PELVIS_AT_DS_LAST if k == n else _PELVIS_AT_DS
-        ks.append(a[k - 1] + frac * (a[k] - a[k - 1]))
-    w = min(_PROGRESSION_SMOOTH_S, 0.45 * (kt[0] - t0), 0.45 * (t_end_walk - kt[-1]))
-    kt = np.asarray([t0 + w, *kt, t_end_walk - w])
-    ks = np.asarray([0.0, *ks, a[n]])
-    # step phase: integer k in the middle of single support on the foot of step k (k=0: trail)
-    ct = []
-    for k in range(0, n + 1):
-        st = steps[k]  # the swing of step k+1 happens over [st.t_to, st.t_hs]
-        ct.append(0.5 * (st.t_to + st.t_hs))
-    ct = np.asarray(ct)
-    kk = np.arange(ct.size, dtype=float)
-    v0 = 1.0 / (ct[1] - ct[0])
-    v1 = 1.0 / (ct[-1] - ct[-2])
-    ph_spl = make_interp_spline(ct, kk, k=5, bc_type=([(1, v0), (2, 0.0)], [(1, v1), (2, 0.0)]))
-    return _PelvisPlan(kt=kt, ks=ks, w=w, ph_spl=ph_spl, ct=ct, v0=v0, v1=v1)
 
 
 def _progression(t, pp, length_m, fs):
@@ -1069,57 +730,3 @@ def generate_walk(
         stance_fraction=np.asarray(sfr),
         meta=meta,
     )
-
-
-def sample_gait_params(
-    n_subjects: int,
-    seed: int = 0,
-    base: GaitParams | None = None,
-    *,
-    cadence_sd_steps_min: float = 8.0,
-    stride_scale_sd: float = 0.07,
-    step_width_sd_m: float = 0.02,
-    toe_out_sd_rad: float = 0.05,
-    shape_sd: float = 0.1,
-    variability: float = 0.02,
-) -> list[GaitParams]:
-    """Per-subject gait parameters: ``base`` with subject-to-subject spreads (a cohort).
-
-    Each subject gets cadence ``~ N(base, cadence_sd)``, stride ``stride_scale ~ N(1, sd)`` of
-    the leg-length default (unless ``base`` fixes a stride length or speed, which is kept),
-    step width and toe-out ``~ N(base, sd)``, heel-strike and toe-off angles and toe clearance
-    scaled by ``1 + shape_sd N(0, 1)``, its own seed for stride-to-stride variation of
-    coefficient ``variability``. Values are clipped into the ranges :meth:`GaitParams.validate`
-    accepts. The spreads are assumptions of the order seen in healthy adults (cadence SD ~8
-    steps/min, stride ~7 %), not fitted to a dataset.
-
-    Returns:
-        ``n_subjects`` validated :class:`GaitParams`; deterministic given ``seed``.
-    """
-    if int(n_subjects) != n_subjects or n_subjects < 1:
-        raise ValueError(
-            f"sample_gait_params: n_subjects must be a positive integer, got {n_subjects!r}"
-        )
-    base = GaitParams() if base is None else base
-    base.validate()
-    rng = np.random.default_rng([int(seed), 0x6A17])
-    out = []
-    for i in range(int(n_subjects)):
-        z = rng.standard_normal(7)
-        shape = np.clip(1.0 + shape_sd * z[4:7], 0.6, 1.4)
-        p = dataclasses.replace(
-            base,
-            cadence_steps_min=float(
-                np.clip(base.cadence_steps_min + cadence_sd_steps_min * z[0], 80, 140)
-            ),
-            stride_scale=float(np.clip(base.stride_scale * (1 + stride_scale_sd * z[1]), 0.7, 1.3)),
-            step_width_m=float(np.clip(base.step_width_m + step_width_sd_m * z[2], 0.02, 0.25)),
-            toe_out_rad=float(np.clip(base.toe_out_rad + toe_out_sd_rad * z[3], -0.2, 0.4)),
-            heel_strike_rad=float(np.clip(base.heel_strike_rad * shape[0], 0.05, 0.6)),
-            toe_off_rad=float(np.clip(base.toe_off_rad * shape[1], 0.3, 1.3)),
-            toe_clearance_m=float(np.clip(base.toe_clearance_m * shape[2], 0.005, 0.15)),
-            variability=float(variability),
-            seed=int(seed) * 100_003 + i,
-        )
-        out.append(p.validate())
-    return out
