@@ -53,8 +53,7 @@ def _simulate_one(job: tuple[int, str, float, float, float]) -> str:
 
     jax.config.update("jax_enable_x64", True)
     from jaxmocap.io import write_trial
-    from jaxmocap.sim import GaitParams, sample_skeletons, simulate_walk
-    from jaxmocap.sim._routes import straight
+    from jaxmocap.sim import GaitParams, sample_skeletons, simulate_walk, straight
 
     sks, heights = sample_skeletons(1, 10_000 + i)
     subject = {"id": f"sim-{i:04d}", "height_m": float(np.asarray(heights)[0])}
@@ -92,8 +91,7 @@ def ensure_walks(
     cache.mkdir(parents=True, exist_ok=True)
     missing = [i for i in range(n) if not _walk_file(cache, i).exists()]
     if missing:
-        from jaxmocap.sim import GaitParams, generate_walk, sample_skeletons
-        from jaxmocap.sim._routes import straight
+        from jaxmocap.sim import GaitParams, generate_walk, sample_skeletons, straight
 
         # route length for the duration: steady speed from two probes (as bench_sim does)
         sk0 = sample_skeletons(1, 0)[0][0]

@@ -78,16 +78,17 @@ from jaxmocap._trial import Trial  # noqa: E402
 from jaxmocap.displacement import chain_support, fk_displacement  # noqa: E402
 from jaxmocap.orientation import VqfConfig  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, _stance, process, support_contact  # noqa: E402
-from jaxmocap.sim import (  # noqa: E402
-    GaitParams,  # noqa: E402
+from jaxmocap.sim import (  # noqa: E402  # noqa: E402
+    GaitParams,
+    circle,
     sample_skeletons,
     sensor_model,
     simulate_calibration,
     simulate_motion,
     simulate_walk,
+    straight,
     tumble_motion,
 )
-from jaxmocap.sim._routes import circle, straight  # noqa: E402
 
 OUT = Path(__file__).parent / "results"
 PAPER = {

@@ -84,8 +84,13 @@ def sim_trials(n: int, length_m: float, seed0: int = 0, *, show_progress: bool =
     if n <= 0:
         return {}
     from jaxmocap.calibrate import apply_calibration
-    from jaxmocap.sim import GaitParams, sample_skeletons, simulate_calibration, simulate_walk
-    from jaxmocap.sim._routes import straight
+    from jaxmocap.sim import (
+        GaitParams,
+        sample_skeletons,
+        simulate_calibration,
+        simulate_walk,
+        straight,
+    )
 
     sks, heights = sample_skeletons(n, seed=seed0)
     out = {}

@@ -34,14 +34,14 @@ jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
 
-from jaxmocap.sim import (  # noqa: E402  # noqa: E402
+from jaxmocap.sim import (  # noqa: E402
     GaitParams,
     generate_walk,
     sample_skeletons,
     simulate_cohort,
     simulate_motion,
+    straight,
 )
-from jaxmocap.sim._routes import straight  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "results"
 

@@ -70,8 +70,7 @@ def test_set_changes_what_process_computes(tmp_path, capsys):
     from jaxmocap._skeleton import default_skeleton
     from jaxmocap.cli import main
     from jaxmocap.io import write_trial
-    from jaxmocap.sim import GaitParams, simulate_walk
-    from jaxmocap.sim._routes import straight
+    from jaxmocap.sim import GaitParams, simulate_walk, straight
 
     walk = simulate_walk(default_skeleton(1.75), GaitParams(), straight(5.0), "mpu6050", 50.0, 3)
     path = write_trial(walk, tmp_path / "walk.parquet")

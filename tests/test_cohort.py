@@ -33,8 +33,7 @@ RESULT_ARRAYS = (
 @pytest.fixture(scope="module")
 def walk():
     """A short simulated seven-sensor walk (50 Hz, ~6 s)."""
-    from jaxmocap.sim import GaitParams, simulate_walk
-    from jaxmocap.sim._routes import straight
+    from jaxmocap.sim import GaitParams, simulate_walk, straight
 
     return simulate_walk(default_skeleton(1.75), GaitParams(), straight(5.0), "mpu6050", 50.0, 3)
 

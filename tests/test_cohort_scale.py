@@ -23,8 +23,7 @@ def walk():
     """A short simulated seven-sensor walk (50 Hz, ~9 s) without a nominal mounting in its
     sidecar, so that the default alignment takes the body's forward from the walking direction
     (``orientation._segment_alignment.walking_heading``)."""
-    from jaxmocap.sim import GaitParams, simulate_walk
-    from jaxmocap.sim._routes import straight
+    from jaxmocap.sim import GaitParams, simulate_walk, straight
 
     w = simulate_walk(default_skeleton(1.75), GaitParams(), straight(5.0), "mpu6050", 50.0, 3)
     drop = ("sensor_to_segment", "sensor_to_segment_nominal")

@@ -151,8 +151,7 @@ def test_pyshoe_excerpt_trajectory_and_stride_count():
 def sim_walk():
     pytest.importorskip("mujoco")
     from jaxmocap._skeleton import default_skeleton
-    from jaxmocap.sim import GaitParams, simulate_walk
-    from jaxmocap.sim._routes import straight
+    from jaxmocap.sim import GaitParams, simulate_walk, straight
 
     # the lead's pipeline case: 10 m straight, "mpu6050" preset, 50 Hz
     return simulate_walk(default_skeleton(1.75), GaitParams(), straight(10.0), "mpu6050", 50.0, 3)

@@ -28,8 +28,7 @@ FEET = ("foot_l", "foot_r")
 
 
 def _walk(noise: str, seed: int):
-    from jaxmocap.sim import GaitParams, simulate_walk
-    from jaxmocap.sim._routes import straight
+    from jaxmocap.sim import GaitParams, simulate_walk, straight
 
     gp = GaitParams(seed=seed, variability=0.02, cadence_steps_min=110.0)
     return simulate_walk(default_skeleton(1.75), gp, straight(12.0), noise, 100.0, seed)

@@ -18,8 +18,7 @@ from jaxmocap.pipeline import ProcessConfig, process, result_columns, write_resu
 
 @pytest.fixture(scope="module")
 def walk():
-    from jaxmocap.sim import GaitParams, simulate_walk
-    from jaxmocap.sim._routes import straight
+    from jaxmocap.sim import GaitParams, simulate_walk, straight
 
     return simulate_walk(default_skeleton(1.75), GaitParams(), straight(10.0), "mpu6050", 50.0, 3)
 

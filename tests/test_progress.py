@@ -59,8 +59,7 @@ def test_simulate_output_clean_and_same_walk_as_simulate_walk(tmp_path, capsys):
     from jaxmocap._skeleton import default_skeleton
     from jaxmocap.cli import main
     from jaxmocap.io import read_trial
-    from jaxmocap.sim import simulate_walk
-    from jaxmocap.sim._routes import straight
+    from jaxmocap.sim import simulate_walk, straight
 
     base = "simulate --length-m 2 --height-m 1.6 --noise ideal --rate-hz 50 --seed 1".split()
     for extra in ([], ["--no-progress"]):

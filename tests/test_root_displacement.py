@@ -167,8 +167,7 @@ def sim_walk():
     pytest.importorskip("mujoco")
     from jaxmocap._conventions import PLACEMENTS
     from jaxmocap.pipeline import ProcessConfig, _stance
-    from jaxmocap.sim import GaitParams, simulate_walk
-    from jaxmocap.sim._routes import straight
+    from jaxmocap.sim import GaitParams, simulate_walk, straight
 
     sk = default_skeleton(1.70)
     gp = GaitParams(seed=4, variability=0.02, cadence_steps_min=112.0)

@@ -13,9 +13,9 @@ import jax.numpy as jnp  # noqa: E402
 
 from jaxmocap._conventions import PLACEMENTS  # noqa: E402
 from jaxmocap._skeleton import default_skeleton  # noqa: E402
-from jaxmocap.sim import (  # noqa: E402  # noqa: E402
+from jaxmocap.sim import (  # noqa: E402
     GaitParams,
-    _simulate,  # noqa: E402
+    _simulate,
     build_model,
     default_mounts,
     generate_walk,
@@ -25,9 +25,9 @@ from jaxmocap.sim import (  # noqa: E402  # noqa: E402
     simulate_cohort,
     simulate_motion,
     simulate_walk,
+    straight,
 )
 from jaxmocap.sim._playback import differentiate_qpos_mujoco, playback_mujoco  # noqa: E402
-from jaxmocap.sim._routes import straight  # noqa: E402
 
 SK = default_skeleton(1.75)
 SHORT = GaitParams(stand_start_s=0.5, stand_end_s=0.5)
