@@ -57,8 +57,10 @@ __all__ = [
     "device_line",
     "environment",
     "require_data",
+    "read_results",
     "require_module",
     "results_suffix",
+    "write_markdown",
     "write_results",
 ]
 
@@ -307,20 +309,40 @@ def write_results(
         "environment": env,
         "results": results,
     }
-    body = lines[1:]
-    while body and not body[0].strip():
-        body = body[1:]
-    md = "\n".join([lines[0], "", device_line(env), "", *body]).rstrip("\n") + "\n"
     out = Path(RESULTS if out_dir is None else out_dir)
     base = stem or f"{name}{suffix}"
     js, mdp = out / f"{base}.json", out / f"{base}.md"
-    text = json.dumps(envelope, indent=1, default=_jsonable) + "\n"
+    text = json.dumps(envelope, indent=1, default=_jsonable, ensure_ascii=False) + "\n"
     _atomic_write(js, text)
-    _atomic_write(mdp, md)
+    write_markdown(mdp, lines, env)
     if echo:
-        print(md)
+        print(mdp.read_text(encoding="utf-8"))
     print(f"wrote {js} and {mdp.name}", flush=True)
     return js, mdp
+
+
+def read_results(path: Path | str) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    """``(results, environment)`` of a results JSON: the envelope's parts, or for a file
+    written before the envelope the whole file and ``None``."""
+    doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    if isinstance(doc, dict) and {"benchmark", "environment", "results"} <= doc.keys():
+        return doc["results"], doc["environment"]
+    return doc, None
+
+
+def write_markdown(path: Path | str, markdown: str | Sequence[str], env: dict | None) -> Path:
+    """Rewrite only a results file's markdown (e.g. ``--markdown-only`` from its JSON):
+    the title, :func:`device_line` of ``env`` where there is one, the rest; atomically."""
+    lines = markdown.splitlines() if isinstance(markdown, str) else list(markdown)
+    if not lines or not lines[0].startswith("# "):
+        raise ValueError(f"write_markdown({path}): the markdown must start with a '# ' title")
+    body = lines[1:]
+    while body and not body[0].strip():
+        body = body[1:]
+    head = [lines[0], ""] + ([device_line(env), ""] if env else [])
+    path = Path(path)
+    _atomic_write(path, "\n".join([*head, *body]).rstrip("\n") + "\n")
+    return path
 
 
 def require_data(path: Path | str, what: str) -> Path:

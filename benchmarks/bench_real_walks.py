@@ -32,12 +32,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
-import platform
 import sys
 import time
 from pathlib import Path
 
+import _harness as harness
 import jax
 import numpy as np
 
@@ -46,11 +45,11 @@ jax.config.update("jax_enable_x64", True)
 from jaxmocap import Trial  # noqa: E402
 from jaxmocap._conventions import JOINTS  # noqa: E402
 from jaxmocap._evaluate import angle_errors, path_errors_rigid  # noqa: E402
-from jaxmocap._progress import add_progress_option, progress  # noqa: E402
+from jaxmocap._progress import progress  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, process  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
-DATA = HERE.parent.parent / "shared" / "data"
+DATA = harness.DATA
 METHODS = ("fk", "fused", "zupt")
 
 # candidate choices, one decision each (the others at the new defaults)
@@ -75,6 +74,7 @@ def kiel_trials():
 
     root = DATA / "kiel-keepcontrol"
     if not root.exists():
+        print(f"bench_real_walks: {root} not found: simulated walks only", file=sys.stderr)
         return {}
     return {f"{s}_{p}": kiel.read_trial(root, s, p) for s, p in kiel.list_trials(root)}
 
@@ -261,18 +261,29 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sim-walks", type=int, default=3)
     ap.add_argument("--sim-length-m", type=float, default=40.0)
-    ap.add_argument("--out", type=Path, default=HERE / "results" / "bench_real_walks")
+    ap.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="old spelling: the results files' path without extension (instead of "
+        "--out-dir and --suffix)",
+    )
     ap.add_argument(
         "--markdown-only",
         action="store_true",
         help="rewrite the .md from the committed .json (no processing)",
     )
-    add_progress_option(ap)
+    harness.add_common_options(ap, progress=True)
     args = ap.parse_args(argv)
+    if args.out is not None:
+        out_dir, stem = args.out.parent, args.out.name
+    else:
+        out_dir, stem = args.out_dir, "bench_real_walks" + harness.results_suffix(args.suffix)
     if args.markdown_only:
-        res = json.loads(args.out.with_suffix(".json").read_text())
-        args.out.with_suffix(".md").write_text(markdown(res))
+        res, env = harness.read_results(out_dir / f"{stem}.json")
+        harness.write_markdown(out_dir / f"{stem}.md", markdown(res), env)
         return 0
+    env = harness.environment()
     t_start = time.perf_counter()
     show = not args.no_progress
     sims = sim_trials(args.sim_walks, args.sim_length_m, show_progress=show)
@@ -304,18 +315,20 @@ def main(argv=None) -> int:
     bar.close()
     decisions["displacement"] = {"choice": displacement_choice(default_rows)}
     result = {
-        "benchmark": "bench_real_walks",
-        "python": platform.python_version(),
-        "jax": jax.__version__,
-        "device": str(jax.devices()[0]),
         "wall_s": time.perf_counter() - t_start,
         "defaults": default_rows,
         "decisions": decisions,
     }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.with_suffix(".json").write_text(json.dumps(result, indent=1, default=float))
-    args.out.with_suffix(".md").write_text(markdown(result))
-    print(markdown(result))
+    harness.write_results(
+        "bench_real_walks",
+        markdown=markdown(result),
+        results=result,
+        env=env,
+        argv=argv,
+        stem=stem,
+        out_dir=out_dir,
+        echo=True,
+    )
     return 0
 
 
@@ -327,8 +340,7 @@ def markdown(res: dict) -> str:
     lines = [
         "# bench_real_walks: the seven-sensor chain on real walks, defaults across datasets",
         "",
-        f"`python benchmarks/bench_real_walks.py` · jax {res['jax']} · {res['device']} · "
-        f"{res['wall_s']:.0f} s",
+        f"`python benchmarks/bench_real_walks.py` · {res['wall_s']:.0f} s",
         "",
         "## The defaults, per trial",
         "",

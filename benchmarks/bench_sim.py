@@ -21,17 +21,15 @@ mujoco-mjx; nothing else changes). Writes ``benchmarks/results/bench_sim.{json,m
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import platform
 import sys
 import time
-from pathlib import Path
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import _harness as harness  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxmocap.sim import (  # noqa: E402
@@ -43,17 +41,9 @@ from jaxmocap.sim import (  # noqa: E402
     straight,
 )
 
-OUT = Path(__file__).resolve().parent / "results"
-
-
-def _device_name() -> str:
-    """The default JAX device with its model, e.g. ``cuda:0 (NVIDIA H100 80GB HBM3)``."""
-    d = jax.devices()[0]
-    return f"{d} ({getattr(d, 'device_kind', d.platform)})"
-
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser()
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--subjects", type=int, default=100, help="cohort size to report")
     ap.add_argument("--measure", type=int, default=2, help="subjects actually simulated")
     ap.add_argument("--minutes", type=float, default=5.0)
@@ -62,14 +52,15 @@ def main(argv=None) -> int:
     ap.add_argument("--batch", type=int, default=2, help="MJX subjects per vmapped call")
     ap.add_argument("--preset", default="mpu6050")
     ap.add_argument("--skip-mujoco", action="store_true")
-    ap.add_argument("--tag", default="", help="suffix of the results files (e.g. _h100)")
     ap.add_argument(
         "--workers",
         type=int,
         default=os.cpu_count() or 1,
         help="processes for the parallel gait-generation timing (simulate_cohort(workers=))",
     )
+    harness.add_common_options(ap, suffix_aliases=("--tag",))
     args = ap.parse_args(argv)
+    env = harness.environment(extra_modules=("mujoco",))
     fs = args.rate_hz * args.oversample
     params = GaitParams()
     # route length for the requested duration: steady speed from two probes (start and stop
@@ -138,13 +129,12 @@ def main(argv=None) -> int:
         first = time.perf_counter() - t0
         steady = []  # per subject: min of 2 repeats (the machine may be shared)
         for i, (sk, mo) in enumerate(zip(sks, motions)):
-            reps_i = []
-            for _ in range(2):
-                t0 = time.perf_counter()
+
+            def play(sk=sk, mo=mo, i=i):
                 tr = simulate_motion(sk, mo, args.preset, args.rate_hz, i)
-                np.asarray(tr.sensors["foot_l"].acc)
-                reps_i.append(time.perf_counter() - t0)
-            steady.append(min(reps_i))
+                return np.asarray(tr.sensors["foot_l"].acc)
+
+            steady.append(harness.best_time(play, repeats=2, warmup=0).best_s)
         per = float(np.mean(steady))
         res["mujoco"] = {
             "first_call_s": first,
@@ -174,14 +164,8 @@ def main(argv=None) -> int:
         np.asarray(out[-1].sensors["foot_l"].acc)
         return out
 
-    t0 = time.perf_counter()
-    cohort()
-    first = time.perf_counter() - t0
-    reps = []
-    for _ in range(2):
-        t0 = time.perf_counter()
-        cohort()
-        reps.append(time.perf_counter() - t0)
+    timing = harness.best_time(cohort, repeats=2, warmup=1)
+    first, reps = timing.first_s, timing.times
     per = min(reps) / args.measure
     res["mjx"] = {
         "first_call_s": first,
@@ -208,7 +192,7 @@ def main(argv=None) -> int:
         f"# Simulating {n} walks of {args.minutes:g} min ({args.rate_hz:g} Hz output, "
         f"{fs:g} Hz internal, '{args.preset}' sensors)",
         "",
-        f"Device: {_device_name()} (host with {os.cpu_count()} CPU cores); {note}. Compile time "
+        f"{note.capitalize()}. Compile time "
         "is not included in the totals. Steady times are minima of two repeats; on a shared "
         "host they still vary.",
         "",
@@ -233,33 +217,22 @@ def main(argv=None) -> int:
         f"| MJX playback + sensors (batch {args.batch}) | {per * n:.0f} | {per:.2f} | "
         f"{r['first_call_s']:.1f} |"
     )
-    text = "\n".join(md)
-    print(text)
-    import mujoco
-
-    OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / f"bench_sim{args.tag}.md").write_text(text + "\n")
-    (OUT / f"bench_sim{args.tag}.json").write_text(
-        json.dumps(
-            {
-                "args": vars(args),
-                "route_length_m": length,
-                "walk_duration_s": float(motions[0].time_s[-1]),
-                "results": res,
-                "totals_s": dict(rows),
-                "extrapolated": ext,
-                "versions": {
-                    "python": sys.version.split()[0],
-                    "jax": jax.__version__,
-                    "numpy": np.__version__,
-                    "mujoco": mujoco.__version__,
-                    "platform": platform.platform(),
-                },
-                "device": _device_name(),
-                "host_cpu_count": os.cpu_count(),
-            },
-            indent=2,
-        )
+    harness.write_results(
+        "bench_sim",
+        markdown=md,
+        results={
+            "args": vars(args),
+            "route_length_m": length,
+            "walk_duration_s": float(motions[0].time_s[-1]),
+            "results": res,
+            "totals_s": dict(rows),
+            "extrapolated": ext,
+        },
+        env=env,
+        argv=argv,
+        suffix=harness.results_suffix(args.suffix),
+        out_dir=args.out_dir,
+        echo=True,
     )
     return 0
 

@@ -167,3 +167,22 @@ def test_missing_data_and_peers_fail_with_a_clear_message(tmp_path):
     assert h.require_data(tmp_path, "x") == tmp_path
     with pytest.raises(SystemExit, match="needs the optional package 'surely_not_a_pkg'"):
         h.require_module("surely_not_a_pkg", "the peer row")
+
+
+def test_markdown_only_reads_the_envelope_and_older_files(tmp_path):
+    env = h.environment()
+    js, _ = h.write_results(
+        "bench_m", markdown="# m\n\nold", results={"n": 3}, env=env, argv=[], out_dir=tmp_path
+    )
+    res, e = h.read_results(js)
+    assert res == {"n": 3} and e["device"] == env["device"]
+    md = h.write_markdown(tmp_path / "bench_m.md", ["# m", "", f"n = {res['n']}"], e)
+    assert md.read_text().splitlines() == ["# m", "", h.device_line(e), "", "n = 3"]
+    # a file from before the envelope: all of it is the results, no device line to add
+    (tmp_path / "old.json").write_text(json.dumps({"meta": {"device": "cpu:0"}, "rows": []}))
+    res, e = h.read_results(tmp_path / "old.json")
+    assert e is None and res["meta"] == {"device": "cpu:0"}
+    h.write_markdown(tmp_path / "old.md", "# old\nrows: 0", e)
+    assert (tmp_path / "old.md").read_text() == "# old\n\nrows: 0\n"
+    with pytest.raises(ValueError, match="title"):
+        h.write_markdown(tmp_path / "x.md", "no title", None)
