@@ -13,14 +13,18 @@ from scipy.spatial.transform import Rotation
 
 from jaxmocap import orientation as ori
 from jaxmocap._conventions import PLACEMENTS
-from jaxmocap.orientation import _alignment as A
-from jaxmocap.orientation._alignment import (
+from jaxmocap.orientation import _alignment as A  # the assembly's private steps, tested alone
+from jaxmocap.orientation import (
     align_segments,
     detect_still,
     heading_of,
     segment_orientations,
     tie_headings,
 )
+from jaxmocap.orientation._common import quat_rotate_fast
+from jaxmocap.orientation._joint_axes import _centre_fit, _hinge_fit
+from jaxmocap.orientation._walking_direction import _stride_frequency
+from jaxmocap.rotations import quat_mul
 
 sim = pytest.importorskip("jaxmocap.sim")
 
@@ -50,7 +54,7 @@ def _smooth_noise(rng, t, n, scale):
     return scale * out
 
 
-_hinge_fit = jax.jit(A._hinge_fit)  # one compile for the tests below (same shapes)
+_hinge_fit = jax.jit(_hinge_fit)  # one compile for the tests below (same shapes)
 
 
 def _hinge_data(seed=0, t_n=600):
@@ -116,7 +120,7 @@ def test_centre_fit_recovers_a_shared_point():
         gam = np.cross(dw, o) + np.cross(w, np.cross(w, o))
         out.append((r.inv().apply(a_joint_w) - gam, w, dw))
     (a1, w1, dw1), (a2, w2, dw2) = out
-    e1, e2, ok = jax.jit(A._centre_fit)(a1, w1, dw1, a2, w2, dw2, np.ones(t.size) / t.size, 100.0)
+    e1, e2, ok = jax.jit(_centre_fit)(a1, w1, dw1, a2, w2, dw2, np.ones(t.size) / t.size, 100.0)
     assert bool(ok)
     np.testing.assert_allclose(np.asarray(e1), o1, atol=1e-6)
     np.testing.assert_allclose(np.asarray(e2), o2, atol=1e-6)
@@ -133,9 +137,9 @@ def test_stride_frequency_is_the_anti_phase_of_the_legs():
     )
     rates = np.stack([np.zeros_like(left), left, right], 1)
     w = np.ones(t.size)
-    got = float(A._stride_frequency(rates, w, ((1, 2),)))
+    got = float(_stride_frequency(rates, w, ((1, 2),)))
     assert abs(got - f) < 0.05 * f, got
-    power_only = float(A._stride_frequency(rates, w, ()))
+    power_only = float(_stride_frequency(rates, w, ()))
     assert abs(power_only - 2 * f) < 0.05 * f  # what a power peak would have picked
 
 
@@ -264,7 +268,7 @@ def test_invariant_to_each_sensors_world_heading(walk):
     rng = np.random.default_rng(2)
     yaw = rng.uniform(-np.pi, np.pi, 7)
     qz = _q(Rotation.from_rotvec(np.outer(yaw, [0, 0, 1])))
-    q_rot = np.asarray(A.quat_mul(np.broadcast_to(qz, walk["q6"].shape), walk["q6"]))
+    q_rot = np.asarray(quat_mul(np.broadcast_to(qz, walk["q6"].shape), walk["q6"]))
     kw = dict(rate_hz=RATE)
     a = _align(walk, walk["q6"], **kw)
     b = _align(walk, q_rot, **kw)
@@ -309,10 +313,10 @@ def test_derivative_through_the_fits_matches_finite_differences(walk):
         half = 0.5 * theta
         mq = jnp.concatenate([jnp.cos(half)[None], jnp.sin(half) * jnp.asarray(axis)])
         mq_inv = jnp.broadcast_to(mq * jnp.asarray([1.0, -1, -1, -1]), (t, 4))
-        rot_inv = lambda v: A.quat_rotate_fast(mq_inv, v)  # noqa: E731
+        rot_inv = lambda v: quat_rotate_fast(mq_inv, v)  # noqa: E731
         acc = acc0.at[:, i].set(rot_inv(acc0[:, i]))
         gyr = gyr0.at[:, i].set(rot_inv(gyr0[:, i]))
-        q = q0.at[:, i].set(A.quat_mul(q0[:, i], jnp.broadcast_to(mq, (t, 4))))
+        q = q0.at[:, i].set(quat_mul(q0[:, i], jnp.broadcast_to(mq, (t, 4))))
         q_ss = A._align(
             q,
             acc,
@@ -343,7 +347,7 @@ def test_derivative_through_the_fits_matches_finite_differences(walk):
     np.testing.assert_allclose(tangent, fd, atol=2e-5)
     # analytic: q(θ) = Mᵀ(θ) ⊗ q(0) turns at unit rate about -axis (in the sensor frame)
     q_conj = np.asarray(f(jnp.asarray(th))) * np.array([1.0, -1, -1, -1])
-    omega = 2 * (A.quat_mul(jnp.asarray(tangent), jnp.asarray(q_conj)))[1:]
+    omega = 2 * (quat_mul(jnp.asarray(tangent), jnp.asarray(q_conj)))[1:]
     np.testing.assert_allclose(np.asarray(omega), -axis, atol=1e-4)
 
 

@@ -100,7 +100,7 @@ def test_cohort_compiles_once_per_bucket(walk, tmp_path):
 @pytest.mark.parametrize(("n", "t"), [(7, 7), (333, 448), (1001, 1280)])
 def test_chirp_dft_is_the_fft_of_the_valid_samples(n, t):
     """The alignment's DFT of a traced length: the trial's own n-point spectrum, zero beyond."""
-    from jaxmocap.orientation._alignment import _chirp_dft
+    from jaxmocap.orientation._walking_direction import _chirp_dft
 
     x = np.random.default_rng(n).normal(size=(t, 3))
     got = np.asarray(_chirp_dft(x, n))

@@ -16,13 +16,12 @@ Filters:
 
 from ._alignment import AlignmentOut as AlignmentOut
 from ._alignment import align_segments as align_segments
-from ._alignment import detect_still as detect_still
-from ._alignment import heading_of as heading_of
 from ._alignment import segment_orientations as segment_orientations
-from ._alignment import tie_headings as tie_headings
 from ._common import FilterOut as FilterOut
 from ._common import ImuSample as ImuSample
 from ._common import quat_from_acc_mag as quat_from_acc_mag
+from ._heading_ties import heading_of as heading_of
+from ._heading_ties import tie_headings as tie_headings
 from ._madgwick import MadgwickConfig as MadgwickConfig
 from ._madgwick import MadgwickState as MadgwickState
 from ._madgwick import madgwick_init as madgwick_init
@@ -42,6 +41,7 @@ from ._smoother import BlockBandedNormal as BlockBandedNormal
 from ._smoother import SmootherConfig as SmootherConfig
 from ._smoother import SmootherOut as SmootherOut
 from ._smoother import smooth as smooth
+from ._standing import detect_still as detect_still
 from ._vqf import VqfConfig as VqfConfig
 from ._vqf import VqfState as VqfState
 from ._vqf import vqf_init as vqf_init

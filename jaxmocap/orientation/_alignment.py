@@ -35,6 +35,10 @@ Method (every step orientation-free or drift-free, so 6-axis filters serve as we
 to the pelvis heading through the chain: the heading of a segment relative to the pelvis varies
 within a gait cycle but its mean over cycles stays constant while walking, so its slow change
 (a moving average over ``window_s``) is gyroscope drift or magnetic disturbance and is removed.
+
+The steps live beside this module, one each: standing (:mod:`._standing`), hinge axes and joint
+centres (:mod:`._joint_axes`), the walking direction (:mod:`._walking_direction`) and the
+heading ties (:mod:`._heading_ties`); this module assembles them.
 """
 
 from __future__ import annotations
@@ -45,22 +49,16 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optimistix as optx
 
-from .._conventions import GRAVITY_M_S2 as _GRAVITY
 from .._conventions import PLACEMENTS
 from .._custom_types import Array, ArrayLike, Bool, Float
 from .._rotations import matrix_to_quat, quat_canonical, quat_mul, quat_normalize
-from ._common import quat_rotate_fast, quat_z, safe_atan2, safe_norm, wrap_pi
+from ._common import quat_rotate_fast, quat_z, unit, wrap_pi
+from ._heading_ties import heading_of
+from ._joint_axes import _centre_fit, _hinge_fit
+from ._walking_direction import _forward_sign, _stride_frequency, _walking_direction
 
-__all__ = [
-    "AlignmentOut",
-    "detect_still",
-    "align_segments",
-    "segment_orientations",
-    "heading_of",
-    "tie_headings",
-]
+__all__ = ["AlignmentOut", "align_segments", "segment_orientations"]
 
 _PELVIS_HEADINGS = ("coherence", "acceleration", "legs")
 _LEGS = ("thigh_l", "shank_l", "foot_l", "thigh_r", "shank_r", "foot_r")
@@ -91,63 +89,6 @@ class AlignmentOut(NamedTuple):
     hinge_residual_rad_s: Float[Array, " N"] | None = None
 
 
-def _moving_mean(x: Array, n: int) -> Array:
-    """Centered moving mean over ``n`` samples along axis 0 (edges: shorter windows)."""
-    c = jnp.cumsum(jnp.concatenate([jnp.zeros_like(x[:1]), x], axis=0), axis=0)
-    t = x.shape[0]
-    i = jnp.arange(t)
-    lo = jnp.clip(i - n // 2, 0, t)
-    hi = jnp.clip(i + n - n // 2, 0, t)
-    cnt = (hi - lo).astype(x.dtype).reshape((t,) + (1,) * (x.ndim - 1))
-    return (c[hi] - c[lo]) / cnt
-
-
-def detect_still(
-    gyr: Float[ArrayLike, "T N 3"],
-    acc: Float[ArrayLike, "T N 3"],
-    rate_hz: float,
-    *,
-    window_s: float = 0.5,
-    gyr_th_rad_s: float = 0.1,
-    acc_th_m_s2: float = 0.4,
-) -> Bool[Array, " T"]:
-    """Samples where every sensor is still: windowed ``|ω|`` and ``|a - mean a|`` below thresholds.
-
-    Args:
-        gyr: ``(T, N, 3)`` rad/s; acc: ``(T, N, 3)`` m/s² (sensor frames, N sensors).
-        rate_hz: sampling rate.
-        window_s: moving window, s. gyr_th_rad_s, acc_th_m_s2: thresholds on the window RMS.
-
-    Returns:
-        ``(T,)`` bool mask.
-    """
-    gyr = jnp.asarray(gyr)
-    acc = jnp.asarray(acc, gyr.dtype)
-    if gyr.ndim != 3 or gyr.shape[-1] != 3 or acc.shape != gyr.shape:
-        raise ValueError(
-            f"detect_still: gyr and acc must be (T, N, 3) alike, got {gyr.shape}, {acc.shape}"
-        )
-    n = max(int(round(window_s * rate_hz)), 1)
-    g2 = _moving_mean(jnp.sum(gyr * gyr, axis=-1), n)
-    am = _moving_mean(acc, n)
-    a2 = _moving_mean(jnp.sum((acc - am) ** 2, axis=-1), n)
-    still = (g2 < gyr_th_rad_s**2) & (a2 < acc_th_m_s2**2)
-    return jnp.all(still, axis=1)
-
-
-def heading_of(q_world_segment: Float[ArrayLike, "... 4"]) -> Float[Array, "..."]:
-    """Heading (rad, counter-clockwise from world +x) of a segment's forward (x) axis."""
-    q = jnp.asarray(q_world_segment)
-    x = quat_rotate_fast(
-        q, jnp.broadcast_to(jnp.asarray([1.0, 0.0, 0.0], q.dtype), q.shape[:-1] + (3,))
-    )
-    return safe_atan2(x[..., 1], x[..., 0])
-
-
-def _unit(v):
-    return v / jnp.linalg.norm(v, axis=-1, keepdims=True)
-
-
 def _principal(cov):
     w, v = jnp.linalg.eigh(cov)  # ascending
     return v[..., :, -1], w[..., -2] / w[..., -1]
@@ -155,16 +96,16 @@ def _principal(cov):
 
 def _frame(x_s, z_s):
     """Right-handed matrix with columns x, y = z × x, z, from z and an approximate x."""
-    z = _unit(z_s)
-    x = _unit(x_s - jnp.sum(x_s * z, -1, keepdims=True) * z)
+    z = unit(z_s)
+    x = unit(x_s - jnp.sum(x_s * z, -1, keepdims=True) * z)
     y = jnp.cross(z, x)
     return jnp.stack([x, y, z], axis=-1)
 
 
 def _triad(u, v):
     """Orthonormal columns (u, v ⊥ u, u × v) from a primary and a secondary direction."""
-    u = _unit(u)
-    v = _unit(v - jnp.sum(v * u, -1, keepdims=True) * u)
+    u = unit(u)
+    v = unit(v - jnp.sum(v * u, -1, keepdims=True) * u)
     return jnp.stack([u, v, jnp.cross(u, v)], axis=-1)
 
 
@@ -180,285 +121,14 @@ def _two_vector(up_s, y_s, up_seg):
 # ---------------------------------------------------------------------------------------------
 
 
-def _tangent(j):
-    """Orthonormal ``(3, 2)`` basis of the plane orthogonal to the unit vector ``j``."""
-    ex = jnp.asarray([1.0, 0.0, 0.0], j.dtype)
-    ey = jnp.asarray([0.0, 1.0, 0.0], j.dtype)
-    a = jnp.where(jnp.abs(j[0]) < 0.9, ex, ey)
-    b1 = _unit(jnp.cross(j, a))
-    return jnp.stack([b1, jnp.cross(j, b1)], axis=-1)
-
-
-def _cauchy(r, c):
-    """Residual ``r̃`` with ``r̃² = c² log(1 + (r/c)²)`` (Cauchy loss), smooth through 0.
-
-    ``log1p(u)/u → 1`` as ``u → 0``; the series branch keeps value and gradient finite there
-    (double ``where``).
-    """
-    u = (r / c) ** 2
-    small = u < 1e-6
-    us = jnp.where(small, 1.0, u)
-    f = jnp.where(small, 1.0 - 0.5 * u, jnp.log1p(us) / us)
-    return r * jnp.sqrt(f)
-
-
-def _hinge_residuals(p, args):
-    g1, g2, sw, j10, b1, j20, b2, c = args
-    j1 = _unit(j10 + b1 @ p[:2])
-    j2 = _unit(j20 + b2 @ p[2:])
-    n1 = safe_norm(jnp.cross(g1, j1[None]), axis=-1)
-    n2 = safe_norm(jnp.cross(g2, j2[None]), axis=-1)
-    return sw * _cauchy(n1 - n2, c)
-
-
-def _hinge_fit(g1, g2, w, j10, j20, c):
-    """Axis of a hinge joint in both sensor frames from their angular rates.
-
-    For a hinge the two segments' angular velocities differ only along the joint axis, so the
-    norms of their components orthogonal to the axis agree at every sample:
-    ``|ω₁ × j₁| = |ω₂ × j₂|`` (Seel, Raisch & Schauer 2014, doi:10.3390/s140406891, Eq. 3),
-    whatever the segments' headings. Solved by Levenberg–Marquardt (optimistix) with a Cauchy
-    loss of scale ``c`` (rad/s), so that soft-tissue transients after heel strikes weigh
-    little, from ``j10``, ``j20`` (e.g. principal rotation axes), each axis varied in its
-    tangent plane.
-
-    Returns ``(j1, j2, rms, ok)``: the axes, the RMS of the plain residual ``|ω₁×j₁| − |ω₂×j₂|``
-    over the weighted samples (rad/s), and whether the solver converged.
-    """
-    dtype = g1.dtype
-    f64 = dtype == jnp.float64
-    b1, b2 = _tangent(j10), _tangent(j20)
-    args = (g1, g2, jnp.sqrt(w), j10, b1, j20, b2, c)
-    solver = optx.LevenbergMarquardt(rtol=1e-10 if f64 else 1e-5, atol=1e-12 if f64 else 1e-6)
-    sol = optx.least_squares(
-        _hinge_residuals, solver, jnp.zeros(4, dtype), args, max_steps=64, throw=False
-    )
-    p = sol.value
-    j1 = _unit(j10 + b1 @ p[:2])
-    j2 = _unit(j20 + b2 @ p[2:])
-    r = safe_norm(jnp.cross(g1, j1[None]), axis=-1) - safe_norm(jnp.cross(g2, j2[None]), axis=-1)
-    rms = jnp.sqrt(jnp.sum(w * r * r))
-    return j1, j2, rms, sol.result == optx.RESULTS.successful
-
-
 # ---------------------------------------------------------------------------------------------
 # joint centres (Seel, Raisch & Schauer 2014) for the segments' long axes
 # ---------------------------------------------------------------------------------------------
 
 
-def _point_acc(w, dw, o):
-    """Acceleration of the point ``o`` (sensor frame, m) of a rigid body relative to its sensor:
-    ``ω̇ × o + ω × (ω × o)`` for ``w, dw (T, 3)``."""
-    ob = jnp.broadcast_to(o, w.shape)
-    return jnp.cross(dw, ob) + jnp.cross(w, jnp.cross(w, ob))
-
-
-def _centre_residuals(p, args):
-    a1, w1, dw1, a2, w2, dw2, sw, c = args
-    n1 = safe_norm(a1 + _point_acc(w1, dw1, p[:3]), axis=-1)
-    n2 = safe_norm(a2 + _point_acc(w2, dw2, p[3:]), axis=-1)
-    return sw * _cauchy(n1 - n2, c)
-
-
-def _centre_fit(a1, w1, dw1, a2, w2, dw2, w, c):
-    """Joint centre in both sensor frames: the point both segments share has one acceleration,
-    so ``|a₁ + Γ₁ o₁| = |a₂ + Γ₂ o₂|`` at every sample (``Γ o = ω̇ × o + ω × (ω × o)``; Seel,
-    Raisch & Schauer 2014, doi:10.3390/s140406891, Eq. 7, with ``o`` from sensor to joint).
-    Levenberg–Marquardt with a Cauchy loss of scale ``c`` (m/s²) from ``o = 0``. Along a hinge
-    axis the centre is not observable: the damping keeps that component near its start, and
-    only the components orthogonal to the axis are used.
-
-    Returns ``(o1, o2, ok)``, metres.
-    """
-    dtype = a1.dtype
-    f64 = dtype == jnp.float64
-    solver = optx.LevenbergMarquardt(rtol=1e-10 if f64 else 1e-5, atol=1e-12 if f64 else 1e-6)
-    args = (a1, w1, dw1, a2, w2, dw2, jnp.sqrt(w), c)
-    sol = optx.least_squares(
-        _centre_residuals, solver, jnp.zeros(6, dtype), args, max_steps=200, throw=False
-    )
-    return sol.value[:3], sol.value[3:], sol.result == optx.RESULTS.successful
-
-
 # ---------------------------------------------------------------------------------------------
 # pelvis: walking direction
 # ---------------------------------------------------------------------------------------------
-
-
-def _chirp_dft(x, n, inverse=False):
-    """Length-``n`` DFT along axis 0 of ``x (T, ...)`` for a traced ``n <= T`` (Bluestein).
-
-    ``X[k] = Σ_{t<n} x[t] exp(∓2πi k t / n)`` for ``k < n`` (``-`` forward, ``+`` for
-    ``inverse``, which also divides by ``n``), zero for ``k >= n``; samples ``t >= n`` are
-    ignored. So a trial padded at the end to a length bucket has the spectrum of its own
-    ``n`` samples, the bins of its unpadded :func:`jnp.fft.fft`, while the transform lengths
-    (``T`` and a power of two ``>= 2T - 1``) stay static: one compilation per bucket.
-    ``k t = (k² + t² − (k − t)²) / 2`` turns the DFT into a convolution with the chirp
-    ``exp(iπ j²/n)`` (Bluestein 1970, doi:10.1109/TAU.1970.1162132), done by FFT. The chirp's
-    phase uses ``j² mod 2n``, accumulated exactly in integers (``(j+1)² = j² + 2j + 1``), so
-    that its argument stays below ``2π`` for any trial length and dtype.
-    """
-    t = x.shape[0]
-    rdtype = jnp.real(x).dtype
-    cdtype = jnp.result_type(rdtype, jnp.complex64)
-    n = jnp.asarray(n, jnp.int32)
-    m2 = 2 * n
-    j = jnp.arange(t, dtype=jnp.int32)
-    inc = jnp.mod(2 * j - 1, m2).at[0].set(0)  # j² − (j−1)² mod 2n
-    r = jax.lax.associative_scan(lambda a, b: jnp.mod(a + b, m2), inc)  # j² mod 2n
-    sign = 1.0 if inverse else -1.0
-    phase = sign * jnp.pi * r.astype(rdtype) / n.astype(rdtype)
-    w = (jnp.cos(phase) + 1j * jnp.sin(phase)).astype(cdtype)  # exp(∓iπ j²/n)
-    valid = (j < n).reshape((t,) + (1,) * (x.ndim - 1))
-    bshape = (t,) + (1,) * (x.ndim - 1)
-    a = jnp.where(valid, x.astype(cdtype) * w.reshape(bshape), 0.0)
-    size = 1 << int(2 * t - 2).bit_length()  # static power of two >= 2T - 1
-    b = (
-        jnp.zeros((size,), cdtype)
-        .at[:t]
-        .set(jnp.conj(w))
-        .at[size - t + 1 :]
-        .set(jnp.conj(w[1:][::-1]))
-    )
-    conv = jnp.fft.ifft(
-        jnp.fft.fft(a, n=size, axis=0) * jnp.fft.fft(b).reshape((size,) + (1,) * (x.ndim - 1)),
-        axis=0,
-    )[:t]
-    out = jnp.where(valid, conv * w.reshape(bshape), 0.0)
-    return out / n.astype(rdtype) if inverse else out
-
-
-def _stride_frequency(rates, w, lr, n_valid=None):
-    """Stride frequency in cycles per sample (rate-free) from the legs' angular rates about
-    their medio-lateral axes, ``rates (T, N)``, over the walking samples (weights ``w``).
-    ``n_valid`` (traced int, or ``None`` for all ``T``): the trial's samples are the first
-    ``n_valid``; the spectrum is theirs (:func:`_chirp_dft`), so padding changes nothing.
-
-    With left and right segments of one kind (static ``lr = ((i_left, i_right), ...)``) it is
-    the most negative bin of the real cross-spectrum of left and right: the legs alternate, so
-    at the stride frequency (and its odd harmonics) they are in anti-phase, while at its even
-    harmonics — the step frequency, which in shank and foot rates may carry more power — they
-    are in phase. Without pairs: the peak of the summed power spectrum. The bin is refined by
-    parabolic interpolation.
-    """
-    x = (rates - jnp.sum(w[:, None] * rates, 0)[None] / jnp.sum(w)) * w[:, None]
-    t = x.shape[0]
-    if n_valid is None:
-        spec = jnp.fft.rfft(x, axis=0)
-        t_half = t // 2
-    else:
-        t = n_valid
-        t_half = n_valid // 2
-        spec = _chirp_dft(x, n_valid)[: x.shape[0] // 2 + 1]
-    if lr:
-        il = np.array([p[0] for p in lr])
-        ir = np.array([p[1] for p in lr])
-        score = -jnp.sum(jnp.real(spec[:, il] * jnp.conj(spec[:, ir])), axis=1)
-    else:
-        score = jnp.sum(jnp.abs(spec) ** 2, axis=1)
-    score = score.at[0].set(-jnp.inf)
-    if n_valid is not None:  # the bins of an n-sample real spectrum: 0 .. n // 2
-        score = jnp.where(jnp.arange(score.shape[0]) <= t_half, score, -jnp.inf)
-    k = jnp.argmax(score)
-    # parabolic interpolation of the peak between its neighbours (sub-bin resolution)
-    pm, p0, pp = score[jnp.maximum(k - 1, 1)], score[k], score[jnp.minimum(k + 1, t_half)]
-    den = pm - 2.0 * p0 + pp
-    ok = jnp.isfinite(den) & (den != 0)
-    shift = jnp.where(ok, 0.5 * (pm - pp) / jnp.where(ok, den, 1.0), 0.0)
-    return (k + jnp.clip(shift, -0.5, 0.5)) / t
-
-
-def _forward_sign(q_p, acc_p, w, sw, f_stride, axis_w, n_valid=None):
-    """``±1``: the sign that makes the horizontal world axis ``axis_w (2,)`` point the way the
-    pelvis moves in the first two strides of walking (it starts from rest; its velocity, the
-    integral of its acceleration from the first walking sample, is forward). The horizontal
-    acceleration the filter reports while standing (``sw``: normalised standing weights) is
-    zero in truth and is removed first (a tilt error of a degree gives 0.17 m/s²). Two strides
-    keep the drift of the integral small; the count is in strides, so no sampling rate is
-    needed. ``n_valid``: the trial's samples are the first ``n_valid`` (``None``: all).
-    """
-    dtype = acc_p.dtype
-    a_w = quat_rotate_fast(q_p, acc_p)[:, :2]
-    a_w = a_w - jnp.einsum("t,ti->i", sw, a_w)[None]
-    idx = jnp.arange(acc_p.shape[0])
-    first = jnp.argmax(w > 0)
-    m = (idx >= first) & (idx < first + 2.0 / f_stride)
-    if n_valid is not None:  # two strides may reach past the trial's end: not into padding
-        m = m & (idx < n_valid)
-    m = m.astype(dtype)
-    v = jnp.cumsum(a_w * m[:, None], axis=0)
-    return jnp.where(jnp.sum(m * (v @ axis_w)) < 0, -1.0, 1.0).astype(dtype)
-
-
-def _step_band(x, w, f_step, lo=0.7, hi=1.3, n_valid=None):
-    """In-phase and quadrature parts of ``x (T,)`` (weighted, mean-free) in a Hann band
-    ``[lo, hi]·f_step`` (cycles per sample), by FFT: the step-frequency component of the
-    vertical acceleration, without the stride-frequency sway, the gait start and stop, or
-    soft-tissue vibration (10–50 Hz, Wakeling & Nigg 2001, doi:10.1152/jappl.2001.90.2.412).
-    ``n_valid`` (traced int, or ``None`` for all ``T``): the transforms are those of the first
-    ``n_valid`` samples (:func:`_chirp_dft`: the circular filter has the trial's own period);
-    both outputs are zero after them.
-    """
-    xm = (x - jnp.sum(w * x) / jnp.sum(w)) * w
-    t = x.shape[0]
-    if n_valid is None:
-        f = jnp.fft.fftfreq(t).astype(x.dtype)
-        fft, ifft = jnp.fft.fft, jnp.fft.ifft
-    else:
-        j = jnp.arange(t)
-        nv = jnp.asarray(n_valid)
-        # numpy's fftfreq(n): j/n up to (n-1)//2, then (j-n)/n; bins past n unused
-        jj = jnp.where(j <= (nv - 1) // 2, j, j - nv)
-        f = jnp.where(j < nv, jj / nv, 0.0).astype(x.dtype)
-
-        def fft(v):
-            return _chirp_dft(v, nv)
-
-        def ifft(v):
-            return _chirp_dft(v, nv, inverse=True)
-
-    r = jnp.abs(f) / f_step
-    band = jnp.where(
-        (r > lo) & (r < hi), 0.5 - 0.5 * jnp.cos(2 * jnp.pi * (r - lo) / (hi - lo)), 0.0
-    )
-    spec = fft(xm) * band
-    in_phase = jnp.real(ifft(spec)).astype(x.dtype)
-    quad = jnp.real(ifft(spec * (-1j * jnp.sign(f)))).astype(x.dtype)
-    return in_phase, quad
-
-
-def _walking_direction(q_p, acc_p, z_s, w, f_step, n_valid=None):
-    """Forward axis (line, sign undetermined) of the pelvis, in its sensor frame.
-
-    The pelvis' horizontal acceleration, written per sample in the sensor's own horizontal
-    frame (so that heading drift of a 6-axis filter does not enter), has an antero-posterior
-    part coherent with the vertical acceleration at step frequency (the body rises and falls
-    once per step and slows down and speeds up with it) and a medio-lateral part at stride
-    frequency (sway toward each stance foot), which is not. The forward axis is the principal
-    left singular vector of the cross-covariance of the horizontal acceleration with the
-    step-frequency vertical acceleration and its quadrature, so it does not depend on the phase
-    between the two.
-
-    Returns ``(x_s (3,), ratio)``: ratio = second over first singular value (small = clear).
-    ``n_valid``: the trial's samples are the first ``n_valid`` (``None``: all).
-    """
-    dtype = acc_p.dtype
-    g = jnp.asarray([0.0, 0.0, _GRAVITY], dtype)
-    a_w = quat_rotate_fast(q_p, acc_p) - g[None]
-    # a horizontal reference axis fixed in the sensor: the sensor axis most orthogonal to z
-    k = jnp.argmin(jnp.abs(z_s))
-    u_s = _unit(jnp.eye(3, dtype=dtype)[k] - z_s[k] * z_s)
-    v_s = jnp.cross(z_s, u_s)
-    u_w = quat_rotate_fast(q_p, jnp.broadcast_to(u_s, acc_p.shape))
-    psi = safe_atan2(u_w[:, 1], u_w[:, 0])
-    c, s = jnp.cos(psi), jnp.sin(psi)
-    a_rel = jnp.stack([c * a_w[:, 0] + s * a_w[:, 1], -s * a_w[:, 0] + c * a_w[:, 1]], -1)
-    a_rel = a_rel - jnp.sum(w[:, None] * a_rel, 0)[None] / jnp.sum(w)
-    b_in, b_q = _step_band(a_w[:, 2], w, f_step, n_valid=n_valid)
-    cross = jnp.einsum("t,ti,tj->ij", w, a_rel, jnp.stack([b_in, b_q], -1))
-    uu, sv, _ = jnp.linalg.svd(cross)
-    d = uu[:, 0]
-    return d[0] * u_s + d[1] * v_s, sv[1] / sv[0]
 
 
 @functools.partial(
@@ -504,7 +174,7 @@ def _align(
         # still standing: the gyroscopes read their bias (long average, weighted by stillness)
         gyr = gyr - jnp.einsum("t,tni->ni", sw, gyr)[None]
     # 1. z from standing: long average of the specific force
-    z_s = _unit(jnp.einsum("t,tni->ni", sw, acc))  # (N, 3)
+    z_s = unit(jnp.einsum("t,tni->ni", sw, acc))  # (N, 3)
     # 2. y from the principal rotation axis while walking (start, and the foot's axis)
     cov = jnp.einsum("t,tni,tnj->nij", ww, gyr, gyr)
     y_pca, ratio_g = _principal(cov)
@@ -567,7 +237,7 @@ def _align(
             qp, acc[:, pelvis_idx], z_s[pelvis_idx], span, 2.0 * f_stride, n_valid=n_valid
         )
         x_pw = quat_rotate_fast(q_stand[pelvis_idx], x_ps)
-        ap = _unit(x_pw[:2])
+        ap = unit(x_pw[:2])
         ap = ap * _forward_sign(qp, acc[:, pelvis_idx], span, sw, f_stride, ap, n_valid)
     else:
         # principal horizontal direction of its world acceleration
@@ -581,11 +251,11 @@ def _align(
     x_ref = quat_rotate_fast(q_ref_stand, r_leg[..., 0])
     d_heading = heading_of(q_stand[pelvis_idx]) - heading_of(q_ref_stand[pelvis_idx])
     x_ref = quat_rotate_fast(jnp.broadcast_to(quat_z(d_heading), q_ref_stand.shape), x_ref)
-    legs_fwd = jnp.sum(jnp.where(is_leg[:, None], _unit(x_ref[:, :2]), 0.0), axis=0)
+    legs_fwd = jnp.sum(jnp.where(is_leg[:, None], unit(x_ref[:, :2]), 0.0), axis=0)
     if pelvis_heading != "coherence":
         ap = jnp.where(jnp.dot(ap, legs_fwd) < 0, -ap, ap)
     if pelvis_heading == "legs":
-        ap = _unit(legs_fwd)
+        ap = unit(legs_fwd)
     x_pw = jnp.concatenate([ap, jnp.zeros(1, dtype)])
     x_ps = quat_rotate_fast(q_stand[pelvis_idx] * jnp.asarray([1.0, -1.0, -1.0, -1.0], dtype), x_pw)
     up_p = up_seg[pelvis_idx]
@@ -826,66 +496,3 @@ def segment_orientations(
     return quat_canonical(
         quat_mul(quat_mul(jnp.broadcast_to(qz, q.shape), q), alignment.q_sensor_segment[None])
     )
-
-
-def tie_headings(
-    q_world_segment: Float[ArrayLike, "T N 4"],
-    walking: Bool[ArrayLike, " T"],
-    rate_hz: float,
-    *,
-    pelvis_index: int = 0,
-    window_s: float = 4.0,
-) -> tuple[Float[Array, "T N 4"], Float[Array, "T N"]]:
-    """Remove slow heading drift of every segment relative to the pelvis (the kinematic chain).
-
-    While walking, the heading of segment ``i`` relative to the pelvis, ``ψ_i(t)``, oscillates
-    within each gait cycle about a constant mean (toe-out, hip rotation); the change of its
-    moving mean (``window_s``, a few strides) since the start of walking is taken as drift and
-    removed: ``ψ_i ← ψ_i − (MA[ψ_i](t) − MA[ψ_i](t_0))``, ``t_0`` half a window into walking
-    (so that gait initiation is not the reference). Outside walking the last correction
-    is held (before the first walking sample: none).
-
-    Args:
-        q_world_segment: ``(T, N, 4)`` segment orientations with a common heading at standing
-            (e.g. from :func:`segment_orientations`).
-        walking: ``(T,)`` bool walking mask.
-        rate_hz: sampling rate, Hz.
-        pelvis_index: index of the pelvis in N.
-        window_s: moving-mean window, s (several strides).
-
-    Returns:
-        ``(q_world_segment_tied (T, N, 4), correction_rad (T, N))``.
-    """
-    q = jnp.asarray(q_world_segment)
-    walking = np.asarray(walking, bool)
-    if q.ndim != 3 or q.shape[-1] != 4 or walking.shape != q.shape[:1]:
-        raise ValueError(f"tie_headings: expected q (T, N, 4) and walking (T,); got {q.shape}")
-    if not walking.any():
-        raise ValueError("tie_headings: walking mask is empty")
-    n = max(int(round(window_s * rate_hz)), 1)
-    return _tie(q, jnp.asarray(walking), pelvis_index, n)
-
-
-def _tie(q, walking, pelvis_index, n):
-    h = heading_of(q)  # (T, N)
-    rel = wrap_pi(h - h[:, pelvis_index : pelvis_index + 1])
-    # unwrap over time so that the moving mean does not average across ±π
-    rel = jnp.asarray(np.unwrap(np.asarray(rel), axis=0))
-    w = walking.astype(q.dtype)[:, None]
-    # moving mean over walking samples only
-    num = _moving_mean(rel * w, n)
-    den = _moving_mean(jnp.broadcast_to(w, rel.shape), n)
-    ma = num / jnp.maximum(den, 1e-12)
-    # reference: the first full window inside walking (the gait-initiation steps at the very
-    # start are not representative of the walking mean)
-    w_np = np.asarray(walking)
-    first = int(np.argmax(w_np))
-    first = int(np.nonzero(w_np)[0][min(n // 2, int(w_np.sum()) - 1)])
-    # hold the last walking value outside walking; none before walking starts
-    idx = jnp.arange(q.shape[0])
-    last_walk = jax.lax.cummax(jnp.where(walking, idx, -1), axis=0)
-    held = jnp.where((last_walk >= 0)[:, None], ma[jnp.maximum(last_walk, 0)], ma[first][None])
-    corr = held - ma[first][None]
-    corr = corr.at[:, pelvis_index].set(0.0)
-    qz = quat_z(-corr)
-    return quat_canonical(quat_mul(qz, q)), corr

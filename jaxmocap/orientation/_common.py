@@ -86,6 +86,11 @@ def safe_unit(x: Array) -> tuple[Array, Array]:
     return jnp.where(ok, x / jnp.where(ok, n, 1.0), 0.0), ok[..., 0]
 
 
+def unit(v: Array) -> Array:
+    """``v`` scaled to unit length along its last axis (no guard: for vectors known nonzero)."""
+    return v / jnp.linalg.norm(v, axis=-1, keepdims=True)
+
+
 def wrap_pi(a: Array) -> Array:
     """Angle wrapped to ``(-π, π]``."""
     return a - 2.0 * jnp.pi * jnp.round(a / (2.0 * jnp.pi))
