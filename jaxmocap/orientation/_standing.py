@@ -27,15 +27,23 @@ def detect_still(
     rate_hz: float,
     *,
     window_s: float = 0.5,
-    gyr_th_rad_s: float = 0.1,
-    acc_th_m_s2: float = 0.4,
+    gyr_rms_threshold_rad_s: float = 0.1,
+    acc_std_threshold_m_s2: float = 0.4,
 ) -> Bool[Array, " T"]:
     """Samples where every sensor is still: windowed ``|ω|`` and ``|a - mean a|`` below thresholds.
+
+    The trial-wide counterpart of :func:`jaxmocap.calibrate.detect_still` (one sensor, the
+    variance of both signals, a minimum duration): the thresholds are named alike, by the
+    statistic they bound.
 
     Args:
         gyr: ``(T, N, 3)`` rad/s; acc: ``(T, N, 3)`` m/s² (sensor frames, N sensors).
         rate_hz: sampling rate.
-        window_s: moving window, s. gyr_th_rad_s, acc_th_m_s2: thresholds on the window RMS.
+        window_s: moving window, s.
+        gyr_rms_threshold_rad_s: still if the window's RMS angular rate ``sqrt(mean |ω|²)`` is
+            below this (rad/s; the raw rate, so a gyroscope bias counts as motion).
+        acc_std_threshold_m_s2: and the window's ``sqrt(mean |a - mean a|²)`` (the same
+            statistic as :func:`jaxmocap.calibrate.detect_still`'s) below this (m/s²).
 
     Returns:
         ``(T,)`` bool mask.
@@ -50,5 +58,5 @@ def detect_still(
     g2 = _moving_mean(jnp.sum(gyr * gyr, axis=-1), n)
     am = _moving_mean(acc, n)
     a2 = _moving_mean(jnp.sum((acc - am) ** 2, axis=-1), n)
-    still = (g2 < gyr_th_rad_s**2) & (a2 < acc_th_m_s2**2)
+    still = (g2 < gyr_rms_threshold_rad_s**2) & (a2 < acc_std_threshold_m_s2**2)
     return jnp.all(still, axis=1)
