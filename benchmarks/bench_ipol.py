@@ -23,6 +23,7 @@ Run: ``.venv/bin/python benchmarks/bench_ipol.py`` (~2 min on 2 cores).
 from __future__ import annotations
 
 import _foot_common as fc
+import _harness as harness
 import numpy as np
 
 from jaxmocap.displacement._foot import foot_strides
@@ -52,8 +53,10 @@ def n_in(x, lo, hi) -> int:
     return int(np.sum((x >= lo) & (x <= hi)))
 
 
-def main():
-    folder = fc.DATA / "ipol-gait-voisard2023"
+def main(argv=None):
+    args = fc.options(__doc__, argv)
+    env = harness.environment(fc.PEERS)
+    folder = harness.require_data(fc.DATA / "ipol-gait-voisard2023", NAME)
     rows = []
     for tid in ipol.list_trials(folder):
         tr = ipol.read_trial(tid, folder=folder)
@@ -147,12 +150,10 @@ def main():
         [r["feet"][f]["distance"]["end_to_start_m"] for r in rows for f in r["feet"]]
     )
     result = {
-        "benchmark": NAME,
         "data": "ipol-gait-voisard2023 (AGPL-3.0, read in place), 19 subjects, trial 1",
         "config": {"shoe": repr(fc.SHOE), "zupt": repr(fc.ZUPT)},
         "aggregate": agg,
         "per_trial": rows,
-        "versions": fc.versions(),
     }
     A = agg
     md = [
@@ -197,7 +198,7 @@ def main():
             f"{fl['distance']['stride_sum_m']:.2f} / {fr['distance']['stride_sum_m']:.2f} | "
             f"{fl['distance']['end_to_start_m']:.2f} / {fr['distance']['end_to_start_m']:.2f} |"
         )
-    fc.write(NAME, result, md)
+    fc.write(NAME, result, md, env=env, args=args, argv=argv)
 
 
 if __name__ == "__main__":

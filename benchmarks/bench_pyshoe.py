@@ -35,10 +35,10 @@ Run: ``.venv/bin/python benchmarks/bench_pyshoe.py [--max-trials N]`` (~12 min o
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import _foot_common as fc
+import _harness as harness
 import numpy as np
 
 from jaxmocap.io.datasets import pyshoe
@@ -77,10 +77,15 @@ def rmse_2d(a, b):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--max-trials", type=int, default=None)
-    args = ap.parse_args(argv)
-    files = pyshoe.list_trials(fc.DATA / "pyshoe-vicon")[: args.max_trials]
+    args = fc.options(
+        __doc__,
+        argv,
+        add=lambda ap: ap.add_argument("--max-trials", type=int, default=None),
+    )
+    env = harness.environment(fc.PEERS)
+    files = pyshoe.list_trials(harness.require_data(fc.DATA / "pyshoe-vicon", NAME))[
+        : args.max_trials
+    ]
     rows = []
     compile_s, steady_s, samples = [], [], 0
     t_all = time.perf_counter()
@@ -172,7 +177,6 @@ def main(argv=None):
         agg[det]["stride_count_exact_share"] = float(np.mean(diff == 0))
         agg[det]["stride_count_within1_share"] = float(np.mean(np.abs(diff) <= 1))
     result = {
-        "benchmark": NAME,
         "data": "pyshoe-vicon (Wagstaff et al. 2020), foot_r, 200 Hz",
         "n_trials": len(rows),
         "config": {
@@ -194,7 +198,6 @@ def main(argv=None):
         },
         "aggregate": agg,
         "per_trial": rows,
-        "versions": fc.versions(),
     }
     A = agg
     md = [
@@ -241,7 +244,7 @@ def main(argv=None):
         "",
         f"ZUPT: compile {result['timing']['zupt_compile_s_median']:.2f} s (median per trial "
         f"length), steady {result['timing']['zupt_samples_per_s'] / 1e3:.0f} k samples/s "
-        f"({result['versions']['device']}).",
+        f"({env['device']['platform']}).",
         "",
         "Per trial (RMSE in m; foot INS = RTS smoother + sampling noise, the causal white-noise "
         "filter in brackets):",
@@ -259,7 +262,7 @@ def main(argv=None):
             f"({r['ref_labels_white_rmse_rigid_m']:.3f}) | "
             f"{r['strides_shoe']} / {r['strides_manual']} |"
         )
-    fc.write(NAME, result, md)
+    fc.write(NAME, result, md, env=env, args=args, argv=argv)
 
 
 if __name__ == "__main__":
