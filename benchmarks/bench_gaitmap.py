@@ -36,6 +36,7 @@ Run: ``.venv/bin/python benchmarks/bench_gaitmap.py`` (~2 min on 2 cores).
 from __future__ import annotations
 
 import _foot_common as fc
+import _harness as harness
 import jax.numpy as jnp
 import numpy as np
 
@@ -151,8 +152,10 @@ def innovation_regression(pos, vel, st, events, refs):
     return x, y, slope
 
 
-def main():
-    folder = fc.DATA / "gaitmap-example"
+def main(argv=None):
+    args = fc.options(__doc__, argv)
+    env = harness.environment(fc.PEERS)
+    folder = harness.require_data(fc.DATA / "gaitmap-example", NAME)
     tr = gaitmap.read_trial(folder, "healthy")
     ref = gaitmap.read_stride_reference(folder)
     events = tr.meta["stride_events"]
@@ -312,7 +315,6 @@ def main():
     }
 
     result = {
-        "benchmark": NAME,
         "data": "gaitmap-example 'healthy' (2 x 20 m), per-stride mocap heel position",
         "units": "cm for error statistics",
         "config": {"shoe": repr(fc.SHOE)},
@@ -323,7 +325,6 @@ def main():
         "diagnosis": diag,
         "timing": timing,
         "per_stride": per_stride,
-        "versions": fc.versions(),
     }
     md = [
         f"# {NAME}: stride length vs mocap, gaitmap example walk ({len(per_stride)} strides)",
@@ -440,7 +441,7 @@ def main():
     md += [
         "",
         "Timing (steady, min of 3; compile apart), "
-        + f"{t.size} samples, {result['versions']['device']}: "
+        + f"{t.size} samples, {env['device']['platform']}: "
         + "; ".join(
             f"{v}: "
             + ", ".join(
@@ -451,7 +452,7 @@ def main():
         )
         + ". No peer run (gaitmap not installed).",
     ]
-    fc.write(NAME, result, md)
+    fc.write(NAME, result, md, env=env, args=args, argv=argv)
 
 
 if __name__ == "__main__":
