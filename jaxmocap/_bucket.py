@@ -10,7 +10,8 @@ sequences never interact, so the split needs no communication and gives the one-
 
 The orientations are handed to :func:`jaxmocap.pipeline.process` (its private
 ``_q_world_sensor``), which runs the remaining stages per trial exactly as without batching.
-Padding repeats each trial's last sample, which never changes a causal filter's earlier
+Padding repeats each trial's last sample (and takes its sampling intervals from the group's
+longest trial, :func:`_shared_padding_dt`), which never changes a causal filter's earlier
 outputs; the offline smoother is not causal and is left to ``process``.
 """
 
@@ -126,6 +127,22 @@ def _trial_arrays(
     return ocfg, acc, gyr, mag, dt
 
 
+def _shared_padding_dt(dts: Sequence[np.ndarray], n_pad: int) -> np.ndarray:
+    """``(n_pad,)`` intervals for the padding of every trial of a group: the longest trial's
+    own, then its last one repeated.
+
+    What a causal filter is given after a trial's end never reaches the trial's outputs, so
+    any positive interval will do there. Taking them from one trial (instead of repeating each
+    trial's last interval) leaves the ``(T, B)`` intervals equal across the batch wherever the
+    trials' own intervals agree (trials sampled on one clock), and
+    :func:`jaxmocap.orientation.run_batched` then computes the filter constants once per step
+    for all sequences (``dt`` ``(T,)``) instead of once per sequence and step (measured: about
+    1.5x the scan's time, and a ``(K, T, B)`` constants array).
+    """
+    ref = max(dts, key=lambda d: d.shape[0])
+    return np.concatenate([ref, np.repeat(ref[-1:], n_pad - ref.shape[0])])
+
+
 def bucket_orientations(
     trials: Sequence[Any],
     config: Any,
@@ -165,21 +182,26 @@ def bucket_orientations(
         groups.setdefault(key, []).append((i, ocfg, (acc, gyr, mag, dt)))
     for members in groups.values():
         ocfg = members[0][1]
+        dt_ref = _shared_padding_dt([arrs[3] for _, _, arrs in members], n_pad)
 
-        def stack(k, members=members):
+        def stack(k, members=members, dt_ref=dt_ref):
             if members[0][2][k] is None:
                 return None
-            cols = []
+            t_all = sum(arrs[0].shape[1] for _, _, arrs in members)
+            tail = (3,) if k < 3 else ()
+            out = np.empty((n_pad, t_all, *tail), members[0][2][k].dtype)
+            col = 0
             for _, _, arrs in members:
-                x = arrs[k]
-                x = (
-                    x
-                    if x.ndim == 3
-                    else np.broadcast_to(x[:, None], (x.shape[0], arrs[0].shape[1]))
-                )
-                widths = [(0, n_pad - x.shape[0])] + [(0, 0)] * (x.ndim - 1)
-                cols.append(np.pad(x, widths, mode="edge"))
-            return np.concatenate(cols, axis=1)
+                x, p = arrs[k], arrs[0].shape[1]
+                n = x.shape[0]
+                if k < 3:
+                    out[:n, col : col + p] = x
+                    out[n:, col : col + p] = x[-1:]  # the last sample repeated
+                else:
+                    out[:n, col : col + p] = x[:, None]
+                    out[n:, col : col + p] = dt_ref[n:, None]
+                col += p
+            return out
 
         acc, gyr, mag, dt = (stack(k) for k in range(4))
         q = orient_batched(ocfg, acc, gyr, mag, dt, devices=devices)
