@@ -779,8 +779,6 @@ def process_cohort(
         OutputClashError: ``out_dir`` would write over an input file (nothing is processed).
         FileNotFoundError: a path that names nothing.
     """
-    import jax
-
     from .pipeline import ProcessConfig, bucket_length
 
     t_start = time.perf_counter()
@@ -890,21 +888,14 @@ def process_cohort(
     cache_clears = 0
     if scheduler is None:
         with _CompileCounter() as cc:
-            last_bucket = None
-            for b, members in chunks:
-                if last_bucket is not None and b != last_bucket:
-                    mc = map_count()
-                    if mc is not None and mc[0] > map_fraction * mc[1]:
-                        jax.clear_caches()  # frees executables (and their mappings)
-                        cache_clears += 1
-                last_bucket = b
-                job.run(
-                    b,
-                    members,
-                    devices=devices,
-                    finish=lambda n, r: finish(by_name[n], r),
-                    preloaded=preloaded,
-                )
+            cache_clears = _run_local(
+                job,
+                chunks,
+                lambda n, r: finish(by_name[n], r),
+                preloaded,
+                devices,
+                map_fraction,
+            )
         n_comp, comp_s, hits = cc.compilations, cc.compile_s, cc.cache_hits
     else:
         n_comp, comp_s, hits, cache_clears = _run_on_cluster(
@@ -977,9 +968,19 @@ class _ChunkJob:
     ) -> None:
         """Read, (batch-)orient, process and write the trials ``members`` of bucket ``b``;
         ``finish(name, row)`` for each, failures included (never raises for one trial)."""
-        from ._notes import named
-        from .pipeline import process, process_batch
+        loaded = self.load(members, finish, preloaded)
+        q_all = self.orient(b, loaded, devices)
+        for name, row in self.write(b, loaded, self.compute(loaded, q_all)):
+            finish(name, row)
 
+    def load(
+        self,
+        members: Sequence[TrialSpec],
+        finish: Callable[[str, dict[str, Any]], None],
+        preloaded: dict[str, tuple[Any, list[str]]] | None = None,
+    ) -> list[tuple[TrialSpec, Any, list[str]]]:
+        """``(spec, trial, reader warnings)`` of the readable ``members``; ``finish`` for the
+        others."""
         loaded: list[tuple[TrialSpec, Any, list[str]]] = []
         for s in members:
             try:
@@ -991,6 +992,16 @@ class _ChunkJob:
                 loaded.append((s, trial, warns))
             except Exception as err:  # noqa: BLE001 - the cohort reports, never dies
                 finish(s.name, _failed_row(s, _reason(err)))
+        return loaded
+
+    def orient(
+        self,
+        b: int,
+        loaded: Sequence[tuple[TrialSpec, Any, list[str]]],
+        devices: Sequence[Any] | None = None,
+    ) -> list[Any]:
+        """The chunk's orientations in one batched call (``None`` per trial where
+        :func:`jaxmocap.pipeline.process` runs its own)."""
         q_all: list[Any] = [None] * len(loaded)
         if self.bucket and self.batch and loaded:
             from ._bucket import bucket_orientations
@@ -1001,18 +1012,35 @@ class _ChunkJob:
                 )
             except Exception:  # noqa: BLE001 - per trial instead, where errors are named
                 q_all = [None] * len(loaded)
+        return q_all
+
+    def compute(
+        self, loaded: Sequence[tuple[TrialSpec, Any, list[str]]], q_all: Sequence[Any]
+    ) -> list[Any]:
+        """Per trial, its :class:`~jaxmocap.pipeline.Result` or the exception that stopped it."""
+        from .pipeline import process, process_batch
+
         trials = [tr for _, tr, _ in loaded]
         if self.bucket and self.batch and len(trials) > 1:  # the chunk's foot INS vmapped
-            results = process_batch(trials, self.config, bucket=self.bucket, q_world_sensors=q_all)
-        else:
-            results = []
-            for trial, q in zip(trials, q_all):
-                try:
-                    results.append(
-                        process(trial, self.config, bucket=self.bucket, _q_world_sensor=q)
-                    )
-                except Exception as err:  # noqa: BLE001 - the cohort reports, never dies
-                    results.append(err)
+            return process_batch(trials, self.config, bucket=self.bucket, q_world_sensors=q_all)
+        results: list[Any] = []
+        for trial, q in zip(trials, q_all):
+            try:
+                results.append(process(trial, self.config, bucket=self.bucket, _q_world_sensor=q))
+            except Exception as err:  # noqa: BLE001 - the cohort reports, never dies
+                results.append(err)
+        return results
+
+    def write(
+        self,
+        b: int,
+        loaded: Sequence[tuple[TrialSpec, Any, list[str]]],
+        results: Sequence[Any],
+    ) -> list[tuple[str, dict[str, Any]]]:
+        """Write each trial's results; its ``(name, cohort row)`` (failures included)."""
+        from ._notes import named
+
+        rows: list[tuple[str, dict[str, Any]]] = []
         for (s, trial, warns), res in zip(loaded, results):
             try:
                 if isinstance(res, Exception):
@@ -1024,9 +1052,78 @@ class _ChunkJob:
                 res = dataclasses.replace(res, summary=summary, warnings=tuple(named_w))
                 rel = f"trials/{s.name}.csv"
                 write_results_safe(res, self.out_dir / rel, inputs=self.inputs, plots=self.plots)
-                finish(s.name, cohort_row(s, res, trial.n_samples, b, rel))
+                rows.append((s.name, cohort_row(s, res, trial.n_samples, b, rel)))
             except Exception as err:  # noqa: BLE001 - the cohort reports, never dies
-                finish(s.name, _failed_row(s, _reason(err)))
+                rows.append((s.name, _failed_row(s, _reason(err))))
+        return rows
+
+
+def _run_local(
+    job: _ChunkJob,
+    chunks: Sequence[tuple[int, list[TrialSpec]]],
+    finish: Callable[[str, dict[str, Any]], None],
+    preloaded: dict[str, tuple[Any, list[str]]],
+    devices: Sequence[Any] | None,
+    map_fraction: float,
+) -> int:
+    """The chunks in this process, as a three-stage pipeline; returns the cache clears.
+
+    The batched orientation of chunk ``i + 1`` runs in a worker thread while this thread runs
+    chunk ``i``'s remaining stages, and a second worker writes chunk ``i``'s result files
+    while chunk ``i + 1`` is computed: XLA and the Parquet/CSV writers release the GIL, and
+    the orientation scan (one thread) and the per-trial stages otherwise leave a core idle.
+    Every chunk gets the same calls as :meth:`_ChunkJob.run`, so the results are the same.
+    Where the next chunk is of another bucket and this process's memory mappings pass
+    ``map_fraction`` of ``vm.max_map_count``, the compiled executables are dropped
+    (``jax.clear_caches()``) before it, with nothing in flight.
+    """
+    import concurrent.futures as cf
+
+    import jax
+
+    def over_budget() -> bool:
+        mc = map_count()
+        return mc is not None and mc[0] > map_fraction * mc[1]
+
+    clears = 0
+    with (
+        cf.ThreadPoolExecutor(1, thread_name_prefix="jaxmocap-orient") as orient_pool,
+        cf.ThreadPoolExecutor(1, thread_name_prefix="jaxmocap-write") as write_pool,
+    ):
+        writes: list[cf.Future] = []
+
+        def drain(keep: int = 0) -> None:
+            """Finish the rows of all but the last ``keep`` chunks' writes (in order)."""
+            while len(writes) > keep:
+                for name, row in writes.pop(0).result():
+                    finish(name, row)
+
+        def start(i: int) -> tuple[Any, cf.Future]:
+            b, members = chunks[i]
+            loaded = job.load(members, finish, preloaded)
+            return loaded, orient_pool.submit(job.orient, b, loaded, devices)
+
+        nxt = start(0) if chunks else None
+        for i, (b, _) in enumerate(chunks):
+            assert nxt is not None
+            loaded, q_fut = nxt
+            q_all = q_fut.result()
+            nxt = None
+            last = i + 1 == len(chunks)
+            # a bucket change past the mapping budget waits for this chunk (see above)
+            clear = not last and chunks[i + 1][0] != b and over_budget()
+            if not last and not clear:
+                nxt = start(i + 1)
+            results = job.compute(loaded, q_all)
+            writes.append(write_pool.submit(job.write, b, loaded, results))
+            loaded = results = q_all = None  # type: ignore[assignment]
+            drain(0 if clear else 1)  # at most one chunk's files being written
+            if clear:
+                jax.clear_caches()  # frees executables (and their mappings)
+                clears += 1
+                nxt = start(i + 1)
+        drain()
+    return clears
 
 
 def _worker_setup(x64: bool, cache_dir: str | None) -> None:

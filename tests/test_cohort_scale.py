@@ -59,42 +59,42 @@ def test_padded_alignment_equals_unpadded(walk, alignment, monkeypatch):
 
 
 def test_cohort_compiles_once_per_bucket(walk, tmp_path):
-    """Six trial lengths in two buckets: only the first trial of each bucket creates
-    executables (compiled, or loaded from the persistent cache); the other four none."""
+    """Six trial lengths in two buckets create the executables (compiled, or loaded from the
+    persistent cache) of one trial per bucket, and no more: the other four trials of the two
+    buckets add none. (Counted per cohort, from cleared caches: the cohort runner orients the
+    next chunk and writes the last one while a chunk is computed, so compilations do not fall
+    between one trial's row and the next.)"""
+    import jax
     import jax.monitoring as mon
 
     lengths = (270, 290, 310, 380, 410, 440)
     assert sorted({bucket_length(n) for n in lengths}) == [320, 448]
-    d = tmp_path / "walks"
-    d.mkdir()
+    d_one, d_all = tmp_path / "one", tmp_path / "all"
+    d_one.mkdir()
+    d_all.mkdir()
     for n in lengths:
-        write_trial(_head(walk, n), d / f"w{n}.parquet")
+        write_trial(_head(walk, n), d_all / f"w{n}.parquet")
+        if n in (270, 380):  # the first of each bucket
+            write_trial(_head(walk, n), d_one / f"w{n}.parquet")
     events: list[str] = []
-    per_trial: dict[str, int] = {}
 
     def on_compile(event, duration, **kw):
         if event == "/jax/core/compile/backend_compile_duration":
             events.append(event)
 
-    def on_trial(row):
-        per_trial[row["trial"]] = len(events)
-        events.clear()
-
+    counts = {}
     mon.register_event_duration_secs_listener(on_compile)
     try:
-        res = process_cohort(
-            [d], None, tmp_path / "out", plots=False, report=False, on_trial=on_trial
-        )
+        for name, d in (("one", d_one), ("all", d_all)):
+            jax.clear_caches()
+            events.clear()
+            res = process_cohort([d], None, tmp_path / f"out_{name}", plots=False, report=False)
+            assert res.ok, res.rows
+            counts[name] = len(events)
     finally:
         mon.unregister_event_duration_listener(on_compile)
-    assert res.ok and res.buckets == {320: 3, 448: 3}
-    assert per_trial["w270"] > 0 and per_trial["w380"] > 0, per_trial
-    assert {k: v for k, v in per_trial.items() if k not in ("w270", "w380")} == {
-        "w290": 0,
-        "w310": 0,
-        "w410": 0,
-        "w440": 0,
-    }
+    assert res.buckets == {320: 3, 448: 3}
+    assert counts["one"] > 0 and counts["all"] == counts["one"], counts
 
 
 @pytest.mark.parametrize(("n", "t"), [(7, 7), (333, 448), (1001, 1280)])
