@@ -22,6 +22,7 @@ pytest.importorskip("mujoco")
 import jaxmocap as jm  # noqa: E402
 from jaxmocap.calibrate import _subject as subj  # noqa: E402
 from jaxmocap.calibrate import _subject_posterior as sp  # noqa: E402
+from jaxmocap.calibrate._fk_error import FkErrorModel  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, bucket_length, process  # noqa: E402
 
 HEIGHT, LONG, ROUTE_M = 1.75, 1.03, 8.0
@@ -48,7 +49,7 @@ def _linear_gaussian_tables():
     tables = sp._Tables(
         coef=jnp.asarray([[[a, 0.0], [b[0], 0.0], [b[1], 0.0]]]),
         length_m=jnp.asarray([length]),
-        sd_m=jnp.asarray([sd]),
+        fk_config=subj._traced(subj.SubjectFitConfig(distance_sd_frac=sd / length)),
         mean=jnp.asarray(mu),
         sqrt_info_len=jnp.asarray(np.linalg.cholesky(info).T),
         sqrt_info_stance=jnp.asarray(1.0 / 0.25),
@@ -201,6 +202,32 @@ def test_fast_log_posterior_jit_vmap_grad(walk):
     assert np.isfinite(np.asarray(jax.grad(f)(jnp.asarray([0.3, 1.0, 0.5])))).all()
 
 
+def test_fast_log_posterior_student_t(walk):
+    """The learned fk error model in the fast form: against the Gaussian default at the same
+    points, the difference is the fk term alone, computed here from the chain's direct (not
+    affine) distance and SciPy's Student-t density."""
+    from scipy import stats
+
+    w, cfg, prior, fit, _ = walk
+    ws, pr, tables, _, grid = _tables(walk)
+    model = FkErrorModel(bias_frac=-0.03, sd_frac=0.025, df=2.5, n=30)
+    tables_t = dataclasses.replace(tables, fk_config=subj._traced(model.config(cfg)))
+    ys = np.array([[1.0, 1.02, grid[3]], [0.93, 1.08, grid[16]], [1.06, 0.97, grid[30]]])
+    lp_g = np.asarray(sp._fast_batch(jnp.asarray(ys), tables))
+    lp_t = np.asarray(sp._fast_batch(jnp.asarray(ys), tables_t))
+    length = float(np.asarray(ws.route_length_m)[0])
+    d = np.array(
+        [
+            np.linalg.norm(np.asarray(sp._fk_vectors(jnp.asarray(y[:2]), ws, pr.skeleton))[0])
+            for y in ys
+        ]
+    )
+    z_g = (d - length) / (0.02 * length)
+    z_t = (d / length - 1 + 0.03) / 0.025
+    want = (stats.t.logpdf(z_t, 2.5) - stats.t.logpdf(0, 2.5)) + 0.5 * z_g**2
+    np.testing.assert_allclose(lp_t - lp_g, want, rtol=1e-8, atol=1e-8)
+
+
 def test_posterior_of_a_short_walk(walk):
     w, cfg, prior, fit, true = walk
     # the grid of _tables (one compilation of the stance term for both tests)
@@ -230,6 +257,41 @@ def test_posterior_of_a_short_walk(walk):
         assert np.all(np.diff(band, axis=-1) >= 0)
     assert post.stride_length_m["l"].shape[0] >= 2 and post.stride_length_m["r"].shape[0] >= 2
     assert "mean" in post.summary()["leg"]
+    _check_trajectory_band(post, w, prior)
+
+
+def _check_trajectory_band(post, w, prior):
+    """The pelvis trajectory band against an independent reference: the chain's pelvis path
+    is affine in the two scales, so its coefficients from three direct chain evaluations give
+    every draw's path by NumPy, whose quantiles must be the band."""
+    from jaxmocap.displacement import fk_displacement
+
+    n = int(np.asarray(w.valid).sum())
+    band = post.trajectory_m
+    assert band.shape == (1, w.dt.shape[0], 3, 3)
+    assert np.isnan(band[0, n:]).all() and np.isfinite(band[0, :n]).all()
+    assert np.all(np.diff(band[0, :n], axis=1) >= -1e-12)  # 5 <= 50 <= 95 %
+
+    def path(s):
+        sk = subj._scaled_skeleton(prior.skeleton, jnp.asarray(s))
+        p = np.asarray(fk_displacement(sk, w.q_world_segment, w.support).pelvis_m, float)
+        return p - p[int(w.first)]
+
+    p0, p1, p2 = path([1.0, 1.0]), path([1.1, 1.0]), path([1.0, 1.1])
+    c1, c2 = (p1 - p0) / 0.1, (p2 - p0) / 0.1
+    c0 = p0 - c1 - c2
+    pick = np.linspace(0, post.samples.shape[0] - 1, min(400, post.samples.shape[0])).astype(int)
+    s = post.samples[pick, :2]
+    paths = c0[None] + s[:, :1, None] * c1[None] + s[:, 1:2, None] * c2[None]  # (N, T, 3)
+    ref = np.moveaxis(np.quantile(paths, (0.05, 0.5, 0.95), axis=0), 0, -2)
+    np.testing.assert_allclose(band[0, :n], ref[:n], atol=1e-6)
+    # its end is the fk distance's band (the distance is the horizontal end point's norm)
+    last = int(w.last)
+    end = np.linalg.norm(paths[:, last, :2], axis=-1)
+    np.testing.assert_allclose(
+        np.quantile(end, (0.05, 0.5, 0.95)), post.distance_fk_m[0], atol=0.03
+    )
+    assert post.summary()["trajectory_end_m"][0] == band[0, n - 1].tolist()
 
 
 def test_exact_form_samples(walk):

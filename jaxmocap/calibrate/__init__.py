@@ -24,6 +24,12 @@ from ._ferraris import ferraris_from_trial as ferraris_from_trial
 from ._ferraris import ferraris_quality as ferraris_quality
 from ._ferraris import section_labels as section_labels
 from ._ferraris import six_pose_labels as six_pose_labels
+from ._fk_error import FK_ERROR_FORMAT as FK_ERROR_FORMAT
+from ._fk_error import FkErrorModel as FkErrorModel
+from ._fk_error import fit_fk_error_model as fit_fk_error_model
+from ._fk_error import fk_error_nll as fk_error_nll
+from ._fk_error import read_fk_error_model as read_fk_error_model
+from ._fk_error import write_fk_error_model as write_fk_error_model
 from ._limbs import LengthPropagation as LengthPropagation
 from ._limbs import LimbData as LimbData
 from ._limbs import LimbFit as LimbFit
@@ -76,6 +82,7 @@ from ._subject import SubjectRecord as SubjectRecord
 from ._subject import apply_subject as apply_subject
 from ._subject import fit_subject as fit_subject
 from ._subject import fit_subjects as fit_subjects
+from ._subject import fk_distance_residual as fk_distance_residual
 from ._subject import prepare_walk as prepare_walk
 from ._subject import read_subject_record as read_subject_record
 from ._subject import stack_walks as stack_walks

@@ -63,6 +63,7 @@ __all__ = [
     "apply_subject",
     "fit_subject",
     "fit_subjects",
+    "fk_distance_residual",
     "prepare_walk",
     "read_subject_record",
     "stack_walks",
@@ -99,7 +100,17 @@ class SubjectFitConfig(eqx.Module):
             error (orientation and heading errors, not modelled); 2 % by default: on 15 m
             simulated walks the fk distance at the true lengths was off by −1.8 % and +2.1 %
             (two subjects), the real walks' path error of
-            ``benchmarks/results/bench_real_walks.md`` is 1-3 %.
+            ``benchmarks/results/bench_real_walks.md`` is 1-3 %. With the fk error model below
+            left at its defaults this is also the fk residual's scale.
+        fk_bias_frac, fk_sd_frac, fk_df: the fk distance's error model (the likelihood of the
+            fk residual, :func:`fk_distance_residual`): the fk distance at the true lengths is
+            ``L (1 + fk_bias_frac + fk_sd_frac ε)`` with ``ε`` standard normal
+            (``fk_df=None``) or Student-t with ``fk_df`` degrees of freedom. Defaults: no bias,
+            ``fk_sd_frac=None`` (= ``distance_sd_frac``), Gaussian (the stated model). Learned
+            on a simulated calibration cohort by :func:`jaxmocap.calibrate.fit_fk_error_model`
+            (``calibration/fk_distance_error.toml``, written by
+            ``benchmarks/bench_subject_coverage.py``): the chain's distance on the pipeline's
+            own orientations is biased short with a heavy tail (see that module).
         length_cv: between-subject spread of the thigh/shank-to-stature ratios (4 %,
             :func:`jaxmocap.calibrate.stature_prior`'s assumption).
         height_sd_m: measurement error of a given height (m).
@@ -117,6 +128,9 @@ class SubjectFitConfig(eqx.Module):
     shoe: ShoeConfig = ShoeConfig()
     temperature: Float[Array, ""] | float = 0.25
     distance_sd_frac: Float[Array, ""] | float = 0.02
+    fk_bias_frac: Float[Array, ""] | float = 0.0
+    fk_sd_frac: Float[Array, ""] | float | None = None
+    fk_df: float | None = eqx.field(static=True, default=None)
     length_cv: float = eqx.field(static=True, default=0.04)
     height_sd_m: float = eqx.field(static=True, default=0.01)
     stature_cv: float = eqx.field(static=True, default=0.09 / 1.70)
@@ -134,6 +148,19 @@ class SubjectFitConfig(eqx.Module):
                 continue
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"SubjectFitConfig.{name} must be > 0, got {v!r}")
+        if self.fk_df is not None and not (math.isfinite(self.fk_df) and self.fk_df > 0):
+            raise ValueError(f"SubjectFitConfig.fk_df must be > 0 or None, got {self.fk_df!r}")
+        for name in ("distance_sd_frac", "fk_sd_frac", "fk_bias_frac"):
+            v = getattr(self, name)
+            if v is None or np.ndim(v) != 0:
+                continue
+            try:
+                v = float(v)
+            except jax.errors.ConcretizationTypeError:  # traced: checked where built
+                continue
+            ok = math.isfinite(v) and (v > -1.0 if name == "fk_bias_frac" else v > 0)
+            if not ok:
+                raise ValueError(f"SubjectFitConfig.{name}: got {v!r} (finite, sd > 0)")
 
     def stance_sd(self) -> float:
         """The prior standard deviation of ``stance_threshold``."""
@@ -542,10 +569,48 @@ def walk_distances(
     return jnp.stack([net_fk, _net(zu.pelvis_m, walk.first, walk.last)])
 
 
+def _robust(z: Array, df: float | None) -> Array:
+    """The whitened residual whose half square is the negative log density of ``z``:
+    ``z`` itself (Gaussian), or ``sign(z) √((ν+1) log(1 + z²/ν))`` (Student-t, ``ν = df``),
+    written as ``z √((ν+1) g(z²/ν) / ν)`` with ``g(u) = log1p(u)/u`` (1 at 0) so that it is
+    smooth through ``z = 0``."""
+    if df is None:
+        return z
+    nu = jnp.asarray(df, z.dtype)
+    u = z * z / nu
+    small = u < 1e-8
+    u_safe = jnp.where(small, 1.0, u)
+    g = jnp.where(small, 1.0 - 0.5 * u, jnp.log1p(u_safe) / u_safe)
+    return z * jnp.sqrt((nu + 1.0) * g / nu)
+
+
+def fk_distance_residual(
+    d_fk: Float[ArrayLike, "*batch"],
+    route_length_m: Float[ArrayLike, "*batch"],
+    config: SubjectFitConfig = SubjectFitConfig(),
+) -> Float[Array, "*batch"]:
+    """Whitened fk distance residual under the config's fk error model.
+
+    ``z = (d_fk / L − 1 − fk_bias_frac) / fk_sd_frac`` (``fk_sd_frac=None``: the config's
+    ``distance_sd_frac``), returned as is for the Gaussian model and as
+    ``sign(z) √((ν+1) log(1 + z²/ν))`` for Student-t (``fk_df = ν``): in both cases
+    ``−½ r²`` is the log likelihood of the walk up to a constant, so a least-squares fit of
+    these residuals is the maximum a posteriori estimate and ``−½ ‖r‖²`` the log posterior.
+    Pure: ``jit``, ``vmap`` and ``grad`` apply (smooth through ``z = 0``).
+    """
+    d = jnp.asarray(d_fk)
+    length = jnp.asarray(route_length_m, d.dtype)
+    sd = config.distance_sd_frac if config.fk_sd_frac is None else config.fk_sd_frac
+    z = (d / length - 1.0 - jnp.asarray(config.fk_bias_frac, d.dtype)) / jnp.asarray(sd, d.dtype)
+    return _robust(z, config.fk_df)
+
+
 def _data_residuals(params, walks, skeleton, config):
     d = jax.vmap(lambda w: walk_distances(params, w, skeleton, config))(walks)  # (W, 2)
     sd = jnp.asarray(config.distance_sd_frac, d.dtype) * walks.route_length_m
-    return ((d - walks.route_length_m[:, None]) / sd[:, None]).reshape(-1), d
+    r_fk = fk_distance_residual(d[:, 0], walks.route_length_m, config)
+    r_zupt = (d[:, 1] - walks.route_length_m) / sd
+    return jnp.stack([r_fk, r_zupt], -1).reshape(-1), d
 
 
 def subject_residuals(
@@ -887,6 +952,11 @@ def subject_record(
             "stance_detector": config.stance,
             "temperature": float(config.temperature),
             "distance_sd_frac": float(config.distance_sd_frac),
+            "fk_bias_frac": float(config.fk_bias_frac),
+            "fk_sd_frac": float(
+                config.distance_sd_frac if config.fk_sd_frac is None else config.fk_sd_frac
+            ),
+            "fk_likelihood": "gaussian" if config.fk_df is None else f"student_t({config.fk_df:g})",
             "length_cv": float(config.length_cv),
         },
         walks=tuple(walk_tables),

@@ -11,14 +11,15 @@ truncated to a support: scales in ``(0.5, 1.5)`` and the stance parameter within
 of its prior mean (for the adaptive detector's ``threshold_frac`` also within ``(0.01,
 0.99)``: outside it the threshold leaves the two class means it interpolates between).
 
-Measurement noise: **stated, not marginalised.** Each walk's distance residual has standard
-deviation ``SubjectFitConfig.distance_sd_frac × route length`` (default 2 %: the fk distance
-error at the true lengths on simulated walks and the path error on the real walks, see
-``SubjectFitConfig``). One walk gives one residual per method, so the data cannot estimate
-the noise scale; marginalising it under a vague prior would give a Student-t with one
-degree of freedom per walk, with tails set by that prior rather than by anything measured.
-The coverage benchmark (``benchmarks/bench_subject_coverage.py``) is what tests the stated
-value.
+Measurement noise: **stated, not marginalised.** The fk residual follows the config's fk
+distance error model (:func:`jaxmocap.calibrate.fk_distance_residual`): by default a
+zero-mean Gaussian of sd ``SubjectFitConfig.distance_sd_frac × route length`` (2 %); with a
+model learned on a simulated calibration cohort (:func:`jaxmocap.calibrate.fit_fk_error_model`,
+``calibration/fk_distance_error.toml``) a bias and a Student-t spread, whose ``−½ r²`` is
+the Student-t log density. The zupt residual keeps the Gaussian of ``distance_sd_frac``.
+One walk gives one residual per method, so the data cannot estimate the noise; its
+parameters come from simulation, and the coverage benchmark
+(``benchmarks/bench_subject_coverage.py``) is what tests them.
 
 Priors: exactly the fit's, :func:`subject_prior` (independent ``N(1, cv²)`` scales when the
 height is known, plus a shared stature factor when not; the stance parameter ``N(detector
@@ -84,6 +85,7 @@ from ._subject import (
     _strong_arrays,
     _traced,
     fit_subject,
+    fk_distance_residual,
     stack_walks,
     subject_residuals,
     walk_distances,
@@ -156,7 +158,7 @@ class _Tables(eqx.Module):
 
     coef: Float[Array, "walks 3 2"]
     length_m: Float[Array, " walks"]
-    sd_m: Float[Array, " walks"]
+    fk_config: SubjectFitConfig
     mean: Float[Array, "3"]
     sqrt_info_len: Float[Array, "2 2"]
     sqrt_info_stance: Float[Array, ""]
@@ -188,7 +190,7 @@ def _fast_log_posterior(y: Array, t: _Tables) -> Array:
         v = t.coef[:, 0] + x[0] * t.coef[:, 1] + x[1] * t.coef[:, 2]  # (W, 2)
         # +tiny as in walk_distances: a finite gradient of the norm at zero displacement
         d = jnp.sqrt(jnp.sum(v * v, -1) + jnp.finfo(v.dtype).tiny)
-        r = (d - t.length_m) / t.sd_m
+        r = fk_distance_residual(d, t.length_m, t.fk_config)
         z_len = t.sqrt_info_len @ (x[:2] - t.mean[:2])
         z_st = t.sqrt_info_stance * (x[2] - t.mean[2])
         stance_data = jnp.interp(x[2], t.grid, t.grid_logl)
@@ -292,10 +294,17 @@ class SubjectPosterior:
         leg_summary: ``{"mean", "std", "ci90", "prior_sd", "identified"}`` of ``leg_m``.
         distance_fk_m: ``(W, 3)`` 5/50/95 % posterior quantiles of each walk's fk distance
             (parameter uncertainty only).
-        distance_fk_predictive_m: ``(W, 3)`` the same with the stated walk-distance noise
-            added (a band for the distance a repeat of the walk would give).
+        distance_fk_predictive_m: ``(W, 3)`` the same with the fk error model's spread added
+            (scale ``fk_sd_frac × route length``, Gaussian or Student-t as configured; a band
+            for the distance a repeat of the walk would give).
         distance_zupt_m: ``(W, 3)`` the zupt distance's quantiles (interpolated on the stance
             grid; ``None`` quantiles when the exact form was sampled).
+        trajectory_m: ``(W, T, 3, 3)`` posterior predictive band of the fk pelvis path: per walk
+            and sample, the 5/50/95 % quantiles (axis 2) of the pelvis position (x, y, z, axis
+            3; m, world) relative to its position at the walk's ``first`` sample, over the
+            same posterior draws as the stride bands (lengths uncertainty only: the chain at
+            each drawn thigh/shank, on the walk's own orientations); NaN past a walk's own
+            samples (padding).
         stride_length_m: ``{"l": (S_l, 3), "r": (S_r, 3)}`` per stride of the walks, 5/50/95 %
             quantiles of the horizontal ankle displacement between the middles of
             consecutive supports of that foot (fk chain; standing periods left out).
@@ -331,6 +340,7 @@ class SubjectPosterior:
     distance_fk_predictive_m: np.ndarray
     distance_zupt_m: np.ndarray | None
     stride_length_m: dict
+    trajectory_m: np.ndarray
     route_length_m: np.ndarray
     distance_sd_frac: float
     method: str
@@ -371,6 +381,12 @@ class SubjectPosterior:
         if self.distance_zupt_m is not None:
             out["distance_zupt_m"] = self.distance_zupt_m.tolist()
         out["stride_length_m"] = {k: v.tolist() for k, v in self.stride_length_m.items()}
+        # the trajectory band at each walk's last sample (the whole band: trajectory_m)
+        ends = []
+        for band in self.trajectory_m:
+            ok = np.flatnonzero(np.isfinite(band[:, 1, 0]))
+            ends.append(band[ok[-1]].tolist() if ok.size else None)
+        out["trajectory_end_m"] = ends
         return out
 
 
@@ -413,6 +429,32 @@ def _ankles(scales, walk, skeleton, idx):
         return forward_kinematics(sk, walk.q_world_segment[idx], pel[idx]).ankle[..., :2]
 
     return jax.lax.map(one, scales)  # (N, len(idx), 2, 2)
+
+
+@eqx.filter_jit
+def _pelvis_paths(scales, walk, skeleton):
+    """``(N, T, 3)`` fk pelvis path of one walk at each of ``N`` scale draws."""
+
+    def one(s):
+        sk = _scaled_skeleton(skeleton, s)
+        return fk_displacement(sk, walk.q_world_segment, walk.support).pelvis_m
+
+    return jax.lax.map(one, scales, batch_size=32)
+
+
+def _trajectory_bands(scales, walks, skeleton) -> np.ndarray:
+    """``(W, T, 3 quantiles, 3 axes)``: per walk and sample, the 5/50/95 % quantiles over the
+    draws of the fk pelvis position relative to its position at ``walk.first`` (NaN past the
+    walk's own samples)."""
+    out = []
+    for k in range(walks.dt.shape[0]):
+        w = jax.tree_util.tree_map(lambda x, k=k: x[k] if eqx.is_array(x) else x, walks)
+        p = np.asarray(_pelvis_paths(jnp.asarray(scales), w, skeleton), float)  # (N, T, 3)
+        p = p - p[:, int(w.first)][:, None]
+        band = np.moveaxis(np.quantile(p, _QUANTILES, axis=0), 0, -2)  # (T, 3 q, 3 axes)
+        band[~np.asarray(w.valid)] = np.nan
+        out.append(band)
+    return np.stack(out)
 
 
 def _stride_bands(scales, walks, skeleton, rate_hz) -> dict:
@@ -460,7 +502,7 @@ def _build_tables(walks, prior, config, y_map, stance_grid, lo, hi):
     tables = _Tables(
         coef=coef,
         length_m=jnp.asarray(lengths, dtype),
-        sd_m=jnp.asarray(config.distance_sd_frac, dtype) * lengths,
+        fk_config=config,
         mean=jnp.asarray(prior.mean, dtype),
         # info = L Lᵀ: ‖Lᵀ x‖² = xᵀ info x (the block is inv(cov[:2, :2]) as cov is split)
         sqrt_info_len=jnp.asarray(np.linalg.cholesky(info[:2, :2]).T, dtype),
@@ -510,7 +552,7 @@ def subject_posterior(
             :func:`subject_log_posterior` at every step (slow). The exact form is also used
             when the prior couples lengths and stance, or the fk chain fails the affine check.
         n_predictive: posterior samples (thinned evenly) pushed through the chain for the
-            stride bands.
+            stride and trajectory bands.
         progress: emcee's progress bar (needs tqdm).
 
     Returns:
@@ -545,7 +587,8 @@ def subject_posterior(
     lo, hi = (np.asarray(b, float) for b in _bounds(prior, config, dtype))
     cov = np.asarray(prior.covariance, float)
     lengths = np.asarray(walks.route_length_m, float)
-    sd_m = float(config.distance_sd_frac) * lengths
+    fk_sd = config.distance_sd_frac if config.fk_sd_frac is None else config.fk_sd_frac
+    sd_m = float(fk_sd) * lengths
 
     tables, coef, misfit, grid, zupt_grid = _build_tables(
         walks, prior, tcfg, y_map, stance_grid, lo, hi
@@ -597,7 +640,11 @@ def subject_posterior(
     else:
         v = np.asarray(_fk_vectors_many(jnp.asarray(s[:, :2], dtype), walks, prior.skeleton))
     d_fk = np.linalg.norm(v, axis=-1)  # (N, W)
-    noise = rng.standard_normal(d_fk.shape) * sd_m[None]
+    if config.fk_df is None:
+        eps = rng.standard_normal(d_fk.shape)
+    else:
+        eps = rng.standard_t(float(config.fk_df), d_fk.shape)
+    noise = eps * sd_m[None]
     dist_fk = np.quantile(d_fk, _QUANTILES, axis=0).T
     dist_fk_pred = np.quantile(d_fk + noise, _QUANTILES, axis=0).T
     dist_zupt = None
@@ -608,6 +655,7 @@ def subject_posterior(
         dist_zupt = np.quantile(d_z, _QUANTILES, axis=0).T
     pick = np.linspace(0, s.shape[0] - 1, min(n_predictive, s.shape[0])).astype(int)
     strides = _stride_bands(s[pick, :2].astype(dtype), walks, prior.skeleton, walks.rate_hz)
+    trajectory = _trajectory_bands(s[pick, :2].astype(dtype), walks, prior.skeleton)
 
     return SubjectPosterior(
         names=PARAMETER_NAMES,
@@ -635,6 +683,7 @@ def subject_posterior(
         distance_fk_predictive_m=dist_fk_pred,
         distance_zupt_m=dist_zupt,
         stride_length_m=strides,
+        trajectory_m=trajectory,
         route_length_m=lengths,
         distance_sd_frac=float(config.distance_sd_frac),
         method="factorised" if factorised else "exact",
