@@ -32,7 +32,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_broad as bb  # noqa: E402
 
-from jaxmocap.orientation._smoother import SmootherConfig, smooth  # noqa: E402
+from jaxmocap.orientation import SmootherConfig, smooth  # noqa: E402
 
 OUT = Path(__file__).resolve().parent / "results"
 REPEATS = 2

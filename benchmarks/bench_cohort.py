@@ -62,7 +62,7 @@ def _simulate_one(job: tuple[int, str, float, float, float]) -> str:
     )
     frac = np.random.default_rng(i).uniform(0.85, 1.0)
     n = min(tr.n_samples, int(round(frac * minutes * 60.0 * rate)))
-    from jaxmocap._trial import Trial
+    from jaxmocap import Trial
 
     sensors = {
         p: {
@@ -132,7 +132,7 @@ def ensure_walks(
 
 def _cut_some(job: tuple[str, list[int], str]) -> int:
     """Cut the trials ``indices`` from one source walk (a worker process: read once)."""
-    from jaxmocap._trial import Trial
+    from jaxmocap import Trial
     from jaxmocap.io import read_trial, write_trial
 
     source, indices, cache = job

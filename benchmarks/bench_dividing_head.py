@@ -43,9 +43,9 @@ import numpy as np  # noqa: E402
 
 import jaxmocap.calibrate as calib  # noqa: E402
 from jaxmocap._conventions import PLACEMENTS  # noqa: E402
-from jaxmocap._kinematics import joint_angles_paper  # noqa: E402
-from jaxmocap._rotations import quat_conj, quat_mul  # noqa: E402
-from jaxmocap._skeleton import default_skeleton  # noqa: E402
+from jaxmocap import joint_angles_paper  # noqa: E402
+from jaxmocap.rotations import quat_conj, quat_mul  # noqa: E402
+from jaxmocap import default_skeleton  # noqa: E402
 from jaxmocap.orientation import MadgwickConfig, VqfConfig, run  # noqa: E402
 from jaxmocap.sim import ferraris_motion, sensor_model, simulate_motion, tumble_motion  # noqa: E402
 from jaxmocap.sim._dividing_head import (  # noqa: E402

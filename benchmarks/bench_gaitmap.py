@@ -42,7 +42,7 @@ import numpy as np
 
 from jaxmocap import gait
 from jaxmocap.displacement import ZuptConfig
-from jaxmocap.displacement._foot import foot_strides
+from jaxmocap.displacement import foot_strides
 from jaxmocap.io.datasets import gaitmap
 from jaxmocap.rotations import quat_to_matrix
 

@@ -26,8 +26,8 @@ import _foot_common as fc
 import _harness as harness
 import numpy as np
 
-from jaxmocap.displacement._foot import foot_strides
-from jaxmocap.gait._events import detect_events
+from jaxmocap.displacement import foot_strides
+from jaxmocap.gait import detect_events
 from jaxmocap.io.datasets import ipol
 
 NAME = "bench_ipol"

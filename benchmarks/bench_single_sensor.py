@@ -39,7 +39,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_broad as bb  # noqa: E402
 
-from jaxmocap._trial import Trial  # noqa: E402
+from jaxmocap import Trial  # noqa: E402
 from jaxmocap.orientation import ORIENTATION_PRESETS  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, process  # noqa: E402
 

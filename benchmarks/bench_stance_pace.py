@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxmocap import gait
-from jaxmocap.displacement._foot import foot_strides
+from jaxmocap.displacement import foot_strides
 from jaxmocap.gait._synthetic import pace_foot
 from jaxmocap.io.datasets import gaitmap, ipol, pyshoe, skkinematics, xio
 

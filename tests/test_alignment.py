@@ -149,7 +149,7 @@ def test_stride_frequency_is_the_anti_phase_of_the_legs():
 
 
 def _walk(model, seed, mount_seed, length_m):
-    from jaxmocap._skeleton import default_skeleton
+    from jaxmocap import default_skeleton
 
     sk = default_skeleton(1.75)
     rng = np.random.default_rng(mount_seed)

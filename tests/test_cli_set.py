@@ -67,7 +67,7 @@ def test_bad_set_refused_before_any_work(item, message, tmp_path, capsys):
 
 def test_set_changes_what_process_computes(tmp_path, capsys):
     pytest.importorskip("mujoco")
-    from jaxmocap._skeleton import default_skeleton
+    from jaxmocap import default_skeleton
     from jaxmocap.cli import main
     from jaxmocap.io import write_trial
     from jaxmocap.sim import GaitParams, simulate_walk, straight

@@ -6,8 +6,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxmocap._kinematics import forward_kinematics, joint_angles
-from jaxmocap._skeleton import default_skeleton
+from jaxmocap import forward_kinematics, joint_angles
+from jaxmocap import default_skeleton
 
 N_TRIALS, N_SAMPLES = 64, 6000
 TRACES = {"cohort": 0}

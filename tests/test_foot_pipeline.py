@@ -10,8 +10,8 @@ from conftest import shared_data
 
 from jaxmocap import gait
 from jaxmocap.displacement import ZuptConfig, zupt_run
-from jaxmocap.displacement._foot import foot_strides, stance_runs
-from jaxmocap.gait._events import detect_events
+from jaxmocap.displacement import foot_strides, stance_runs
+from jaxmocap.gait import detect_events
 
 SHOE = gait.ShoeConfig(step_window_s=0.6)
 # the foot INS parameter set of benchmarks/_foot_common.py (ZUPT_SMOOTH)
@@ -150,7 +150,7 @@ def test_pyshoe_excerpt_trajectory_and_stride_count():
 @pytest.fixture(scope="module")
 def sim_walk():
     pytest.importorskip("mujoco")
-    from jaxmocap._skeleton import default_skeleton
+    from jaxmocap import default_skeleton
     from jaxmocap.sim import GaitParams, simulate_walk, straight
 
     # the lead's pipeline case: 10 m straight, "mpu6050" preset, 50 Hz

@@ -13,9 +13,9 @@ pytest.importorskip("mujoco")
 
 from jaxmocap._conventions import PLACEMENTS  # noqa: E402
 from jaxmocap._evaluate import trajectory_errors  # noqa: E402
-from jaxmocap._rotations import quat_mul  # noqa: E402
-from jaxmocap._skeleton import default_skeleton, skeleton_from_dict  # noqa: E402
-from jaxmocap._trial import Trial  # noqa: E402
+from jaxmocap.rotations import quat_mul  # noqa: E402
+from jaxmocap import default_skeleton, skeleton_from_dict  # noqa: E402
+from jaxmocap import Trial  # noqa: E402
 from jaxmocap.displacement import (  # noqa: E402
     FusedConfig,
     chain_foot_sensors,

@@ -20,7 +20,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from jaxmocap._conventions import JOINTS, SEGMENTS
-from jaxmocap._kinematics import (
+from jaxmocap import (
     ANCHOR_POINTS,
     JointCentres,
     cardan_yxz,

@@ -10,7 +10,7 @@ import pytest
 pytest.importorskip("mujoco")
 
 from jaxmocap._evaluate import trajectory_errors  # noqa: E402
-from jaxmocap._skeleton import default_skeleton  # noqa: E402
+from jaxmocap import default_skeleton  # noqa: E402
 from jaxmocap.cli import main  # noqa: E402
 from jaxmocap.io import read_trial, write_trial  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, process, result_columns, write_results  # noqa: E402
@@ -101,7 +101,7 @@ def test_floor_knee_zero_is_bounded_by_the_standing_pose(walk):
 
 
 def test_foot_only_trial_gives_foot_trajectories_and_no_pelvis(walk):
-    from jaxmocap._trial import Trial
+    from jaxmocap import Trial
 
     feet = {k: walk.sensors[k] for k in ("foot_l", "foot_r")}
     tr = Trial.from_arrays(walk.time_s, feet, meta=walk.meta)
@@ -138,7 +138,7 @@ def test_bad_config_and_input_errors(walk):
         ProcessConfig(heading_reference="north")
     with pytest.raises(ValueError, match="ProcessConfig.long_axis"):
         ProcessConfig(long_axis="diagonal")
-    from jaxmocap._trial import Trial
+    from jaxmocap import Trial
 
     tr = Trial.from_arrays(walk.time_s, {"wrist": walk.sensors["foot_l"]})
     with pytest.raises(ValueError, match="no sensors of the lower-body placements"):

@@ -56,7 +56,7 @@ def test_simulate_output_clean_and_same_walk_as_simulate_walk(tmp_path, capsys):
     ``jaxmocap.sim.simulate_walk`` gives; under capture, stdout is its JSON and stderr empty,
     with or without ``--no-progress``."""
     pytest.importorskip("mujoco")
-    from jaxmocap._skeleton import default_skeleton
+    from jaxmocap import default_skeleton
     from jaxmocap.cli import main
     from jaxmocap.io import read_trial
     from jaxmocap.sim import simulate_walk, straight

@@ -9,7 +9,7 @@ import json
 import numpy as np
 from conftest import shared_data
 
-from jaxmocap._trial import Trial
+from jaxmocap import Trial
 from jaxmocap.cli import main
 from jaxmocap.io import write_trial
 

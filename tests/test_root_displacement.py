@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 import jaxmocap as jm
-from jaxmocap._kinematics import forward_kinematics
-from jaxmocap._skeleton import default_skeleton
+from jaxmocap import forward_kinematics
+from jaxmocap import default_skeleton
 from jaxmocap.displacement import (
     apply_knee_zero,
     chain_support,
@@ -229,7 +229,7 @@ def test_knee_zero_recovered_from_the_floor(sim_walk):
 
 
 def test_apply_knee_zero_geometry_and_gradient():
-    from jaxmocap._kinematics import joint_angles
+    from jaxmocap import joint_angles
 
     sk = default_skeleton(1.75)
     q = np.tile(np.array([1.0, 0, 0, 0]), (3, 7, 1))  # neutral standing

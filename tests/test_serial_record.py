@@ -550,7 +550,7 @@ def test_no_pyserial_import_from_top_level(procs):
 
 
 def test_trial_source_roundtrip_mixed_sensors_and_mask():
-    from jaxmocap._trial import Trial
+    from jaxmocap import Trial
     from jaxmocap.io.serial import trial_source
 
     rng = np.random.default_rng(5)

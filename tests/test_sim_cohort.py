@@ -12,7 +12,7 @@ pytest.importorskip("mujoco")
 import jax.numpy as jnp  # noqa: E402
 
 from jaxmocap._conventions import PLACEMENTS  # noqa: E402
-from jaxmocap._skeleton import default_skeleton  # noqa: E402
+from jaxmocap import default_skeleton  # noqa: E402
 from jaxmocap.sim import (  # noqa: E402
     GaitParams,
     _simulate,
@@ -184,7 +184,7 @@ def test_cli_simulate(tmp_path, capsys):
 
 
 def test_dividing_head_runs():
-    from jaxmocap.sim._dividing_head import PAPER_TABLE1, dividing_head_trials
+    from jaxmocap.sim import PAPER_TABLE1, dividing_head_trials
 
     trials = dividing_head_trials(
         SK, "ideal", angles_deg=(45.0,), repetitions=2, rate_hz=50.0, n_kicks=1, rest_s=1.0

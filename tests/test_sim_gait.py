@@ -16,8 +16,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from jaxmocap._kinematics import forward_kinematics
-from jaxmocap._skeleton import default_skeleton
+from jaxmocap import forward_kinematics
+from jaxmocap import default_skeleton
 from jaxmocap.sim import GaitParams, Motion, generate_walk
 from jaxmocap.sim import _routes as routes
 

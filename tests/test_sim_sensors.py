@@ -13,8 +13,8 @@ import jax.numpy as jnp  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from jaxmocap._conventions import GRAVITY_M_S2, PLACEMENTS  # noqa: E402
-from jaxmocap._rotations import quat_angle  # noqa: E402
-from jaxmocap._skeleton import default_skeleton  # noqa: E402
+from jaxmocap.rotations import quat_angle  # noqa: E402
+from jaxmocap import default_skeleton  # noqa: E402
 from jaxmocap.sim import (  # noqa: E402
     EFFECTS,
     apply_sensor_errors,

@@ -120,7 +120,7 @@ def test_bad_input_raises_naming_the_parameter():
 
 
 def test_foot_only_trial_has_no_column_for_the_absent_foot(tmp_path):
-    from jaxmocap._trial import Trial
+    from jaxmocap import Trial
     from jaxmocap.pipeline import ProcessConfig, process, result_columns, write_results
 
     t, acc, gyr, _ = pace_foot(0.6, n_strides=8, seed=2)

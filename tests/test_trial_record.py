@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from jaxmocap._trial import Trial
+from jaxmocap import Trial
 from jaxmocap._trial_record import trial_record
 
 

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation, Slerp
 
 from jaxmocap._conventions import PLACEMENTS
-from jaxmocap._trial import Trial
+from jaxmocap import Trial
 from jaxmocap.io import (
     TrialFormatError,
     TrialWarning,
