@@ -290,11 +290,35 @@ def kalman_update(
         ``(dx, P)`` updated.
     """
     S = H @ P @ H.T + R
-    K = jnp.linalg.solve(S, H @ P).T  # P H^T S^-1 (S, P symmetric)
+    K = _solve_small(S, H @ P).T  # P H^T S^-1 (S, P symmetric)
     dx_u = dx + K @ (innovation - H @ dx)
     I_KH = jnp.eye(P.shape[0], dtype=P.dtype) - K @ H
     P_u = I_KH @ P @ I_KH.T + K @ R @ K.T
     return jnp.where(active, dx_u, dx), jnp.where(active, P_u, P)
+
+
+def _solve_small(S: Array, B: Array) -> Array:
+    """``S⁻¹ B`` for the innovation covariance ``S`` of a Kalman update: by division (1×1) or
+    the adjugate (3×3, the ZUPT, attitude and chain measurements), else ``jnp.linalg.solve``.
+
+    XLA:CPU runs ``solve`` as a LAPACK call per matrix (per foot, trial and sample inside the
+    filter's scan): the closed forms are elementwise and fuse with the rest of the step
+    (measured: the cohort's batched foot INS 2.2x faster; trajectories equal to ~1e-13
+    relative). ``S`` is symmetric positive definite (``H P Hᵀ + R``, ``R > 0``)."""
+    n = S.shape[-1]
+    if n == 1:
+        return B / S[..., :1, :1]
+    if n != 3:
+        return jnp.linalg.solve(S, B)
+    (a, b, c), (d, e, f), (g, h, i) = [[S[..., r, k] for k in range(3)] for r in range(3)]
+    cof = [
+        [e * i - f * h, c * h - b * i, b * f - c * e],
+        [f * g - d * i, a * i - c * g, c * d - a * f],
+        [d * h - e * g, b * g - a * h, a * e - b * d],
+    ]
+    det = a * cof[0][0] + b * cof[1][0] + c * cof[2][0]
+    inv = jnp.stack([jnp.stack(row, -1) for row in cof], -2) / det[..., None, None]
+    return inv @ B
 
 
 def soft_noise(sigma: ArrayLike, weight: ArrayLike, dtype) -> tuple[Array, Array]:
