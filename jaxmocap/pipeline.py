@@ -269,10 +269,22 @@ _fused_jit = eqx.filter_jit(fused_displacement)
 _phase_jit = jax.jit(_gait.gait_phase)
 _joint_angles_jit = jax.jit(joint_angles)
 _heading_jit = jax.jit(pelvis_heading)
-_fk_jit = eqx.filter_jit(fk_displacement)
-_fkin_jit = eqx.filter_jit(forward_kinematics)
-_signed_jit = eqx.filter_jit(signed_displacement)
-_paper_jit = eqx.filter_jit(paper_displacement)
+
+
+@eqx.filter_jit
+def _chain_methods_jit(sk, q_world_segment, fk_support, support, flat_ground: bool):
+    """The chain methods of the displacement stage in one compiled call (one compilation per
+    length bucket instead of four): ``{"fk": (T, 3), "signed", "paper", "paper_abs": (T, 2)}``
+    pelvis trajectories; ``fk`` anchored on ``fk_support``, the others on ``support``."""
+    fk = fk_displacement(sk, q_world_segment, fk_support, flat_ground=flat_ground)
+    return {
+        "fk": fk.pelvis_m,
+        "signed": signed_displacement(sk, q_world_segment, support),
+        "paper": paper_displacement(sk, q_world_segment, support, mode="printed"),
+        "paper_abs": paper_displacement(sk, q_world_segment, support, mode="abs"),
+    }
+
+
 _quat_mul_jit = jax.jit(quat_mul)
 
 
@@ -281,10 +293,48 @@ def _canonical_mul_jit(q_a, q_b):
     return quat_canonical(quat_mul(q_a, q_b))
 
 
+# the time-indexed argument first, for _pointwise
 @jax.jit
-def _normalized_mul_jit(q_a, q_b):
-    # jitted on the bucket-padded arrays: an eager product compiles anew per trial length
-    return quat_normalize(quat_mul(q_a, q_b))
+def _left_mul_jit(q, q_left):
+    return quat_mul(q_left, q)
+
+
+@jax.jit
+def _normalized_left_mul_jit(q, q_left):
+    return quat_normalize(quat_mul(q_left, q))
+
+
+@eqx.filter_jit
+def _ankles_jit(q_world_segment, pelvis_m, sk):
+    return forward_kinematics(sk, q_world_segment, pelvis_m).ankle
+
+
+POINTWISE_BLOCK = 4096
+"""Samples per call of the pointwise stages (:func:`_pointwise`)."""
+
+
+def _pointwise(fn, timed: tuple, *const, **static):
+    """``fn(*timed, *const, **static)`` of a function that is pointwise along time (axis 0 of
+    every array of ``timed``; ``const`` and ``static`` are the same for every sample), as NumPy.
+
+    The time axis runs in blocks of :data:`POINTWISE_BLOCK` samples (the last one padded by
+    repeating its last sample and trimmed), so the jitted ``fn`` compiles once per static
+    configuration and channel layout, not once per trial length or length bucket: a cohort's
+    quaternion products, joint angles, headings and phases compile once in all. Each sample's
+    value is that of the whole-array call (the same elementwise operations)."""
+    arrs = [np.asarray(x) for x in timed]
+    n = arrs[0].shape[0]
+    blk = POINTWISE_BLOCK
+    outs = []
+    for a in range(0, n, blk):
+        part = [x[a : a + blk] for x in arrs]
+        m = part[0].shape[0]
+        if m < blk:
+            part = [np.concatenate([x, np.repeat(x[-1:], blk - m, axis=0)]) for x in part]
+        outs.append(jax.tree.map(lambda y, m=m: np.asarray(y)[:m], fn(*part, *const, **static)))
+    if len(outs) == 1:
+        return outs[0]
+    return jax.tree.map(lambda *ys: np.concatenate(ys, axis=0), *outs)
 
 
 BUCKET_RATIO = 1.25
@@ -428,7 +478,13 @@ def _run_batched(reqs: list[_Request]) -> list[Any]:
     fn = reqs[0].fn
     if fn not in _VMAPPED:
         _VMAPPED[fn] = eqx.filter_jit(eqx.filter_vmap(lambda a, k, fn=fn: fn(*a, **k)))
+    from ._bucket import batch_width
+
+    # padded with copies of the last request (results dropped) to one of a few batch widths,
+    # so that a bucket's chunks of 16 and 15 trials share one compilation
+    n_req = len(reqs)
     trees = [(r.args, r.kwargs) for r in reqs]
+    trees += [trees[-1]] * (batch_width(n_req) - n_req)
     leaves0, tree = jax.tree.flatten(trees[0])
     cols = [jax.tree.flatten(t)[0] for t in trees]
     stacked = [
@@ -439,7 +495,7 @@ def _run_batched(reqs: list[_Request]) -> list[Any]:
     ]
     args, kwargs = jax.tree.unflatten(tree, stacked)
     out = jax.tree.map(np.asarray, _VMAPPED[fn](args, kwargs))
-    return [jax.tree.map(lambda x, i=i: x[i], out) for i in range(len(reqs))]
+    return [jax.tree.map(lambda x, i=i: x[i], out) for i in range(n_req)]
 
 
 def process(
@@ -620,9 +676,9 @@ def _process_steps(
     if al.heading_offset_rad is not None:  # the functional alignment's one body heading
         off = al.heading_offset_rad
         q_off = np.stack([np.cos(off / 2), 0 * off, 0 * off, np.sin(off / 2)], -1)
-        q_ws = pad.trim(_quat_mul_jit(q_off[None], pad(q_ws)))
+        q_ws = _pointwise(_left_mul_jit, (q_ws,), q_off[None])
     warnings.extend(al.warnings)
-    q_wg = pad.trim(_canonical_mul_jit(pad(q_ws), q_sg[None]))
+    q_wg = _pointwise(_canonical_mul_jit, (q_ws,), q_sg[None])
     if config.tie_headings and placements == PLACEMENTS:
         from .orientation import tie_headings
 
@@ -638,7 +694,7 @@ def _process_steps(
     phase = (
         None
         if contact is None or len(sides) < 2
-        else pad.trim(_phase_jit(pad(contact[:, 0], False), pad(contact[:, 1], False)))
+        else _pointwise(_phase_jit, (contact[:, 0], contact[:, 1]))
     )
 
     # --- support foot of the chain and the knees' zero from the floor (seven segments)
@@ -659,7 +715,7 @@ def _process_steps(
         warnings.append(missing)
     angles = None
     if full:
-        angles = np.rad2deg(pad.trim(_joint_angles_jit(pad(q_wg))))
+        angles = np.rad2deg(_pointwise(_joint_angles_jit, (q_wg,)))
 
     # --- displacement
     displacements: dict[str, np.ndarray] = {}
@@ -667,11 +723,13 @@ def _process_steps(
     if sk is not None and support_chain is not None and zv is not None:
         support = pad.trim(support_contact(pad(zv, False)))
         fk_support = support_chain if config.support == "chain" else support
-        fk = _fk_jit(sk, pad(q_wg), pad(fk_support, 0.0), flat_ground=config.flat_ground)
-        displacements["fk"] = pad.trim(fk.pelvis_m)
+        chain = _chain_methods_jit(
+            sk, pad(q_wg), pad(fk_support, 0.0), pad(support, False), config.flat_ground
+        )
+        displacements["fk"] = pad.trim(chain["fk"])
         ifeet = [placements.index("foot_l"), placements.index("foot_r")]
         q_gs_feet = np.asarray(q_sg[ifeet]) * np.array([1.0, -1.0, -1.0, -1.0])  # conjugate
-        q_ws_feet = pad.trim(_quat_mul_jit(pad(q_wg[:, ifeet]), q_gs_feet[None]))
+        q_ws_feet = _pointwise(_quat_mul_jit, (q_wg[:, ifeet],), q_gs_feet[None])
         offsets = record.sensor_offset_m
         off = np.array([offsets.get(f, np.zeros(3)) for f in ("foot_l", "foot_r")], float)
         # causal filters on padded arrays: stance (and so every ZUPT) is off in the padding
@@ -704,10 +762,10 @@ def _process_steps(
                     mag_feet=None,
                 ),
             )
-            body = pad.trim(_heading_jit(pad(q_wg[:, placements.index("pelvis")])))
+            body = _pointwise(_heading_jit, (q_wg[:, placements.index("pelvis")],))
             dpsi = stride_heading_offsets(pad.trim(probe.feet_m), zv, body, warnings)
             q_yaw = np.stack([np.cos(dpsi / 2), 0 * dpsi, 0 * dpsi, np.sin(dpsi / 2)], -1)
-            q_ws_zupt = pad.trim(_normalized_mul_jit(q_yaw[None], pad(q_ws_feet)))
+            q_ws_zupt = _pointwise(_normalized_left_mul_jit, (q_ws_feet,), q_yaw[None])
         for name, fcfg, q_feet in (
             ("fused", fused_cfg, q_ws_feet),
             ("zupt", zupt_cfg, q_ws_zupt),
@@ -725,16 +783,14 @@ def _process_steps(
                 ),
             )
             displacements[name] = pad.trim(fu.pelvis_m)
-        q_p, sup_p = pad(q_wg), pad(support, False)
-        displacements["signed"] = pad.trim(_signed_jit(sk, q_p, sup_p))
-        displacements["paper"] = pad.trim(_paper_jit(sk, q_p, sup_p, mode="printed"))
-        displacements["paper_abs"] = pad.trim(_paper_jit(sk, q_p, sup_p, mode="abs"))
+        for name in ("signed", "paper", "paper_abs"):
+            displacements[name] = pad.trim(chain[name])
         chosen = displacements[config.displacement]
         if chosen.shape[1] == 2:  # planar methods: height from the chain
             chosen = np.concatenate([chosen, displacements["fk"][:, 2:]], axis=1)
         pelvis = chosen
-        heading = pad.trim(_heading_jit(pad(q_wg[:, 0])))
-        feet = pad.trim(_fkin_jit(sk, pad(q_wg), pad(pelvis)).ankle)
+        heading = _pointwise(_heading_jit, (q_wg[:, 0],))
+        feet = _pointwise(_ankles_jit, (q_wg, pelvis), sk)
     elif zv is not None:  # foot sensors without the chain: each foot's own INS
         feet = foot_ins_trajectories(config.zupt, trial, placements, q_wg, zv, dt, pad)
         displacements["zupt"] = feet
