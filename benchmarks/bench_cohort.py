@@ -24,6 +24,7 @@ writes ``benchmarks/results/bench_cohort.md|json`` (``bench_cohort_gpu.*`` on a 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -199,6 +200,49 @@ def derived_walks(sources: list[Path], n: int, cache: Path, workers: int = 1) ->
     return out
 
 
+_STAGES = (
+    ("read", "jaxmocap._cohort", "read_spec"),
+    ("orientation", "jaxmocap._bucket", "bucket_orientations"),
+    ("per-trial chain", "jaxmocap.pipeline", "process_batch"),
+    ("per-trial chain", "jaxmocap.pipeline", "process"),
+    ("foot INS", "jaxmocap.pipeline", "_run_batched"),
+    ("write", "jaxmocap._cohort", "write_results_safe"),
+)
+"""Stage name, module and function whose calls :func:`_stage_seconds` times."""
+
+
+@contextlib.contextmanager
+def _stage_seconds(acc: dict[str, float]):
+    """Seconds spent in each of :data:`_STAGES` while active, summed over threads (the cohort
+    runner orients the next chunk and writes the last one beside the other stages), into
+    ``acc``; ``per-trial chain`` excludes the foot INS calls made inside it."""
+    import importlib
+    import threading
+
+    lock = threading.Lock()
+    saved = []
+    for name, mod_name, fn_name in _STAGES:
+        mod = importlib.import_module(mod_name)
+        fn = getattr(mod, fn_name)
+        saved.append((mod, fn_name, fn))
+
+        def timed(*a, _fn=fn, _name=name, **k):
+            t0 = time.perf_counter()
+            try:
+                return _fn(*a, **k)
+            finally:
+                with lock:
+                    acc[_name] = acc.get(_name, 0.0) + time.perf_counter() - t0
+
+        setattr(mod, fn_name, timed)
+    try:
+        yield acc
+    finally:
+        for mod, fn_name, fn in saved:
+            setattr(mod, fn_name, fn)
+        acc["per-trial chain"] = acc.get("per-trial chain", 0.0) - acc.get("foot INS", 0.0)
+
+
 def _one_size(paths: list[str], out: str, chunk: int, warm_trials: int | None) -> dict:
     """In a fresh process: the cohort cold and warm (the first ``warm_trials`` walks, or
     all), and the orientation stage alone (warm, the same walks)."""
@@ -225,7 +269,9 @@ def _one_size(paths: list[str], out: str, chunk: int, warm_trials: int | None) -
     cold = process_cohort(paths, ProcessConfig(), out, **kw)
     cold_ok = [r for r in cold.rows if r["status"] == "ok"]
     wpaths = paths if warm_trials is None else paths[:warm_trials]
-    warm = process_cohort(wpaths, ProcessConfig(), out, **kw)
+    stages: dict[str, float] = {}
+    with _stage_seconds(stages):
+        warm = process_cohort(wpaths, ProcessConfig(), out, **kw)
     ok = [r for r in warm.rows if r["status"] == "ok"]
     n_samples = sum(int(r["n_samples"]) for r in ok)
     minutes = sum(float(r["duration_s"]) for r in ok) / 60.0
@@ -261,6 +307,7 @@ def _one_size(paths: list[str], out: str, chunk: int, warm_trials: int | None) -
         "cache_hits_cold": cold.cache_hits,
         "compilations_warm": warm.compilations + warm.cache_hits,
         "orientation_only_s": orient_s,
+        "warm_stage_s": stages,
         "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
         "devices": [str(d) for d in jax.devices()],
     }
@@ -416,6 +463,25 @@ def main(argv=None) -> int:
                 f"{(v['samples_per_s'] / 1e6) if v else float('nan'):.2f} M | "
                 f"{r['pipeline_over_vqf'] if r['pipeline_over_vqf'] else float('nan'):.2f}x | "
                 f"{r['peak_rss_gib']:.1f} |"
+            )
+        names = list(dict.fromkeys(n for n, _, _ in _STAGES))
+        lines += [
+            "",
+            "Where the warm run's time went: seconds inside each stage, summed over threads "
+            "(the orientation of the next chunk and the writing of the last one run beside the "
+            "other stages, so a row can sum to more than the wall time); per-trial chain = "
+            "alignment, stance, contact, support, kinematics, chain methods and summaries, "
+            "foot INS = the batched zero-velocity-aided foot INS calls.",
+            "",
+            "| walks | warm wall s | " + " | ".join(f"{n} s" for n in names) + " |",
+            "|---|---|" + "---|" * len(names),
+        ]
+        for r in rows:
+            st = r.get("warm_stage_s", {})
+            lines.append(
+                f"| {r['ok']}/{r['trials']} | {r['warm_wall_s']:.1f} | "
+                + " | ".join(f"{st.get(n, 0.0):.1f}" for n in names)
+                + " |"
             )
         lines += [
             "",
