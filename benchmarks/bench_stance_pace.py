@@ -25,6 +25,7 @@ from __future__ import annotations
 import time
 
 import _foot_common as fc
+import _harness as harness
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
@@ -247,7 +248,17 @@ def mean_of(rows, d, key):
     return float(np.nanmean([r[d][key] for r in rows]))
 
 
-def main():
+def main(argv=None):
+    args = fc.options(__doc__, argv)
+    env = harness.environment(fc.PEERS)
+    for sub in (
+        "pyshoe-vicon",
+        "gaitmap-example",
+        "ipol-gait-voisard2023",
+        "xio-gait-tracking-ngimu",
+        "scikit-kinematics-sensor-samples",
+    ):
+        harness.require_data(fc.DATA / sub, NAME)
     t0 = time.perf_counter()
     data = {
         "sweep": run_sweep(),
@@ -260,14 +271,12 @@ def main():
     agg = {ds: {d: count_stats(rows, d) for d in DETECTORS} for ds, rows in data.items() if rows}
     pyshoe_fast = [r for r in data["pyshoe"] if r["shoe_default"]["strides"] < r["strides_ref"] - 1]
     result = {
-        "benchmark": NAME,
         "detectors": {d: repr(c) for d, c in DETECTORS.items()},
         "zupt": repr(fc.ZUPT),
         "aggregate_counts": agg,
         "pyshoe_fast_trials": [r["trial"] for r in pyshoe_fast],
         "wall_s": time.perf_counter() - t0,
         "data": data,
-        "versions": fc.versions(),
     }
     dets = list(DETECTORS)
     md = [
@@ -351,10 +360,9 @@ def main():
         + "; mean RMSE rigid (m): "
         + ", ".join(f"{d} {mean_of(pyshoe_fast, d, 'rmse_rigid_m'):.3f}" for d in dets),
         "",
-        "Per-recording rows in the JSON. Device: "
-        f"{result['versions']['device']}; wall {result['wall_s']:.0f} s.",
+        f"Per-recording rows in the JSON. Wall {result['wall_s']:.0f} s.",
     ]
-    fc.write(NAME, result, md)
+    fc.write(NAME, result, md, env=env, args=args, argv=argv)
 
 
 if __name__ == "__main__":
