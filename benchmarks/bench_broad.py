@@ -23,28 +23,24 @@ Writes ``benchmarks/results/bench_broad.json`` and ``.md``.
 
 from __future__ import annotations
 
+import argparse
 import itertools
 import json
-import os
-import platform
-import sys
 import time
-from pathlib import Path
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import _harness as harness  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from jaxmocap import orientation as ori  # noqa: E402
 from jaxmocap.io.datasets import broad  # noqa: E402
 
-HERE = Path(__file__).resolve().parent
-REPO = HERE.parent
-DATA = Path(os.environ.get("JAXMOCAP_SHARED_DATA", REPO.parent / "shared" / "data")) / "broad"
-OUT = HERE / "results"
+DATA = harness.DATA / "broad"
+PEERS = ("vqf", "imufusion", "ahrs")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -102,7 +98,7 @@ def broad_errors(q_est, q_ref, movement, remove_heading=False):
 
 def load():
     trials = []
-    for p in broad.list_trials(DATA):
+    for p in broad.list_trials(harness.require_data(DATA, "BROAD (bench_broad)")):
         t = broad.read_trial(p)
         s = t.sensors["imu"]
         trials.append(
@@ -323,8 +319,12 @@ def timed(fn, *args, **kw):
 # ---------------------------------------------------------------------------------------------
 
 
-def main():
-    t_start = time.perf_counter()
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    args = harness.add_common_options(ap).parse_args(argv)
+    env = harness.environment(extra_modules=PEERS)
+    for m in PEERS:  # fail now, not after the first half of the run
+        harness.require_module(m, "bench_broad's peer rows")
     trials = load()
     names = [t["name"] for t in trials]
     n_samples = int(sum(len(t["acc"]) for t in trials))
@@ -484,12 +484,7 @@ def main():
         if methods[best]["per_trial"][n]["total"] > methods["vqf_online"]["per_trial"][n]["total"]
     }
 
-    import ahrs
-    import imufusion  # noqa: F401
-    import vqf
-
     result = {
-        "benchmark": "bench_broad",
         "error_definition": "BROAD (Laidig et al. 2021): q_est ⊗ q_ref*, no alignment estimated; "
         "RMSE over movement samples; 6D rows: constant heading offset removed",
         "trials": names,
@@ -498,23 +493,16 @@ def main():
         "methods": methods,
         "tuning": tuning,
         "best_causal_losses_vs_vqf_online": losses,
-        "versions": {
-            "python": sys.version.split()[0],
-            "jax": jax.__version__,
-            "numpy": np.__version__,
-            "vqf": getattr(vqf, "__version__", "2.1.2"),
-            "imufusion": "1.3.3",
-            "ahrs": getattr(ahrs, "__version__", "?"),
-        },
-        "device": f"{jax.devices()[0].platform}: {jax.devices()[0].device_kind}; "
-        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus",
-        "x64": True,
-        "wall_seconds": time.perf_counter() - t_start,
     }
-    OUT.mkdir(exist_ok=True)
-    (OUT / "bench_broad.json").write_text(json.dumps(result, indent=1))
-    (OUT / "bench_broad.md").write_text(markdown(result))
-    print(f"wrote {OUT / 'bench_broad.json'} ({result['wall_seconds']:.0f} s)")
+    harness.write_results(
+        "bench_broad",
+        markdown=markdown(result),
+        results=result,
+        env=env,
+        argv=argv,
+        suffix=harness.results_suffix(args.suffix),
+        out_dir=args.out_dir,
+    )
 
 
 def method_tables(methods: dict, names: list[str]) -> list[str]:
@@ -551,7 +539,7 @@ def markdown(r) -> str:
         f"{len(names)} trials ({', '.join(short)}), BROAD's error definition (no alignment "
         "estimated; movement samples). 6D rows: constant heading offset removed. "
         f"Harness check vs the authors' published Madgwick numbers: max per-trial deviation "
-        f"{r['harness_check']['max_abs_dev_deg']:.3f}°. Device: {r['device']}.",
+        f"{r['harness_check']['max_abs_dev_deg']:.3f}°.",
         "",
     ]
     lines += method_tables(r["methods"], names)

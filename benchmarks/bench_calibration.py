@@ -22,11 +22,8 @@ Writes ``benchmarks/results/bench_calibration.json`` and ``.md``.
 
 from __future__ import annotations
 
-import json
+import argparse
 import math
-import os
-import platform
-import sys
 import time
 from pathlib import Path
 
@@ -34,10 +31,10 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import _harness as harness  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import optimistix  # noqa: E402
-import scipy  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
 from jaxmocap import calibrate as cal  # noqa: E402
@@ -45,21 +42,13 @@ from jaxmocap.io.datasets import imucal, sunsided  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 REPO = HERE.parent
-DATA = Path(os.environ.get("JAXMOCAP_SHARED_DATA", REPO.parent / "shared" / "data"))
-OUT = HERE / "results"
+DATA = harness.DATA
 FIELDS = ("K_a", "R_a", "b_a", "K_g", "R_g", "K_ga", "b_g")
 
 
 def timed(fn, repeats=5):
-    t0 = time.perf_counter()
-    out = jax.block_until_ready(fn())
-    first = time.perf_counter() - t0
-    best = math.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        best = min(best, time.perf_counter() - t0)
-    return out, first, best
+    t = harness.best_time(fn, repeats=repeats, warmup=1)
+    return t.value, t.first_s, t.best_s
 
 
 def ferraris_part(write_records: bool):
@@ -282,11 +271,8 @@ def to_md(res):
     lines = [
         "# bench_calibration",
         "",
-        f"jax {res['versions']['jax']}, optimistix {res['versions']['optimistix']}, "
-        f"scipy {res['versions']['scipy']}; device {res['device']}; float64. "
-        f"{res['cpu_count']} CPUs, 1-min load average at start "
-        f"{res['load_average_1min_at_start']:.1f} (shared machine: times vary several-fold "
-        "between runs when other jobs run; compare within one run only).",
+        "Float64. Shared machine: times vary several-fold between runs when other jobs run; "
+        "compare within one run only.",
         "",
         "## Ferraris vs imucal expected result (annotated_session.csv)",
         "",
@@ -373,29 +359,31 @@ def to_md(res):
     return "\n".join(lines) + "\n"
 
 
-def main():
-    write_records = "--write-records" in sys.argv
-    res = {
-        "versions": {
-            "python": platform.python_version(),
-            "jax": jax.__version__,
-            "optimistix": optimistix.__version__,
-            "numpy": np.__version__,
-            "scipy": scipy.__version__,
-        },
-        "device": str(jax.devices()[0]),
-        "platform": platform.platform(),
-        "load_average_1min_at_start": os.getloadavg()[0],
-        "cpu_count": os.cpu_count(),
-    }
-    res["ferraris"] = ferraris_part(write_records)
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument(
+        "--write-records",
+        action="store_true",
+        help="also write the example records calibration/sensors/imucal-*.toml",
+    )
+    args = harness.add_common_options(ap).parse_args(argv)
+    env = harness.environment(extra_modules=("optimistix", "scipy"))
+    for sub in ("imucal-ferraris-calibration", "mpu6050-hmc5883l-sunsided"):
+        harness.require_data(DATA / sub, "bench_calibration")
+    res = {}
+    res["ferraris"] = ferraris_part(args.write_records)
     res["mag"] = mag_part()
     res["gyro"] = gyro_part()
-    OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / "bench_calibration.json").write_text(json.dumps(res, indent=1))
-    md = to_md(res)
-    (OUT / "bench_calibration.md").write_text(md)
-    print(md)
+    harness.write_results(
+        "bench_calibration",
+        markdown=to_md(res),
+        results=res,
+        env=env,
+        argv=argv,
+        suffix=harness.results_suffix(args.suffix),
+        out_dir=args.out_dir,
+        echo=True,
+    )
 
 
 if __name__ == "__main__":

@@ -20,9 +20,8 @@ Run: ``.venv/bin/python benchmarks/bench_single_sensor.py``. Writes
 
 from __future__ import annotations
 
-import json
+import argparse
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -34,6 +33,7 @@ _CACHE = Path(os.environ.get("JAXMOCAP_BENCH_CACHE", Path.home() / ".cache" / "j
 jax.config.update("jax_compilation_cache_dir", str(_CACHE / "jax"))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
+import _harness as harness  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -43,7 +43,6 @@ from jaxmocap import Trial  # noqa: E402
 from jaxmocap.orientation import ORIENTATION_PRESETS  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, process  # noqa: E402
 
-OUT = Path(__file__).resolve().parent / "results"
 PLACEMENT = "pelvis"  # any placement: a lone sensor keeps its own frame
 
 
@@ -65,8 +64,11 @@ def through_process(cfg: ProcessConfig, trials: list[dict], use_mag: bool):
     return qs, warns, time.perf_counter() - t0
 
 
-def main():
-    t_start = time.perf_counter()
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    args = harness.add_common_options(ap).parse_args(argv)
+    env = harness.environment(extra_modules=("vqf",))
+    harness.require_module("vqf", "bench_single_sensor's vqf rows")
     trials = bb.load()
     names = [t["name"] for t in trials]
     print(f"{len(trials)} BROAD trials", flush=True)
@@ -124,33 +126,21 @@ def main():
 
     picked = type(_orientation_config(default, 1)).__name__
     result = {
-        "benchmark": "bench_single_sensor",
         "error_definition": "as bench_broad (BROAD, Laidig et al. 2021, doi:10.3390/data6070072)",
         "trials": names,
         "process_default_orientation_one_sensor": picked,
         "process_default_alignment": default.alignment,
         "methods": methods,
-        "versions": {
-            "python": sys.version.split()[0],
-            "jax": jax.__version__,
-            "numpy": np.__version__,
-            "vqf": _vqf_version(),
-        },
-        "device": f"{jax.devices()[0].platform}: {jax.devices()[0].device_kind}; "
-        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus",
-        "x64": True,
-        "wall_seconds": time.perf_counter() - t_start,
     }
-    OUT.mkdir(exist_ok=True)
-    (OUT / "bench_single_sensor.json").write_text(json.dumps(result, indent=1))
-    (OUT / "bench_single_sensor.md").write_text(markdown(result))
-    print(f"wrote {OUT / 'bench_single_sensor.json'} ({result['wall_seconds']:.0f} s)")
-
-
-def _vqf_version() -> str:
-    from importlib.metadata import version
-
-    return version("vqf")
+    harness.write_results(
+        "bench_single_sensor",
+        markdown=markdown(result),
+        results=result,
+        env=env,
+        argv=argv,
+        suffix=harness.results_suffix(args.suffix),
+        out_dir=args.out_dir,
+    )
 
 
 def markdown(r) -> str:
@@ -163,8 +153,7 @@ def markdown(r) -> str:
         "`q_world_sensor`), BROAD's error definition as `bench_broad`; `vqf` run in the same "
         "process on the same samples. 6D rows: trial without magnetometer, constant heading "
         "offset removed. Times: all trials through `process`, compilation included. "
-        f"`process` default for one sensor: `{r['process_default_orientation_one_sensor']}`. "
-        f"Device: {r['device']}.",
+        f"`process` default for one sensor: `{r['process_default_orientation_one_sensor']}`.",
         "",
     ]
     lines += verdict(r["methods"], names)
