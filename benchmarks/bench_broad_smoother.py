@@ -13,9 +13,8 @@ the same command runs on the default JAX device). Writes
 
 from __future__ import annotations
 
-import json
+import argparse
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -27,6 +26,7 @@ _CACHE = Path(os.environ.get("JAXMOCAP_BENCH_CACHE", Path.home() / ".cache" / "j
 jax.config.update("jax_compilation_cache_dir", str(_CACHE / "jax"))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
+import _harness as harness  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -34,7 +34,6 @@ import bench_broad as bb  # noqa: E402
 
 from jaxmocap.orientation import SmootherConfig, smooth  # noqa: E402
 
-OUT = Path(__file__).resolve().parent / "results"
 REPEATS = 2
 
 
@@ -48,12 +47,11 @@ def run_smoother(cfg, trials, pad_to, first_only_timing=True):
         jax.block_until_ready(out.q_world_sensor)
         first = time.perf_counter() - t0
         if i == 0:
-            reps = []
-            for _ in range(REPEATS):
-                t0 = time.perf_counter()
-                jax.block_until_ready(smooth(*args, pad_to=pad_to).q_world_sensor)
-                reps.append(time.perf_counter() - t0)
-            steady = min(reps)
+            steady = harness.best_time(
+                lambda args=args: smooth(*args, pad_to=pad_to).q_world_sensor,
+                repeats=REPEATS,
+                warmup=0,
+            ).best_s
             compile_s = first - steady
             secs.append(steady)
         else:
@@ -65,8 +63,11 @@ def run_smoother(cfg, trials, pad_to, first_only_timing=True):
     return qs, q_filter, codes, bias, secs, compile_s
 
 
-def main():
-    t_start = time.perf_counter()
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    args = harness.add_common_options(ap).parse_args(argv)
+    env = harness.environment(extra_modules=("vqf",))
+    harness.require_module("vqf", "bench_broad_smoother's offlineVQF rows")
     trials = bb.load()
     names = [t["name"] for t in trials]
     pad_to = int(max(len(t["acc"]) for t in trials))
@@ -151,36 +152,28 @@ def main():
         for n in names
         if ours["per_trial"][n]["total"] > methods["vqf_offline"]["per_trial"][n]["total"]
     }
-    import vqf
-
     result = {
-        "benchmark": "bench_broad_smoother",
         "error_definition": "as bench_broad (BROAD, Laidig et al. 2021, doi:10.3390/data6070072)",
         "trials": names,
         "target_total_deg": target,
         "target_met": ours["mean"]["total"] <= target,
         "methods": methods,
         "smoother_losses_vs_vqf_offline": losses,
-        "versions": {
-            "python": sys.version.split()[0],
-            "jax": jax.__version__,
-            "numpy": np.__version__,
-            "vqf": getattr(vqf, "__version__", "2.1.2"),
-        },
-        "device": f"{jax.devices()[0].platform}: {jax.devices()[0].device_kind}; "
-        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cpus",
-        "x64": True,
-        "wall_seconds": time.perf_counter() - t_start,
     }
     print(
         f"target (offlineVQF total -10 %): {target:.3f}°; smoother {ours['mean']['total']:.3f}°; "
         f"loses on {len(losses)} trials: {sorted(losses)}",
         flush=True,
     )
-    OUT.mkdir(exist_ok=True)
-    (OUT / "bench_broad_smoother.json").write_text(json.dumps(result, indent=1))
-    (OUT / "bench_broad_smoother.md").write_text(markdown(result))
-    print(f"wrote {OUT / 'bench_broad_smoother.json'} ({result['wall_seconds']:.0f} s)")
+    harness.write_results(
+        "bench_broad_smoother",
+        markdown=markdown(result),
+        results=result,
+        env=env,
+        argv=argv,
+        suffix=harness.results_suffix(args.suffix),
+        out_dir=args.out_dir,
+    )
 
 
 def markdown(r) -> str:
@@ -190,7 +183,7 @@ def markdown(r) -> str:
         "",
         f"BROAD's error definition (as `bench_broad`), {len(names)} trials, one parameter set. "
         f"Target: 10 % below offlineVQF total = {r['target_total_deg']:.2f}°; met: "
-        f"{r['target_met']}. Device: {r['device']}.",
+        f"{r['target_met']}.",
         "",
     ]
     lines += bb.method_tables(r["methods"], names)
