@@ -30,10 +30,8 @@ default 4; ``JAXMOCAP_BENCH_LIMBS_STEPS`` emcee steps, default 600). Device-agno
 
 from __future__ import annotations
 
-import json
+import argparse
 import os
-import platform
-import sys
 import time
 from pathlib import Path
 
@@ -41,7 +39,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import emcee  # noqa: E402
+import _harness as harness  # noqa: E402
 import numpy as np  # noqa: E402
 import optimistix as optx  # noqa: E402
 
@@ -51,7 +49,6 @@ import jaxmocap.sim as sim  # noqa: E402
 
 quat_mul = jm.rotations.quat_mul
 
-OUT = Path(__file__).parent / "results"
 N = int(os.environ.get("JAXMOCAP_BENCH_LIMBS_N", "4"))
 STEPS = int(os.environ.get("JAXMOCAP_BENCH_LIMBS_STEPS", "600"))
 CAL_M, EVAL_M = 20.0, 30.0
@@ -90,8 +87,22 @@ def net_distance(tr):
     return float(np.linalg.norm(p[-1, :2] - p[0, :2]))
 
 
-def main():
-    OUT.mkdir(exist_ok=True)
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument(
+        "--markdown-only",
+        action="store_true",
+        help="rewrite the .md from the results JSON in --out-dir (no run)",
+    )
+    args = harness.add_common_options(ap).parse_args(argv)
+    stem = "bench_limbs" + harness.results_suffix(args.suffix)
+    if args.markdown_only:
+        res, env = harness.read_results(args.out_dir / f"{stem}.json")
+        harness.write_markdown(
+            args.out_dir / f"{stem}.md", markdown(res["summary"], res["meta"]), env
+        )
+        return
+    env = harness.environment(extra_modules=("optimistix", "emcee"))
     skeletons, heights = sim.sample_skeletons(N, seed=11)
     # the gait generator's per-subject cadence/stride/step-width sampler (not re-exported)
     from jaxmocap.sim import sample_gait_params
@@ -215,13 +226,6 @@ def main():
                 )
     summary = summarize(rows)
     meta = {
-        "python": sys.version.split()[0],
-        "platform": platform.platform(),
-        "jax": jax.__version__,
-        "numpy": np.__version__,
-        "optimistix": optx.__version__,
-        "emcee": emcee.__version__,
-        "device": str(jax.devices()[0]),
         "jaxmocap": jm.__file__,
         "jaxmocap_commit": os.environ.get("JAXMOCAP_COMMIT") or _git_head(),
         "n_subjects": N,
@@ -235,11 +239,16 @@ def main():
         "the same shapes and statics); fit_steady_s: a second call; min (timing) and max "
         "(timing_max) over fits; shared 2-core CPU",
     }
-    (OUT / "bench_limbs.json").write_text(
-        json.dumps({"meta": meta, "summary": summary, "rows": rows}, indent=1)
+    harness.write_results(
+        "bench_limbs",
+        markdown=markdown(summary, meta),
+        results={"meta": meta, "summary": summary, "rows": rows},
+        env=env,
+        argv=argv,
+        stem=stem,
+        out_dir=args.out_dir,
+        echo=True,
     )
-    (OUT / "bench_limbs.md").write_text(markdown(summary, meta))
-    print(markdown(summary, meta))
 
 
 def _git_head():
@@ -347,19 +356,13 @@ def markdown(summary, meta):
     )
     lines += [
         "",
-        f"Timing ({meta['device']}, shared 2-core CPU): {first}; steady fit "
+        f"Timing: {first}; steady fit "
         f"{t['fit_steady_s']:.3f} s (min over fits, 20 m walk, 11 lengths + lever arm); emcee "
         f"{1000 * (t['emcee_s_per_step'] or float('nan')):.1f} ms per step of 32 walkers "
         "(one jitted, vmapped log posterior call).",
-        f"Versions: jax {meta['jax']}, optimistix {meta['optimistix']}, emcee {meta['emcee']}, "
-        f"numpy {meta['numpy']}, Python {meta['python']}.",
     ]
     return "\n".join(lines) + "\n"
 
 
 if __name__ == "__main__":
-    if sys.argv[1:] == ["--markdown-only"]:  # rewrite the .md from the committed .json
-        res = json.loads((OUT / "bench_limbs.json").read_text())
-        (OUT / "bench_limbs.md").write_text(markdown(res["summary"], res["meta"]))
-    else:
-        main()
+    main()
