@@ -28,25 +28,23 @@ Writes ``benchmarks/results/bench_dividing_head.{json,md}``.
 
 from __future__ import annotations
 
-import json
-import platform
+import argparse
 import sys
 import time
-from pathlib import Path
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import _harness as harness  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxmocap.calibrate as calib  # noqa: E402
+from jaxmocap import default_skeleton, joint_angles_paper  # noqa: E402
 from jaxmocap._conventions import PLACEMENTS  # noqa: E402
-from jaxmocap import joint_angles_paper  # noqa: E402
-from jaxmocap.rotations import quat_conj, quat_mul  # noqa: E402
-from jaxmocap import default_skeleton  # noqa: E402
 from jaxmocap.orientation import MadgwickConfig, VqfConfig, run  # noqa: E402
+from jaxmocap.rotations import quat_conj, quat_mul  # noqa: E402
 from jaxmocap.sim import ferraris_motion, sensor_model, simulate_motion, tumble_motion  # noqa: E402
 from jaxmocap.sim._dividing_head import (  # noqa: E402
     DIVIDING_HEAD_MOUNT,
@@ -55,7 +53,6 @@ from jaxmocap.sim._dividing_head import (  # noqa: E402
     dividing_head_trials,
 )
 
-OUT = Path(__file__).resolve().parent / "results"
 REST_BIAS_S = 2.0  # gyro-bias window (s, from the start)
 REST_CAL = (2.0, 2.8)  # N-pose calibration window (s): after the filters settled, before motion
 UNITS = ("pelvis", "thigh_l", "shank_l")
@@ -212,7 +209,11 @@ def _rmse_table(trial, q_ws):
     return [float(x) for x in np.concatenate([rmse[HIP], rmse[KNEE]])]
 
 
-def main() -> int:
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    args = harness.add_common_options(ap).parse_args(argv)
+    env = harness.environment(extra_modules=("mujoco", "vqf"))
+    harness.require_module("vqf", "bench_dividing_head's offlineVQF rows")
     sk = default_skeleton(1.75)
     model = sensor_model("mpu6050").replace(mount_misalignment_deg=MOUNT_MISALIGNMENT_DEG)
     t0 = time.perf_counter()
@@ -321,47 +322,35 @@ def main() -> int:
     md.append("")
     md.append(
         f"Simulating the nine runs (plain MuJoCo + sensor model) took {sim_s:.1f} s, their "
-        f"calibration sessions and fits {cal_s:.1f} s ({jax.devices()[0]}, shared 2-core CPU)."
+        f"calibration sessions and fits {cal_s:.1f} s."
     )
-    text = "\n".join(md)
-    print(text)
-    import mujoco
-    import vqf
-
-    OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / "bench_dividing_head.md").write_text(text + "\n")
-    (OUT / "bench_dividing_head.json").write_text(
-        json.dumps(
-            {
-                "columns": cols,
-                "paper_table1": PAPER_TABLE1,
-                "rmse_deg": results,
-                "timing": timing,
-                "simulate_s": sim_s,
-                "calibration_s": cal_s,
-                "own_calibration_hard_iron_check": iron_check,
-                "settings": {
-                    "sensor_model": "mpu6050 (mount_misalignment_deg=1)",
-                    "calibration": "own: simulated Ferraris session + magnetometer tumble per "
-                    "run (seed of the run), fitted by jaxmocap.calibrate; oracle rows: true iron",
-                    "rate_hz": 100.0,
-                    "gyro_bias_window_s": REST_BIAS_S,
-                    "calibration_window_s": REST_CAL,
-                    "motion": "3 s rest, 3 kicks (1 s up, 0.5 s hold, 1 s down, 0.5 s hold), 3 s",
-                },
-                "versions": {
-                    "python": sys.version.split()[0],
-                    "jax": jax.__version__,
-                    "numpy": np.__version__,
-                    "mujoco": mujoco.__version__,
-                    "vqf": getattr(vqf, "__version__", "2.1.2"),
-                    "platform": platform.platform(),
-                },
-                "device": str(jax.devices()[0]),
-            },
-            indent=2,
-            ensure_ascii=False,
-        )
+    results = {
+        "columns": cols,
+        "paper_table1": PAPER_TABLE1,
+        "rmse_deg": results,
+        "timing": timing,
+        "simulate_s": sim_s,
+        "calibration_s": cal_s,
+        "own_calibration_hard_iron_check": iron_check,
+        "settings": {
+            "sensor_model": "mpu6050 (mount_misalignment_deg=1)",
+            "calibration": "own: simulated Ferraris session + magnetometer tumble per "
+            "run (seed of the run), fitted by jaxmocap.calibrate; oracle rows: true iron",
+            "rate_hz": 100.0,
+            "gyro_bias_window_s": REST_BIAS_S,
+            "calibration_window_s": REST_CAL,
+            "motion": "3 s rest, 3 kicks (1 s up, 0.5 s hold, 1 s down, 0.5 s hold), 3 s",
+        },
+    }
+    harness.write_results(
+        "bench_dividing_head",
+        markdown=md,
+        results=results,
+        env=env,
+        argv=argv,
+        suffix=harness.results_suffix(args.suffix),
+        out_dir=args.out_dir,
+        echo=True,
     )
     return 0
 
