@@ -41,8 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxmocap import gait
-from jaxmocap.displacement import ZuptConfig
-from jaxmocap.displacement import foot_strides
+from jaxmocap.displacement import ZuptConfig, foot_strides
 from jaxmocap.io.datasets import gaitmap
 from jaxmocap.rotations import quat_to_matrix
 

@@ -37,8 +37,8 @@ import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
-from jaxmocap._conventions import JOINT_CHILD, JOINT_PARENT, JOINTS, SEGMENTS  # noqa: E402
 from jaxmocap import forward_kinematics, joint_angles  # noqa: E402
+from jaxmocap._conventions import JOINT_CHILD, JOINT_PARENT, JOINTS, SEGMENTS  # noqa: E402
 from jaxmocap._skeleton import SKELETON_FIELDS, Skeleton, default_skeleton  # noqa: E402
 
 POINTS = ("hip", "knee", "ankle", "toe", "heel")
