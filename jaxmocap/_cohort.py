@@ -766,10 +766,11 @@ def process_cohort(
         chunk_trials: at most this many trials of one bucket are read, batched and processed
             together; also the unit of work sent to a Dask worker. Memory grows with it: every
             trial of a chunk holds its inputs and intermediate stages while the chunk's batched
-            calls run (measured: 11.3 GB peak for chunks of 32 five-minute, seven-sensor,
-            100 Hz trials, about 0.35 GB a trial; ``benchmarks/results/bench_cohort.md``). On
-            a CPU the batched filters are compute-bound beyond a few trials; a GPU gains from
-            larger chunks.
+            calls run, and the next chunk's batched orientation (its stacked inputs and
+            output) runs beside them (measured before that overlap: 11.3 GB peak for chunks of
+            32 five-minute, seven-sensor, 100 Hz trials, about 0.35 GB a trial; with it, a
+            100-trial cohort in chunks of 32 passed 12.4 GB). On a CPU the batched filters are
+            compute-bound beyond a few trials; a GPU gains from larger chunks.
         devices: JAX devices for the batched orientation (default ``jax.devices()``).
 
     Returns:
@@ -1070,7 +1071,9 @@ def _run_local(
 
     The batched orientation of chunk ``i + 1`` runs in a worker thread while this thread runs
     chunk ``i``'s remaining stages, and a second worker writes chunk ``i``'s result files
-    while chunk ``i + 1`` is computed: XLA and the Parquet/CSV writers release the GIL, and
+    beside chunk ``i + 2``'s orientation (they are written, and chunk ``i``'s results freed,
+    before chunk ``i + 1``'s other stages start, so that one chunk's intermediate stages and
+    results are in memory at a time): XLA and the Parquet/CSV writers release the GIL, and
     the orientation scan (one thread) and the per-trial stages otherwise leave a core idle.
     Every chunk gets the same calls as :meth:`_ChunkJob.run`, so the results are the same.
     Where the next chunk is of another bucket and this process's memory mappings pass
@@ -1114,11 +1117,14 @@ def _run_local(
             clear = not last and chunks[i + 1][0] != b and over_budget()
             if not last and not clear:
                 nxt = start(i + 1)
+            # the last chunk's files are written beside the next chunk's orientation, and its
+            # results freed, before this chunk's stages fill memory
+            drain()
             results = job.compute(loaded, q_all)
             writes.append(write_pool.submit(job.write, b, loaded, results))
             loaded = results = q_all = None  # type: ignore[assignment]
-            drain(0 if clear else 1)  # at most one chunk's files being written
             if clear:
+                drain()
                 jax.clear_caches()  # frees executables (and their mappings)
                 clears += 1
                 nxt = start(i + 1)
