@@ -136,8 +136,8 @@ def _shared_padding_dt(dts: Sequence[np.ndarray], n_pad: int) -> np.ndarray:
     trial's last interval) leaves the ``(T, B)`` intervals equal across the batch wherever the
     trials' own intervals agree (trials sampled on one clock), and
     :func:`jaxmocap.orientation.run_batched` then computes the filter constants once per step
-    for all sequences (``dt`` ``(T,)``) instead of once per sequence and step (measured: about
-    1.5x the scan's time, and a ``(K, T, B)`` constants array).
+    for all sequences (``dt`` ``(T,)``) instead of once per sequence and step (which costs a
+    ``(K, T, B)`` constants array and a slower scan).
     """
     ref = max(dts, key=lambda d: d.shape[0])
     return np.concatenate([ref, np.repeat(ref[-1:], n_pad - ref.shape[0])])

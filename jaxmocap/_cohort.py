@@ -767,10 +767,10 @@ def process_cohort(
             together; also the unit of work sent to a Dask worker. Memory grows with it: every
             trial of a chunk holds its inputs and intermediate stages while the chunk's batched
             calls run, and the next chunk's batched orientation (its stacked inputs and
-            output) runs beside them (measured before that overlap: 11.3 GB peak for chunks of
-            32 five-minute, seven-sensor, 100 Hz trials, about 0.35 GB a trial; with it, a
-            100-trial cohort in chunks of 32 passed 12.4 GB). On a CPU the batched filters are
-            compute-bound beyond a few trials; a GPU gains from larger chunks.
+            output) runs beside them: a few hundred MB per five-minute, seven-sensor, 100 Hz
+            trial (the peaks measured are in ``benchmarks/results/bench_cohort*.md``). On a
+            CPU the batched filters are compute-bound beyond a few trials; a GPU gains from
+            larger chunks.
         devices: JAX devices for the batched orientation (default ``jax.devices()``).
 
     Returns:

@@ -87,7 +87,9 @@ class ProcessConfig(eqx.Module):
             (gyro + accelerometer likelihood ratio with a fixed threshold), ``"paper"`` (the
             method of record's accelerometer norm) or ``"reference"`` (the trial's
             ``contact_l/r`` reference columns, for isolating other stages).
-        shoe, paper: detector parameters.
+        shoe, paper, adaptive: the parameters of the SHOE, paper and pace-adaptive stance
+            detectors (:class:`jaxmocap.gait.ShoeConfig`, :class:`~jaxmocap.gait.PaperStanceConfig`,
+            :class:`~jaxmocap.gait.AdaptiveStanceConfig`); the chosen ``stance`` reads its own.
         displacement: ``"zupt"`` (default: the two foot INS alone, pelvis placed from them
             through the chain; chosen across datasets in ``benchmarks/bench_real_walks.py``,
             whose results file ``benchmarks/results/bench_real_walks.md`` has every method's
@@ -845,7 +847,8 @@ def _foot_heading_config(
 
 
 def result_columns(result: Result) -> dict[str, np.ndarray]:
-    """The result table of ``DESIGN.md`` as ``{column: (T,) array}`` (absent columns omitted)."""
+    """The result table as ``{column: (T,) array}`` (absent columns omitted); the columns are
+    listed in ``jaxmocap/docs/pages/trial-format.md``, "What jaxmocap process writes"."""
     cols: dict[str, np.ndarray] = {"time_s": result.time_s}
     if result.pelvis_m is not None:
         for k, ax in enumerate("xyz"):
