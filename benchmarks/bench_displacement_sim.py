@@ -320,7 +320,7 @@ def lab_view(trial: Trial, height_m: float, exact_lengths: bool = False) -> Tria
 
 def _heading(q) -> np.ndarray:
     """Heading (rad) of each segment's forward (x) axis."""
-    return np.asarray(jaxmocap.displacement.pelvis_heading(np.asarray(q)))
+    return np.asarray(jaxmocap.orientation.heading_of(np.asarray(q)))
 
 
 def _with_heading(q, psi) -> np.ndarray:

@@ -38,7 +38,6 @@ from .displacement import (
     fk_displacement,
     fused_displacement,
     paper_displacement,
-    pelvis_heading,
     signed_displacement,
 )
 from .displacement._foot_ins import foot_ins_trajectories
@@ -48,7 +47,7 @@ from .displacement._summary import walked_distance as walked_distance  # importa
 from .displacement._support import KNEE_ZERO_MAX_DEG as KNEE_ZERO_MAX_DEG  # importable here
 from .displacement._support import chain_support_knee_zero, support_contact
 from .gait._contact import contact_from_events, zero_velocity_stance
-from .orientation import ORIENTATION_PRESETS, SmootherConfig
+from .orientation import ORIENTATION_PRESETS, SmootherConfig, heading_of
 from .orientation._segment_alignment import align_trial
 from .orientation._trial_orientation import orient_trial, orientation_config, orientation_inputs
 
@@ -270,7 +269,7 @@ class Result:
 _fused_jit = eqx.filter_jit(fused_displacement)
 _phase_jit = jax.jit(_gait.gait_phase)
 _joint_angles_jit = jax.jit(joint_angles)
-_heading_jit = jax.jit(pelvis_heading)
+_heading_jit = jax.jit(heading_of)
 
 
 @eqx.filter_jit

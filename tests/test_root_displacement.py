@@ -9,18 +9,17 @@ import numpy as np
 import pytest
 
 import jaxmocap as jm
-from jaxmocap import forward_kinematics
-from jaxmocap import default_skeleton
+from jaxmocap import default_skeleton, forward_kinematics
 from jaxmocap.displacement import (
     apply_knee_zero,
     chain_support,
     fit_knee_zero,
     fk_displacement,
     paper_displacement,
-    pelvis_heading,
     signed_displacement,
     support_side,
 )
+from jaxmocap.orientation import heading_of
 
 
 def compass_walk(n_steps=6, amp_deg=20.0, rate=100.0, step_s=0.6, heading=0.0, sk=None):
@@ -106,7 +105,7 @@ def test_abs_reading_fails_when_walking_backwards():
 
 def test_heading_and_support_side():
     sk, q, stance, _ = compass_walk(heading=1.2)
-    np.testing.assert_allclose(pelvis_heading(q[:, 0]), 1.2, atol=1e-12)
+    np.testing.assert_allclose(heading_of(q[:, 0]), 1.2, atol=1e-12)
     side = np.asarray(support_side(stance))
     assert set(np.unique(side)) == {0, 1}
     assert np.all(side[stance[:, 0] & ~stance[:, 1]] == 0)

@@ -436,7 +436,7 @@ def _turn_feet_like_process(cfg, trial, sk, q_wg, q_ws_feet, acc, gyr, zv, dt, o
     (:func:`jaxmocap.displacement._stride_heading.stride_heading_offsets`). Unchanged where
     ``process`` does not turn them."""
     from .._conventions import PLACEMENTS
-    from ..displacement import pelvis_heading
+    from ..orientation import heading_of
     from ..displacement._stride_heading import stride_heading_offsets
 
     alignment = cfg.alignment
@@ -445,7 +445,7 @@ def _turn_feet_like_process(cfg, trial, sk, q_wg, q_ws_feet, acc, gyr, zv, dt, o
         alignment = "standing" if has_mag and cfg.use_mag else "functional"
     if alignment != "standing":
         return q_ws_feet
-    body = np.asarray(pelvis_heading(q_wg[:, 0]))  # (T,) the pelvis' heading, as process
+    body = np.asarray(heading_of(q_wg[:, 0]))  # (T,) the pelvis' heading, as process
     zcfg = dataclasses.replace(
         cfg.fused, use_chain=False, use_attitude=False, use_mag_heading=False
     )

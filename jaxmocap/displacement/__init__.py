@@ -22,7 +22,6 @@ from ._root import chain_support as chain_support
 from ._root import fit_knee_zero as fit_knee_zero
 from ._root import fk_displacement as fk_displacement
 from ._root import paper_displacement as paper_displacement
-from ._root import pelvis_heading as pelvis_heading
 from ._root import signed_displacement as signed_displacement
 from ._root import support_side as support_side
 from ._smooth import SamplingNoiseFit as SamplingNoiseFit

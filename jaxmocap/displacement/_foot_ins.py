@@ -17,7 +17,7 @@ import equinox as eqx
 import numpy as np
 
 from .._trial import Trial
-from ._root import pelvis_heading
+from ..orientation._heading_ties import heading_of
 from ._zupt import ZuptConfig
 from ._zupt_run import zupt_run
 
@@ -53,7 +53,7 @@ def foot_ins_trajectories(
             continue
         s = trial.sensors[f]
         k = placements.index(f)
-        psi0 = float(np.asarray(pelvis_heading(q_world_segment[0, k])))
+        psi0 = float(np.asarray(heading_of(q_world_segment[0, k])))
         # causal (and with the smoother, prediction-only padding: no ZUPT where stance
         # is padded False); the heading is an array so that it is traced, not static
         out = _zupt_jit(

@@ -36,11 +36,11 @@ import jax.numpy as jnp
 
 from .._custom_types import Array, ArrayLike, Float, Int
 from .._kinematics import forward_kinematics, vector_plane_angles, vector_plane_angles_signed
-from .._rotations import quat_mul, quat_rotate
+from .._rotations import quat_mul
 from .._skeleton import Skeleton
+from ..orientation._heading_ties import heading_of
 
 __all__ = [
-    "pelvis_heading",
     "support_side",
     "chain_support",
     "apply_knee_zero",
@@ -60,15 +60,6 @@ def _check(q: Array, stance: Array | None, fn: str) -> None:
             f"{fn}: stance must have shape ({q.shape[0]}, 2) [left, right], got "
             f"{tuple(stance.shape)}"
         )
-
-
-def pelvis_heading(q_world_pelvis: ArrayLike) -> Float[Array, "*batch"]:
-    """Heading ψ (rad) of the pelvis forward axis, counter-clockwise from east (+x)."""
-    q = jnp.asarray(q_world_pelvis)
-    fwd = quat_rotate(
-        q, jnp.broadcast_to(jnp.asarray([1.0, 0.0, 0.0], q.dtype), q.shape[:-1] + (3,))
-    )
-    return jnp.arctan2(fwd[..., 1], fwd[..., 0])
 
 
 def support_side(stance: ArrayLike, initial: int = 0) -> Int[Array, " time"]:
@@ -306,7 +297,7 @@ def paper_displacement(
     inc = jnp.take_along_axis(h[1:] - h[:-1], side[1:, None], axis=1)[:, 0]
     inc = jnp.abs(inc) if mode == "abs" else inc
     inc = jnp.concatenate([inc, jnp.zeros((1,), q.dtype)])
-    psi = pelvis_heading(q[:, 0])
+    psi = heading_of(q[:, 0])
     return _integrate_planar(inc, psi, jnp.asarray(start_xy, q.dtype))
 
 
@@ -330,7 +321,7 @@ def signed_displacement(
     q = jnp.asarray(q_world_segment)
     st = jnp.asarray(stance)
     _check(q, st, "signed_displacement")
-    psi = pelvis_heading(q[:, 0])
+    psi = heading_of(q[:, 0])
     delta = vector_plane_angles_signed(skeleton, q, psi)  # (T, 2, 2)
     L = jnp.stack(
         [jnp.asarray(skeleton.thigh_m, q.dtype), jnp.asarray(skeleton.shank_m, q.dtype)], -1

@@ -9,19 +9,20 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._custom_types import Array, ArrayLike, Bool, Float
-from .._rotations import quat_canonical, quat_mul
-from ._common import quat_rotate_fast, quat_z, safe_atan2, wrap_pi
+from .._rotations import quat_canonical, quat_mul, quat_rotate
+from ._common import quat_z, safe_atan2, wrap_pi
 from ._standing import _moving_mean
 
 __all__ = ["heading_of", "tie_headings"]
 
 
 def heading_of(q_world_segment: Float[ArrayLike, "... 4"]) -> Float[Array, "..."]:
-    """Heading (rad, counter-clockwise from world +x) of a segment's forward (x) axis."""
+    """Heading ψ (rad, counter-clockwise from world +x = east, in ``(-π, π]``) of a segment's
+    forward (x) axis: the package's one heading, for the pelvis (walking direction, the
+    displacement's frame) and every other segment. Batched over leading axes; its gradient is
+    finite also where the forward axis is vertical (:func:`._common.safe_atan2`)."""
     q = jnp.asarray(q_world_segment)
-    x = quat_rotate_fast(
-        q, jnp.broadcast_to(jnp.asarray([1.0, 0.0, 0.0], q.dtype), q.shape[:-1] + (3,))
-    )
+    x = quat_rotate(q, jnp.broadcast_to(jnp.asarray([1.0, 0.0, 0.0], q.dtype), q.shape[:-1] + (3,)))
     return safe_atan2(x[..., 1], x[..., 0])
 
 

@@ -32,8 +32,8 @@ import numpy as np
 
 from .._conventions import PLACEMENTS
 from .._rotations import quat_conj, quat_from_two_vectors, quat_mul, quat_normalize, quat_rotate
-from ..displacement._root import pelvis_heading
 from ._alignment import align_segments
+from ._heading_ties import heading_of
 
 __all__ = [
     "SegmentAlignment",
@@ -99,7 +99,7 @@ def _standing_core(q_mean, q_gs, pelvis: int | None, forward):
     up = jnp.broadcast_to(jnp.asarray([0.0, 0.0, 1.0], q_stand.dtype), q_stand.shape[:-1] + (3,))
     q_wg = quat_mul(q_stand, quat_conj(q_gs))
     q_wg = quat_mul(quat_from_two_vectors(quat_rotate(q_wg, up), up), q_wg)
-    psi = pelvis_heading(q_wg)
+    psi = heading_of(q_wg)
     ref = forward if forward is not None else (None if pelvis is None else psi[pelvis])
     if ref is not None:
         d = ref - psi
@@ -189,7 +189,7 @@ def walking_heading(
     q_k = q_ws[:n_stand, k]
     q_stand = np.asarray(quat_normalize(np.mean(q_k * np.sign(q_k[:, :1]), axis=0)))
     q_seg = np.asarray(quat_mul(q_stand, np.asarray(al.q_sensor_segment)[k]))
-    return float(np.asarray(pelvis_heading(q_seg)))
+    return float(np.asarray(heading_of(q_seg)))
 
 
 def functional_alignment(
@@ -239,7 +239,7 @@ def functional_alignment(
         # body's heading is their mean over the six leg segments instead of the
         # pelvis unit's alone (unit heading errors are independent: they average)
         own = np.asarray(
-            pelvis_heading(quat_mul(q_ws[:n_stand], np.broadcast_to(q_sg, q_ws[:n_stand].shape)))
+            heading_of(quat_mul(q_ws[:n_stand], np.broadcast_to(q_sg, q_ws[:n_stand].shape)))
         )  # (n_stand, P)
         psi = np.angle(np.mean(np.exp(1j * own), axis=0))
         legs = [i for i, p in enumerate(placements) if p != "pelvis"]
