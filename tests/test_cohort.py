@@ -9,10 +9,12 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from jaxmocap import process_cohort  # noqa: E402
+from jaxmocap import (
+    Trial,  # noqa: E402
+    default_skeleton,  # noqa: E402
+    process_cohort,  # noqa: E402
+)
 from jaxmocap._cohort import OutputClashError  # noqa: E402
-from jaxmocap import default_skeleton  # noqa: E402
-from jaxmocap import Trial  # noqa: E402
 from jaxmocap.cli import main  # noqa: E402
 from jaxmocap.io import read_trial, write_trial  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, bucket_length, process, result_columns  # noqa: E402

@@ -6,8 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxmocap import forward_kinematics, joint_angles
-from jaxmocap import default_skeleton
+from jaxmocap import default_skeleton, forward_kinematics, joint_angles
 
 N_TRIALS, N_SAMPLES = 64, 6000
 TRACES = {"cohort": 0}

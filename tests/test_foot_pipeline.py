@@ -9,8 +9,7 @@ import pytest
 from conftest import shared_data
 
 from jaxmocap import gait
-from jaxmocap.displacement import ZuptConfig, zupt_run
-from jaxmocap.displacement import foot_strides, stance_runs
+from jaxmocap.displacement import ZuptConfig, foot_strides, stance_runs, zupt_run
 from jaxmocap.gait import detect_events
 
 SHOE = gait.ShoeConfig(step_window_s=0.6)

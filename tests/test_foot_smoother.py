@@ -13,15 +13,13 @@ import pytest
 from conftest import tol
 from test_zupt import RATE, analytic_foot
 
-from jaxmocap.displacement import ZuptConfig, zupt_run
-from jaxmocap.displacement import stance_runs
-from jaxmocap.displacement._smooth import (
+from jaxmocap.displacement import ZuptConfig, ZuptState, stance_runs, zupt_run
+from jaxmocap.displacement._smoother import (
     calibrate_sampling_noise,
     rts_gain,
     smooth_from,
     zupt_smooth,
 )
-from jaxmocap.displacement import ZuptState
 
 
 def mid_stance_strides(pos, stance):

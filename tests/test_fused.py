@@ -11,11 +11,13 @@ import pytest
 
 pytest.importorskip("mujoco")
 
+from jaxmocap import (  # noqa: E402
+    Trial,  # noqa: E402
+    default_skeleton,
+    skeleton_from_dict,
+)
 from jaxmocap._conventions import PLACEMENTS  # noqa: E402
 from jaxmocap._evaluate import trajectory_errors  # noqa: E402
-from jaxmocap.rotations import quat_mul  # noqa: E402
-from jaxmocap import default_skeleton, skeleton_from_dict  # noqa: E402
-from jaxmocap import Trial  # noqa: E402
 from jaxmocap.displacement import (  # noqa: E402
     FusedConfig,
     chain_foot_sensors,
@@ -23,6 +25,7 @@ from jaxmocap.displacement import (  # noqa: E402
 )
 from jaxmocap.gait import shoe_statistic, stance_probability  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, _stance, process  # noqa: E402
+from jaxmocap.rotations import quat_mul  # noqa: E402
 
 FEET = ("foot_l", "foot_r")
 

@@ -19,7 +19,6 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from jaxmocap._conventions import JOINTS, SEGMENTS
 from jaxmocap import (
     ANCHOR_POINTS,
     JointCentres,
@@ -38,6 +37,7 @@ from jaxmocap import (
     vector_plane_angles,
     vector_plane_angles_signed,
 )
+from jaxmocap._conventions import JOINTS, SEGMENTS
 from jaxmocap._skeleton import SKELETON_FIELDS, Skeleton, default_skeleton
 from jaxmocap.rotations import quat_exp, quat_from_axis_angle, quat_mul
 

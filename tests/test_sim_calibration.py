@@ -7,8 +7,10 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from jaxmocap import calibrate  # noqa: E402
-from jaxmocap import default_skeleton  # noqa: E402
+from jaxmocap import (
+    calibrate,  # noqa: E402
+    default_skeleton,  # noqa: E402
+)
 from jaxmocap.rotations import (  # noqa: E402
     quat_conj,
     quat_mul,

@@ -11,8 +11,8 @@ pytest.importorskip("mujoco")
 
 import jax.numpy as jnp  # noqa: E402
 
-from jaxmocap._conventions import PLACEMENTS  # noqa: E402
 from jaxmocap import default_skeleton  # noqa: E402
+from jaxmocap._conventions import PLACEMENTS  # noqa: E402
 from jaxmocap.sim import (  # noqa: E402
     GaitParams,
     _simulate,

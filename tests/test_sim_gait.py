@@ -16,8 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from jaxmocap import forward_kinematics
-from jaxmocap import default_skeleton
+from jaxmocap import default_skeleton, forward_kinematics
 from jaxmocap.sim import GaitParams, Motion, generate_walk
 from jaxmocap.sim import _routes as routes
 

@@ -16,8 +16,7 @@ import pytest
 from conftest import shared_data
 from scipy.spatial.transform import Rotation
 
-from jaxmocap.orientation import VqfConfig
-from jaxmocap.orientation import BlockBandedNormal, SmootherConfig, smooth
+from jaxmocap.orientation import BlockBandedNormal, SmootherConfig, VqfConfig, smooth
 
 RATE = 100.0
 T = 1201  # 12 s

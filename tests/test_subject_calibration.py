@@ -28,8 +28,7 @@ HEIGHT, LONG, ROUTE_M = 1.75, 1.06, 15.0
 
 @pytest.fixture(scope="module")
 def walk():
-    from jaxmocap.sim import simulate_walk
-    from jaxmocap.sim import straight
+    from jaxmocap.sim import simulate_walk, straight
 
     base = jm.default_skeleton(HEIGHT)
     true = dataclasses.replace(base, thigh_m=base.thigh_m * LONG, shank_m=base.shank_m * LONG)

@@ -13,8 +13,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation, Slerp
 
-from jaxmocap._conventions import PLACEMENTS
 from jaxmocap import Trial
+from jaxmocap._conventions import PLACEMENTS
 from jaxmocap.io import (
     TrialFormatError,
     TrialWarning,

@@ -436,8 +436,8 @@ def _turn_feet_like_process(cfg, trial, sk, q_wg, q_ws_feet, acc, gyr, zv, dt, o
     (:func:`jaxmocap.displacement._stride_heading.stride_heading_offsets`). Unchanged where
     ``process`` does not turn them."""
     from .._conventions import PLACEMENTS
-    from ..orientation import heading_of
     from ..displacement._stride_heading import stride_heading_offsets
+    from ..orientation import heading_of
 
     alignment = cfg.alignment
     if alignment == "auto":

@@ -3,7 +3,7 @@
 - :mod:`._root`: the paper's support-leg method (Eq. 12-15), a signed version, and 3-D forward
   kinematics anchored on the stance foot.
 - :mod:`._zupt`: zero-velocity-aided foot INS (per foot; optional accelerometer-bias states and
-  level-floor prior); :mod:`._smooth`: its offline RTS smoother; :mod:`._zupt_run`: either
+  level-floor prior); :mod:`._smoother`: its offline RTS smoother; :mod:`._zupt_run`: either
   over a whole recording (``zupt_run``).
 - :mod:`._fused`: both feet's INS fused with the leg chain (inter-foot vector and foot attitude
   as measurements) — method (d)+(c).
@@ -24,9 +24,9 @@ from ._root import fk_displacement as fk_displacement
 from ._root import paper_displacement as paper_displacement
 from ._root import signed_displacement as signed_displacement
 from ._root import support_side as support_side
-from ._smooth import SamplingNoiseFit as SamplingNoiseFit
-from ._smooth import calibrate_sampling_noise as calibrate_sampling_noise
-from ._smooth import zupt_smooth as zupt_smooth
+from ._smoother import SamplingNoiseFit as SamplingNoiseFit
+from ._smoother import calibrate_sampling_noise as calibrate_sampling_noise
+from ._smoother import zupt_smooth as zupt_smooth
 from ._zupt import ZuptConfig as ZuptConfig
 from ._zupt import ZuptOutput as ZuptOutput
 from ._zupt import ZuptState as ZuptState

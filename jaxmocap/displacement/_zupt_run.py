@@ -1,7 +1,7 @@
 """The foot INS over a whole recording: the causal filter of :mod:`._zupt` scanned, or, with
-``config.smoother``, the offline smoother of :mod:`._smooth` built on it.
+``config.smoother``, the offline smoother of :mod:`._smoother` built on it.
 
-Kept apart from both so that the imports run one way (``_zupt`` <- ``_smooth`` <- here).
+Kept apart from both so that the imports run one way (``_zupt`` <- ``_smoother`` <- here).
 """
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from __future__ import annotations
 import jax
 
 from .._custom_types import ArrayLike
-from ._smooth import zupt_smooth
+from ._smoother import zupt_smooth
 from ._zupt import ZuptConfig, ZuptOutput, check_inputs, zupt_init, zupt_step
 
 __all__ = ["zupt_run"]
