@@ -9,10 +9,10 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from jaxmocap import (
-    Trial,  # noqa: E402
-    default_skeleton,  # noqa: E402
-    process_cohort,  # noqa: E402
+from jaxmocap import (  # noqa: E402
+    Trial,
+    default_skeleton,
+    process_cohort,
 )
 from jaxmocap._cohort import OutputClashError  # noqa: E402
 from jaxmocap.cli import main  # noqa: E402

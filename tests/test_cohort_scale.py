@@ -12,9 +12,9 @@ pytest.importorskip("mujoco")
 
 from test_cohort import _assert_results_equal, _head  # noqa: E402
 
-from jaxmocap import (
-    default_skeleton,  # noqa: E402
-    process_cohort,  # noqa: E402
+from jaxmocap import (  # noqa: E402
+    default_skeleton,
+    process_cohort,
 )
 from jaxmocap.io import write_trial  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, bucket_length, process  # noqa: E402

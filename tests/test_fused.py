@@ -12,7 +12,7 @@ import pytest
 pytest.importorskip("mujoco")
 
 from jaxmocap import (  # noqa: E402
-    Trial,  # noqa: E402
+    Trial,
     default_skeleton,
     skeleton_from_dict,
 )

@@ -7,9 +7,9 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from jaxmocap import (
-    calibrate,  # noqa: E402
-    default_skeleton,  # noqa: E402
+from jaxmocap import (  # noqa: E402
+    calibrate,
+    default_skeleton,
 )
 from jaxmocap.rotations import (  # noqa: E402
     quat_conj,
@@ -18,7 +18,7 @@ from jaxmocap.rotations import (  # noqa: E402
     quat_to_axis_angle,
 )
 from jaxmocap.sim import (  # noqa: E402
-    GaitParams,  # noqa: E402
+    GaitParams,
     ferraris_motion,
     sensor_model,
     simulate_calibration,
