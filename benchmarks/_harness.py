@@ -18,8 +18,12 @@ every results file is written the same way:
       {"benchmark": name, "command": "python benchmarks/<file> <args>",
        "environment": {...}, "results": {...}}
 
+- :func:`read_results` / :func:`write_markdown`: a results JSON's parts, and only its markdown
+  rewritten (``--markdown-only``);
 - :func:`add_common_options`: the options every benchmark spells the same way (``--repeats``,
-  ``--out-dir``, ``--suffix``, ``--no-progress``).
+  ``--out-dir``, ``--suffix``, ``--no-progress``);
+- :func:`require_data` / :func:`require_module`: a missing data set or optional peer ends the
+  run at its start with a message that names it, not with a traceback half-way through.
 """
 
 from __future__ import annotations

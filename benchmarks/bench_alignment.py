@@ -43,19 +43,16 @@ device-agnostic, the same command runs on a GPU machine). Writes
 
 from __future__ import annotations
 
-import json
+import argparse
 import os
-import platform
-import sys
 import time
-from pathlib import Path
 
 import jax
 
 jax.config.update("jax_enable_x64", True)
 
+import _harness as harness  # noqa: E402
 import numpy as np  # noqa: E402
-import optimistix  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from jaxmocap import orientation as ori  # noqa: E402
@@ -70,7 +67,6 @@ from jaxmocap.orientation import (  # noqa: E402
 )
 from jaxmocap.sim import sample_gait_params  # noqa: E402
 
-OUT = Path(__file__).resolve().parent / "results"
 RATE = 100.0
 N_DRAWS = int(os.environ.get("BENCH_ALIGNMENT_DRAWS", "5"))
 N_ABLATION = min(int(os.environ.get("BENCH_ALIGNMENT_ABLATION_DRAWS", "2")), N_DRAWS)
@@ -183,15 +179,8 @@ def timing(w):
     """Compile and steady-state time of the default alignment (joint centres) on one walk."""
     args = (w["q6"], w["acc"], w["gyr"], w["standing"], w["walking"])
     kw = dict(rate_hz=RATE)
-    t0 = time.perf_counter()
-    jax.block_until_ready(align_segments(*args, **kw).q_sensor_segment)
-    first = time.perf_counter() - t0
-    reps = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        jax.block_until_ready(align_segments(*args, **kw).q_sensor_segment)
-        reps.append(time.perf_counter() - t0)
-    return {"first_call_s": first, "steady_s_min_of_5": min(reps), "n_samples": len(w["t"])}
+    t = harness.best_time(lambda: align_segments(*args, **kw).q_sensor_segment, repeats=5, warmup=1)
+    return {"first_call_s": t.first_s, "steady_s_min_of_5": t.best_s, "n_samples": len(w["t"])}
 
 
 def heading_drift(w):
@@ -224,8 +213,10 @@ def _stats(per_draw, key, part="total"):
     return a.mean(0), a.max(0)
 
 
-def main():
-    t_start = time.perf_counter()
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    args = harness.add_common_options(ap).parse_args(argv)
+    env = harness.environment(extra_modules=("optimistix", "scipy"))
     models = _models()
     results: dict = {"draws": N_DRAWS, "models": {}, "ablation": {}, "heading_drift": {}}
     for mname in ("calibrated", "noisy"):
@@ -261,24 +252,18 @@ def main():
     # the same draws of the full noisy preset, for the ablation table
     results["ablation"]["noisy"] = results["models"]["noisy"]["per_draw"][:N_ABLATION]
 
-    out = {
-        "benchmark": "bench_alignment",
-        "results": results,
-        "versions": {
-            "python": sys.version.split()[0],
-            "jax": jax.__version__,
-            "numpy": np.__version__,
-            "optimistix": optimistix.__version__,
-        },
-        "device": f"{jax.devices()[0].platform}; {platform.processor() or platform.machine()}, "
-        f"{os.cpu_count()} cpus",
-        "wall_seconds": time.perf_counter() - t_start,
-    }
-    OUT.mkdir(exist_ok=True)
-    (OUT / "bench_alignment.json").write_text(json.dumps(out, indent=1, default=float))
-    (OUT / "bench_alignment.md").write_text(markdown(out))
-    print(markdown(out))
-    print(f"wrote {OUT / 'bench_alignment.json'} ({out['wall_seconds']:.0f} s)")
+    d = env["device"]
+    out = {"results": results, "device": f"{d['platform']}: {d['kind']}"}
+    harness.write_results(
+        "bench_alignment",
+        markdown=markdown(out),
+        results=results,
+        env=env,
+        argv=argv,
+        suffix=harness.results_suffix(args.suffix),
+        out_dir=args.out_dir,
+        echo=True,
+    )
 
 
 def markdown(out) -> str:

@@ -57,7 +57,6 @@ import hashlib
 import json
 import os
 import pickle
-import platform
 import time
 from pathlib import Path
 
@@ -67,13 +66,14 @@ jax.config.update("jax_enable_x64", True)
 
 import dataclasses  # noqa: E402
 
+import _harness as harness  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxmocap  # noqa: E402
 from jaxmocap import Trial, calibrate  # noqa: E402
 from jaxmocap._conventions import PLACEMENTS  # noqa: E402
 from jaxmocap._evaluate import trajectory_errors  # noqa: E402
-from jaxmocap._progress import add_progress_option, progress  # noqa: E402
+from jaxmocap._progress import progress  # noqa: E402
 from jaxmocap.displacement import chain_support, fk_displacement  # noqa: E402
 from jaxmocap.orientation import VqfConfig  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, _stance, process, support_contact  # noqa: E402
@@ -89,7 +89,6 @@ from jaxmocap.sim import (  # noqa: E402
     tumble_motion,
 )
 
-OUT = Path(__file__).parent / "results"
 PAPER = {
     "straight": "Table 2: RMSE 0.5-0.9 m over 50 m routes, 'accuracy' 0.5-0.9 %",
     "circle": "abstract: RMSE 1.3 m on circular routes",
@@ -371,14 +370,17 @@ def diagnose(trial: Trial, sk, res, res_pelvis, cfg) -> dict:
     return out
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="one tester, one 20 m walk and the circle")
     ap.add_argument("--noise", default="mpu6050", choices=("ideal", "mpu6050", "noisy"))
     ap.add_argument("--rate-hz", type=float, default=100.0)
-    ap.add_argument("--reps", type=int, default=3, help="straight routes per tester")
-    add_progress_option(ap)
-    args = ap.parse_args()
+    ap.add_argument(
+        "--routes", "--reps", dest="reps", type=int, default=3, help="straight routes per tester"
+    )
+    harness.add_common_options(ap, progress=True)
+    args = ap.parse_args(argv)
+    env = harness.environment()
     t_start = time.perf_counter()
     length = 20.0 if args.quick else 50.0
     testers = TESTERS[:1] if args.quick else TESTERS
@@ -392,6 +394,9 @@ def main() -> None:
         "9D_full_calibration_filter_heading": ProcessConfig(foot_heading="filter"),
         "oracle_exact_lengths": ProcessConfig(),
     }
+    # every displacement method, not only the chosen one (process runs the foot-INS methods
+    # only when asked since c347f41): the tables compare them all
+    configs = {k: dataclasses.replace(c, all_displacements=True) for k, c in configs.items()}
     rows = []
     diag_rows = []
     cal_info = []
@@ -513,10 +518,6 @@ def main() -> None:
                 agg["n"] = len(sel)
                 summary[f"{kind}/{cname}/{method}"] = agg
     meta = {
-        "jaxmocap": jaxmocap.__version__,
-        "jax": jax.__version__,
-        "device": str(jax.devices()[0]),
-        "machine": platform.machine(),
         "noise": args.noise,
         "rate_hz": args.rate_hz,
         "length_m": length,
@@ -532,19 +533,13 @@ def main() -> None:
         + ("_quick" if args.quick else "")
         + ("" if args.noise == "mpu6050" else f"_{args.noise}")
     )
-    OUT.mkdir(exist_ok=True)
-    (OUT / f"{name}.json").write_text(
-        json.dumps(
-            {
-                "meta": meta,
-                "summary": summary,
-                "rows": rows,
-                "diagnosis": diag_rows,
-                "calibration": cal_info,
-            },
-            indent=1,
-        )
-    )
+    results = {
+        "meta": meta,
+        "summary": summary,
+        "rows": rows,
+        "diagnosis": diag_rows,
+        "calibration": cal_info,
+    }
     lines = [
         f"# Root displacement on simulated walks ({args.noise} sensors, {args.rate_hz:g} Hz)",
         "",
@@ -556,8 +551,7 @@ def main() -> None:
         "gets only the height (stature-ratio lengths, its own sensor-to-segment alignment, "
         "`ProcessConfig()` defaults). `oracle_exact_lengths` = fully calibrated units with "
         "the simulator's exact segment lengths in the sidecar: a diagnostic, not a result. "
-        f"Code: {meta['code']}. Wall time {meta['wall_s']:.0f} s ({meta['device']}, shared "
-        "2-core CPU, simulations cached).",
+        f"Code: {meta['code']}. Wall time {meta['wall_s']:.0f} s (simulations cached).",
         "",
         "## Headline (mean over walks; max in brackets)",
         "",
@@ -673,8 +667,16 @@ def main() -> None:
         f"found {np.median(ma):.2f}° median (max {np.max(ma):.2f}°), the rotation an "
         "ellipsoid fit leaves.",
     ]
-    (OUT / f"{name}.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    harness.write_results(
+        "bench_displacement_sim",
+        markdown=lines,
+        results=results,
+        env=env,
+        argv=argv,
+        stem=name + harness.results_suffix(args.suffix),
+        out_dir=args.out_dir,
+        echo=True,
+    )
 
 
 if __name__ == "__main__":

@@ -186,3 +186,23 @@ def test_markdown_only_reads_the_envelope_and_older_files(tmp_path):
     assert (tmp_path / "old.md").read_text() == "# old\n\nrows: 0\n"
     with pytest.raises(ValueError, match="title"):
         h.write_markdown(tmp_path / "x.md", "no title", None)
+
+
+# benchmarks still on their own plumbing (being edited elsewhere; they move to the harness next)
+NOT_YET = ("bench_cohort.py", "bench_subject_*.py")
+
+
+def test_every_benchmark_writes_through_the_harness():
+    """Read from the source (nothing imported, so it stays fast): each script's results go
+    through ``write_results`` (directly or via ``_foot_common.write``), its options through
+    ``add_common_options`` (or ``_foot_common.options``), and none writes files itself."""
+    scripts = sorted(
+        p for p in BENCH.glob("bench_*.py") if not any(p.match(pat) for pat in NOT_YET)
+    )
+    assert len(scripts) >= 19
+    for p in scripts:
+        src = p.read_text(encoding="utf-8")
+        assert "harness.write_results(" in src or "fc.write(" in src, p.name
+        assert "harness.add_common_options(" in src or "fc.options(" in src, p.name
+        assert ".write_text(" not in src and "json.dump(" not in src, p.name
+        assert "platform.platform()" not in src and "os.getloadavg" not in src, p.name
