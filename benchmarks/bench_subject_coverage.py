@@ -18,11 +18,16 @@ contains the truth:
 Diagnostic of a miss: the fk distance at the *true* lengths against the route length (the
 per-walk error the likelihood states as ``distance_sd_frac`` = 2 %).
 
-Two noise settings, each subject fitted and sampled under both: ``stated`` (the documented
-default ``SubjectFitConfig.distance_sd_frac`` = 2 %) and ``calibrated`` (the rms fk distance
-error at the true lengths measured on a *disjoint* calibration cohort of ``N_CAL`` simulated
-subjects, ``sample_skeletons(seed=2626)``, other walk seeds; never on the subjects whose
-coverage is reported).
+Three settings, each subject fitted and sampled under all: ``stated`` (the documented
+default: the fk residual zero-mean Gaussian, ``distance_sd_frac`` = 2 %); ``learned_t`` (the
+fk distance error model of ``jaxmocap.calibrate.fit_fk_error_model``: a Student-t whose
+location, scale and degrees of freedom are the maximum-likelihood fit to the fk error at the
+true lengths of a *disjoint* calibration cohort of ``N_CAL`` simulated subjects,
+``sample_skeletons(seed=2626)``, other walk seeds; never the subjects whose coverage is
+reported; written to ``calibration/fk_distance_error.toml`` with its provenance); and
+``learned_t_prior3``, the same likelihood with the prior's ``length_cv`` at the simulated
+population's 3 % instead of the documented 4 % (a calibration check needs truths drawn from
+the prior; with the 4 % prior the prior's own interval holds the truth for ~97 %).
 
 Simulations are cached under ``~/.cache/jaxmocap-bench/subject_coverage``. Results are
 written every few subjects, with the number that ran: a partial run reports itself as such.
@@ -34,10 +39,12 @@ Run: ``JAXMOCAP_BENCH_COVERAGE_N=100 .venv/bin/python benchmarks/bench_subject_c
 from __future__ import annotations
 
 import dataclasses
+import gzip
 import json
 import os
 import pickle
 import platform
+import re
 import time
 from pathlib import Path
 
@@ -54,11 +61,10 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxmocap as jm  # noqa: E402
-import jaxmocap.sim as sim  # noqa: E402
 from jaxmocap.calibrate import _subject as subj  # noqa: E402
 from jaxmocap.calibrate import _subject_posterior as sp  # noqa: E402
+from jaxmocap.calibrate._fk_error import fit_fk_error_model, write_fk_error_model  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, process  # noqa: E402
-from jaxmocap.sim._routes import straight  # noqa: E402
 
 OUT = Path(__file__).parent / "results"
 SIM_CACHE = Path.home() / ".cache" / "jaxmocap-bench" / "subject_coverage"
@@ -67,6 +73,12 @@ ROUTE_M, RATE, PAD, SENSORS, SEED = 10.0, 50.0, 1024, "mpu6050", 1313
 N_WALKERS, N_STEPS = 32, 3000
 WRITE_EVERY = 5
 N_CAL, CAL_SEED = int(os.environ.get("JAXMOCAP_BENCH_COVERAGE_NCAL", "30")), 2626
+SIM_RATIO_SD = 0.03  # sample_skeletons' default spread of the segment ratios
+POOL, CAL_POOL = 100, 30  # cohorts are drawn at these sizes at least (see _cohort)
+PREPARE = os.environ.get("JAXMOCAP_BENCH_COVERAGE_PREPARE")  # phase 1 only, bundle to this dir
+FROM = os.environ.get("JAXMOCAP_BENCH_COVERAGE_FROM")  # phase 2 only, from this dir's bundle
+WORKERS = int(os.environ.get("JAXMOCAP_BENCH_COVERAGE_WORKERS", "1"))
+FK_MODEL_PATH = Path(__file__).resolve().parents[1] / "calibration" / "fk_distance_error.toml"
 Z90 = 1.6448536269514722
 SIM_ONLY_META = ("sensor_to_segment", "sensor_to_segment_nominal", "sensor_offset_m")
 
@@ -77,10 +89,20 @@ def _walk(i: int, sk, h: float, tag: int = SEED, walk_seed: int | None = None):
     SIM_CACHE.mkdir(parents=True, exist_ok=True)
     ws = 100 + i if walk_seed is None else walk_seed
     key = SIM_CACHE / f"s{tag}_{i:04d}_{ROUTE_M:g}m_{RATE:g}hz_{SENSORS}_w{ws}.pkl"
+    import jaxmocap.sim as sim  # the simulator (MuJoCo) only where walks are prepared
+    from jaxmocap.sim._routes import straight
+
+    tr = None
     if key.exists():
         with key.open("rb") as f:
             tr = pickle.load(f)
-    else:
+        # the key names the subject's index, not its lengths: a walk simulated for another
+        # draw of the cohort (sample_skeletons(n) differs between n) is simulated again
+        lr = tr.meta.get("subject", {}).get("segment_lengths_lr_m", {})
+        want = {k: np.asarray(getattr(sk, f"{k}_m"), float) for k in ("thigh", "shank")}
+        if not all(np.allclose(lr.get(k, np.nan), v, rtol=0, atol=1e-9) for k, v in want.items()):
+            tr = None
+    if tr is None:
         tr = sim.simulate_walk(sk, None, straight(ROUTE_M), SENSORS, RATE, ws)
         with key.open("wb") as f:
             pickle.dump(tr, f)
@@ -120,8 +142,16 @@ def _summarise(rows) -> dict:
     arr = lambda k: np.array([r[k] for r in rows], float)  # noqa: E731
     leg_err = 1e3 * (arr("leg_mean_m") - arr("true_leg_m"))
     leg_sd = 1e3 * arr("leg_sd_m")
+    width = 1e3 * np.array([r["leg_ci90_m"][1] - r["leg_ci90_m"][0] for r in rows])
+    prior_width = 1e3 * 2 * Z90 * arr("leg_prior_sd_m")
+    prior_err = 1e3 * (arr("prior_leg_m") - arr("true_leg_m"))
     return {
         "distance_sd_frac": rows[0]["distance_sd_frac"] if rows else None,
+        "fk_model": rows[0]["fk_model"] if rows else None,
+        "leg_ci90_width_mm_mean": float(width.mean()) if n else None,
+        "prior_leg_ci90_width_mm_mean": float(prior_width.mean()) if n else None,
+        "leg_width_over_prior_median": float(np.median(width / prior_width)) if n else None,
+        "prior_leg_mae_mm": float(np.mean(np.abs(prior_err))) if n else None,
         "coverage_90": {name: _rate(rows, k) for name, k in keys.items()},
         "leg_error_mm": {"mean": float(leg_err.mean()), "sd": float(leg_err.std(ddof=1))}
         if n > 1
@@ -151,6 +181,7 @@ def _write(rows_by, fk_err, cal, timing, command, done: bool) -> None:
     n = len(fk_err)
     settings = {k: _summarise(v) for k, v in rows_by.items()}
     fe = np.asarray(fk_err, float)
+    diag = _diagnostics(rows_by[next(iter(rows_by))]) if n > 2 else None
     summary = {
         "n_subjects_run": n,
         "n_subjects_planned": N,
@@ -162,6 +193,7 @@ def _write(rows_by, fk_err, cal, timing, command, done: bool) -> None:
         "n_steps": N_STEPS,
         "settings": settings,
         "calibration_cohort": cal,
+        "fk_error_indicators": diag,
         "fk_error_at_true_lengths_pct": {
             "mean": float(fe.mean()),
             "sd": float(fe.std(ddof=1)),
@@ -189,7 +221,7 @@ def _write(rows_by, fk_err, cal, timing, command, done: bool) -> None:
     s = summary
     status = f"**{n} of {N} planned subjects ran**" + ("" if s["complete"] else " (partial run)")
     names = list(settings)
-    sd_txt = ", ".join(f"{k} {100 * settings[k]['distance_sd_frac']:.2f} %" for k in names)
+    sd_txt = "; ".join(f"`{k}`: {settings[k]['fk_model']}" for k in names)
     lines = [
         "# bench_subject_coverage: are the subject posterior's 90 % intervals calibrated?",
         "",
@@ -199,8 +231,8 @@ def _write(rows_by, fk_err, cal, timing, command, done: bool) -> None:
         "units; the sidecar carries the height only. Everything comes from "
         "`jaxmocap.process` (`prepare_walk`), never the reference columns; `fit_subject` "
         f"(MAP), then `subject_posterior` ({N_WALKERS} walkers × {N_STEPS} steps, height "
-        "prior of `subject_prior`), under two walk-distance noise settings "
-        f"(`distance_sd_frac`: {sd_txt}). Target: 85–95 %.",
+        f"prior of `subject_prior`), under {len(names)} fk distance error models "
+        f"({sd_txt}). Target: 85–95 %.",
         "",
         "| quantity | "
         + " | ".join(f"{k}: 90 % interval contains truth (se)" for k in names)
@@ -224,7 +256,18 @@ def _write(rows_by, fk_err, cal, timing, command, done: bool) -> None:
                 lambda v: f"{v['leg_error_mm']['mean']:+.1f} ± {v['leg_error_mm']['sd']:.1f}",
             ),
             ("leg MAE mm", lambda v: f"{v['leg_mae_mm']:.1f}"),
+            ("leg MAE of the height prior alone, mm", lambda v: f"{v['prior_leg_mae_mm']:.1f}"),
             ("leg posterior sd, mean mm", lambda v: f"{v['leg_posterior_sd_mm_mean']:.1f}"),
+            (
+                "leg 90 % interval width, mean mm (prior's)",
+                lambda v: (
+                    f"{v['leg_ci90_width_mm_mean']:.1f} ({v['prior_leg_ci90_width_mm_mean']:.1f})"
+                ),
+            ),
+            (
+                "leg interval width / prior's, median",
+                lambda v: f"{v['leg_width_over_prior_median']:.2f}",
+            ),
             ("sd of leg z-scores (1 if calibrated)", lambda v: f"{v['leg_z_sd']:.2f}"),
             (
                 "thigh/shank posterior correlation, median",
@@ -250,17 +293,33 @@ def _write(rows_by, fk_err, cal, timing, command, done: bool) -> None:
             "against the stated 2 %.",
         ]
         if cal:
+            mt, mg = cal["student_t"], cal["gaussian"]
             lines.append(
-                f"Calibration cohort (disjoint: `sample_skeletons({cal['n']}, seed={CAL_SEED})`, "
-                f"walk seeds {cal['walk_seed0']}+): fk error at the true lengths "
-                f"{cal['mean_pct']:+.2f} ± {cal['sd_pct']:.2f} %, rms {cal['rms_pct']:.2f} % "
-                "= the `calibrated` setting's `distance_sd_frac`."
+                f"Calibration cohort (disjoint: the first {cal['n']} of "
+                f"`sample_skeletons({cal['pool']}, seed={CAL_SEED})`, walk seeds "
+                f"{cal['walk_seed0']}+): fk error at the true lengths "
+                f"{cal['mean_pct']:+.2f} ± {cal['sd_pct']:.2f} %, rms {cal['rms_pct']:.2f} %. "
+                f"Maximum-likelihood fits (`fit_fk_error_model`): Student-t location "
+                f"{100 * mt['bias_frac']:+.2f} %, scale {100 * mt['sd_frac']:.2f} %, ν "
+                f"{mt['df']:.2f} (`learned_t`, written to `calibration/fk_distance_error.toml`); "
+                f"Gaussian mean {100 * mg['bias_frac']:+.2f} %, sd {100 * mg['sd_frac']:.2f} % "
+                "(fitted for comparison, not sampled)."
+            )
+        if diag:
+            lines.append(
+                "Indicators of a short fk distance in the pipeline's own output (over these "
+                f"subjects, Spearman ρ with the fk error at the true lengths): number of "
+                f"`process` warnings {diag['spearman_n_warnings']:+.2f}, knee adduction "
+                f"5–95 % range {diag['spearman_knee_adduction_range']:+.2f}; the "
+                f"{diag['n_foot_reversed']} walks with a foot whose strides head > 150° off "
+                f"the body's heading have fk errors {diag['foot_reversed_errors_pct']} %."
             )
     t = timing
     if t.get("fit_median_s") is not None:
         lines += [
             "",
-            f"Timing ({s['device']}, {s['host']}, other work running beside it): "
+            f"Timing ({s['device']}, {s['host']}, {t.get('workers', 1)} worker process(es) "
+            "side by side, other work possibly beside them): "
             f"`fit_subject` first call {t['fit_first_s']:.1f} s "
             f"(compilation or persistent-cache load), then median "
             f"{t['fit_median_s']:.2f} s per subject; `subject_posterior` first call "
@@ -282,7 +341,37 @@ def _write(rows_by, fk_err, cal, timing, command, done: bool) -> None:
 
 def _prepared(tr, pcfg):
     res = process(tr, pcfg, bucket=True)
-    return subj.prepare_walk(tr, ROUTE_M, pcfg, result=res, pad_to=max(PAD, tr.n_samples))
+    w = subj.prepare_walk(tr, ROUTE_M, pcfg, result=res, pad_to=max(PAD, tr.n_samples))
+    return w, _indicators(res)
+
+
+def _indicators(res) -> dict:
+    """What the pipeline's own output says about a walk (for the fk error's diagnosis)."""
+    ja = np.asarray(res.joint_angles_deg)  # (T, 6 joints, 3): knees are joints 1 and 4
+    rng = [float(np.percentile(ja[:, j, 1], 95) - np.percentile(ja[:, j, 1], 5)) for j in (1, 4)]
+    heads = [float(x) for w in res.warnings for x in re.findall(r"strides head ([+-]\d+)°", w)]
+    return {
+        "n_warnings": len(res.warnings),
+        "knee_adduction_range_deg": float(np.mean(rng)),
+        "foot_stride_heading_deg": heads,
+        "foot_reversed": bool(any(abs(h) > 150 for h in heads)),
+    }
+
+
+def _diagnostics(rows) -> dict:
+    from scipy.stats import spearmanr
+
+    e = np.array([r["fk_err_true_pct"] for r in rows])
+    nw = np.array([r["indicators"]["n_warnings"] for r in rows], float)
+    ka = np.array([r["indicators"]["knee_adduction_range_deg"] for r in rows])
+    rev = np.array([r["indicators"]["foot_reversed"] for r in rows])
+    return {
+        "spearman_n_warnings": float(spearmanr(nw, e)[0]),
+        "spearman_knee_adduction_range": float(spearmanr(ka, e)[0]),
+        "n_foot_reversed": int(rev.sum()),
+        "foot_reversed_errors_pct": [round(float(x), 1) for x in np.sort(e[rev])],
+        "others_error_pct_mean_sd": [float(e[~rev].mean()), float(e[~rev].std(ddof=1))],
+    }
 
 
 def _truth(sk, base):
@@ -298,24 +387,52 @@ def _fk_error_pct(w, base, true_scales) -> float:
     return float(100 * (np.linalg.norm(v) - ROUTE_M) / ROUTE_M)
 
 
+def _cohort(n: int, seed: int, pool: int):
+    """The first ``n`` subjects of ``sample_skeletons(max(n, pool), seed)``: a smaller run
+    is the start of the full one (``sample_skeletons`` draws differ between sizes)."""
+    import jaxmocap.sim as sim
+
+    skeletons, heights = sim.sample_skeletons(max(n, pool), seed=seed)
+    return skeletons[:n], heights[:n]
+
+
 def _calibration_cohort(cfg, pcfg) -> dict:
-    skeletons, heights = sim.sample_skeletons(N_CAL, seed=CAL_SEED)
+    skeletons, heights = _cohort(N_CAL, CAL_SEED, CAL_POOL)
     errs = []
     for j, (sk, h) in enumerate(zip(skeletons, heights)):
         tr = _walk(j, sk, float(h), tag=CAL_SEED, walk_seed=5000 + j)
-        w = _prepared(tr, pcfg)
+        w, _ = _prepared(tr, pcfg)
         base = subj.subject_prior(cfg, height_m=float(h)).skeleton
         errs.append(_fk_error_pct(w, base, _truth(sk, base)[1]))
         print(json.dumps({"calibration_subject": j, "fk_err_true_pct": errs[-1]}), flush=True)
     e = np.asarray(errs)
+    prov = {
+        "source": "fk distance at the true thigh/shank lengths on jaxmocap.process outputs",
+        "cohort": f"first {N_CAL} of sample_skeletons({max(N_CAL, CAL_POOL)}, seed={CAL_SEED})",
+        "walks": f"{ROUTE_M:g} m straight, {RATE:g} Hz, {SENSORS}, walk seeds 5000+, height-only "
+        "sidecar, ProcessConfig()",
+        "script": "benchmarks/bench_subject_coverage.py",
+        "jaxmocap_version": jm.__version__,
+    }
     return {
         "n": N_CAL,
+        "pool": max(N_CAL, CAL_POOL),
         "walk_seed0": 5000,
+        "provenance": prov,
         "mean_pct": float(e.mean()),
         "sd_pct": float(e.std(ddof=1)),
         "rms_pct": float(np.sqrt(np.mean(e**2))),
         "errors_pct": e.tolist(),
     }
+
+
+def _describe(cfg) -> str:
+    sd = cfg.distance_sd_frac if cfg.fk_sd_frac is None else cfg.fk_sd_frac
+    kind = "Gaussian" if cfg.fk_df is None else f"Student-t ν {cfg.fk_df:.2f}"
+    return (
+        f"{kind}, bias {100 * float(cfg.fk_bias_frac):+.2f} %, scale {100 * float(sd):.2f} %, "
+        f"prior length_cv {100 * cfg.length_cv:g} %"
+    )
 
 
 def _one(w, prior, cfg, fit_cfg_name, i, true_leg_sides, true_scales, timing_lists):
@@ -371,6 +488,7 @@ def _one(w, prior, cfg, fit_cfg_name, i, true_leg_sides, true_scales, timing_lis
         "method": post.method,
         "fit_result": subj._result_name(fit.result),
         "distance_sd_frac": post.distance_sd_frac,
+        "fk_model": _describe(cfg),
         "distance_fk_m": post.distance_fk_m.tolist(),
         "distance_fk_predictive_m": post.distance_fk_predictive_m.tolist(),
         "distance_zupt_m": None if post.distance_zupt_m is None else post.distance_zupt_m.tolist(),
@@ -381,60 +499,153 @@ def _one(w, prior, cfg, fit_cfg_name, i, true_leg_sides, true_scales, timing_lis
     }
 
 
+def _configs(cfg, cal) -> dict:
+    configs = {"stated": cfg}
+    if cal:
+        models = cal["models"]
+        configs["learned_t"] = models["student_t"].config(cfg)
+        # the same likelihood under a prior as wide as the simulated population (its segment
+        # ratios scatter by SIM_RATIO_SD): with the documented 4 % prior, whose own interval
+        # already holds the truth for ~97 %, no likelihood that adds little can reach 90 %
+        configs["learned_t_prior3"] = dataclasses.replace(
+            configs["learned_t"], length_cv=SIM_RATIO_SD
+        )
+    return configs
+
+
+def _prepare(cfg, pcfg) -> dict:
+    """Phase 1 (needs the simulator and ``process``): the calibration cohort's fk errors and,
+    per subject, the prepared walk (NumPy leaves), its truth and the pipeline's indicators."""
+    cal = _calibration_cohort(cfg, pcfg) if N_CAL > 1 else None
+    skeletons, heights = _cohort(N, SEED, POOL)
+    subjects = []
+    for i, (sk, h) in enumerate(zip(skeletons, heights)):
+        tr = _walk(i, sk, float(h))
+        w, ind = _prepared(tr, pcfg)
+        prior = subj.subject_prior(cfg, height_m=float(h))
+        sides, scales = _truth(sk, prior.skeleton)
+        subjects.append(
+            {
+                "i": i,
+                "height_m": float(h),
+                "walk": jax.tree_util.tree_map(np.asarray, w),
+                "indicators": ind,
+                "sides": sides,
+                "scales": scales,
+                "fk_err_true_pct": _fk_error_pct(w, prior.skeleton, scales),
+                "n_samples": int(tr.n_samples),
+            }
+        )
+        print(json.dumps({"prepared": i, "fk_err_true_pct": subjects[-1]["fk_err_true_pct"]}))
+    return {"cal": cal, "subjects": subjects}
+
+
+def _sample(job) -> list[dict]:
+    """Phase 2 (JAX and emcee only): every setting's fit and posterior of one subject."""
+    sub, configs, first = job
+    cfg0 = configs["stated"]
+    w = jax.tree_util.tree_map(jnp.asarray, sub["walk"])
+    h = sub["height_m"]
+    rows, times = [], []
+    for name, c in configs.items():
+        prior = subj.subject_prior(c if c.length_cv != cfg0.length_cv else cfg0, height_m=h)
+        row = _one(w, prior, c, name, sub["i"], sub["sides"], sub["scales"], times)
+        row.update(
+            fk_err_true_pct=sub["fk_err_true_pct"],
+            height_m=h,
+            n_samples=sub["n_samples"],
+            indicators=sub["indicators"],
+            first_in_process=first,
+        )
+        rows.append(row)
+    print(json.dumps({"subject": sub["i"], **{r["setting"]: r["leg_ci90_m"] for r in rows}}))
+    return rows
+
+
+def _worker_init():
+    jax.config.update("jax_platforms", "cpu")
+
+
+def _timing(rows_by) -> dict:
+    rows = [r for v in rows_by.values() for r in v]
+    first = [r for r in rows if r["first_in_process"]]
+    steady = [r for r in rows if not r["first_in_process"]]
+    t: dict = {"workers": WORKERS}
+    if first:
+        t["fit_first_s"] = float(np.median([r["fit_s"] for r in first]))
+        t["posterior_first_s"] = float(np.median([r["posterior_s"] for r in first]))
+    if steady:
+        t["fit_median_s"] = float(np.median([r["fit_s"] for r in steady]))
+        t["posterior_median_s"] = float(np.median([r["posterior_s"] for r in steady]))
+        t["emcee_per_1000_steps_median_s"] = float(
+            np.median([1000 * r["emcee_s"] / N_STEPS for r in steady])
+        )
+    return t
+
+
 def main() -> None:
     command = f"JAXMOCAP_BENCH_COVERAGE_N={N} JAXMOCAP_BENCH_COVERAGE_NCAL={N_CAL} " + (
         ".venv/bin/python benchmarks/bench_subject_coverage.py"
     )
     cfg = subj.SubjectFitConfig()
-    pcfg = ProcessConfig()
-    cal = _calibration_cohort(cfg, pcfg) if N_CAL > 1 else None
-    configs = {"stated": cfg}
+    if FROM:  # phase 2 only, from a bundle written by phase 1
+        with gzip.open(Path(FROM) / "bundle.pkl.gz", "rb") as f:
+            data = pickle.load(f)
+        command = data["command"] + f" (sampled from the bundle, {WORKERS} worker processes)"
+    else:
+        data = _prepare(cfg, ProcessConfig())
+        data["command"] = command
+        if PREPARE:  # phase 1 only
+            Path(PREPARE).mkdir(parents=True, exist_ok=True)
+            with gzip.open(Path(PREPARE) / "bundle.pkl.gz", "wb", compresslevel=6) as f:
+                pickle.dump(data, f)
+            return
+    cal = data["cal"]
     if cal:
-        configs["calibrated"] = dataclasses.replace(cfg, distance_sd_frac=cal["rms_pct"] / 100)
-    skeletons, heights = sim.sample_skeletons(N, seed=SEED)
+        e = np.asarray(cal["errors_pct"]) / 100
+        cal["models"] = {
+            lik: fit_fk_error_model(e, likelihood=lik, provenance=cal["provenance"])
+            for lik in ("student_t", "gaussian")
+        }
+        cal.update({k: dataclasses.asdict(m) for k, m in cal["models"].items()})
+        write_fk_error_model(FK_MODEL_PATH, cal["models"]["student_t"])
+    configs = _configs(cfg, cal)
+    if cal:
+        cal.pop("models")
+    subjects = data["subjects"]
     rows_by: dict[str, list] = {k: [] for k in configs}
     fk_err: list[float] = []
-    timing: dict = {}
-    lists: list = []
-    for i, (sk, h) in enumerate(zip(skeletons, heights)):
-        t_sub = time.perf_counter()
-        tr = _walk(i, sk, float(h))
-        w = _prepared(tr, pcfg)
-        prior = subj.subject_prior(cfg, height_m=float(h))
-        sides, scales = _truth(sk, prior.skeleton)
-        fk_err.append(_fk_error_pct(w, prior.skeleton, scales))
-        for name, c in configs.items():
-            row = _one(w, prior, c, name, i, sides, scales, lists)
-            row["fk_err_true_pct"] = fk_err[-1]
-            row["height_m"] = float(h)
-            row["n_samples"] = int(tr.n_samples)
-            rows_by[name].append(row)
-        if i == 0:
-            timing["fit_first_s"], timing["posterior_first_s"] = lists[0][0], lists[0][1]
-        steady = lists[len(configs) :]
-        if steady:
-            timing.update(
-                fit_median_s=float(np.median([x[0] for x in steady])),
-                posterior_median_s=float(np.median([x[1] for x in steady])),
-                emcee_per_1000_steps_median_s=float(np.median([x[2] for x in steady])),
-            )
-        timing["subject_wall_s_last"] = time.perf_counter() - t_sub
-        print(
-            json.dumps(
-                {
-                    "subject": i,
-                    "fk_err_true_pct": fk_err[-1],
-                    "true_leg_m": float(sides.mean()),
-                    **{f"{k}_ci90": rows_by[k][-1]["leg_ci90_m"] for k in configs},
-                    "wall_s": timing["subject_wall_s_last"],
-                }
-            ),
-            flush=True,
-        )
-        if (i + 1) % WRITE_EVERY == 0:
-            _write(rows_by, fk_err, cal, timing, command, done=False)
-    _write(rows_by, fk_err, cal, timing, command, done=True)
+    jobs = [(sub, configs, k < max(WORKERS, 1)) for k, sub in enumerate(subjects)]
+    results: list = []
+
+    def _done(rows) -> None:
+        results.append(rows)
+        if len(results) % WRITE_EVERY == 0:  # a partial run reports itself as such
+            _collect(results, rows_by, fk_err)
+            _write(rows_by, fk_err, cal, _timing(rows_by), command, done=False)
+
+    if WORKERS > 1:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(WORKERS, initializer=_worker_init) as pool:
+            for rows in pool.imap(_sample, jobs, chunksize=1):
+                _done(rows)
+    else:
+        for job in jobs:
+            _done(_sample(job))
+    _collect(results, rows_by, fk_err)
+    _write(rows_by, fk_err, cal, _timing(rows_by), command, done=True)
     print((OUT / "bench_subject_coverage.md").read_text())
+
+
+def _collect(results, rows_by, fk_err) -> None:
+    for v in rows_by.values():
+        v.clear()
+    fk_err.clear()
+    for rows in results:
+        fk_err.append(rows[0]["fk_err_true_pct"])
+        for r in rows:
+            rows_by[r["setting"]].append(r)
 
 
 if __name__ == "__main__":
