@@ -51,6 +51,8 @@ def test_notebooks_are_plain_json_without_outputs():
         "01_quickstart.ipynb",
         "02_cohort.ipynb",
         "03_limb_lengths_uncertainty.ipynb",
+        "04_stance_threshold.ipynb",
+        "05_cohort_calibration.ipynb",
     ]
     for n in names:
         nb = json.loads((NOTEBOOKS / n).read_text())
@@ -101,13 +103,54 @@ def test_cohort(monkeypatch):
 
 @pytest.mark.slow
 def test_limb_lengths_uncertainty(monkeypatch):
+    """Notebook 03: the subject posterior on the pipeline's own outputs of one and two walks."""
     ns = _run("03_limb_lengths_uncertainty.ipynb", monkeypatch)
-    prior_err = np.abs(ns["prior_err_mm"])
-    fit_err = np.abs(ns["fit_err_mm"])
-    assert prior_err.max() > 20.0  # this subject's legs are off the stature ratios
-    assert fit_err.max() < 6.0 and fit_err.mean() < 0.3 * prior_err.mean()
-    assert np.all(np.abs(ns["z"]) < 3.0)  # the posterior covers the truth
-    assert 0.15 < ns["post"].acceptance_fraction.mean() < 0.7
-    assert abs(ns["dist_err_fit_pct"]) < abs(ns["dist_err_prior_pct"])
-    assert 0 < ns["dist_sd_pct"] < 1.0
-    assert ns["_n_figures"] >= 2
+    assert max(ns["affine_misfit_mm"]) < 1e-3  # the chain is affine in the two scales
+    # the two walks see thigh and shank in different proportions: that breaks the ridge
+    (t1, s1), (t2, s2) = ns["sens"].values()
+    assert min(t1, s1, t2, s2) > 0 and abs(t1 / s1 - t2 / s2) > 0.3 * max(t1 / s1, t2 / s2)
+    for case, p in ns["posts"].items():
+        assert np.isfinite(p.samples).all() and 0.2 < p.acceptance_fraction.mean() < 0.9, case
+        assert ns["leg_sd_ratio"][case] < 1.0, case  # the walk adds to the prior
+        assert abs(ns["leg_err_mm"][case]) < 3 * 1000 * p.leg_summary["std"], case
+    # the prior's shared stature factor without a height couples the scales positively
+    assert ns["corr"]["one walk, no height"] > ns["corr"]["one walk, height prior"]
+    # a second walk adds information: the leg's posterior narrows
+    legs = {k: p.leg_summary["std"] for k, p in ns["posts"].items()}
+    assert legs["two walks, height prior"] < legs["one walk, height prior"]
+    band = ns["band"]
+    assert np.isfinite(band).all() and np.all(np.diff(band, axis=1) >= -1e-12)
+    assert 0 < ns["band_width_end_mm"] < 1000
+    assert ns["_n_figures"] >= 3
+
+
+@pytest.mark.slow
+def test_stance_threshold(monkeypatch):
+    """Notebook 04: the stance threshold's effect on the zupt distance, and its posterior."""
+    ns = _run("04_stance_threshold.ipynb", monkeypatch)
+    assert np.isfinite(ns["hard_err_pct"]).all() and np.isfinite(ns["soft_err_pct"]).all()
+    # a higher threshold fraction never classifies fewer samples as stance (on simulated
+    # walks the stance barely moves at all: two well separated levels of the statistic)
+    assert np.all(np.diff(ns["stance_frac"]) >= -0.01)
+    assert np.all((0.3 < ns["stance_frac"]) & (ns["stance_frac"] < 0.8))
+    # the default threshold's distance is within a few per cent of the route
+    mid = int(np.argmin(np.abs(ns["thresholds"] - 0.5)))
+    assert abs(ns["hard_err_pct"][mid]) < 5.0
+    post = ns["post"]
+    assert np.isfinite(post.samples).all() and 0.2 < post.acceptance_fraction.mean() < 0.9
+    assert 0.0 < ns["post_sd_ratio"] <= 1.2 and ns["zupt_band_mm"] >= 0.0
+    assert ns["_n_figures"] >= 1
+
+
+@pytest.mark.slow
+def test_cohort_calibration(monkeypatch):
+    """Notebook 05: a simulated cohort calibrated in one compiled call, errors before/after."""
+    ns = _run("05_cohort_calibration.ipynb", monkeypatch)
+    n = ns["N_SUBJECTS"]
+    assert n == 3 and np.asarray(ns["fits"].params).shape == (n, 3)
+    for k in ("leg_err_before_mm", "leg_err_after_mm", "dist_err_before_pct", "dist_err_after_pct"):
+        assert ns[k].shape == (n,) and np.isfinite(ns[k]).all(), k
+    # the fitted legs stay anatomical (within 10 % of the truth) and the fit reports its sd
+    assert np.all(np.abs(ns["leg_err_after_mm"]) < 0.1 * 1000 * ns["true_leg"])
+    assert np.all(ns["fit_leg_sd"] > 0)
+    assert ns["_n_figures"] >= 1
