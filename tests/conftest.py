@@ -13,6 +13,8 @@ import jax
 import numpy as np
 import pytest
 
+from jaxmocap import Trial
+
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_numpy_rank_promotion", "raise")
 _cache = Path(os.environ.get("JAXMOCAP_TEST_CACHE", Path.home() / ".cache" / "jaxmocap-tests"))
@@ -60,3 +62,27 @@ def _release_compiled_code():
     """
     yield
     jax.clear_caches()
+
+
+def trial_excerpt(trial: Trial, seconds: float, *, keep_reference: bool = False) -> Trial:
+    """The first ``seconds`` of a trial (sensors, masks, meta; references dropped unless
+    ``keep_reference``: then its per-sample ones are cut alike). Shared by the reader, plot
+    and warning tests."""
+    t = np.asarray(trial.time_s)
+    n = int(np.searchsorted(t, t[0] + seconds))
+    sensors = {
+        p: {
+            k: None if getattr(s, k) is None else np.asarray(getattr(s, k))[:n]
+            for k in ("acc", "gyr", "mag")
+        }
+        for p, s in trial.sensors.items()
+    }
+    mask = {p: np.asarray(m)[:n] for p, m in trial.mask.items()}
+    reference = None
+    if keep_reference:
+        reference = {
+            k: np.asarray(v)[:n]
+            for k, v in trial.reference.items()
+            if np.ndim(v) >= 1 and np.shape(v)[0] == t.size
+        }
+    return Trial.from_arrays(t[:n], sensors, mask=mask, reference=reference, meta=dict(trial.meta))

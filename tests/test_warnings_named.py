@@ -8,7 +8,7 @@ what was done. The seven-sensor notes are checked on a real walk (Kiel, skipped 
 
 Not reachable from the command line, so tested in Python elsewhere: ``precision`` (the CLI
 turns float64 on), ``resampled``/``filled`` (no resampling option), ``ignored_column``
-(``strict=False`` only); see ``tests/test_warnings.py`` and ``tests/test_trialfile.py``.
+(``strict=False`` only); see ``tests/io/test_warnings.py`` and ``tests/io/test_trialfile.py``.
 """
 
 from __future__ import annotations
@@ -136,7 +136,7 @@ def test_every_warning_names_a_file(crafted):
 def test_seven_sensor_notes_name_the_file(tmp_path, capsys):
     """On a real seven-sensor walk without a subject height, the whole-trial notes (default
     skeleton, feet heading off the body) carry the file, and the sidecar key to give."""
-    from test_reader_process import _excerpt
+    from conftest import trial_excerpt as _excerpt
 
     from jaxmocap.io import write_trial
     from jaxmocap.io.datasets import kiel

@@ -4,11 +4,11 @@ and its :class:`~._common.FilterDef`, put together from implementations that imp
 - :mod:`._vqf_ops`: the component-first algebra they all use (quaternions, 3×3 matrices, the
   float32 polynomial transcendentals of the cohort scans);
 - :mod:`._vqf_step`: config, state, ``init`` and the one-sample update, the reference the others
-  are tested against (``tests/test_orientation.py``, against the ``vqf`` package too);
+  are tested against (``tests/orientation/test_orientation.py``, against the ``vqf`` package too);
 - :mod:`._vqf_fast`: the same update on a batch-last state, :func:`run_batched`'s cohort scan
-  (``tests/test_vqf_fast.py``, against ``vmap`` of the one-sample update);
+  (``tests/orientation/test_vqf_fast.py``, against ``vmap`` of the one-sample update);
 - :mod:`._vqf_block`: corrections at block rate, ``VqfConfig(correction_every=K > 1)``, one
-  sample at a time and as a cohort scan (``tests/test_vqf_block.py``).
+  sample at a time and as a cohort scan (``tests/orientation/test_vqf_block.py``).
 
 Reference:
     D. Laidig, T. Seel, "VQF: Highly accurate IMU orientation estimation with bias estimation and

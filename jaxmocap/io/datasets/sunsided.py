@@ -18,9 +18,9 @@ negated into specific force. The gyroscope is converted as ``(−x, −y, +z)``:
 names only x as sign-flipped, but the kinematic check ``d f/dt = f × ω`` on the full-sphere
 and roll/tilt recordings fits per-axis gains of about (−1.00, −0.91, +1.00) and
 (−1.02, −1.02, +1.47) to the logged rates, i.e. y is flipped as well (tested in
-``tests/test_calibrate_data.py``). The magnetometer axes equal the accelerometer axes (after
-an ellipsoid fit the angle between field and specific force varies least, 3.2° std, for the
-identity mapping among all 48 signed permutations; mean dip 65.7°).
+``tests/calibrate/test_calibrate_data.py``). The magnetometer axes equal the accelerometer
+axes (after an ellipsoid fit the angle between field and specific force varies least, 3.2°
+std, for the identity mapping among all 48 signed permutations; mean dip 65.7°).
 
 Time. Host timestamps are bursty (median step ≈ 2 ms, mean ≈ 10 ms) while the sensors sample
 at a fixed rate, so by default samples are re-timed uniformly between the first and last

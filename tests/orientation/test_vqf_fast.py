@@ -1,8 +1,9 @@
 """The VQF cohort scan of ``run_batched`` (``_vqf_fast``): its vectorised float32
 transcendentals (``_vqf_ops``) against NumPy (float64), and the scan against the ``vmap``-ed
 one-sample update it replaces (``_run._scan_prepared`` over ``_vqf_step._vqf_update``), for
-every feature switch and output mode, under ``jit`` and ``grad``. (``tests/test_orientation.py``
-checks ``run_batched`` against ``run`` per sequence, on synthetic data and a BROAD trial.)
+every feature switch and output mode, under ``jit`` and ``grad``.
+(``tests/orientation/test_orientation.py`` checks ``run_batched`` against ``run`` per sequence, on
+synthetic data and a BROAD trial.)
 """
 
 from __future__ import annotations

@@ -38,7 +38,7 @@ from jaxmocap.io.serial import (  # noqa: E402
 )
 from jaxmocap.io.serial._journal import Journal  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[3]
 G = 9.80665
 LSB = G / 2048  # m/s² per count at ±16 g
 

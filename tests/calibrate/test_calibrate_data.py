@@ -129,7 +129,7 @@ def test_sunsided_still_start_bias_and_record(tmp_path):
 def test_shipped_example_records_calibrate_their_session():
     from pathlib import Path
 
-    recs = cal.read_records(Path(__file__).resolve().parents[1] / "calibration" / "sensors")
+    recs = cal.read_records(Path(__file__).resolve().parents[2] / "calibration" / "sensors")
     assert {"imucal-annotated-session", "imucal-example-session"} <= set(recs)
     trial = imucal.read_session(
         shared_data(IMUCAL, "annotated_session.csv"), sensor_id="imucal-annotated-session"

@@ -6,7 +6,7 @@ intervals of their own per sequence, a length that is not a multiple of ``K`` an
 (all-zero) samples; the first-order bias correction of the preintegrated rotation is checked
 against exact integration; and the block-rate filter stays within a small angle of the
 per-sample one. The shared filter contract (rest, tracking, half turn, bias, jit/vmap/grad)
-runs on the block form in ``tests/test_orientation.py``.
+runs on the block form in ``tests/orientation/test_orientation.py``.
 """
 
 from __future__ import annotations

@@ -163,7 +163,7 @@ def test_broad_trial_smoke():
     from pathlib import Path
 
     root = shared_data("broad")
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
     from bench_broad import broad_errors
 
     from jaxmocap.io.datasets import broad

@@ -6,35 +6,12 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 from conftest import shared_data
+from conftest import trial_excerpt as _excerpt
 
 from jaxmocap import Trial
 from jaxmocap.cli import main
 from jaxmocap.io import write_trial
-
-
-def _excerpt(trial: Trial, seconds: float, *, keep_reference: bool = False) -> Trial:
-    """The first ``seconds`` of a trial (sensors, masks, meta; references dropped unless
-    ``keep_reference``: then its per-sample ones are cut alike)."""
-    t = np.asarray(trial.time_s)
-    n = int(np.searchsorted(t, t[0] + seconds))
-    sensors = {
-        p: {
-            k: None if getattr(s, k) is None else np.asarray(getattr(s, k))[:n]
-            for k in ("acc", "gyr", "mag")
-        }
-        for p, s in trial.sensors.items()
-    }
-    mask = {p: np.asarray(m)[:n] for p, m in trial.mask.items()}
-    reference = None
-    if keep_reference:
-        reference = {
-            k: np.asarray(v)[:n]
-            for k, v in trial.reference.items()
-            if np.ndim(v) >= 1 and np.shape(v)[0] == t.size
-        }
-    return Trial.from_arrays(t[:n], sensors, mask=mask, reference=reference, meta=dict(trial.meta))
 
 
 def _process(tmp_path, trial: Trial, capsys) -> dict:

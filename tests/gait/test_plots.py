@@ -167,7 +167,7 @@ def test_process_writes_gait_cycle_plot_and_reference_trajectory(tmp_path, capsy
     writes the gait-cycle plot beside the trajectory (with the trial's reference) and phases."""
     import json
 
-    from test_reader_process import _excerpt
+    from conftest import trial_excerpt as _excerpt
 
     from jaxmocap.cli import main
     from jaxmocap.io import write_trial

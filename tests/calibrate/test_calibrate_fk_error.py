@@ -134,7 +134,7 @@ def test_committed_model_reads():
     and says where it came from."""
     from pathlib import Path
 
-    path = Path(__file__).resolve().parents[1] / "calibration" / "fk_distance_error.toml"
+    path = Path(__file__).resolve().parents[2] / "calibration" / "fk_distance_error.toml"
     m = read_fk_error_model(path)
     assert m.df is not None and m.n >= 5 and -0.2 < m.bias_frac < 0.0
     assert "cohort" in m.provenance and "script" in m.provenance
