@@ -59,20 +59,20 @@ Public API: :func:`limb_data`, :func:`limb_data_from_result`, :class:`LimbData`,
 :func:`theta_to_skeleton`, :func:`limb_residuals`, :func:`limb_log_posterior`,
 :func:`fit_limb_lengths`, :class:`LimbFit`, :func:`sample_limb_lengths`,
 :class:`LimbPosterior`, :func:`propagate_lengths`, :class:`LengthPropagation`.
+
+This module holds the model (data, prior, parameters, residuals, log posterior); the MAP fit is
+in :mod:`._limb_fit`, the posterior in :mod:`._limb_posterior` and the propagation in
+:mod:`._limb_propagation`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from typing import Any
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
-import lineax as lx
 import numpy as np
-import optimistix as optx
 
 from .._custom_types import Array, ArrayLike, Float
 from .._rotations import quat_rotate
@@ -83,15 +83,11 @@ from .._skeleton import (
     plausible_ranges_m,
 )
 from ..displacement import fk_displacement, support_side
-from ._ensemble import check_sampler_arguments, run_ensemble
 
 __all__ = [
     "LimbData",
     "LimbPrior",
     "LimbModel",
-    "LimbFit",
-    "LimbPosterior",
-    "LengthPropagation",
     "limb_data",
     "limb_data_from_result",
     "stature_prior",
@@ -99,9 +95,6 @@ __all__ = [
     "theta_to_skeleton",
     "limb_residuals",
     "limb_log_posterior",
-    "fit_limb_lengths",
-    "sample_limb_lengths",
-    "propagate_lengths",
 ]
 
 _PER_SIDE = ("thigh_m", "shank_m", "foot_m", "heel_m", "ankle_height_m")
@@ -618,413 +611,11 @@ def limb_log_posterior(
 # --------------------------------------------------------------------------------------------
 
 
-class LimbFit(eqx.Module):
-    """Result of :func:`fit_limb_lengths`.
-
-    Attributes:
-        skeleton: the fitted :class:`~jaxmocap.Skeleton` (unfitted fields: prior mean).
-        theta: ``(p,)`` MAP parameters (:func:`limb_parameter_names` order).
-        offset_m: ``(3,)`` lever arm of the pelvis unit (pelvis frame, m).
-        cov: ``(p, p)`` Laplace covariance at the MAP (inverse Gauss–Newton Hessian).
-        sd: ``(p,)`` its standard deviations.
-        result: ``optx.RESULTS`` of the final solve (``successful`` or why not).
-        steps: ``()`` solver steps of the final solve.
-        acc_rms_m_s2: ``()`` RMS band-passed acceleration residual at the MAP.
-        prior_z: ``()`` largest whitened prior residual at the MAP (how many prior standard
-            deviations the fit moved a side-mean, side-difference or lever-arm component).
-            Above about 3, the walk contradicts the stature prior: check the orientations
-            (errors in them shrink the fitted lengths, see the module docstring).
-        model: the :class:`LimbModel` used last (with the estimated noise when
-            ``estimate_noise``): pass it to :func:`sample_limb_lengths`.
-        names: static parameter names.
-    """
-
-    skeleton: Skeleton
-    theta: Float[Array, " p"]
-    offset_m: Float[Array, " 3"]
-    cov: Float[Array, "p p"]
-    sd: Float[Array, " p"]
-    result: optx.RESULTS
-    steps: Array
-    acc_rms_m_s2: Float[Array, ""]
-    prior_z: Float[Array, ""]
-    model: LimbModel
-    names: tuple[str, ...] = eqx.field(static=True)
-
-
-def _block_adjustment(r: Array, jac: Array, sigma: Array, block: int) -> Array:
-    """Magnitude adjustment of a likelihood whose residuals are correlated in time.
-
-    With ``H = Σ_t J_tᵀJ_t / σ²`` (the white-noise information) and the per-block scores
-    ``g_b = Σ_{t∈b} J_tᵀ r_t / σ²`` over blocks of ``block`` samples treated as independent,
-    the robust ("sandwich") covariance of the estimate is ``H⁻¹ (Σ_b g_b g_bᵀ) H⁻¹``; the
-    returned factor is the largest ratio of its variances to those of ``H⁻¹`` (≥ 1). Dividing
-    the log-likelihood by it makes the posterior at least as wide as the sandwich in every
-    parameter (the magnitude adjustment of composite likelihoods, Ribatet, Cooley & Davison
-    2012, doi:10.5705/ss.2009.248).
-
-    Args:
-        r: ``(n, 3)`` residuals; jac: ``(n, 3, p)`` their Jacobian; sigma: noise level.
-    """
-    n, _, p = jac.shape
-    nb = max(2, n // block)
-    use = nb * block if n >= 2 * block else n - n % nb
-    bl = use // nb
-    jr = jnp.einsum("tcp,tc->tp", jac[:use], r[:use]) / sigma**2
-    g = jnp.sum(jr.reshape(nb, bl, p), axis=1)
-    g = g - jnp.mean(g, axis=0, keepdims=True)
-    meat = g.T @ g * (nb / (nb - 1.0))
-    h = jnp.einsum("tcp,tcq->pq", jac, jac) / sigma**2
-    hinv = jnp.linalg.inv(h)
-    sand = hinv @ meat @ hinv
-    ratio = jnp.diagonal(sand) / jnp.diagonal(hinv)
-    return jnp.maximum(jnp.max(ratio), 1.0)
-
-
-def _solve(theta0, data, prior, model, max_steps):
-    dtype = theta0.dtype
-    tol = 1e-10 if dtype == jnp.float64 else 1e-5
-    solver = optx.LevenbergMarquardt(rtol=tol, atol=tol, linear_solver=lx.Normal(lx.Cholesky()))
-    fn = lambda th, args: limb_residuals(th, *args)
-    return optx.least_squares(
-        fn, solver, theta0, args=(data, prior, model), max_steps=max_steps, throw=False
-    )
-
-
-@eqx.filter_jit
-def _fit(data, prior, model, theta0, max_steps, estimate_noise, min_noise, block):
-    sol = _solve(theta0, data, prior, model, max_steps)
-    theta = sol.value
-    result, steps = sol.result, sol.stats["num_steps"]
-    if estimate_noise and model.use_acceleration:
-        acc_fn = lambda th: _acc_residual(th, data, prior, model)
-        r = acc_fn(theta)
-        sigma = jnp.maximum(jnp.sqrt(jnp.mean(r * r)), min_noise)
-        tau = _block_adjustment(r, jax.jacfwd(acc_fn)(theta), sigma, block)
-        model = eqx.tree_at(
-            lambda m: (m.acc_noise_m_s2, m.acc_corr_samples),
-            model,
-            (sigma.astype(theta.dtype), tau.astype(theta.dtype)),
-        )
-        sol2 = _solve(theta, data, prior, model, max_steps)
-        theta = sol2.value
-        result = optx.RESULTS.where(result == optx.RESULTS.successful, sol2.result, result)
-        steps = sol2.stats["num_steps"]
-    jac = jax.jacfwd(lambda th: limb_residuals(th, data, prior, model))(theta)
-    cov = jnp.linalg.inv(jac.T @ jac)
-    if model.use_acceleration:
-        rms = jnp.sqrt(jnp.mean(_acc_residual(theta, data, prior, model) ** 2))
-    else:
-        rms = jnp.asarray(jnp.nan, theta.dtype)
-    sk, off = theta_to_skeleton(theta, prior, model)
-    prior_z = jnp.max(jnp.abs(_prior_residual(theta, prior, model)))
-    return sk, theta, off, cov, result, steps, rms, prior_z, model
-
-
-def fit_limb_lengths(
-    data: LimbData,
-    prior: LimbPrior,
-    model: LimbModel = LimbModel(),
-    *,
-    theta0: ArrayLike | None = None,
-    max_steps: int = 100,
-    estimate_noise: bool = True,
-    min_noise_m_s2: float = 1e-3,
-    block_s: float = 1.0,
-    throw: bool = False,
-) -> LimbFit:
-    """MAP segment lengths of one walk: Levenberg–Marquardt (optimistix) on
-    :func:`limb_residuals`.
-
-    The solve is jit-compiled (``eqx.filter_jit``; the whole function can be wrapped in
-    another ``eqx.filter_jit`` or ``vmap``-ed over subjects with ``throw=False``). With
-    ``estimate_noise`` the noise level of the acceleration residuals and the magnitude
-    adjustment for their correlation (blocks of ``block_s`` treated as independent, see
-    ``_block_adjustment``) are estimated at a first MAP and the fit is repeated with them,
-    so that the prior and the known distance get their proper weight and ``cov`` and
-    :func:`sample_limb_lengths` are calibrated.
-
-    Args:
-        data: :func:`limb_data`.
-        prior: :func:`stature_prior`.
-        model: :class:`LimbModel` (what to fit, residual weights).
-        theta0: start (default: the prior mean).
-        max_steps: LM steps per solve.
-        estimate_noise: see above.
-        min_noise_m_s2: floor of the estimated noise (a perfect simulation gives ~0).
-        block_s: length of the blocks (s) treated as independent by the magnitude
-            adjustment (about one stride: gait errors repeat within a stride).
-        throw: raise (outside jit) when the solver did not succeed; otherwise check
-            ``fit.result``.
-
-    Returns:
-        :class:`LimbFit`, in the dtype of ``data``.
-    """
-    dtype = data.q_world_segment.dtype
-    if theta0 is None:
-        th0 = _theta_from(prior.mean, prior.offset_mean_m, model).astype(dtype)
-    else:
-        th0 = jnp.asarray(theta0, dtype)
-        p = len(limb_parameter_names(model))
-        if th0.shape != (p,):
-            raise ValueError(f"fit_limb_lengths: theta0 must have shape ({p},), got {th0.shape}")
-    if not (isinstance(block_s, int | float) and block_s > 0):
-        raise ValueError(f"fit_limb_lengths: block_s must be positive, got {block_s!r}")
-    block = max(2, int(round(block_s * data.rate_hz)))
-    sk, theta, off, cov, result, steps, rms, prior_z, model_out = _fit(
-        data,
-        prior,
-        model,
-        th0,
-        int(max_steps),
-        bool(estimate_noise),
-        float(min_noise_m_s2),
-        block,
-    )
-    fit = LimbFit(
-        skeleton=sk,
-        theta=theta,
-        offset_m=off,
-        cov=cov,
-        sd=jnp.sqrt(jnp.diagonal(cov)),
-        result=result,
-        steps=steps,
-        acc_rms_m_s2=rms,
-        prior_z=prior_z,
-        model=model_out,
-        names=limb_parameter_names(model),
-    )
-    if throw:
-        fit = eqx.error_if(fit, result != optx.RESULTS.successful, "limb-length fit failed")
-    return fit
-
-
 # --------------------------------------------------------------------------------------------
 # posterior (emcee)
 # --------------------------------------------------------------------------------------------
 
 
-@dataclasses.dataclass(frozen=True)
-class LimbPosterior:
-    """Result of :func:`sample_limb_lengths` (NumPy).
-
-    Attributes:
-        names: parameter names.
-        samples: ``(N, p)`` flat posterior samples after burn-in and thinning.
-        log_prob: ``(N,)`` their log posterior.
-        chain: ``(n_steps, n_walkers, p)`` the full chain (burn-in included).
-        acceptance_fraction: ``(n_walkers,)``.
-        autocorr_time: ``(p,)`` integrated autocorrelation time (steps) from emcee
-            (``tol=0``: an estimate even on a short chain).
-        chain_too_short: ``n_steps − burn_in < 50 τ_max`` (emcee's rule of thumb): the
-            estimate of τ and the posterior tails are then unreliable.
-        message: human-readable statement of the above.
-        burn_in, thin: what was discarded and the thinning used.
-        mean, std: ``{name: value}`` posterior mean and standard deviation per parameter.
-    """
-
-    names: tuple[str, ...]
-    samples: np.ndarray
-    log_prob: np.ndarray
-    chain: np.ndarray
-    acceptance_fraction: np.ndarray
-    autocorr_time: np.ndarray
-    chain_too_short: bool
-    message: str
-    burn_in: int
-    thin: int
-    mean: dict[str, float]
-    std: dict[str, float]
-
-
-@eqx.filter_jit
-def _log_prob_batch(theta, data, prior, model):
-    return jax.vmap(lambda th: limb_log_posterior(th, data, prior, model))(theta)
-
-
-def sample_limb_lengths(
-    data: LimbData,
-    prior: LimbPrior,
-    model: LimbModel | None = None,
-    *,
-    fit: LimbFit | None = None,
-    n_walkers: int = 32,
-    n_steps: int = 1500,
-    burn_in: int | None = None,
-    thin: int | None = None,
-    seed: int = 0,
-    init_scale: float = 0.5,
-    progress: bool = False,
-) -> LimbPosterior:
-    """Sample the posterior of :func:`limb_log_posterior` with emcee's affine-invariant
-    ensemble sampler (Foreman-Mackey et al. 2013, doi:10.1086/670067).
-
-    The log posterior of all walkers is one jit-compiled, ``vmap``-ed JAX call per step
-    (``vectorize=True``). Walkers start in a Gaussian ball around the MAP (``fit``, computed
-    here if not given) with ``init_scale`` times the Laplace standard deviations.
-
-    Args:
-        data, prior: as for :func:`fit_limb_lengths`.
-        model: default ``fit.model`` (the model with the estimated noise).
-        fit: a :class:`LimbFit` of the same data (default: fitted here).
-        n_walkers: ≥ 2 × the number of parameters, even.
-        n_steps: steps per walker.
-        burn_in: discarded steps (default ``max(n_steps // 4, 3 τ_max)``, at most half).
-        thin: thinning (default ``max(1, τ_min // 2)``).
-        seed: seeds the starting ball and emcee's generator (same seed, same chain).
-        init_scale: width of the starting ball in Laplace standard deviations.
-        progress: emcee's progress bar (needs tqdm).
-
-    Returns:
-        :class:`LimbPosterior`.
-
-    Raises:
-        ValueError: bad ``n_walkers`` / ``n_steps`` / ``burn_in`` / ``thin`` (naming it), or a
-            starting ball outside the support.
-    """
-    try:
-        import emcee  # noqa: F401 - refused before any work, not after the fit
-    except ImportError as e:  # pragma: no cover
-        raise ImportError("sample_limb_lengths needs emcee: pip install jaxmocap[mcmc]") from e
-    if fit is None:
-        fit = fit_limb_lengths(data, prior, model or LimbModel())
-    model = fit.model if model is None else model
-    names = limb_parameter_names(model)
-    p = len(names)
-    if fit.theta.shape != (p,):
-        raise ValueError(f"sample_limb_lengths: fit has {fit.theta.shape[0]} parameters, model {p}")
-    check_sampler_arguments("sample_limb_lengths", p, n_walkers, n_steps, burn_in, thin)
-    if not (init_scale > 0):
-        raise ValueError(f"sample_limb_lengths: init_scale must be positive, got {init_scale!r}")
-    dtype = data.q_world_segment.dtype
-    theta_map = np.asarray(fit.theta, dtype=float)
-    sd = np.asarray(fit.sd, dtype=float)
-    if not (np.isfinite(theta_map).all() and np.isfinite(sd).all()):
-        raise ValueError("sample_limb_lengths: the MAP fit is not finite (check fit.result)")
-
-    def log_prob(x: np.ndarray) -> np.ndarray:
-        return np.asarray(_log_prob_batch(jnp.asarray(x, dtype), data, prior, model), float)
-
-    rng = np.random.default_rng(seed)
-    p0 = theta_map[None, :] + init_scale * sd[None, :] * rng.standard_normal((n_walkers, p))
-    lp0 = log_prob(p0)
-    if not np.isfinite(lp0).all():
-        raise ValueError(
-            "sample_limb_lengths: some starting walkers are outside the support; lower init_scale"
-        )
-    ch = run_ensemble(
-        log_prob, p0, n_steps, seed=seed, burn_in=burn_in, thin=thin, progress=progress
-    )
-    flat, lp = ch.samples, ch.log_prob
-    mean = flat.mean(axis=0)
-    std = flat.std(axis=0, ddof=1)
-    return LimbPosterior(
-        names=names,
-        samples=flat,
-        log_prob=lp,
-        chain=ch.chain,
-        acceptance_fraction=ch.acceptance_fraction,
-        autocorr_time=ch.autocorr_time,
-        chain_too_short=ch.chain_too_short,
-        message=ch.message,
-        burn_in=ch.burn_in,
-        thin=ch.thin,
-        mean={n: float(v) for n, v in zip(names, mean)},
-        std={n: float(v) for n, v in zip(names, std)},
-    )
-
-
 # --------------------------------------------------------------------------------------------
 # propagation to distances and stride lengths
 # --------------------------------------------------------------------------------------------
-
-
-@dataclasses.dataclass(frozen=True)
-class LengthPropagation:
-    """Walked distance and stride lengths implied by each parameter sample (NumPy).
-
-    Attributes:
-        distance_m: ``(N,)`` straight-line horizontal pelvis displacement, first → last sample.
-        path_length_m: ``(N,)`` horizontal pelvis path length.
-        stride_length_m: ``{"l": (N, S_l), "r": (N, S_r)}`` horizontal ankle displacement
-            between the middles of consecutive stances of each foot.
-        mean, std: ``{"distance_m", "path_length_m", "stride_length_m_l",
-            "stride_length_m_r"}``; for strides, the mean over strides of each stride's
-            posterior mean and standard deviation.
-    """
-
-    distance_m: np.ndarray
-    path_length_m: np.ndarray
-    stride_length_m: dict[str, np.ndarray]
-    mean: dict[str, float]
-    std: dict[str, float]
-
-
-def _stance_mids(stance: np.ndarray) -> np.ndarray:
-    s = np.concatenate([[False], stance > 0.5, [False]])
-    d = np.diff(s.astype(int))
-    starts = np.flatnonzero(d == 1)
-    ends = np.flatnonzero(d == -1)
-    return ((starts + ends - 1) // 2).astype(int)
-
-
-@eqx.filter_jit
-def _propagate(theta, data, prior, model, mids_l, mids_r):
-    from .._kinematics import forward_kinematics
-
-    def one(th):
-        sk, _ = theta_to_skeleton(th, prior, model)
-        q = data.q_world_segment.astype(th.dtype)
-        pel = fk_displacement(
-            sk, q, data.stance.astype(th.dtype), contact_softness_m=model.contact_softness_m
-        ).pelvis_m
-        d = pel[-1, :2] - pel[0, :2]
-        path = jnp.sum(jnp.sqrt(jnp.sum(jnp.diff(pel[:, :2], axis=0) ** 2, axis=-1)))
-        ankle = forward_kinematics(sk, q, pel).ankle  # (T, 2, 3)
-        out = []
-        for i, mids in enumerate((mids_l, mids_r)):
-            a = ankle[mids, i, :2]
-            out.append(jnp.sqrt(jnp.sum((a[1:] - a[:-1]) ** 2, axis=-1)))
-        return jnp.sqrt(jnp.sum(d * d)), path, out[0], out[1]
-
-    return jax.lax.map(one, theta)
-
-
-def propagate_lengths(
-    samples: Float[ArrayLike, "n p"],
-    data: LimbData,
-    prior: LimbPrior,
-    model: LimbModel,
-) -> LengthPropagation:
-    """Push parameter samples (e.g. ``LimbPosterior.samples``) through the anchored chain
-    (:func:`jaxmocap.displacement.fk_displacement`) to walked distance and stride lengths.
-
-    Stances shorter than 0.2 s·rate are ignored for the stride midpoints; strides span the
-    middles of consecutive stances of the same foot.
-    """
-    th = jnp.asarray(samples, data.q_world_segment.dtype)
-    p = len(limb_parameter_names(model))
-    if th.ndim != 2 or th.shape[1] != p:
-        raise ValueError(f"propagate_lengths: samples must be (N, {p}), got {tuple(th.shape)}")
-    st = np.asarray(data.stance)
-    min_len = max(1, int(round(0.2 * data.rate_hz)))
-    mids = []
-    for i in range(2):
-        s = st[:, i] > 0.5
-        m = _stance_mids(s)
-        # drop short flickers and the standing periods at both ends (not a stride's stance)
-        s_pad = np.concatenate([[False], s, [False]])
-        d = np.diff(s_pad.astype(int))
-        lengths = np.flatnonzero(d == -1) - np.flatnonzero(d == 1)
-        m = m[lengths >= min_len]
-        mids.append(jnp.asarray(m, jnp.int32))
-    dist, path, sl, sr = _propagate(th, data, prior, model, mids[0], mids[1])
-    dist, path, sl, sr = (np.asarray(x) for x in (dist, path, sl, sr))
-    ddof = 1 if dist.shape[0] > 1 else 0  # one sample: a spread of 0, not a NaN
-    mean = {"distance_m": float(dist.mean()), "path_length_m": float(path.mean())}
-    std = {"distance_m": float(dist.std(ddof=ddof)), "path_length_m": float(path.std(ddof=ddof))}
-    for k, v in (("l", sl), ("r", sr)):
-        if v.size:
-            mean[f"stride_length_m_{k}"] = float(v.mean())
-            std[f"stride_length_m_{k}"] = float(v.std(ddof=ddof, axis=0).mean())
-    return LengthPropagation(dist, path, {"l": sl, "r": sr}, mean, std)

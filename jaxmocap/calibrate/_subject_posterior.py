@@ -73,7 +73,7 @@ from .._skeleton import Skeleton
 from ..displacement import fk_displacement
 from ._ensemble import check_sampler_arguments
 from ._ensemble import run_ensemble as _run_ensemble
-from ._limbs import _stance_mids
+from ._limb_propagation import _stance_mids
 from ._subject import (
     _HALF_VAR,
     PARAMETER_NAMES,
