@@ -4,6 +4,7 @@ calibration walks of known length, written as ``calibration/subjects/<id>.toml``
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
 import json
 import shlex
@@ -59,6 +60,14 @@ def register(sub) -> None:
         default=None,
         help="sd of one walk's distance residual, fraction of its length (default 0.02)",
     )
+    s.add_argument(
+        "--fk-error-model",
+        type=Path,
+        default=None,
+        help="fk distance error model (TOML of calibrate.write_fk_error_model, e.g. "
+        "calibration/fk_distance_error.toml): the fk distance's likelihood is its Student-t "
+        "instead of the zero-mean Gaussian of --distance-sd-frac",
+    )
     s.add_argument("--calibration", type=Path, nargs="*", default=(), help="sensor TOML records")
     s.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
     s.set_defaults(func=run_subject)
@@ -98,9 +107,17 @@ def run_subject(args: argparse.Namespace) -> int:
     specs = [TrialSpec(path=w, name=w.stem) for w in args.walks]
     inputs = [p for s in specs for p in (s.inputs() if s.path.exists() else (s.path,))]
     inputs += [Path(c) for c in args.calibration]
+    if args.fk_error_model is not None:
+        inputs.append(args.fk_error_model)
     _refuse_clash([out], inputs)  # never overwrite an input
     cfg_kw = {} if args.distance_sd_frac is None else {"distance_sd_frac": args.distance_sd_frac}
     fit_cfg = subj.SubjectFitConfig(stance=args.stance, **cfg_kw)
+    fk_model = None
+    if args.fk_error_model is not None:
+        from ..calibrate import read_fk_error_model
+
+        fk_model = read_fk_error_model(args.fk_error_model)  # checked before any work
+        fit_cfg = fk_model.config(fit_cfg)
     pcfg = ProcessConfig(stance=args.stance)
     setup_compilation_cache(args.no_cache)
     prepare = _calibrator(args.calibration)
@@ -143,6 +160,15 @@ def run_subject(args: argparse.Namespace) -> int:
         height_m=args.height_m,
         command=shlex.join(_command_line(args)),
     )
+    if fk_model is not None:
+        prov = dict(record.provenance)
+        prov["fk_error_model"] = {
+            "path": str(args.fk_error_model),
+            "sha256": _sha256(args.fk_error_model),
+            "bias_frac": fk_model.bias_frac,
+            "sd_frac": fk_model.sd_frac,
+        } | ({} if fk_model.df is None else {"df": fk_model.df})  # TOML has no null
+        record = dataclasses.replace(record, provenance=prov)
     path = subj.write_subject_record(out, record)
     est = record.estimates
     info = {

@@ -186,3 +186,33 @@ def test_cli_writes_record_and_never_overwrites_input(walk, tmp_path, capsys):
     assert rec.provenance["height_m"] == 1.75
     assert rec.fit["result"] == "successful"
     assert rec.walks[0]["length_m"] == 15.0
+
+
+def test_cli_fits_with_an_fk_error_model_and_records_it(walk, tmp_path, capsys):
+    """``--fk-error-model`` swaps the fk distance's likelihood for the model's Student-t (the
+    shipped one, learned on simulated subjects) and the record says which model, by hash."""
+    from conftest import REPO
+
+    trial, _, _, _ = walk
+    src = jm.io.write_trial(trial, tmp_path / "walk.parquet")
+    model = REPO / "calibration" / "fk_distance_error.toml"
+    fk = jm.calibrate.read_fk_error_model(model)
+    out = tmp_path / "x.toml"
+    base = ["calibrate", "subject", str(src), "--length-m", "15", "--height-m", "1.75"]
+    base += ["--id", "x", "--no-cache"]
+    # a missing model is refused before any work, naming the file
+    assert cli.main(base + ["--out", str(out), "--fk-error-model", str(tmp_path / "no.toml")]) == 2
+    assert "no.toml" in capsys.readouterr().err
+    assert not out.exists()
+    assert cli.main(base + ["--out", str(out), "--fk-error-model", str(model)]) == 0
+    rec = subj.read_subject_record(out)
+    got = rec.provenance["fk_error_model"]
+    assert got["sha256"] == hashlib.sha256(model.read_bytes()).hexdigest()
+    assert (got["bias_frac"], got["sd_frac"], got.get("df")) == (fk.bias_frac, fk.sd_frac, fk.df)
+    assert rec.fit["result"] == "successful"
+    # the Gaussian default gives another fit of the same walk
+    plain = tmp_path / "plain.toml"
+    assert cli.main(base + ["--out", str(plain)]) == 0
+    a = subj.read_subject_record(plain).estimates["thigh_plus_shank_m"]["value"]
+    b = rec.estimates["thigh_plus_shank_m"]["value"]
+    assert a != b
