@@ -11,10 +11,11 @@ from conftest import shared_data
 from jaxmocap import gait
 from jaxmocap.displacement import ZuptConfig, foot_strides, stance_runs, zupt_run
 from jaxmocap.gait import detect_events
+from jaxmocap.presets import FOOT_INS_SMOOTH, FOOT_STANCE
 
-SHOE = gait.ShoeConfig(step_window_s=0.6)
-# the foot INS parameter set of benchmarks/_foot_common.py (ZUPT_SMOOTH)
-SHARED_ZUPT = ZuptConfig(acc_sampling_noise=0.5, gyr_sampling_noise=0.5, smoother=True)
+SHOE = FOOT_STANCE
+# the published foot parameter sets (jaxmocap.presets, which benchmarks/_foot_common.py uses)
+SHARED_ZUPT = FOOT_INS_SMOOTH
 
 
 # --- analytic cases of foot_strides ----------------------------------------------------------
