@@ -82,6 +82,23 @@ def _simulate_one(job: tuple[int, str, float, float, float]) -> str:
     return str(path)
 
 
+def _cpu_pool_map(fn, jobs, workers: int):
+    """``fn`` over ``jobs`` in ``workers`` spawned processes that leave the GPU alone
+    (``JAX_PLATFORMS=cpu`` while they start); yields results as they finish."""
+    import multiprocessing as mp
+
+    old = os.environ.get("JAX_PLATFORMS")
+    os.environ["JAX_PLATFORMS"] = "cpu"
+    try:
+        with mp.get_context("spawn").Pool(workers) as pool:
+            yield from pool.imap_unordered(fn, jobs)
+    finally:
+        if old is None:
+            os.environ.pop("JAX_PLATFORMS", None)
+        else:
+            os.environ["JAX_PLATFORMS"] = old
+
+
 def ensure_walks(
     n: int, cache: Path, minutes: float, rate: float, workers: int, show_progress: bool = False
 ) -> list[Path]:
@@ -107,21 +124,10 @@ def ensure_walks(
         print(f"simulating {len(jobs)} walks ({length:.0f} m) in {workers} processes", flush=True)
         bar = progress(len(jobs), "simulating", unit="walk", enabled=show_progress)
         if workers > 1:
-            import multiprocessing as mp
-
-            old = os.environ.get("JAX_PLATFORMS")
-            os.environ["JAX_PLATFORMS"] = "cpu"  # the simulator's workers leave the GPU alone
-            try:
-                with mp.get_context("spawn").Pool(workers) as pool:
-                    for k, _ in enumerate(pool.imap_unordered(_simulate_one, jobs)):
-                        bar.update()
-                        if (k + 1) % 10 == 0 and not bar.shown:  # the log's progress
-                            print(f"  {k + 1} walks, {time.perf_counter() - t0:.0f} s", flush=True)
-            finally:
-                if old is None:
-                    os.environ.pop("JAX_PLATFORMS", None)
-                else:
-                    os.environ["JAX_PLATFORMS"] = old
+            for k, _ in enumerate(_cpu_pool_map(_simulate_one, jobs, workers)):
+                bar.update()
+                if (k + 1) % 10 == 0 and not bar.shown:  # the log's progress
+                    print(f"  {k + 1} walks, {time.perf_counter() - t0:.0f} s", flush=True)
         else:
             for job in jobs:
                 _simulate_one(job)
@@ -180,19 +186,8 @@ def derived_walks(sources: list[Path], n: int, cache: Path, workers: int = 1) ->
     t0 = time.perf_counter()
     print(f"cutting {sum(len(j[1]) for j in jobs)} trials in {workers} processes", flush=True)
     if workers > 1:
-        import multiprocessing as mp
-
-        old = os.environ.get("JAX_PLATFORMS")
-        os.environ["JAX_PLATFORMS"] = "cpu"  # the cutting workers leave the GPU alone
-        try:
-            with mp.get_context("spawn").Pool(workers) as pool:
-                for _ in pool.imap_unordered(_cut_some, jobs):
-                    pass
-        finally:
-            if old is None:
-                os.environ.pop("JAX_PLATFORMS", None)
-            else:
-                os.environ["JAX_PLATFORMS"] = old
+        for _ in _cpu_pool_map(_cut_some, jobs, workers):
+            pass
     else:
         for job in jobs:
             _cut_some(job)
