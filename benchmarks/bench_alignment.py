@@ -156,7 +156,7 @@ def configs(w):
         "before_upright": dict(BEFORE, q_heading_reference=w["q9"]),
         "after_posture_given": dict(standing_up=w["up"], long_axis="standing"),
         "after_upright": dict(long_axis="standing"),
-        "after_joint_centres": dict(long_axis="joint_centres", rate_hz=RATE),
+        "after_joint_centres": dict(long_axis="joint_centres", sampling_rate_hz=RATE),
     }
 
 
@@ -178,13 +178,15 @@ def evaluate(w, orientations=("vqf6", "true")):
 def timing(w):
     """Compile and steady-state time of the default alignment (joint centres) on one walk."""
     args = (w["q6"], w["acc"], w["gyr"], w["standing"], w["walking"])
-    kw = dict(rate_hz=RATE)
+    kw = dict(sampling_rate_hz=RATE)
     t = harness.best_time(lambda: align_segments(*args, **kw).q_sensor_segment, repeats=5, warmup=1)
     return {"first_call_s": t.first_s, "steady_s_min_of_5": t.best_s, "n_samples": len(w["t"])}
 
 
 def heading_drift(w):
-    al = align_segments(w["q6"], w["acc"], w["gyr"], w["standing"], w["walking"], rate_hz=RATE)
+    al = align_segments(
+        w["q6"], w["acc"], w["gyr"], w["standing"], w["walking"], sampling_rate_hz=RATE
+    )
     ht = np.asarray(heading_of(w["q_seg"]))
     standing, walking = w["standing"], w["walking"]
 
@@ -280,7 +282,8 @@ def markdown(out) -> str:
         "current one (knee hinge fit, pelvis from step-frequency coherence, gyro bias from "
         "standing). `posture_given`: z from standing with the simulated standing posture "
         "given; `upright`: standing assumed upright; `joint_centres`: thigh/shank z through "
-        "the fitted joint centres, no posture assumed (the default when `rate_hz` is given). "
+        "the fitted joint centres, no posture assumed (the default when `sampling_rate_hz` is "
+        "given). "
         "`vqf6`: 6-axis VQF orientations; `true`: the simulator's sensor orientations.",
         "",
         hdr,

@@ -349,7 +349,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="1,10", help="cohort sizes, comma-separated")
     ap.add_argument("--minutes", type=float, default=5.0, help="nominal walk duration (min)")
-    ap.add_argument("--rate", type=float, default=100.0, help="sampling rate (Hz)")
+    ap.add_argument(
+        "--sampling-rate-hz", "--rate", type=float, default=100.0, help="sampling rate (Hz)"
+    )
     ap.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2) - 1))
     ap.add_argument("--chunk", type=int, default=32, help="process_cohort(chunk_trials=)")
     ap.add_argument(
@@ -391,9 +393,11 @@ def main(argv=None) -> int:
 
     jax.config.update("jax_enable_x64", True)  # as the command line; the peer reads float64
     sizes = [int(s) for s in args.sizes.split(",") if s]
-    cache = args.cache / f"{args.minutes:g}min_{args.rate:g}hz"
+    cache = args.cache / f"{args.minutes:g}min_{args.sampling_rate_hz:g}hz"
     n_sim = max(sizes) if args.from_walks is None else min(max(sizes), args.from_walks)
-    paths = ensure_walks(n_sim, cache, args.minutes, args.rate, args.workers, not args.no_progress)
+    paths = ensure_walks(
+        n_sim, cache, args.minutes, args.sampling_rate_hz, args.workers, not args.no_progress
+    )
     if len(paths) < max(sizes):
         paths = derived_walks(paths, max(sizes), cache / f"cut_from_{len(paths)}", args.workers)
     dev = jax.devices()[0]
@@ -411,7 +415,7 @@ def main(argv=None) -> int:
         out = {
             "device": device_line,
             "minutes": args.minutes,
-            "rate_hz": args.rate,
+            "sampling_rate_hz": args.sampling_rate_hz,
             "chunk_trials": args.chunk,
             "sizes": sizes,
             "simulated_walks": n_sim,
@@ -421,7 +425,8 @@ def main(argv=None) -> int:
         RESULTS.mkdir(parents=True, exist_ok=True)
         (RESULTS / f"bench_cohort{suffix}.json").write_text(json.dumps(out, indent=2, default=str))
         lines = [
-            f"# Cohort throughput: {args.minutes:g}-min, 7-sensor, {args.rate:g} Hz simulated "
+            f"# Cohort throughput: {args.minutes:g}-min, 7-sensor, "
+            f"{args.sampling_rate_hz:g} Hz simulated "
             "walks through `process_cohort`",
             "",
             f"Device: {device_line}.",

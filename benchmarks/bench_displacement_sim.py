@@ -174,19 +174,27 @@ def errors(est, ref) -> dict:
     return e
 
 
-def calibrate_trial(trial: Trial, sk, noise: str, seed: int, rate_hz: float) -> tuple[Trial, dict]:
+def calibrate_trial(
+    trial: Trial, sk, noise: str, seed: int, sampling_rate_hz: float
+) -> tuple[Trial, dict]:
     """Gyroscope bias from the standing start, magnetometer iron from a simulated sweep."""
     model = sensor_model(noise).without("mag_disturbance")
     sweep = cached(
-        {"what": "sweep", "noise": noise, "skeleton": _sk_key(sk), "seed": seed, "rate": rate_hz},
+        {
+            "what": "sweep",
+            "noise": noise,
+            "skeleton": _sk_key(sk),
+            "seed": seed,
+            "rate": sampling_rate_hz,
+        },
         simulate_motion,
         sk,
         tumble_motion(),
         model,
-        rate_hz,
+        sampling_rate_hz,
         seed,
     )
-    n_stand = int(0.8 * rate_hz)
+    n_stand = int(0.8 * sampling_rate_hz)
     sensors, info = {}, {}
     for p in PLACEMENTS:
         s = trial.sensors[p]
@@ -209,7 +217,7 @@ def calibrate_trial(trial: Trial, sk, noise: str, seed: int, rate_hz: float) -> 
     ), info
 
 
-def full_calibrate_trial(trial: Trial, sk, noise: str, seed: int, rate_hz: float) -> tuple:
+def full_calibrate_trial(trial: Trial, sk, noise: str, seed: int, sampling_rate_hz: float) -> tuple:
     """Every unit calibrated as a careful user does before the walks, each part fitted from
     simulated sessions with the walk's seed (:func:`jaxmocap.sim.simulate_calibration`: a
     Ferraris session per unit for accelerometer bias/scale/misalignment and gyroscope
@@ -217,7 +225,9 @@ def full_calibrate_trial(trial: Trial, sk, noise: str, seed: int, rate_hz: float
     the gyroscope axes on the same sweep); the records applied with ``apply_calibration``,
     then the gyroscope bias again from the walk's standing second (it changes between
     power-ups). The quality of each fit against the simulator's truth goes into ``info``."""
-    records, _ = simulate_calibration(sk, trial.meta["sensor_to_segment"], noise, rate_hz, seed)
+    records, _ = simulate_calibration(
+        sk, trial.meta["sensor_to_segment"], noise, sampling_rate_hz, seed
+    )
     truth = trial.meta["simulator"]["sensor_errors"]
     info = {}
     for p, rec in records.items():
@@ -248,7 +258,7 @@ def full_calibrate_trial(trial: Trial, sk, noise: str, seed: int, rate_hz: float
     # applied as a user applies them: the sidecar then says the magnetometers are aligned,
     # and the pipeline's foot heading follows
     done = calibrate.apply_calibration(trial, records)
-    n_stand = int(0.8 * rate_hz)
+    n_stand = int(0.8 * sampling_rate_hz)
     sensors = {}
     for p, s in done.sensors.items():
         gyr = np.asarray(s.gyr)
@@ -278,18 +288,18 @@ def _cut(trial: Trial, n: int) -> Trial:
     )
 
 
-def simulate_bucketed(sk, gp, route, noise, rate_hz, seed) -> Trial:
+def simulate_bucketed(sk, gp, route, noise, sampling_rate_hz, seed) -> Trial:
     """``simulate_walk`` with the final quiet standing lengthened so that the trial has a
     multiple of :data:`BUCKET` samples: walks of similar length then share one compile of
     every jitted stage (a new length recompiles the filters, the alignment fits and the
     fused filter, ~100 s on the loaded 2-core host). The walking part is the same walk."""
     from jaxmocap.sim import generate_walk
 
-    dur = float(generate_walk(sk, gp, route, rate_hz).time_s[-1])
-    n = int(np.ceil((dur * rate_hz + 1) / BUCKET) * BUCKET)
-    extra = n / rate_hz - dur
+    dur = float(generate_walk(sk, gp, route, sampling_rate_hz).time_s[-1])
+    n = int(np.ceil((dur * sampling_rate_hz + 1) / BUCKET) * BUCKET)
+    extra = n / sampling_rate_hz - dur
     gp2 = dataclasses.replace(gp, stand_end_s=gp.stand_end_s + extra + 0.1)
-    trial = simulate_walk(sk, gp2, route, noise, rate_hz, seed)
+    trial = simulate_walk(sk, gp2, route, noise, sampling_rate_hz, seed)
     if trial.n_samples < n:
         raise RuntimeError(f"bucketed walk too short: {trial.n_samples} < {n}")
     return _cut(trial, n)
@@ -374,7 +384,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="one tester, one 20 m walk and the circle")
     ap.add_argument("--noise", default="mpu6050", choices=("ideal", "mpu6050", "noisy"))
-    ap.add_argument("--rate-hz", type=float, default=100.0)
+    ap.add_argument("--sampling-rate-hz", "--rate-hz", type=float, default=100.0)
     ap.add_argument(
         "--routes", "--reps", dest="reps", type=int, default=3, help="straight routes per tester"
     )
@@ -414,26 +424,26 @@ def main(argv=None) -> None:
                 "gait": repr(gp),
                 "route": [kind, rep, length],
                 "noise": args.noise,
-                "rate": args.rate_hz,
+                "rate": args.sampling_rate_hz,
                 "seed": seed + 100 * rep,
                 "bucket": BUCKET,
             }
             trial = cached(
                 key,
                 simulate_bucketed,
-                *(sk, gp, route, args.noise, args.rate_hz, seed + 100 * rep),
+                *(sk, gp, route, args.noise, args.sampling_rate_hz, seed + 100 * rep),
             )
             t_sim = time.perf_counter() - t0
             ref = np.asarray(trial.reference["pelvis_m"])
             cal, info = cached(
                 {**key, "what": "calibrated walk"},
                 calibrate_trial,
-                *(trial, sk, args.noise, seed + 100 * rep, args.rate_hz),
+                *(trial, sk, args.noise, seed + 100 * rep, args.sampling_rate_hz),
             )
             full, full_info = cached(
                 {**key, "what": "fully calibrated walk", "v": 2},
                 full_calibrate_trial,
-                *(trial, sk, args.noise, seed + 100 * rep, args.rate_hz),
+                *(trial, sk, args.noise, seed + 100 * rep, args.sampling_rate_hz),
             )
             cal_info.append({"calibrated": info, "full_calibration": full_info})
             inputs = {
@@ -519,7 +529,7 @@ def main(argv=None) -> None:
                 summary[f"{kind}/{cname}/{method}"] = agg
     meta = {
         "noise": args.noise,
-        "rate_hz": args.rate_hz,
+        "sampling_rate_hz": args.sampling_rate_hz,
         "length_m": length,
         "straight_reps": len(routes) - 1,
         "code": os.environ.get("JAXMOCAP_CODE_REF", "working tree (unrecorded)"),
@@ -541,7 +551,8 @@ def main(argv=None) -> None:
         "calibration": cal_info,
     }
     lines = [
-        f"# Root displacement on simulated walks ({args.noise} sensors, {args.rate_hz:g} Hz)",
+        f"# Root displacement on simulated walks ({args.noise} sensors, "
+        f"{args.sampling_rate_hz:g} Hz)",
         "",
         f"{len(testers)} tester(s) x {len([r for r in routes if r[0] == 'straight'])} straight "
         f"{length:g} m route(s) + 1 circle (r = 5 m) each"

@@ -76,7 +76,7 @@ def _oracle_mag(trial, mag):
     return out
 
 
-def _own_calibration(skeleton, model, run_seed, rate_hz):
+def _own_calibration(skeleton, model, run_seed, sampling_rate_hz):
     """Per unit (acc, gyr, mag) calibrations fitted from simulated calibration sessions.
 
     The units of one run (``run_seed``: the same biases, scales and iron) on the dividing
@@ -87,23 +87,30 @@ def _own_calibration(skeleton, model, run_seed, rate_hz):
     m = model.without("mag_disturbance") if model.mag_disturbance else model
     mounts = dividing_head_mounts(skeleton)
     motion, sections = ferraris_motion(np.asarray(DIVIDING_HEAD_MOUNT))
-    sess = simulate_motion(skeleton, motion, m, rate_hz, run_seed, mounts=mounts)
-    sweep = simulate_motion(skeleton, tumble_motion(), m, rate_hz, run_seed, mounts=mounts)
+    sess = simulate_motion(skeleton, motion, m, sampling_rate_hz, run_seed, mounts=mounts)
+    sweep = simulate_motion(skeleton, tumble_motion(), m, sampling_rate_hz, run_seed, mounts=mounts)
     labels = calib.section_labels(
         sess.n_samples,
-        {k: (int(np.ceil(a * rate_hz)), int(b * rate_hz)) for k, (a, b) in sections.items()},
+        {
+            k: (int(np.ceil(a * sampling_rate_hz)), int(b * sampling_rate_hz))
+            for k, (a, b) in sections.items()
+        },
     )
     out, check = {}, {}
     for p in UNITS:
         su = sess.sensors[p]
-        fr = calib.ferraris_calibrate(np.asarray(su.acc), np.asarray(su.gyr), labels, rate_hz)
+        fr = calib.ferraris_calibrate(
+            np.asarray(su.acc), np.asarray(su.gyr), labels, sampling_rate_hz
+        )
         acc_cal, gyr_cal = fr.acc_calibration(), fr.gyr_calibration()
         s = sweep.sensors[p]
         a = calib.apply_acc(acc_cal, np.asarray(s.acc))
         g = np.asarray(calib.apply_gyr(gyr_cal, np.asarray(s.gyr), a))
         fit = calib.fit_magnetometer(jnp.asarray(s.mag))
         mm = np.asarray(calib.apply_mag(fit.calibration, np.asarray(s.mag)))
-        mag_cal = calib.with_alignment(fit.calibration, calib.fit_mag_alignment(g, mm, rate_hz))
+        mag_cal = calib.with_alignment(
+            fit.calibration, calib.fit_mag_alignment(g, mm, sampling_rate_hz)
+        )
         out[p] = (acc_cal, gyr_cal, mag_cal)
         errs = sess.meta["simulator"]["sensor_errors"]
         check[p] = {
@@ -336,7 +343,7 @@ def main(argv=None) -> int:
             "sensor_model": "mpu6050 (mount_misalignment_deg=1)",
             "calibration": "own: simulated Ferraris session + magnetometer tumble per "
             "run (seed of the run), fitted by jaxmocap.calibrate; oracle rows: true iron",
-            "rate_hz": 100.0,
+            "sampling_rate_hz": 100.0,
             "gyro_bias_window_s": REST_BIAS_S,
             "calibration_window_s": REST_CAL,
             "motion": "3 s rest, 3 kicks (1 s up, 0.5 s hold, 1 s down, 0.5 s hold), 3 s",

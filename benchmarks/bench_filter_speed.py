@@ -81,7 +81,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--batch", type=int, default=1000)
     ap.add_argument("--steps", type=int, default=6000)
-    ap.add_argument("--rate", type=float, default=100.0)
+    ap.add_argument("--sampling-rate-hz", "--rate", type=float, default=100.0)
     ap.add_argument("--dtype", choices=["float32", "float64"], default="float32")
     ap.add_argument(
         "--peer-batch",
@@ -113,8 +113,8 @@ def main(argv=None):
     harness.add_common_options(ap, repeats=3)
     args = ap.parse_args(argv)
     suffix = args.suffix if args.suffix is not None else (f"_{args.tag}" if args.tag else None)
-    B, T, dt = args.batch, args.steps, 1.0 / args.rate
-    acc64, gyr64, mag64 = synthetic(B, T, args.rate)
+    B, T, dt = args.batch, args.steps, 1.0 / args.sampling_rate_hz
+    acc64, gyr64, mag64 = synthetic(B, T, args.sampling_rate_hz)
     try:
         import vqf
     except ImportError:  # e.g. a GPU machine without the peer installed: ours only
@@ -182,7 +182,7 @@ def main(argv=None):
             flush=True,
         )
 
-    k_blk = max(1, round(args.rate * args.block_s))
+    k_blk = max(1, round(args.sampling_rate_hz * args.block_s))
     configs = {
         "madgwick": ori.MadgwickConfig(beta=0.1),
         "mahony": ori.MahonyConfig(),
@@ -197,7 +197,7 @@ def main(argv=None):
         configs = {k: v for k, v in configs.items() if k.startswith("vqf")}
     extra = set()  # other block lengths of vqf_best: the cohort rows only
     for b_s in [float(x) for x in args.extra_block_s.split(",") if x.strip()]:
-        k = max(1, round(args.rate * b_s))
+        k = max(1, round(args.sampling_rate_hz * b_s))
         if k != k_blk:
             extra.add(f"vqf_best_K{k}")
             configs[f"vqf_best_K{k}"] = dataclasses.replace(configs["vqf_best"], correction_every=k)
@@ -353,7 +353,8 @@ def main(argv=None):
         "",
         "Filters: `vqf` = `VqfConfig()` (paper defaults, corrections every sample); "
         f"`vqf_best` = `VqfConfig(tau_mag=25, correction_every={k_blk})` (the best causal "
-        f"filter on BROAD, corrections once per {k_blk / args.rate * 1e3:.0f} ms block). "
+        "filter on BROAD, corrections once per "
+        f"{k_blk / args.sampling_rate_hz * 1e3:.0f} ms block). "
         "Peer: `vqf.VQF.updateBatch` (C++, float64, all outputs per sample).",
         "",
     ]

@@ -36,10 +36,12 @@ from jaxmocap._conventions import PLACEMENTS  # noqa: E402
 from jaxmocap.io import read_trial, write_trial  # noqa: E402
 
 
-def synthetic_trial(minutes: float, rate_hz: float, decimals: int | None, seed: int = 0) -> Trial:
-    n = int(round(minutes * 60 * rate_hz))
+def synthetic_trial(
+    minutes: float, sampling_rate_hz: float, decimals: int | None, seed: int = 0
+) -> Trial:
+    n = int(round(minutes * 60 * sampling_rate_hz))
     rng = np.random.default_rng(seed)
-    t = np.arange(n) / rate_hz
+    t = np.arange(n) / sampling_rate_hz
     sensors = {}
     for p in PLACEMENTS:
         acc = rng.normal(size=(n, 3)) + [0.0, 0.0, 9.81]
@@ -48,7 +50,7 @@ def synthetic_trial(minutes: float, rate_hz: float, decimals: int | None, seed: 
         if decimals is not None:
             acc, gyr, mag = (np.round(x, decimals) for x in (acc, gyr, mag))
         sensors[p] = {"acc": acc, "gyr": gyr, "mag": mag}
-    return Trial.from_arrays(t, sensors, meta={"sampling_rate_hz": rate_hz})
+    return Trial.from_arrays(t, sensors, meta={"sampling_rate_hz": sampling_rate_hz})
 
 
 CPU_S: dict[int, float] = {}
@@ -67,7 +69,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     harness.add_common_options(ap, repeats=5)
     ap.add_argument("--minutes", type=float, default=30.0)
-    ap.add_argument("--rate", type=float, default=100.0)
+    ap.add_argument("--sampling-rate-hz", "--rate", type=float, default=100.0)
     ap.add_argument("--no-loadtxt", action="store_true", help="skip the slow numpy.loadtxt peer")
     args = ap.parse_args(argv)
 
@@ -76,14 +78,14 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         # One-time costs (pyarrow.csv/parquet imports, thread pools): the first read of a
         # tiny trial in this process against the next one.
-        tiny = synthetic_trial(10 / 6000, args.rate, 4)
+        tiny = synthetic_trial(10 / 6000, args.sampling_rate_hz, 4)
         tiny_path = write_trial(tiny, Path(tmp) / "tiny.csv")
         t0 = time.perf_counter()
         jax.block_until_ready(read_trial(tiny_path))
         first_read_s = time.perf_counter() - t0
         warm_tiny_s, _ = best_of(partial(read_trial, tiny_path), args.repeats)
         for values, decimals in (("full", None), ("sensor", 4)):
-            trial = synthetic_trial(args.minutes, args.rate, decimals)
+            trial = synthetic_trial(args.minutes, args.sampling_rate_hz, decimals)
             n_rows, n_cols = trial.n_samples, 1 + 9 * len(PLACEMENTS)
             for fmt in ("csv", "parquet"):
                 path = Path(tmp) / f"trial_{values}.{fmt}"
@@ -139,7 +141,8 @@ def main(argv=None) -> int:
                 )
 
     result = {
-        "trial": f"{args.minutes:g} min, {len(PLACEMENTS)} sensors (acc+gyr+mag), {args.rate:g} Hz",
+        "trial": f"{args.minutes:g} min, {len(PLACEMENTS)} sensors (acc+gyr+mag), "
+        f"{args.sampling_rate_hz:g} Hz",
         "repeats": args.repeats,
         "first_read_in_process_s": first_read_s,
         "warm_read_10_row_trial_s": warm_tiny_s,

@@ -180,7 +180,7 @@ def main(argv=None) -> int:
                 rec = Recorder(
                     Path(d) / f"r{k[0]}.journal",
                     FrameParser(),
-                    rate_hz=rate,
+                    sampling_rate_hz=rate,
                     flush_every_frames=flush_frames,
                 )
                 rec.open()
@@ -193,7 +193,7 @@ def main(argv=None) -> int:
         for ff in (64, 1000):
             add(f"Recorder.ingest + journal (fsync/{ff} fr)", ingest(ff), n_frames, "10 ms")
         jpath = Path(d) / "r1.journal"
-        best, med = timeit(lambda: recover(jpath, rate_hz=rate), args.repeats)
+        best, med = timeit(lambda: recover(jpath, sampling_rate_hz=rate), args.repeats)
         rows.append(
             {
                 "case": "recover: journal -> Trial (decode+align)",
@@ -211,7 +211,7 @@ def main(argv=None) -> int:
         # same loop as record() (read what is waiting, decode, journal with fsync)
         with PtyPort() as pty:
             ser = open_port(pty.name, read_timeout_s=0.05)
-            rec = Recorder(Path(d) / "e2e.journal", FrameParser(), rate_hz=rate).open()
+            rec = Recorder(Path(d) / "e2e.journal", FrameParser(), sampling_rate_hz=rate).open()
             box = {}
 
             def reader():
@@ -247,7 +247,7 @@ def main(argv=None) -> int:
         "target_frames_per_s": TARGET_FPS,
         "stream": {
             "sensors": 7,
-            "rate_hz": rate,
+            "sampling_rate_hz": rate,
             "seconds": args.seconds,
             "frames": n_frames,
             "frame_bytes": frame_bytes,

@@ -47,7 +47,7 @@ def main(argv=None) -> int:
     ap.add_argument("--subjects", type=int, default=100, help="cohort size to report")
     ap.add_argument("--measure", type=int, default=2, help="subjects actually simulated")
     ap.add_argument("--minutes", type=float, default=5.0)
-    ap.add_argument("--rate-hz", type=float, default=100.0)
+    ap.add_argument("--sampling-rate-hz", "--rate-hz", type=float, default=100.0)
     ap.add_argument("--oversample", type=int, default=4)
     ap.add_argument("--batch", type=int, default=2, help="MJX subjects per vmapped call")
     ap.add_argument("--preset", default="mpu6050")
@@ -61,7 +61,7 @@ def main(argv=None) -> int:
     harness.add_common_options(ap, suffix_aliases=("--tag",))
     args = ap.parse_args(argv)
     env = harness.environment(extra_modules=("mujoco",))
-    fs = args.rate_hz * args.oversample
+    fs = args.sampling_rate_hz * args.oversample
     params = GaitParams()
     # route length for the requested duration: steady speed from two probes (start and stop
     # steps are slower), then the probe's fixed overhead
@@ -124,14 +124,14 @@ def main(argv=None) -> int:
 
     if not args.skip_mujoco:
         t0 = time.perf_counter()
-        tr = simulate_motion(sks[0], motions[0], args.preset, args.rate_hz, 0)
+        tr = simulate_motion(sks[0], motions[0], args.preset, args.sampling_rate_hz, 0)
         np.asarray(tr.sensors["foot_l"].acc)
         first = time.perf_counter() - t0
         steady = []  # per subject: min of 2 repeats (the machine may be shared)
         for i, (sk, mo) in enumerate(zip(sks, motions)):
 
             def play(sk=sk, mo=mo, i=i):
-                tr = simulate_motion(sk, mo, args.preset, args.rate_hz, i)
+                tr = simulate_motion(sk, mo, args.preset, args.sampling_rate_hz, i)
                 return np.asarray(tr.sensors["foot_l"].acc)
 
             steady.append(harness.best_time(play, repeats=2, warmup=0).best_s)
@@ -156,7 +156,7 @@ def main(argv=None) -> int:
             motion_fn=mf,
             skeletons=sks,
             sensor_model_=args.preset,
-            rate_hz=args.rate_hz,
+            sampling_rate_hz=args.sampling_rate_hz,
             oversample=args.oversample,
             seed=0,
             batch_size=args.batch,
@@ -189,7 +189,7 @@ def main(argv=None) -> int:
     rows.append(("MJX playback + sensors", per * n))
     note = f"extrapolated linearly from {args.measure} measured subjects" if ext else "measured"
     md = [
-        f"# Simulating {n} walks of {args.minutes:g} min ({args.rate_hz:g} Hz output, "
+        f"# Simulating {n} walks of {args.minutes:g} min ({args.sampling_rate_hz:g} Hz output, "
         f"{fs:g} Hz internal, '{args.preset}' sensors)",
         "",
         f"{note.capitalize()}. Compile time "

@@ -187,7 +187,7 @@ def _write(rows_by, fk_err, cal, timing, command, done: bool) -> None:
         "n_subjects_planned": N,
         "complete": done and n == N,
         "route_m": ROUTE_M,
-        "rate_hz": RATE,
+        "sampling_rate_hz": RATE,
         "sensors": SENSORS,
         "n_walkers": N_WALKERS,
         "n_steps": N_STEPS,

@@ -159,7 +159,7 @@ def main() -> None:
         "n_subjects": N,
         "cal_m": CAL_M,
         "eval_m": EVAL_M,
-        "rate_hz": RATE,
+        "sampling_rate_hz": RATE,
         "thigh_plus_shank_mae_mm": {"prior": mae(err_prior), "fit": mae(err_fit)},
         "eval_fk_error_mae_pct": {"height_lengths": mae(fk_b), "fitted": mae(fk_a)},
         "eval_zupt_error_mae_pct": {"default": mae(zu_b), "fitted": mae(zu_a)},

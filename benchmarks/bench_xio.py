@@ -137,7 +137,7 @@ def main(argv=None):
         row = {
             "walk": path.stem,
             "samples": int(t.size),
-            "rate_hz": rate,
+            "sampling_rate_hz": rate,
             "route_length_m": walk["length_m"],
             "xio_published_final_error_m": walk["xio_final_error_m"],
             "stance_share": float(np.mean(st)),

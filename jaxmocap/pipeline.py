@@ -425,7 +425,7 @@ def _skeleton_for(trial: Trial, warnings: list[str], record: TrialRecord | None 
 def _stance(
     config: ProcessConfig,
     trial: Trial,
-    rate: float,
+    sampling_rate_hz: float,
     warnings: list[str],
     pad: _Pad | None = None,
 ) -> np.ndarray | None:
@@ -435,7 +435,7 @@ def _stance(
     return zero_velocity_stance(
         trial,
         config.stance,
-        rate,
+        sampling_rate_hz,
         warnings,
         pad,
         shoe=config.shoe,

@@ -23,7 +23,7 @@ def test_demo_writes_records_and_commands_that_reproduce_its_rows(tmp_path, caps
     from jaxmocap.cli import main
 
     out = tmp_path / "demo"
-    argv = ["demo", "--length-m", "10", "--rate-hz", "50", "--walks", "straight"]
+    argv = ["demo", "--length-m", "10", "--sampling-rate-hz", "50", "--walks", "straight"]
     assert main([*argv, "--out", str(out)]) == 0
     printed = capsys.readouterr().out
 

@@ -61,7 +61,9 @@ def test_simulate_output_clean_and_same_walk_as_simulate_walk(tmp_path, capsys):
     from jaxmocap.io import read_trial
     from jaxmocap.sim import simulate_walk, straight
 
-    base = "simulate --length-m 2 --height-m 1.6 --noise ideal --rate-hz 50 --seed 1".split()
+    base = (
+        "simulate --length-m 2 --height-m 1.6 --noise ideal --sampling-rate-hz 50 --seed 1".split()
+    )
     for extra in ([], ["--no-progress"]):
         out = tmp_path / f"w{len(extra)}.parquet"
         assert main([*base, "--out", str(out), *extra]) == 0

@@ -27,7 +27,7 @@ def register(sub) -> None:
     p.add_argument("--length-m", type=float, default=50.0)
     p.add_argument("--radius-m", type=float, default=5.0)
     p.add_argument("--noise", choices=("ideal", "mpu6050", "noisy"), default="mpu6050")
-    p.add_argument("--rate-hz", type=float, default=100.0)
+    p.add_argument("--sampling-rate-hz", "--rate-hz", type=float, default=100.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
         "--calibration",
@@ -152,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
     for name, route in routes.items():
         bar.write(f"simulating {name} walk ...")
         bar.stage(f"simulating the {name} walk")
-        trial = simulate_walk(sk, GaitParams(), route, args.noise, args.rate_hz, args.seed)
+        trial = simulate_walk(sk, GaitParams(), route, args.noise, args.sampling_rate_hz, args.seed)
         write_trial(trial, args.out / f"{name}.parquet")
         bar.update()
         if calibrating:
@@ -162,7 +162,11 @@ def run(args: argparse.Namespace) -> int:
                 bar.write("  calibrating the units (simulated Ferraris sessions, tumble) ...")
                 bar.stage("calibrating the units")
                 records[mounts], _ = simulate_calibration(
-                    sk, trial.meta["sensor_to_segment"], args.noise, args.rate_hz, args.seed
+                    sk,
+                    trial.meta["sensor_to_segment"],
+                    args.noise,
+                    args.sampling_rate_hz,
+                    args.seed,
                 )
                 if record_files:  # another seed's units would need their own records
                     raise ValueError("demo: the walks' units differ; one record set expected")

@@ -21,7 +21,9 @@ def register(subparsers) -> None:
     p.add_argument("--synthetic", action="store_true", help="play a synthetic still+turn signal")
     p.add_argument("--sensors", type=int, default=7, help="synthetic: number of sensors")
     p.add_argument("--duration-s", type=float, default=None, help="stop after this long")
-    p.add_argument("--rate-hz", type=float, default=None, help="samples/s per sensor")
+    p.add_argument(
+        "--sampling-rate-hz", "--rate-hz", type=float, default=None, help="samples/s per sensor"
+    )
     p.add_argument("--loop", action="store_true", help="restart at the end (until Ctrl-C)")
     p.add_argument("--corrupt-prob", type=float, default=0.0, help="per-frame corruption")
     p.add_argument("--mode", choices=("binary", "csv"), default="binary")
@@ -52,14 +54,14 @@ def _run(args: argparse.Namespace) -> int:
     if per:
         raise ValueError("emulate: per-sensor --ranges are not supported; give one default")
     if args.synthetic:
-        rate = args.rate_hz or 100.0
+        rate = args.sampling_rate_hz or 100.0
         dur = args.duration_s if args.duration_s is not None else 10.0
         source = synthetic_source(rate, dur if not args.loop else max(dur, 10.0), args.sensors)
     else:
         from jaxmocap.io import read_trial
 
         trial = read_trial(args.trial)
-        rate = args.rate_hz or trial.sampling_rate_hz
+        rate = args.sampling_rate_hz or trial.sampling_rate_hz
         source = trial_source(trial)
     emu = Emulator(
         source,

@@ -23,7 +23,9 @@ def register(subparsers) -> None:
     p.add_argument("--out", help="trial file to write (.parquet, .csv or .csv.gz)")
     p.add_argument("--baud", type=int, default=921600, help="baud rate (default 921600)")
     p.add_argument("--mode", choices=("binary", "csv"), default="binary")
-    p.add_argument("--rate-hz", type=float, default=None, help="nominal rate per sensor")
+    p.add_argument(
+        "--sampling-rate-hz", "--rate-hz", type=float, default=None, help="nominal rate per sensor"
+    )
     p.add_argument(
         "--ranges",
         action="append",
@@ -95,7 +97,7 @@ def _run(args: argparse.Namespace) -> int:
         args.out,
         mode=args.mode,
         baud=args.baud,
-        rate_hz=args.rate_hz,
+        sampling_rate_hz=args.sampling_rate_hz,
         ranges=ranges,
         sensor_ranges=per,
         units=CsvUnits.parse(args.units),

@@ -31,7 +31,9 @@ def register(sub) -> None:
     p.add_argument("--radius-m", type=float, default=5.0, help="circle radius (m)")
     p.add_argument("--height-m", type=float, default=1.75, help="subject height (m)")
     p.add_argument("--noise", choices=("ideal", "mpu6050", "noisy"), default="mpu6050")
-    p.add_argument("--rate-hz", type=float, default=100.0, help="output sampling rate")
+    p.add_argument(
+        "--sampling-rate-hz", "--rate-hz", type=float, default=100.0, help="output sampling rate"
+    )
     p.add_argument("--oversample", type=int, default=4, help="internal rate / output rate")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--engine", choices=("mujoco", "mjx"), default="mujoco")
@@ -59,14 +61,14 @@ def run(args: argparse.Namespace) -> int:
     # jaxmocap.sim.simulate_walk's two steps, one bar stage each (the same calls, same result)
     with progress(3, "simulate", enabled=not args.no_progress) as bar:
         bar.stage("gait generator")
-        motion = generate_walk(sk, None, route, float(args.rate_hz) * int(args.oversample))
+        motion = generate_walk(sk, None, route, float(args.sampling_rate_hz) * int(args.oversample))
         bar.update()
         bar.stage(f"{args.engine} playback, sensor model")
         trial = simulate_motion(
             sk,
             motion,
             args.noise,
-            args.rate_hz,
+            args.sampling_rate_hz,
             args.seed,
             backend=args.engine,
             subject={"id": "sim-0", "height_m": float(args.height_m)},
@@ -80,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
         "out": str(path),
         "samples": trial.n_samples,
         "duration_s": float(trial.time_s[-1] - trial.time_s[0]),
-        "sampling_rate_hz": args.rate_hz,
+        "sampling_rate_hz": args.sampling_rate_hz,
         "route": trial.meta.get("route"),
         "noise": args.noise,
     }

@@ -6,7 +6,7 @@ Typical use::
     res = calibrate.ferraris_from_trial(session)              # 6 poses + 3 rotations
     fit = calibrate.fit_magnetometer(sweep.sensors["imu"].mag)  # hard/soft iron (optimistix)
     m = calibrate.apply_mag(fit.calibration, sweep.sensors["imu"].mag)
-    al = calibrate.fit_mag_alignment(gyr_calibrated, m, rate_hz)  # mag axes -> gyro axes
+    al = calibrate.fit_mag_alignment(gyr_calibrated, m, sampling_rate_hz)  # mag axes -> gyro axes
     rec = calibrate.SensorRecord.create("unit-07", acc=res.acc_calibration(),
                                         gyr=res.gyr_calibration(),
                                         mag=calibrate.with_alignment(fit.calibration, al))

@@ -143,7 +143,7 @@ def _section_sums(x, onehot):
 
 
 @eqx.filter_jit
-def _ferraris_core(acc, gyr, labels, rate_hz, gravity, angle):
+def _ferraris_core(acc, gyr, labels, sampling_rate_hz, gravity, angle):
     dt = jnp.result_type(acc, gyr)
     acc = acc.astype(dt)
     gyr = gyr.astype(dt)
@@ -172,7 +172,7 @@ def _ferraris_core(acc, gyr, labels, rate_hz, gravity, angle):
     rot = jnp.array([6, 7, 8])
     nr = n[rot]
     acc_cal_sum = (sa[rot] - nr[:, None] * b_a[None, :]) @ a_mat.T
-    w_int = (sg[rot] - nr[:, None] * b_g[None, :] - acc_cal_sum @ k_ga.T) / rate_hz
+    w_int = (sg[rot] - nr[:, None] * b_g[None, :] - acc_cal_sum @ k_ga.T) / sampling_rate_hz
     mult = w_int.T / angle[None, :]  # Eq. 15: W diag(theta)^-1
     k_g = jnp.sqrt(jnp.sum(mult * mult, axis=1))  # Eq. 12
     r_g = mult / k_g[:, None]
@@ -183,7 +183,7 @@ def ferraris_calibrate(
     acc: Float[ArrayLike, "time 3"],
     gyr: Float[ArrayLike, "time 3"],
     labels: Int[ArrayLike, " time"],
-    rate_hz: float | Float[Array, ""],
+    sampling_rate_hz: float | Float[Array, ""],
     *,
     gravity_m_s2: float | Float[Array, ""] = GRAVITY_M_S2,
     expected_angle_rad: float | Float[Array, "3"] = 2.0 * math.pi,
@@ -196,7 +196,8 @@ def ferraris_calibrate(
         acc: ``(T, 3)`` accelerometer readings, sensor axes, in ``acc_input_unit``.
         gyr: ``(T, 3)`` gyroscope readings, in ``gyr_input_unit``.
         labels: ``(T,)`` int section labels (:func:`section_labels`), ``-1`` = not used.
-        rate_hz: sampling rate (the rotation integrals are sums times ``1 / rate_hz``).
+        sampling_rate_hz: sampling rate (the rotation integrals are sums times
+            ``1 / sampling_rate_hz``).
         gravity_m_s2: local gravity magnitude (imucal uses 9.81).
         expected_angle_rad: the turn angle of each rotation (scalar or ``(3,)``), right-handed
             about the +axis; ``-2 pi`` for clockwise turns as in imucal's default of −360°.
@@ -228,7 +229,7 @@ def ferraris_calibrate(
     dt = jnp.result_type(acc, gyr)
     angle = jnp.broadcast_to(jnp.asarray(expected_angle_rad, dt), (3,))
     out = _ferraris_core(
-        acc, gyr, labels, jnp.asarray(rate_hz, dt), jnp.asarray(gravity_m_s2, dt), angle
+        acc, gyr, labels, jnp.asarray(sampling_rate_hz, dt), jnp.asarray(gravity_m_s2, dt), angle
     )
     b_a, k_a, r_a, b_g, k_ga, k_g, r_g, n = out
     return FerrarisResult(
@@ -276,7 +277,7 @@ def ferraris_quality(
     acc,
     gyr,
     labels,
-    rate_hz: float,
+    sampling_rate_hz: float,
     *,
     gravity_m_s2: float = GRAVITY_M_S2,
     expected_angle_rad=2.0 * math.pi,
@@ -306,7 +307,7 @@ def ferraris_quality(
     errs = []
     for i in range(3):
         sel = labels == 6 + i
-        errs.append(np.degrees(np.sum(w[sel, i]) / rate_hz - angle[i]))
+        errs.append(np.degrees(np.sum(w[sel, i]) / sampling_rate_hz - angle[i]))
     # Is the g-sensitivity resolved by the data? Standard error of K_ga = (mean_p - mean_a)/2g
     # from the rate noise of the static sections (white-noise assumption, so optimistic).
     se = np.zeros((3, 3))
@@ -366,7 +367,7 @@ def acc_six_pose(
 def six_pose_labels(
     gyr,
     acc,
-    rate_hz: float,
+    sampling_rate_hz: float,
     *,
     min_duration_s: float = 2.0,
     **still_kwargs,
@@ -383,7 +384,11 @@ def six_pose_labels(
             of a period is ambiguous (tilted more than 30° from every axis).
     """
     still = detect_still(
-        jnp.asarray(gyr), jnp.asarray(acc), rate_hz, min_duration_s=min_duration_s, **still_kwargs
+        jnp.asarray(gyr),
+        jnp.asarray(acc),
+        sampling_rate_hz,
+        min_duration_s=min_duration_s,
+        **still_kwargs,
     )
     acc = np.asarray(acc)
     best: dict[int, tuple[int, int]] = {}

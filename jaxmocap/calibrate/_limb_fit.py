@@ -180,7 +180,7 @@ def fit_limb_lengths(
             raise ValueError(f"fit_limb_lengths: theta0 must have shape ({p},), got {th0.shape}")
     if not (isinstance(block_s, int | float) and block_s > 0):
         raise ValueError(f"fit_limb_lengths: block_s must be positive, got {block_s!r}")
-    block = max(2, int(round(block_s * data.rate_hz)))
+    block = max(2, int(round(block_s * data.sampling_rate_hz)))
     sk, theta, off, cov, result, steps, rms, prior_z, model_out = _fit(
         data,
         prior,

@@ -85,7 +85,7 @@ def propagate_lengths(
     if th.ndim != 2 or th.shape[1] != p:
         raise ValueError(f"propagate_lengths: samples must be (N, {p}), got {tuple(th.shape)}")
     st = np.asarray(data.stance)
-    min_len = max(1, int(round(0.2 * data.rate_hz)))
+    min_len = max(1, int(round(0.2 * data.sampling_rate_hz)))
     mids = []
     for i in range(2):
         s = st[:, i] > 0.5

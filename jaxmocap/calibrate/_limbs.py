@@ -122,7 +122,7 @@ class LimbData(eqx.Module):
             last sample (m); unused unless ``has_distance``.
         distance_sd_m: ``()`` its standard deviation (m).
         has_distance: static; whether the known-distance term is in the likelihood.
-        rate_hz: static; the sampling rate (``1 / dt_s``), for sizes decided at trace time.
+        sampling_rate_hz: static; the sampling rate (``1 / dt_s``), for sizes decided at trace time.
     """
 
     q_world_segment: Float[Array, "time 7 4"]
@@ -133,7 +133,7 @@ class LimbData(eqx.Module):
     distance_m: Float[Array, ""]
     distance_sd_m: Float[Array, ""]
     has_distance: bool = eqx.field(static=True, default=False)
-    rate_hz: float = eqx.field(static=True, default=100.0)
+    sampling_rate_hz: float = eqx.field(static=True, default=100.0)
 
     @property
     def n_samples(self) -> int:
@@ -258,11 +258,13 @@ def _hann(n: int) -> np.ndarray:
     return w / w.sum()
 
 
-def bandpass_kernel(rate_hz: float, lowpass_s: float = 0.2, highpass_s: float = 2.0) -> np.ndarray:
+def bandpass_kernel(
+    sampling_rate_hz: float, lowpass_s: float = 0.2, highpass_s: float = 2.0
+) -> np.ndarray:
     """Zero-DC band-pass FIR: Hann low-pass of ``lowpass_s`` minus that smoothed by a Hann
     window of ``highpass_s`` (passes ~0.7–5 Hz for the defaults: the step harmonics)."""
-    ns = max(3, int(round(lowpass_s * rate_hz)) | 1)
-    nl = max(ns + 2, int(round(highpass_s * rate_hz)) | 1)
+    ns = max(3, int(round(lowpass_s * sampling_rate_hz)) | 1)
+    nl = max(ns + 2, int(round(highpass_s * sampling_rate_hz)) | 1)
     ks = _hann(ns)
     kl = np.convolve(ks, _hann(nl))
     pad = (kl.size - ks.size) // 2
@@ -274,7 +276,7 @@ def limb_data(
     stance: ArrayLike,
     pelvis_acc_m_s2: ArrayLike,
     q_world_pelvis_sensor: ArrayLike,
-    rate_hz: float,
+    sampling_rate_hz: float,
     *,
     distance_m: float | None = None,
     distance_sd_m: float = 0.05,
@@ -290,7 +292,7 @@ def limb_data(
             is in contact, the last support foot is kept (walking has no flight).
         pelvis_acc_m_s2: ``(T, 3)`` pelvis accelerometer, specific force, sensor frame, m/s².
         q_world_pelvis_sensor: ``(T, 4)`` world orientation of the pelvis *unit*, wxyz.
-        rate_hz: sampling rate (uniform), Hz.
+        sampling_rate_hz: sampling rate (uniform), Hz.
         distance_m: measured straight-line horizontal distance between the pelvis positions
             at the first and last sample (standing to standing), m; ``None``: not known.
         distance_sd_m: its standard deviation, m.
@@ -337,17 +339,23 @@ def limb_data(
     stf = st.astype(float)
     if (stf < 0).any() or (stf > 1).any():
         raise ValueError("limb_data: stance values must lie in [0, 1]")
-    if not (isinstance(rate_hz, int | float) and math.isfinite(rate_hz) and rate_hz > 0):
-        raise ValueError(f"limb_data: rate_hz must be a positive number, got {rate_hz!r}")
+    if not (
+        isinstance(sampling_rate_hz, int | float)
+        and math.isfinite(sampling_rate_hz)
+        and sampling_rate_hz > 0
+    ):
+        raise ValueError(
+            f"limb_data: sampling_rate_hz must be a positive number, got {sampling_rate_hz!r}"
+        )
     if not (0 < lowpass_s < highpass_s):
         raise ValueError(
             f"limb_data: need 0 < lowpass_s < highpass_s, got {lowpass_s!r}, {highpass_s!r}"
         )
-    kernel = bandpass_kernel(float(rate_hz), lowpass_s, highpass_s)
+    kernel = bandpass_kernel(float(sampling_rate_hz), lowpass_s, highpass_s)
     if t < kernel.size + 3:
         raise ValueError(
             f"limb_data: {t} samples is too short for the band-pass of {kernel.size} taps "
-            f"(highpass_s={highpass_s} s at {rate_hz} Hz); record a longer walk"
+            f"(highpass_s={highpass_s} s at {sampling_rate_hz} Hz); record a longer walk"
         )
     has_d = distance_m is not None
     if has_d:
@@ -369,12 +377,12 @@ def limb_data(
         q_world_segment=jnp.asarray(q),
         stance=jnp.asarray(stf, dtype),
         acc_world_m_s2=jnp.asarray(acc_w, dtype),
-        dt_s=jnp.asarray(1.0 / rate_hz, dtype),
+        dt_s=jnp.asarray(1.0 / sampling_rate_hz, dtype),
         kernel=jnp.asarray(kernel, dtype),
         distance_m=jnp.asarray(distance_m if has_d else np.nan, dtype),
         distance_sd_m=jnp.asarray(distance_sd_m, dtype),
         has_distance=has_d,
-        rate_hz=float(rate_hz),
+        sampling_rate_hz=float(sampling_rate_hz),
     )
 
 

@@ -97,7 +97,7 @@ def _solve(m0, m1, phi, max_steps: int):
 def fit_mag_alignment(
     gyr: Float[ArrayLike, "time 3"],
     mag: Float[ArrayLike, "time 3"],
-    rate_hz: float,
+    sampling_rate_hz: float,
     *,
     window_s: float = 0.25,
     max_steps: int = 50,
@@ -109,7 +109,7 @@ def fit_mag_alignment(
         mag: ``(T, 3)`` ellipsoid-calibrated field (any unit, e.g. µT), same samples, from a
             sweep that turns the unit about at least two different axes, away from iron (a
             disturbed field violates the constant-field model the fit rests on).
-        rate_hz: sampling rate (Hz).
+        sampling_rate_hz: sampling rate (Hz).
         window_s: time between the two samples of each residual (s): long enough that the
             unit turns by a good fraction of a radian, short enough that the gyroscope's
             residual bias does not.
@@ -137,14 +137,16 @@ def fit_mag_alignment(
                 raise ValueError(f"fit_mag_alignment: {name} sample {int(bad[0])} is not finite")
     if g.shape != m.shape:
         raise ValueError(f"fit_mag_alignment: gyr {g.shape} and mag {m.shape} differ")
-    if not rate_hz > 0:
-        raise ValueError(f"fit_mag_alignment: rate_hz must be positive, got {rate_hz}")
-    n = max(1, int(round(window_s * rate_hz)))
+    if not sampling_rate_hz > 0:
+        raise ValueError(
+            f"fit_mag_alignment: sampling_rate_hz must be positive, got {sampling_rate_hz}"
+        )
+    n = max(1, int(round(window_s * sampling_rate_hz)))
     if g.shape[0] < 2 * n + 1:
         raise ValueError(
             f"fit_mag_alignment: {g.shape[0]} samples, need more than two windows ({2 * n})"
         )
-    dt = jnp.full((g.shape[0],), 1.0 / rate_hz, g.dtype)
+    dt = jnp.full((g.shape[0],), 1.0 / sampling_rate_hz, g.dtype)
     phi = _window_rotations(g, dt, n)
     m0, m1 = m[:-n], m[n:]
     rv, result = _solve(m0, m1, phi, max_steps)

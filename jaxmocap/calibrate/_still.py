@@ -28,14 +28,20 @@ __all__ = [
 ]
 
 
-def _window_samples(duration_s: float, rate_hz: float, name: str) -> int:
-    if not (isinstance(rate_hz, int | float) and math.isfinite(rate_hz) and rate_hz > 0):
-        raise ValueError(f"rate_hz must be a positive Python number (static), got {rate_hz!r}")
+def _window_samples(duration_s: float, sampling_rate_hz: float, name: str) -> int:
+    if not (
+        isinstance(sampling_rate_hz, int | float)
+        and math.isfinite(sampling_rate_hz)
+        and sampling_rate_hz > 0
+    ):
+        raise ValueError(
+            f"sampling_rate_hz must be a positive Python number (static), got {sampling_rate_hz!r}"
+        )
     if not (isinstance(duration_s, int | float) and math.isfinite(duration_s) and duration_s >= 0):
         raise ValueError(
             f"{name} must be a non-negative Python number (static), got {duration_s!r}"
         )
-    return max(1, int(round(duration_s * rate_hz)))
+    return max(1, int(round(duration_s * sampling_rate_hz)))
 
 
 def _moving_sum(x: Float[Array, " time"], width: int, mode: str) -> Float[Array, " t"]:
@@ -63,7 +69,7 @@ def _centred_variance(x: Float[Array, "time 3"], half: int) -> Float[Array, " ti
 def detect_still(
     gyr: Float[Array, "time 3"],
     acc: Float[Array, "time 3"],
-    rate_hz: float,
+    sampling_rate_hz: float,
     *,
     window_s: float = 0.5,
     gyr_std_threshold_rad_s: float | Float[Array, ""] = 0.03,
@@ -75,7 +81,7 @@ def detect_still(
     Args:
         gyr: ``(T, 3)`` angular rate, sensor frame (rad/s, or any unit matching the threshold).
         acc: ``(T, 3)`` specific force, sensor frame (m/s², or a unit matching the threshold).
-        rate_hz: sampling rate (static Python number).
+        sampling_rate_hz: sampling rate (static Python number).
         window_s: length of the centred variance window (static).
         gyr_std_threshold_rad_s: still if ``sqrt(sum_axes var(gyr)) <`` this (traced).
         acc_std_threshold_m_s2: and ``sqrt(sum_axes var(acc)) <`` this (traced).
@@ -96,8 +102,8 @@ def detect_still(
     if acc.shape != gyr.shape:
         raise ValueError(f"acc: expected shape {tuple(gyr.shape)} like gyr, got {tuple(acc.shape)}")
     t = gyr.shape[0]
-    half = _window_samples(window_s, rate_hz, "window_s") // 2
-    run = _window_samples(min_duration_s, rate_hz, "min_duration_s")
+    half = _window_samples(window_s, sampling_rate_hz, "window_s") // 2
+    run = _window_samples(min_duration_s, sampling_rate_hz, "min_duration_s")
     dtype = jnp.result_type(gyr, acc)
     g_thr = jnp.asarray(gyr_std_threshold_rad_s, dtype)
     a_thr = jnp.asarray(acc_std_threshold_m_s2, dtype)
@@ -167,7 +173,7 @@ def gyro_bias(gyr: Float[Array, "time 3"], still: Bool[Array, " time"]) -> GyrBi
 def gyro_bias_from_still_start(
     gyr,
     acc,
-    rate_hz: float,
+    sampling_rate_hz: float,
     *,
     min_duration_s: float = 2.0,
     start_within_s: float = 1.0,
@@ -181,7 +187,7 @@ def gyro_bias_from_still_start(
 
     Args:
         gyr, acc: ``(T, 3)`` readings (thresholds of :func:`detect_still` are in their units).
-        rate_hz: sampling rate.
+        sampling_rate_hz: sampling rate.
         min_duration_s: the still start must last at least this long.
         start_within_s: and begin within this time of the first sample.
 
@@ -197,12 +203,14 @@ def gyro_bias_from_still_start(
 
     gyr = jnp.asarray(gyr)
     still = detect_still(
-        gyr, jnp.asarray(acc), rate_hz, min_duration_s=min_duration_s, **still_kwargs
+        gyr, jnp.asarray(acc), sampling_rate_hz, min_duration_s=min_duration_s, **still_kwargs
     )
     segs = still_segments(still)
-    if not segs or segs[0][0] > start_within_s * rate_hz:
+    if not segs or segs[0][0] > start_within_s * sampling_rate_hz:
         first = (
-            f"first still period starts at {segs[0][0] / rate_hz:.2f} s" if segs else "none found"
+            f"first still period starts at {segs[0][0] / sampling_rate_hz:.2f} s"
+            if segs
+            else "none found"
         )
         raise ValueError(
             f"gyro_bias_from_still_start: no still period of >= {min_duration_s} s starting "
@@ -220,8 +228,8 @@ def gyro_bias_from_still_start(
     )
     quality = {
         "protocol": "still_start",
-        "still_start_s": a / rate_hz,
-        "still_duration_s": (b - a) / rate_hz,
+        "still_start_s": a / sampling_rate_hz,
+        "still_duration_s": (b - a) / sampling_rate_hz,
         "bias_std": np.asarray(est.std).tolist(),
     }
     return cal, quality

@@ -193,7 +193,7 @@ class CalibrationWalk(eqx.Module):
         first, last: ``()`` int, the samples between which the distance is measured (default
             the trial's first and last).
         route_length_m: ``()`` the known straight-line length walked (m).
-        rate_hz: sampling rate (Hz; static).
+        sampling_rate_hz: sampling rate (Hz; static).
     """
 
     q_world_segment: Float[Array, "*batch time 7 4"]
@@ -207,7 +207,7 @@ class CalibrationWalk(eqx.Module):
     first: Int[Array, "*batch"]
     last: Int[Array, "*batch"]
     route_length_m: Float[Array, "*batch"]
-    rate_hz: float = eqx.field(static=True)
+    sampling_rate_hz: float = eqx.field(static=True)
 
 
 class SubjectPrior(eqx.Module):
@@ -426,7 +426,7 @@ def prepare_walk(
         first=jnp.asarray(a),
         last=jnp.asarray(b),
         route_length_m=jnp.asarray(length),
-        rate_hz=rate,
+        sampling_rate_hz=rate,
     )
 
 
@@ -467,11 +467,11 @@ def _turn_feet_like_process(cfg, trial, sk, q_wg, q_ws_feet, acc, gyr, zv, dt, o
 
 
 def stack_walks(walks: Sequence[CalibrationWalk]) -> CalibrationWalk:
-    """Stack walks of equal padded length along a new leading axis (same ``rate_hz``)."""
+    """Stack walks of equal padded length along a new leading axis (same ``sampling_rate_hz``)."""
     if not walks:
         raise ValueError("stack_walks: no walks")
     shapes = {w.dt.shape for w in walks}
-    rates = {w.rate_hz for w in walks}
+    rates = {w.sampling_rate_hz for w in walks}
     if len(shapes) != 1 or len(rates) != 1:
         raise ValueError(
             f"stack_walks: walks need one length and rate (pad with prepare_walk(pad_to=)); "
@@ -497,14 +497,14 @@ def _soft_stance(walk: CalibrationWalk, theta: Array, config: SubjectFitConfig) 
     gyr = jnp.moveaxis(walk.gyr_feet, 1, 0)
     tau = jnp.asarray(config.temperature, acc.dtype)
     if config.stance == "shoe":
-        stat = jax.vmap(lambda a, g: shoe_statistic(a, g, walk.rate_hz, config.shoe, walk.valid))(
-            acc, gyr
-        )
+        stat = jax.vmap(
+            lambda a, g: shoe_statistic(a, g, walk.sampling_rate_hz, config.shoe, walk.valid)
+        )(acc, gyr)
         return stance_probability(stat, jnp.exp(theta), tau).T
     # the soft adaptive detector (as jaxmocap.gait.adaptive_stance_probability, here with the
     # validity mask of a padded walk and the threshold fraction as a traced argument)
     acfg = dataclasses.replace(config.adaptive, threshold_frac=theta)
-    rate = walk.rate_hz
+    rate = walk.sampling_rate_hz
     max_half = int(np.ceil(acfg.max_period_s * rate / 2))
 
     def one(a, g):

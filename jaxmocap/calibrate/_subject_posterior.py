@@ -403,11 +403,13 @@ def _jsonable(v):
 # --------------------------------------------------------------------------------------------
 
 
-def _support_mids(support: np.ndarray, valid: np.ndarray, rate_hz: float) -> list[np.ndarray]:
+def _support_mids(
+    support: np.ndarray, valid: np.ndarray, sampling_rate_hz: float
+) -> list[np.ndarray]:
     """Per foot, the middles of its support runs, without flickers (< 0.2 s) and without the
     first and last run (the standing periods at both ends, not a stride's stance)."""
     n = int(valid.sum())
-    min_len = max(1, int(round(0.2 * rate_hz)))
+    min_len = max(1, int(round(0.2 * sampling_rate_hz)))
     out = []
     for i in range(2):
         s = support[:n, i] > 0.5
@@ -457,12 +459,12 @@ def _trajectory_bands(scales, walks, skeleton) -> np.ndarray:
     return np.stack(out)
 
 
-def _stride_bands(scales, walks, skeleton, rate_hz) -> dict:
+def _stride_bands(scales, walks, skeleton, sampling_rate_hz) -> dict:
     bands: dict[str, list] = {"l": [], "r": []}
     n_walks = walks.dt.shape[0]
     for k in range(n_walks):
         w = jax.tree_util.tree_map(lambda x, k=k: x[k] if eqx.is_array(x) else x, walks)
-        mids = _support_mids(np.asarray(w.support), np.asarray(w.valid), rate_hz)
+        mids = _support_mids(np.asarray(w.support), np.asarray(w.valid), sampling_rate_hz)
         idx = np.concatenate(mids).astype(np.int32)
         if idx.size == 0:
             continue
@@ -654,7 +656,9 @@ def subject_posterior(
         d_z = np.stack([np.interp(s[:, 2], gr, zg[:, k]) for k in range(zg.shape[1])], 1)
         dist_zupt = np.quantile(d_z, _QUANTILES, axis=0).T
     pick = np.linspace(0, s.shape[0] - 1, min(n_predictive, s.shape[0])).astype(int)
-    strides = _stride_bands(s[pick, :2].astype(dtype), walks, prior.skeleton, walks.rate_hz)
+    strides = _stride_bands(
+        s[pick, :2].astype(dtype), walks, prior.skeleton, walks.sampling_rate_hz
+    )
     trajectory = _trajectory_bands(s[pick, :2].astype(dtype), walks, prior.skeleton)
 
     return SubjectPosterior(

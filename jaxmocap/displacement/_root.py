@@ -82,7 +82,7 @@ def chain_support(
     skeleton: Skeleton,
     q_world_segment: ArrayLike,
     stance: ArrayLike,
-    rate_hz: float,
+    sampling_rate_hz: float,
     *,
     lead_s: float = 0.2,
     still_mps: float = 0.1,
@@ -113,7 +113,7 @@ def chain_support(
         skeleton: segment lengths (heel, toe and ankle height of the feet).
         q_world_segment: ``(T, 7, 4)`` segment orientations.
         stance: ``(T, 2)`` zero-velocity stance ``[left, right]`` (bool or probability).
-        rate_hz: sampling rate (Hz; static: converts ``lead_s`` to samples).
+        sampling_rate_hz: sampling rate (Hz; static: converts ``lead_s`` to samples).
         lead_s: how long before its detected stance a foot may take over (s).
         still_mps: relative speed (m/s) below which the landing point counts as still.
 
@@ -124,10 +124,10 @@ def chain_support(
     q = jnp.asarray(q_world_segment)
     st = jnp.asarray(stance) > 0.5
     _check(q, st, "chain_support")
-    if not rate_hz > 0 or not lead_s >= 0 or not still_mps > 0:
+    if not sampling_rate_hz > 0 or not lead_s >= 0 or not still_mps > 0:
         raise ValueError(
-            f"chain_support: rate_hz > 0, lead_s >= 0 and still_mps > 0 needed, got "
-            f"{rate_hz}, {lead_s}, {still_mps}"
+            f"chain_support: sampling_rate_hz > 0, lead_s >= 0 and still_mps > 0 needed, got "
+            f"{sampling_rate_hz}, {lead_s}, {still_mps}"
         )
     dtype = q.dtype
     t = q.shape[0]
@@ -140,9 +140,9 @@ def chain_support(
     now = jnp.sum(sel * pts, axis=-2)  # (T, 2, 3)
     before = jnp.sum(sel * prev, axis=-2)
     d = (now[:, 1] - now[:, 0]) - (before[:, 1] - before[:, 0])
-    speed = jnp.sqrt(jnp.sum(d * d, axis=-1) + jnp.asarray(1e-30, dtype)) * rate_hz  # (T,)
+    speed = jnp.sqrt(jnp.sum(d * d, axis=-1) + jnp.asarray(1e-30, dtype)) * sampling_rate_hz  # (T,)
     # gate[t] = stance somewhere in [t, t + n]: backward dilation of the stance by n samples
-    n = int(round(lead_s * rate_hz))
+    n = int(round(lead_s * sampling_rate_hz))
     cs = jnp.concatenate([jnp.zeros((1, 2), jnp.int32), jnp.cumsum(st.astype(jnp.int32), 0)])
     hi = jnp.minimum(jnp.arange(t) + n + 1, t)
     gate = (cs[hi] - cs[:t]) > 0

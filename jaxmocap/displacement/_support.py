@@ -69,7 +69,7 @@ def chain_support_knee_zero(
     skeleton: Skeleton,
     q_world_segment: np.ndarray,
     stance: np.ndarray,
-    rate: float,
+    sampling_rate_hz: float,
     knee_zero: str,
     warnings: list[str],
     pad: Any,
@@ -80,7 +80,7 @@ def chain_support_knee_zero(
         skeleton: the subject's segment lengths.
         q_world_segment: ``(T, 7, 4)`` the seven segments' orientations (placements order).
         stance: ``(T, 2)`` bool zero-velocity stance.
-        rate: sampling rate (Hz).
+        sampling_rate_hz: sampling rate (Hz).
         knee_zero: ``"standing"`` (the aligned standing pose is the knees' zero: nothing
             fitted) or ``"floor"`` (:func:`jaxmocap.displacement.fit_knee_zero`; refused, with
             a warning, beyond :data:`KNEE_ZERO_MAX_DEG` or where not finite).
@@ -88,7 +88,9 @@ def chain_support_knee_zero(
         pad: the trial's padding (module docstring).
     """
     q_wg = q_world_segment
-    support = pad.trim(_chain_support_jit(skeleton, pad(q_wg), pad(stance, False), float(rate)))
+    support = pad.trim(
+        _chain_support_jit(skeleton, pad(q_wg), pad(stance, False), float(sampling_rate_hz))
+    )
     kz = None
     if knee_zero == "floor":
         kz = _fit_knee_jit(skeleton, pad(q_wg), pad(support, 0.0), valid=pad.valid)
@@ -108,6 +110,6 @@ def chain_support_knee_zero(
         else:
             q_wg = pad.trim(_apply_knee_jit(skeleton, pad(q_wg), kz))
             support = pad.trim(
-                _chain_support_jit(skeleton, pad(q_wg), pad(stance, False), float(rate))
+                _chain_support_jit(skeleton, pad(q_wg), pad(stance, False), float(sampling_rate_hz))
             )
     return ChainSupport(q_wg, support, kz)

@@ -148,7 +148,7 @@ def _run_min_bool(m, half, max_half):
 
 def stride_period(
     gyr: ArrayLike,
-    rate_hz: float,
+    sampling_rate_hz: float,
     min_period_s: float = 0.45,
     max_period_s: float = 2.5,
     valid: ArrayLike | None = None,
@@ -157,7 +157,7 @@ def stride_period(
 
     Args:
         gyr: ``(..., T, 3)`` angular rate (rad/s, any frame).
-        rate_hz: sampling rate (Hz; static).
+        sampling_rate_hz: sampling rate (Hz; static).
         min_period_s, max_period_s: lag range searched (s; static).
         valid: ``(T,)`` bool, the samples that exist (default all): padding at the end of a
             bucketed trial is left out of the mean and contributes zero to the correlation.
@@ -169,14 +169,14 @@ def stride_period(
     """
     gyr = jnp.asarray(gyr)
     _check_series(gyr, "gyr")
-    _check_rate(rate_hz)
+    _check_rate(sampling_rate_hz)
     t = gyr.shape[-2]
-    lo = max(1, int(np.floor(min_period_s * rate_hz)))
-    hi = int(np.ceil(max_period_s * rate_hz))
+    lo = max(1, int(np.floor(min_period_s * sampling_rate_hz)))
+    hi = int(np.ceil(max_period_s * sampling_rate_hz))
     if t < 2 * lo + 3:
         raise ValueError(
             f"gyr: need at least {2 * lo + 3} samples (two strides of min_period_s="
-            f"{min_period_s} s at {rate_hz} Hz), got {t}"
+            f"{min_period_s} s at {sampling_rate_hz} Hz), got {t}"
         )
     hi = min(hi, t - 2)
     w = jnp.sqrt(jnp.sum(gyr * gyr, axis=-1) + jnp.finfo(gyr.dtype).tiny)
@@ -201,7 +201,7 @@ def stride_period(
     safe = jnp.where(jnp.abs(den) > 0, den, 1.0)
     delta = jnp.where(jnp.abs(den) > 0, 0.5 * (left - right) / safe, 0.0)
     delta = jnp.clip(delta, -0.5, 0.5)
-    period = (lo + k + delta) / rate_hz
+    period = (lo + k + delta) / sampling_rate_hz
     return period.astype(gyr.dtype), (peak / ac0).astype(gyr.dtype)
 
 
@@ -236,22 +236,22 @@ def otsu_split(x: ArrayLike, valid: ArrayLike | None = None) -> Float[Array, "*b
     )
 
 
-def _check_rate(rate_hz) -> None:
-    if not np.isfinite(rate_hz) or rate_hz <= 0:
-        raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+def _check_rate(sampling_rate_hz) -> None:
+    if not np.isfinite(sampling_rate_hz) or sampling_rate_hz <= 0:
+        raise ValueError(f"sampling_rate_hz must be positive, got {sampling_rate_hz}")
 
 
-def _check_inputs(acc, gyr, rate_hz, config):
+def _check_inputs(acc, gyr, sampling_rate_hz, config):
     _check_series(acc, "acc")
     _check_series(gyr, "gyr")
     if acc.shape != gyr.shape:
         raise ValueError(f"acc and gyr must have the same shape, got {acc.shape} and {gyr.shape}")
-    _check_rate(rate_hz)
-    need = 2 * int(np.ceil(config.max_period_s * rate_hz))
+    _check_rate(sampling_rate_hz)
+    need = 2 * int(np.ceil(config.max_period_s * sampling_rate_hz))
     if acc.shape[-2] < need:
         raise ValueError(
             f"acc/gyr: need at least {need} samples (two strides of max_period_s="
-            f"{config.max_period_s} s at {rate_hz} Hz), got {acc.shape[-2]}"
+            f"{config.max_period_s} s at {sampling_rate_hz} Hz), got {acc.shape[-2]}"
         )
 
 
@@ -264,10 +264,10 @@ def _log_threshold(log_stat: Array, config: AdaptiveStanceConfig, valid=None) ->
     return jnp.clip(lg, lo, hi)
 
 
-def _one_foot(log_stat, period_s, strength, log_gamma, rate_hz, config):
+def _one_foot(log_stat, period_s, strength, log_gamma, sampling_rate_hz, config):
     """Hard stance of one ``(T,)`` series given its fitted period and threshold."""
-    max_half = int(np.ceil(config.max_period_s * rate_hz / 2))
-    p = period_s * rate_hz  # samples per stride
+    max_half = int(np.ceil(config.max_period_s * sampling_rate_hz / 2))
+    p = period_s * sampling_rate_hz  # samples per stride
     h_step = jnp.round(0.5 * p).astype(jnp.int32)
     h_swing = jnp.round(0.5 * config.min_swing_frac * p).astype(jnp.int32)
     h_stance = jnp.round(0.5 * config.min_stance_frac * p).astype(jnp.int32)
@@ -289,18 +289,18 @@ def _one_foot(log_stat, period_s, strength, log_gamma, rate_hz, config):
     return _run_min_bool(_run_max_bool(st, h_swing, max_half), h_swing, max_half)
 
 
-def _prepare(acc, gyr, rate_hz, config, valid):
+def _prepare(acc, gyr, sampling_rate_hz, config, valid):
     acc = jnp.asarray(acc)
     gyr = jnp.asarray(gyr, dtype=acc.dtype)
-    _check_inputs(acc, gyr, rate_hz, config)
+    _check_inputs(acc, gyr, sampling_rate_hz, config)
     if valid is not None:
         valid = jnp.asarray(valid)
         if valid.shape != acc.shape[-2:-1]:
             raise ValueError(f"valid must have shape ({acc.shape[-2]},), got {valid.shape}")
-    stat = shoe_statistic(acc, gyr, rate_hz, config.shoe, valid=valid)
+    stat = shoe_statistic(acc, gyr, sampling_rate_hz, config.shoe, valid=valid)
     log_stat = jnp.log(jnp.maximum(stat, jnp.finfo(stat.dtype).tiny))
     period, strength = stride_period(
-        gyr, rate_hz, config.min_period_s, config.max_period_s, valid=valid
+        gyr, sampling_rate_hz, config.min_period_s, config.max_period_s, valid=valid
     )
     log_gamma = _log_threshold(log_stat, config, valid)
     if valid is not None:
@@ -312,7 +312,7 @@ def _prepare(acc, gyr, rate_hz, config, valid):
 def adaptive_stance_fit(
     acc: ArrayLike,
     gyr: ArrayLike,
-    rate_hz: float,
+    sampling_rate_hz: float,
     config: AdaptiveStanceConfig = AdaptiveStanceConfig(),
     valid: ArrayLike | None = None,
 ) -> AdaptiveStanceFit:
@@ -321,22 +321,23 @@ def adaptive_stance_fit(
     Args:
         acc: ``(..., T, 3)`` specific force (m/s², sensor frame).
         gyr: ``(..., T, 3)`` angular rate (rad/s, sensor frame).
-        rate_hz: sampling rate (Hz; static: sets the window limits).
+        sampling_rate_hz: sampling rate (Hz; static: sets the window limits).
         config: :class:`AdaptiveStanceConfig`.
         valid: ``(T,)`` bool, the samples that exist (default all): a trial padded at the end
             to a length bucket; padding is never stance and is left out of every fit.
 
     Returns:
         :class:`AdaptiveStanceFit` (mask, period, periodicity strength, threshold, ``log T``).
-        Raises ``ValueError`` naming the argument for wrong shapes, ``rate_hz <= 0`` or fewer
+        Raises ``ValueError`` naming the argument for wrong shapes, ``sampling_rate_hz <= 0`` or
+        fewer
         samples than two strides of ``max_period_s``.
     """
-    log_stat, period, strength, log_gamma = _prepare(acc, gyr, rate_hz, config, valid)
+    log_stat, period, strength, log_gamma = _prepare(acc, gyr, sampling_rate_hz, config, valid)
     lead = log_stat.shape[:-1]
     flat = log_stat.reshape((-1, log_stat.shape[-1]))
 
     def one(ls, p, s, g):
-        return _one_foot(ls, p, s, g, rate_hz, config)
+        return _one_foot(ls, p, s, g, sampling_rate_hz, config)
 
     st = jax.vmap(one)(flat, period.reshape(-1), strength.reshape(-1), log_gamma.reshape(-1))
     return AdaptiveStanceFit(
@@ -351,19 +352,19 @@ def adaptive_stance_fit(
 def adaptive_stance(
     acc: ArrayLike,
     gyr: ArrayLike,
-    rate_hz: float,
+    sampling_rate_hz: float,
     config: AdaptiveStanceConfig = AdaptiveStanceConfig(),
     valid: ArrayLike | None = None,
 ) -> Bool[Array, "*batch time"]:
     """Stance (``True``) per sample, pace-adaptive (see the module docstring and
     :func:`adaptive_stance_fit`, whose ``stance`` this is)."""
-    return adaptive_stance_fit(acc, gyr, rate_hz, config, valid).stance
+    return adaptive_stance_fit(acc, gyr, sampling_rate_hz, config, valid).stance
 
 
 def adaptive_stance_probability(
     acc: ArrayLike,
     gyr: ArrayLike,
-    rate_hz: float,
+    sampling_rate_hz: float,
     config: AdaptiveStanceConfig = AdaptiveStanceConfig(),
     temperature: ArrayLike = 0.5,
 ) -> Float[Array, "*batch time"]:
@@ -379,17 +380,17 @@ def adaptive_stance_probability(
 
     Args:
         acc, gyr: ``(..., T, 3)`` as :func:`adaptive_stance`.
-        rate_hz: sampling rate (Hz; static).
+        sampling_rate_hz: sampling rate (Hz; static).
         config: :class:`AdaptiveStanceConfig`.
         temperature: ``τ`` (log units).
     """
-    log_stat, period, strength, log_gamma = _prepare(acc, gyr, rate_hz, config, None)
+    log_stat, period, strength, log_gamma = _prepare(acc, gyr, sampling_rate_hz, config, None)
     tau = jnp.asarray(temperature, dtype=log_stat.dtype)
-    max_half = int(np.ceil(config.max_period_s * rate_hz / 2))
+    max_half = int(np.ceil(config.max_period_s * sampling_rate_hz / 2))
     flat = log_stat.reshape((-1, log_stat.shape[-1]))
 
     def one(ls, p_s, s, lg):
-        h = jnp.round(0.5 * jax.lax.stop_gradient(p_s) * rate_hz).astype(jnp.int32)
+        h = jnp.round(0.5 * jax.lax.stop_gradient(p_s) * sampling_rate_hz).astype(jnp.int32)
         q = jax.nn.sigmoid((lg - ls) / tau)
         q_near = -_run_min(-q, h, max_half)
         gate = jax.nn.sigmoid((s - config.min_strength) / 0.02)

@@ -34,15 +34,15 @@ _paper_stance_jit = eqx.filter_jit(paper_stance)
 _adaptive_jit = eqx.filter_jit(adaptive_stance)
 
 
-def adaptive_min_samples(adaptive: AdaptiveStanceConfig, rate: float) -> int:
+def adaptive_min_samples(adaptive: AdaptiveStanceConfig, sampling_rate_hz: float) -> int:
     """The fewest samples the adaptive detector takes: two of its longest strides."""
-    return 2 * math.ceil(adaptive.max_period_s * rate)
+    return 2 * math.ceil(adaptive.max_period_s * sampling_rate_hz)
 
 
 def zero_velocity_stance(
     trial: Trial,
     method: str,
-    rate: float,
+    sampling_rate_hz: float,
     warnings: list[str],
     pad: Any,
     *,
@@ -59,7 +59,7 @@ def zero_velocity_stance(
             :func:`adaptive_min_samples` falls back to ``"shoe"`` with a warning), ``"shoe"``,
             ``"paper"`` or ``"reference"`` (the ``ref_contact_l/r`` columns; ``ValueError``
             where absent).
-        rate: sampling rate (Hz).
+        sampling_rate_hz: sampling rate (Hz).
         warnings: where a missing foot or a fallback is reported (a foot without a sensor is
             never in stance).
         pad: the trial's padding (module docstring).
@@ -82,25 +82,25 @@ def zero_velocity_stance(
             out.append(np.zeros(trial.n_samples, dtype=bool))
             continue
         s = trial.sensors[f]
-        long_enough = trial.n_samples >= adaptive_min_samples(adaptive, rate)
+        long_enough = trial.n_samples >= adaptive_min_samples(adaptive, sampling_rate_hz)
         if method == "adaptive" and not long_enough:
             warnings.append(
                 f"{f}: too short for the adaptive stance detector (two strides of "
                 f"{adaptive.max_period_s} s): fixed-threshold SHOE used"
             )
         if method == "adaptive" and long_enough:
-            st = _adaptive_jit(pad(s.acc), pad(s.gyr), rate, adaptive, valid=pad.valid)
+            st = _adaptive_jit(pad(s.acc), pad(s.gyr), sampling_rate_hz, adaptive, valid=pad.valid)
             out.append(pad.trim(st))
         elif method in ("shoe", "adaptive"):
-            st = _shoe_jit(pad(s.acc), pad(s.gyr), rate, shoe, valid=pad.valid)
+            st = _shoe_jit(pad(s.acc), pad(s.gyr), sampling_rate_hz, shoe, valid=pad.valid)
             out.append(pad.trim(st))
         else:
-            out.append(pad.trim(_paper_stance_jit(pad(s.acc), rate, paper, pad.valid)))
+            out.append(pad.trim(_paper_stance_jit(pad(s.acc), sampling_rate_hz, paper, pad.valid)))
     return np.stack(out, -1)
 
 
 def contact_from_events(
-    trial: Trial, zv: np.ndarray, rate: float, warnings: list[str]
+    trial: Trial, zv: np.ndarray, sampling_rate_hz: float, warnings: list[str]
 ) -> np.ndarray:
     """Ground contact ``(T, 2)``: every sample except the swings from toe-off to initial contact.
 
@@ -110,14 +110,14 @@ def contact_from_events(
 
     Args:
         trial: the trial (its foot gyroscopes). zv: ``(T, 2)`` bool zero-velocity stance.
-        rate: sampling rate (Hz). warnings: where a foot without events is reported.
+        sampling_rate_hz: sampling rate (Hz). warnings: where a foot without events is reported.
     """
     contact = zv.copy()
     for i, f in enumerate(FEET):
         if f not in trial.sensors or not zv[:, i].any() or zv[:, i].all():
             continue
         try:
-            ev = detect_events(trial.sensors[f].gyr, rate, zv[:, i])
+            ev = detect_events(trial.sensors[f].gyr, sampling_rate_hz, zv[:, i])
         except ValueError as err:
             warnings.append(f"{f}: no gait events ({err}); contact = zero-velocity stance")
             continue

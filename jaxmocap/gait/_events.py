@@ -175,7 +175,7 @@ class GaitEvents(NamedTuple):
 
 def detect_events(
     gyr,
-    rate_hz: float,
+    sampling_rate_hz: float,
     stance,
     *,
     axis=None,
@@ -202,7 +202,7 @@ def detect_events(
 
     Args:
         gyr: ``(T, 3)`` angular rate (rad/s), sensor frame (any mounting on the foot).
-        rate_hz: sampling rate (Hz).
+        sampling_rate_hz: sampling rate (Hz).
         stance: ``(T,)`` bool zero-velocity mask of the same foot (e.g. :func:`shoe_stance`).
         axis: optional ``(3,)`` sensor-frame sagittal axis to use instead of the PCA one
             (its sign is still chosen from the data).
@@ -220,8 +220,8 @@ def detect_events(
     st = np.asarray(stance, dtype=bool)
     if w.ndim != 2 or w.shape[1] != 3 or st.shape != (w.shape[0],):
         raise ValueError(f"gyr (T, 3) and stance (T,) expected, got {w.shape} and {st.shape}")
-    if not np.isfinite(rate_hz) or rate_hz <= 0:
-        raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+    if not np.isfinite(sampling_rate_hz) or sampling_rate_hz <= 0:
+        raise ValueError(f"sampling_rate_hz must be positive, got {sampling_rate_hz}")
     if not np.isfinite(w).all():
         raise ValueError(
             f"gyr: non-finite value at sample {int(np.argmax(~np.isfinite(w).all(1)))}"
@@ -231,7 +231,9 @@ def detect_events(
     d = np.diff(np.concatenate([[0], st.astype(np.int8), [0]]))
     starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
     gaps = [
-        (b0, a1) for b0, a1 in zip(ends[:-1], starts[1:]) if 0 < a1 - b0 <= max_swing_s * rate_hz
+        (b0, a1)
+        for b0, a1 in zip(ends[:-1], starts[1:])
+        if 0 < a1 - b0 <= max_swing_s * sampling_rate_hz
     ]
     if axis is None:
         sw = ~st
@@ -251,7 +253,7 @@ def detect_events(
     mids = [np.mean(ws[slice(*middle(b0, a1))]) for b0, a1 in gaps]
     if mids and np.median(mids) < 0:
         e, ws = -e, -ws
-    m = int(round(search_s * rate_hz))
+    m = int(round(search_s * sampling_rate_hz))
     t_n = ws.shape[0]
     ics, tos, peaks = [], [], []
     for (b0, a1), nxt_end in zip(gaps, [ends[np.searchsorted(starts, a1)] for _, a1 in gaps]):

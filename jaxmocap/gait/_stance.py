@@ -52,12 +52,12 @@ def _check_series(x: Array, name: str) -> None:
         raise ValueError(f"{name} must have shape (..., T, 3), got {tuple(x.shape)}")
 
 
-def _window_samples(seconds: float, rate_hz: float, name: str, odd: bool = True) -> int:
+def _window_samples(seconds: float, sampling_rate_hz: float, name: str, odd: bool = True) -> int:
     if not np.isfinite(seconds) or seconds <= 0:
         raise ValueError(f"{name} must be a positive duration in seconds, got {seconds}")
-    if not np.isfinite(rate_hz) or rate_hz <= 0:
-        raise ValueError(f"rate_hz must be positive, got {rate_hz}")
-    n = max(1, int(round(seconds * rate_hz)))
+    if not np.isfinite(sampling_rate_hz) or sampling_rate_hz <= 0:
+        raise ValueError(f"sampling_rate_hz must be positive, got {sampling_rate_hz}")
+    n = max(1, int(round(seconds * sampling_rate_hz)))
     if odd and n % 2 == 0:
         n += 1
     return n
@@ -150,7 +150,7 @@ class PaperStanceConfig(eqx.Module):
 
 def paper_statistic(
     acc: ArrayLike,
-    rate_hz: float,
+    sampling_rate_hz: float,
     config: PaperStanceConfig = PaperStanceConfig(),
     valid: ArrayLike | None = None,
 ) -> Float[Array, "*batch time"]:
@@ -160,7 +160,7 @@ def paper_statistic(
     """
     acc = jnp.asarray(acc)
     norm = acc_norm(acc)
-    n = _window_samples(config.window_s, rate_hz, "window_s")
+    n = _window_samples(config.window_s, sampling_rate_hz, "window_s")
     g = jnp.asarray(config.gravity, dtype=norm.dtype)
     if config.statistic == "deviation":
         return hamming_smooth(jnp.abs(norm - g), n, valid)
@@ -233,7 +233,7 @@ def enforce_min_durations(
 
 def paper_stance(
     acc: ArrayLike,
-    rate_hz: float,
+    sampling_rate_hz: float,
     config: PaperStanceConfig = PaperStanceConfig(),
     valid: ArrayLike | None = None,
 ) -> Bool[Array, "*batch time"]:
@@ -241,18 +241,18 @@ def paper_stance(
 
     Args:
         acc: specific force in m/s², sensor frame (any orientation: only the norm is used).
-        rate_hz: sampling rate (static: sets the window lengths).
+        sampling_rate_hz: sampling rate (static: sets the window lengths).
         config: thresholds and windows, see :class:`PaperStanceConfig`.
         valid: ``(T,)`` bool, the samples that exist (default all); padding at the end of a
             trial (to a bucket length) leaves the valid samples' result unchanged and is
             ``False``.
     """
-    stat = paper_statistic(acc, rate_hz, config, valid)
+    stat = paper_statistic(acc, sampling_rate_hz, config, valid)
     raw = hysteresis(stat, config.enter, config.leave)
     return enforce_min_durations(
         raw,
-        _window_samples(config.min_stance_s, rate_hz, "min_stance_s", odd=False),
-        _window_samples(config.min_swing_s, rate_hz, "min_swing_s", odd=False),
+        _window_samples(config.min_stance_s, sampling_rate_hz, "min_stance_s", odd=False),
+        _window_samples(config.min_swing_s, sampling_rate_hz, "min_swing_s", odd=False),
         valid,
     )
 
@@ -330,7 +330,7 @@ def step_minima(
 def shoe_statistic(
     acc: ArrayLike,
     gyr: ArrayLike,
-    rate_hz: float,
+    sampling_rate_hz: float,
     config: ShoeConfig = ShoeConfig(),
     valid: ArrayLike | None = None,
 ) -> Float[Array, "*batch time"]:
@@ -348,7 +348,7 @@ def shoe_statistic(
     _check_series(gyr, "gyr")
     if acc.shape != gyr.shape:
         raise ValueError(f"acc and gyr must have the same shape, got {acc.shape} and {gyr.shape}")
-    n = _window_samples(config.window_s, rate_hz, "window_s")
+    n = _window_samples(config.window_s, sampling_rate_hz, "window_s")
     t = acc.shape[-2]
     v = _valid_weights(valid, t, acc.dtype)
     if v is None:
@@ -375,7 +375,7 @@ def shoe_statistic(
 def shoe_stance(
     acc: ArrayLike,
     gyr: ArrayLike,
-    rate_hz: float,
+    sampling_rate_hz: float,
     config: ShoeConfig = ShoeConfig(),
     valid: ArrayLike | None = None,
 ) -> Bool[Array, "*batch time"]:
@@ -385,12 +385,12 @@ def shoe_stance(
     to a bucket length gives on its valid samples exactly the unpadded result; padding is
     ``False``.
     """
-    stat = shoe_statistic(acc, gyr, rate_hz, config, valid)
+    stat = shoe_statistic(acc, gyr, sampling_rate_hz, config, valid)
     raw = stat < jnp.asarray(config.threshold, dtype=stat.dtype)
     st = enforce_min_durations(
         raw,
-        _window_samples(config.min_stance_s, rate_hz, "min_stance_s", odd=False),
-        _window_samples(config.min_swing_s, rate_hz, "min_swing_s", odd=False),
+        _window_samples(config.min_stance_s, sampling_rate_hz, "min_stance_s", odd=False),
+        _window_samples(config.min_swing_s, sampling_rate_hz, "min_swing_s", odd=False),
         valid,
     )
     if config.step_window_s is None:
@@ -398,8 +398,8 @@ def shoe_stance(
     return step_minima(
         st,
         stat,
-        _window_samples(config.step_window_s, rate_hz, "step_window_s"),
-        _window_samples(config.forced_stance_s, rate_hz, "forced_stance_s"),
+        _window_samples(config.step_window_s, sampling_rate_hz, "step_window_s"),
+        _window_samples(config.forced_stance_s, sampling_rate_hz, "forced_stance_s"),
         valid,
     )
 

@@ -20,7 +20,7 @@ __all__ = ["pace_foot"]
 def pace_foot(
     pace: float,
     n_strides: int = 12,
-    rate_hz: float = 200.0,
+    sampling_rate_hz: float = 200.0,
     stand_s: float = 1.5,
     seed: int = 0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -30,7 +30,7 @@ def pace_foot(
         pace: 0 = slow walk (stride 1.4 s, foot still in stance), 1 = running (stride 0.65 s,
             residual rotation 0.8 rad/s at mid-stance, stance share 35 %).
         n_strides: strides of this foot, between a still start and end of ``stand_s`` each.
-        rate_hz: sampling rate (Hz).
+        sampling_rate_hz: sampling rate (Hz).
         seed: noise seed (white noise 0.05 m/s², 0.01 rad/s; the stride time varies ±3 %).
 
     Returns:
@@ -47,7 +47,7 @@ def pace_foot(
     durations = stride * (1.0 + 0.03 * rng.uniform(-1, 1, n_strides))
     # the length depends on the pace only (not the seed): one compiled shape per pace
     total = 2 * stand_s + n_strides * stride * 1.03
-    t = np.arange(0.0, total, 1.0 / rate_hz)
+    t = np.arange(0.0, total, 1.0 / sampling_rate_hz)
     g_sensor = GRAVITY_M_S2 * np.array([0.1, -0.05, 0.99]) / np.linalg.norm([0.1, -0.05, 0.99])
     acc = np.tile(g_sensor, (t.size, 1))
     gyr = np.zeros((t.size, 3))
@@ -67,8 +67,8 @@ def pace_foot(
         gyr[sw, 0] = 1.0 * np.sin(4 * np.pi * v)
         acc[sw, 0] += (15.0 + 15.0 * pace) * np.sin(2 * np.pi * v + 1.0)
         acc[sw, 2] += (8.0 + 8.0 * pace) * np.sin(np.pi * v) ** 2 - 6.0 * np.sin(3 * np.pi * v)
-        mids.append(int(round((t_ic + 0.5 * (t_to - t_ic)) * rate_hz)))
-    mids.append(int(round((starts[-1] + 0.5 * stand_s) * rate_hz)))  # the final standing
+        mids.append(int(round((t_ic + 0.5 * (t_to - t_ic)) * sampling_rate_hz)))
+    mids.append(int(round((starts[-1] + 0.5 * stand_s) * sampling_rate_hz)))  # the final standing
     acc += rng.normal(scale=0.05, size=acc.shape)
     gyr += rng.normal(scale=0.01, size=gyr.shape)
     return t, acc, gyr, np.asarray(mids)

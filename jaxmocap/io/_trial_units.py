@@ -65,7 +65,13 @@ def _check_units_arg(units: Mapping[str, str] | None, placements: list[str]) -> 
 
 
 def _detect_units(
-    file: str, p: str, kind: str, x: np.ndarray, ok: np.ndarray, rate_hz: float, given: bool
+    file: str,
+    p: str,
+    kind: str,
+    x: np.ndarray,
+    ok: np.ndarray,
+    sampling_rate_hz: float,
+    given: bool,
 ) -> list[TrialIssue]:
     all_ok = bool(ok.all())
     if not all_ok and ok.sum() < 10 or ok.size < 10:
@@ -89,7 +95,7 @@ def _detect_units(
         if not len(runs):
             return []
         length = runs[:, 1] - runs[:, 0] + 1
-        need = max(3, int(round(0.05 * rate_hz))) if np.isfinite(rate_hz) else 3
+        need = max(3, int(round(0.05 * sampling_rate_hz))) if np.isfinite(sampling_rate_hz) else 3
         k = int(np.argmax(length))
         if length[k] < need:
             return []

@@ -219,7 +219,7 @@ def _sensor_arrays(
     schema: _Schema,
     units: Mapping[str, str] | None,
     t: np.ndarray,
-    rate: float,
+    sampling_rate_hz: float,
 ) -> tuple[dict[str, dict[str, np.ndarray | None]], dict[str, np.ndarray], list[TrialIssue]]:
     """Each placement's ``acc``/``gyr``/``mag`` ``(T, 3)`` in SI units, its validity mask
     ``(T,)``, and the findings: non-finite runs (masked and interpolated; a magnetometer with
@@ -279,7 +279,7 @@ def _sensor_arrays(
         for k in _KINDS:
             if (xk := arrays[k]) is not None:
                 given = bool(units) and (f"{p}_{k}" in units or k in units)
-                issues += _detect_units(file, p, k, xk, mask, rate, given)
+                issues += _detect_units(file, p, k, xk, mask, sampling_rate_hz, given)
         sensors[p] = arrays
         masks[p] = mask
 
@@ -328,7 +328,7 @@ def _regrid(
     dt: np.ndarray,
     gap: np.ndarray,
     med: float,
-    rate: float,
+    sampling_rate_hz: float,
     sensors: dict[str, dict[str, np.ndarray | None]],
     masks: dict[str, np.ndarray],
     refs: dict[str, np.ndarray],
@@ -380,7 +380,8 @@ def _regrid(
                     file,
                     "time_s",
                     (0, n_rows - 1),
-                    f"resampled from {rate:.6g} Hz ({n_rows} rows) to {resample_hz:g} Hz "
+                    f"resampled from {sampling_rate_hz:.6g} Hz ({n_rows} rows) to "
+                    f"{resample_hz:g} Hz "
                     f"({t_out.size} samples); {int(in_gap.sum())} samples inside gaps masked",
                 )
             )

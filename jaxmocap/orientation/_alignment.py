@@ -285,7 +285,7 @@ def align_segments(
     hinge_loss_scale_rad_s: float = 0.5,
     remove_gyro_bias: bool = True,
     long_axis: str = "auto",
-    rate_hz: float | None = None,
+    sampling_rate_hz: float | None = None,
     centre_loss_scale_m_s2: float = 0.5,
     valid: Bool[ArrayLike, " T"] | None = None,
 ) -> AlignmentOut:
@@ -322,11 +322,11 @@ def align_segments(
         remove_gyro_bias: subtract each gyroscope's mean over the standing period (its bias)
             before the walking steps (default).
         long_axis: ``"joint_centres"`` (thigh and shank z through the fitted hip, knee and ankle
-            centres; needs ``rate_hz``, the pelvis for the hip and the feet for the ankles;
+            centres; needs ``sampling_rate_hz``, the pelvis for the hip and the feet for the ankles;
             no standing posture is assumed for those segments), ``"standing"`` (z is the
             standing vertical, through ``standing_up``) or ``"auto"`` (default: joint centres
-            when ``rate_hz`` is given and ``standing_up`` is not, else standing).
-        rate_hz: sampling rate, Hz (for the angular accelerations of the joint-centre fit).
+            when ``sampling_rate_hz`` is given and ``standing_up`` is not, else standing).
+        sampling_rate_hz: sampling rate, Hz (for the angular accelerations of the joint-centre fit).
         centre_loss_scale_m_s2: scale of the Cauchy loss of the joint-centre fit, m/s².
         valid: ``(T,)`` bool, ``True`` on the trial's samples, which must come first (a trial
             padded at the end to a length bucket); ``standing`` and ``walking`` are taken
@@ -416,11 +416,14 @@ def align_segments(
             f"{long_axis!r}"
         )
     if long_axis == "auto":
-        long_axis = "joint_centres" if rate_hz is not None and standing_up is None else "standing"
+        long_axis = (
+            "joint_centres" if sampling_rate_hz is not None and standing_up is None else "standing"
+        )
     if long_axis == "joint_centres":
-        if rate_hz is None or not (np.isfinite(rate_hz) and rate_hz > 0):
+        if sampling_rate_hz is None or not (np.isfinite(sampling_rate_hz) and sampling_rate_hz > 0):
             raise ValueError(
-                f"align_segments: long_axis='joint_centres' needs rate_hz > 0, got {rate_hz!r}"
+                "align_segments: long_axis='joint_centres' needs sampling_rate_hz > 0, "
+                f"got {sampling_rate_hz!r}"
             )
         if not (np.isfinite(centre_loss_scale_m_s2) and centre_loss_scale_m_s2 > 0):
             raise ValueError(
@@ -460,7 +463,7 @@ def align_segments(
         q if q_heading_reference is None else jnp.asarray(q_heading_reference, dtype),
         jnp.asarray(hinge_loss_scale_rad_s, dtype),
         jnp.asarray(centre_loss_scale_m_s2, dtype),
-        jnp.asarray(1.0 / (rate_hz or 1.0), dtype),
+        jnp.asarray(1.0 / (sampling_rate_hz or 1.0), dtype),
         None if n_valid is None else jnp.asarray(n_valid, jnp.int32),
         pelvis_idx=placements.index("pelvis"),
         pairs=pairs,

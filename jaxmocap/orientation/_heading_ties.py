@@ -29,7 +29,7 @@ def heading_of(q_world_segment: Float[ArrayLike, "... 4"]) -> Float[Array, "..."
 def tie_headings(
     q_world_segment: Float[ArrayLike, "T N 4"],
     walking: Bool[ArrayLike, " T"],
-    rate_hz: float,
+    sampling_rate_hz: float,
     *,
     pelvis_index: int = 0,
     window_s: float = 4.0,
@@ -47,7 +47,7 @@ def tie_headings(
         q_world_segment: ``(T, N, 4)`` segment orientations with a common heading at standing
             (e.g. from :func:`segment_orientations`).
         walking: ``(T,)`` bool walking mask.
-        rate_hz: sampling rate, Hz.
+        sampling_rate_hz: sampling rate, Hz.
         pelvis_index: index of the pelvis in N.
         window_s: moving-mean window, s (several strides).
 
@@ -60,7 +60,7 @@ def tie_headings(
         raise ValueError(f"tie_headings: expected q (T, N, 4) and walking (T,); got {q.shape}")
     if not walking.any():
         raise ValueError("tie_headings: walking mask is empty")
-    n = max(int(round(window_s * rate_hz)), 1)
+    n = max(int(round(window_s * sampling_rate_hz)), 1)
     return _tie(q, jnp.asarray(walking), pelvis_index, n)
 
 

@@ -153,7 +153,7 @@ def walking_heading(
     gyr: np.ndarray,
     placements: tuple[str, ...],
     n_stand: int,
-    rate: float,
+    sampling_rate_hz: float,
     warnings: list[str],
     pad: Any | None = None,
 ) -> float | None:
@@ -175,7 +175,7 @@ def walking_heading(
             pad,
             knee_hinge=False,
             long_axis="standing",
-            rate_hz=float(rate),
+            sampling_rate_hz=float(sampling_rate_hz),
         )
     except ValueError as err:
         warnings.append(f"walking direction not found ({err}): pelvis sensor axes used")
@@ -198,7 +198,7 @@ def functional_alignment(
     gyr: np.ndarray,
     placements: tuple[str, ...],
     n_stand: int,
-    rate: float,
+    sampling_rate_hz: float,
     *,
     long_axis: str,
     heading_reference: str,
@@ -217,7 +217,14 @@ def functional_alignment(
     hinge sign flipped (180° about its long axis).
     """
     al = align_padded(
-        q_ws, acc, gyr, placements, n_stand, pad, long_axis=long_axis, rate_hz=float(rate)
+        q_ws,
+        acc,
+        gyr,
+        placements,
+        n_stand,
+        pad,
+        long_axis=long_axis,
+        sampling_rate_hz=float(sampling_rate_hz),
     )
     q_sg = np.asarray(al.q_sensor_segment)
     # one shared heading at standing, as the standing alignment does
@@ -258,7 +265,7 @@ def align_trial(
     gyr: np.ndarray,
     placements: tuple[str, ...],
     n_stand: int,
-    rate: float,
+    sampling_rate_hz: float,
     *,
     nominal: Mapping[str, Any],
     sensor_to_segment: Mapping[str, Any] | None,
@@ -275,7 +282,8 @@ def align_trial(
             ``alignment`` of :class:`jaxmocap.ProcessConfig`, ``"auto"`` already resolved);
             ``"functional"`` with fewer than the seven placements is ``"standing"``.
         q_ws: ``(T, P, 4)`` ``q_world_sensor``; acc, gyr: ``(T, P, 3)`` m/s², rad/s (sensor
-            frames); the first ``n_stand`` samples are the standing pose; ``rate`` in Hz.
+            frames); the first ``n_stand`` samples are the standing pose; ``sampling_rate_hz``
+            in Hz.
         nominal: the sidecar's nominal ``sensor_to_segment`` (``q_segment_sensor`` per
             placement; may be empty). sensor_to_segment: the sidecar's, for ``"sidecar"``.
         has_mag: whether the orientations used magnetometers (then every sensor's heading is
@@ -309,7 +317,7 @@ def align_trial(
                 gyr,
                 placements,
                 n_stand,
-                rate,
+                sampling_rate_hz,
                 long_axis=long_axis,
                 heading_reference=heading_reference,
                 has_mag=has_mag,
@@ -328,6 +336,8 @@ def align_trial(
             )
         if "pelvis" not in nominal and placements == PLACEMENTS:
             # no nominal mounting: the body's forward is the walking direction
-            forward = walking_heading(q_ws, acc, gyr, placements, n_stand, rate, warnings, pad)
+            forward = walking_heading(
+                q_ws, acc, gyr, placements, n_stand, sampling_rate_hz, warnings, pad
+            )
         q_sg = standing_alignment(q_ws, placements, nominal, n_stand, forward)
     return SegmentAlignment(q_sg, off, forward, tuple(warnings))

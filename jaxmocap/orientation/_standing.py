@@ -24,7 +24,7 @@ def _moving_mean(x: Array, n: int) -> Array:
 def detect_still(
     gyr: Float[ArrayLike, "T N 3"],
     acc: Float[ArrayLike, "T N 3"],
-    rate_hz: float,
+    sampling_rate_hz: float,
     *,
     window_s: float = 0.5,
     gyr_rms_threshold_rad_s: float = 0.1,
@@ -38,7 +38,7 @@ def detect_still(
 
     Args:
         gyr: ``(T, N, 3)`` rad/s; acc: ``(T, N, 3)`` m/s² (sensor frames, N sensors).
-        rate_hz: sampling rate.
+        sampling_rate_hz: sampling rate.
         window_s: moving window, s.
         gyr_rms_threshold_rad_s: still if the window's RMS angular rate ``sqrt(mean |ω|²)`` is
             below this (rad/s; the raw rate, so a gyroscope bias counts as motion).
@@ -54,7 +54,7 @@ def detect_still(
         raise ValueError(
             f"detect_still: gyr and acc must be (T, N, 3) alike, got {gyr.shape}, {acc.shape}"
         )
-    n = max(int(round(window_s * rate_hz)), 1)
+    n = max(int(round(window_s * sampling_rate_hz)), 1)
     g2 = _moving_mean(jnp.sum(gyr * gyr, axis=-1), n)
     am = _moving_mean(acc, n)
     a2 = _moving_mean(jnp.sum((acc - am) ** 2, axis=-1), n)

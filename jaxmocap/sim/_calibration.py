@@ -138,7 +138,7 @@ def simulate_calibration(
     skeleton,
     sensor_to_segment: Mapping[str, object],
     sensor_model_: SensorModel | str = "mpu6050",
-    rate_hz: float = 100.0,
+    sampling_rate_hz: float = 100.0,
     seed: int = 0,
     *,
     magnetometer: bool = True,
@@ -153,7 +153,7 @@ def simulate_calibration(
             simulator draws the same mountings and unit errors).
         sensor_model_: the units' error model (the floor's dipoles are switched off: a
             calibration is done away from iron).
-        rate_hz: output rate (Hz).
+        sampling_rate_hz: output rate (Hz).
         seed: the seed of the walk whose units these are.
         magnetometer: also fit the magnetometer (ellipsoid on the tumble, then its alignment
             to the gyroscope axes on the same tumble).
@@ -176,19 +176,26 @@ def simulate_calibration(
     if missing:
         raise ValueError(f"simulate_calibration: sensor_to_segment lacks {missing}")
     sweep = (
-        simulate_motion(skeleton, tumble_motion(), model, rate_hz, seed) if magnetometer else None
+        simulate_motion(skeleton, tumble_motion(), model, sampling_rate_hz, seed)
+        if magnetometer
+        else None
     )
     records, sessions = {}, {}
     for p in placements:
         motion, sections = ferraris_motion(np.asarray(sensor_to_segment[p], float))
-        sess = simulate_motion(skeleton, motion, model, rate_hz, seed)
+        sess = simulate_motion(skeleton, motion, model, sampling_rate_hz, seed)
         sessions[p] = sess
         su = sess.sensors[p]
         labels = calibrate.section_labels(
             sess.n_samples,
-            {k: (int(np.ceil(a * rate_hz)), int(b * rate_hz)) for k, (a, b) in sections.items()},
+            {
+                k: (int(np.ceil(a * sampling_rate_hz)), int(b * sampling_rate_hz))
+                for k, (a, b) in sections.items()
+            },
         )
-        fr = calibrate.ferraris_calibrate(np.asarray(su.acc), np.asarray(su.gyr), labels, rate_hz)
+        fr = calibrate.ferraris_calibrate(
+            np.asarray(su.acc), np.asarray(su.gyr), labels, sampling_rate_hz
+        )
         acc_cal, gyr_cal = fr.acc_calibration(), fr.gyr_calibration()
         mag_cal = None
         if sweep is not None:
@@ -198,7 +205,7 @@ def simulate_calibration(
             fit = calibrate.fit_magnetometer(jnp.asarray(s.mag))
             m = np.asarray(calibrate.apply_mag(fit.calibration, np.asarray(s.mag)))
             mag_cal = calibrate.with_alignment(
-                fit.calibration, calibrate.fit_mag_alignment(g, m, rate_hz)
+                fit.calibration, calibrate.fit_mag_alignment(g, m, sampling_rate_hz)
             )
         records[p] = calibrate.SensorRecord.create(
             p, model=f"simulated {model.name}", acc=acc_cal, gyr=gyr_cal, mag=mag_cal

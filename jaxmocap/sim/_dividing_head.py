@@ -62,7 +62,7 @@ def _min_jerk(u: np.ndarray) -> np.ndarray:
 def dividing_head_motion(
     angle_deg: float,
     *,
-    rate_hz: float = 400.0,
+    sampling_rate_hz: float = 400.0,
     n_kicks: int = 3,
     rest_s: float = 3.0,
     move_s: float = 1.0,
@@ -78,7 +78,7 @@ def dividing_head_motion(
         raise ValueError(f"angle_deg must be in (0, 120), got {angle_deg}")
     cycle = 2 * move_s + 2 * hold_s
     dur = 2 * rest_s + n_kicks * cycle
-    t = np.arange(int(round(dur * rate_hz)) + 1) / rate_hz
+    t = np.arange(int(round(dur * sampling_rate_hz)) + 1) / sampling_rate_hz
     a = np.zeros_like(t)
     for k in range(n_kicks):
         t0 = rest_s + k * cycle
@@ -109,7 +109,7 @@ def dividing_head_trials(
     *,
     angles_deg=(30.0, 45.0, 60.0),
     repetitions: int = 3,
-    rate_hz: float = 100.0,
+    sampling_rate_hz: float = 100.0,
     oversample: int = 4,
     seed: int = 0,
     mount_misalignment_deg: float = 1.0,
@@ -127,7 +127,9 @@ def dividing_head_trials(
     mounts = dividing_head_mounts(skeleton)
     out = {}
     for ai, ang in enumerate(angles_deg):
-        mo = dividing_head_motion(float(ang), rate_hz=rate_hz * oversample, **motion_kw)
+        mo = dividing_head_motion(
+            float(ang), sampling_rate_hz=sampling_rate_hz * oversample, **motion_kw
+        )
         for r in range(repetitions):
             name = f"{int(round(ang))}°-{r + 1}"
             run_seed = int(seed) * 10_007 + 100 * ai + r
@@ -135,7 +137,7 @@ def dividing_head_trials(
                 skeleton,
                 mo,
                 model,
-                rate_hz,
+                sampling_rate_hz,
                 run_seed,
                 mounts=mounts,
                 backend=backend,

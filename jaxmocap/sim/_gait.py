@@ -49,7 +49,8 @@ The footstep and pelvis plans live in :mod:`._gait_plan`, the parameters in
 :mod:`._gait_params`; this module turns the plans into feet, pelvis and legs.
 
 Generation runs in NumPy (float64) once per trial at an internal rate (``internal_rate_hz``,
-at least 1 kHz) and is decimated to ``rate_hz``. Velocities and accelerations in the returned
+at least 1 kHz) and is decimated to ``sampling_rate_hz``. Velocities and accelerations in the
+returned
 :class:`Motion` (``pelvis_vel_m_s``, ``pelvis_acc_m_s2``, ``omega_world_rad_s``,
 ``alpha_world_rad_s2``) are **fourth-order central finite differences at the internal rate**
 of the C2 trajectories, not analytic.
@@ -106,7 +107,7 @@ class Motion:
     """A generated walk (NumPy float64 arrays, ENU world frame, metres, radians, seconds).
 
     Attributes:
-        time_s: ``(T,)`` sample times from 0 at ``rate_hz``.
+        time_s: ``(T,)`` sample times from 0 at ``sampling_rate_hz``.
         pelvis_pos_m: ``(T, 3)`` pelvis origin (midpoint of the hip joint centres), world.
         q_world_segment: ``(T, 7, 4)`` segment orientations ``(w, x, y, z)`` in ``PLACEMENTS``
             order; segment frames x forward, y left, z up (towards proximal); continuous in
@@ -125,7 +126,7 @@ class Motion:
         pelvis_vel_m_s, pelvis_acc_m_s2: ``(T, 3)`` pelvis origin velocity and acceleration.
         omega_world_rad_s, alpha_world_rad_s2: ``(T, 7, 3)`` segment angular velocity and
             acceleration in the world frame.
-        rate_hz, internal_rate_hz: output and generation rates; derivatives are 4th-order
+        sampling_rate_hz, internal_rate_hz: output and generation rates; derivatives are 4th-order
             central differences at ``internal_rate_hz``.
         stance_fraction: ``(2,)`` measured mean stance fraction of full strides per foot.
         meta: JSON-ready description (params, route, footholds count).
@@ -144,7 +145,7 @@ class Motion:
     pelvis_acc_m_s2: np.ndarray
     omega_world_rad_s: np.ndarray
     alpha_world_rad_s2: np.ndarray
-    rate_hz: float
+    sampling_rate_hz: float
     internal_rate_hz: float
     stance_fraction: np.ndarray
     meta: dict[str, Any]
@@ -390,17 +391,17 @@ def _foot_track(t: np.ndarray, side: int, plan: _Plan, skel: _Legs, params: Gait
 # --------------------------------------------------------------------------------------------
 
 
-def _progression(t, pp, length_m, fs):
-    """Arc length of the pelvis along the route at times ``t`` (uniform grid at ``fs``)."""
+def _progression(t, pp, length_m, sampling_rate_hz):
+    """Arc length of the pelvis along the route at times ``t`` (grid at ``sampling_rate_hz``)."""
     kt, ks = pp.kt, pp.ks
     speed = np.diff(ks) / np.diff(kt)
     idx = np.searchsorted(kt, t, side="right") - 1
     inside = (idx >= 0) & (idx < speed.size)
     v = np.where(inside, speed[np.clip(idx, 0, speed.size - 1)], 0.0)
-    w = max(1, int(round(pp.w * fs)))
+    w = max(1, int(round(pp.w * sampling_rate_hz)))
     ker = (1.0 - (np.arange(-w, w + 1) / (w + 1.0)) ** 2) ** 3
     v = np.convolve(v, ker / ker.sum(), mode="same")
-    s = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]))]) / fs
+    s = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]))]) / sampling_rate_hz
     return s * (length_m / s[-1])
 
 
@@ -493,7 +494,7 @@ def generate_walk(
     skeleton: Skeleton,
     params: GaitParams | None,
     route: Route,
-    rate_hz: float = 100.0,
+    sampling_rate_hz: float = 100.0,
     *,
     internal_rate_hz: float = 1000.0,
 ) -> Motion:
@@ -503,8 +504,9 @@ def generate_walk(
         skeleton: an unbatched :class:`jaxmocap._skeleton.Skeleton` (lengths in metres).
         params: :class:`GaitParams` (``None``: the defaults).
         route: :class:`jaxmocap.sim._routes.Route` (the pelvis path on the floor).
-        rate_hz: output rate, Hz.
-        internal_rate_hz: minimum generation rate (rounded up to a multiple of ``rate_hz``);
+        sampling_rate_hz: output rate, Hz.
+        internal_rate_hz: minimum generation rate (rounded up to a multiple of
+            ``sampling_rate_hz``);
             derivatives are computed at this rate.
 
     Returns:
@@ -525,9 +527,11 @@ def generate_walk(
     validate_skeleton(skeleton)
     if np.ndim(skeleton.hip_width_m) != 0:
         raise ValueError("generate_walk: expected an unbatched skeleton")
-    rate = float(rate_hz)
+    rate = float(sampling_rate_hz)
     if not math.isfinite(rate) or rate <= 0:
-        raise ValueError(f"generate_walk: rate_hz must be positive, got {rate_hz!r}")
+        raise ValueError(
+            f"generate_walk: sampling_rate_hz must be positive, got {sampling_rate_hz!r}"
+        )
     mult = max(1, int(math.ceil(float(internal_rate_hz) / rate - 1e-9)))
     fs = rate * mult
     thigh = np.asarray(skeleton.thigh_m, np.float64)
@@ -725,7 +729,7 @@ def generate_walk(
         pelvis_acc_m_s2=acc[sel],
         omega_world_rad_s=omega[sel],
         alpha_world_rad_s2=alpha[sel],
-        rate_hz=rate,
+        sampling_rate_hz=rate,
         internal_rate_hz=fs,
         stance_fraction=np.asarray(sfr),
         meta=meta,

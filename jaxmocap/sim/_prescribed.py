@@ -30,7 +30,7 @@ def _mul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 def sinusoidal_motion(
     duration_s: float = 2.0,
-    rate_hz: float = 400.0,
+    sampling_rate_hz: float = 400.0,
     *,
     amplitude_rad: float = 0.4,
     speed_m_s: float = 0.8,
@@ -45,7 +45,7 @@ def sinusoidal_motion(
     (left then right, half a period each), so that wobble has heel strikes to react to.
     """
     rng = np.random.default_rng(seed)
-    t = np.arange(int(round(duration_s * rate_hz))) / rate_hz
+    t = np.arange(int(round(duration_s * sampling_rate_hz))) / sampling_rate_hz
     n = len(PLACEMENTS)
     freq = rng.uniform(0.5, 2.5, (n, 3))
     phase = rng.uniform(0, 2 * np.pi, (n, 3))
@@ -67,10 +67,10 @@ def sinusoidal_motion(
 
 
 def still_motion(
-    duration_s: float = 1.0, rate_hz: float = 400.0, *, pelvis_height_m: float = 0.93
+    duration_s: float = 1.0, sampling_rate_hz: float = 400.0, *, pelvis_height_m: float = 0.93
 ) -> KinematicMotion:
     """Neutral standing, perfectly still (all segments aligned with the world, both feet down)."""
-    t = np.arange(int(round(duration_s * rate_hz))) / rate_hz
+    t = np.arange(int(round(duration_s * sampling_rate_hz))) / sampling_rate_hz
     q = np.zeros((t.size, len(PLACEMENTS), 4))
     q[..., 0] = 1.0
     pos = np.zeros((t.size, 3))

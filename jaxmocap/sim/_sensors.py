@@ -233,7 +233,7 @@ def perturb_mounts(model: SensorModel, sensor_to_segment, key) -> jax.Array:
     return quat_mul(q, quat_exp(d.astype(q.dtype)))
 
 
-def wobble_rotations(model: SensorModel, contact, rate_hz: float, key) -> jax.Array:
+def wobble_rotations(model: SensorModel, contact, sampling_rate_hz: float, key) -> jax.Array:
     """Soft-tissue wobble of each unit relative to its mount, ``(T, 7, 4)`` (wxyz).
 
     A heel strike (a ``0 → 1`` step of ``contact`` of that side) excites, in the thigh, shank
@@ -243,8 +243,8 @@ def wobble_rotations(model: SensorModel, contact, rate_hz: float, key) -> jax.Ar
     recursive filter of the heel-strike impulse train (``lax.scan``).
 
     Args:
-        contact: ``(T, 2)`` left/right stance (1 = foot on the ground) at ``rate_hz``.
-        rate_hz: sampling rate of ``contact`` (the playback's internal rate).
+        contact: ``(T, 2)`` left/right stance (1 = foot on the ground) at ``sampling_rate_hz``.
+        sampling_rate_hz: sampling rate of ``contact`` (the playback's internal rate).
     """
     c = jnp.asarray(contact)
     if c.ndim != 2 or c.shape[1] != 2:
@@ -268,7 +268,7 @@ def wobble_rotations(model: SensorModel, contact, rate_hz: float, key) -> jax.Ar
     amp = jnp.asarray(model.wobble_amplitude_deg, dtype)[_KIND] * _DEG
     w = 2.0 * jnp.pi * jnp.asarray(model.wobble_frequency_hz, dtype)[_KIND]
     zeta = jnp.asarray(model.wobble_damping_ratio, dtype)
-    h = 1.0 / rate_hz
+    h = 1.0 / sampling_rate_hz
     wd = w * jnp.sqrt(jnp.clip(1.0 - zeta * zeta, 1e-6, 1.0))
     r = jnp.exp(-zeta * w * h)
     a1 = 2.0 * r * jnp.cos(wd * h)
@@ -369,7 +369,7 @@ def apply_sensor_errors(
     acc,
     gyr,
     mag,
-    rate_hz: float,
+    sampling_rate_hz: float,
     key,
     *,
     q_world_sensor=None,
@@ -380,8 +380,8 @@ def apply_sensor_errors(
 
     Args:
         acc, gyr, mag: ``(T, N, 3)`` ideal readings of ``N`` units (m/s², rad/s, µT; sensor
-            frames) at ``rate_hz``.
-        rate_hz: output sampling rate (Hz).
+            frames) at ``sampling_rate_hz``.
+        sampling_rate_hz: output sampling rate (Hz).
         key: a ``jax.random`` key or an int seed.
         q_world_sensor: ``(T, N, 4)``, needed for ``mag_disturbance``.
         imu_pos_m: ``(T, N, 3)`` unit positions (world, m), needed for ``mag_disturbance``.
@@ -446,12 +446,12 @@ def apply_sensor_errors(
         gyr = gyr + truth["gyr_bias"][None]
     if model.bias_drift:
         k1, k2 = jax.random.split(_stream(k, "bias_drift"))
-        sq = jnp.sqrt(jnp.asarray(1.0 / rate_hz, dtype))
+        sq = jnp.sqrt(jnp.asarray(1.0 / sampling_rate_hz, dtype))
         acc = acc + jnp.cumsum(model.acc_bias_rw * sq * jax.random.normal(k1, acc.shape, dtype), 0)
         gyr = gyr + jnp.cumsum(model.gyr_bias_rw * sq * jax.random.normal(k2, gyr.shape, dtype), 0)
     if model.noise:
         k1, k2, k3 = jax.random.split(_stream(k, "noise"), 3)
-        bw = jnp.sqrt(jnp.asarray(rate_hz / 2.0, dtype))
+        bw = jnp.sqrt(jnp.asarray(sampling_rate_hz / 2.0, dtype))
         acc = acc + model.acc_noise_density * bw * jax.random.normal(k1, acc.shape, dtype)
         gyr = gyr + model.gyr_noise_density * bw * jax.random.normal(k2, gyr.shape, dtype)
         mag = mag + model.mag_noise_std_uT * jax.random.normal(k3, mag.shape, dtype)

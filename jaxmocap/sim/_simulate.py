@@ -82,11 +82,12 @@ def _rate_of(time_s: np.ndarray) -> float:
     return 1.0 / h
 
 
-def _decimation(internal_hz: float, rate_hz: float) -> int:
-    k = internal_hz / rate_hz
-    if rate_hz <= 0 or abs(k - round(k)) > 1e-6 or round(k) < 1:
+def _decimation(internal_hz: float, sampling_rate_hz: float) -> int:
+    k = internal_hz / sampling_rate_hz
+    if sampling_rate_hz <= 0 or abs(k - round(k)) > 1e-6 or round(k) < 1:
         raise ValueError(
-            f"rate_hz={rate_hz} must divide the motion's rate {internal_hz:.6g} Hz by an integer"
+            f"sampling_rate_hz={sampling_rate_hz} must divide the motion's rate "
+            f"{internal_hz:.6g} Hz by an integer"
         )
     return int(round(k))
 
@@ -110,9 +111,17 @@ def _subject_meta(skeleton, subject: dict | None) -> dict:
 
 
 @eqx.filter_jit
-def _errors_jit(model, acc, gyr, mag, rate_hz, key, q, pos, dipoles):
+def _errors_jit(model, acc, gyr, mag, sampling_rate_hz, key, q, pos, dipoles):
     return apply_sensor_errors(
-        model, acc, gyr, mag, rate_hz, key, q_world_sensor=q, imu_pos_m=pos, dipoles=dipoles
+        model,
+        acc,
+        gyr,
+        mag,
+        sampling_rate_hz,
+        key,
+        q_world_sensor=q,
+        imu_pos_m=pos,
+        dipoles=dipoles,
     )
 
 
@@ -127,7 +136,7 @@ def _assemble(
     time_s,
     ideal,
     errors,
-    rate_hz,
+    sampling_rate_hz,
     q_world_segment,
     pelvis_pos,
     contact,
@@ -155,7 +164,7 @@ def _assemble(
         for k, v in truth.items()
     }
     meta["simulator"] = sim
-    meta["sampling_rate_hz"] = float(rate_hz)
+    meta["sampling_rate_hz"] = float(sampling_rate_hz)
     meta["reference_points"] = {
         "pelvis_m": "pelvis origin, midpoint of the hip joint centres (world ENU, m)",
         "foot_l_m": "left ankle joint centre (foot segment origin)",
@@ -168,7 +177,7 @@ def simulate_motion(
     skeleton,
     motion,
     sensor_model_: SensorModel | str = "ideal",
-    rate_hz: float = 100.0,
+    sampling_rate_hz: float = 100.0,
     seed: int = 0,
     *,
     mounts: Mounts | None = None,
@@ -183,11 +192,11 @@ def simulate_motion(
     Args:
         skeleton: a ``jaxmocap.Skeleton`` (segment lengths, m).
         motion: a :class:`KinematicMotion`-like object sampled at an integer multiple of
-            ``rate_hz`` (the internal rate; 4× or more is advisable: velocities and
+            ``sampling_rate_hz`` (the internal rate; 4× or more is advisable: velocities and
             accelerations are second-order finite differences at that rate).
         sensor_model_: a :class:`SensorModel` or a preset name (``"ideal"``, ``"mpu6050"``,
             ``"noisy"``).
-        rate_hz: output sampling rate (Hz).
+        sampling_rate_hz: output sampling rate (Hz).
         seed: seeds every random effect (the same seed gives the same trial).
         mounts: nominal sensor placements (default :func:`jaxmocap.sim.default_mounts`); with
             ``mount_misalignment`` on, the true ones differ and are what the sidecar records.
@@ -197,7 +206,7 @@ def simulate_motion(
         dtype: float dtype of the MJX playback and of the outputs.
 
     Returns:
-        A trial at ``rate_hz`` with ``acc, gyr, mag`` per placement and the references
+        A trial at ``sampling_rate_hz`` with ``acc, gyr, mag`` per placement and the references
         ``pelvis_m``, ``<P>_q`` (``q_world_segment``), ``foot_l_m``/``foot_r_m`` (ankle centres),
         ``contact_l``/``contact_r`` (when the motion has contact), and the 18 joint angles
         ``<joint>_<l|r>_<flexion|adduction|rotation>_deg``; sidecar with ``subject``,
@@ -209,7 +218,7 @@ def simulate_motion(
         raise ValueError(f"backend must be 'mujoco' or 'mjx', got {backend!r}")
     time_s = np.asarray(motion.time_s, dtype=np.float64)
     internal_hz = _rate_of(time_s)
-    k = _decimation(internal_hz, rate_hz)
+    k = _decimation(internal_hz, sampling_rate_hz)
     pelvis_pos = np.asarray(motion.pelvis_pos_m, dtype=np.float64)
     q_seg = np.asarray(motion.q_world_segment, dtype=np.float64)
     contact = getattr(motion, "contact", None)
@@ -256,7 +265,7 @@ def simulate_motion(
         jnp.asarray(ideal["acc"], dtype),
         jnp.asarray(ideal["gyr"], dtype),
         jnp.asarray(ideal["mag"], dtype),
-        float(rate_hz),
+        float(sampling_rate_hz),
         key,
         jnp.asarray(ideal["quat"], dtype),
         jnp.asarray(ideal["imu_pos_m"], dtype),
@@ -285,7 +294,7 @@ def simulate_motion(
         time_s=time_s[sel],
         ideal=ideal,
         errors=errors,
-        rate_hz=rate_hz,
+        sampling_rate_hz=sampling_rate_hz,
         q_world_segment=q_seg[sel].astype(dtype),
         pelvis_pos=pelvis_pos[sel].astype(dtype),
         contact=None if contact is None else contact[sel],
@@ -316,7 +325,7 @@ def simulate_walk(
     params,
     route,
     sensor_model_: SensorModel | str = "mpu6050",
-    rate_hz: float = 100.0,
+    sampling_rate_hz: float = 100.0,
     seed: int = 0,
     *,
     oversample: int = 4,
@@ -328,8 +337,9 @@ def simulate_walk(
 ) -> Trial:
     """A generated walk of ``skeleton`` along ``route``, as simulated IMU data.
 
-    The gait generator (:func:`jaxmocap.sim.generate_walk`) runs at ``oversample × rate_hz``;
-    :func:`simulate_motion` plays it back and decimates to ``rate_hz``. ``params`` are the gait
+    The gait generator (:func:`jaxmocap.sim.generate_walk`) runs at
+    ``oversample × sampling_rate_hz``; :func:`simulate_motion` plays it back and decimates to
+    ``sampling_rate_hz``. ``params`` are the gait
     generator's parameters (``None`` for its defaults); ``route`` a
     :class:`jaxmocap.sim.Route` (``straight(length_m)``, ``circle(radius_m)`` ...).
     """
@@ -337,13 +347,13 @@ def simulate_walk(
 
     if int(oversample) < 1:
         raise ValueError(f"oversample must be a positive integer, got {oversample}")
-    motion = generate_walk(skeleton, params, route, float(rate_hz) * int(oversample))
+    motion = generate_walk(skeleton, params, route, float(sampling_rate_hz) * int(oversample))
     route_meta = _route_meta(motion, route)
     return simulate_motion(
         skeleton,
         motion,
         sensor_model_,
-        rate_hz,
+        sampling_rate_hz,
         seed,
         mounts=mounts,
         magnetic_field_uT=magnetic_field_uT,
@@ -408,10 +418,10 @@ def _cohort_playback(mx, fields, layout, qpos, dt_s, k):
 
 
 @eqx.filter_jit
-def _cohort_errors(model, acc, gyr, mag, rate_hz, keys, q, pos, dipoles):
+def _cohort_errors(model, acc, gyr, mag, sampling_rate_hz, keys, q, pos, dipoles):
     def one(a, g, m, key, qq, pp, dp):
         return apply_sensor_errors(
-            model, a, g, m, rate_hz, key, q_world_sensor=qq, imu_pos_m=pp, dipoles=dp
+            model, a, g, m, sampling_rate_hz, key, q_world_sensor=qq, imu_pos_m=pp, dipoles=dp
         )
 
     return jax.vmap(one)(acc, gyr, mag, keys, q, pos, dipoles)
@@ -423,7 +433,7 @@ def simulate_cohort(
     params=None,
     route=None,
     sensor_model_: SensorModel | str = "mpu6050",
-    rate_hz: float = 100.0,
+    sampling_rate_hz: float = 100.0,
     oversample: int = 4,
     seed: int = 0,
     motion_fn=None,
@@ -450,7 +460,7 @@ def simulate_cohort(
         params, route: passed to :func:`jaxmocap.sim.generate_walk` (the gait generator) for
             every subject, unless ``motion_fn`` is given.
         sensor_model_: :class:`SensorModel` or preset name.
-        rate_hz: output rate; the motion is generated at ``oversample × rate_hz``.
+        sampling_rate_hz: output rate; the motion is generated at ``oversample × sampling_rate_hz``.
         seed: seeds anthropometrics, walks and sensor errors.
         motion_fn: ``motion_fn(skeleton, subject_index, internal_rate_hz) -> motion``,
             replacing the gait generator.
@@ -466,7 +476,7 @@ def simulate_cohort(
     """
     model = sensor_model(sensor_model_) if isinstance(sensor_model_, str) else sensor_model_
     dtype = jnp.result_type(float) if dtype is None else np.dtype(dtype)
-    internal_hz = float(rate_hz) * int(oversample)
+    internal_hz = float(sampling_rate_hz) * int(oversample)
     if skeletons is None:
         skeletons, heights = sample_skeletons(
             n_subjects,
@@ -487,8 +497,8 @@ def simulate_cohort(
             raise ValueError("simulate_cohort: give a route (e.g. straight(30.0)) or a motion_fn")
         walk_route = route
 
-        def _walk(sk, i, fs):
-            return generate_walk(sk, params, walk_route, fs)
+        def _walk(sk, i, sampling_rate_hz):
+            return generate_walk(sk, params, walk_route, sampling_rate_hz)
 
         motion_fn = _walk
     elif workers != 1:
@@ -504,14 +514,14 @@ def simulate_cohort(
             idx = list(range(start, min(start + batch_size, n_subjects)))
             batch_fn: Any = motion_fn
             if pool is not None:
-                internal = float(rate_hz) * int(oversample)
+                internal = float(sampling_rate_hz) * int(oversample)
                 futures = {
                     i: pool.submit(_generate_worker, skeletons[i], params, route, internal)
                     for i in idx
                 }
                 ready = {i: f.result() for i, f in futures.items()}
 
-                def _ready_walk(sk, i, fs, _ready=ready):
+                def _ready_walk(sk, i, sampling_rate_hz, _ready=ready):
                     return _ready[i]
 
                 batch_fn = _ready_walk
@@ -523,7 +533,7 @@ def simulate_cohort(
                     heights,
                     batch_fn,
                     model,
-                    rate_hz,
+                    sampling_rate_hz,
                     internal_hz,
                     seed,
                     magnetic_field_uT,
@@ -599,14 +609,14 @@ def _cohort_batch(
     heights,
     motion_fn,
     model,
-    rate_hz,
+    sampling_rate_hz,
     internal_hz,
     seed,
     field,
     dtype,
     route_meta,
 ):
-    k = _decimation(internal_hz, rate_hz)
+    k = _decimation(internal_hz, sampling_rate_hz)
     per = []
     for i in idx:
         sk = skeletons[i]
@@ -680,7 +690,7 @@ def _cohort_batch(
         ideal["acc"],
         ideal["gyr"],
         ideal["mag"],
-        float(rate_hz),
+        float(sampling_rate_hz),
         keys,
         ideal["quat"],
         ideal["imu_pos_m"],
@@ -722,7 +732,7 @@ def _cohort_batch(
                 time_s=p["t"][sel],
                 ideal=None,
                 errors=e,
-                rate_hz=rate_hz,
+                sampling_rate_hz=sampling_rate_hz,
                 q_world_segment=p["q_seg"][sel].astype(dtype),
                 pelvis_pos=p["pelvis"][sel].astype(dtype),
                 contact=None if p["contact"] is None else p["contact"][sel],

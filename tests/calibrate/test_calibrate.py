@@ -142,7 +142,7 @@ def test_detect_still_errors():
         cal.detect_still(np.zeros((10, 2)), np.zeros((10, 2)), RATE)
     with pytest.raises(ValueError, match="acc: expected shape"):
         cal.detect_still(np.zeros((10, 3)), np.zeros((9, 3)), RATE)
-    with pytest.raises(ValueError, match="rate_hz"):
+    with pytest.raises(ValueError, match="sampling_rate_hz"):
         cal.detect_still(np.zeros((10, 3)), np.zeros((10, 3)), -1.0)
     # longer minimum than the recording: nothing is still (no error, no wrap-around)
     assert not np.any(cal.detect_still(np.zeros((10, 3)), np.zeros((10, 3)), RATE))

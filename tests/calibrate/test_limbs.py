@@ -41,7 +41,12 @@ LENGTH = 8.0  # m, a short straight walk (about 6 strides)
 def _walk(sensor_model, seed=0):
     sks, heights = sim.sample_skeletons(1, seed=3)
     tr = sim.simulate_walk(
-        sks[0], sim.GaitParams(seed=1), sim.straight(LENGTH), sensor_model, rate_hz=100.0, seed=seed
+        sks[0],
+        sim.GaitParams(seed=1),
+        sim.straight(LENGTH),
+        sensor_model,
+        sampling_rate_hz=100.0,
+        seed=seed,
     )
     return sks[0], float(heights[0]), tr
 
@@ -282,7 +287,7 @@ def test_validation_errors(ideal, ideal_fit):
     bad[17, 1] = np.nan
     with pytest.raises(ValueError, match="pelvis_acc_m_s2 is not finite at sample 17"):
         limb_data(q, st, bad, qp, 100.0)
-    with pytest.raises(ValueError, match="rate_hz"):
+    with pytest.raises(ValueError, match="sampling_rate_hz"):
         limb_data(q, st, acc, qp, -1.0)
     with pytest.raises(ValueError, match="distance_m must be positive"):
         limb_data(q, st, acc, qp, 100.0, distance_m=-3.0)

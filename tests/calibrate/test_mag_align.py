@@ -153,7 +153,7 @@ def test_bad_input(sweep):
         calibrate.fit_mag_alignment(gyr, bad, RATE)
     with pytest.raises(ValueError, match="two windows"):
         calibrate.fit_mag_alignment(gyr[:30], m_body[:30], RATE)
-    with pytest.raises(ValueError, match="rate_hz"):
+    with pytest.raises(ValueError, match="sampling_rate_hz"):
         calibrate.fit_mag_alignment(gyr, m_body, 0.0)
     with pytest.raises(ValueError, match="must be"):
         calibrate.with_alignment(

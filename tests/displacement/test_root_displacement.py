@@ -209,7 +209,7 @@ def test_chain_support_vmap_and_errors(sim_walk):
     np.testing.assert_array_equal(batch[1], f(q[:400], zv[:400]))
     with pytest.raises(ValueError, match="stance must have shape"):
         chain_support(sk, q, zv[:-1], 100.0)
-    with pytest.raises(ValueError, match="rate_hz > 0"):
+    with pytest.raises(ValueError, match="sampling_rate_hz > 0"):
         chain_support(sk, q, zv, 0.0)
 
 

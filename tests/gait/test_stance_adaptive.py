@@ -107,9 +107,9 @@ def test_bad_input_raises_naming_the_parameter():
         gait.adaptive_stance(acc[:, :2], gyr, RATE)
     with pytest.raises(ValueError, match="same shape"):
         gait.adaptive_stance(acc, gyr[:-1], RATE)
-    with pytest.raises(ValueError, match="rate_hz"):
+    with pytest.raises(ValueError, match="sampling_rate_hz"):
         gait.adaptive_stance(acc, gyr, 0.0)
-    with pytest.raises(ValueError, match="rate_hz"):
+    with pytest.raises(ValueError, match="sampling_rate_hz"):
         gait.adaptive_stance(acc, gyr, -200.0)
     with pytest.raises(ValueError, match="max_period_s"):
         gait.adaptive_stance(acc[:500], gyr[:500], RATE)

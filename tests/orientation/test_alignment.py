@@ -230,7 +230,7 @@ def test_noise_free_walk_is_recovered_tightly(ideal):
     assert np.all(given < limit), dict(zip(PLACEMENTS, given.round(3)))
     # no posture knowledge: thigh/shank through the joint centres (the finite-difference
     # angular acceleration at 100 Hz limits them)
-    centres = _errors_deg(_align(ideal, rate_hz=RATE), ideal["truth"])
+    centres = _errors_deg(_align(ideal, sampling_rate_hz=RATE), ideal["truth"])
     assert np.all(centres < np.maximum(limit, 0.5)), dict(zip(PLACEMENTS, centres.round(3)))
     # the upright assumption is the simulated standing posture's error, no more
     upright = _errors_deg(_align(ideal, long_axis="standing"), ideal["truth"])
@@ -243,7 +243,7 @@ def test_noise_free_walk_is_recovered_tightly(ideal):
 def test_calibrated_walk_within_2_deg_every_segment(walk):
     """A few steps of calibrated units with the 6-axis filter's orientations: all seven segments
     within 2° with the posture given, and without any posture knowledge (joint centres)."""
-    for kw in (dict(standing_up=walk["up"], long_axis="standing"), dict(rate_hz=RATE)):
+    for kw in (dict(standing_up=walk["up"], long_axis="standing"), dict(sampling_rate_hz=RATE)):
         out = _align(walk, walk["q6"], **kw)
         err = _errors_deg(out, walk["truth"])
         assert np.all(err < 2.0), (kw.keys(), dict(zip(PLACEMENTS, err.round(2))))
@@ -269,7 +269,7 @@ def test_invariant_to_each_sensors_world_heading(walk):
     yaw = rng.uniform(-np.pi, np.pi, 7)
     qz = _q(Rotation.from_rotvec(np.outer(yaw, [0, 0, 1])))
     q_rot = np.asarray(quat_mul(np.broadcast_to(qz, walk["q6"].shape), walk["q6"]))
-    kw = dict(rate_hz=RATE)
+    kw = dict(sampling_rate_hz=RATE)
     a = _align(walk, walk["q6"], **kw)
     b = _align(walk, q_rot, **kw)
     ang = np.rad2deg((_r(a.q_sensor_segment).inv() * _r(b.q_sensor_segment)).magnitude())
@@ -285,8 +285,8 @@ def test_equivariant_under_a_remounted_sensor(walk):
     acc[:, i] = m.inv().apply(acc[:, i])
     gyr[:, i] = m.inv().apply(gyr[:, i])
     q6[:, i] = _q(_r(q6[:, i]) * m)
-    a = _align(walk, walk["q6"], rate_hz=RATE)
-    b = align_segments(q6, acc, gyr, walk["standing"], walk["walking"], rate_hz=RATE)
+    a = _align(walk, walk["q6"], sampling_rate_hz=RATE)
+    b = align_segments(q6, acc, gyr, walk["standing"], walk["walking"], sampling_rate_hz=RATE)
     expect = _r(a.q_sensor_segment)
     expect = Rotation.concatenate([expect[:i], m.inv() * expect[i : i + 1], expect[i + 1 :]])
     ang = np.rad2deg((expect.inv() * _r(b.q_sensor_segment)).magnitude())
@@ -357,7 +357,7 @@ def test_standing_only_is_a_clear_error(walk):
         align_segments(walk["q6"], walk["acc"], walk["gyr"], st, st)
     with pytest.raises(ValueError, match="standing"):
         align_segments(walk["q6"], walk["acc"], walk["gyr"], np.zeros_like(st), walk["walking"])
-    with pytest.raises(ValueError, match="rate_hz"):
+    with pytest.raises(ValueError, match="sampling_rate_hz"):
         _align(walk, walk["q6"], long_axis="joint_centres")
     with pytest.raises(ValueError, match="pelvis_heading"):
         _align(walk, walk["q6"], pelvis_heading="compass")

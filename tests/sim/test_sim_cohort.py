@@ -113,7 +113,7 @@ def test_cohort_vmapped_mjx_matches_plain_mujoco_and_compiles_once(monkeypatch):
         params=params,
         route=route,
         sensor_model_="ideal",
-        rate_hz=50.0,
+        sampling_rate_hz=50.0,
         oversample=2,
         seed=7,
         batch_size=4,
@@ -140,7 +140,7 @@ def test_cohort_vmapped_mjx_matches_plain_mujoco_and_compiles_once(monkeypatch):
         params=params,
         route=route,
         sensor_model_="ideal",
-        rate_hz=50.0,
+        sampling_rate_hz=50.0,
         oversample=2,
         seed=8,
         batch_size=4,
@@ -165,7 +165,7 @@ def test_cli_simulate(tmp_path, capsys):
             "1.6",
             "--noise",
             "ideal",
-            "--rate-hz",
+            "--sampling-rate-hz",
             "50",
             "--seed",
             "1",
@@ -187,7 +187,7 @@ def test_dividing_head_runs():
     from jaxmocap.sim import PAPER_TABLE1, dividing_head_trials
 
     trials = dividing_head_trials(
-        SK, "ideal", angles_deg=(45.0,), repetitions=2, rate_hz=50.0, n_kicks=1, rest_s=1.0
+        SK, "ideal", angles_deg=(45.0,), repetitions=2, sampling_rate_hz=50.0, n_kicks=1, rest_s=1.0
     )
     assert list(trials) == ["45°-1", "45°-2"] and "45°-1" in PAPER_TABLE1
     tr = trials["45°-1"]
@@ -209,7 +209,7 @@ def test_cohort_parallel_generation_equals_serial():
         params=params,
         route=straight(2.0),
         sensor_model_="ideal",
-        rate_hz=50.0,
+        sampling_rate_hz=50.0,
         oversample=2,
         seed=3,
         batch_size=2,

@@ -294,7 +294,7 @@ def test_standing_pose(straight_walk):
 def test_derivatives_consistent():
     # at the internal rate itself (1 kHz), where central differences of the samples are accurate
     p = GaitParams(stand_start_s=0.2, stand_end_s=0.2)
-    m = generate_walk(SK, p, routes.straight(3.0), rate_hz=1000.0)
+    m = generate_walk(SK, p, routes.straight(3.0), sampling_rate_hz=1000.0)
     assert m.internal_rate_hz == 1000.0
     dt = 1.0 / 1000.0
     v_fd = np.gradient(m.pelvis_pos_m, dt, axis=0)
@@ -365,8 +365,8 @@ def test_bad_inputs():
         generate_walk(SK, GaitParams(stride_length_m=1.2, speed_m_s=1.0), r)
     with pytest.raises(ValueError, match="shorter than one step"):
         generate_walk(SK, GaitParams(), routes.straight(0.3))
-    with pytest.raises(ValueError, match="rate_hz"):
-        generate_walk(SK, GaitParams(), r, rate_hz=0.0)
+    with pytest.raises(ValueError, match="sampling_rate_hz"):
+        generate_walk(SK, GaitParams(), r, sampling_rate_hz=0.0)
     with pytest.raises(ValueError, match="Route"):
         generate_walk(SK, GaitParams(), [[0, 0], [1, 0]])
     with pytest.raises(ValueError, match="out of reach|shorten"):

@@ -161,16 +161,19 @@ def _sensor_block(cols, values, sensor: str, path: Path) -> dict[str, np.ndarray
     return out
 
 
-def _sample_index(index: np.ndarray, rate: float, kind: str, path: Path) -> np.ndarray:
+def _sample_index(index: np.ndarray, sampling_rate_hz: float, kind: str, path: Path) -> np.ndarray:
     """Row index column → integer sample numbers; gaps or disorder raise (they never occur here)."""
-    samples = np.rint(index * rate).astype(np.int64) if kind == "seconds" else np.rint(index)
+    samples = (
+        np.rint(index * sampling_rate_hz).astype(np.int64) if kind == "seconds" else np.rint(index)
+    )
     samples = samples.astype(np.int64)
     d = np.diff(samples)
     if (d != 1).any():
         row = int(np.flatnonzero(d != 1)[0]) + 1
         raise ValueError(
             f"{_WHAT}: {path}: sample index not contiguous at data row {row} "
-            f"({samples[row - 1]} -> {samples[row]}); expected one sample every {1 / rate:.6g} s"
+            f"({samples[row - 1]} -> {samples[row]}); expected one sample every "
+            f"{1 / sampling_rate_hz:.6g} s"
         )
     return samples
 

@@ -130,11 +130,11 @@ def _cluster_rotations(markers: np.ndarray) -> np.ndarray:
     return out
 
 
-def _angular_rate(rot: np.ndarray, rate_hz: float) -> np.ndarray:
+def _angular_rate(rot: np.ndarray, sampling_rate_hz: float) -> np.ndarray:
     """``|ω|`` (rad/s) from successive rotations ``(T, 3, 3)`` (central differences)."""
     rel = np.einsum("tji,tjk->tik", rot[:-2], rot[2:])
     cos = np.clip((np.trace(rel, axis1=1, axis2=2) - 1) / 2, -1, 1)
-    w = np.arccos(cos) * rate_hz / 2
+    w = np.arccos(cos) * sampling_rate_hz / 2
     return np.concatenate([[np.nan], w, [np.nan]])
 
 

@@ -74,7 +74,7 @@ def align_batch(
     batch: FrameBatch,
     *,
     placements: Sequence[str] = PLACEMENTS,
-    rate_hz: float | None = None,
+    sampling_rate_hz: float | None = None,
     meta: Mapping[str, Any] | None = None,
     max_slots_factor: float = 4.0,
 ):
@@ -83,7 +83,7 @@ def align_batch(
     Args:
         batch: accepted samples of a whole recording (:class:`FrameBatch`, any order).
         placements: sensor id → placement name.
-        rate_hz: grid rate; estimated from the timestamps when ``None``.
+        sampling_rate_hz: grid rate; estimated from the timestamps when ``None``.
         meta: extra sidecar metadata (merged; the ``serial`` key is extended).
         max_slots_factor: refuse a grid longer than this times the most samples of one sensor
             (+1000), which only a corrupt timestamp can cause.
@@ -92,7 +92,7 @@ def align_batch(
         A :class:`jaxmocap.Trial` (float64 arrays where x64 is on).
 
     Raises:
-        ValueError: no samples, fewer than two samples per sensor without ``rate_hz``, a
+        ValueError: no samples, fewer than two samples per sensor without ``sampling_rate_hz``, a
             non-positive rate, or a timestamp gap that would blow up the grid (naming it).
     """
     from ..._trial import Trial
@@ -108,29 +108,31 @@ def align_batch(
     # drop the float noise of 1/period (99.99999999999991 Hz) beyond 12 significant digits
     estimate = float(f"{1.0 / np.median(periods):.12g}") if periods else None
     warnings: list[str] = []
-    if rate_hz is None:
+    if sampling_rate_hz is None:
         if estimate is None:
             raise ValueError(
-                "cannot estimate the sampling rate: need two samples of one sensor; pass rate_hz"
+                "cannot estimate the sampling rate: need two samples of one sensor; "
+                "pass sampling_rate_hz"
             )
-        rate_hz = estimate
-    rate_hz = float(rate_hz)
-    if not rate_hz > 0:
-        raise ValueError(f"rate_hz must be positive, got {rate_hz}")
-    span_periods = float(t.max() - t.min()) * rate_hz
-    drift = abs(rate_hz / estimate - 1.0) * span_periods if estimate is not None else 0.0
+        sampling_rate_hz = estimate
+    sampling_rate_hz = float(sampling_rate_hz)
+    if not sampling_rate_hz > 0:
+        raise ValueError(f"sampling_rate_hz must be positive, got {sampling_rate_hz}")
+    span_periods = float(t.max() - t.min()) * sampling_rate_hz
+    drift = abs(sampling_rate_hz / estimate - 1.0) * span_periods if estimate is not None else 0.0
     # drift is 0 without an estimate, so the check below only narrows the type
     if estimate is not None and drift > 0.5:  # grid and device clock part by > half a slot
         warnings.append(
-            f"rate_hz={rate_hz:g} but the device timestamps say {estimate:.6g} Hz "
-            f"({100 * (rate_hz / estimate - 1):+.3f} %, {drift:.1f} periods over the "
+            f"sampling_rate_hz={sampling_rate_hz:g} but the device timestamps say "
+            f"{estimate:.6g} Hz "
+            f"({100 * (sampling_rate_hz / estimate - 1):+.3f} %, {drift:.1f} periods over the "
             "recording): samples drift across the grid, leaving phantom gaps or collisions; "
-            "record without rate_hz to use the device's rate"
+            "record without sampling_rate_hz to use the device's rate"
         )
     t0 = float(t.min())
     slots, phases = {}, {}
     for s, i in per.items():
-        x = (t[i] - t0) * rate_hz
+        x = (t[i] - t0) * sampling_rate_hz
         frac = x - np.floor(x)
         phi = float(np.angle(np.mean(np.exp(2j * np.pi * frac))) / (2 * np.pi))
         if phi >= 0.5:
@@ -148,7 +150,7 @@ def align_batch(
             f"{jumps[j]:.3f} s after its sample {j} (t={t[per[s_bad]][j]:.6f} s); a grid of "
             f"{n_slots} slots for {len(batch)} samples is refused (corrupt timestamp?)"
         )
-    time_s = t0 + np.arange(n_slots) / rate_hz
+    time_s = t0 + np.arange(n_slots) / sampling_rate_hz
     out_sensors, masks = {}, {}
     missing, collisions, offsets, mag_held = {}, {}, {}, {}
     for s, i in per.items():
@@ -180,7 +182,7 @@ def align_batch(
         out_sensors[name] = fields
         masks[name] = valid
         missing[name] = int(n_slots - valid.sum())
-        offsets[name] = phases[s] / rate_hz
+        offsets[name] = phases[s] / sampling_rate_hz
     n_coll = sum(collisions.values())
     if n_coll:
         warnings.append(
@@ -199,5 +201,5 @@ def align_batch(
         warnings=list(serial.get("warnings", [])) + warnings,
     )
     md["serial"] = serial
-    md["sampling_rate_hz"] = rate_hz
+    md["sampling_rate_hz"] = sampling_rate_hz
     return Trial.from_arrays(time_s, out_sensors, mask=masks, meta=md)

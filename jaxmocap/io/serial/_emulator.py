@@ -1,6 +1,7 @@
 """A device emulator: plays a trial (or a synthetic signal) out as a serial IMU unit on a pty.
 
-For demos and tests without hardware. Every tick (``1 / rate_hz``) each sensor emits one frame
+For demos and tests without hardware. Every tick (``1 / sampling_rate_hz``) each sensor emits one
+frame
 (binary) or line (CSV); sensor ``i``'s timestamp is offset by ``stagger * i / n_sensors`` of a
 period (a multiplexed unit samples its sensors one after another). Samples masked invalid in
 the source trial are not sent (their sequence numbers are skipped: the recorder sees drops).
@@ -64,7 +65,7 @@ class EmulatorSource:
 
 
 def synthetic_source(
-    rate_hz: float, duration_s: float = 10.0, n_sensors: int = 7
+    sampling_rate_hz: float, duration_s: float = 10.0, n_sensors: int = 7
 ) -> EmulatorSource:
     """Still for 2 s, then turning about the vertical at ±90 °/s (sign flips every 4 s).
 
@@ -72,8 +73,8 @@ def synthetic_source(
     mag the field ``(0, 20, -45)`` µT (ENU) rotated into the turning sensor frame. Sensor ``i``
     turns at ``(1 + 0.1 i)`` times the base rate, so the units are distinguishable.
     """
-    n = max(int(round(duration_s * rate_hz)), 1)
-    t = np.arange(n) / rate_hz
+    n = max(int(round(duration_s * sampling_rate_hz)), 1)
+    t = np.arange(n) / sampling_rate_hz
     base = np.where(t < 2.0, 0.0, np.where(((t - 2.0) // 4.0) % 2 == 0, 1.0, -1.0))
     base = base * np.deg2rad(90.0)
     acc = np.zeros((n_sensors, n, 3))
@@ -83,7 +84,7 @@ def synthetic_source(
     for i in range(n_sensors):
         w = base * (1.0 + 0.1 * i)
         gyr[i, :, 2] = w
-        yaw = np.concatenate([[0.0], np.cumsum(w[:-1]) / rate_hz])
+        yaw = np.concatenate([[0.0], np.cumsum(w[:-1]) / sampling_rate_hz])
         c, s = np.cos(yaw), np.sin(yaw)
         # sensor-frame field = R_z(yaw)^T b_world
         mag[i, :, 0] = c * _FIELD_ENU_UT[0] + s * _FIELD_ENU_UT[1]
@@ -120,7 +121,7 @@ class Emulator:
 
     Args:
         source: what to play.
-        rate_hz: samples per second per sensor.
+        sampling_rate_hz: samples per second per sensor.
         mode: ``"binary"`` or ``"csv"``.
         ranges: full-scale ranges used to convert SI to raw counts (binary mode; values beyond
             the range are clipped to int16 and counted in ``clipped``).
@@ -134,7 +135,7 @@ class Emulator:
     def __init__(
         self,
         source: EmulatorSource,
-        rate_hz: float,
+        sampling_rate_hz: float,
         *,
         mode: str = "binary",
         ranges: Ranges | None = None,
@@ -147,12 +148,12 @@ class Emulator:
     ):
         if mode not in ("binary", "csv"):
             raise ValueError(f"mode must be 'binary' or 'csv', got {mode!r}")
-        if not rate_hz > 0:
-            raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+        if not sampling_rate_hz > 0:
+            raise ValueError(f"sampling_rate_hz must be positive, got {sampling_rate_hz}")
         if not 0.0 <= corrupt_prob <= 1.0:
             raise ValueError(f"corrupt_prob must be in [0, 1], got {corrupt_prob}")
         self.source = source
-        self.rate_hz = float(rate_hz)
+        self.sampling_rate_hz = float(sampling_rate_hz)
         self.mode = mode
         self.ranges = ranges or Ranges()
         self.loop = loop
@@ -186,7 +187,7 @@ class Emulator:
             k = k[: idx.size]
         if not idx.size:
             return b""
-        period_us = 1e6 / self.rate_hz
+        period_us = 1e6 / self.sampling_rate_hz
         sid = np.tile(np.asarray(s.sensor_ids), idx.size)
         kk = np.repeat(k, S)
         ii = np.repeat(idx, S)
@@ -245,10 +246,10 @@ class Emulator:
         them as dropped. Without ``realtime`` every tick is written as fast as possible.
         """
         T = self.source.n_samples
-        per_block = max(1, int(round(block_s * self.rate_hz)))
+        per_block = max(1, int(round(block_s * self.sampling_rate_hz)))
         total = None if self.loop else T
         if duration_s is not None:
-            lim = int(round(duration_s * self.rate_hz))
+            lim = int(round(duration_s * self.sampling_rate_hz))
             total = lim if total is None else min(total, lim)
         start = time.monotonic()
         k = 0
@@ -257,13 +258,13 @@ class Emulator:
                 break
             if realtime:
                 now = time.monotonic()
-                due = int((now - start) * self.rate_hz)
-                if due - k > max_lag_s * self.rate_hz:
+                due = int((now - start) * self.sampling_rate_hz)
+                if due - k > max_lag_s * self.sampling_rate_hz:
                     due = due if total is None else min(due, total)
                     self.ticks_skipped += due - k
                     k = due
                     continue
-                delay = start + k / self.rate_hz - now
+                delay = start + k / self.sampling_rate_hz - now
                 if delay > 0:
                     time.sleep(delay)
             stop = k + per_block if total is None else min(k + per_block, total)

@@ -34,7 +34,7 @@ __all__ = ["live_samples"]
 def live_samples(
     frames: Iterable[Frame],
     *,
-    rate_hz: float | None = None,
+    sampling_rate_hz: float | None = None,
     placements: Sequence[str] = PLACEMENTS,
     dtype=np.float64,
 ) -> Iterator[tuple[str, object]]:
@@ -43,7 +43,8 @@ def live_samples(
     Args:
         frames: decoded frames, e.g. :func:`stream` (``time_s`` strictly increasing per
             sensor, as the decoders guarantee).
-        rate_hz: ``dt`` of each sensor's first sample is ``1 / rate_hz`` (``0`` when
+        sampling_rate_hz: ``dt`` of each sensor's first sample is ``1 / sampling_rate_hz``
+            (``0`` when
             ``None``); later ``dt`` is the device-time difference to the previous sample of
             that sensor (so a dropped sample gives a longer ``dt``, not a wrong one).
         placements: sensor id → placement name.
@@ -56,7 +57,7 @@ def live_samples(
     from ...orientation import ImuSample
 
     last: dict[int, float] = {}
-    dt0 = 0.0 if rate_hz is None else 1.0 / float(rate_hz)
+    dt0 = 0.0 if sampling_rate_hz is None else 1.0 / float(sampling_rate_hz)
     for f in frames:
         prev = last.get(f.sensor)
         dt = dt0 if prev is None else f.time_s - prev

@@ -105,7 +105,7 @@ def _recovered_path(out_path: Path) -> Path:
         n += 1
 
 
-def recover(journal_path: str | Path, *, rate_hz: float | None = None):
+def recover(journal_path: str | Path, *, sampling_rate_hz: float | None = None):
     """Rebuild the :class:`~jaxmocap.Trial` of a journal (complete, partial or orphaned).
 
     The journal's intact blocks are decoded again with the decoder configuration stored in its
@@ -114,7 +114,7 @@ def recover(journal_path: str | Path, *, rate_hz: float | None = None):
 
     Args:
         journal_path: the ``.journal`` file.
-        rate_hz: override the grid rate (default: the header's, else estimated).
+        sampling_rate_hz: override the grid rate (default: the header's, else estimated).
 
     Raises:
         ValueError: not a journal, a damaged header, or no samples in it.
@@ -127,7 +127,10 @@ def recover(journal_path: str | Path, *, rate_hz: float | None = None):
         cfg["placements"] = placements
     parser = make_parser(mode, **cfg)
     batch = parser.feed_batch(data)
-    rate = rate_hz if rate_hz is not None else header.get("rate_hz")
+    if sampling_rate_hz is not None:
+        rate = sampling_rate_hz
+    else:  # journals written before the rename carry the key "rate_hz"
+        rate = header.get("sampling_rate_hz", header.get("rate_hz"))
     meta = dict(header.get("meta") or {})
     meta["serial"] = {
         "mode": mode,
@@ -138,7 +141,7 @@ def recover(journal_path: str | Path, *, rate_hz: float | None = None):
         "jaxmocap_version": header.get("jaxmocap_version"),
     }
     try:
-        return align_batch(batch, placements=placements, rate_hz=rate, meta=meta)
+        return align_batch(batch, placements=placements, sampling_rate_hz=rate, meta=meta)
     except ValueError as err:
         raise ValueError(f"{journal_path}: {err}") from None
 
@@ -154,7 +157,7 @@ class Recorder:
         journal_path: where the journal goes (must not exist).
         parser: a :class:`FrameParser` or :class:`CsvLineParser` (fresh).
         placements: sensor id → placement name (stored in the journal).
-        rate_hz: nominal rate for the grid, or ``None`` to estimate.
+        sampling_rate_hz: nominal rate for the grid, or ``None`` to estimate.
         flush_every_frames, flush_interval_s: the flush policy (see the module docstring).
         meta: extra sidecar metadata for the trial.
         clock: monotonic clock (injectable for tests).
@@ -166,7 +169,7 @@ class Recorder:
         parser: FrameParser | CsvLineParser,
         *,
         placements: Sequence[str] = PLACEMENTS,
-        rate_hz: float | None = None,
+        sampling_rate_hz: float | None = None,
         flush_every_frames: int = 1000,
         flush_interval_s: float = 0.2,
         meta: Mapping[str, Any] | None = None,
@@ -180,7 +183,7 @@ class Recorder:
         self.journal_path = Path(journal_path)
         self.parser = parser
         self.placements = tuple(placements)
-        self.rate_hz = rate_hz
+        self.sampling_rate_hz = sampling_rate_hz
         self.flush_every_frames = int(flush_every_frames)
         self.flush_interval_s = float(flush_interval_s)
         self.meta = dict(meta or {})
@@ -202,7 +205,7 @@ class Recorder:
             {
                 "parser": self.parser.config(),
                 "placements": list(self.placements),
-                "rate_hz": self.rate_hz,
+                "sampling_rate_hz": self.sampling_rate_hz,
                 "out_path": self.out_path,
                 "meta": self.meta,
                 "started_unix_s": time.time(),
@@ -259,7 +262,7 @@ class Recorder:
         from .. import write_trial
 
         self.close()
-        trial = recover(self.journal_path, rate_hz=self.rate_hz)
+        trial = recover(self.journal_path, sampling_rate_hz=self.sampling_rate_hz)
         write_trial(trial, out_path)
         left_out = sum(trial.meta["serial"].get("collisions", {}).values())
         if not keep_journal and not left_out:
@@ -433,7 +436,7 @@ def record(
     *,
     mode: str = "binary",
     baud: int = 921600,
-    rate_hz: float | None = None,
+    sampling_rate_hz: float | None = None,
     ranges: Ranges | None = None,
     sensor_ranges: Mapping[int, Ranges] | None = None,
     units: CsvUnits | None = None,
@@ -462,7 +465,7 @@ def record(
         out_path: ``.parquet`` / ``.csv`` trial file to write (its journal is
             ``<out_path>.journal``).
         mode: ``"binary"`` (jaxmocap frames) or ``"csv"`` (text lines).
-        rate_hz: nominal per-sensor rate for the trial grid (estimated when ``None``).
+        sampling_rate_hz: nominal per-sensor rate for the trial grid (estimated when ``None``).
         ranges, sensor_ranges: binary-mode full-scale ranges (default and per sensor id).
         units: CSV-mode column units.
         placements: sensor id → placement name.
@@ -488,7 +491,7 @@ def record(
         journal,
         parser,
         placements=placements,
-        rate_hz=rate_hz,
+        sampling_rate_hz=sampling_rate_hz,
         flush_every_frames=flush_every_frames,
         flush_interval_s=flush_interval_s,
         meta=meta,

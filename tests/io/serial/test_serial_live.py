@@ -32,7 +32,7 @@ def test_live_stream_step_equals_offline_run():
     states, q_live = {}, {"pelvis": [], "thigh_l": []}
     frames = stream(port)
     n = 0
-    for name, sample in live_samples(frames, rate_hz=rate):
+    for name, sample in live_samples(frames, sampling_rate_hz=rate):
         if name not in states:
             states[name] = orientation.init(cfg, sample)
         states[name], out = step(cfg, states[name], sample)
@@ -41,7 +41,7 @@ def test_live_stream_step_equals_offline_run():
         if n == 2 * src.n_samples:
             break
     frames.close()
-    trial = align_batch(FrameParser().feed_batch(data), rate_hz=rate)
+    trial = align_batch(FrameParser().feed_batch(data), sampling_rate_hz=rate)
     for name in q_live:
         s = trial.sensors[name]
         q_off = orientation.run(cfg, s.acc, s.gyr, s.mag, dt=1.0 / rate)
@@ -56,6 +56,6 @@ def test_live_samples_dt_from_device_time_across_a_drop():
     data = b"".join(
         encode_frame(0, i, i * 10_000, [0, 0, 2048], [0, 0, 0]) for i in range(5) if i != 2
     )
-    out = list(live_samples(FrameParser().feed(data), rate_hz=100.0))
+    out = list(live_samples(FrameParser().feed(data), sampling_rate_hz=100.0))
     np.testing.assert_allclose([float(s.dt) for _, s in out], [0.01, 0.01, 0.02, 0.01])
     assert all(name == "pelvis" and s.mag is None for name, s in out)

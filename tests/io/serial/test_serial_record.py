@@ -80,7 +80,7 @@ _RECORDER = (
     "signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT}); "
     "from jaxmocap.io.serial import record; "
     "show = (lambda line: print(line, file=sys.stderr, flush=True)) if sys.argv[3:] else None; "
-    "r = record(sys.argv[1], sys.argv[2], rate_hz=100.0, flush_every_frames=10, "
+    "r = record(sys.argv[1], sys.argv[2], sampling_rate_hz=100.0, flush_every_frames=10, "
     "flush_interval_s=1000.0, status=show, status_interval_s=0.0); "
     "print(r.reason, r.stats.frames)"
 )
@@ -231,7 +231,7 @@ def test_align_collisions_mag_held_and_bad_time():
         t = 56_000 if i == 5 else i * 10_000  # sample 5 is 6 ms late: jitter > half a period
         mag = [1, 1, -4096] if i == 2 else [10, 20, 30]  # HMC5883L overflow at sample 2
         data += encode_frame(0, i, t, [i, 0, 0], [0] * 3, mag)
-    trial = align_batch(p.feed_batch(data), rate_hz=100.0)
+    trial = align_batch(p.feed_batch(data), sampling_rate_hz=100.0)
     # sample 5 lands in slot 6, before sample 6: the first is kept, the second counted
     assert trial.meta["serial"]["collisions"] == {"pelvis": 1}
     assert trial.meta["serial"]["missing"] == {"pelvis": 1}
@@ -243,7 +243,7 @@ def test_align_collisions_mag_held_and_bad_time():
     p = FrameParser()
     bad = _frame(0) + _frame(1) + encode_frame(0, 2, 10**9, [0] * 3, [0] * 3)
     with pytest.raises(ValueError, match="jumps by"):
-        align_batch(p.feed_batch(bad), rate_hz=100.0)
+        align_batch(p.feed_batch(bad), sampling_rate_hz=100.0)
     with pytest.raises(ValueError, match="no samples"):
         align_batch(FrameParser().feed_batch(b""))
 
@@ -270,7 +270,9 @@ def test_every_kind_of_trouble_survivors_in_written_trial(tmp_path):
         + f[11]
     )
     out = tmp_path / "t.parquet"
-    rec = Recorder(journal_path_for(out), FrameParser(), rate_hz=100.0, flush_every_frames=3)
+    rec = Recorder(
+        journal_path_for(out), FrameParser(), sampling_rate_hz=100.0, flush_every_frames=3
+    )
     rec.open()
     for k in range(0, len(stream_bytes), 23):
         rec.ingest(stream_bytes[k : k + 23])
@@ -307,7 +309,7 @@ def test_unplug_mid_stream_keeps_everything_read(tmp_path):
         th, box = _record_in_thread(
             pty.name,
             out,
-            rate_hz=100.0,
+            sampling_rate_hz=100.0,
             flush_interval_s=10.0,
             status=lines.append,
             status_interval_s=0.0,
@@ -391,7 +393,7 @@ def test_ctrl_c_flushes_and_converts(procs):
 def test_cli_emulate_synthetic_then_record(tmp_path, capsys):
     """``jaxmocap emulate --synthetic`` (in a thread) → ``jaxmocap record`` from its pty."""
     out, port_file = tmp_path / "e.parquet", tmp_path / "port.txt"
-    emu_argv = ["emulate", "--synthetic", "--sensors", "3", "--rate-hz", "50"]
+    emu_argv = ["emulate", "--synthetic", "--sensors", "3", "--sampling-rate-hz", "50"]
     emu_argv += ["--duration-s", "1", "--stagger", "0.3", "--wait-s", "0.5"]
     emu_argv += ["--port-file", str(port_file), "--max-lag-s", "60"]  # never skip, loaded CI
     box = {}
@@ -400,7 +402,16 @@ def test_cli_emulate_synthetic_then_record(tmp_path, capsys):
     _wait(port_file.exists, what="emulator port")
     port = port_file.read_text().strip()
     assert port.startswith("/dev/")
-    argv = ["record", "--port", port, "--out", str(out), "--rate-hz", "50", "--keep-journal"]
+    argv = [
+        "record",
+        "--port",
+        port,
+        "--out",
+        str(out),
+        "--sampling-rate-hz",
+        "50",
+        "--keep-journal",
+    ]
     rc = cli.main(argv)  # ends when the emulator is done and closes its pty (an unplug)
     th.join(30)
     assert rc == 0 and box["rc"] == 0
@@ -454,7 +465,7 @@ def test_record_over_loop_max_frames_and_refuses_existing_out(tmp_path):
     port = serial.serial_for_url("loop://", timeout=0.05)
     port.write(b"".join(_frame(i) for i in range(40)))
     out = tmp_path / "l.csv"
-    res = record(port, out, max_frames=40, rate_hz=100.0)
+    res = record(port, out, max_frames=40, sampling_rate_hz=100.0)
     assert res.reason == "max_frames" and res.trial.n_samples == 40
     assert read_trial(out).n_samples == 40
     with pytest.raises(ValueError, match="exists"):
@@ -492,7 +503,12 @@ def test_csv_mode_through_pty_with_emulator_and_wrap(tmp_path):
     with PtyPort() as pty:
         lines = []
         th, box = _record_in_thread(
-            pty.name, out, mode="csv", rate_hz=100.0, status=lines.append, status_interval_s=0.0
+            pty.name,
+            out,
+            mode="csv",
+            sampling_rate_hz=100.0,
+            status=lines.append,
+            status_interval_s=0.0,
         )
         _wait(journal_path_for(out).exists, what="recorder start")
         emu.run(pty.write, realtime=False)
@@ -563,7 +579,7 @@ def test_trial_source_roundtrip_mixed_sensors_and_mask():
     mask = {"foot_r": np.arange(n) != 7}
     trial = Trial.from_arrays(np.arange(n) / 100.0, sensors, mask=mask)
     emu = Emulator(trial_source(trial), 100.0)
-    back = align_batch(FrameParser().feed_batch(emu.ticks(0, n)), rate_hz=100.0)
+    back = align_batch(FrameParser().feed_batch(emu.ticks(0, n)), sampling_rate_hz=100.0)
     r = Ranges()
     assert back.sensors["foot_r"].mag is None
     assert np.asarray(back.mask["foot_r"]).tolist() == mask["foot_r"].tolist()
@@ -607,7 +623,9 @@ def test_unreadable_orphan_is_set_aside_not_deleted(tmp_path):
 
 def test_rate_mismatch_warns_and_device_rate_is_used_by_default():
     data = b"".join(encode_frame(0, i, i * 9950, [i, 0, 0], [0] * 3) for i in range(400))
-    forced = align_batch(FrameParser().feed_batch(data), rate_hz=100.0)  # device runs 0.5 % fast
+    forced = align_batch(
+        FrameParser().feed_batch(data), sampling_rate_hz=100.0
+    )  # device runs 0.5 % fast
     meta = forced.meta["serial"]
     assert meta["collisions"]["pelvis"] == 2 and len(meta["warnings"]) == 2
     assert "device timestamps say 100.503 Hz" in meta["warnings"][0]
@@ -620,7 +638,7 @@ def test_rate_mismatch_warns_and_device_rate_is_used_by_default():
 
 def test_journal_kept_when_trial_leaves_samples_out(tmp_path):
     out = tmp_path / "j.parquet"
-    rec = Recorder(journal_path_for(out), FrameParser(), rate_hz=100.0).open()
+    rec = Recorder(journal_path_for(out), FrameParser(), sampling_rate_hz=100.0).open()
     rec.ingest(b"".join(encode_frame(0, i, i * 9950, [i, 0, 0], [0] * 3) for i in range(400)))
     trial = rec.finish(out)
     assert trial.meta["serial"]["collisions"]["pelvis"] == 2
@@ -673,6 +691,27 @@ def test_rate_estimate_follows_a_fractional_microsecond_period_without_drift():
     assert trial.meta["sampling_rate_hz"] == pytest.approx(1e6 / 1000.4, rel=1e-6)
     assert trial.meta["serial"]["collisions"] == {"pelvis": 0}
     assert np.asarray(trial.mask["pelvis"]).tolist() == keep.tolist()
-    median_grid = align_batch(FrameParser().feed_batch(data), rate_hz=1000.0)
+    median_grid = align_batch(FrameParser().feed_batch(data), sampling_rate_hz=1000.0)
     assert median_grid.meta["serial"]["missing"]["pelvis"] == 4 + 8
     assert "8.0 periods over the recording" in median_grid.meta["serial"]["warnings"][0]
+
+
+@pytest.mark.parametrize("key", ["sampling_rate_hz", "rate_hz"])
+def test_recover_reads_the_header_rate_under_its_name_and_the_pre_rename_key(tmp_path, key):
+    """Journals written before the rename to ``sampling_rate_hz`` keep their grid rate."""
+    data = b"".join(encode_frame(0, i, i * 9950, [i, 0, 0], [0] * 3) for i in range(50))
+    j = Journal.create(tmp_path / "old.journal", {"parser": FrameParser().config(), key: 100.0})
+    j.append(data)
+    j.close()
+    trial = recover(tmp_path / "old.journal")
+    assert trial.meta["sampling_rate_hz"] == 100.0  # the header's, not the device's 100.5 Hz
+    assert recover(tmp_path / "old.journal").n_samples == trial.n_samples
+
+
+def test_cli_rate_option_keeps_its_old_spelling():
+    """``--rate-hz`` (before the rename) parses to the same option as ``--sampling-rate-hz``."""
+    parser = cli.build_parser()
+    for cmd in (["simulate"], ["emulate", "--synthetic"], ["demo"]):
+        new = parser.parse_args([*cmd, "--sampling-rate-hz", "40"])
+        old = parser.parse_args([*cmd, "--rate-hz", "40"])
+        assert new.sampling_rate_hz == old.sampling_rate_hz == 40.0
