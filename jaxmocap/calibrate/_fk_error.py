@@ -54,6 +54,7 @@ import numpy as np
 import optimistix as optx
 
 from .._custom_types import Array, ArrayLike, Float
+from ._toml import read_toml, write_toml
 
 __all__ = [
     "FK_ERROR_FORMAT",
@@ -184,7 +185,6 @@ def fit_fk_error_model(
 def write_fk_error_model(path, model: FkErrorModel) -> Path:
     """Write ``model`` as TOML (``jaxmocap-fk-distance-error/1``); read back before it
     replaces ``path``."""
-    import tomli_w
 
     path = Path(path)
     d: dict[str, Any] = {
@@ -197,13 +197,8 @@ def write_fk_error_model(path, model: FkErrorModel) -> Path:
     }
     if model.df is not None:
         d["df"] = model.df
-    _parse(d, path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("wb") as f:
-        tomli_w.dump(d, f)
-    tmp.replace(path)
-    return path
+    _parse(d, path)  # never write what could not be read back
+    return write_toml(path, d)
 
 
 def _parse(d: Mapping[str, Any], path) -> FkErrorModel:
@@ -232,12 +227,4 @@ def _parse(d: Mapping[str, Any], path) -> FkErrorModel:
 
 def read_fk_error_model(path) -> FkErrorModel:
     """Read and validate an fk error model; errors name the file and the key."""
-    import tomllib
-
-    path = Path(path)
-    with path.open("rb") as f:
-        try:
-            d = tomllib.load(f)
-        except tomllib.TOMLDecodeError as err:
-            raise ValueError(f"{path}: not valid TOML ({err})") from err
-    return _parse(d, path)
+    return _parse(read_toml(path), Path(path))

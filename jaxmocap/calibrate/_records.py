@@ -21,7 +21,6 @@ import dataclasses
 import datetime as _dt
 import json
 import math
-import tomllib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -29,7 +28,6 @@ from typing import Any
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
-import tomli_w
 
 from ._models import (
     AccCalibration,
@@ -39,6 +37,7 @@ from ._models import (
     apply_gyr,
     apply_mag,
 )
+from ._toml import read_toml, write_toml
 
 __all__ = [
     "RECORD_FORMAT",
@@ -296,12 +295,7 @@ def read_record(path: str | Path) -> SensorRecord:
             message names the file and the key (``acc.matrix``, ``mag.soft_iron``, ...).
     """
     path = Path(path)
-    try:
-        with path.open("rb") as f:
-            d = tomllib.load(f)
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{path}: not valid TOML: {e}") from None
-    return _parse(d, path)
+    return _parse(read_toml(path), path)
 
 
 def read_records(folder: str | Path) -> dict[str, SensorRecord]:
@@ -367,10 +361,7 @@ def write_record(path: str | Path, record: SensorRecord) -> Path:
     path = Path(path)
     d = _to_toml_dict(record)
     _parse(d, path)  # never write a file we could not read back
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("wb") as f:
-        tomli_w.dump(d, f)
-    return path
+    return write_toml(path, d)
 
 
 def apply_record(record: SensorRecord, sensor):

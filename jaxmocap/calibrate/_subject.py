@@ -51,6 +51,7 @@ from .._trial_record import trial_record
 from ..displacement import FusedConfig, chain_support, fk_displacement, fused_displacement
 from ..gait import AdaptiveStanceConfig, ShoeConfig, shoe_statistic, stance_probability
 from ..gait._adaptive import _prepare, _run_min
+from ._toml import read_toml, write_toml
 
 __all__ = [
     "PARAMETER_NAMES",
@@ -1062,31 +1063,17 @@ def write_subject_record(path, record: SubjectRecord) -> Any:
     """Write ``record`` as TOML (floats in full precision); validated before writing."""
     from pathlib import Path
 
-    import tomli_w
-
     path = Path(path)
     d = _record_to_toml(record)
     _parse_record(d, path)  # never write what could not be read back
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with tmp.open("wb") as f:
-        tomli_w.dump(d, f)
-    tmp.replace(path)
-    return path
+    return write_toml(path, d)
 
 
 def read_subject_record(path) -> SubjectRecord:
     """Read and validate a subject record; errors name the file and the key."""
-    import tomllib
     from pathlib import Path
 
-    path = Path(path)
-    with path.open("rb") as f:
-        try:
-            d = tomllib.load(f)
-        except tomllib.TOMLDecodeError as err:
-            raise ValueError(f"{path}: not valid TOML ({err})") from err
-    return _parse_record(d, path)
+    return _parse_record(read_toml(path), Path(path))
 
 
 def apply_subject(trial, config, record: SubjectRecord):
