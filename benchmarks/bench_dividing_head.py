@@ -41,7 +41,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxmocap.calibrate as calib  # noqa: E402
-from jaxmocap import default_skeleton, joint_angles_paper  # noqa: E402
+from jaxmocap import default_skeleton, joint_angles  # noqa: E402
 from jaxmocap._conventions import PLACEMENTS  # noqa: E402
 from jaxmocap.orientation import MadgwickConfig, VqfConfig, run  # noqa: E402
 from jaxmocap.rotations import quat_conj, quat_mul  # noqa: E402
@@ -56,7 +56,7 @@ from jaxmocap.sim._dividing_head import (  # noqa: E402
 REST_BIAS_S = 2.0  # gyro-bias window (s, from the start)
 REST_CAL = (2.0, 2.8)  # N-pose calibration window (s): after the filters settled, before motion
 UNITS = ("pelvis", "thigh_l", "shank_l")
-HIP, KNEE = 0, 1  # in joint_angles_paper order: hip_l, knee_l
+HIP, KNEE = 0, 1  # in joint_angles(..., convention="paper") order: hip_l, knee_l
 SEED = 0
 MOUNT_MISALIGNMENT_DEG = 1.0  # dividing_head_trials' default: a fixture, not a strap
 
@@ -209,8 +209,8 @@ def _rmse_table(trial, q_ws):
     for i, p in enumerate(UNITS):
         full[:, PLACEMENTS.index(p)] = q_seg[:, i]
         ref_full[:, PLACEMENTS.index(p)] = ref_seg[:, i]
-    est = np.rad2deg(np.asarray(joint_angles_paper(jnp.asarray(full))))
-    ref = np.rad2deg(np.asarray(joint_angles_paper(jnp.asarray(ref_full))))
+    est = np.asarray(joint_angles(jnp.asarray(full), convention="paper", degrees=True))
+    ref = np.asarray(joint_angles(jnp.asarray(ref_full), convention="paper", degrees=True))
     err = (est - ref + 180.0) % 360.0 - 180.0
     rmse = np.sqrt(np.mean(err**2, axis=0))  # (6 joints, 3)
     return [float(x) for x in np.concatenate([rmse[HIP], rmse[KNEE]])]

@@ -24,8 +24,6 @@ from ._kinematics import check_orientations as check_orientations
 from ._kinematics import forward_kinematics as forward_kinematics
 from ._kinematics import joint_angle_columns as joint_angle_columns
 from ._kinematics import joint_angles as joint_angles
-from ._kinematics import joint_angles_deg as joint_angles_deg
-from ._kinematics import joint_angles_paper as joint_angles_paper
 from ._kinematics import joint_rotation_matrices as joint_rotation_matrices
 from ._kinematics import joint_rotations as joint_rotations
 from ._kinematics import pelvis_from_anchor as pelvis_from_anchor
@@ -42,6 +40,9 @@ from ._skeleton import validate_skeleton as validate_skeleton
 from ._trial import SensorData as SensorData
 from ._trial import Trial as Trial
 from ._version import __version__ as __version__
+from .displacement import DisplacementConfig as DisplacementConfig
+from .gait import StanceConfig as StanceConfig
+from .orientation import AlignmentConfig as AlignmentConfig
 from .pipeline import ProcessConfig as ProcessConfig
 from .pipeline import Result as Result
 from .pipeline import process as process
@@ -51,6 +52,9 @@ __all__ = [name for name in dir() if not name.startswith("_")]
 # The rotation helpers were top-level names in 0.1.0; they live in jaxmocap.rotations now.
 # The old names still resolve, with a warning that says where they went.
 _MOVED_TO_ROTATIONS = frozenset(rotations.__all__)
+# joint_angles_deg and joint_angles_paper are joint_angles(q, degrees=True) and
+# joint_angles(q, convention="paper") now; the old names warn when called.
+_DEPRECATED = ("joint_angles_deg", "joint_angles_paper")
 
 
 def __getattr__(name: str):
@@ -63,4 +67,8 @@ def __getattr__(name: str):
             stacklevel=2,
         )
         return getattr(rotations, name)
+    if name in _DEPRECATED:
+        from . import _kinematics
+
+        return getattr(_kinematics, name)
     raise AttributeError(f"module 'jaxmocap' has no attribute {name!r}")

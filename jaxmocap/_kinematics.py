@@ -45,9 +45,7 @@ __all__ = [
     "check_orientations",
     "joint_rotations",
     "joint_rotation_matrices",
-    "joint_angles_paper",
     "joint_angles",
-    "joint_angles_deg",
     "joint_angle_columns",
     "cardan_yxz",
     "forward_kinematics",
@@ -298,24 +296,6 @@ def joint_rotation_matrices(q_world_segment: ArrayLike) -> Float[Array, "*batch 
     return jnp.swapaxes(Rp, -1, -2) @ Rc
 
 
-def joint_angles_paper(q_world_segment: ArrayLike) -> Float[Array, "*batch 6 3"]:
-    """The paper's three Euler angles per joint (Eq. 10, corrected), rad.
-
-    ``(roll φ, pitch θ, yaw ψ)`` of ``R_parent_child = Rz(ψ) Ry(θ) Rx(φ)`` by
-    :func:`jaxmocap.rotations.matrix_to_euler` (the paper's ``θ3, θ1, θ2`` for the hip, and so on).
-    Pitch is in ``[-π/2, π/2]``; at gimbal lock (pitch ±90°, e.g. a hip flexed 90° — the
-    segment ``y`` axis is the pitch axis) roll is set to 0, and values and gradients stay finite.
-
-    Returns:
-        ``(..., 6, 3)`` in ``JOINTS`` order.
-    """
-    q = _check_q(q_world_segment, "joint_angles_paper")
-    # R_parent_child from the relative quaternion: the same matrix as Eq. 8 (tested), without
-    # batched 3x3 products, which XLA runs slowly on CPU
-    rel = jax.lax.optimization_barrier(joint_rotations(q))
-    return matrix_to_euler(quat_to_matrix(rel))
-
-
 def cardan_yxz(R: ArrayLike) -> Float[Array, "*batch 3"]:
     """Angles ``(a, b, c)`` of ``R = Ry(a) Rx(b) Rz(c)`` (intrinsic y, then x', then z''), rad.
 
@@ -384,14 +364,21 @@ _SIGNS = np.array(
 )
 
 
-def joint_angles(q_world_segment: ArrayLike) -> Float[Array, "*batch 6 3"]:
-    """Clinical joint angles ``(flexion, adduction, internal rotation)`` per joint, rad.
+_CONVENTIONS = ("isb", "paper")
 
-    ISB-style joint coordinate system (Grood & Suntay 1983, doi:10.1115/1.3138397; Wu et al.
-    2002, doi:10.1016/S0021-9290(01)00222-6) as a Cardan ``y-x'-z''`` sequence of
-    ``R_parent_child`` (:func:`cardan_yxz`): first about the parent's medio-lateral ``y`` axis
-    (flexion), then about the floating (antero-posterior) axis (adduction), then about the
-    child's long ``z`` axis (rotation). Signs, on both sides (the left side is mirrored):
+
+def joint_angles(
+    q_world_segment: ArrayLike, *, convention: str = "isb", degrees: bool = False
+) -> Float[Array, "*batch 6 3"]:
+    """Three angles per joint of ``R_parent_child``, in one of two conventions.
+
+    ``convention="isb"`` (the default): clinical angles ``(flexion, adduction, internal
+    rotation)``, an ISB-style joint coordinate system (Grood & Suntay 1983,
+    doi:10.1115/1.3138397; Wu et al. 2002, doi:10.1016/S0021-9290(01)00222-6) as a Cardan
+    ``y-x'-z''`` sequence of ``R_parent_child`` (:func:`cardan_yxz`): first about the parent's
+    medio-lateral ``y`` axis (flexion), then about the floating (antero-posterior) axis
+    (adduction), then about the child's long ``z`` axis (rotation). Signs, on both sides (the
+    left side is mirrored):
 
     - flexion > 0: hip flexion (knee ahead of the hip), knee flexion, ankle dorsiflexion;
     - adduction > 0: the distal segment moves towards the midline (at the knee: varus; at the
@@ -402,14 +389,45 @@ def joint_angles(q_world_segment: ArrayLike) -> Float[Array, "*batch 6 3"]:
     Neutral standing (all segment frames aligned) gives zeros. Gimbal lock is at adduction
     ±90°, far outside human range.
 
+    ``convention="paper"``: the method paper's three Euler angles (Eq. 10, corrected)
+    ``(roll φ, pitch θ, yaw ψ)`` of ``R_parent_child = Rz(ψ) Ry(θ) Rx(φ)`` by
+    :func:`jaxmocap.rotations.matrix_to_euler` (the paper's ``θ3, θ1, θ2`` for the hip, and so
+    on), the same signs on both sides. Pitch is in ``[-π/2, π/2]``; at gimbal lock (pitch ±90°,
+    e.g. a hip flexed 90°: the segment ``y`` axis is the pitch axis) roll is set to 0, and
+    values and gradients stay finite.
+
+    ``convention`` and ``degrees`` are Python values that choose the computation: under
+    ``jax.jit`` bind them first (``jax.jit(functools.partial(joint_angles, degrees=True))``) or
+    name them in ``static_argnames``.
+
     Args:
-        q_world_segment: ``(..., 7, 4)``.
+        q_world_segment: ``(..., 7, 4)`` unit quaternions, segment → world.
+        convention: ``"isb"`` (clinical) or ``"paper"`` (ZYX Euler), see above.
+        degrees: return degrees instead of radians.
 
     Returns:
-        ``(..., 6, 3)`` in ``JOINTS`` × ``JOINT_ANGLE_NAMES`` order; see
-        :func:`joint_angle_columns` for the flat column names.
+        ``(..., 6, 3)`` in ``JOINTS`` order; for ``"isb"`` in ``JOINT_ANGLE_NAMES`` order (see
+        :func:`joint_angle_columns` for the flat column names).
     """
+    if convention not in _CONVENTIONS:
+        raise ValueError(
+            f"joint_angles: convention must be one of {_CONVENTIONS}, got {convention!r}"
+        )
     q = _check_q(q_world_segment, "joint_angles")
+    ang = _isb_angles(q) if convention == "isb" else _paper_angles(q)
+    return jnp.rad2deg(ang) if degrees else ang
+
+
+def _paper_angles(q: Array) -> Array:
+    """``joint_angles(q, convention="paper")`` in rad, ``q`` checked."""
+    # R_parent_child from the relative quaternion: the same matrix as Eq. 8 (tested), without
+    # batched 3x3 products, which XLA runs slowly on CPU
+    rel = jax.lax.optimization_barrier(joint_rotations(q))
+    return matrix_to_euler(quat_to_matrix(rel))
+
+
+def _isb_angles(q: Array) -> Array:
+    """``joint_angles(q, convention="isb")`` in rad, ``q`` checked."""
     # the entries of R_parent_child straight from the relative quaternion (elementwise; the
     # same matrix as Eq. 8, tested), not through batched 3x3 products
     # (the barriers stop XLA from fusing everything into the output loop, which recomputed the
@@ -421,15 +439,32 @@ def joint_angles(q_world_segment: ArrayLike) -> Float[Array, "*batch 6 3"]:
     return abc * jnp.broadcast_to(jnp.asarray(_SIGNS, dtype=abc.dtype), abc.shape)
 
 
+def _deprecated(old: str, new: str) -> None:
+    import warnings
+
+    warnings.warn(
+        f"jaxmocap.{old}(q) is jaxmocap.{new} now; the old name will go",
+        FutureWarning,
+        stacklevel=3,
+    )
+
+
 def joint_angles_deg(q_world_segment: ArrayLike) -> Float[Array, "*batch 6 3"]:
-    """:func:`joint_angles` in degrees."""
-    return jnp.rad2deg(joint_angles(q_world_segment))
+    """Deprecated: ``joint_angles(q, degrees=True)``."""
+    _deprecated("joint_angles_deg", "joint_angles(q, degrees=True)")
+    return joint_angles(q_world_segment, degrees=True)
+
+
+def joint_angles_paper(q_world_segment: ArrayLike) -> Float[Array, "*batch 6 3"]:
+    """Deprecated: ``joint_angles(q, convention="paper")``."""
+    _deprecated("joint_angles_paper", 'joint_angles(q, convention="paper")')
+    return joint_angles(q_world_segment, convention="paper")
 
 
 def joint_angle_columns() -> tuple[str, ...]:
     """The 18 column names ``<joint>_<l|r>_<flexion|adduction|rotation>_deg``.
 
-    In the order of ``joint_angles_deg(q).reshape(..., 18)`` (joint-major), e.g.
+    In the order of ``joint_angles(q, degrees=True).reshape(..., 18)`` (joint-major), e.g.
     ``hip_l_flexion_deg, hip_l_adduction_deg, hip_l_rotation_deg, knee_l_flexion_deg, ...``.
     """
     return tuple(f"{j}_{a}_deg" for j in JOINTS for a in JOINT_ANGLE_NAMES)

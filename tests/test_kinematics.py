@@ -19,6 +19,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+import jaxmocap as jm
 from jaxmocap import (
     ANCHOR_POINTS,
     JointCentres,
@@ -27,8 +28,6 @@ from jaxmocap import (
     forward_kinematics,
     joint_angle_columns,
     joint_angles,
-    joint_angles_deg,
-    joint_angles_paper,
     joint_rotation_matrices,
     joint_rotations,
     pelvis_from_anchor,
@@ -208,7 +207,7 @@ def test_joint_rotations_match_scipy_and_matrices():
 def test_joint_angles_paper_match_scipy_zyx():
     rng = np.random.default_rng(2)
     q = random_q(rng, (50,))
-    e = np.asarray(jax.jit(joint_angles_paper)(q))
+    e = np.asarray(jax.jit(functools.partial(joint_angles, convention="paper"))(q))
     R = np.asarray(joint_rotation_matrices(q))
     ref = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_euler("ZYX").reshape(50, 6, 3)
     # SciPy intrinsic ZYX = (yaw, pitch, roll) of R = Rz Ry Rx
@@ -288,7 +287,7 @@ _CASES = [
 @pytest.mark.parametrize(("segs", "joint", "k", "expected"), _CASES)
 def test_clinical_angle_signs_analytic(segs, joint, k, expected):
     q = pose(**segs)
-    deg = np.asarray(joint_angles_deg(q))
+    deg = np.asarray(joint_angles(q, degrees=True))
     j = JOINTS.index(joint)
     assert deg[j, k] == pytest.approx(expected, abs=1e-9)
     # a rotation about one principal axis shows up in one angle only
@@ -303,7 +302,7 @@ def test_clinical_flexion_agrees_with_fk_geometry():
         q = pose(thigh_l=(Y, -angle * DEG), thigh_r=(Y, -angle * DEG))
         fk = forward_kinematics(sk, q, np.zeros(3))
         ahead = np.asarray(fk.knee[:, 0] - fk.hip[:, 0])
-        deg = np.asarray(joint_angles_deg(q))
+        deg = np.asarray(joint_angles(q, degrees=True))
         assert np.all(np.sign(ahead) == np.sign(angle))
         np.testing.assert_allclose(deg[[0, 3], 0], angle, atol=1e-9)
 
@@ -314,8 +313,41 @@ def test_joint_angle_columns():
     assert cols[:3] == ("hip_l_flexion_deg", "hip_l_adduction_deg", "hip_l_rotation_deg")
     assert cols[-1] == "ankle_r_rotation_deg"
     q = pose(shank_r=(Y, 40 * DEG))
-    flat = np.asarray(joint_angles_deg(q)).reshape(18)
+    flat = np.asarray(joint_angles(q, degrees=True)).reshape(18)
     assert flat[cols.index("knee_r_flexion_deg")] == pytest.approx(40.0)
+
+
+def test_joint_angles_degrees_and_conventions_under_jit_and_vmap():
+    rng = np.random.default_rng(14)
+    q = random_q(rng, (4, 5))
+    for convention in ("isb", "paper"):
+        rad = np.asarray(joint_angles(q, convention=convention))
+        f = functools.partial(joint_angles, convention=convention, degrees=True)
+        np.testing.assert_allclose(np.asarray(f(q)), np.rad2deg(rad), atol=1e-12)
+        np.testing.assert_allclose(np.asarray(jax.jit(f)(q)), np.rad2deg(rad), atol=1e-12)
+        np.testing.assert_allclose(
+            np.asarray(jax.vmap(jax.vmap(f))(q)), np.rad2deg(rad), atol=1e-12
+        )
+        s = jax.jit(joint_angles, static_argnames=("convention", "degrees"))
+        np.testing.assert_allclose(np.asarray(s(q, convention=convention)), rad, atol=1e-13)
+    # the two conventions are different decompositions of the same rotation
+    assert not np.allclose(joint_angles(q), joint_angles(q, convention="paper"))
+    with pytest.raises(ValueError, match=r"convention must be one of \('isb', 'paper'\).*'jcs'"):
+        joint_angles(q, convention="jcs")
+
+
+def test_deprecated_joint_angle_names_warn_and_equal_the_new_call():
+    rng = np.random.default_rng(15)
+    q = random_q(rng, (6,))
+    cases = {
+        "joint_angles_deg": (r"joint_angles\(q, degrees=True\)", {"degrees": True}),
+        "joint_angles_paper": (r"joint_angles\(q, convention=\"paper\"\)", {"convention": "paper"}),
+    }
+    for old, (where, kwargs) in cases.items():
+        assert old not in jm.__all__
+        with pytest.warns(FutureWarning, match=rf"jaxmocap\.{old}\(q\) is jaxmocap\.{where}"):
+            got = getattr(jm, old)(q)
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(joint_angles(q, **kwargs)))
 
 
 # --------------------------------------------------------------------------------------------
@@ -436,8 +468,9 @@ def test_stack_unstack_round_trip_and_errors():
 _ALL = [
     ("joint_rotations", lambda q: joint_rotations(q)),
     ("joint_rotation_matrices", lambda q: joint_rotation_matrices(q)),
-    ("joint_angles_paper", lambda q: joint_angles_paper(q)),
+    ("joint_angles", lambda q: joint_angles(q, convention="paper")),
     ("joint_angles", lambda q: joint_angles(q)),
+    ("joint_angles", lambda q: joint_angles(q, degrees=True)),
     ("forward_kinematics", lambda q: forward_kinematics(default_skeleton(1.7), q, np.zeros(3))),
     ("vector_plane_angles", lambda q: vector_plane_angles(default_skeleton(1.7), q)),
     (
@@ -504,7 +537,7 @@ def _all_outputs(sk, q, p):
     fk = forward_kinematics(sk, q, p)
     return (
         joint_rotations(q),
-        joint_angles_paper(q),
+        joint_angles(q, convention="paper"),
         joint_angles(q),
         vector_plane_angles(sk, q),
         vector_plane_angles_signed(sk, q, 0.3),
@@ -591,7 +624,7 @@ def _fd_jac(f, x, h=1e-6, wrap=False, batched=False):
 
 _FUNCS = {
     "joint_angles": (lambda sk, q: joint_angles(q), True),
-    "joint_angles_paper": (lambda sk, q: joint_angles_paper(q), True),
+    "joint_angles[paper]": (lambda sk, q: joint_angles(q, convention="paper"), True),
     "joint_rotations": (lambda sk, q: joint_rotations(q), False),
     "fk": (lambda sk, q: jnp.stack(forward_kinematics(sk, q, jnp.zeros(3))), False),
     "vpa": (lambda sk, q: vector_plane_angles(sk, q), True),
@@ -632,7 +665,7 @@ def test_grad_wrt_orientations_finite_and_matches_fd(fname):
         jf, jr = jac_fwd(q, eps0), jac_rev(q, eps0)
         assert np.isfinite(jf).all() and np.isfinite(jr).all(), pname
         np.testing.assert_allclose(jf, jr, atol=1e-10, err_msg=pname)
-        singular = (pname == "gimbal" and fname == "joint_angles_paper") or (
+        singular = (pname == "gimbal" and fname == "joint_angles[paper]") or (
             pname == "pi" and fname == "vpa"
         )
         if singular:

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._conventions import PLACEMENTS
-from .._kinematics import joint_angle_columns, joint_angles_deg
+from .._kinematics import joint_angle_columns, joint_angles
 from .._trial import Trial
 from ._model import (
     DEFAULT_MAGNETIC_FIELD_UT,
@@ -155,7 +155,7 @@ def _assemble(
     if contact is not None:
         ref["contact_l"] = contact[:, 0]
         ref["contact_r"] = contact[:, 1]
-    ang = np.asarray(joint_angles_deg(jnp.asarray(q_world_segment))).reshape(-1, 18)
+    ang = np.asarray(joint_angles(jnp.asarray(q_world_segment), degrees=True)).reshape(-1, 18)
     for j, name in enumerate(joint_angle_columns()):
         ref[name] = ang[:, j]
     sim = dict(meta.pop("simulator"))
