@@ -57,7 +57,7 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 
 from jaxmocap import orientation as ori  # noqa: E402
 from jaxmocap import sim  # noqa: E402
-from jaxmocap._conventions import PLACEMENTS  # noqa: E402
+from jaxmocap.conventions import PLACEMENTS  # noqa: E402
 from jaxmocap.orientation import (  # noqa: E402
     align_segments,
     detect_still,

@@ -42,15 +42,18 @@ import numpy as np  # noqa: E402
 
 import jaxmocap.calibrate as calib  # noqa: E402
 from jaxmocap import default_skeleton, joint_angles  # noqa: E402
-from jaxmocap._conventions import PLACEMENTS  # noqa: E402
+from jaxmocap.conventions import PLACEMENTS  # noqa: E402
 from jaxmocap.orientation import MadgwickConfig, VqfConfig, run  # noqa: E402
 from jaxmocap.rotations import quat_conj, quat_mul  # noqa: E402
-from jaxmocap.sim import ferraris_motion, sensor_model, simulate_motion, tumble_motion  # noqa: E402
-from jaxmocap.sim._dividing_head import (  # noqa: E402
+from jaxmocap.sim import (  # noqa: E402
     DIVIDING_HEAD_MOUNT,
     PAPER_TABLE1,
     dividing_head_mounts,
     dividing_head_trials,
+    ferraris_motion,
+    sensor_model,
+    simulate_motion,
+    tumble_motion,
 )
 
 REST_BIAS_S = 2.0  # gyro-bias window (s, from the start)

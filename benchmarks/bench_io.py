@@ -32,7 +32,7 @@ import pyarrow.csv as pacsv  # noqa: E402
 import pyarrow.parquet as pq  # noqa: E402
 
 from jaxmocap import Trial  # noqa: E402
-from jaxmocap._conventions import PLACEMENTS  # noqa: E402
+from jaxmocap.conventions import PLACEMENTS  # noqa: E402
 from jaxmocap.io import read_trial, write_trial  # noqa: E402
 
 

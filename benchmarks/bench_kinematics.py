@@ -24,6 +24,7 @@ machine the same command uses the GPU; the peers always run on the CPU). Writes
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import time
 
@@ -37,9 +38,8 @@ import numpy as np  # noqa: E402
 import scipy  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
-from jaxmocap import forward_kinematics, joint_angles  # noqa: E402
-from jaxmocap._conventions import JOINT_CHILD, JOINT_PARENT, JOINTS, SEGMENTS  # noqa: E402
-from jaxmocap._skeleton import SKELETON_FIELDS, Skeleton, default_skeleton  # noqa: E402
+from jaxmocap import Skeleton, default_skeleton, forward_kinematics, joint_angles  # noqa: E402
+from jaxmocap.conventions import JOINT_CHILD, JOINT_PARENT, JOINTS, SEGMENTS  # noqa: E402
 
 POINTS = ("hip", "knee", "ankle", "toe", "heel")
 
@@ -61,7 +61,7 @@ def stacked_skeleton(heights, dtype) -> Skeleton:
 
 
 def skeleton_to_dict_m(sk: Skeleton) -> dict:
-    return {f: np.asarray(getattr(sk, f)).tolist() for f in SKELETON_FIELDS}
+    return {f.name: np.asarray(getattr(sk, f.name)).tolist() for f in dataclasses.fields(sk)}
 
 
 def _one_trial(sk, q, pelvis):

@@ -63,7 +63,7 @@ import numpy as np  # noqa: E402
 import jaxmocap as jm  # noqa: E402
 from jaxmocap.calibrate import _subject as subj  # noqa: E402
 from jaxmocap.calibrate import _subject_posterior as sp  # noqa: E402
-from jaxmocap.calibrate._fk_error import fit_fk_error_model, write_fk_error_model  # noqa: E402
+from jaxmocap.calibrate import fit_fk_error_model, write_fk_error_model  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, process  # noqa: E402
 
 OUT = Path(__file__).parent / "results"
@@ -90,7 +90,7 @@ def _walk(i: int, sk, h: float, tag: int = SEED, walk_seed: int | None = None):
     ws = 100 + i if walk_seed is None else walk_seed
     key = SIM_CACHE / f"s{tag}_{i:04d}_{ROUTE_M:g}m_{RATE:g}hz_{SENSORS}_w{ws}.pkl"
     import jaxmocap.sim as sim  # the simulator (MuJoCo) only where walks are prepared
-    from jaxmocap.sim._routes import straight
+    from jaxmocap.sim import straight
 
     tr = None
     if key.exists():

@@ -48,7 +48,7 @@ import numpy as np  # noqa: E402
 import jaxmocap as jm  # noqa: E402
 from jaxmocap.calibrate import _subject as subj  # noqa: E402
 from jaxmocap.calibrate import _subject_posterior as sp  # noqa: E402
-from jaxmocap.calibrate._fk_error import read_fk_error_model  # noqa: E402
+from jaxmocap.calibrate import read_fk_error_model  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))

@@ -45,7 +45,7 @@ import jaxmocap as jm  # noqa: E402
 import jaxmocap.sim as sim  # noqa: E402
 from jaxmocap.calibrate import _subject as subj  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, process  # noqa: E402
-from jaxmocap.sim._routes import straight  # noqa: E402
+from jaxmocap.sim import straight  # noqa: E402
 
 OUT = Path(__file__).parent / "results"
 N = int(os.environ.get("JAXMOCAP_BENCH_SUBJECT_N", "4"))

@@ -7,8 +7,8 @@ under its own subpackage. Implementations live in private modules. Optional part
 emcee) are never imported from here.
 """
 
-from . import _conventions as conventions  # noqa: F401  (public: jaxmocap.conventions)
 from . import calibrate as calibrate  # noqa: F401
+from . import conventions as conventions  # noqa: F401
 from . import displacement as displacement  # noqa: F401
 from . import gait as gait  # noqa: F401
 from . import io as io  # noqa: F401

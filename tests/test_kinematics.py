@@ -7,6 +7,7 @@ poses; central finite differences (float64) for gradients.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 
 import hypothesis.extra.numpy as hnp
@@ -23,8 +24,10 @@ import jaxmocap as jm
 from jaxmocap import (
     ANCHOR_POINTS,
     JointCentres,
+    Skeleton,
     cardan_yxz,
     check_orientations,
+    default_skeleton,
     forward_kinematics,
     joint_angle_columns,
     joint_angles,
@@ -36,8 +39,7 @@ from jaxmocap import (
     vector_plane_angles,
     vector_plane_angles_signed,
 )
-from jaxmocap._conventions import JOINTS, SEGMENTS
-from jaxmocap._skeleton import SKELETON_FIELDS, Skeleton, default_skeleton
+from jaxmocap.conventions import JOINTS, SEGMENTS
 from jaxmocap.rotations import quat_exp, quat_from_axis_angle, quat_mul
 
 mujoco = pytest.importorskip("mujoco")
@@ -498,7 +500,7 @@ def test_fk_bad_pelvis_and_skeleton():
         forward_kinematics(sk, pose(), np.zeros(2))
     with pytest.raises(ValueError, match="skeleton must be a jaxmocap.Skeleton"):
         forward_kinematics({"thigh_m": 0.4}, pose(), np.zeros(3))
-    bad = Skeleton(**{**{f: getattr(sk, f) for f in SKELETON_FIELDS}, "thigh_m": jnp.asarray(0.4)})
+    bad = dataclasses.replace(sk, thigh_m=jnp.asarray(0.4))
     with pytest.raises(ValueError, match=r"skeleton.thigh_m must have shape \(\.\.\., 2\)"):
         forward_kinematics(bad, pose(), np.zeros(3))
 

@@ -12,8 +12,7 @@ import pytest
 from conftest import shared_data
 
 from jaxmocap._evaluate import angle_errors, path_errors_rigid, rigid_2d_fit
-from jaxmocap.io.datasets import kiel
-from jaxmocap.io.datasets._common import DatasetFileNotFoundError
+from jaxmocap.io.datasets import DatasetFileNotFoundError, kiel
 from jaxmocap.pipeline import ProcessConfig, process, walked_distance
 
 
@@ -144,7 +143,7 @@ def kiel_fast():
 
 def test_kiel_reader(kiel_fast):
     tr = kiel_fast
-    from jaxmocap._conventions import PLACEMENTS
+    from jaxmocap.conventions import PLACEMENTS
 
     assert set(tr.sensors) == set(PLACEMENTS)
     assert tr.sampling_rate_hz == pytest.approx(200.0)
@@ -162,7 +161,7 @@ def test_kiel_reader(kiel_fast):
 
 
 def _knee_errors(trial, result):
-    from jaxmocap._conventions import JOINTS
+    from jaxmocap.conventions import JOINTS
 
     out = {}
     for s in "lr":
@@ -180,7 +179,7 @@ def test_kiel_default_chain_holds_on_a_real_walk(kiel_fast):
     errs = _knee_errors(kiel_fast, r)
     for s in "lr":
         assert errs[s]["rmse_deg"] < 4.5, errs
-    from jaxmocap._conventions import JOINTS
+    from jaxmocap.conventions import JOINTS
 
     stand = r.joint_angles_deg[:150, JOINTS.index("knee_l"), 0]
     assert abs(np.mean(stand)) < 2.0

@@ -9,7 +9,8 @@ Needs MuJoCo (``pip install jaxmocap[sim]``); ``import jaxmocap`` never imports 
 - :func:`simulate_motion`, :func:`simulate_walk`, :func:`simulate_cohort`: prescribed motion
   or generated walks → :class:`jaxmocap.Trial` (plain MuJoCo or MJX, batched under ``vmap``);
 - :class:`SensorModel`, :func:`sensor_model`: the switchable MPU6050/HMC5883L error model;
-- :func:`dividing_head_trials`: the paper's dividing-head experiment (Gong & Ding §4.2);
+- :func:`dividing_head_trials`: the paper's dividing-head experiment (Gong & Ding §4.2), with
+  its fixture's mount (:data:`DIVIDING_HEAD_MOUNT`, :func:`dividing_head_mounts`);
 - :func:`simulate_calibration`, :func:`ferraris_motion`, :func:`tumble_motion`: the
   calibration sessions of the units (Ferraris poses and turns, magnetometer tumble), fitted
   into calibration records.
@@ -18,8 +19,10 @@ Needs MuJoCo (``pip install jaxmocap[sim]``); ``import jaxmocap`` never imports 
 from ._calibration import ferraris_motion as ferraris_motion
 from ._calibration import simulate_calibration as simulate_calibration
 from ._calibration import tumble_motion as tumble_motion
+from ._dividing_head import DIVIDING_HEAD_MOUNT as DIVIDING_HEAD_MOUNT
 from ._dividing_head import PAPER_TABLE1 as PAPER_TABLE1
 from ._dividing_head import dividing_head_motion as dividing_head_motion
+from ._dividing_head import dividing_head_mounts as dividing_head_mounts
 from ._dividing_head import dividing_head_trials as dividing_head_trials
 from ._gait import Motion as Motion
 from ._gait import generate_walk as generate_walk

@@ -34,6 +34,7 @@ __all__ = [
     "PAPER_TABLE1",
     "DIVIDING_HEAD_MOUNT",
     "dividing_head_motion",
+    "dividing_head_mounts",
     "dividing_head_trials",
 ]
 

@@ -10,8 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxmocap import Trial
 from jaxmocap import calibrate as cal
-from jaxmocap._trial import Trial
 
 
 def _record(sensor_id="unit-07", unit="m/s^2"):

@@ -19,8 +19,8 @@ import pytest
 pytest.importorskip("mujoco")
 
 import jaxmocap as jm  # noqa: E402
+import jaxmocap.calibrate as calib  # noqa: E402
 from jaxmocap import cli  # noqa: E402
-from jaxmocap.calibrate import _subject as subj  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, bucket_length, process  # noqa: E402
 
 HEIGHT, LONG, ROUTE_M = 1.75, 1.06, 15.0
@@ -36,15 +36,15 @@ def walk():
     trial = trial.with_meta(subject={"id": "t13", "height_m": HEIGHT})
     res = process(trial, ProcessConfig())
     # padded to the length bucket, as the CLI does (one compilation per bucket)
-    w = subj.prepare_walk(trial, ROUTE_M, result=res, pad_to=bucket_length(trial.n_samples))
+    w = calib.prepare_walk(trial, ROUTE_M, result=res, pad_to=bucket_length(trial.n_samples))
     return trial, res, w, true
 
 
 @pytest.fixture(scope="module")
 def fitted(walk):
-    cfg = subj.SubjectFitConfig()
-    prior = subj.subject_prior(cfg, height_m=HEIGHT)
-    return cfg, prior, subj.fit_subject([walk[2]], prior, cfg)
+    cfg = calib.SubjectFitConfig()
+    prior = calib.subject_prior(cfg, height_m=HEIGHT)
+    return cfg, prior, calib.fit_subject([walk[2]], prior, cfg)
 
 
 def _net(p):
@@ -54,9 +54,9 @@ def _net(p):
 def test_prepared_walk_reproduces_process(walk):
     """At the prior (the height skeleton) the fk distance is process()'s fk distance."""
     trial, res, w, _ = walk
-    cfg = subj.SubjectFitConfig()
-    prior = subj.subject_prior(cfg, height_m=HEIGHT)
-    d = np.asarray(subj.walk_distances(prior.mean, w, prior.skeleton, cfg))
+    cfg = calib.SubjectFitConfig()
+    prior = calib.subject_prior(cfg, height_m=HEIGHT)
+    d = np.asarray(calib.walk_distances(prior.mean, w, prior.skeleton, cfg))
     assert d[0] == pytest.approx(_net(res.displacements["fk"]), abs=1e-9)
     # soft ZUPT weights vs the hard stance of process: within 2 cm on 15 m
     assert d[1] == pytest.approx(_net(res.displacements["zupt"]), abs=0.02)
@@ -67,12 +67,12 @@ def test_fit_recovers_identified_combination(walk):
     straight walk identifies (the top singular direction of the data Jacobian) and reports
     the thigh/shank split and the stance threshold as unidentified."""
     _, _, w, _ = walk
-    cfg = subj.SubjectFitConfig(distance_sd_frac=1e-4)
-    prior = subj.subject_prior(cfg, height_m=HEIGHT)
+    cfg = calib.SubjectFitConfig(distance_sd_frac=1e-4)
+    prior = calib.subject_prior(cfg, height_m=HEIGHT)
     y_true = jnp.array([1.05, 1.08, 0.5])
-    d_true = subj.walk_distances(y_true, w, prior.skeleton, cfg)[0]
+    d_true = calib.walk_distances(y_true, w, prior.skeleton, cfg)[0]
     w_known = dataclasses.replace(w, route_length_m=d_true)
-    fit = subj.fit_subject([w_known], prior, cfg)
+    fit = calib.fit_subject([w_known], prior, cfg)
     assert fit.result == optx.RESULTS.successful
     assert float(np.asarray(fit.distances_fit_m)[0, 0]) == pytest.approx(float(d_true), abs=2e-3)
     v = np.asarray(fit.singular_vectors)[0]
@@ -105,12 +105,12 @@ def test_residual_jacobian_matches_finite_differences(walk):
     """d residuals / d params (what LM uses) against central differences, with the SHOE
     threshold where the zupt distance depends on it (threshold 200)."""
     _, _, w, _ = walk
-    cfg = subj.SubjectFitConfig(stance="shoe")
-    prior = subj.subject_prior(cfg, height_m=HEIGHT)
-    walks = subj.stack_walks([w])
+    cfg = calib.SubjectFitConfig(stance="shoe")
+    prior = calib.subject_prior(cfg, height_m=HEIGHT)
+    walks = calib.stack_walks([w])
     y = jnp.array([1.02, 0.97, float(np.log(200.0))])
-    f = jax.jit(lambda p: subj.subject_residuals(p, walks, prior, cfg))
-    jac = np.asarray(jax.jit(jax.jacfwd(lambda p: subj.subject_residuals(p, walks, prior, cfg)))(y))
+    f = jax.jit(lambda p: calib.subject_residuals(p, walks, prior, cfg))
+    jac = np.asarray(jax.jit(jax.jacfwd(f))(y))
     h = 1e-5
     fd = np.stack(
         [(np.asarray(f(y + h * e)) - np.asarray(f(y - h * e))) / (2 * h) for e in np.eye(3)], -1
@@ -122,7 +122,7 @@ def test_residual_jacobian_matches_finite_differences(walk):
 def test_record_round_trip_and_apply(walk, fitted, tmp_path):
     trial, res, _, _ = walk
     cfg, prior, fit = fitted
-    rec = subj.subject_record(
+    rec = calib.subject_record(
         fit,
         cfg,
         prior,
@@ -130,14 +130,14 @@ def test_record_round_trip_and_apply(walk, fitted, tmp_path):
         walks=[{"path": "walk.parquet", "sha256": "0" * 64}],
         height_m=HEIGHT,
     )
-    path = subj.write_subject_record(tmp_path / "t13.toml", rec)
-    back = subj.read_subject_record(path)
+    path = calib.write_subject_record(tmp_path / "t13.toml", rec)
+    back = calib.read_subject_record(path)
     assert back == rec
     note = rec.identifiability["note"]  # one walk at 2 %: the ridge, the unseen threshold
     assert "best-determined combination" in note and "+1.00*stance_threshold" in note
     assert rec.estimates["thigh_plus_shank_m"]["identified"] is False
     # applied: the trial's lengths and the config's threshold are the record's ...
-    trial2, cfg2 = subj.apply_subject(trial, ProcessConfig(), back)
+    trial2, cfg2 = calib.apply_subject(trial, ProcessConfig(), back)
     assert trial2.meta["subject"]["segment_lengths_m"] == rec.segment_lengths_m
     assert trial2.meta["subject"]["height_m"] == HEIGHT
     assert float(cfg2.adaptive.threshold_frac) == rec.stance["threshold_frac"]
@@ -166,7 +166,7 @@ def test_record_refuses_bad_values(tmp_path):
         "threshold_frac = 0.5\n"
     )
     with pytest.raises(ValueError, match="segment_lengths_m"):
-        subj.read_subject_record(p)
+        calib.read_subject_record(p)
 
 
 def test_cli_writes_record_and_never_overwrites_input(walk, tmp_path, capsys):
@@ -181,7 +181,7 @@ def test_cli_writes_record_and_never_overwrites_input(walk, tmp_path, capsys):
         + ["--id", "x", "--out", str(out), "--no-cache"]
     )
     assert rc == 0
-    rec = subj.read_subject_record(out)
+    rec = calib.read_subject_record(out)
     assert rec.walks[0]["sha256"] == hashlib.sha256(src.read_bytes()).hexdigest()
     assert rec.provenance["height_m"] == 1.75
     assert rec.fit["result"] == "successful"
@@ -205,7 +205,7 @@ def test_cli_fits_with_an_fk_error_model_and_records_it(walk, tmp_path, capsys):
     assert "no.toml" in capsys.readouterr().err
     assert not out.exists()
     assert cli.main(base + ["--out", str(out), "--fk-error-model", str(model)]) == 0
-    rec = subj.read_subject_record(out)
+    rec = calib.read_subject_record(out)
     got = rec.provenance["fk_error_model"]
     assert got["sha256"] == hashlib.sha256(model.read_bytes()).hexdigest()
     assert (got["bias_frac"], got["sd_frac"], got.get("df")) == (fk.bias_frac, fk.sd_frac, fk.df)
@@ -213,6 +213,6 @@ def test_cli_fits_with_an_fk_error_model_and_records_it(walk, tmp_path, capsys):
     # the Gaussian default gives another fit of the same walk
     plain = tmp_path / "plain.toml"
     assert cli.main(base + ["--out", str(plain)]) == 0
-    a = subj.read_subject_record(plain).estimates["thigh_plus_shank_m"]["value"]
+    a = calib.read_subject_record(plain).estimates["thigh_plus_shank_m"]["value"]
     b = rec.estimates["thigh_plus_shank_m"]["value"]
     assert a != b

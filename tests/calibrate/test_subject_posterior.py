@@ -20,9 +20,9 @@ pytest.importorskip("emcee")
 pytest.importorskip("mujoco")
 
 import jaxmocap as jm  # noqa: E402
+from jaxmocap.calibrate import FkErrorModel  # noqa: E402
 from jaxmocap.calibrate import _subject as subj  # noqa: E402
 from jaxmocap.calibrate import _subject_posterior as sp  # noqa: E402
-from jaxmocap.calibrate._fk_error import FkErrorModel  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, bucket_length, process  # noqa: E402
 
 HEIGHT, LONG, ROUTE_M = 1.75, 1.03, 8.0
@@ -126,8 +126,7 @@ def test_chain_too_short_warns():
 
 @pytest.fixture(scope="module")
 def walk():
-    from jaxmocap.sim import simulate_walk
-    from jaxmocap.sim._routes import straight
+    from jaxmocap.sim import simulate_walk, straight
 
     base = jm.default_skeleton(HEIGHT)
     true = dataclasses.replace(base, thigh_m=base.thigh_m * LONG, shank_m=base.shank_m * LONG)

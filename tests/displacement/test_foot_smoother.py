@@ -13,13 +13,15 @@ import pytest
 from conftest import tol
 from test_zupt import RATE, analytic_foot
 
-from jaxmocap.displacement import ZuptConfig, ZuptState, stance_runs, zupt_run
-from jaxmocap.displacement._smoother import (
+from jaxmocap.displacement import (
+    ZuptConfig,
+    ZuptState,
     calibrate_sampling_noise,
-    rts_gain,
-    smooth_from,
+    stance_runs,
+    zupt_run,
     zupt_smooth,
 )
+from jaxmocap.displacement._smoother import rts_gain, smooth_from
 
 
 def mid_stance_strides(pos, stance):

@@ -16,8 +16,8 @@ from jaxmocap import (  # noqa: E402
     default_skeleton,
     skeleton_from_dict,
 )
-from jaxmocap._conventions import PLACEMENTS  # noqa: E402
 from jaxmocap._evaluate import trajectory_errors  # noqa: E402
+from jaxmocap.conventions import PLACEMENTS  # noqa: E402
 from jaxmocap.displacement import (  # noqa: E402
     FusedConfig,
     chain_foot_sensors,

@@ -164,7 +164,7 @@ def test_bad_shapes():
 @pytest.fixture(scope="module")
 def sim_walk():
     pytest.importorskip("mujoco")
-    from jaxmocap._conventions import PLACEMENTS
+    from jaxmocap.conventions import PLACEMENTS
     from jaxmocap.pipeline import ProcessConfig, _stance
     from jaxmocap.sim import GaitParams, simulate_walk, straight
 

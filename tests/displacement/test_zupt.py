@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import jaxmocap as jm
-from jaxmocap._conventions import GRAVITY_M_S2
+from jaxmocap.conventions import GRAVITY_M_S2
 from jaxmocap.displacement import ZuptConfig, zupt_run
 
 RATE = 200.0

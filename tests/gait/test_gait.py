@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from jaxmocap import gait
-from jaxmocap._conventions import GRAVITY_M_S2
+from jaxmocap.conventions import GRAVITY_M_S2
 
 RATE = 200.0
 

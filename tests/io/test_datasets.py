@@ -19,12 +19,8 @@ from conftest import shared_data
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from jaxmocap.io.datasets import gaitmap, ipol, pyshoe, skkinematics, xio
-from jaxmocap.io.datasets._common import (
-    DatasetFileNotFoundError,
-    fill_gaps_by_counter,
-    fill_gaps_by_time,
-)
+from jaxmocap.io.datasets import DatasetFileNotFoundError, gaitmap, ipol, pyshoe, skkinematics, xio
+from jaxmocap.io.datasets._common import fill_gaps_by_counter, fill_gaps_by_time
 from jaxmocap.rotations import quat_conj, quat_mul
 
 G = 9.80665
@@ -89,7 +85,7 @@ def _assert_same_trial(a, b):
 
 def _round_trip(trial, tmp_path, name):
     io = pytest.importorskip("jaxmocap.io")
-    from jaxmocap._conventions import PLACEMENTS
+    from jaxmocap.conventions import PLACEMENTS
 
     strict = all(p in PLACEMENTS for p in trial.sensors)
     for suffix in (".parquet", ".csv"):

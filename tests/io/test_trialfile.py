@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation, Slerp
 
 from jaxmocap import Trial
-from jaxmocap._conventions import PLACEMENTS
+from jaxmocap.conventions import PLACEMENTS
 from jaxmocap.io import (
     TrialFormatError,
     TrialWarning,

@@ -12,7 +12,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from jaxmocap import orientation as ori
-from jaxmocap._conventions import PLACEMENTS
+from jaxmocap.conventions import PLACEMENTS
 from jaxmocap.orientation import _alignment as A  # the assembly's private steps, tested alone
 from jaxmocap.orientation import (
     align_segments,

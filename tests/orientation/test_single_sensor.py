@@ -10,7 +10,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from jaxmocap import Trial
-from jaxmocap._conventions import PLACEMENTS
+from jaxmocap.conventions import PLACEMENTS
 from jaxmocap.io import read_trial_with_report, write_trial
 from jaxmocap.orientation import ORIENTATION_PRESETS, SmootherConfig, VqfConfig, orientation_preset
 from jaxmocap.pipeline import ProcessConfig, _orientation_config, process

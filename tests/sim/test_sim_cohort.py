@@ -12,7 +12,7 @@ pytest.importorskip("mujoco")
 import jax.numpy as jnp  # noqa: E402
 
 from jaxmocap import default_skeleton  # noqa: E402
-from jaxmocap._conventions import PLACEMENTS  # noqa: E402
+from jaxmocap.conventions import PLACEMENTS  # noqa: E402
 from jaxmocap.sim import (  # noqa: E402
     GaitParams,
     _simulate,
@@ -21,13 +21,14 @@ from jaxmocap.sim import (  # noqa: E402
     generate_walk,
     model_layout,
     motion_qpos,
+    playback_mujoco,
     sample_skeletons,
     simulate_cohort,
     simulate_motion,
     simulate_walk,
     straight,
 )
-from jaxmocap.sim._playback import differentiate_qpos_mujoco, playback_mujoco  # noqa: E402
+from jaxmocap.sim._playback import differentiate_qpos_mujoco  # noqa: E402
 
 SK = default_skeleton(1.75)
 SHORT = GaitParams(stand_start_s=0.5, stand_end_s=0.5)

@@ -16,9 +16,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import jaxmocap.sim as sim
 from jaxmocap import default_skeleton, forward_kinematics
 from jaxmocap.sim import GaitParams, Motion, generate_walk
-from jaxmocap.sim import _routes as routes
 
 RATE = 100.0
 SK = default_skeleton(1.75)
@@ -28,7 +28,7 @@ SK = default_skeleton(1.75)
 def straight_walk() -> tuple[Motion, float]:
     L = 6.0
     return generate_walk(
-        SK, GaitParams(stand_start_s=1.0, stand_end_s=1.0), routes.straight(L), RATE
+        SK, GaitParams(stand_start_s=1.0, stand_end_s=1.0), sim.straight(L), RATE
     ), L
 
 
@@ -36,7 +36,7 @@ def straight_walk() -> tuple[Motion, float]:
 def circle_walk() -> tuple[Motion, float]:
     r = 1.5
     params = GaitParams(stand_start_s=0.5, stand_end_s=0.5, variability=0.02, seed=3)
-    return generate_walk(SK, params, routes.circle(r, direction=-1, heading_rad=0.7), RATE), r
+    return generate_walk(SK, params, sim.circle(r, direction=-1, heading_rad=0.7), RATE), r
 
 
 def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
@@ -130,7 +130,7 @@ def test_stance_fraction_normal_speed(straight_walk):
     # documented value: 0.60 at the default parameters (Perry & Burnfield: ~0.6)
     assert np.all(np.abs(m.stance_fraction - 0.60) < 0.01), m.stance_fraction
     p = GaitParams(stance_fraction=0.64, stand_start_s=0.2, stand_end_s=0.2)
-    m2 = generate_walk(SK, p, routes.straight(4.0), RATE)
+    m2 = generate_walk(SK, p, sim.straight(4.0), RATE)
     assert np.all(np.abs(m2.stance_fraction - 0.64) < 0.01)
     # from the contact mask, per full gait cycle of the left foot
     t, c = m.time_s, m.contact[:, 0]
@@ -176,7 +176,7 @@ def test_circle_closes_with_radius(circle_walk):
 
 
 def test_route_constructors():
-    c = routes.circle(2.0, turns=2)
+    c = sim.circle(2.0, turns=2)
     assert abs(c.length_m - 4 * math.pi * 2) < 1e-9
     assert np.linalg.norm(c.xy_m[-1] - c.xy_m[0]) < 1e-6
     assert abs(c.total_turn_rad - 4 * math.pi) < 1e-9
@@ -184,27 +184,27 @@ def test_route_constructors():
     s = c.s_m
     exact = np.column_stack([2 * np.sin(s / 2), 2 - 2 * np.cos(s / 2)])
     assert np.abs(c.xy_m - exact).max() < 1e-9
-    sq = routes.waypoints([[0, 0], [4, 0], [4, 4], [0, 4], [0, 0]], corner_radius_m=0.6)
+    sq = sim.waypoints([[0, 0], [4, 0], [4, 4], [0, 4], [0, 0]], corner_radius_m=0.6)
     assert abs(sq.total_turn_rad - 1.5 * math.pi) < 1e-6
     assert np.linalg.norm(sq.xy_m[-1]) < 0.05
-    f1, f2 = routes.free(15.0, seed=5), routes.free(15.0, seed=5)
+    f1, f2 = sim.free(15.0, seed=5), sim.free(15.0, seed=5)
     np.testing.assert_array_equal(f1.xy_m, f2.xy_m)
     assert np.abs(f1.curvature_1_m).max() == pytest.approx(0.4)
-    g = routes.free(5.0, lambda s: 0.2 * np.ones_like(s))
+    g = sim.free(5.0, lambda s: 0.2 * np.ones_like(s))
     assert g.total_turn_rad == pytest.approx(1.0)
     with pytest.raises(ValueError, match="radius_m"):
-        routes.circle(-1.0)
+        sim.circle(-1.0)
     with pytest.raises(ValueError, match="0.3 m"):
-        routes.circle(0.1)
+        sim.circle(0.1)
     with pytest.raises(ValueError, match="points_m"):
-        routes.waypoints([[0, 0]])
+        sim.waypoints([[0, 0]])
 
 
 @pytest.mark.parametrize(
     "route",
     [
-        routes.waypoints([[0, 0], [3, 0], [3, 3]], corner_radius_m=0.8),
-        routes.free(6.0, seed=11, max_curvature_1_m=0.5),
+        sim.waypoints([[0, 0], [3, 0], [3, 3]], corner_radius_m=0.8),
+        sim.free(6.0, seed=11, max_curvature_1_m=0.5),
     ],
     ids=["waypoints", "free"],
 )
@@ -294,7 +294,7 @@ def test_standing_pose(straight_walk):
 def test_derivatives_consistent():
     # at the internal rate itself (1 kHz), where central differences of the samples are accurate
     p = GaitParams(stand_start_s=0.2, stand_end_s=0.2)
-    m = generate_walk(SK, p, routes.straight(3.0), sampling_rate_hz=1000.0)
+    m = generate_walk(SK, p, sim.straight(3.0), sampling_rate_hz=1000.0)
     assert m.internal_rate_hz == 1000.0
     dt = 1.0 / 1000.0
     v_fd = np.gradient(m.pelvis_pos_m, dt, axis=0)
@@ -322,7 +322,7 @@ def test_derivatives_consistent():
 
 def test_deterministic_and_variable():
     base = GaitParams(stand_start_s=0.2, stand_end_s=0.2, variability=0.04, seed=7)
-    r = routes.straight(6.0)
+    r = sim.straight(6.0)
     m1 = generate_walk(SK, base, r, RATE)
     m2 = generate_walk(SK, base, r, RATE)
     np.testing.assert_array_equal(m1.q_world_segment, m2.q_world_segment)
@@ -347,7 +347,7 @@ def test_deterministic_and_variable():
 def test_speed_and_cadence_parameters():
     p = GaitParams(cadence_steps_min=100.0, speed_m_s=1.0, stand_start_s=0.2, stand_end_s=0.2)
     assert p.resolved_stride_length_m() == pytest.approx(1.2)
-    m = generate_walk(SK, p, routes.straight(6.0), RATE)
+    m = generate_walk(SK, p, sim.straight(6.0), RATE)
     hs = m.events["heel_strike_r"]
     assert np.median(np.diff(hs)) == pytest.approx(1.2, rel=1e-6)  # stride time, s
     walk = (m.time_s > m.events["heel_strike_l"][1]) & (m.time_s < m.events["heel_strike_l"][-2])
@@ -356,7 +356,7 @@ def test_speed_and_cadence_parameters():
 
 
 def test_bad_inputs():
-    r = routes.straight(5.0)
+    r = sim.straight(5.0)
     with pytest.raises(ValueError, match="cadence_steps_min"):
         generate_walk(SK, GaitParams(cadence_steps_min=-3.0), r)
     with pytest.raises(ValueError, match="stance_fraction"):
@@ -364,13 +364,13 @@ def test_bad_inputs():
     with pytest.raises(ValueError, match="not both"):
         generate_walk(SK, GaitParams(stride_length_m=1.2, speed_m_s=1.0), r)
     with pytest.raises(ValueError, match="shorter than one step"):
-        generate_walk(SK, GaitParams(), routes.straight(0.3))
+        generate_walk(SK, GaitParams(), sim.straight(0.3))
     with pytest.raises(ValueError, match="sampling_rate_hz"):
         generate_walk(SK, GaitParams(), r, sampling_rate_hz=0.0)
     with pytest.raises(ValueError, match="Route"):
         generate_walk(SK, GaitParams(), [[0, 0], [1, 0]])
     with pytest.raises(ValueError, match="out of reach|shorten"):
-        generate_walk(SK, GaitParams(stride_length_m=2.4), routes.straight(8.0))
+        generate_walk(SK, GaitParams(stride_length_m=2.4), sim.straight(8.0))
 
 
 @settings(max_examples=6, deadline=None, derandomize=True)
@@ -393,7 +393,7 @@ def test_property_random_walks(height, cadence, stride_ratio, radius, seed):
         stand_start_s=0.3,
         stand_end_s=0.3,
     )
-    route = routes.straight(3.0) if radius is None else routes.circle(radius, length_m=3.0)
+    route = sim.straight(3.0) if radius is None else sim.circle(radius, length_m=3.0)
     m = generate_walk(sk, p, route, RATE)
     fk = _fk(m, sk)
     for k in ("ankle", "toe", "heel"):
@@ -428,7 +428,7 @@ def test_initiation_shifts_weight_to_stance_foot(straight_walk):
 
 def test_steps_shorten_in_bends():
     p = GaitParams(stand_start_s=0.2, stand_end_s=0.2)
-    r = routes.circle(0.8, length_m=4.0)
+    r = sim.circle(0.8, length_m=4.0)
     n_turn = generate_walk(SK, p, r, RATE).meta["n_steps"]
     n_flat = generate_walk(SK, dataclasses.replace(p, turn_step_shortening=0.0), r, RATE).meta[
         "n_steps"
@@ -460,7 +460,7 @@ def test_sample_gait_params_cohort():
     ps = sample_gait_params(4, seed=2)
     assert ps == sample_gait_params(4, seed=2)
     assert len({p.cadence_steps_min for p in ps}) == 4 and len({p.seed for p in ps}) == 4
-    r = routes.straight(3.0)
+    r = sim.straight(3.0)
     for p in ps:
         m = generate_walk(SK, dataclasses.replace(p, stand_start_s=0.2, stand_end_s=0.2), r, RATE)
         _check_no_sliding(m)

@@ -16,7 +16,7 @@ import jax.numpy as jnp  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from jaxmocap import default_skeleton  # noqa: E402
-from jaxmocap._conventions import GRAVITY_M_S2, PLACEMENTS  # noqa: E402
+from jaxmocap.conventions import GRAVITY_M_S2, PLACEMENTS  # noqa: E402
 from jaxmocap.sim import (  # noqa: E402
     DEFAULT_MAGNETIC_FIELD_UT,
     Mounts,

@@ -13,7 +13,7 @@ import jax.numpy as jnp  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from jaxmocap import default_skeleton  # noqa: E402
-from jaxmocap._conventions import GRAVITY_M_S2, PLACEMENTS  # noqa: E402
+from jaxmocap.conventions import GRAVITY_M_S2, PLACEMENTS  # noqa: E402
 from jaxmocap.rotations import quat_angle  # noqa: E402
 from jaxmocap.sim import (  # noqa: E402
     EFFECTS,
@@ -285,8 +285,8 @@ def test_simulated_still_trial_and_sidecar():
 
 def test_wobble_and_misalignment_are_physically_consistent():
     """With wobble, the accelerometer still equals the FD specific force of the moving unit."""
-    from jaxmocap.sim import build_model, default_mounts, model_layout, motion_qpos
-    from jaxmocap.sim._playback import differentiate_qpos_mujoco, playback_mujoco
+    from jaxmocap.sim import build_model, default_mounts, model_layout, motion_qpos, playback_mujoco
+    from jaxmocap.sim._playback import differentiate_qpos_mujoco
 
     fs = 1000.0
     mo = sinusoidal_motion(0.6, fs, stepping_hz=2.0, seed=4)
