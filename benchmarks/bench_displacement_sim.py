@@ -71,10 +71,10 @@ import numpy as np  # noqa: E402
 
 import jaxmocap  # noqa: E402
 from jaxmocap import Trial, calibrate  # noqa: E402
-from jaxmocap._evaluate import trajectory_errors  # noqa: E402
 from jaxmocap._progress import progress  # noqa: E402
 from jaxmocap.conventions import PLACEMENTS  # noqa: E402
 from jaxmocap.displacement import chain_support, fk_displacement  # noqa: E402
+from jaxmocap.evaluate import trajectory_errors  # noqa: E402
 from jaxmocap.orientation import VqfConfig  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, _stance, process, support_contact  # noqa: E402
 from jaxmocap.sim import (  # noqa: E402

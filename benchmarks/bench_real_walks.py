@@ -43,9 +43,9 @@ import numpy as np
 jax.config.update("jax_enable_x64", True)
 
 from jaxmocap import Trial  # noqa: E402
-from jaxmocap._evaluate import angle_errors, path_errors_rigid  # noqa: E402
 from jaxmocap._progress import progress  # noqa: E402
 from jaxmocap.conventions import JOINTS  # noqa: E402
+from jaxmocap.evaluate import angle_errors, path_errors_rigid  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, process  # noqa: E402
 
 HERE = Path(__file__).resolve().parent

@@ -10,8 +10,8 @@ import pytest
 pytest.importorskip("mujoco")
 
 from jaxmocap import default_skeleton  # noqa: E402
-from jaxmocap._evaluate import trajectory_errors  # noqa: E402
 from jaxmocap.cli import main  # noqa: E402
+from jaxmocap.evaluate import trajectory_errors  # noqa: E402
 from jaxmocap.io import read_trial, write_trial  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, process, result_columns, write_results  # noqa: E402
 

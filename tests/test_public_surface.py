@@ -61,8 +61,6 @@ PRIVATE_IMPORTS = {
     "jaxmocap._commands": "the command line's internals (argv to ProcessConfig, the demo's "
     "errors); its public face is the `jaxmocap` command",
     "jaxmocap._conventions": "the check that jaxmocap.conventions re-exports these constants",
-    "jaxmocap._evaluate": "error metrics against a reference path or angles, for the "
-    "benchmarks, the demo and their tests: evaluation, not part of the estimation API",
     "jaxmocap._kinematics": "_atan2, the custom-JVP atan2 kept finite at the origin, tested "
     "as a kernel",
     "jaxmocap._notes": "the wording of the notes a Result carries, tested as text",

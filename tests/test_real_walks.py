@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from conftest import shared_data
 
-from jaxmocap._evaluate import angle_errors, path_errors_rigid, rigid_2d_fit
+from jaxmocap.evaluate import angle_errors, path_errors_rigid, rigid_2d_fit
 from jaxmocap.io.datasets import DatasetFileNotFoundError, kiel
 from jaxmocap.pipeline import ProcessConfig, process, walked_distance
 

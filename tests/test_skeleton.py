@@ -8,17 +8,15 @@ import numpy as np
 import pytest
 from conftest import REPO
 
-from jaxmocap._skeleton import (
-    SKELETON_FIELDS,
-    SegmentLengthsWarning,
+from jaxmocap import (
     Skeleton,
     anthropometric_ratios,
     default_skeleton,
-    plausible_ranges_m,
     skeleton_from_dict,
     skeleton_to_dict,
     validate_skeleton,
 )
+from jaxmocap._skeleton import SKELETON_FIELDS, SegmentLengthsWarning, plausible_ranges_m
 
 
 def test_packaged_anthropometrics_identical_to_documented_source():

@@ -16,13 +16,13 @@ from jaxmocap import (  # noqa: E402
     default_skeleton,
     skeleton_from_dict,
 )
-from jaxmocap._evaluate import trajectory_errors  # noqa: E402
 from jaxmocap.conventions import PLACEMENTS  # noqa: E402
 from jaxmocap.displacement import (  # noqa: E402
     FusedConfig,
     chain_foot_sensors,
     fused_displacement,
 )
+from jaxmocap.evaluate import trajectory_errors  # noqa: E402
 from jaxmocap.gait import shoe_statistic, stance_probability  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, _stance, process  # noqa: E402
 from jaxmocap.rotations import quat_mul  # noqa: E402
