@@ -40,6 +40,9 @@ from ._skeleton import validate_skeleton as validate_skeleton
 from ._trial import SensorData as SensorData
 from ._trial import Trial as Trial
 from ._version import __version__ as __version__
+from .displacement import DisplacementConfig as DisplacementConfig
+from .gait import StanceConfig as StanceConfig
+from .orientation import AlignmentConfig as AlignmentConfig
 from .pipeline import ProcessConfig as ProcessConfig
 from .pipeline import Result as Result
 from .pipeline import process as process

@@ -359,7 +359,8 @@ def check_trial(trial, config, *, require: str = "gait", min_walk_s: float = 2.0
         config: :class:`~jaxmocap.pipeline.ProcessConfig`.
         require: which sensors a trial needs: ``"gait"`` (all seven placements, or both feet:
             the sets that give stance and a trajectory), ``"seven"`` (all seven) or ``"any"``.
-        min_walk_s: seconds needed after the standing period (``config.standing_s``).
+        min_walk_s: seconds needed after the standing period
+            (``config.alignment.standing_s``).
 
     Raises:
         ValueError: naming what is missing.
@@ -383,18 +384,20 @@ def check_trial(trial, config, *, require: str = "gait", min_walk_s: float = 2.0
             + ("all seven placements" if need == set(PLACEMENTS) else "both feet")
             + f" for gait and displacement (the trial has {', '.join(sorted(have)) or 'none'})"
         )
-    if config.stance == "reference" and not all(f"contact_{s}" in trial.reference for s in "lr"):
+    by_reference = config.stance.method == "reference"
+    if by_reference and not all(f"contact_{s}" in trial.reference for s in "lr"):
         raise ValueError(
-            "--stance reference (ProcessConfig.stance='reference') needs the ref_contact_l/r "
+            "--stance reference (StanceConfig.method='reference') needs the ref_contact_l/r "
             "columns, which this trial does not have"
         )
     t = np.asarray(trial.time_s)
     dur = float(t[-1] - t[0]) if t.size > 1 else 0.0
-    need_s = float(config.standing_s) + float(min_walk_s)
+    standing_s = float(config.alignment.standing_s)
+    need_s = standing_s + float(min_walk_s)
     if dur < need_s:
         raise ValueError(
             f"too short: {dur:.2f} s ({t.size} samples); needs at least {need_s:g} s "
-            f"({config.standing_s:g} s standing + {min_walk_s:g} s walking)"
+            f"({standing_s:g} s standing + {min_walk_s:g} s walking)"
         )
 
 

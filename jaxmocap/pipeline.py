@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import warnings
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -33,8 +34,11 @@ from ._skeleton import Skeleton, default_skeleton, skeleton_from_dict
 from ._trial import Trial
 from ._trial_record import TrialRecord, trial_record
 from .displacement import (
+    DISPLACEMENT_METHODS as DISPLACEMENT_METHODS,  # importable from here
+)
+from .displacement import (
+    DisplacementConfig,
     FusedConfig,
-    ZuptConfig,
     fk_displacement,
     fused_displacement,
     paper_displacement,
@@ -46,9 +50,9 @@ from .displacement._summary import displacement_method_summary, summary
 from .displacement._summary import walked_distance as walked_distance  # importable from here
 from .displacement._support import KNEE_ZERO_MAX_DEG as KNEE_ZERO_MAX_DEG  # importable here
 from .displacement._support import chain_support_knee_zero, support_contact
-from .gait._contact import contact_from_events, zero_velocity_stance
+from .gait._contact import StanceConfig, contact_from_events, zero_velocity_stance
 from .orientation import ORIENTATION_PRESETS, SmootherConfig, heading_of
-from .orientation._segment_alignment import align_trial
+from .orientation._segment_alignment import AlignmentConfig, align_trial
 from .orientation._trial_orientation import orient_trial, orientation_config, orientation_inputs
 
 __all__ = [
@@ -61,16 +65,55 @@ __all__ = [
     "summary",
 ]
 
-DISPLACEMENT_METHODS = ("fk", "fused", "zupt", "signed", "paper", "paper_abs")
+# the flat keywords of ProcessConfig before its stage configs: keyword -> (stage, field)
+_FLAT_KEYWORDS = {
+    "shoe": ("stance", "shoe"),
+    "paper": ("stance", "paper"),
+    "adaptive": ("stance", "adaptive"),
+    "all_displacements": ("displacement", "all_methods"),
+    "support": ("displacement", "support"),
+    "knee_zero": ("displacement", "knee_zero"),
+    "flat_ground": ("displacement", "flat_ground"),
+    "foot_heading": ("displacement", "foot_heading"),
+    "zupt": ("displacement", "zupt"),
+    "fused": ("displacement", "fused"),
+    "tie_headings": ("alignment", "tie_headings"),
+    "heading_reference": ("alignment", "heading_reference"),
+    "long_axis": ("alignment", "long_axis"),
+    "standing_s": ("alignment", "standing_s"),
+}
+_STAGES = {"alignment": AlignmentConfig, "stance": StanceConfig, "displacement": DisplacementConfig}
+
+
+def _flat_reader(name: str, stage: str, field: str) -> property:
+    def read(self):
+        warnings.warn(
+            f"ProcessConfig.{name} is deprecated: read ProcessConfig.{stage}.{field}",
+            FutureWarning,
+            stacklevel=3,  # past equinox's __getattribute__
+        )
+        return getattr(getattr(self, stage), field)
+
+    return property(read, doc=f"Deprecated: ``{stage}.{field}``.")
 
 
 class ProcessConfig(eqx.Module):
-    """What :func:`process` runs. Choices are static; gains and thresholds are traced leaves.
+    """What :func:`process` runs: one config per stage. Choices are static; gains and
+    thresholds are traced leaves.
+
+    ``ProcessConfig(orientation="vqf", alignment=AlignmentConfig(method="functional"),
+    stance=StanceConfig(method="shoe"), displacement=DisplacementConfig(knee_zero="floor"))``.
+    The flat keywords of earlier versions (``ProcessConfig(stance="shoe", knee_zero="floor")``,
+    a method name for ``alignment``, ``stance`` or ``displacement``, and ``shoe``, ``paper``,
+    ``adaptive``, ``all_displacements``, ``support``, ``knee_zero``, ``flat_ground``,
+    ``foot_heading``, ``zupt``, ``fused``, ``tie_headings``, ``heading_reference``,
+    ``long_axis``, ``standing_s``) still build the same config, with a ``FutureWarning`` that
+    gives the new spelling.
 
     Attributes:
-        orientation: a filter config of :mod:`jaxmocap.orientation` (run causally over all
-            sensors at once), a :class:`jaxmocap.orientation.SmootherConfig` (the offline
-            smoother, run per sensor), a preset name of
+        orientation: a filter config of :mod:`jaxmocap.orientation` with its gains (run
+            causally over all sensors at once), a :class:`jaxmocap.orientation.SmootherConfig`
+            (the offline smoother, run per sensor), a preset name of
             :data:`jaxmocap.orientation.ORIENTATION_PRESETS` (``"vqf"``, ``"vqf_tuned"``,
             ``"smoother"``), or ``"auto"`` (default): the smoother for a single-sensor trial
             (BROAD through ``process``: see ``benchmarks/results/bench_single_sensor.md``),
@@ -78,144 +121,56 @@ class ProcessConfig(eqx.Module):
             not a walk). The magnetometer is used where every sensor has one.
         use_mag: ``False`` makes whichever orientation config is chosen (a preset, ``"auto"``
             or one given) 6-axis; ``True`` (default) leaves it as configured.
-        stance: ``"adaptive"`` (default: SHOE with its stride period and threshold fitted to
-            the recording, one stance per stride at any pace,
-            :func:`jaxmocap.gait.adaptive_stance`; trials shorter than two of its longest
-            strides fall back to ``"shoe"`` with a warning; chosen across datasets in
-            ``benchmarks/bench_real_walks.py`` and ``bench_stance_pace.py``), ``"shoe"``
-            (gyro + accelerometer likelihood ratio with a fixed threshold), ``"paper"`` (the
-            method of record's accelerometer norm) or ``"reference"`` (the trial's
-            ``contact_l/r`` reference columns, for isolating other stages).
-        shoe, paper, adaptive: the parameters of the SHOE, paper and pace-adaptive stance
-            detectors (:class:`jaxmocap.gait.ShoeConfig`, :class:`~jaxmocap.gait.PaperStanceConfig`,
-            :class:`~jaxmocap.gait.AdaptiveStanceConfig`); the chosen ``stance`` reads its own.
-        displacement: ``"zupt"`` (default: the two foot INS alone, pelvis placed from them
-            through the chain; chosen across datasets in ``benchmarks/bench_real_walks.py``,
-            whose results file ``benchmarks/results/bench_real_walks.md`` has every method's
-            path error on the real and the simulated walks: it wins on the real ones, the fused
-            method on the simulated), ``"fk"`` (3-D chain from the stance foot),
-            ``"fused"`` (both foot INS fused with the chain and the filter's attitude,
-            :func:`jaxmocap.displacement.fused_displacement`; best on simulated calibrated
-            units, worse where the magnetometers are not calibrated),
-            ``"signed"``, ``"paper"`` (Eq. 12–15 as printed) or ``"paper_abs"``. The chain
-            methods (``fk``, ``signed``, ``paper``, ``paper_abs``: milliseconds) are always
-            reported in :attr:`Result.displacements` for comparison; the foot-INS methods
-            (``fused``, ``zupt``: a Kalman filter over every sample) only when chosen or with
-            ``all_displacements``.
-        all_displacements: also run the foot-INS methods that were not chosen (for comparing
-            methods; about doubles the time of the displacement stage).
-        alignment: ``"auto"`` (default): for seven-sensor trials ``"standing"`` when the
-            filter uses magnetometers (every segment's heading shared through the field, the
-            forward axis from the walking direction) and ``"functional"`` without them;
-            ``"none"`` for fewer placements (a tilt-only standing alignment of a lone sensor is
-            worse than its own frame; ``q_world_segment`` is then ``q_world_sensor``).
-            ``"functional"``: segment z from gravity in
-            the standing pose, thigh/shank/foot y from their walking rotation axis, pelvis
-            forward from the walking direction — :func:`jaxmocap.orientation.align_segments`;
-            falls back to ``"standing"`` with a warning when there is no walking),
-            ``"standing"`` (tilt from the standing pose, one shared heading through each
-            sensor's 9-axis heading: the sidecar's nominal pelvis ``sensor_to_segment`` where
-            given, else the walking direction of the pelvis,
-            :func:`jaxmocap.orientation.align_segments`), ``"sidecar"`` (the sidecar's
-            ``sensor_to_segment`` = ``q_segment_sensor`` as is) or ``"none"`` (sensor = segment).
-        heading_reference: the body's heading at standing with the functional alignment:
-            ``"legs"`` (default: the circular mean of the six leg segments' own headings, each
-            from its own magnetometer and hinge-axis mounting, given to every segment; unit
-            heading errors of a few degrees, from the magnetometer's soft-iron rotation and
-            cross-axis errors that an ellipsoid fit cannot see, average out) or ``"pelvis"``
-            (the pelvis unit's heading and its forward axis from the walking direction: one
-            unit's heading error, not averaged).
-        long_axis: thigh and shank long axes with the functional alignment: ``"standing"``
-            (vertical in the standing pose) or ``"joint_centres"`` (through the joint centres
-            from the acceleration constraint, :func:`jaxmocap.orientation.align_segments`).
-        tie_headings: remove slow heading drift of each segment relative to the pelvis while
-            walking (:func:`jaxmocap.orientation.tie_headings`; it reduces strong magnetic
-            drift between segments and adds a small error where there is none).
-        support: which foot anchors the chain (``"chain"``, default: the landing foot takes
-            over at touch-down, when its contact point is still relative to the support point,
-            :func:`jaxmocap.displacement.chain_support`; ``"stance"``: the last foot found in
-            zero-velocity stance, :func:`support_contact`, which hands over after the trailing
-            toe has lifted, about −2 % of the distance). Methods (a) and (b) always use
-            ``"stance"`` (the paper's support leg).
-        knee_zero: ``"standing"`` (default: thigh and shank straight in the standing pose, as
-            aligned; on the real walks of ``benchmarks/bench_real_walks.py`` the standing knee
-            then reads within 1° of the markers) or ``"floor"`` (the standing knee flexion
-            fitted so that both feet's contact points are level in double support,
-            :func:`jaxmocap.displacement.fit_knee_zero`, applied to thigh and shank; a fit
-            beyond :data:`KNEE_ZERO_MAX_DEG` contradicts the standing pose and is refused with
-            a warning; on real walks it gave −10° to −50°).
-        standing_s: length of the still standing period at the start (s).
-        flat_ground: level walking (anchors on the floor plane).
-        foot_heading: what holds the heading of the fused method's foot INS:
-            ``"filter"`` (the orientation filter's foot attitude, the body heading of the
-            alignment), ``"magnetometer"`` (each foot's magnetometer through the INS's own,
-            ZUPT-held tilt: free of the heading error a complementary filter takes from the
-            walker's acceleration, but only as good as the magnetometer's alignment to the
-            inertial axes) or ``"auto"`` (default: ``"magnetometer"`` where the sidecar says
-            both feet's magnetometers were calibrated with an alignment,
-            ``calibration[foot]["mag_aligned"]``, as
-            :func:`jaxmocap.calibrate.apply_calibration` records it; else ``"filter"``).
-        zupt: foot INS noise parameters (foot-only trials).
-        fused: parameters of the fused method (its own foot INS parameters included; its
-            heading switches are set from ``foot_heading``).
+        alignment: :class:`jaxmocap.orientation.AlignmentConfig`: sensor-to-segment alignment
+            (method, heading reference, long axis, heading ties, standing period).
+        stance: :class:`jaxmocap.gait.StanceConfig`: the zero-velocity stance detector and
+            its parameters.
+        displacement: :class:`jaxmocap.displacement.DisplacementConfig`: the pelvis
+            trajectory method, the chain's support and knee zero, the foot INS parameters.
     """
 
     orientation: Any = "auto"
     use_mag: bool = eqx.field(static=True, default=True)
-    stance: str = eqx.field(static=True, default="adaptive")
-    shoe: _gait.ShoeConfig = _gait.ShoeConfig()
-    paper: _gait.PaperStanceConfig = _gait.PaperStanceConfig()
-    adaptive: _gait.AdaptiveStanceConfig = _gait.AdaptiveStanceConfig()
-    displacement: str = eqx.field(static=True, default="zupt")
-    all_displacements: bool = eqx.field(static=True, default=False)
-    alignment: str = eqx.field(static=True, default="auto")
-    tie_headings: bool = eqx.field(static=True, default=False)
-    heading_reference: str = eqx.field(static=True, default="legs")
-    long_axis: str = eqx.field(static=True, default="standing")
-    support: str = eqx.field(static=True, default="chain")
-    knee_zero: str = eqx.field(static=True, default="standing")
-    standing_s: float = eqx.field(static=True, default=1.0)
-    flat_ground: bool = eqx.field(static=True, default=True)
-    foot_heading: str = eqx.field(static=True, default="auto")
-    zupt: ZuptConfig = ZuptConfig()
-    fused: FusedConfig = FusedConfig()
+    alignment: AlignmentConfig = AlignmentConfig()
+    stance: StanceConfig = StanceConfig()
+    displacement: DisplacementConfig = DisplacementConfig()
+
+    def __init__(
+        self,
+        orientation: Any = "auto",
+        use_mag: bool = True,
+        alignment: AlignmentConfig | str | None = None,
+        stance: StanceConfig | str | None = None,
+        displacement: DisplacementConfig | str | None = None,
+        **flat: Any,
+    ):
+        unknown = sorted(set(flat) - set(_FLAT_KEYWORDS))
+        if unknown:
+            raise TypeError(f"ProcessConfig got unexpected keyword argument(s) {unknown}")
+        given = {"alignment": alignment, "stance": stance, "displacement": displacement}
+        moved: dict[str, dict[str, Any]] = {k: {} for k in _STAGES}
+        for stage, value in given.items():
+            if isinstance(value, str):  # the old flat spelling: a method name
+                moved[stage]["method"] = value
+            elif value is not None and not isinstance(value, _STAGES[stage]):
+                raise TypeError(
+                    f"ProcessConfig.{stage}: a {_STAGES[stage].__name__}, got "
+                    f"{type(value).__name__}"
+                )
+        for name, value in flat.items():
+            stage, field = _FLAT_KEYWORDS[name]
+            moved[stage][field] = value
+        self.orientation = orientation
+        self.use_mag = use_mag
+        for stage, cls in _STAGES.items():
+            base = given[stage] if isinstance(given[stage], cls) else cls()
+            if moved[stage]:  # built (and so checked) before the warning
+                base = dataclasses.replace(base, **moved[stage])
+            setattr(self, stage, base)
+        if any(moved.values()):  # the caller's frame: past equinox's __call__
+            warnings.warn(_new_spelling(given, moved), FutureWarning, stacklevel=4)
 
     def __check_init__(self):
-        if self.stance not in ("shoe", "adaptive", "paper", "reference"):
-            raise ValueError(
-                "ProcessConfig.stance: 'shoe', 'adaptive', 'paper' or 'reference', got "
-                f"{self.stance!r}"
-            )
-        if self.displacement not in DISPLACEMENT_METHODS:
-            raise ValueError(
-                f"ProcessConfig.displacement: one of {DISPLACEMENT_METHODS}, got "
-                f"{self.displacement!r}"
-            )
-        if self.heading_reference not in ("pelvis", "legs"):
-            raise ValueError(
-                "ProcessConfig.heading_reference: 'pelvis' or 'legs', got "
-                f"{self.heading_reference!r}"
-            )
-        if self.long_axis not in ("standing", "joint_centres"):
-            raise ValueError(
-                f"ProcessConfig.long_axis: 'standing' or 'joint_centres', got {self.long_axis!r}"
-            )
-        if self.foot_heading not in ("auto", "filter", "magnetometer"):
-            raise ValueError(
-                "ProcessConfig.foot_heading: 'auto', 'filter' or 'magnetometer', got "
-                f"{self.foot_heading!r}"
-            )
-        if self.support not in ("chain", "stance"):
-            raise ValueError(f"ProcessConfig.support: 'chain' or 'stance', got {self.support!r}")
-        if self.knee_zero not in ("floor", "standing"):
-            raise ValueError(
-                f"ProcessConfig.knee_zero: 'floor' or 'standing', got {self.knee_zero!r}"
-            )
-        if self.alignment not in ("auto", "functional", "standing", "sidecar", "none"):
-            raise ValueError(
-                "ProcessConfig.alignment: 'auto', 'functional', 'standing', 'sidecar' or 'none', "
-                f"got {self.alignment!r}"
-            )
         if isinstance(self.orientation, str) and self.orientation not in (
             "auto",
             *ORIENTATION_PRESETS,
@@ -224,6 +179,28 @@ class ProcessConfig(eqx.Module):
                 f"ProcessConfig.orientation: a filter config, 'auto' or one of the presets "
                 f"{', '.join(ORIENTATION_PRESETS)}; got {self.orientation!r}"
             )
+
+
+for _name, (_stage, _field) in _FLAT_KEYWORDS.items():  # the flat names still read, warned
+    setattr(ProcessConfig, _name, _flat_reader(_name, _stage, _field))
+del _name, _stage, _field
+
+
+def _new_spelling(given: dict[str, Any], moved: dict[str, dict[str, Any]]) -> str:
+    """The deprecation message of flat :class:`ProcessConfig` keywords: the new spelling."""
+    parts = []
+    for stage, cls in _STAGES.items():
+        if not moved[stage]:
+            continue
+        kw = ", ".join(f"{k}={v!r}" for k, v in moved[stage].items())
+        base = "" if not isinstance(given[stage], cls) else " (on the one given)"
+        parts.append(f"{stage}={cls.__name__}({kw}){base}")
+    return (
+        "ProcessConfig's flat keywords are deprecated and will go: write ProcessConfig("
+        + ", ".join(parts)
+        + ") (AlignmentConfig from jaxmocap.orientation, StanceConfig from jaxmocap.gait, "
+        "DisplacementConfig from jaxmocap.displacement; all three also from jaxmocap)"
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -434,13 +411,13 @@ def _stance(
     pad = _Pad(trial.n_samples, trial.n_samples) if pad is None else pad
     return zero_velocity_stance(
         trial,
-        config.stance,
+        config.stance.method,
         sampling_rate_hz,
         warnings,
         pad,
-        shoe=config.shoe,
-        paper=config.paper,
-        adaptive=config.adaptive,
+        shoe=config.stance.shoe,
+        paper=config.stance.paper,
+        adaptive=config.stance.adaptive,
     )
 
 
@@ -645,7 +622,8 @@ def _process_steps(
         q_ws = pad.trim(orient_trial(ocfg, pad(acc), pad(gyr), pad(mag), pad(dt), warnings))
 
     # --- alignment
-    if config.alignment == "auto":  # a lone sensor keeps its own frame (see ProcessConfig)
+    al_cfg = config.alignment
+    if al_cfg.method == "auto":  # a lone sensor keeps its own frame (see AlignmentConfig)
         # seven sensors: with magnetometers every sensor's heading is shared through the
         # field, and the standing pose (tilt) plus the walking direction (forward) is the
         # alignment that held on real walks (benchmarks/results/bench_real_walks.md); without
@@ -654,11 +632,11 @@ def _process_steps(
             auto = "standing" if mag is not None else "functional"
         else:
             auto = "none"
-        config = dataclasses.replace(config, alignment=auto)
-    n_stand = max(1, min(t.size, int(round(config.standing_s * rate))))
+        al_cfg = dataclasses.replace(al_cfg, method=auto)
+    n_stand = max(1, min(t.size, int(round(al_cfg.standing_s * rate))))
     nominal = {p: q.tolist() for p, q in record.mounting.items()}
     al = align_trial(
-        config.alignment,
+        al_cfg.method,
         q_ws,
         acc,
         gyr,
@@ -668,9 +646,9 @@ def _process_steps(
         nominal=nominal,
         sensor_to_segment={p: q.tolist() for p, q in record.sensor_to_segment.items()} or None,
         has_mag=mag is not None,
-        long_axis=config.long_axis,
-        heading_reference=config.heading_reference,
-        standing_s=config.standing_s,
+        long_axis=al_cfg.long_axis,
+        heading_reference=al_cfg.heading_reference,
+        standing_s=al_cfg.standing_s,
         pad=apad,
     )
     q_sg = al.q_sensor_segment
@@ -680,7 +658,7 @@ def _process_steps(
         q_ws = _pointwise(_left_mul_jit, (q_ws,), q_off[None])
     warnings.extend(al.warnings)
     q_wg = _pointwise(_canonical_mul_jit, (q_ws,), q_sg[None])
-    if config.tie_headings and placements == PLACEMENTS:
+    if al_cfg.tie_headings and placements == PLACEMENTS:
         from .orientation import tie_headings
 
         moving = np.linalg.norm(gyr[:, placements.index("thigh_l")], axis=-1) > 0.5
@@ -691,7 +669,8 @@ def _process_steps(
     zv = _stance(config, trial, rate, warnings, pad)
     contact = None if zv is None else contact_from_events(trial, zv, rate, warnings)
     # a foot without a sensor has no contact column and there is no phase (it needs both feet)
-    sides = tuple(s for s in "lr" if config.stance == "reference" or f"foot_{s}" in trial.sensors)
+    by_reference = config.stance.method == "reference"
+    sides = tuple(s for s in "lr" if by_reference or f"foot_{s}" in trial.sensors)
     phase = (
         None
         if contact is None or len(sides) < 2
@@ -699,6 +678,7 @@ def _process_steps(
     )
 
     # --- support foot of the chain and the knees' zero from the floor (seven segments)
+    dcfg = config.displacement
     full = placements == PLACEMENTS
     sk = _skeleton_for(trial, warnings, record) if full and zv is not None else None
     support_chain = None
@@ -707,7 +687,7 @@ def _process_steps(
         # stance is padded False: the chain's support scan is causal, its look-ahead gate
         # sees no stance in the padding, and the knee fit is masked
         q_wg, support_chain, knee_zero = chain_support_knee_zero(
-            sk, q_wg, zv, rate, config.knee_zero, warnings, pad
+            sk, q_wg, zv, rate, dcfg.knee_zero, warnings, pad
         )
 
     # --- kinematics (only with all seven segments)
@@ -723,9 +703,9 @@ def _process_steps(
     pelvis = heading = feet = None
     if sk is not None and support_chain is not None and zv is not None:
         support = pad.trim(support_contact(pad(zv, False)))
-        fk_support = support_chain if config.support == "chain" else support
+        fk_support = support_chain if dcfg.support == "chain" else support
         chain = _chain_methods_jit(
-            sk, pad(q_wg), pad(fk_support, 0.0), pad(support, False), config.flat_ground
+            sk, pad(q_wg), pad(fk_support, 0.0), pad(support, False), dcfg.flat_ground
         )
         displacements["fk"] = pad.trim(chain["fk"])
         ifeet = [placements.index("foot_l"), placements.index("foot_r")]
@@ -739,13 +719,11 @@ def _process_steps(
         mag_feet = None if mag is None else mag[:, ifeet]
         fused_cfg = _foot_heading_config(config, trial, mag_feet is not None, warnings)
         zupt_cfg = dataclasses.replace(
-            config.fused, use_chain=False, use_attitude=False, use_mag_heading=False
+            dcfg.fused, use_chain=False, use_attitude=False, use_mag_heading=False
         )
         q_ws_zupt = q_ws_feet
-        wanted = {
-            m for m in ("fused", "zupt") if config.all_displacements or config.displacement == m
-        }
-        if config.alignment == "standing" and "zupt" in wanted:
+        wanted = {m for m in ("fused", "zupt") if dcfg.all_methods or dcfg.method == m}
+        if al_cfg.method == "standing" and "zupt" in wanted:
             # with the standing alignment each foot's q_sensor_segment absorbs its
             # magnetometer's heading error (the feet are nearest the floor's iron), so the foot
             # sensors' own headings disagree with the body's: each foot INS is turned so that
@@ -786,14 +764,14 @@ def _process_steps(
             displacements[name] = pad.trim(fu.pelvis_m)
         for name in ("signed", "paper", "paper_abs"):
             displacements[name] = pad.trim(chain[name])
-        chosen = displacements[config.displacement]
+        chosen = displacements[dcfg.method]
         if chosen.shape[1] == 2:  # planar methods: height from the chain
             chosen = np.concatenate([chosen, displacements["fk"][:, 2:]], axis=1)
         pelvis = chosen
         heading = _pointwise(_heading_jit, (q_wg[:, 0],))
         feet = _pointwise(_ankles_jit, (q_wg, pelvis), sk)
     elif zv is not None:  # foot sensors without the chain: each foot's own INS
-        feet = foot_ins_trajectories(config.zupt, trial, placements, q_wg, zv, dt, pad)
+        feet = foot_ins_trajectories(dcfg.zupt, trial, placements, q_wg, zv, dt, pad)
         displacements["zupt"] = feet
     summ = summary(t, contact, pelvis, feet, warnings, zv, sides=sides)
     if pelvis is not None:  # every method computed, side by side (its own walked distance)
@@ -821,9 +799,10 @@ def _process_steps(
 def _foot_heading_config(
     config: ProcessConfig, trial: Trial, has_mag: bool, warnings: list[str]
 ) -> FusedConfig:
-    """The fused method's heading switches from ``config.foot_heading`` (see there)."""
+    """The fused method's heading switches from ``config.displacement.foot_heading`` (see
+    :class:`~jaxmocap.displacement.DisplacementConfig`)."""
     aligned = all(trial_record(trial).mag_aligned.get(f, False) for f in ("foot_l", "foot_r"))
-    mode = config.foot_heading
+    mode = config.displacement.foot_heading
     if mode == "auto":
         mode = "magnetometer" if has_mag and aligned else "filter"
     if mode == "magnetometer" and not has_mag:
@@ -836,8 +815,10 @@ def _foot_heading_config(
                 "inertial axes (no calibration record with an alignment applied): the heading "
                 "carries each unit's magnetometer misalignment"
             )
-        return dataclasses.replace(config.fused, use_mag_heading=True, use_attitude=False)
-    return dataclasses.replace(config.fused, use_mag_heading=False)
+        return dataclasses.replace(
+            config.displacement.fused, use_mag_heading=True, use_attitude=False
+        )
+    return dataclasses.replace(config.displacement.fused, use_mag_heading=False)
 
 
 # --------------------------------------------------------------------------------------------

@@ -10,6 +10,7 @@ import pytest
 pytest.importorskip("mujoco")
 
 from jaxmocap import (  # noqa: E402
+    DisplacementConfig,
     Trial,
     default_skeleton,
     process_cohort,
@@ -109,10 +110,14 @@ def test_process_batch_equals_process_and_isolates_a_failure(walk):
     assert isinstance(out[1], ValueError) and "only 5 samples" in str(out[1])
     for trial, res in zip(trials, (out[0], out[2], out[3])):
         _assert_results_equal(process(trial, bucket=True), res, atol=1e-8)
-    both = process_batch(trials, ProcessConfig(all_displacements=True, displacement="fused"))
+    both = process_batch(
+        trials, ProcessConfig(displacement=DisplacementConfig(method="fused", all_methods=True))
+    )
     for trial, res in zip(trials, both):
         ref = process(
-            trial, ProcessConfig(all_displacements=True, displacement="fused"), bucket=True
+            trial,
+            ProcessConfig(displacement=DisplacementConfig(method="fused", all_methods=True)),
+            bucket=True,
         )
         _assert_results_equal(ref, res, atol=1e-8)
 

@@ -13,6 +13,7 @@ pytest.importorskip("mujoco")
 from test_cohort import _assert_results_equal, _head  # noqa: E402
 
 from jaxmocap import (  # noqa: E402
+    AlignmentConfig,
     default_skeleton,
     process_cohort,
 )
@@ -50,7 +51,7 @@ def test_padded_alignment_equals_unpadded(walk, alignment, monkeypatch):
     n = 400  # bucket 448
     trial = _head(walk, n)
     assert bucket_length(n) > n and not any(k.startswith("sensor_to") for k in trial.meta)
-    cfg = ProcessConfig(alignment=alignment)
+    cfg = ProcessConfig(alignment=AlignmentConfig(method=alignment))
     plain = process(trial, cfg)
     padded = process(trial, cfg, bucket=True)
     assert calls == [False, True]  # the alignment ran, once unpadded and once padded

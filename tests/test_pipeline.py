@@ -2,14 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import warnings
 
 import numpy as np
 import pytest
 
 pytest.importorskip("mujoco")
 
-from jaxmocap import default_skeleton  # noqa: E402
+from jaxmocap import (  # noqa: E402
+    AlignmentConfig,
+    DisplacementConfig,
+    StanceConfig,
+    default_skeleton,
+)
 from jaxmocap.cli import main  # noqa: E402
 from jaxmocap.evaluate import trajectory_errors  # noqa: E402
 from jaxmocap.io import read_trial, write_trial  # noqa: E402
@@ -66,7 +73,7 @@ def test_only_the_chosen_foot_ins_method_runs_unless_all_are_asked(walk):
     """The foot-INS methods cost a Kalman filter each: the default runs the chosen one only;
     ``all_displacements`` adds the others without changing the chosen one's result."""
     one = process(walk, ProcessConfig())
-    both = process(walk, ProcessConfig(all_displacements=True))
+    both = process(walk, ProcessConfig(displacement=DisplacementConfig(all_methods=True)))
     cheap = {"fk", "signed", "paper", "paper_abs"}
     assert set(one.displacements) == cheap | {"zupt"}
     assert set(both.displacements) == cheap | {"zupt", "fused"}
@@ -77,7 +84,7 @@ def test_only_the_chosen_foot_ins_method_runs_unless_all_are_asked(walk):
     assert set(side) == set(both.displacements)
     assert side["zupt"]["walked_m"] == pytest.approx(both.summary["distance_m"])
     assert abs(side["fused"]["net_m"] - 10.0) < 1.0
-    fused = process(walk, ProcessConfig(displacement="fused"))
+    fused = process(walk, ProcessConfig(displacement=DisplacementConfig(method="fused")))
     assert "zupt" not in fused.displacements
     np.testing.assert_array_equal(fused.displacements["fused"], both.displacements["fused"])
 
@@ -87,7 +94,7 @@ def test_floor_knee_zero_is_bounded_by_the_standing_pose(walk):
     beyond, it is refused with a warning that gives the fitted value."""
     from jaxmocap.pipeline import KNEE_ZERO_MAX_DEG
 
-    r = process(walk, ProcessConfig(knee_zero="floor"))
+    r = process(walk, ProcessConfig(displacement=DisplacementConfig(knee_zero="floor")))
     refused = [w for w in r.warnings if "contradicts the standing pose" in w]
     if "knee_zero_deg" in r.summary:
         assert abs(r.summary["knee_zero_deg"]) <= KNEE_ZERO_MAX_DEG and not refused
@@ -128,16 +135,24 @@ def test_process_command_on_a_trial_file(walk, tmp_path, capsys):
 
 
 def test_bad_config_and_input_errors(walk):
-    with pytest.raises(ValueError, match="ProcessConfig.stance"):
-        ProcessConfig(stance="magic")
-    with pytest.raises(ValueError, match="ProcessConfig.support"):
-        ProcessConfig(support="lowest")
-    with pytest.raises(ValueError, match="ProcessConfig.knee_zero"):
-        ProcessConfig(knee_zero="guess")
-    with pytest.raises(ValueError, match="ProcessConfig.heading_reference"):
-        ProcessConfig(heading_reference="north")
-    with pytest.raises(ValueError, match="ProcessConfig.long_axis"):
-        ProcessConfig(long_axis="diagonal")
+    with pytest.raises(ValueError, match="StanceConfig.method"):
+        StanceConfig(method="magic")
+    with pytest.raises(ValueError, match="DisplacementConfig.support"):
+        DisplacementConfig(support="lowest")
+    with pytest.raises(ValueError, match="DisplacementConfig.knee_zero"):
+        DisplacementConfig(knee_zero="guess")
+    with pytest.raises(ValueError, match="DisplacementConfig.method"):
+        DisplacementConfig(method="teleport")
+    with pytest.raises(ValueError, match="AlignmentConfig.heading_reference"):
+        AlignmentConfig(heading_reference="north")
+    with pytest.raises(ValueError, match="AlignmentConfig.long_axis"):
+        AlignmentConfig(long_axis="diagonal")
+    with pytest.raises(ValueError, match="AlignmentConfig.method"):
+        AlignmentConfig(method="guess")
+    with pytest.raises(TypeError, match="a StanceConfig"):
+        ProcessConfig(stance=AlignmentConfig())
+    with pytest.raises(TypeError, match="unexpected keyword"):
+        ProcessConfig(threshold=3.0)
     from jaxmocap import Trial
 
     tr = Trial.from_arrays(walk.time_s, {"wrist": walk.sensors["foot_l"]})
@@ -166,10 +181,67 @@ def test_foot_heading_choice():
     for mode, cal, has_mag, want_mag, n_warn in cases:
         w: list[str] = []
         cfg = _foot_heading_config(
-            ProcessConfig(foot_heading=mode), SimpleNamespace(meta={"calibration": cal}), has_mag, w
+            ProcessConfig(displacement=DisplacementConfig(foot_heading=mode)),
+            SimpleNamespace(meta={"calibration": cal}),
+            has_mag,
+            w,
         )
         assert cfg.use_mag_heading is want_mag, (mode, cal, has_mag)
         assert cfg.use_attitude is (not want_mag)
         assert len(w) == n_warn, (mode, w)
     with pytest.raises(ValueError, match="foot_heading"):
-        ProcessConfig(foot_heading="compass")
+        DisplacementConfig(foot_heading="compass")
+
+
+def test_flat_keywords_still_build_the_same_config_with_a_warning():
+    """The flat ProcessConfig of earlier versions: each old keyword builds the stage config's
+    field, with a FutureWarning that gives the new spelling; the old names still read."""
+    from jaxmocap.gait import ShoeConfig
+
+    old_kw = dict(
+        stance="shoe",
+        shoe=ShoeConfig(threshold=3e4),
+        displacement="fused",
+        all_displacements=True,
+        knee_zero="floor",
+        support="stance",
+        flat_ground=False,
+        foot_heading="filter",
+        alignment="functional",
+        long_axis="joint_centres",
+        heading_reference="pelvis",
+        tie_headings=True,
+        standing_s=1.5,
+    )
+    with pytest.warns(FutureWarning, match=r"write ProcessConfig\(alignment=AlignmentConfig\("):
+        old = ProcessConfig(orientation="vqf", **old_kw)
+    new = ProcessConfig(
+        orientation="vqf",
+        alignment=AlignmentConfig(
+            method="functional",
+            long_axis="joint_centres",
+            heading_reference="pelvis",
+            tie_headings=True,
+            standing_s=1.5,
+        ),
+        stance=StanceConfig(method="shoe", shoe=ShoeConfig(threshold=3e4)),
+        displacement=DisplacementConfig(
+            method="fused",
+            all_methods=True,
+            knee_zero="floor",
+            support="stance",
+            flat_ground=False,
+            foot_heading="filter",
+        ),
+    )
+    assert old == new and repr(old) == repr(new)
+    with pytest.warns(FutureWarning, match="read ProcessConfig.displacement.knee_zero"):
+        assert old.knee_zero == "floor"
+    # flat keywords on top of a stage config given: that config with those fields changed
+    with pytest.warns(FutureWarning, match="on the one given"):
+        both = ProcessConfig(stance=StanceConfig(method="paper"), shoe=ShoeConfig(threshold=3e4))
+    assert both.stance == StanceConfig(method="paper", shoe=ShoeConfig(threshold=3e4))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the new spelling warns about nothing
+        ProcessConfig(stance=StanceConfig(method="shoe"))
+        dataclasses.replace(new, use_mag=False)

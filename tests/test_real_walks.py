@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from conftest import shared_data
 
+from jaxmocap import AlignmentConfig
 from jaxmocap.evaluate import angle_errors, path_errors_rigid, rigid_2d_fit
 from jaxmocap.io.datasets import DatasetFileNotFoundError, kiel
 from jaxmocap.pipeline import ProcessConfig, process, walked_distance
@@ -194,7 +195,7 @@ def test_kiel_default_chain_holds_on_a_real_walk(kiel_fast):
 def test_kiel_functional_alignment_signs(kiel_fast):
     """The functional hinge axes with magnetometers: no segment points backwards (the swing
     skew picked the wrong sign for the left thigh of this walk: knee RMSE 46°)."""
-    r = process(kiel_fast, ProcessConfig(alignment="functional"))
+    r = process(kiel_fast, ProcessConfig(alignment=AlignmentConfig(method="functional")))
     errs = _knee_errors(kiel_fast, r)
     for s in "lr":
         assert errs[s]["rmse_no_offset_deg"] < 6.0, errs

@@ -11,8 +11,21 @@ import shlex
 import sys
 from pathlib import Path
 
+# process options that mean nothing to the subject fit (it fits the threshold that
+# --stance-threshold would set, and reads its own fk and zupt distances)
+_NOT_FOR_THE_FIT = (
+    "stance",
+    "stance_threshold",
+    "displacement",
+    "foot_heading",
+    "all_displacements",
+    "zupt_smoother",
+)
+
 
 def register(sub) -> None:
+    from .process import add_config_options
+
     p = sub.add_parser(
         "calibrate",
         help="calibrate a subject from walks of known length (leg lengths, stance threshold)",
@@ -70,6 +83,9 @@ def register(sub) -> None:
     )
     s.add_argument("--calibration", type=Path, nargs="*", default=(), help="sensor TOML records")
     s.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
+    # how each walk is processed before the fit: the process command's options that the fit
+    # reads (the stance detector is --stance above; the fit's own distances are fk and zupt)
+    add_config_options(s, skip=_NOT_FOR_THE_FIT)
     s.set_defaults(func=run_subject)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
@@ -87,15 +103,19 @@ def _command_line(args: argparse.Namespace) -> list[str]:
     cmd += ["--length-m", *map(str, args.length_m), "--id", args.subject_id]
     if args.height_m is not None:
         cmd += ["--height-m", str(args.height_m)]
-    return cmd + ["--stance", args.stance]
+    from .process import config_argv
+
+    return cmd + ["--stance", args.stance, *config_argv(args)]
 
 
 def run_subject(args: argparse.Namespace) -> int:
     from .._cohort import TrialSpec, _refuse_clash, read_spec
     from ..calibrate import _subject as subj
-    from ..pipeline import ProcessConfig, bucket_length, process
-    from .process import _calibrator, setup_compilation_cache
+    from ..pipeline import bucket_length, process
+    from .process import _calibrator, build_config, setup_compilation_cache
 
+    # the walks' process options (--stance is the fit's detector), refused before any work
+    pcfg = build_config(args)
     lengths = list(args.length_m)
     if len(lengths) == 1:
         lengths = lengths * len(args.walks)
@@ -118,7 +138,6 @@ def run_subject(args: argparse.Namespace) -> int:
 
         fk_model = read_fk_error_model(args.fk_error_model)  # checked before any work
         fit_cfg = fk_model.config(fit_cfg)
-    pcfg = ProcessConfig(stance=args.stance)
     setup_compilation_cache(args.no_cache)
     prepare = _calibrator(args.calibration)
     trials, tables = [], []

@@ -2,9 +2,13 @@
 
 One trial file: results beside it (``TRIAL_results.csv``, ``.json``, plots) or at ``--out``.
 Several trials (files, folders, glob patterns, manifests): an output folder with per-trial
-results, a cohort table and a cohort report (:func:`jaxmocap.process_cohort`). The choices
-offered are read from :class:`jaxmocap.pipeline.ProcessConfig`'s own validation at run time,
-so the command line and Python accept the same values.
+results, a cohort table and a cohort report (:func:`jaxmocap.process_cohort`). The options
+are the fields of :class:`jaxmocap.pipeline.ProcessConfig`'s stage configs
+(:class:`~jaxmocap.orientation.AlignmentConfig`, :class:`~jaxmocap.gait.StanceConfig`,
+:class:`~jaxmocap.displacement.DisplacementConfig`); the choices offered are read from their
+own validation at run time, so the command line and Python accept the same values, and a
+combination that cannot work is refused before any trial is read (:func:`build_config`) or,
+where it depends on the trial, before any filter runs.
 """
 
 from __future__ import annotations
@@ -17,46 +21,171 @@ import re
 import sys
 from pathlib import Path
 
-# ProcessConfig fields offered as options: (option, field, what it chooses)
+# stage-config choices offered as options: (option, (stage, field), what it chooses); the
+# option's dest is its name (``--knee-zero`` -> ``args.knee_zero``)
 _CHOICES = (
-    ("--stance", "stance", "zero-velocity stance detector"),
-    ("--displacement", "displacement", "pelvis trajectory method"),
-    ("--alignment", "alignment", "sensor-to-segment alignment"),
-    ("--knee-zero", "knee_zero", "standing knee flexion"),
-    ("--long-axis", "long_axis", "thigh/shank long axes (functional alignment)"),
-    ("--heading-reference", "heading_reference", "body heading at standing"),
-    ("--foot-heading", "foot_heading", "heading of the fused method's foot INS"),
-    ("--support", "support", "which foot anchors the chain"),
+    ("--stance", ("stance", "method"), "zero-velocity stance detector"),
+    ("--displacement", ("displacement", "method"), "pelvis trajectory method"),
+    ("--alignment", ("alignment", "method"), "sensor-to-segment alignment"),
+    ("--knee-zero", ("displacement", "knee_zero"), "standing knee flexion"),
+    ("--long-axis", ("alignment", "long_axis"), "thigh/shank long axes (functional alignment)"),
+    ("--heading-reference", ("alignment", "heading_reference"), "body heading at standing"),
+    ("--foot-heading", ("displacement", "foot_heading"), "heading of the fused method's foot INS"),
+    ("--support", ("displacement", "support"), "which foot anchors the chain"),
 )
+
+# ``--set`` paths of the flat ProcessConfig of earlier versions, still accepted
+_SET_ALIASES = {
+    "stance": "stance.method",
+    "displacement": "displacement.method",
+    "alignment": "alignment.method",
+    "shoe": "stance.shoe",
+    "paper": "stance.paper",
+    "adaptive": "stance.adaptive",
+    "all_displacements": "displacement.all_methods",
+    "support": "displacement.support",
+    "knee_zero": "displacement.knee_zero",
+    "flat_ground": "displacement.flat_ground",
+    "foot_heading": "displacement.foot_heading",
+    "zupt": "displacement.zupt",
+    "fused": "displacement.fused",
+    "tie_headings": "alignment.tie_headings",
+    "heading_reference": "alignment.heading_reference",
+    "long_axis": "alignment.long_axis",
+    "standing_s": "alignment.standing_s",
+}
+
+
+def _dest(option: str) -> str:
+    return option.lstrip("-").replace("-", "_")
+
+
+def _stage_class(stage: str) -> type:
+    from ..pipeline import _STAGES
+
+    return _STAGES[stage]
 
 
 @functools.cache
-def accepted_values(field: str) -> tuple[str, ...]:
-    """The values ``ProcessConfig`` accepts for a string choice ``field``, read from its own
+def accepted_values(stage: str, field: str) -> tuple[str, ...]:
+    """The values a stage config accepts for a string choice ``field``, read from its own
     validation error (so a value added there appears here without a change)."""
-    from ..pipeline import ProcessConfig
-
     try:
-        ProcessConfig(**{field: "\x00not-a-choice"})
+        _stage_class(stage)(**{field: "\x00not-a-choice"})
     except ValueError as err:
         head = str(err).split("got")[0]
         return tuple(dict.fromkeys(re.findall(r"'([^'\x00]+)'", head)))
     return ()  # pragma: no cover - the field accepts anything
 
 
+def _filter_names() -> dict[str, type]:
+    """``--orientation`` names of the causal filters (``madgwick``, ``mahony``, ``vqf``):
+    their config class with its default gains."""
+    from ..orientation import FILTERS
+
+    return {t.__name__.removesuffix("Config").lower(): t for t in FILTERS}
+
+
 def orientation_presets() -> tuple[str, ...]:
-    """Names for ``--orientation`` (:data:`jaxmocap.orientation.ORIENTATION_PRESETS`)."""
-    try:
-        from ..orientation import ORIENTATION_PRESETS
-    except ImportError:  # pragma: no cover - older tree without presets
-        return ()
-    return ("auto", *ORIENTATION_PRESETS)
+    """Names for ``--orientation``: ``auto``, the presets of
+    :data:`jaxmocap.orientation.ORIENTATION_PRESETS` and the filters' own names."""
+    from ..orientation import ORIENTATION_PRESETS
+
+    return tuple(dict.fromkeys(("auto", *ORIENTATION_PRESETS, *_filter_names())))
 
 
-def register(sub) -> None:
+def add_config_options(p: argparse.ArgumentParser, *, skip: tuple[str, ...] = ()) -> None:
+    """The :class:`ProcessConfig` options (``skip``: dests a command defines itself)."""
     from ..pipeline import ProcessConfig
 
     defaults = ProcessConfig()
+    parser = p
+
+    class _Only:  # adds the options whose dest is not in ``skip``
+        @staticmethod
+        def add_argument(opt, *a, **kw):
+            if _dest(opt) not in skip:
+                parser.add_argument(opt, *a, **kw)
+
+    p = _Only()  # type: ignore[assignment]
+    for opt, (stage, field), what in _CHOICES:
+        vals = accepted_values(stage, field)
+        p.add_argument(
+            opt,
+            default=None,
+            metavar="|".join(vals) if vals else None,
+            help=f"{what} (default {getattr(getattr(defaults, stage), field)!r}; "
+            f"ProcessConfig.{stage}.{field})",
+        )
+    p.add_argument(
+        "--orientation",
+        default=None,
+        metavar="|".join(orientation_presets()),
+        help=f"orientation filter: a preset or a filter with its default gains (default "
+        f"{defaults.orientation!r}: the offline smoother for one sensor, vqf otherwise); "
+        "'smoother' is the offline whole-trial smoother",
+    )
+    p.add_argument(
+        "--gain",
+        action="append",
+        metavar="NAME=VALUE",
+        help="a gain of the --orientation filter, e.g. --orientation vqf --gain tau_acc=2 "
+        "(repeatable; the same as --set orientation.NAME=VALUE)",
+    )
+    p.add_argument(
+        "--no-mag", action="store_true", help="6-axis orientation (ignore magnetometers)"
+    )
+    p.add_argument(
+        "--standing-s",
+        type=float,
+        default=None,
+        help=f"still standing at the start (s; default {defaults.alignment.standing_s:g})",
+    )
+    p.add_argument(
+        "--tie-headings",
+        action="store_true",
+        help="remove slow heading drift of each segment relative to the pelvis (seven sensors)",
+    )
+    p.add_argument(
+        "--stance-threshold",
+        type=float,
+        default=None,
+        metavar="X",
+        help="threshold of the stance detector: SHOE's gamma with --stance shoe (default "
+        f"{float(defaults.stance.shoe.threshold):g}), the fraction between the stance and "
+        "swing classes with --stance adaptive (0..1, default "
+        f"{float(defaults.stance.adaptive.threshold_frac):g})",
+    )
+    p.add_argument(
+        "--zupt-smoother",
+        action="store_true",
+        help="foot-only trials: the offline Rauch-Tung-Striebel smoothed foot trajectories "
+        "instead of the causal ZUPT filter's (DisplacementConfig.zupt.smoother)",
+    )
+    p.add_argument(
+        "--no-flat-ground",
+        action="store_true",
+        help="the chain does not anchor on a level floor (stairs, slopes)",
+    )
+    p.add_argument(
+        "--all-displacements",
+        action="store_true",
+        help="also run the foot-INS displacement methods not chosen (fused, zupt); the summary's "
+        "displacement_methods gives every method's walked and net distance (about doubles "
+        "the displacement stage)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        metavar="FIELD=VALUE",
+        help="set any ProcessConfig field by its dotted path, e.g. --set "
+        "stance.shoe.threshold=3e4, --set displacement.fused.sigma_chain_m=0.05, --set "
+        "displacement.zupt.sigma_zupt=0.02, or with --orientation vqf --set "
+        "orientation.tau_acc=2 (repeatable; checked before any work)",
+    )
+
+
+def register(sub) -> None:
     p = sub.add_parser(
         "process",
         help="orientations, joint angles, stance, trajectory of one trial or a cohort",
@@ -70,7 +199,8 @@ def register(sub) -> None:
             "cohort.csv and cohort.parquet (one row per trial), cohort_report.png, and "
             "done.json (finished trials are skipped on the next run unless --force). The exit "
             "code is 1 when any trial failed. Compiled code is cached on disk (JAXMOCAP_CACHE_DIR, "
-            "default ~/.cache/jaxmocap/jax; --no-cache to disable)."
+            "default ~/.cache/jaxmocap/jax; --no-cache to disable). Options that cannot work "
+            "together, or with a trial's sensors, are refused before any filter runs."
         ),
     )
     p.add_argument("paths", nargs="+", help="trial files, folders, glob patterns or manifests")
@@ -83,32 +213,7 @@ def register(sub) -> None:
             "cohort_results/). Never replaces an input file."
         ),
     )
-    for opt, field, what in _CHOICES:
-        vals = accepted_values(field)
-        p.add_argument(
-            opt,
-            default=None,
-            metavar="|".join(vals) if vals else None,
-            help=f"{what} (default {getattr(defaults, field)!r})",
-        )
-    presets = orientation_presets()
-    p.add_argument(
-        "--orientation",
-        default=None,
-        metavar="|".join(presets) if presets else "NAME",
-        help=f"orientation filter preset (default {defaults.orientation!r})",
-    )
-    p.add_argument("--standing-s", type=float, default=None, help="still standing at the start (s)")
-    p.add_argument(
-        "--no-mag", action="store_true", help="6-axis orientation (ignore magnetometers)"
-    )
-    p.add_argument(
-        "--all-displacements",
-        action="store_true",
-        help="also run the foot-INS displacement methods not chosen (fused, zupt); the summary's "
-        "displacement_methods gives every method's walked and net distance (about doubles "
-        "the displacement stage)",
-    )
+    add_config_options(p)
     p.add_argument("--calibration", type=Path, nargs="*", default=(), help="sensor TOML records")
     p.add_argument(
         "--subject",
@@ -135,14 +240,6 @@ def register(sub) -> None:
     )
     p.add_argument("--no-cache", action="store_true", help="no persistent compilation cache")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (cohort)")
-    p.add_argument(
-        "--set",
-        action="append",
-        metavar="FIELD=VALUE",
-        help="set any ProcessConfig field by its dotted path, e.g. --set shoe.threshold=3e4, "
-        "--set fused.sigma_chain_m=0.05, --set zupt.sigma_zupt=0.02, or with --orientation vqf "
-        "--set orientation.tau_acc=2 (repeatable; checked before any work)",
-    )
     p.add_argument(
         "--chunk-trials",
         type=int,
@@ -188,31 +285,128 @@ def setup_compilation_cache(disabled: bool) -> str | None:
     return path
 
 
+def _orientation_choice(name: str):
+    """``--orientation NAME``: a preset name (kept as a name: :class:`ProcessConfig` expands
+    it per trial) or a filter's config with its default gains."""
+    from ..orientation import ORIENTATION_PRESETS
+
+    if name == "auto" or name in ORIENTATION_PRESETS:
+        return name
+    filters = _filter_names()
+    if name in filters:
+        return filters[name]()
+    raise ValueError(f"--orientation: one of {', '.join(orientation_presets())}; got {name!r}")
+
+
 def build_config(args: argparse.Namespace):
-    """The :class:`ProcessConfig` of the options given (the others keep Python's defaults);
-    a bad value raises ``ValueError`` from the config's own validation, before any work."""
+    """The :class:`ProcessConfig` of the options given (the others keep Python's defaults).
 
-    from ..pipeline import ProcessConfig
+    Every option sets a field of a stage config, built through that config's own
+    constructor, so a bad value is refused by its validation; then combinations that cannot
+    work are refused (:func:`_refuse_combinations`). All before any trial is read.
 
-    kw = {f: getattr(args, f) for _, f, _ in _CHOICES if getattr(args, f) is not None}
-    if args.standing_s is not None:
-        kw["standing_s"] = args.standing_s
-    if args.orientation is not None:
-        kw["orientation"] = args.orientation
-    if args.all_displacements:
-        kw["all_displacements"] = True
-    if args.no_mag:
+    Raises:
+        ValueError: naming the option.
+    """
+    import dataclasses
+
+    from ..pipeline import _STAGES, ProcessConfig
+
+    def given(dest: str, default=None):
+        return getattr(args, dest, default)
+
+    stages: dict[str, dict] = {stage: {} for stage in _STAGES}
+    for opt, (stage, field), _ in _CHOICES:
+        if given(_dest(opt)) is not None:
+            stages[stage][field] = given(_dest(opt))
+    if given("standing_s") is not None:
+        stages["alignment"]["standing_s"] = float(args.standing_s)
+    if given("tie_headings", False):
+        stages["alignment"]["tie_headings"] = True
+    if given("all_displacements", False):
+        stages["displacement"]["all_methods"] = True
+    if given("no_flat_ground", False):
+        stages["displacement"]["flat_ground"] = False
+    top: dict = {}
+    if given("orientation") is not None:
+        top["orientation"] = _orientation_choice(args.orientation)
+    if given("no_mag", False):
         # applied to whichever filter "auto" picks for the trial (the smoother for one sensor)
-        kw["use_mag"] = False
-    cfg = ProcessConfig(**kw)
-    for item in args.set or ():
+        top["use_mag"] = False
+    built = {}
+    for stage, kw in stages.items():
+        try:
+            built[stage] = _STAGES[stage](**kw)
+        except ValueError as err:
+            opts = [o for o, (st, f), _ in _CHOICES if st == stage and f in kw]
+            raise ValueError(f"{'/'.join(opts) or stage}: {err}") from None
+    cfg = ProcessConfig(**top, **built)
+    for gain in given("gain") or ():
+        cfg = set_field(cfg, "orientation." + gain, option="--gain")
+    for item in given("set") or ():
         cfg = set_field(cfg, item)
+    if given("zupt_smoother", False):
+        zupt = dataclasses.replace(cfg.displacement.zupt, smoother=True)
+        cfg = dataclasses.replace(
+            cfg, displacement=dataclasses.replace(cfg.displacement, zupt=zupt)
+        )
+    if given("stance_threshold") is not None:
+        cfg = _with_stance_threshold(cfg, float(args.stance_threshold))
+    _refuse_combinations(args, cfg)
     return cfg
+
+
+def _with_stance_threshold(cfg, x: float):
+    """``cfg`` with ``--stance-threshold X`` in its stance detector's own threshold."""
+    import equinox as eqx
+
+    method = cfg.stance.method
+    if method == "shoe":
+        if not x > 0:
+            raise ValueError(f"--stance-threshold: SHOE's gamma is > 0, got {x:g}")
+        return eqx.tree_at(lambda c: c.stance.shoe.threshold, cfg, x)
+    if method == "adaptive":
+        if not 0.0 < x < 1.0:
+            raise ValueError(
+                f"--stance-threshold: with --stance adaptive it is the fraction between the "
+                f"stance and swing classes, in (0, 1); got {x:g}"
+            )
+        return eqx.tree_at(lambda c: c.stance.adaptive.threshold_frac, cfg, x)
+    if method == "paper":
+        raise ValueError(
+            "--stance-threshold: the 'paper' detector has two thresholds; set them with "
+            "--set stance.paper.enter=X --set stance.paper.leave=Y (leave >= enter, m/s^2)"
+        )
+    raise ValueError(f"--stance-threshold: --stance {method} has no threshold")
+
+
+def _refuse_combinations(args: argparse.Namespace, cfg) -> None:
+    """Refuse options given that the rest of the configuration would silently ignore."""
+    d, al = cfg.displacement, cfg.alignment
+    given = lambda dest: getattr(args, dest, None) is not None  # noqa: E731
+    if given("foot_heading") and d.method != "fused" and not d.all_methods:
+        raise ValueError(
+            f"--foot-heading sets the heading of the fused method's foot INS; the displacement "
+            f"method is {d.method!r}: add --displacement fused or --all-displacements"
+        )
+    if d.foot_heading == "magnetometer" and not cfg.use_mag:
+        raise ValueError("--foot-heading magnetometer needs the magnetometers that --no-mag drops")
+    for dest in ("long_axis", "heading_reference"):
+        if given(dest) and al.method in ("standing", "sidecar", "none"):
+            raise ValueError(
+                f"--{dest.replace('_', '-')} applies to the functional alignment; --alignment "
+                f"{al.method} does not use it (give --alignment functional)"
+            )
+    if given("stance_threshold") and given("subject"):
+        raise ValueError(
+            "--stance-threshold and --subject both set the stance threshold (the record's is "
+            "the fitted one): give one of them"
+        )
 
 
 def _parse_value(text: str):
     """A ``--set`` value: JSON (``3e4``, ``true``, ``"shoe"``, ``[0, 1]``) or else the raw
-    text (``--set stance=shoe``)."""
+    text (``--set stance.method=shoe``)."""
     import json
 
     try:
@@ -221,11 +415,24 @@ def _parse_value(text: str):
         return text
 
 
-def set_field(cfg, item: str):
+def _set_path(path: str) -> str:
+    """A ``--set`` path with the flat ProcessConfig names of earlier versions (``shoe.threshold``,
+    ``stance=shoe``, ``knee_zero``) spelled as the stage configs' (``stance.shoe.threshold``,
+    ``stance.method``, ``displacement.knee_zero``)."""
+    head, dot, rest = path.partition(".")
+    if head in ("stance", "displacement", "alignment"):
+        return _SET_ALIASES[head] if not dot else path
+    if head in _SET_ALIASES:
+        return _SET_ALIASES[head] + dot + rest
+    return path
+
+
+def set_field(cfg, item: str, *, option: str = "--set"):
     """``cfg`` with one field set from ``"dotted.path=value"`` (``--set``), rebuilt through
     each config's own constructor so that its validation runs (a bad choice is refused before
     any work). A string orientation preset (``--orientation vqf``) is expanded to its config
-    when a field below it is set.
+    when a field below it is set. The flat paths of earlier versions are accepted
+    (:func:`_set_path`).
 
     Raises:
         ValueError: no ``=``, an unknown field (the known ones are listed), or a value of the
@@ -237,7 +444,8 @@ def set_field(cfg, item: str):
 
     path, eq, text = item.partition("=")
     if not eq or not path:
-        raise ValueError(f"--set {item!r}: expected FIELD=VALUE, e.g. shoe.threshold=3e4")
+        raise ValueError(f"{option} {item!r}: expected FIELD=VALUE, e.g. stance.shoe.threshold=3e4")
+    path = _set_path(path)
     parts = path.split(".")
     value = _parse_value(text)
 
@@ -246,16 +454,16 @@ def set_field(cfg, item: str):
         if isinstance(obj, str) and k > 0 and parts[k - 1] == "orientation":
             if obj == "auto":
                 raise ValueError(
-                    f"--set {item}: the orientation is 'auto' (chosen per trial); pick a "
-                    "preset first, e.g. --orientation vqf, to change its fields"
+                    f"{option} {item}: the orientation is 'auto' (chosen per trial); pick a "
+                    "filter first, e.g. --orientation vqf, to change its fields"
                 )
             obj = orientation_preset(obj)
         if not dataclasses.is_dataclass(obj):
-            raise ValueError(f"--set {item}: {'.'.join(parts[:k])} has no fields")
+            raise ValueError(f"{option} {item}: {'.'.join(parts[:k])} has no fields")
         names = [f.name for f in dataclasses.fields(obj)]
         if name not in names:
             raise ValueError(
-                f"--set {item}: {type(obj).__name__} has no field {name!r}; its fields: "
+                f"{option} {item}: {type(obj).__name__} has no field {name!r}; its fields: "
                 + ", ".join(names)
             )
         old = getattr(obj, name)
@@ -264,10 +472,10 @@ def set_field(cfg, item: str):
         else:
             new = value
             if isinstance(old, bool) and not isinstance(new, bool):
-                raise ValueError(f"--set {item}: {path} is true or false, got {text!r}")
+                raise ValueError(f"{option} {item}: {path} is true or false, got {text!r}")
             if isinstance(old, (int, float)) and not isinstance(old, bool):
                 if isinstance(new, bool) or not isinstance(new, (int, float)):
-                    raise ValueError(f"--set {item}: {path} is a number, got {text!r}")
+                    raise ValueError(f"{option} {item}: {path} is a number, got {text!r}")
                 new = float(new) if isinstance(old, float) else new
             elif hasattr(old, "shape") and isinstance(new, (int, float, list)):
                 import numpy as np
@@ -275,11 +483,37 @@ def set_field(cfg, item: str):
                 new = np.asarray(new, dtype=float)
                 if new.shape != old.shape:
                     raise ValueError(
-                        f"--set {item}: {path} has shape {tuple(old.shape)}, got {new.shape}"
+                        f"{option} {item}: {path} has shape {tuple(old.shape)}, got {new.shape}"
                     )
-        return dataclasses.replace(obj, **{name: new})
+        try:
+            return dataclasses.replace(obj, **{name: new})
+        except ValueError as err:
+            raise ValueError(f"{option} {item}: {err}") from None
 
     return replace(cfg, 0)
+
+
+def config_argv(args: argparse.Namespace) -> list[str]:
+    """The :func:`add_config_options` options given in ``args``, as command-line words
+    (for a record's provenance)."""
+    out: list[str] = []
+    for opt, _, _ in _CHOICES:
+        v = getattr(args, _dest(opt), None)
+        if v is not None:
+            out += [opt, str(v)]
+    for opt in ("--orientation", "--standing-s", "--stance-threshold"):
+        v = getattr(args, _dest(opt), None)
+        if v is not None:
+            out += [opt, str(v)]
+    for opt in ("--no-mag", "--tie-headings", "--zupt-smoother", "--no-flat-ground"):
+        if getattr(args, _dest(opt), False):
+            out.append(opt)
+    if getattr(args, "all_displacements", False):
+        out.append("--all-displacements")
+    for opt in ("--gain", "--set"):
+        for v in getattr(args, _dest(opt), None) or ():
+            out += [opt, v]
+    return out
 
 
 def config_from_argv(argv: list[str]):
@@ -336,18 +570,24 @@ def _run_single(args: argparse.Namespace, cfg) -> int:
     out = single_output_path(trial_path, args.out)
     inputs = spec.inputs() if trial_path.exists() else ()
     _refuse_clash(planned_outputs(out, plots=not args.no_plots), inputs)
+    subject = None
+    if args.subject is not None:  # read and checked before the trial
+        from ..calibrate._subject import read_subject_record
+
+        subject = read_subject_record(args.subject)
+        _refuse_subject_stance(args, subject)
     trial, reader_warnings = read_spec(spec)
     for w in reader_warnings:
         print(f"warning: {w}", file=sys.stderr)
     check_trial(trial, cfg, require=args.require or "any")
-    _refuse_inapplicable(args, trial, trial_path)
+    _refuse_inapplicable(args, trial, trial_path, cfg)
     prepare = _calibrator(args.calibration)
     if prepare is not None:
         trial = prepare(trial)
-    if args.subject is not None:  # fitted segment lengths into the trial, threshold into cfg
-        from ..calibrate._subject import apply_subject, read_subject_record
+    if subject is not None:  # fitted segment lengths into the trial, threshold into cfg
+        from ..calibrate._subject import apply_subject
 
-        trial, cfg = apply_subject(trial, cfg, read_subject_record(args.subject))
+        trial, cfg = apply_subject(trial, cfg, subject)
     result = process(trial, cfg, bucket=True)
     result = _with_named_warnings(result, reader_warnings, str(trial_path))
     for w in result.warnings[len(reader_warnings) :]:  # the reader's were printed above
@@ -382,7 +622,7 @@ def _with_named_warnings(result, reader_warnings: list[str], source: str):
 
 
 # options that only the seven-sensor chain uses (a trial without all seven placements gives
-# orientations, or per-foot ZUPT trajectories, and would silently ignore them)
+# orientations, or per-foot ZUPT trajectories, and would silently ignore them): values, flags
 _SEVEN_ONLY = (
     "displacement",
     "knee_zero",
@@ -391,21 +631,62 @@ _SEVEN_ONLY = (
     "support",
     "foot_heading",
 )
+_SEVEN_ONLY_FLAGS = ("tie_headings", "no_flat_ground", "all_displacements")
 
 
-def _refuse_inapplicable(args: argparse.Namespace, trial, path: Path) -> None:
-    """Refuse options given on the command line that this one trial's sensors cannot use."""
+def _refuse_inapplicable(args: argparse.Namespace, trial, path: Path, cfg=None) -> None:
+    """Refuse options given on the command line that this one trial's sensors cannot use
+    (before any filter runs; ``cfg`` is :func:`build_config`'s)."""
     from .._conventions import PLACEMENTS
 
-    if set(PLACEMENTS) <= set(trial.sensors):
-        return
-    given = [f for f in _SEVEN_ONLY if getattr(args, f, None) is not None]
-    if given:
-        opts = ", ".join("--" + f.replace("_", "-") for f in given)
+    have = set(trial.sensors)
+    seven = set(PLACEMENTS) <= have
+    feet = [f for f in ("foot_l", "foot_r") if f in have]
+    if not seven:
+        given = [f for f in _SEVEN_ONLY if getattr(args, f, None) is not None]
+        given += [f for f in _SEVEN_ONLY_FLAGS if getattr(args, f, False)]
+        if given:
+            opts = ", ".join("--" + f.replace("_", "-") for f in given)
+            raise ValueError(
+                f"{path}: {opts} need all seven placements {list(PLACEMENTS)}; this trial has "
+                f"{sorted(have)} (a foot-only trial gives per-foot ZUPT trajectories, "
+                "fewer sensors give orientations only)"
+            )
+    if getattr(args, "zupt_smoother", False) and (seven or not feet):
+        has = "all seven placements (their zupt method is causal)" if seven else "no foot sensor"
         raise ValueError(
-            f"{path}: {opts} need all seven placements {list(PLACEMENTS)}; this trial has "
-            f"{sorted(trial.sensors)} (a foot-only trial gives per-foot ZUPT trajectories, "
-            "fewer sensors give orientations only)"
+            f"{path}: --zupt-smoother smooths the ZUPT trajectories of a foot-only trial; this "
+            f"trial has {has}"
+        )
+    if cfg is None:
+        return
+    stance_opts = [o for o in ("stance", "stance_threshold") if getattr(args, o, None) is not None]
+    if stance_opts and not feet and cfg.stance.method != "reference":
+        opts = ", ".join("--" + f.replace("_", "-") for f in stance_opts)
+        raise ValueError(f"{path}: {opts} need foot sensors (foot_l, foot_r); this trial has none")
+    if seven and cfg.alignment.method == "auto":
+        given = [o for o in ("long_axis", "heading_reference") if getattr(args, o, None)]
+        if given:
+            from ..orientation._trial_orientation import orientation_inputs
+
+            mag = orientation_inputs(trial, cfg.orientation, cfg.use_mag, tuple(PLACEMENTS))[3]
+            if mag is not None:  # auto is the standing alignment here (AlignmentConfig)
+                opt = "--" + given[0].replace("_", "-")
+                raise ValueError(
+                    f"{path}: {opt} applies to the functional alignment; with magnetometers "
+                    "the 'auto' alignment of this trial is 'standing': add --alignment "
+                    "functional (or --no-mag)"
+                )
+
+
+def _refuse_subject_stance(args: argparse.Namespace, record) -> None:
+    """Refuse a ``--stance`` that the subject record's detector would replace."""
+    detector = record.stance["detector"]
+    if getattr(args, "stance", None) is not None and args.stance != detector:
+        raise ValueError(
+            f"--stance {args.stance} with --subject {args.subject}: the record's stance "
+            f"threshold was fitted for the {detector!r} detector, which it sets; drop --stance "
+            f"or give --stance {detector}"
         )
 
 

@@ -392,10 +392,11 @@ def prepare_walk(
     gyr = np.stack([np.asarray(trial.sensors[f].gyr) for f in ("foot_l", "foot_r")], 1)
     zv = []
     for i in range(2):
-        if cfg.stance == "adaptive" and n >= 2 * math.ceil(cfg.adaptive.max_period_s * rate):
-            zv.append(np.asarray(adaptive_stance(acc[:, i], gyr[:, i], rate, cfg.adaptive)))
+        st = cfg.stance
+        if st.method == "adaptive" and n >= 2 * math.ceil(st.adaptive.max_period_s * rate):
+            zv.append(np.asarray(adaptive_stance(acc[:, i], gyr[:, i], rate, st.adaptive)))
         else:
-            zv.append(np.asarray(shoe_stance(acc[:, i], gyr[:, i], rate, cfg.shoe)))
+            zv.append(np.asarray(shoe_stance(acc[:, i], gyr[:, i], rate, st.shoe)))
     zv = np.stack(zv, -1)
     sk = _trial_skeleton(trial)
     support = np.asarray(chain_support(sk, q_wg, zv, rate))
@@ -440,7 +441,7 @@ def _turn_feet_like_process(cfg, trial, sk, q_wg, q_ws_feet, acc, gyr, zv, dt, o
     from ..displacement._stride_heading import stride_heading_offsets
     from ..orientation import heading_of
 
-    alignment = cfg.alignment
+    alignment = cfg.alignment.method
     if alignment == "auto":
         has_mag = all(trial.sensors[p].mag is not None for p in PLACEMENTS)
         alignment = "standing" if has_mag and cfg.use_mag else "functional"
@@ -448,7 +449,7 @@ def _turn_feet_like_process(cfg, trial, sk, q_wg, q_ws_feet, acc, gyr, zv, dt, o
         return q_ws_feet
     body = np.asarray(heading_of(q_wg[:, 0]))  # (T,) the pelvis' heading, as process
     zcfg = dataclasses.replace(
-        cfg.fused, use_chain=False, use_attitude=False, use_mag_heading=False
+        cfg.displacement.fused, use_chain=False, use_attitude=False, use_mag_heading=False
     )
     probe = fused_displacement(
         sk,
@@ -1081,9 +1082,9 @@ def apply_subject(trial, config, record: SubjectRecord):
 
     The record's segment lengths replace the trial's ``subject.segment_lengths_m`` (its
     ``height_m`` is kept); the fitted stance threshold goes into the config's detector
-    (``config.adaptive.threshold_frac`` or ``config.shoe.threshold``), and the config's
-    ``stance`` becomes the record's detector (a threshold fitted for one detector means
-    nothing to another).
+    (``config.stance.adaptive.threshold_frac`` or ``config.stance.shoe.threshold``), and the
+    config's ``stance.method`` becomes the record's detector (a threshold fitted for one
+    detector means nothing to another).
 
     Args:
         trial: :class:`jaxmocap.Trial`.
@@ -1099,12 +1100,13 @@ def apply_subject(trial, config, record: SubjectRecord):
     subject["calibration_record"] = record.subject_id
     trial = trial.with_meta(subject=subject)
     st = record.stance
-    if config.stance != st["detector"]:  # the threshold means something to its detector only
-        config = dataclasses.replace(config, stance=st["detector"])
+    if config.stance.method != st["detector"]:  # the threshold means something to its own
+        stance = dataclasses.replace(config.stance, method=st["detector"])  # detector only
+        config = dataclasses.replace(config, stance=stance)
     if st["detector"] == "adaptive":
         v = jnp.asarray(float(st["threshold_frac"]))
-        config = eqx.tree_at(lambda c: c.adaptive.threshold_frac, config, v)
+        config = eqx.tree_at(lambda c: c.stance.adaptive.threshold_frac, config, v)
     else:
         v = jnp.asarray(float(st["threshold"]))
-        config = eqx.tree_at(lambda c: c.shoe.threshold, config, v)
+        config = eqx.tree_at(lambda c: c.stance.shoe.threshold, config, v)
     return trial, config

@@ -9,6 +9,8 @@
   as measurements) — method (d)+(c).
 """
 
+from ._config import DISPLACEMENT_METHODS as DISPLACEMENT_METHODS
+from ._config import DisplacementConfig as DisplacementConfig
 from ._foot import FootStrides as FootStrides
 from ._foot import foot_strides as foot_strides
 from ._foot import stance_runs as stance_runs

@@ -10,6 +10,8 @@ from ._adaptive import adaptive_stance as adaptive_stance
 from ._adaptive import adaptive_stance_fit as adaptive_stance_fit
 from ._adaptive import adaptive_stance_probability as adaptive_stance_probability
 from ._adaptive import stride_period as stride_period
+from ._contact import STANCE_METHODS as STANCE_METHODS
+from ._contact import StanceConfig as StanceConfig
 from ._cycles import CycleCurves as CycleCurves
 from ._cycles import cycle_bounds as cycle_bounds
 from ._cycles import normalise_cycles as normalise_cycles

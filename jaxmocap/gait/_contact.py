@@ -25,9 +25,50 @@ from ._adaptive import AdaptiveStanceConfig, adaptive_stance
 from ._events import detect_events
 from ._stance import PaperStanceConfig, ShoeConfig, paper_stance, shoe_stance
 
-__all__ = ["adaptive_min_samples", "contact_from_events", "zero_velocity_stance"]
+__all__ = [
+    "STANCE_METHODS",
+    "StanceConfig",
+    "adaptive_min_samples",
+    "contact_from_events",
+    "zero_velocity_stance",
+]
 
 FEET = ("foot_l", "foot_r")
+
+STANCE_METHODS = ("adaptive", "shoe", "paper", "reference")
+
+
+class StanceConfig(eqx.Module):
+    """The stance stage of :func:`jaxmocap.process`: which zero-velocity detector runs on the
+    foot sensors (static) and the parameters of each (traced leaves, fittable).
+
+    Attributes:
+        method: ``"adaptive"`` (default: SHOE with its stride period and threshold fitted to
+            the recording, one stance per stride at any pace,
+            :func:`jaxmocap.gait.adaptive_stance`; trials shorter than two of its longest
+            strides fall back to ``"shoe"`` with a warning; chosen across datasets in
+            ``benchmarks/bench_real_walks.py`` and ``bench_stance_pace.py``), ``"shoe"``
+            (gyro + accelerometer likelihood ratio with a fixed threshold), ``"paper"`` (the
+            method of record's accelerometer norm) or ``"reference"`` (the trial's
+            ``ref_contact_l/r`` reference columns, for isolating other stages).
+        shoe, paper, adaptive: the parameters of the SHOE, paper and pace-adaptive stance
+            detectors (:class:`jaxmocap.gait.ShoeConfig`, :class:`~jaxmocap.gait.PaperStanceConfig`,
+            :class:`~jaxmocap.gait.AdaptiveStanceConfig`); the chosen ``method`` reads its own
+            (``"adaptive"`` also ``shoe`` where a trial is too short for it).
+    """
+
+    method: str = eqx.field(static=True, default="adaptive")
+    shoe: ShoeConfig = ShoeConfig()
+    paper: PaperStanceConfig = PaperStanceConfig()
+    adaptive: AdaptiveStanceConfig = AdaptiveStanceConfig()
+
+    def __check_init__(self):
+        if self.method not in STANCE_METHODS:
+            raise ValueError(
+                "StanceConfig.method: 'shoe', 'adaptive', 'paper' or 'reference', got "
+                f"{self.method!r}"
+            )
+
 
 _shoe_jit = eqx.filter_jit(shoe_stance)
 _paper_stance_jit = eqx.filter_jit(paper_stance)
@@ -69,7 +110,8 @@ def zero_velocity_stance(
         if all(f"contact_{s}" in trial.reference for s in "lr"):
             return np.stack([np.asarray(trial.reference[f"contact_{s}"]) > 0.5 for s in "lr"], -1)
         raise ValueError(
-            "ProcessConfig.stance='reference' but the trial has no ref_contact_l/r columns"
+            "StanceConfig.method='reference' (--stance reference) but the trial has no "
+            "ref_contact_l/r columns"
         )
     if not all(f in trial.sensors for f in FEET):
         present = [f for f in FEET if f in trial.sensors]

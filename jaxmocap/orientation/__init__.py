@@ -37,6 +37,8 @@ from ._run import init as init
 from ._run import run as run
 from ._run import run_batched as run_batched
 from ._run import step as step
+from ._segment_alignment import ALIGNMENT_METHODS as ALIGNMENT_METHODS
+from ._segment_alignment import AlignmentConfig as AlignmentConfig
 from ._smoother import BlockBandedNormal as BlockBandedNormal
 from ._smoother import SmootherConfig as SmootherConfig
 from ._smoother import SmootherOut as SmootherOut

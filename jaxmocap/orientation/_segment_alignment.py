@@ -1,6 +1,6 @@
 """Sensor-to-segment alignment of one trial as :func:`jaxmocap.process` applies it.
 
-:func:`align_trial` turns the ``alignment`` choice of :class:`jaxmocap.ProcessConfig` into
+:func:`align_trial` turns the ``method`` of :class:`AlignmentConfig` into
 ``q_sensor_segment`` per placement (``q_world_segment = q_world_sensor ⊗ q_sensor_segment``):
 
 - ``"none"``: sensor = segment; ``"sidecar"``: the sidecar's ``sensor_to_segment``
@@ -36,6 +36,8 @@ from ._alignment import align_segments
 from ._heading_ties import heading_of
 
 __all__ = [
+    "ALIGNMENT_METHODS",
+    "AlignmentConfig",
     "SegmentAlignment",
     "align_padded",
     "align_trial",
@@ -44,6 +46,70 @@ __all__ = [
     "walking_heading",
     "walking_masks",
 ]
+
+ALIGNMENT_METHODS = ("auto", "functional", "standing", "sidecar", "none")
+
+
+class AlignmentConfig(eqx.Module):
+    """The alignment stage of :func:`jaxmocap.process`: sensor-to-segment rotations and the
+    body's heading (every field a static choice).
+
+    Attributes:
+        method: ``"auto"`` (default): for seven-sensor trials ``"standing"`` when the
+            filter uses magnetometers (every segment's heading shared through the field, the
+            forward axis from the walking direction) and ``"functional"`` without them;
+            ``"none"`` for fewer placements (a tilt-only standing alignment of a lone sensor is
+            worse than its own frame; ``q_world_segment`` is then ``q_world_sensor``).
+            ``"functional"``: segment z from gravity in the standing pose, thigh/shank/foot y
+            from their walking rotation axis, pelvis forward from the walking direction —
+            :func:`jaxmocap.orientation.align_segments`; falls back to ``"standing"`` with a
+            warning when there is no walking), ``"standing"`` (tilt from the standing pose, one
+            shared heading through each sensor's 9-axis heading: the sidecar's nominal pelvis
+            ``sensor_to_segment`` where given, else the walking direction of the pelvis,
+            :func:`jaxmocap.orientation.align_segments`), ``"sidecar"`` (the sidecar's
+            ``sensor_to_segment`` = ``q_segment_sensor`` as is) or ``"none"`` (sensor =
+            segment).
+        heading_reference: the body's heading at standing with the functional alignment:
+            ``"legs"`` (default: the circular mean of the six leg segments' own headings, each
+            from its own magnetometer and hinge-axis mounting, given to every segment; unit
+            heading errors of a few degrees, from the magnetometer's soft-iron rotation and
+            cross-axis errors that an ellipsoid fit cannot see, average out) or ``"pelvis"``
+            (the pelvis unit's heading and its forward axis from the walking direction: one
+            unit's heading error, not averaged).
+        long_axis: thigh and shank long axes with the functional alignment: ``"standing"``
+            (default: vertical in the standing pose) or ``"joint_centres"`` (through the joint
+            centres from the acceleration constraint, :func:`jaxmocap.orientation.align_segments`).
+        tie_headings: remove slow heading drift of each segment relative to the pelvis while
+            walking (:func:`jaxmocap.orientation.tie_headings`; it reduces strong magnetic
+            drift between segments and adds a small error where there is none). Seven-sensor
+            trials only.
+        standing_s: length of the still standing period at the start (s), the pose the
+            alignment reads.
+    """
+
+    method: str = eqx.field(static=True, default="auto")
+    heading_reference: str = eqx.field(static=True, default="legs")
+    long_axis: str = eqx.field(static=True, default="standing")
+    tie_headings: bool = eqx.field(static=True, default=False)
+    standing_s: float = eqx.field(static=True, default=1.0)
+
+    def __check_init__(self):
+        if self.method not in ALIGNMENT_METHODS:
+            raise ValueError(
+                "AlignmentConfig.method: 'auto', 'functional', 'standing', 'sidecar' or 'none', "
+                f"got {self.method!r}"
+            )
+        if self.heading_reference not in ("pelvis", "legs"):
+            raise ValueError(
+                "AlignmentConfig.heading_reference: 'pelvis' or 'legs', got "
+                f"{self.heading_reference!r}"
+            )
+        if self.long_axis not in ("standing", "joint_centres"):
+            raise ValueError(
+                f"AlignmentConfig.long_axis: 'standing' or 'joint_centres', got {self.long_axis!r}"
+            )
+        if not float(self.standing_s) >= 0:
+            raise ValueError(f"AlignmentConfig.standing_s: >= 0 s, got {self.standing_s!r}")
 
 
 class SegmentAlignment(NamedTuple):
@@ -279,7 +345,7 @@ def align_trial(
 
     Args:
         mode: ``"none"``, ``"sidecar"``, ``"functional"`` or ``"standing"`` (the
-            ``alignment`` of :class:`jaxmocap.ProcessConfig`, ``"auto"`` already resolved);
+            ``method`` of :class:`AlignmentConfig`, ``"auto"`` already resolved);
             ``"functional"`` with fewer than the seven placements is ``"standing"``.
         q_ws: ``(T, P, 4)`` ``q_world_sensor``; acc, gyr: ``(T, P, 3)`` m/s², rad/s (sensor
             frames); the first ``n_stand`` samples are the standing pose; ``sampling_rate_hz``
@@ -288,7 +354,7 @@ def align_trial(
             placement; may be empty). sensor_to_segment: the sidecar's, for ``"sidecar"``.
         has_mag: whether the orientations used magnetometers (then every sensor's heading is
             shared through the field).
-        long_axis, heading_reference: as in :class:`jaxmocap.ProcessConfig`.
+        long_axis, heading_reference: as in :class:`AlignmentConfig`.
         standing_s: the standing period (s), named in a warning where it is not still.
         pad: ``None``, or the trial's padding to its length bucket (module docstring).
 
@@ -304,7 +370,8 @@ def align_trial(
     elif mode == "sidecar":
         if not sensor_to_segment:
             raise ValueError(
-                "ProcessConfig.alignment='sidecar' but the sidecar has no sensor_to_segment"
+                "AlignmentConfig.method='sidecar' (--alignment sidecar) but the sidecar has no "
+                "sensor_to_segment"
             )
         q_sg = np.asarray(
             quat_conj(np.array([sensor_to_segment.get(p, [1, 0, 0, 0]) for p in placements], float))

@@ -140,7 +140,7 @@ def test_record_round_trip_and_apply(walk, fitted, tmp_path):
     trial2, cfg2 = calib.apply_subject(trial, ProcessConfig(), back)
     assert trial2.meta["subject"]["segment_lengths_m"] == rec.segment_lengths_m
     assert trial2.meta["subject"]["height_m"] == HEIGHT
-    assert float(cfg2.adaptive.threshold_frac) == rec.stance["threshold_frac"]
+    assert float(cfg2.stance.adaptive.threshold_frac) == rec.stance["threshold_frac"]
     # ... and process' fk distance is the fitted one (the support foot is recomputed with the
     # new lengths: within 1 cm), changed from the height-based one by the fitted scale
     after = process(trial2, cfg2)
@@ -178,10 +178,11 @@ def test_cli_writes_record_and_never_overwrites_input(walk, tmp_path, capsys):
     out = tmp_path / "subjects" / "x.toml"
     rc = cli.main(
         ["calibrate", "subject", str(src), "--length-m", "15", "--height-m", "1.75"]
-        + ["--id", "x", "--out", str(out), "--no-cache"]
+        + ["--id", "x", "--out", str(out), "--no-cache", "--knee-zero", "standing"]
     )
     assert rc == 0
     rec = calib.read_subject_record(out)
+    assert "--knee-zero standing" in rec.provenance["command"]  # how the walks were processed
     assert rec.walks[0]["sha256"] == hashlib.sha256(src.read_bytes()).hexdigest()
     assert rec.provenance["height_m"] == 1.75
     assert rec.fit["result"] == "successful"
@@ -216,3 +217,33 @@ def test_cli_fits_with_an_fk_error_model_and_records_it(walk, tmp_path, capsys):
     a = calib.read_subject_record(plain).estimates["thigh_plus_shank_m"]["value"]
     b = rec.estimates["thigh_plus_shank_m"]["value"]
     assert a != b
+
+
+def test_cli_takes_the_process_options_and_refuses_bad_ones_before_any_work(tmp_path, capsys):
+    """The walks are processed with ``jaxmocap process``'s options (the ones the fit reads);
+    a combination that cannot work is refused before a walk is read."""
+    from jaxmocap._commands.process import build_config
+
+    missing = tmp_path / "nowalk.parquet"
+    base = ["calibrate", "subject", str(missing), "--length-m", "15", "--id", "x"]
+    base += ["--out", str(tmp_path / "x.toml"), "--no-cache"]
+    assert cli.main(base + ["--alignment", "standing", "--long-axis", "joint_centres"]) == 2
+    err = capsys.readouterr().err
+    assert "--long-axis applies to the functional alignment" in err and "nowalk" not in err
+    assert cli.main(base + ["--orientation", "vqf", "--gain", "nope=1"]) == 2
+    assert "VqfConfig has no field 'nope'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # the fit reads its own distances: no --displacement
+        cli.main(base + ["--displacement", "fk"])
+    import argparse
+
+    sub = argparse.ArgumentParser().add_subparsers()
+    from jaxmocap._commands import calibrate as calibrate_cmd
+
+    calibrate_cmd.register(sub)
+    args = sub.choices["calibrate"].parse_args(
+        ["subject", "w.parquet", "--length-m", "15", "--id", "x", "--stance", "shoe"]
+        + ["--knee-zero", "floor", "--orientation", "vqf_tuned", "--no-mag"]
+    )
+    cfg = build_config(args)
+    assert cfg.stance.method == "shoe" and cfg.displacement.knee_zero == "floor"
+    assert cfg.orientation == "vqf_tuned" and cfg.use_mag is False

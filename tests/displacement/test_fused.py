@@ -12,6 +12,7 @@ import pytest
 pytest.importorskip("mujoco")
 
 from jaxmocap import (  # noqa: E402
+    DisplacementConfig,
     Trial,
     default_skeleton,
     skeleton_from_dict,
@@ -91,7 +92,7 @@ def test_beats_both_inputs_on_noisy_walk(noisy_walk):
         reference={k: np.asarray(v) for k, v in noisy_walk.reference.items()},
         meta=meta,
     )
-    res = process(trial, ProcessConfig(all_displacements=True))
+    res = process(trial, ProcessConfig(displacement=DisplacementConfig(all_methods=True)))
     ref = np.asarray(trial.reference["pelvis_m"])
     err = {k: trajectory_errors(res.displacements[k], ref) for k in ("fk", "zupt", "fused")}
     for metric in ("rmse_rot_m", "final_error_rot_m"):

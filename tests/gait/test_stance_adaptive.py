@@ -125,7 +125,7 @@ def test_foot_only_trial_has_no_column_for_the_absent_foot(tmp_path):
 
     t, acc, gyr, _ = pace_foot(0.6, n_strides=8, seed=2)
     tr = Trial.from_arrays(t, {"foot_r": {"acc": acc, "gyr": gyr}})
-    r = process(tr, ProcessConfig(stance="adaptive"))
+    r = process(tr, ProcessConfig(stance=gait.StanceConfig(method="adaptive")))
     cols = result_columns(r)
     assert "contact_r" in cols and "foot_r_x_m" in cols
     assert not any(k.startswith(("contact_l", "foot_l", "phase")) for k in cols)

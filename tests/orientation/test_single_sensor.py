@@ -12,7 +12,13 @@ from scipy.spatial.transform import Rotation
 from jaxmocap import Trial
 from jaxmocap.conventions import PLACEMENTS
 from jaxmocap.io import read_trial_with_report, write_trial
-from jaxmocap.orientation import ORIENTATION_PRESETS, SmootherConfig, VqfConfig, orientation_preset
+from jaxmocap.orientation import (
+    ORIENTATION_PRESETS,
+    AlignmentConfig,
+    SmootherConfig,
+    VqfConfig,
+    orientation_preset,
+)
 from jaxmocap.pipeline import ProcessConfig, _orientation_config, process
 
 RATE = 50.0
@@ -58,19 +64,19 @@ def test_single_sensor_keeps_its_own_frame_by_default():
     assert r.joint_angles_deg is None and r.pelvis_m is None
     # an explicit alignment is still honoured: the standing one makes the tilted sensor's
     # segment z vertical at standing (so the segment is no longer the sensor)
-    s = process(tr, ProcessConfig(orientation="vqf", alignment="standing"))
+    s = process(tr, ProcessConfig(orientation="vqf", alignment=AlignmentConfig(method="standing")))
     np.testing.assert_allclose(s.q_world_sensor, r.q_world_sensor)
     z = Rotation.from_quat(s.q_world_segment[:50, 0][:, [1, 2, 3, 0]]).apply([0.0, 0.0, 1.0])
     np.testing.assert_allclose(z[:, 2], 1.0, atol=2e-3)
     d = np.abs(np.sum(s.q_world_segment * s.q_world_sensor, axis=-1))
     assert np.all(d < np.cos(np.deg2rad(15.0) / 2))  # the 20° mounting tilt removed
-    none = process(tr, ProcessConfig(orientation="vqf", alignment="none"))
+    none = process(tr, ProcessConfig(orientation="vqf", alignment=AlignmentConfig(method="none")))
     np.testing.assert_allclose(none.q_world_segment, r.q_world_segment)
 
 
 def test_auto_choices_by_sensor_count():
     cfg = ProcessConfig()
-    assert cfg.orientation == "auto" and cfg.alignment == "auto"
+    assert cfg.orientation == "auto" and cfg.alignment.method == "auto"
     assert isinstance(_orientation_config(cfg, 1), SmootherConfig)
     for n in (2, 3, 7):
         assert isinstance(_orientation_config(cfg, n), VqfConfig)
@@ -83,8 +89,8 @@ def test_unknown_preset_refused_naming_the_valid_ones():
         orientation_preset("madgwick")
     with pytest.raises(ValueError, match=r"ProcessConfig.orientation.*vqf, vqf_tuned, smoother"):
         ProcessConfig(orientation="kalman")
-    with pytest.raises(ValueError, match="ProcessConfig.alignment"):
-        ProcessConfig(alignment="best")
+    with pytest.raises(ValueError, match="AlignmentConfig.method"):
+        AlignmentConfig(method="best")
 
 
 def test_presets_are_what_they_say():

@@ -1,0 +1,94 @@
+"""The displacement stage's configuration: which pelvis trajectory :func:`jaxmocap.process`
+reports, how the chain is anchored, and the foot INS parameters (one place for all of them)."""
+
+from __future__ import annotations
+
+import equinox as eqx
+
+from ._fused import FusedConfig
+from ._zupt import ZuptConfig
+
+__all__ = ["DISPLACEMENT_METHODS", "DisplacementConfig"]
+
+DISPLACEMENT_METHODS = ("fk", "fused", "zupt", "signed", "paper", "paper_abs")
+
+
+class DisplacementConfig(eqx.Module):
+    """The displacement stage of :func:`jaxmocap.process` (choices static, noise levels
+    traced leaves).
+
+    Attributes:
+        method: ``"zupt"`` (default: the two foot INS alone, pelvis placed from them
+            through the chain; chosen across datasets in ``benchmarks/bench_real_walks.py``,
+            whose results file ``benchmarks/results/bench_real_walks.md`` has every method's
+            path error on the real and the simulated walks: it wins on the real ones, the fused
+            method on the simulated), ``"fk"`` (3-D chain from the stance foot),
+            ``"fused"`` (both foot INS fused with the chain and the filter's attitude,
+            :func:`jaxmocap.displacement.fused_displacement`; best on simulated calibrated
+            units, worse where the magnetometers are not calibrated),
+            ``"signed"``, ``"paper"`` (Eq. 12–15 as printed) or ``"paper_abs"``. The chain
+            methods (``fk``, ``signed``, ``paper``, ``paper_abs``: milliseconds) are always
+            reported in :attr:`jaxmocap.Result.displacements` for comparison; the foot-INS
+            methods (``fused``, ``zupt``: a Kalman filter over every sample) only when chosen
+            or with ``all_methods``. Seven-sensor trials; a foot-only trial always gets each
+            foot's own ZUPT trajectory.
+        all_methods: also run the foot-INS methods that were not chosen (for comparing
+            methods; about doubles the time of the displacement stage).
+        support: which foot anchors the chain (``"chain"``, default: the landing foot takes
+            over at touch-down, when its contact point is still relative to the support point,
+            :func:`jaxmocap.displacement.chain_support`; ``"stance"``: the last foot found in
+            zero-velocity stance, which hands over after the trailing toe has lifted, about
+            −2 % of the distance). Methods (a) and (b) always use ``"stance"`` (the paper's
+            support leg).
+        knee_zero: ``"standing"`` (default: thigh and shank straight in the standing pose, as
+            aligned; on the real walks of ``benchmarks/bench_real_walks.py`` the standing knee
+            then reads within 1° of the markers) or ``"floor"`` (the standing knee flexion
+            fitted so that both feet's contact points are level in double support,
+            :func:`jaxmocap.displacement.fit_knee_zero`, applied to thigh and shank; a fit
+            beyond ``jaxmocap.pipeline.KNEE_ZERO_MAX_DEG`` contradicts the standing pose and is
+            refused with a warning; on real walks it gave −10° to −50°).
+        flat_ground: level walking (the chain anchors on the floor plane).
+        foot_heading: what holds the heading of the fused method's foot INS:
+            ``"filter"`` (the orientation filter's foot attitude, the body heading of the
+            alignment), ``"magnetometer"`` (each foot's magnetometer through the INS's own,
+            ZUPT-held tilt: free of the heading error a complementary filter takes from the
+            walker's acceleration, but only as good as the magnetometer's alignment to the
+            inertial axes) or ``"auto"`` (default: ``"magnetometer"`` where the sidecar says
+            both feet's magnetometers were calibrated with an alignment,
+            ``calibration[foot]["mag_aligned"]``, as
+            :func:`jaxmocap.calibrate.apply_calibration` records it; else ``"filter"``).
+        zupt: the foot INS of a foot-only trial (:class:`ZuptConfig`: noise levels, the
+            level floor, and ``smoother``, the offline Rauch-Tung-Striebel pass).
+        fused: the seven-sensor foot INS methods (:class:`FusedConfig`, its own foot INS
+            parameters in ``fused.zupt``): the ``"fused"`` method as given (its heading
+            switches set from ``foot_heading``), the ``"zupt"`` method with the chain and
+            attitude measurements off.
+    """
+
+    method: str = eqx.field(static=True, default="zupt")
+    all_methods: bool = eqx.field(static=True, default=False)
+    support: str = eqx.field(static=True, default="chain")
+    knee_zero: str = eqx.field(static=True, default="standing")
+    flat_ground: bool = eqx.field(static=True, default=True)
+    foot_heading: str = eqx.field(static=True, default="auto")
+    zupt: ZuptConfig = ZuptConfig()
+    fused: FusedConfig = FusedConfig()
+
+    def __check_init__(self):
+        if self.method not in DISPLACEMENT_METHODS:
+            raise ValueError(
+                f"DisplacementConfig.method: one of {DISPLACEMENT_METHODS}, got {self.method!r}"
+            )
+        if self.support not in ("chain", "stance"):
+            raise ValueError(
+                f"DisplacementConfig.support: 'chain' or 'stance', got {self.support!r}"
+            )
+        if self.knee_zero not in ("floor", "standing"):
+            raise ValueError(
+                f"DisplacementConfig.knee_zero: 'floor' or 'standing', got {self.knee_zero!r}"
+            )
+        if self.foot_heading not in ("auto", "filter", "magnetometer"):
+            raise ValueError(
+                "DisplacementConfig.foot_heading: 'auto', 'filter' or 'magnetometer', got "
+                f"{self.foot_heading!r}"
+            )
