@@ -70,7 +70,7 @@ import _harness as harness  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxmocap  # noqa: E402
-from jaxmocap import Trial, calibrate  # noqa: E402
+from jaxmocap import DisplacementConfig, Trial, calibrate  # noqa: E402
 from jaxmocap._progress import progress  # noqa: E402
 from jaxmocap.conventions import PLACEMENTS  # noqa: E402
 from jaxmocap.displacement import chain_support, fk_displacement  # noqa: E402
@@ -401,12 +401,19 @@ def main(argv=None) -> None:
         "9D_calibrated": ProcessConfig(),
         "6D": ProcessConfig(orientation=dataclasses.replace(VqfConfig(), use_mag=False)),
         "9D_full_calibration": ProcessConfig(),
-        "9D_full_calibration_filter_heading": ProcessConfig(foot_heading="filter"),
+        "9D_full_calibration_filter_heading": ProcessConfig(
+            displacement=DisplacementConfig(foot_heading="filter")
+        ),
         "oracle_exact_lengths": ProcessConfig(),
     }
     # every displacement method, not only the chosen one (process runs the foot-INS methods
     # only when asked since c347f41): the tables compare them all
-    configs = {k: dataclasses.replace(c, all_displacements=True) for k, c in configs.items()}
+    configs = {
+        k: dataclasses.replace(
+            c, displacement=dataclasses.replace(c.displacement, all_methods=True)
+        )
+        for k, c in configs.items()
+    }
     rows = []
     diag_rows = []
     cal_info = []
@@ -460,8 +467,9 @@ def main(argv=None) -> None:
                 res = process(inputs[cname], cfg)
                 t_proc = time.perf_counter() - t0
                 if kind == "straight" and rep == 0 and cname == "9D_full_calibration":
+                    pelvis_heading = dataclasses.replace(cfg.alignment, heading_reference="pelvis")
                     res_pv = process(
-                        inputs[cname], dataclasses.replace(cfg, heading_reference="pelvis")
+                        inputs[cname], dataclasses.replace(cfg, alignment=pelvis_heading)
                     )
                     for k, e in diagnose(inputs[cname], sk, res, res_pv, cfg).items():
                         diag_rows.append({"tester": ti + 1, "config": cname, "case": k, **e})

@@ -47,6 +47,8 @@ import jaxmocap as jm  # noqa: E402
 import jaxmocap.calibrate as cal  # noqa: E402
 import jaxmocap.sim as sim  # noqa: E402
 
+SIDECAR_ALIGNMENT = jm.ProcessConfig(alignment=jm.AlignmentConfig(method="sidecar"))
+
 quat_mul = jm.rotations.quat_mul
 
 N = int(os.environ.get("JAXMOCAP_BENCH_LIMBS_N", "4"))
@@ -123,8 +125,8 @@ def main(argv=None):
         res = {
             "pipeline": (jm.process(tr_cal), jm.process(tr_eval)),
             "pipeline_sidecar": (
-                jm.process(tr_cal, jm.ProcessConfig(alignment="sidecar")),
-                jm.process(tr_eval, jm.ProcessConfig(alignment="sidecar")),
+                jm.process(tr_cal, SIDECAR_ALIGNMENT),
+                jm.process(tr_eval, SIDECAR_ALIGNMENT),
             ),
         }
         d_cal = net_distance(tr_cal)

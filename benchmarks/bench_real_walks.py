@@ -42,7 +42,7 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-from jaxmocap import Trial  # noqa: E402
+from jaxmocap import AlignmentConfig, DisplacementConfig, StanceConfig, Trial  # noqa: E402
 from jaxmocap._progress import progress  # noqa: E402
 from jaxmocap.conventions import JOINTS  # noqa: E402
 from jaxmocap.evaluate import angle_errors, path_errors_rigid  # noqa: E402
@@ -55,16 +55,16 @@ METHODS = ("fk", "fused", "zupt")
 # candidate choices, one decision each (the others at the new defaults)
 CANDIDATES = {
     "alignment": {
-        "standing": ProcessConfig(alignment="standing"),
-        "functional": ProcessConfig(alignment="functional"),
+        "standing": ProcessConfig(alignment=AlignmentConfig(method="standing")),
+        "functional": ProcessConfig(alignment=AlignmentConfig(method="functional")),
     },
     "knee_zero": {
-        "standing": ProcessConfig(knee_zero="standing"),
-        "floor": ProcessConfig(knee_zero="floor"),
+        "standing": ProcessConfig(displacement=DisplacementConfig(knee_zero="standing")),
+        "floor": ProcessConfig(displacement=DisplacementConfig(knee_zero="floor")),
     },
     "stance": {
-        "shoe": ProcessConfig(stance="shoe"),
-        "adaptive": ProcessConfig(stance="adaptive"),
+        "shoe": ProcessConfig(stance=StanceConfig(method="shoe")),
+        "adaptive": ProcessConfig(stance=StanceConfig(method="adaptive")),
     },
 }
 
@@ -145,7 +145,8 @@ def _stride_counts(trial, result) -> tuple[int | None, int | None]:
 
 def evaluate(trial, cfg: ProcessConfig) -> dict:
     t0 = time.perf_counter()
-    r = process(trial, dataclasses.replace(cfg, all_displacements=True))  # every method
+    every = dataclasses.replace(cfg.displacement, all_methods=True)  # every method
+    r = process(trial, dataclasses.replace(cfg, displacement=every))
     out: dict = {"seconds": time.perf_counter() - t0, "warnings": list(r.warnings)}
     ref_p = np.asarray(trial.reference["pelvis_m"], float)
     for m in METHODS:
@@ -166,7 +167,7 @@ def evaluate(trial, cfg: ProcessConfig) -> dict:
             continue
         est = ja[:, JOINTS.index(joint), 0]
         e = angle_errors(est, ref)
-        n_st = int(round(cfg.standing_s * trial.sampling_rate_hz))
+        n_st = int(round(cfg.alignment.standing_s * trial.sampling_rate_hz))
         st_ref = ref[:n_st]
         st = (
             float(np.nanmean(est[:n_st]) - np.nanmean(st_ref))

@@ -40,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_broad as bb  # noqa: E402
 
 from jaxmocap import Trial  # noqa: E402
-from jaxmocap.orientation import ORIENTATION_PRESETS  # noqa: E402
+from jaxmocap.orientation import ORIENTATION_PRESETS, AlignmentConfig  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, process  # noqa: E402
 
 PLACEMENT = "pelvis"  # any placement: a lone sensor keeps its own frame
@@ -101,7 +101,9 @@ def main(argv=None):
             qs, sec = bb.timed(lambda f=fn, m=mag: [f(t, mag=m) for t in trials])
             record(f"{key}_{kind}", qs, label + f" {kind}", kind, sec)
         qs, w, sec = through_process(
-            ProcessConfig(orientation="vqf", alignment="standing"), trials, mag
+            ProcessConfig(orientation="vqf", alignment=AlignmentConfig(method="standing")),
+            trials,
+            mag,
         )
         record(
             f"process_vqf_standing_{kind}",

@@ -132,6 +132,7 @@ def run(args: argparse.Namespace) -> int:
     from .._evaluate import trajectory_errors
     from .._skeleton import default_skeleton
     from ..calibrate import apply_calibration, write_record
+    from ..displacement import DisplacementConfig
     from ..io import write_trial
     from ..pipeline import ProcessConfig, process, write_results
     from ..sim import GaitParams, simulate_calibration, simulate_walk
@@ -178,7 +179,8 @@ def run(args: argparse.Namespace) -> int:
                 bar.update()
             trial = apply_calibration(trial, records[mounts])
         bar.stage(f"processing the {name} walk")
-        result = process(trial, ProcessConfig(all_displacements=True))  # every method
+        every = ProcessConfig(displacement=DisplacementConfig(all_methods=True))
+        result = process(trial, every)  # every displacement method, to compare
         bar.update()
         ref = np.asarray(trial.reference["pelvis_m"])
         bar.stage(f"writing the {name} results")
