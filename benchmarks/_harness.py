@@ -21,7 +21,8 @@ every results file is written the same way:
 - :func:`read_results` / :func:`write_markdown`: a results JSON's parts, and only its markdown
   rewritten (``--markdown-only``);
 - :func:`add_common_options`: the options every benchmark spells the same way (``--repeats``,
-  ``--out-dir``, ``--suffix``, ``--no-progress``);
+  ``--out-dir``, ``--suffix``, ``--no-progress``); :func:`add_rate_option`: the sampling rate
+  (``--sampling-rate-hz``, older ``--rate-hz`` and ``--rate``);
 - :func:`require_data` / :func:`require_module`: a missing data set or optional peer ends the
   run at its start with a message that names it, not with a traceback half-way through.
 """
@@ -54,6 +55,7 @@ __all__ = [
     "RESULTS",
     "Timing",
     "add_common_options",
+    "add_rate_option",
     "best_time",
     "command_line",
     "device_line",
@@ -410,4 +412,21 @@ def add_common_options(
             action="store_true",
             help="no progress bar (bars show only on a terminal anyway)",
         )
+    return ap
+
+
+def add_rate_option(
+    ap: argparse.ArgumentParser, default: float | None, *, help: str = "sampling rate (Hz)"
+) -> argparse.ArgumentParser:
+    """Add ``--sampling-rate-hz`` (the library's name for a rate; ``args.sampling_rate_hz``),
+    with the older spellings ``--rate-hz`` and ``--rate`` kept working."""
+    ap.add_argument(
+        "--sampling-rate-hz",
+        "--rate-hz",
+        "--rate",
+        dest="sampling_rate_hz",
+        type=float,
+        default=default,
+        help=f"{help} (default {default:g})" if default is not None else help,
+    )
     return ap

@@ -18,7 +18,8 @@ only) in this process.
 
     python benchmarks/bench_cohort.py --sizes 1,10 --workers 2
 
-writes ``benchmarks/results/bench_cohort.md|json`` (``bench_cohort_gpu.*`` on a GPU).
+writes ``benchmarks/results/bench_cohort.md|json`` (``bench_cohort_gpu.*`` on a GPU; ``--suffix``
+and ``--out-dir`` choose). Smoke run: ``--sizes 1 --minutes 0.5 --no-progress --suffix _smoke``.
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ import argparse
 import contextlib
 import json
 import os
-import platform
 import resource
 import subprocess
 import sys
@@ -37,8 +37,9 @@ from pathlib import Path
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-RESULTS = REPO / "benchmarks" / "results"
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _harness as harness  # noqa: E402
+
 H100_BYTES_S = 3.35e12  # H100 SXM HBM3 bandwidth
 BYTES_PER_SAMPLE = 40.0  # one sensor sample in (acc, gyr, mag: 9 x float32) and q out, roughly
 
@@ -349,9 +350,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="1,10", help="cohort sizes, comma-separated")
     ap.add_argument("--minutes", type=float, default=5.0, help="nominal walk duration (min)")
-    ap.add_argument(
-        "--sampling-rate-hz", "--rate", type=float, default=100.0, help="sampling rate (Hz)"
-    )
+    harness.add_rate_option(ap, 100.0)
     ap.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 2) - 1))
     ap.add_argument("--chunk", type=int, default=32, help="process_cohort(chunk_trials=)")
     ap.add_argument(
@@ -361,14 +360,12 @@ def main(argv=None) -> int:
         / "jaxmocap-bench"
         / "cohort",
     )
-    ap.add_argument("--suffix", default=None, help="results file suffix (default: _gpu on a GPU)")
     ap.add_argument(
         "--warm-trials",
         type=int,
         default=None,
         help="warm run over the first K walks of each cohort (default: all)",
     )
-    ap.add_argument("--vqf-repeats", type=int, default=2)
     ap.add_argument(
         "--from-walks",
         type=int,
@@ -376,15 +373,13 @@ def main(argv=None) -> int:
         help="simulate only K walks and cut the cohort's trials from them, each to its own "
         "length (default: one simulation per trial)",
     )
-    ap.add_argument("--_one", help=argparse.SUPPRESS)
-    ap.add_argument(
-        "--no-progress",
-        action="store_true",
-        help="no progress bar (none either when stderr is not a terminal)",
-    )
+    # one cohort size in this process; its trial paths and output folder as JSON on stdin
+    ap.add_argument("--_one", action="store_true", help=argparse.SUPPRESS)
+    # --repeats: the vqf timing's (its older spelling --vqf-repeats kept)
+    harness.add_common_options(ap, repeats=2, repeats_aliases=("--vqf-repeats",), progress=True)
     args = ap.parse_args(argv)
     if args._one:
-        spec = json.loads(Path(args._one).read_text())
+        spec = json.loads(sys.stdin.read())
         r = _one_size(spec["paths"], spec["out"], args.chunk, args.warm_trials)
         print("RESULT " + json.dumps(r))
         return 0
@@ -392,6 +387,7 @@ def main(argv=None) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)  # as the command line; the peer reads float64
+    env = harness.environment(extra_modules=("vqf",))
     sizes = [int(s) for s in args.sizes.split(",") if s]
     cache = args.cache / f"{args.minutes:g}min_{args.sampling_rate_hz:g}hz"
     n_sim = max(sizes) if args.from_walks is None else min(max(sizes), args.from_walks)
@@ -400,20 +396,12 @@ def main(argv=None) -> int:
     )
     if len(paths) < max(sizes):
         paths = derived_walks(paths, max(sizes), cache / f"cut_from_{len(paths)}", args.workers)
-    dev = jax.devices()[0]
-    gpu = dev.platform == "gpu"
-    suffix = args.suffix if args.suffix is not None else ("_gpu" if gpu else "")
-    device_line = (
-        f"{dev.platform}:{dev.id} ({getattr(dev, 'device_kind', '?')}) x{len(jax.devices())}; "
-        f"host {platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores, "
-        f"load {os.getloadavg()[0]:.1f}; jax {jax.__version__}, Python {platform.python_version()}"
-    )
+    suffix = harness.results_suffix(args.suffix)
 
     def write(rows):
         """The results files of the rows so far (rewritten after each size)."""
         roofline = H100_BYTES_S / BYTES_PER_SAMPLE
         out = {
-            "device": device_line,
             "minutes": args.minutes,
             "sampling_rate_hz": args.sampling_rate_hz,
             "chunk_trials": args.chunk,
@@ -422,14 +410,10 @@ def main(argv=None) -> int:
             "rows": rows,
             "h100_memory_roofline_samples_per_s": roofline,
         }
-        RESULTS.mkdir(parents=True, exist_ok=True)
-        (RESULTS / f"bench_cohort{suffix}.json").write_text(json.dumps(out, indent=2, default=str))
         lines = [
             f"# Cohort throughput: {args.minutes:g}-min, 7-sensor, "
             f"{args.sampling_rate_hz:g} Hz simulated "
             "walks through `process_cohort`",
-            "",
-            f"Device: {device_line}.",
             "",
             f"Walks: {n_sim} simulations"
             + (
@@ -489,18 +473,26 @@ def main(argv=None) -> int:
             f"bytes per sensor-sample in and out): ~{roofline:.1e} sensor-samples/s.",
             "",
         ]
-        (RESULTS / f"bench_cohort{suffix}.md").write_text("\n".join(lines))
-        print("\n".join(lines))
+        harness.write_results(
+            "bench_cohort",
+            markdown=lines,
+            results=out,
+            env=env,
+            argv=argv,
+            suffix=suffix,
+            out_dir=args.out_dir,
+            echo=True,
+        )
 
     rows = []
     for n in sizes:
         with tempfile.TemporaryDirectory() as tmp:
-            spec = Path(tmp) / "spec.json"
-            spec.write_text(json.dumps({"paths": [str(p) for p in paths[:n]], "out": tmp + "/out"}))
+            spec = json.dumps({"paths": [str(p) for p in paths[:n]], "out": tmp + "/out"})
             t0 = time.perf_counter()
             proc = subprocess.run(
-                [sys.executable, __file__, "--_one", str(spec), "--chunk", str(args.chunk)]
+                [sys.executable, __file__, "--_one", "--chunk", str(args.chunk)]
                 + ([] if args.warm_trials is None else ["--warm-trials", str(args.warm_trials)]),
+                input=spec,
                 stdout=subprocess.PIPE,
                 text=True,
             )
@@ -509,7 +501,7 @@ def main(argv=None) -> int:
             line = [x for x in proc.stdout.splitlines() if x.startswith("RESULT ")][-1]
             r = json.loads(line[7:])
             r["process_wall_s"] = time.perf_counter() - t0
-        r["vqf"] = _vqf_rate(paths[: r["warm_trials"]], args.vqf_repeats)
+        r["vqf"] = _vqf_rate(paths[: r["warm_trials"]], args.repeats)
         w = r["warm_wall_s"]
         r["walk_minutes_per_s"] = r["walk_minutes"] / w
         r["sensor_samples_per_s"] = r["sensor_samples"] / w

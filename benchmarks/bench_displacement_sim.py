@@ -384,7 +384,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="one tester, one 20 m walk and the circle")
     ap.add_argument("--noise", default="mpu6050", choices=("ideal", "mpu6050", "noisy"))
-    ap.add_argument("--sampling-rate-hz", "--rate-hz", type=float, default=100.0)
+    harness.add_rate_option(ap, 100.0)
     ap.add_argument(
         "--routes", "--reps", dest="reps", type=int, default=3, help="straight routes per tester"
     )

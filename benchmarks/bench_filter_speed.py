@@ -81,7 +81,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--batch", type=int, default=1000)
     ap.add_argument("--steps", type=int, default=6000)
-    ap.add_argument("--sampling-rate-hz", "--rate", type=float, default=100.0)
+    harness.add_rate_option(ap, 100.0)
     ap.add_argument("--dtype", choices=["float32", "float64"], default="float32")
     ap.add_argument(
         "--peer-batch",

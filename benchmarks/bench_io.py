@@ -69,7 +69,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     harness.add_common_options(ap, repeats=5)
     ap.add_argument("--minutes", type=float, default=30.0)
-    ap.add_argument("--sampling-rate-hz", "--rate", type=float, default=100.0)
+    harness.add_rate_option(ap, 100.0)
     ap.add_argument("--no-loadtxt", action="store_true", help="skip the slow numpy.loadtxt peer")
     args = ap.parse_args(argv)
 

@@ -47,7 +47,7 @@ def main(argv=None) -> int:
     ap.add_argument("--subjects", type=int, default=100, help="cohort size to report")
     ap.add_argument("--measure", type=int, default=2, help="subjects actually simulated")
     ap.add_argument("--minutes", type=float, default=5.0)
-    ap.add_argument("--sampling-rate-hz", "--rate-hz", type=float, default=100.0)
+    harness.add_rate_option(ap, 100.0)
     ap.add_argument("--oversample", type=int, default=4)
     ap.add_argument("--batch", type=int, default=2, help="MJX subjects per vmapped call")
     ap.add_argument("--preset", default="mpu6050")

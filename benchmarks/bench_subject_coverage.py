@@ -32,19 +32,28 @@ the prior; with the 4 % prior the prior's own interval holds the truth for ~97 %
 Simulations are cached under ``~/.cache/jaxmocap-bench/subject_coverage``. Results are
 written every few subjects, with the number that ran: a partial run reports itself as such.
 
-Run: ``JAXMOCAP_BENCH_COVERAGE_N=100 .venv/bin/python benchmarks/bench_subject_coverage.py``
-(default 100 subjects). Device-agnostic; the numbers committed are from a shared 2-core CPU.
+Run: ``.venv/bin/python benchmarks/bench_subject_coverage.py`` (``--subjects``, default 100;
+``--calibration-subjects``, default 30). In two phases, so that the sampling can use worker
+processes: ``--prepare DIR`` (simulation, ``process``, ``prepare_walk``, the fk errors at the
+true lengths, written to ``DIR/bundle.pkl.gz``), then ``--from DIR --workers 2`` (the error
+models, every fit and posterior). The older environment variables still set the defaults
+(``JAXMOCAP_BENCH_COVERAGE_N``, ``_NCAL``, ``_PREPARE``, ``_FROM``, ``_WORKERS``). The learned
+error model goes to ``calibration/fk_distance_error.toml`` only from a run that writes the
+committed results (default ``--out-dir`` and no ``--suffix``); any other run writes it beside
+its results (``--fk-model-out`` chooses). Smoke run: ``--subjects 1 --calibration-subjects 10
+--suffix _smoke``. Device-agnostic; the numbers committed are from a shared 2-core CPU.
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import gzip
 import json
 import os
 import pickle
-import platform
 import re
+import sys
 import time
 from pathlib import Path
 
@@ -55,7 +64,6 @@ _cache = Path.home() / ".cache" / "jaxmocap-tests" / "jax"
 jax.config.update("jax_compilation_cache_dir", str(_cache))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
-import emcee  # noqa: E402
 import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
@@ -66,18 +74,21 @@ from jaxmocap.calibrate import _subject_posterior as sp  # noqa: E402
 from jaxmocap.calibrate import fit_fk_error_model, write_fk_error_model  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, process  # noqa: E402
 
-OUT = Path(__file__).parent / "results"
+sys.path.insert(0, str(Path(__file__).parent))
+import _harness as harness  # noqa: E402
+
 SIM_CACHE = Path.home() / ".cache" / "jaxmocap-bench" / "subject_coverage"
-N = int(os.environ.get("JAXMOCAP_BENCH_COVERAGE_N", "100"))
+N = int(os.environ.get("JAXMOCAP_BENCH_COVERAGE_N", "100"))  # default of --subjects
 ROUTE_M, RATE, PAD, SENSORS, SEED = 10.0, 50.0, 1024, "mpu6050", 1313
 N_WALKERS, N_STEPS = 32, 3000
 WRITE_EVERY = 5
+# the default of --calibration-subjects, and the calibration cohort's seed
 N_CAL, CAL_SEED = int(os.environ.get("JAXMOCAP_BENCH_COVERAGE_NCAL", "30")), 2626
 SIM_RATIO_SD = 0.03  # sample_skeletons' default spread of the segment ratios
 POOL, CAL_POOL = 100, 30  # cohorts are drawn at these sizes at least (see _cohort)
-PREPARE = os.environ.get("JAXMOCAP_BENCH_COVERAGE_PREPARE")  # phase 1 only, bundle to this dir
-FROM = os.environ.get("JAXMOCAP_BENCH_COVERAGE_FROM")  # phase 2 only, from this dir's bundle
-WORKERS = int(os.environ.get("JAXMOCAP_BENCH_COVERAGE_WORKERS", "1"))
+PREPARE = os.environ.get("JAXMOCAP_BENCH_COVERAGE_PREPARE")  # default of --prepare
+FROM = os.environ.get("JAXMOCAP_BENCH_COVERAGE_FROM")  # default of --from
+WORKERS = int(os.environ.get("JAXMOCAP_BENCH_COVERAGE_WORKERS", "1"))  # default of --workers
 FK_MODEL_PATH = Path(__file__).resolve().parents[1] / "calibration" / "fk_distance_error.toml"
 Z90 = 1.6448536269514722
 SIM_ONLY_META = ("sensor_to_segment", "sensor_to_segment_nominal", "sensor_offset_m")
@@ -177,15 +188,17 @@ def _summarise(rows) -> dict:
     }
 
 
-def _write(rows_by, fk_err, cal, timing, command, done: bool) -> None:
+def _write(rows_by, fk_err, cal, timing, command, done: bool, *, n_planned, out) -> None:
+    """The results files of the subjects so far (``out``: ``env``, ``argv``, ``stem``,
+    ``out_dir`` for :func:`harness.write_results`)."""
     n = len(fk_err)
     settings = {k: _summarise(v) for k, v in rows_by.items()}
     fe = np.asarray(fk_err, float)
     diag = _diagnostics(rows_by[next(iter(rows_by))]) if n > 2 else None
     summary = {
         "n_subjects_run": n,
-        "n_subjects_planned": N,
-        "complete": done and n == N,
+        "n_subjects_planned": n_planned,
+        "complete": done and n == n_planned,
         "route_m": ROUTE_M,
         "sampling_rate_hz": RATE,
         "sensors": SENSORS,
@@ -204,28 +217,16 @@ def _write(rows_by, fk_err, cal, timing, command, done: bool) -> None:
         else None,
         "timing": timing,
         "command": command,
-        "device": str(jax.devices()[0]),
-        "host": "shared 2-core CPU" if os.cpu_count() == 2 else f"{os.cpu_count()} CPUs",
-        "versions": {
-            "jax": jax.__version__,
-            "emcee": emcee.__version__,
-            "numpy": np.__version__,
-            "python": platform.python_version(),
-            "jaxmocap": jm.__version__,
-        },
     }
-    OUT.mkdir(exist_ok=True)
-    (OUT / "bench_subject_coverage.json").write_text(
-        json.dumps({"summary": summary, "rows": rows_by}, indent=2)
-    )
     s = summary
-    status = f"**{n} of {N} planned subjects ran**" + ("" if s["complete"] else " (partial run)")
+    status = f"**{n} of {n_planned} planned subjects ran**"
+    status += "" if s["complete"] else " (partial run)"
     names = list(settings)
     sd_txt = "; ".join(f"`{k}`: {settings[k]['fk_model']}" for k in names)
     lines = [
         "# bench_subject_coverage: are the subject posterior's 90 % intervals calibrated?",
         "",
-        f"{status}. Simulated subjects `sample_skeletons({N}, seed={SEED})` (height, per-"
+        f"{status}. Simulated subjects `sample_skeletons({n_planned}, seed={SEED})` (height, per-"
         "segment ratios ±3 %, sides ±0.5 %), one "
         f"{ROUTE_M:g} m straight walk each at {RATE:g} Hz with uncalibrated `{SENSORS}` "
         "units; the sidecar carries the height only. Everything comes from "
@@ -318,7 +319,7 @@ def _write(rows_by, fk_err, cal, timing, command, done: bool) -> None:
     if t.get("fit_median_s") is not None:
         lines += [
             "",
-            f"Timing ({s['device']}, {s['host']}, {t.get('workers', 1)} worker process(es) "
+            f"Timing ({t.get('workers', 1)} worker process(es) "
             "side by side, other work possibly beside them): "
             f"`fit_subject` first call {t['fit_first_s']:.1f} s "
             f"(compilation or persistent-cache load), then median "
@@ -332,11 +333,14 @@ def _write(rows_by, fk_err, cal, timing, command, done: bool) -> None:
         "",
         f"Command: `{command}`",
         "",
-        "Versions: " + ", ".join(f"{k} {v}" for k, v in s["versions"].items()) + ".",
-        "",
-        "Per subject and setting: `bench_subject_coverage.json` (`rows`).",
+        f"Per subject and setting: `{out['stem']}.json` (`rows`).",
     ]
-    (OUT / "bench_subject_coverage.md").write_text("\n".join(lines) + "\n")
+    harness.write_results(
+        "bench_subject_coverage",
+        markdown=lines,
+        results={"summary": summary, "rows": rows_by},
+        **out,
+    )
 
 
 def _prepared(tr, pcfg):
@@ -396,8 +400,8 @@ def _cohort(n: int, seed: int, pool: int):
     return skeletons[:n], heights[:n]
 
 
-def _calibration_cohort(cfg, pcfg) -> dict:
-    skeletons, heights = _cohort(N_CAL, CAL_SEED, CAL_POOL)
+def _calibration_cohort(cfg, pcfg, n_cal: int) -> dict:
+    skeletons, heights = _cohort(n_cal, CAL_SEED, CAL_POOL)
     errs = []
     for j, (sk, h) in enumerate(zip(skeletons, heights)):
         tr = _walk(j, sk, float(h), tag=CAL_SEED, walk_seed=5000 + j)
@@ -408,15 +412,15 @@ def _calibration_cohort(cfg, pcfg) -> dict:
     e = np.asarray(errs)
     prov = {
         "source": "fk distance at the true thigh/shank lengths on jaxmocap.process outputs",
-        "cohort": f"first {N_CAL} of sample_skeletons({max(N_CAL, CAL_POOL)}, seed={CAL_SEED})",
+        "cohort": f"first {n_cal} of sample_skeletons({max(n_cal, CAL_POOL)}, seed={CAL_SEED})",
         "walks": f"{ROUTE_M:g} m straight, {RATE:g} Hz, {SENSORS}, walk seeds 5000+, height-only "
         "sidecar, ProcessConfig()",
         "script": "benchmarks/bench_subject_coverage.py",
         "jaxmocap_version": jm.__version__,
     }
     return {
-        "n": N_CAL,
-        "pool": max(N_CAL, CAL_POOL),
+        "n": n_cal,
+        "pool": max(n_cal, CAL_POOL),
         "walk_seed0": 5000,
         "provenance": prov,
         "mean_pct": float(e.mean()),
@@ -513,11 +517,11 @@ def _configs(cfg, cal) -> dict:
     return configs
 
 
-def _prepare(cfg, pcfg) -> dict:
+def _prepare(cfg, pcfg, n: int, n_cal: int) -> dict:
     """Phase 1 (needs the simulator and ``process``): the calibration cohort's fk errors and,
     per subject, the prepared walk (NumPy leaves), its truth and the pipeline's indicators."""
-    cal = _calibration_cohort(cfg, pcfg) if N_CAL > 1 else None
-    skeletons, heights = _cohort(N, SEED, POOL)
+    cal = _calibration_cohort(cfg, pcfg, n_cal) if n_cal > 1 else None
+    skeletons, heights = _cohort(n, SEED, POOL)
     subjects = []
     for i, (sk, h) in enumerate(zip(skeletons, heights)):
         tr = _walk(i, sk, float(h))
@@ -566,11 +570,11 @@ def _worker_init():
     jax.config.update("jax_platforms", "cpu")
 
 
-def _timing(rows_by) -> dict:
+def _timing(rows_by, workers: int) -> dict:
     rows = [r for v in rows_by.values() for r in v]
     first = [r for r in rows if r["first_in_process"]]
     steady = [r for r in rows if not r["first_in_process"]]
-    t: dict = {"workers": WORKERS}
+    t: dict = {"workers": workers}
     if first:
         t["fit_first_s"] = float(np.median([r["fit_s"] for r in first]))
         t["posterior_first_s"] = float(np.median([r["posterior_s"] for r in first]))
@@ -583,24 +587,52 @@ def _timing(rows_by) -> dict:
     return t
 
 
-def main() -> None:
-    command = f"JAXMOCAP_BENCH_COVERAGE_N={N} JAXMOCAP_BENCH_COVERAGE_NCAL={N_CAL} " + (
-        ".venv/bin/python benchmarks/bench_subject_coverage.py"
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--subjects", type=int, default=N, help=f"subjects (default {N})")
+    ap.add_argument(
+        "--calibration-subjects",
+        type=int,
+        default=N_CAL,
+        help=f"subjects of the disjoint cohort the fk error model is fitted on (default {N_CAL}; "
+        "below 2: no learned model)",
     )
+    ap.add_argument("--workers", type=int, default=WORKERS, help="sampling worker processes")
+    ap.add_argument("--prepare", type=Path, default=PREPARE, help="phase 1 only: bundle to DIR")
+    ap.add_argument(
+        "--from", dest="from_dir", type=Path, default=FROM, help="phase 2 only: DIR's bundle"
+    )
+    ap.add_argument(
+        "--fk-model-out",
+        type=Path,
+        default=None,
+        help="where the learned fk error model is written (default calibration/"
+        "fk_distance_error.toml for the committed results, else beside the results files)",
+    )
+    args = harness.add_common_options(ap).parse_args(argv)
+    stem = "bench_subject_coverage" + harness.results_suffix(args.suffix)
+    committed = args.out_dir.resolve() == harness.RESULTS and stem == "bench_subject_coverage"
+    fk_model_out = args.fk_model_out or (
+        FK_MODEL_PATH if committed else args.out_dir / f"{stem}_fk_distance_error.toml"
+    )
+    env = harness.environment(extra_modules=("emcee", "scipy"))
+    workers = args.workers
+    command = harness.command_line(Path(__file__).name, sys.argv[1:] if argv is None else argv)
     cfg = subj.SubjectFitConfig()
-    if FROM:  # phase 2 only, from a bundle written by phase 1
-        with gzip.open(Path(FROM) / "bundle.pkl.gz", "rb") as f:
+    if args.from_dir:  # phase 2 only, from a bundle written by phase 1
+        with gzip.open(args.from_dir / "bundle.pkl.gz", "rb") as f:
             data = pickle.load(f)
-        command = data["command"] + f" (sampled from the bundle, {WORKERS} worker processes)"
+        command = data["command"] + f" (sampled from the bundle, {workers} worker processes)"
     else:
-        data = _prepare(cfg, ProcessConfig())
+        data = _prepare(cfg, ProcessConfig(), args.subjects, args.calibration_subjects)
         data["command"] = command
-        if PREPARE:  # phase 1 only
-            Path(PREPARE).mkdir(parents=True, exist_ok=True)
-            with gzip.open(Path(PREPARE) / "bundle.pkl.gz", "wb", compresslevel=6) as f:
+        if args.prepare:  # phase 1 only
+            args.prepare.mkdir(parents=True, exist_ok=True)
+            with gzip.open(args.prepare / "bundle.pkl.gz", "wb", compresslevel=6) as f:
                 pickle.dump(data, f)
             return
     cal = data["cal"]
+    n_planned = len(data["subjects"])
     if cal:
         e = np.asarray(cal["errors_pct"]) / 100
         cal["models"] = {
@@ -608,34 +640,47 @@ def main() -> None:
             for lik in ("student_t", "gaussian")
         }
         cal.update({k: dataclasses.asdict(m) for k, m in cal["models"].items()})
-        write_fk_error_model(FK_MODEL_PATH, cal["models"]["student_t"])
+        write_fk_error_model(fk_model_out, cal["models"]["student_t"])
+        cal["written_to"] = str(fk_model_out)
     configs = _configs(cfg, cal)
     if cal:
         cal.pop("models")
     subjects = data["subjects"]
     rows_by: dict[str, list] = {k: [] for k in configs}
     fk_err: list[float] = []
-    jobs = [(sub, configs, k < max(WORKERS, 1)) for k, sub in enumerate(subjects)]
+    jobs = [(sub, configs, k < max(workers, 1)) for k, sub in enumerate(subjects)]
     results: list = []
+    out = {"env": env, "argv": argv, "stem": stem, "out_dir": args.out_dir}
+
+    def write(done: bool) -> None:
+        _collect(results, rows_by, fk_err)
+        _write(
+            rows_by,
+            fk_err,
+            cal,
+            _timing(rows_by, workers),
+            command,
+            done,
+            n_planned=n_planned,
+            out=out,
+        )
 
     def _done(rows) -> None:
         results.append(rows)
         if len(results) % WRITE_EVERY == 0:  # a partial run reports itself as such
-            _collect(results, rows_by, fk_err)
-            _write(rows_by, fk_err, cal, _timing(rows_by), command, done=False)
+            write(False)
 
-    if WORKERS > 1:
+    if workers > 1:
         import multiprocessing as mp
 
-        with mp.get_context("spawn").Pool(WORKERS, initializer=_worker_init) as pool:
+        with mp.get_context("spawn").Pool(workers, initializer=_worker_init) as pool:
             for rows in pool.imap(_sample, jobs, chunksize=1):
                 _done(rows)
     else:
         for job in jobs:
             _done(_sample(job))
-    _collect(results, rows_by, fk_err)
-    _write(rows_by, fk_err, cal, _timing(rows_by), command, done=True)
-    print((OUT / "bench_subject_coverage.md").read_text())
+    write(True)
+    print((args.out_dir / f"{stem}.md").read_text(encoding="utf-8"))
 
 
 def _collect(results, rows_by, fk_err) -> None:

@@ -21,15 +21,18 @@ are the same (they are when the log-probabilities agree to rounding: emcee's acc
 then takes the same decisions). The exact form (both foot INS per walker per step) is timed
 over a few steps for scale.
 
-Run: ``.venv/bin/python benchmarks/bench_subject_emcee.py``. CPU numbers here are from a
-shared 2-core host with other work running beside it.
+Run: ``.venv/bin/python benchmarks/bench_subject_emcee.py`` (``--steps`` per run, default
+2000 or ``JAXMOCAP_BENCH_EMCEE_STEPS``; ``--repeats`` runs per row, default 3;
+``--markdown-only`` rewrites the tables from the results JSON). CPU numbers here are from a
+shared 2-core host with other work running beside it. Smoke run: ``--steps 20 --repeats 1
+--suffix _smoke``.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -45,18 +48,19 @@ import emcee  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-import jaxmocap as jm  # noqa: E402
 from jaxmocap.calibrate import _subject as subj  # noqa: E402
 from jaxmocap.calibrate import _subject_posterior as sp  # noqa: E402
 from jaxmocap.calibrate import read_fk_error_model  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
+import _harness as harness  # noqa: E402
 import bench_subject_coverage as cov  # noqa: E402
 
-OUT = Path(__file__).parent / "results"
 N_STEPS = int(os.environ.get("JAXMOCAP_BENCH_EMCEE_STEPS", "2000"))
+"""Steps per timed run (``--steps``)."""
 REPEATS = 3
+"""Timed runs per row (``--repeats``)."""
 WALKERS = (32, 256)
 EXACT_STEPS = 5
 FK_MODEL = Path(__file__).resolve().parents[1] / "calibration" / "fk_distance_error.toml"
@@ -108,7 +112,24 @@ def _run(log_prob, p0, n_steps, seed=0):
     return time.perf_counter() - t0, s.get_chain(), float(np.mean(s.acceptance_fraction))
 
 
-def main() -> None:
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument(
+        "--steps", type=int, default=N_STEPS, help=f"emcee steps per timed run (default {N_STEPS})"
+    )
+    ap.add_argument(
+        "--markdown-only",
+        action="store_true",
+        help="rewrite the .md from the results JSON in --out-dir (no run)",
+    )
+    args = harness.add_common_options(ap, repeats=REPEATS).parse_args(argv)
+    stem = "bench_subject_emcee" + harness.results_suffix(args.suffix)
+    if args.markdown_only:
+        res, env = harness.read_results(args.out_dir / f"{stem}.json")
+        harness.write_markdown(args.out_dir / f"{stem}.md", markdown(res, env), env)
+        return
+    env = harness.environment(extra_modules=("emcee",))
+    n_steps, repeats = args.steps, args.repeats
     pcfg = ProcessConfig()
     sks, hs = cov._cohort(1, cov.SEED, cov.POOL)
     tr = cov._walk(0, sks[0], float(hs[0]))
@@ -142,9 +163,9 @@ def main() -> None:
             p0 = sp._start_ball(y_map, se, lo, hi, n_walkers, 0.5, rng, jax_lp)
             jax_lp(p0)  # compile outside the timing
             times: dict[str, list] = {"jax": [], "numpy": []}
-            for _ in range(REPEATS):
+            for _ in range(repeats):
                 for key, f in (("jax", jax_lp), ("numpy", np_lp)):
-                    dt, chain, acc = _run(f, p0, N_STEPS)
+                    dt, chain, acc = _run(f, p0, n_steps)
                     times[key].append(dt)
                     if key == "jax":
                         chain_j, acc_j = chain, acc
@@ -156,10 +177,10 @@ def main() -> None:
             row = {
                 "model": name,
                 "n_walkers": n_walkers,
-                "n_steps": N_STEPS,
-                "repeats": REPEATS,
+                "n_steps": n_steps,
+                "repeats": repeats,
                 **{
-                    f"{k}_s_per_1000_steps": float(np.median(v) * 1000 / N_STEPS)
+                    f"{k}_s_per_1000_steps": float(np.median(v) * 1000 / n_steps)
                     for k, v in times.items()
                 },
                 **{f"{k}_runs_s": v for k, v in times.items()},
@@ -181,35 +202,35 @@ def main() -> None:
             ex_lp(p0)
             dt, *_ = _run(ex_lp, p0, EXACT_STEPS)
             exact = {"n_walkers": 32, "n_steps": EXACT_STEPS, "s_per_1000_steps": dt * 200}
-    summary = {
+    results = {
         "rows": rows,
         "exact_jax": exact,
         "subject": "sample_skeletons(100, seed=1313)[0], 10 m straight walk, mpu6050, 50 Hz",
-        "device": str(jax.devices()[0]),
-        "host": "shared 2-core CPU" if os.cpu_count() == 2 else f"{os.cpu_count()} CPUs",
-        "command": ".venv/bin/python benchmarks/bench_subject_emcee.py",
-        "versions": {
-            "jax": jax.__version__,
-            "emcee": emcee.__version__,
-            "numpy": np.__version__,
-            "python": platform.python_version(),
-            "jaxmocap": jm.__version__,
-        },
     }
-    OUT.mkdir(exist_ok=True)
-    (OUT / "bench_subject_emcee.json").write_text(json.dumps(summary, indent=2))
-    _write_md(summary)
+    harness.write_results(
+        "bench_subject_emcee",
+        markdown=markdown(results, env),
+        results=results,
+        env=env,
+        argv=argv,
+        stem=stem,
+        out_dir=args.out_dir,
+        echo=True,
+    )
 
 
-def _write_md(summary: dict) -> None:
-    rows, exact = summary["rows"], summary["exact_jax"]
+def markdown(results: dict, env: dict | None) -> list[str]:
+    """The report of a results JSON (this script's envelope, or a file written before it,
+    which carried its own device, host, command and versions)."""
+    rows, exact = results["rows"], results["exact_jax"]
+    n_steps, repeats = rows[0]["n_steps"], rows[0]["repeats"]
     lines = [
         "# bench_subject_emcee: emcee with the JAX log-probability against the same model in NumPy",
         "",
-        f"One simulated subject ({summary['subject']}), `jaxmocap.process` outputs, "
+        f"One simulated subject ({results['subject']}), `jaxmocap.process` outputs, "
         "`fit_subject`, then `subject_posterior`'s factorised model (affine fk chain, stance "
         "term on a 129-node grid, prior, truncation). emcee `vectorize=True`: one call per step "
-        f"for all walkers. {REPEATS} runs of {N_STEPS} steps each, JAX and NumPy interleaved, "
+        f"for all walkers. {repeats} runs of {n_steps} steps each, JAX and NumPy interleaved, "
         "same starting walkers and emcee seed for both; median and fastest run.",
         "",
         "| fk error model | walkers | JAX (jit, vmap) s / 1000 steps, median (fastest) | "
@@ -217,7 +238,7 @@ def _write_md(summary: dict) -> None:
         "max abs log-prob difference | chains identical |",
         "|---|---|---|---|---|---|---|",
     ]
-    k = 1000 / N_STEPS
+    k = 1000 / n_steps
     for r in rows:
         lines.append(
             f"| {r['model']} | {r['n_walkers']} | {r['jax_s_per_1000_steps']:.2f} "
@@ -232,22 +253,25 @@ def _write_md(summary: dict) -> None:
             f"every step, JAX) took {exact['s_per_1000_steps']:.0f} s per 1000 steps "
             f"({exact['n_walkers']} walkers, {exact['n_steps']} steps timed after compilation).",
         ]
+    if env is None:  # written before the envelope: device, command and versions in the file
+        return lines + [
+            "",
+            f"Device: {results['device']}, {results['host']}, other work running beside it (the "
+            "runs of one row spread by up to a factor 5: read the fastest runs for the cost, the "
+            "medians for what a shared machine gives).",
+            "",
+            f"Command: `{results['command']}`",
+            "",
+            "Versions: " + ", ".join(f"{k} {v}" for k, v in results["versions"].items()) + ".",
+        ]
     lines += [
         "",
-        f"Device: {summary['device']}, {summary['host']}, other work running beside it (the "
-        "runs of one row spread by up to a factor 5: read the fastest runs for the cost, the "
-        "medians for what a shared machine gives).",
-        "",
-        f"Command: `{summary['command']}`",
-        "",
-        "Versions: " + ", ".join(f"{k} {v}" for k, v in summary["versions"].items()) + ".",
+        "Other work may run beside it on a shared machine (the runs of one row spread by up to "
+        "a factor 5 there: read the fastest runs for the cost, the medians for what a shared "
+        "machine gives).",
     ]
-    (OUT / "bench_subject_emcee.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    return lines
 
 
 if __name__ == "__main__":
-    if os.environ.get("JAXMOCAP_BENCH_EMCEE_REWRITE"):  # the tables again from the JSON
-        _write_md(json.loads((OUT / "bench_subject_emcee.json").read_text()))
-    else:
-        main()
+    main()

@@ -16,18 +16,20 @@ walk identified); the evaluation walk's fk and zupt distance error with height-b
 and with the record applied (``apply_subject``); fit times (first call incl. compilation,
 steady call; the cohort in one ``lax.map`` call).
 
-Run: ``.venv/bin/python benchmarks/bench_subject_fit.py`` (``JAXMOCAP_BENCH_SUBJECT_N``
-subjects, default 4); ``JAXMOCAP_BENCH_SUBJECT_KIEL=1``: the real Kiel walks instead
-(leave-one-walk-out, ``bench_subject_fit_kiel.md``; needs ``../shared/data``).
-Device-agnostic; CPU numbers here are from a shared 2-core host.
+Run: ``.venv/bin/python benchmarks/bench_subject_fit.py`` (``--subjects N``, default 4);
+``--kiel``: the real Kiel walks instead (leave-one-walk-out, ``bench_subject_fit_kiel.md``;
+needs the shared data). The older ``JAXMOCAP_BENCH_SUBJECT_N`` and
+``JAXMOCAP_BENCH_SUBJECT_KIEL=1`` still set the defaults. Smoke run: ``--subjects 1 --suffix
+_smoke``. Device-agnostic; CPU numbers here are from a shared 2-core host.
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import os
-import platform
+import sys
 import time
 from pathlib import Path
 
@@ -41,14 +43,15 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 import numpy as np  # noqa: E402
 import optimistix as optx  # noqa: E402
 
-import jaxmocap as jm  # noqa: E402
 import jaxmocap.sim as sim  # noqa: E402
 from jaxmocap.calibrate import _subject as subj  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, process  # noqa: E402
 from jaxmocap.sim import straight  # noqa: E402
 
-OUT = Path(__file__).parent / "results"
-N = int(os.environ.get("JAXMOCAP_BENCH_SUBJECT_N", "4"))
+sys.path.insert(0, str(Path(__file__).parent))
+import _harness as harness  # noqa: E402
+
+N = int(os.environ.get("JAXMOCAP_BENCH_SUBJECT_N", "4"))  # the default of --subjects
 CAL_M, EVAL_M, RATE, PAD = 15.0, 15.0, 50.0, 1024
 
 
@@ -70,8 +73,24 @@ def _walk(sk, h, length, seed):
     return dataclasses.replace(tr, sidecar_json=json.dumps(meta, sort_keys=True))
 
 
-def main() -> None:
-    skeletons, heights = sim.sample_skeletons(N, seed=13)
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--subjects", type=int, default=N, help=f"simulated subjects (default {N})")
+    ap.add_argument(
+        "--kiel",
+        action="store_true",
+        default=os.environ.get("JAXMOCAP_BENCH_SUBJECT_KIEL") == "1",
+        help="the real Kiel walks instead (bench_subject_fit_kiel.*)",
+    )
+    args = harness.add_common_options(ap).parse_args(argv)
+    suffix = harness.results_suffix(args.suffix)
+    out = {"argv": argv, "out_dir": args.out_dir, "echo": True}
+    if args.kiel:
+        kiel(env=harness.environment(extra_modules=("optimistix",)), **out, suffix=suffix)
+        return
+    env = harness.environment(extra_modules=("optimistix",))
+    n = args.subjects
+    skeletons, heights = sim.sample_skeletons(n, seed=13)
     cfg = subj.SubjectFitConfig()
     pcfg = ProcessConfig()
     rows, walks, priors = [], [], []
@@ -156,7 +175,7 @@ def main() -> None:
     zu_a = [pct(r["eval_zupt_after_m"], EVAL_M) for r in rows]
     mae = lambda x: float(np.mean(np.abs(x)))  # noqa: E731
     summary = {
-        "n_subjects": N,
+        "n_subjects": n,
         "cal_m": CAL_M,
         "eval_m": EVAL_M,
         "sampling_rate_hz": RATE,
@@ -169,23 +188,11 @@ def main() -> None:
         "cohort_steady_s": t_cohort,
         "cohort_max_abs_diff_vs_single": same,
         "cohort_successful": n_ok,
-        "device": str(jax.devices()[0]),
-        "versions": {
-            "jax": jax.__version__,
-            "optimistix": optx.__version__ if hasattr(optx, "__version__") else "?",
-            "numpy": np.__version__,
-            "python": platform.python_version(),
-            "jaxmocap": jm.__version__,
-        },
     }
-    OUT.mkdir(exist_ok=True)
-    (OUT / "bench_subject_fit.json").write_text(
-        json.dumps({"summary": summary, "rows": rows}, indent=2)
-    )
     lines = [
         "# bench_subject_fit: subject calibration on the pipeline's own outputs",
         "",
-        f"{N} simulated subjects (`sample_skeletons(seed=13)`: height and segment ratios "
+        f"{n} simulated subjects (`sample_skeletons(seed=13)`: height and segment ratios "
         f"scattered), uncalibrated `mpu6050` units at {RATE:g} Hz, default `ProcessConfig`. "
         f"Calibration: one {CAL_M:g} m straight walk, measured height as prior; evaluation: "
         f"another {EVAL_M:g} m walk (other seed). Fitted by `fit_subject` (LM, thigh/shank "
@@ -217,16 +224,21 @@ def main() -> None:
         f"independent of leg lengths): {s['eval_zupt_error_mae_pct']['default']:.2f} % / "
         f"{s['eval_zupt_error_mae_pct']['fitted']:.2f} %.",
         "",
-        f"Timing ({s['device']}, shared 2-core CPU): one subject first call "
+        "Timing: one subject first call "
         f"{s['fit_first_s']:.1f} s (compilation, or a load from the persistent cache), steady "
-        f"{s['fit_steady_s']:.2f} s; the cohort of {N} in one `lax.map` call: first "
+        f"{s['fit_steady_s']:.2f} s; the cohort of {n} in one `lax.map` call: first "
         f"{s['cohort_first_s']:.1f} s, steady {s['cohort_steady_s']:.2f} s, "
-        f"{s['cohort_successful']}/{N} successful, max |cohort − single| "
+        f"{s['cohort_successful']}/{n} successful, max |cohort − single| "
         f"{s['cohort_max_abs_diff_vs_single']:.1e}.",
-        "Versions: " + ", ".join(f"{k} {v}" for k, v in s["versions"].items()) + ".",
     ]
-    (OUT / "bench_subject_fit.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    harness.write_results(
+        "bench_subject_fit",
+        markdown=lines,
+        results={"summary": summary, "rows": rows},
+        env=env,
+        suffix=suffix,
+        **out,
+    )
 
 
 def _marker_window(trial) -> tuple[int, int, float]:
@@ -241,14 +253,15 @@ def _net_window(p: np.ndarray, a: int, b: int) -> float:
     return float(np.linalg.norm(p[b, :2] - p[a, :2]))
 
 
-def kiel() -> None:
+def kiel(*, env: dict, suffix: str, **out) -> None:
     """Kiel Keep Control pp002 (one subject, 3 walks of ~7 m): calibrate on one walk (its
     marker displacement as the known length, the sidecar height as prior), evaluate the
-    fk distance of the other two against their markers."""
+    fk distance of the other two against their markers (``out``: the rest of
+    :func:`harness.write_results`' options)."""
     from jaxmocap.io.datasets import kiel as kd
     from jaxmocap.pipeline import bucket_length
 
-    root = Path(__file__).resolve().parents[2] / "shared" / "data" / "kiel-keepcontrol"
+    root = harness.require_data(harness.DATA / "kiel-keepcontrol", "Kiel Keep Control")
     trials = {pace: kd.read_trial(root, s, pace) for s, pace in kd.list_trials(root)}
     cfg = subj.SubjectFitConfig()
     pcfg = ProcessConfig()
@@ -330,17 +343,17 @@ def kiel() -> None:
     lines += [
         "",
         f"Evaluation fk distance MAE: {np.mean(b):.2f} % with height-based lengths, "
-        f"{np.mean(a):.2f} % with the record of another walk applied ({len(rows)} pairs). "
-        f"Device {jax.devices()[0]}, shared 2-core CPU.",
+        f"{np.mean(a):.2f} % with the record of another walk applied ({len(rows)} pairs).",
     ]
-    OUT.mkdir(exist_ok=True)
-    (OUT / "bench_subject_fit_kiel.json").write_text(json.dumps({"rows": rows}, indent=2))
-    (OUT / "bench_subject_fit_kiel.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    harness.write_results(
+        "bench_subject_fit",
+        markdown=lines,
+        results={"rows": rows},
+        env=env,
+        stem=f"bench_subject_fit_kiel{suffix}",
+        **out,
+    )
 
 
 if __name__ == "__main__":
-    if os.environ.get("JAXMOCAP_BENCH_SUBJECT_KIEL") == "1":
-        kiel()
-    else:
-        main()
+    main()

@@ -161,6 +161,23 @@ def test_common_options_and_old_spellings():
     assert not hasattr(bare.parse_args([]), "repeats")
 
 
+def test_rate_option_and_its_older_spellings():
+    ap = h.add_rate_option(argparse.ArgumentParser(), 100.0)
+    assert ap.parse_args([]).sampling_rate_hz == 100.0
+    for flag in ("--sampling-rate-hz", "--rate-hz", "--rate"):
+        assert ap.parse_args([flag, "50"]).sampling_rate_hz == 50.0
+    bare = h.add_rate_option(argparse.ArgumentParser(), None)
+    assert bare.parse_args([]).sampling_rate_hz is None
+
+
+def test_benchmarks_spell_the_rate_one_way():
+    """A script with a rate option takes it from :func:`add_rate_option` (so every one accepts
+    ``--sampling-rate-hz``, ``--rate-hz`` and ``--rate``), never its own spelling."""
+    for p in sorted(BENCH.glob("bench_*.py")):
+        src = p.read_text(encoding="utf-8")
+        assert '"--rate' not in src and '"--sampling-rate-hz"' not in src, p.name
+
+
 def test_missing_data_and_peers_fail_with_a_clear_message(tmp_path):
     with pytest.raises(SystemExit, match="BROAD.*not found.*JAXMOCAP_SHARED_DATA"):
         h.require_data(tmp_path / "nope", "BROAD")
@@ -188,18 +205,12 @@ def test_markdown_only_reads_the_envelope_and_older_files(tmp_path):
         h.write_markdown(tmp_path / "x.md", "no title", None)
 
 
-# benchmarks still on their own plumbing (being edited elsewhere; they move to the harness next)
-NOT_YET = ("bench_cohort.py", "bench_subject_*.py")
-
-
 def test_every_benchmark_writes_through_the_harness():
     """Read from the source (nothing imported, so it stays fast): each script's results go
     through ``write_results`` (directly or via ``_foot_common.write``), its options through
     ``add_common_options`` (or ``_foot_common.options``), and none writes files itself."""
-    scripts = sorted(
-        p for p in BENCH.glob("bench_*.py") if not any(p.match(pat) for pat in NOT_YET)
-    )
-    assert len(scripts) >= 19
+    scripts = sorted(BENCH.glob("bench_*.py"))
+    assert len(scripts) >= 23
     for p in scripts:
         src = p.read_text(encoding="utf-8")
         assert "harness.write_results(" in src or "fc.write(" in src, p.name
