@@ -47,8 +47,8 @@ biases the lengths by about *s* % (calibrate the pelvis unit first,
 in the regressors: the chain's predicted acceleration then carries extra motion, and least
 squares shrinks the lengths towards zero (attenuation). With the simulator's orientations
 the fit is within about a millimetre; with orientations from the default pipeline on
-uncalibrated units the acceleration term alone fitted legs 8-15 cm short in
-``benchmarks/bench_limbs.py`` (with the known distance added, 3.6 mm mean error: the scale
+uncalibrated units the acceleration term alone fits the legs centimetres short (numbers
+in ``benchmarks/results/bench_limbs.md``, with and without the known distance: the scale
 comes from the distance, the thigh/shank split from the walk). :attr:`LimbFit.prior_z`
 flags such fits (the walk then contradicts the stature prior by many standard
 deviations); the known distance alone (``LimbModel(use_acceleration=False)``) does not

@@ -37,16 +37,17 @@ class DisplacementConfig(eqx.Module):
         support: which foot anchors the chain (``"chain"``, default: the landing foot takes
             over at touch-down, when its contact point is still relative to the support point,
             :func:`jaxmocap.displacement.chain_support`; ``"stance"``: the last foot found in
-            zero-velocity stance, which hands over after the trailing toe has lifted, about
-            −2 % of the distance). Methods (a) and (b) always use ``"stance"`` (the paper's
+            zero-velocity stance, which hands over after the trailing toe has lifted and so
+            shortens the chain's distance). Methods (a) and (b) always use ``"stance"`` (the paper's
             support leg).
         knee_zero: ``"standing"`` (default: thigh and shank straight in the standing pose, as
-            aligned; on the real walks of ``benchmarks/bench_real_walks.py`` the standing knee
-            then reads within 1° of the markers) or ``"floor"`` (the standing knee flexion
+            aligned; its knee angles against the markers of the real walks are in
+            ``benchmarks/results/bench_real_walks.md``) or ``"floor"`` (the standing knee flexion
             fitted so that both feet's contact points are level in double support,
             :func:`jaxmocap.displacement.fit_knee_zero`, applied to thigh and shank; a fit
             beyond ``jaxmocap.pipeline.KNEE_ZERO_MAX_DEG`` contradicts the standing pose and is
-            refused with a warning; on real walks it gave −10° to −50°).
+            refused with a warning, as it was on the real walks of
+            ``benchmarks/results/bench_real_walks.md``).
         flat_ground: level walking (the chain anchors on the floor plane).
         foot_heading: what holds the heading of the fused method's foot INS:
             ``"filter"`` (the orientation filter's foot attitude, the body heading of the
