@@ -29,6 +29,10 @@ from ._root import support_side as support_side
 from ._smoother import SamplingNoiseFit as SamplingNoiseFit
 from ._smoother import calibrate_sampling_noise as calibrate_sampling_noise
 from ._smoother import zupt_smooth as zupt_smooth
+from ._trial_smoother import TrialSmootherConfig as TrialSmootherConfig
+from ._trial_smoother import TrialSmootherSolution as TrialSmootherSolution
+from ._trial_smoother import smooth_trajectories as smooth_trajectories
+from ._trial_smoother import smooth_trial as smooth_trial
 from ._zupt import ZuptConfig as ZuptConfig
 from ._zupt import ZuptOutput as ZuptOutput
 from ._zupt import ZuptState as ZuptState
