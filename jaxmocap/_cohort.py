@@ -787,6 +787,12 @@ def process_cohort(
 
     t_start = time.perf_counter()
     config = ProcessConfig() if config is None else config
+    if config.displacement.smoother is not None:
+        raise ValueError(
+            "process_cohort: DisplacementConfig.smoother (the whole-trial smoother) compiles "
+            "once per trial length, which a cohort of many lengths cannot afford; process the "
+            "cohort without it and smooth single trials with jaxmocap.displacement.smooth_trial"
+        )
     items = list(paths)
     if items and all(isinstance(x, TrialSpec) for x in items):
         specs, manifests = list(items), []  # type: ignore[arg-type]

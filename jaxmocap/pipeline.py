@@ -43,6 +43,7 @@ from .displacement import (
     fused_displacement,
     paper_displacement,
     signed_displacement,
+    smooth_trial,
 )
 from .displacement._foot_ins import foot_ins_trajectories
 from .displacement._stride_heading import stride_heading_offsets
@@ -778,7 +779,12 @@ def _process_steps(
         summ["displacement_methods"] = displacement_method_summary(t, displacements, contact)
     if knee_zero is not None:
         summ["knee_zero_deg"] = float(np.rad2deg(float(knee_zero)))
-    return Result(
+    if dcfg.smoother is not None and pelvis is None:
+        warnings.append(
+            "DisplacementConfig.smoother needs the seven-sensor chain (pelvis and ankle "
+            "trajectories); this trial has none: not smoothed"
+        )
+    result = Result(
         time_s=t,
         placements=placements,
         q_world_sensor=q_ws,
@@ -794,6 +800,10 @@ def _process_steps(
         warnings=tuple(warnings),
         contact_sides=sides,
     )
+    if dcfg.smoother is not None and pelvis is not None:
+        # offline, after the forward methods: it starts from them and looks at the whole trial
+        result, _ = smooth_trial(trial, result, dcfg.smoother, stance=zv, skeleton=sk)
+    return result
 
 
 def _foot_heading_config(

@@ -214,6 +214,7 @@ def test_trial_dependent_choices_refused_before_the_filters(tmp_path, capsys, mo
         (pelvis, ["--zupt-smoother"], "no foot sensor"),
         (feet, ["--knee-zero", "floor"], "--knee-zero need all seven"),
         (feet, ["--tie-headings"], "--tie-headings need all seven"),
+        (feet, ["--smooth"], "--smooth need all seven"),
         (pelvis, ["--stance", "shoe"], "--stance need foot sensors"),
         (
             seven,
@@ -226,3 +227,26 @@ def test_trial_dependent_choices_refused_before_the_filters(tmp_path, capsys, mo
         err = capsys.readouterr().err
         assert rc == 2 and message in err, (argv, err)
         assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+def test_smooth_runs_the_whole_trial_smoother_and_is_refused_for_a_cohort(tmp_path, capsys):
+    """``--smooth``: the forward pelvis is kept beside the smoothed one, the solve is reported
+    in the summary; several trials are refused before any is read."""
+    pytest.importorskip("mujoco")
+    from jaxmocap import default_skeleton
+    from jaxmocap.cli import main
+    from jaxmocap.io import write_trial
+    from jaxmocap.sim import GaitParams, simulate_walk, straight
+
+    walk = simulate_walk(default_skeleton(1.75), GaitParams(), straight(3.0), "mpu6050", 50.0, 4)
+    path = write_trial(walk, tmp_path / "walk.parquet")
+    out = tmp_path / "o"
+    argv = ["process", str(path), "--out", str(out) + "/", "--no-plots", "--smooth"]
+    argv += ["--set", "displacement.smoother.max_steps=2"]
+    assert main(argv) == 0, capsys.readouterr().err
+    summ = json.loads((out / "walk_results.json").read_text())
+    assert summ["trial_smoother"]["steps"] <= 2
+    assert summ["trial_smoother"]["cost_final"] < summ["trial_smoother"]["cost_initial"]
+    assert {"forward", "smoothed"} <= set(summ["displacement_methods"])
+    rc = main(["process", str(path), str(path), "--smooth", "--no-plots", "--out", str(out)])
+    assert rc == 2 and "--smooth applies to one trial" in capsys.readouterr().err

@@ -163,6 +163,13 @@ def add_config_options(p: argparse.ArgumentParser, *, skip: tuple[str, ...] = ()
         "instead of the causal ZUPT filter's (DisplacementConfig.zupt.smoother)",
     )
     p.add_argument(
+        "--smooth",
+        action="store_true",
+        help="seven-sensor trials, one at a time: refine the pelvis and ankle trajectories "
+        "with the whole-trial smoother after the forward methods "
+        "(DisplacementConfig.smoother; offline, tens of seconds per walk)",
+    )
+    p.add_argument(
         "--no-flat-ground",
         action="store_true",
         help="the chain does not anchor on a level floor (stairs, slopes)",
@@ -341,6 +348,12 @@ def build_config(args: argparse.Namespace):
             opts = [o for o, (st, f), _ in _CHOICES if st == stage and f in kw]
             raise ValueError(f"{'/'.join(opts) or stage}: {err}") from None
     cfg = ProcessConfig(**top, **built)
+    if given("smooth", False):  # before --set, which may reach its fields
+        from ..displacement import TrialSmootherConfig
+
+        cfg = dataclasses.replace(
+            cfg, displacement=dataclasses.replace(cfg.displacement, smoother=TrialSmootherConfig())
+        )
     for gain in given("gain") or ():
         cfg = set_field(cfg, "orientation." + gain, option="--gain")
     for item in given("set") or ():
@@ -505,7 +518,7 @@ def config_argv(args: argparse.Namespace) -> list[str]:
         v = getattr(args, _dest(opt), None)
         if v is not None:
             out += [opt, str(v)]
-    for opt in ("--no-mag", "--tie-headings", "--zupt-smoother", "--no-flat-ground"):
+    for opt in ("--no-mag", "--tie-headings", "--zupt-smoother", "--smooth", "--no-flat-ground"):
         if getattr(args, _dest(opt), False):
             out.append(opt)
     if getattr(args, "all_displacements", False):
@@ -631,7 +644,7 @@ _SEVEN_ONLY = (
     "support",
     "foot_heading",
 )
-_SEVEN_ONLY_FLAGS = ("tie_headings", "no_flat_ground", "all_displacements")
+_SEVEN_ONLY_FLAGS = ("tie_headings", "no_flat_ground", "all_displacements", "smooth")
 
 
 def _refuse_inapplicable(args: argparse.Namespace, trial, path: Path, cfg=None) -> None:
@@ -697,6 +710,11 @@ def _run_cohort(args: argparse.Namespace, cfg) -> int:
         raise ValueError(
             "--subject applies to one trial; for a cohort give each trial's record in the "
             "manifest's subject_record column"
+        )
+    if getattr(args, "smooth", False):
+        raise ValueError(
+            "--smooth applies to one trial (the whole-trial smoother compiles once per trial "
+            "length); process the trials one by one, or without --smooth"
         )
 
     def on_trial(row):

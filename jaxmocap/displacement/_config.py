@@ -6,6 +6,7 @@ from __future__ import annotations
 import equinox as eqx
 
 from ._fused import FusedConfig
+from ._trial_smoother import TrialSmootherConfig
 from ._zupt import ZuptConfig
 
 __all__ = ["DISPLACEMENT_METHODS", "DisplacementConfig"]
@@ -64,6 +65,13 @@ class DisplacementConfig(eqx.Module):
             parameters in ``fused.zupt``): the ``"fused"`` method as given (its heading
             switches set from ``foot_heading``), the ``"zupt"`` method with the chain and
             attitude measurements off.
+        smoother: ``None`` (default: the forward methods' trajectories) or a
+            :class:`TrialSmootherConfig`: after the forward methods, the whole-trial smoother
+            (:func:`jaxmocap.displacement.smooth_trial`) refines the chosen pelvis trajectory
+            and both ankles over the whole recording (offline; seven-sensor trials; one
+            compilation per trial length, so not for cohorts). The forward pelvis stays in
+            ``Result.displacements["forward"]``; its errors against the forward methods are in
+            ``benchmarks/results/bench_trial_smoother.md``.
     """
 
     method: str = eqx.field(static=True, default="zupt")
@@ -74,6 +82,7 @@ class DisplacementConfig(eqx.Module):
     foot_heading: str = eqx.field(static=True, default="auto")
     zupt: ZuptConfig = ZuptConfig()
     fused: FusedConfig = FusedConfig()
+    smoother: TrialSmootherConfig | None = None
 
     def __check_init__(self):
         if self.method not in DISPLACEMENT_METHODS:

@@ -169,3 +169,25 @@ def test_bad_shapes_and_configs_are_refused():
         )
     with pytest.raises(ValueError, match="knot_s"):
         TrialSmootherConfig(knot_s=0.0)
+
+
+def test_process_with_the_smoother_equals_smooth_trial_on_its_forward_result():
+    """``DisplacementConfig(smoother=...)`` is ``smooth_trial`` after the forward methods;
+    ``process_cohort`` refuses it before any trial is read."""
+    pytest.importorskip("mujoco")
+    from jaxmocap import DisplacementConfig, default_skeleton, process, process_cohort
+    from jaxmocap.displacement import TrialSmootherConfig, smooth_trial
+    from jaxmocap.pipeline import ProcessConfig
+    from jaxmocap.sim import GaitParams, simulate_walk, straight
+
+    walk = simulate_walk(default_skeleton(1.75), GaitParams(), straight(3.0), "mpu6050", 50.0, 2)
+    sm = TrialSmootherConfig(max_steps=2)
+    forward = process(walk)
+    both = process(walk, ProcessConfig(displacement=DisplacementConfig(smoother=sm)))
+    alone, _ = smooth_trial(walk, forward, sm)
+    np.testing.assert_allclose(both.displacements["forward"], forward.pelvis_m, rtol=0, atol=0)
+    np.testing.assert_allclose(both.pelvis_m, alone.pelvis_m, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(both.feet_m, alone.feet_m, rtol=1e-9, atol=1e-9)
+    cfg = ProcessConfig(displacement=DisplacementConfig(smoother=sm))
+    with pytest.raises(ValueError, match="once per trial length"):
+        process_cohort(["never_read.parquet"], cfg, "never_written")
