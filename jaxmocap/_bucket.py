@@ -3,10 +3,13 @@
 A cohort's trials of one length bucket (:func:`jaxmocap.pipeline.bucket_length`) are padded at
 the end to the bucket's ``T`` samples and their sensors stacked along the batch axis, so that a
 causal orientation filter runs over all of them in one :func:`jaxmocap.orientation.run_batched`
-call (the batch inside the scan carry): one compilation per bucket and batch size, and one
-long vectorised scan instead of one per trial. Where ``jax.devices()`` has several devices the
-batch axis is sharded over them (``NamedSharding``, ``PartitionSpec(None, "b", None)``); the
-sequences never interact, so the split needs no communication and gives the one-device result.
+call (the batch inside the scan carry): one long vectorised scan instead of one per trial.
+On one device the VQF-class filter runs in time blocks of :data:`ORIENT_BLOCK` samples with
+its state carried over (:func:`orient_blocks`), so it compiles once per batch width for every
+bucket; other filters compile once per bucket and batch width. Where ``jax.devices()`` has
+several devices the batch axis is sharded over them (``NamedSharding``,
+``PartitionSpec(None, "b", None)``); the sequences never interact, so the split needs no
+communication and gives the one-device result.
 
 The orientations are handed to :func:`jaxmocap.pipeline.process` (its private
 ``_q_world_sensor``), which runs the remaining stages per trial exactly as without batching.
@@ -22,7 +25,12 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["batch_width", "bucket_orientations", "orient_batched"]
+__all__ = ["ORIENT_BLOCK", "batch_width", "bucket_orientations", "orient_batched", "orient_blocks"]
+
+ORIENT_BLOCK = 1024
+"""Samples per call of the blocked orientation scan (:func:`orient_blocks`): the filter runs
+block by block with its state carried over, so one compilation serves every trial length; a
+trial's last block is padded (at most ``ORIENT_BLOCK - 1`` samples, 10 s at 100 Hz)."""
 
 
 def _mesh_sharding(devices: Sequence[Any], ndim: int):
@@ -85,6 +93,9 @@ def orient_batched(
 
     acc, gyr, mag, dt = (widen(x) for x in (acc, gyr, mag, dt))
     if n_dev <= 1:
+        q = orient_blocks(ocfg, acc, gyr, mag, dt)
+        if q is not None:
+            return q[:, :b]
         return np.asarray(run_batched_jit(ocfg, acc, gyr, mag, dt))[:, :b]
     if np.all(dt == dt[:, :1]):
         dt_d = jax.device_put(dt[:, 0], _replicated(devices))  # one interval for all: (T,)
@@ -94,6 +105,72 @@ def orient_batched(
     args = [jax.device_put(x, sh) if x is not None else None for x in (acc, gyr, mag)]
     q = run_batched_jit(ocfg, args[0], args[1], args[2], dt_d)
     return np.asarray(q)[:, :b]
+
+
+def orient_blocks(
+    ocfg: Any,
+    acc: np.ndarray,
+    gyr: np.ndarray,
+    mag: np.ndarray | None,
+    dt: np.ndarray,
+    *,
+    block: int | None = None,
+) -> np.ndarray | None:
+    """``q_world_sensor`` ``(T, B, 4)`` of :func:`jaxmocap.orientation.run_batched`, run in
+    time blocks of ``block`` samples with the filter state carried from block to block.
+
+    The VQF-class filter is causal and its cohort scan
+    (:func:`jaxmocap.orientation._vqf_fast.vqf_block_scan`) starts from a given state, so the
+    blocks give the whole-array scan's result (the same operations in the same order) while
+    compiling once per batch width and config instead of once per length bucket. The last
+    block is padded by repeating the last sample (and interval), which never reaches earlier
+    outputs; the padding is trimmed.
+
+    Args:
+        ocfg, acc, gyr, mag, dt: as in :func:`orient_batched` (finite samples; ``dt`` ``(T, B)``).
+        block: samples per call (default :data:`ORIENT_BLOCK`).
+
+    Returns:
+        ``(T, B, 4)`` NumPy array, or ``None`` for a config without a blocked scan (other
+        filters, ``VqfConfig(correction_every > 1)``): the caller runs the whole array.
+    """
+    import jax
+
+    from .orientation._run import _check_config, _check_mag_choice, _lookup
+    from .orientation._vqf import VQF
+    from .orientation._vqf_fast import vqf_block_init, vqf_block_scan
+
+    if _lookup(ocfg) is not VQF or ocfg.correction_every != 1:
+        return None
+    block = ORIENT_BLOCK if block is None else int(block)
+    _check_config(ocfg)
+    _check_mag_choice(ocfg, mag)
+    if not np.all(np.isfinite(dt)) or np.any(dt <= 0):
+        raise ValueError("orient_blocks: dt must be finite and > 0 s")
+    # the dtype run_batched computes in (without jnp.asarray, which compiles per shape)
+    dtype = np.result_type(*(x.dtype for x in (acc, gyr, mag) if x is not None))
+    dtype = jax.dtypes.canonicalize_dtype(dtype if np.issubdtype(dtype, np.floating) else float)
+    n = acc.shape[0]
+    if np.all(dt == dt[:, :1]):
+        dt = dt[:, 0]  # the same interval for every sequence: (T,), as run_batched
+    n_blocks = -(-n // block)
+
+    def piece(x, t0):
+        if x is None:
+            return None
+        x = x[t0 : t0 + block]
+        if x.shape[0] < block:  # the last block: its last sample repeated
+            x = np.concatenate([x, np.repeat(x[-1:], block - x.shape[0], axis=0)])
+        return np.asarray(x, dtype=np.dtype(dtype))  # NumPy: jnp.asarray compiles per shape
+
+    packed = vqf_block_init(ocfg, *(piece(x, 0) for x in (acc, gyr, mag, dt)))
+    qs = []
+    for k in range(n_blocks):
+        packed, q = vqf_block_scan(
+            ocfg, packed, *(piece(x, k * block) for x in (acc, gyr, mag, dt))
+        )
+        qs.append(q)
+    return np.concatenate([np.asarray(q) for q in qs])[:n]
 
 
 def batch_width(b: int) -> int:

@@ -46,11 +46,12 @@ from .displacement import (
     smooth_trial,
 )
 from .displacement._foot_ins import foot_ins_trajectories
+from .displacement._root import chain_methods_block, chain_methods_start
 from .displacement._stride_heading import stride_heading_offsets
 from .displacement._summary import displacement_method_summary, summary
 from .displacement._summary import walked_distance as walked_distance  # importable from here
 from .displacement._support import KNEE_ZERO_MAX_DEG as KNEE_ZERO_MAX_DEG  # importable here
-from .displacement._support import chain_support_knee_zero, support_contact
+from .displacement._support import chain_support_knee_zero, support_contact, support_side_blocks
 from .gait._contact import StanceConfig, contact_from_events, zero_velocity_stance
 from .orientation import ORIENTATION_PRESETS, SmootherConfig, heading_of
 from .orientation._segment_alignment import AlignmentConfig, align_trial
@@ -252,9 +253,10 @@ _heading_jit = jax.jit(heading_of)
 
 @eqx.filter_jit
 def _chain_methods_jit(sk, q_world_segment, fk_support, support, flat_ground: bool):
-    """The chain methods of the displacement stage in one compiled call (one compilation per
-    length bucket instead of four): ``{"fk": (T, 3), "signed", "paper", "paper_abs": (T, 2)}``
-    pelvis trajectories; ``fk`` anchored on ``fk_support``, the others on ``support``."""
+    """The chain methods of the displacement stage in one compiled call over the whole trial:
+    ``{"fk": (T, 3), "signed", "paper", "paper_abs": (T, 2)}`` pelvis trajectories; ``fk``
+    anchored on ``fk_support``, the others on ``support`` (the reference of
+    :func:`_chain_methods`, which the pipeline runs)."""
     fk = fk_displacement(sk, q_world_segment, fk_support, flat_ground=flat_ground)
     return {
         "fk": fk.pelvis_m,
@@ -262,6 +264,44 @@ def _chain_methods_jit(sk, q_world_segment, fk_support, support, flat_ground: bo
         "paper": paper_displacement(sk, q_world_segment, support, mode="printed"),
         "paper_abs": paper_displacement(sk, q_world_segment, support, mode="abs"),
     }
+
+
+_chain_start_jit = eqx.filter_jit(chain_methods_start)
+_chain_block_jit = eqx.filter_jit(chain_methods_block)
+
+
+def _chain_methods(sk, q_world_segment, fk_support, support, flat_ground: bool):
+    """:func:`_chain_methods_jit` as NumPy, in time blocks of :data:`POINTWISE_BLOCK` samples
+    with each method's state carried over (:func:`~.displacement._root.chain_methods_block`):
+    one compilation for every trial length. The planar methods' support leg comes from the
+    whole trial first (:func:`~.displacement._support.support_side_blocks`); the last block is
+    padded by repeating the last sample and trimmed. Equal to the whole-array call, up to the
+    rounding of the planar methods' running sums (restarted at each block)."""
+    q = np.asarray(q_world_segment)
+    fk_st = np.asarray(fk_support)
+    n, blk = q.shape[0], POINTWISE_BLOCK
+    side = support_side_blocks(np.asarray(support))
+
+    def piece(x, a, m):
+        part = x[a : a + m]
+        if part.shape[0] < m:
+            part = np.concatenate([part, np.repeat(part[-1:], m - part.shape[0], axis=0)])
+        return part
+
+    state = _chain_start_jit(sk, q[:1], fk_st[:1])
+    outs = []
+    for a in range(0, n, blk):
+        m = min(blk, n - a)
+        state, out = _chain_block_jit(
+            sk,
+            state,
+            piece(q, a, blk + 1),
+            piece(fk_st, a, blk),
+            piece(side, a, blk + 1),
+            flat_ground=flat_ground,
+        )
+        outs.append({k: np.asarray(v)[:m] for k, v in out.items()})
+    return {k: np.concatenate([o[k] for o in outs]) for k in outs[0]}
 
 
 _quat_mul_jit = jax.jit(quat_mul)
@@ -705,7 +745,7 @@ def _process_steps(
     if sk is not None and support_chain is not None and zv is not None:
         support = pad.trim(support_contact(pad(zv, False)))
         fk_support = support_chain if dcfg.support == "chain" else support
-        chain = _chain_methods_jit(
+        chain = _chain_methods(
             sk, pad(q_wg), pad(fk_support, 0.0), pad(support, False), dcfg.flat_ground
         )
         displacements["fk"] = pad.trim(chain["fk"])

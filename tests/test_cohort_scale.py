@@ -252,8 +252,9 @@ def test_sharded_bucket_orientation_equals_one_device(walk, tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out["ok"] == [True, True]
-    # the bucket_orientations pair, then one cohort per device count
-    assert out["shards"] == [2, 1, 2, 1], out
+    # the sharded calls of the bucket_orientations pair and of the two-device cohort (one
+    # device runs the filter in time blocks, _bucket.orient_blocks, not run_batched_jit)
+    assert out["shards"] == [2, 2], out
     assert out["diff"] <= 1e-12
     _assert_same_cohort(tmp_path / "one", tmp_path / "two", atol=1e-12)
 

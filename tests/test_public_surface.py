@@ -78,8 +78,12 @@ PRIVATE_IMPORTS = {
     "_strong_arrays, _scaled_skeleton), compared with the public fit",
     "jaxmocap.calibrate._subject_posterior": "the posterior's fast and exact batched "
     "log-densities and ensemble steps, compared with each other and timed",
+    "jaxmocap.displacement._root": "the chain methods' time block and its start, tested "
+    "equal to the whole-array methods (values and gradients)",
     "jaxmocap.displacement._smoother": "rts_gain and smooth_from, the RTS kernels of "
     "zupt_smooth, tested on their own",
+    "jaxmocap.displacement._support": "the support scans the pipeline runs in time blocks, "
+    "tested equal to the whole-array scans and compiled once for several trial lengths",
     "jaxmocap.displacement._zupt": "_solve_small, the closed-form small solve, tested equal "
     "to a general solve",
     "jaxmocap.gait._synthetic": "pace_foot, a foot signal of known pace: a fixture for the "

@@ -29,7 +29,7 @@ Inputs are the world orientations of the seven segments ``q_world_segment (T, 7,
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -131,22 +131,50 @@ def chain_support(
         )
     dtype = q.dtype
     t = q.shape[0]
-    rel = forward_kinematics(skeleton, q, jnp.zeros((t, 3), dtype))
-    pts = jnp.stack([rel.heel, rel.toe], axis=-2)  # (T, 2 feet, 2 points, 3), pelvis at 0
-    # each foot's contact point: the lower of heel and toe now, taken at t and t-1
-    k = (pts[..., 1, 2] < pts[..., 0, 2]).astype(jnp.int32)  # (T, 2)
-    sel = jax.nn.one_hot(k, 2, dtype=dtype)[..., None]  # (T, 2, 2, 1)
+    pts = _contact_points(skeleton, q)  # (T, 2 feet, 2 points, 3), pelvis at 0
     prev = jnp.concatenate([pts[:1], pts[:-1]], axis=0)
-    now = jnp.sum(sel * pts, axis=-2)  # (T, 2, 3)
-    before = jnp.sum(sel * prev, axis=-2)
-    d = (now[:, 1] - now[:, 0]) - (before[:, 1] - before[:, 0])
-    speed = jnp.sqrt(jnp.sum(d * d, axis=-1) + jnp.asarray(1e-30, dtype)) * sampling_rate_hz  # (T,)
+    speed = _relative_speed(pts, prev, sampling_rate_hz)  # (T,)
     # gate[t] = stance somewhere in [t, t + n]: backward dilation of the stance by n samples
     n = int(round(lead_s * sampling_rate_hz))
     cs = jnp.concatenate([jnp.zeros((1, 2), jnp.int32), jnp.cumsum(st.astype(jnp.int32), 0)])
     hi = jnp.minimum(jnp.arange(t) + n + 1, t)
     gate = (cs[hi] - cs[:t]) > 0
-    thr = jnp.asarray(still_mps, dtype)
+    side0 = _first_side(pts)
+    _, side = jax.lax.scan(_support_step(jnp.asarray(still_mps, dtype)), side0, (speed, gate, st))
+    last = jnp.concatenate([side[:1], side[:-1]])
+    feet = jnp.arange(2)[None, :]
+    onehot = (feet == side[:, None]) | (feet == last[:, None])
+    return onehot.astype(dtype)
+
+
+def _contact_points(skeleton: Skeleton, q: Array) -> Array:
+    """Heel and toe of both feet with the pelvis at the origin: ``(T, 2 feet, 2 points, 3)``."""
+    rel = forward_kinematics(skeleton, q, jnp.zeros((q.shape[0], 3), q.dtype))
+    return jnp.stack([rel.heel, rel.toe], axis=-2)
+
+
+def _relative_speed(pts: Array, prev: Array, sampling_rate_hz: float) -> Array:
+    """``(T,)`` speed (m/s) of one foot's contact point relative to the other's, from the
+    contact points now (``pts``) and one sample before (``prev``); each foot's contact point is
+    the lower of heel and toe now, taken at both times."""
+    dtype = pts.dtype
+    k = (pts[..., 1, 2] < pts[..., 0, 2]).astype(jnp.int32)  # (T, 2)
+    sel = jax.nn.one_hot(k, 2, dtype=dtype)[..., None]  # (T, 2, 2, 1)
+    now = jnp.sum(sel * pts, axis=-2)  # (T, 2, 3)
+    before = jnp.sum(sel * prev, axis=-2)
+    d = (now[:, 1] - now[:, 0]) - (before[:, 1] - before[:, 0])
+    return jnp.sqrt(jnp.sum(d * d, axis=-1) + jnp.asarray(1e-30, dtype)) * sampling_rate_hz
+
+
+def _first_side(pts: Array) -> Array:
+    """The support foot at the first sample: the one with the lowest point (int32)."""
+    z0 = jnp.min(pts[0, ..., 2], axis=-1)
+    return jnp.argmin(z0).astype(jnp.int32)
+
+
+def _support_step(thr: Array):
+    """The causal hand-over of :func:`chain_support`: ``(side, (speed, gate, stance)) ->
+    (side, side)``."""
 
     def step(side, x):
         v_t, g_t, s_t = x
@@ -155,13 +183,68 @@ def chain_support(
         new = jnp.where(take, other, side)
         return new, new
 
-    z0 = jnp.min(pts[0, ..., 2], axis=-1)
-    side0 = jnp.argmin(z0).astype(jnp.int32)
-    _, side = jax.lax.scan(step, side0, (speed, gate, st))
-    last = jnp.concatenate([side[:1], side[:-1]])
+    return step
+
+
+def chain_support_gate(stance, sampling_rate_hz: float, lead_s: float = 0.2):
+    """``(T, 2)`` bool: stance somewhere in ``[t, t + n]``, ``n = round(lead_s · rate)``
+    samples (NumPy; :func:`chain_support`'s look-ahead, exact integer arithmetic)."""
+    import numpy as np
+
+    st = np.asarray(stance) > 0.5
+    t = st.shape[0]
+    n = int(round(lead_s * sampling_rate_hz))
+    cs = np.concatenate([np.zeros((1, 2), np.int64), np.cumsum(st.astype(np.int64), 0)])
+    hi = np.minimum(np.arange(t) + n + 1, t)
+    return (cs[hi] - cs[:t]) > 0
+
+
+def chain_support_block(
+    skeleton: Skeleton,
+    q_ext: ArrayLike,
+    stance: ArrayLike,
+    gate: ArrayLike,
+    side: ArrayLike,
+    last: ArrayLike,
+    sampling_rate_hz: float,
+    still_mps: float = 0.1,
+):
+    """One time block of :func:`chain_support`, from the state the block before left.
+
+    Args:
+        skeleton: as in :func:`chain_support`.
+        q_ext: ``(1 + K, 7, 4)``: the sample before the block (the first sample itself for
+            the first block), then the block's ``K``.
+        stance: ``(K, 2)`` stance of the block's samples.
+        gate: ``(K, 2)`` the look-ahead of :func:`chain_support_gate` on the whole trial.
+        side: int32, the support foot before the block (the first block: the foot with the
+            lowest point at sample 0, :func:`chain_support_first_side`).
+        last: int32, the support foot of the sample before the block, or ``-1`` for the first
+            block.
+        sampling_rate_hz, still_mps: as in :func:`chain_support`.
+
+    Returns:
+        ``(side, support)``: the ``(K,)`` int32 support foot and the ``(K, 2)`` support of
+        :func:`chain_support` (dtype of ``q_ext``); consecutive blocks give the whole-array
+        result.
+    """
+    q = jnp.asarray(q_ext)
+    st = jnp.asarray(stance) > 0.5
+    pts_ext = _contact_points(skeleton, q)
+    speed = _relative_speed(pts_ext[1:], pts_ext[:-1], sampling_rate_hz)
+    step = _support_step(jnp.asarray(still_mps, q.dtype))
+    _, sides = jax.lax.scan(step, jnp.asarray(side, jnp.int32), (speed, jnp.asarray(gate), st))
+    before = jnp.asarray(last, jnp.int32)
+    before = jnp.where(before < 0, sides[0], before)
+    prev = jnp.concatenate([before[None], sides[:-1]])
     feet = jnp.arange(2)[None, :]
-    onehot = (feet == side[:, None]) | (feet == last[:, None])
-    return onehot.astype(dtype)
+    onehot = (feet == sides[:, None]) | (feet == prev[:, None])
+    return sides, onehot.astype(q.dtype)
+
+
+def chain_support_first_side(skeleton: Skeleton, q0: ArrayLike) -> Array:
+    """The support foot :func:`chain_support` starts from, from ``(1, 7, 4)`` (int32)."""
+    return _first_side(_contact_points(skeleton, jnp.asarray(q0)))
 
 
 def apply_knee_zero(
@@ -263,6 +346,20 @@ def _integrate_planar(step_len: Array, heading: Array, start_xy: Array) -> Array
     return start_xy[None, :] + jnp.cumsum(d, axis=0)
 
 
+def _planar_heights(skeleton: Skeleton, q: Array, psi: Array | None) -> Array:
+    """``(T, 2)`` horizontal offset ``L_thigh sin δ_thigh + L_shank sin δ_shank`` of each
+    ankle: unsigned plane angles (``psi`` ``None``, the paper's), or signed ones along the
+    heading ``psi`` ``(T,)``."""
+    if psi is None:
+        delta = vector_plane_angles(skeleton, q)  # (T, 2 sides, [thigh, shank])
+    else:
+        delta = vector_plane_angles_signed(skeleton, q, psi)  # (T, 2, 2)
+    L = jnp.stack(
+        [jnp.asarray(skeleton.thigh_m, q.dtype), jnp.asarray(skeleton.shank_m, q.dtype)], -1
+    )
+    return jnp.sum(jnp.broadcast_to(L, delta.shape) * jnp.sin(delta), axis=-1)
+
+
 def paper_displacement(
     skeleton: Skeleton,
     q_world_segment: ArrayLike,
@@ -288,11 +385,7 @@ def paper_displacement(
     _check(q, st, "paper_displacement")
     if mode not in ("printed", "abs"):
         raise ValueError(f"paper_displacement: mode must be 'printed' or 'abs', got {mode!r}")
-    delta = vector_plane_angles(skeleton, q)  # (T, 2 sides, [thigh, shank])
-    L = jnp.stack(
-        [jnp.asarray(skeleton.thigh_m, q.dtype), jnp.asarray(skeleton.shank_m, q.dtype)], -1
-    )
-    h = jnp.sum(jnp.broadcast_to(L, delta.shape) * jnp.sin(delta), axis=-1)  # (T, 2)
+    h = _planar_heights(skeleton, q, None)  # (T, 2)
     side = support_side(st)
     inc = jnp.take_along_axis(h[1:] - h[:-1], side[1:, None], axis=1)[:, 0]
     inc = jnp.abs(inc) if mode == "abs" else inc
@@ -322,11 +415,7 @@ def signed_displacement(
     st = jnp.asarray(stance)
     _check(q, st, "signed_displacement")
     psi = heading_of(q[:, 0])
-    delta = vector_plane_angles_signed(skeleton, q, psi)  # (T, 2, 2)
-    L = jnp.stack(
-        [jnp.asarray(skeleton.thigh_m, q.dtype), jnp.asarray(skeleton.shank_m, q.dtype)], -1
-    )
-    h = jnp.sum(jnp.broadcast_to(L, delta.shape) * jnp.sin(delta), axis=-1)
+    h = _planar_heights(skeleton, q, psi)
     side = support_side(st)
     inc = -jnp.take_along_axis(h[1:] - h[:-1], side[1:, None], axis=1)[:, 0]
     inc = jnp.concatenate([inc, jnp.zeros((1,), q.dtype)])
@@ -378,9 +467,18 @@ def fk_displacement(
     p = jnp.clip(jnp.asarray(stance, dtype=q.dtype), 0.0, 1.0)
     _check(q, p, "fk_displacement")
     dtype = q.dtype
-    t = q.shape[0]
-    rel = forward_kinematics(skeleton, q, jnp.zeros((t, 3), dtype))
-    pts = jnp.stack([rel.heel, rel.toe], axis=-2)  # (T, 2 sides, 2 points, 3), pelvis at 0
+    pts, weight, hold = _fk_inputs(skeleton, q, p, contact_softness_m)
+    carry0 = _fk_start(pts, hold, floor_z_m, start_xy)
+    step = _fk_step(flat_ground, jnp.asarray(floor_z_m, dtype))
+    _, (pelvis, anchors) = jax.lax.scan(step, carry0, (pts, weight, hold))
+    return FkTrajectory(pelvis, weight, anchors)
+
+
+def _fk_inputs(skeleton: Skeleton, q: Array, p: Array, contact_softness_m: float):
+    """:func:`fk_displacement`'s per-sample inputs: contact points ``(T, 2, 2, 3)`` (pelvis at
+    the origin), their weights and their hold flags ``(T, 2, 2)``."""
+    dtype = q.dtype
+    pts = _contact_points(skeleton, q)  # (T, 2 sides, 2 points, 3), pelvis at 0
     delta = jnp.asarray(contact_softness_m, dtype)
     # A point is in contact when it is the lower of heel/toe or within `delta` of it:
     # c = clip(1 + (z_other - z_self)/delta, 0, 1): exactly 1 for a flat foot (both points on
@@ -394,14 +492,24 @@ def fk_displacement(
     # which is what carries the gradient with respect to detector parameters.
     hold = (p > 0.5).astype(dtype)[..., None] * within
     weight = p[..., None] * within
-    floor = jnp.asarray(floor_z_m, dtype)
+    return pts, weight, hold
 
+
+def _fk_start(pts: Array, hold: Array, floor_z_m: ArrayLike, start_xy: ArrayLike):
+    """The anchored chain's state before sample 0: ``(pelvis, anchors, hold)``."""
+    dtype = pts.dtype
+    floor = jnp.asarray(floor_z_m, dtype)
     # initial pelvis: horizontal start, height such that the lowest point touches the floor
     lowest = jnp.min(pts[0, ..., 2])
     start = jnp.asarray(start_xy, dtype)
     pelvis0 = jnp.stack([start[0], start[1], floor - lowest])
     anchors0 = pelvis0[None, None, :] + pts[0]
-    eps = jnp.asarray(1e-9, dtype)
+    return (pelvis0, anchors0, hold[0])
+
+
+def _fk_step(flat_ground: bool, floor: Array):
+    """The anchored chain's causal update ``(carry, (pts, weight, hold)) -> (carry, out)``."""
+    eps = jnp.asarray(1e-9, floor.dtype)
 
     def step(carry, x):
         pelvis_prev, anchors_prev, hold_prev = carry
@@ -419,6 +527,81 @@ def fk_displacement(
             anchors = anchors.at[..., 2].set(h_t * floor + (1.0 - h_t) * anchors[..., 2])
         return (pelvis, anchors, h_t), (pelvis, anchors)
 
-    carry0 = (pelvis0, anchors0, hold[0])
-    _, (pelvis, anchors) = jax.lax.scan(step, carry0, (pts, weight, hold))
-    return FkTrajectory(pelvis, weight, anchors)
+    return step
+
+
+def chain_methods_start(
+    skeleton: Skeleton,
+    q0: ArrayLike,
+    fk_stance0: ArrayLike,
+    *,
+    contact_softness_m: float = 0.003,
+    floor_z_m: ArrayLike = 0.0,
+    start_xy: ArrayLike | tuple[float, float] = (0.0, 0.0),
+) -> dict[str, Any]:
+    """The state of :func:`chain_methods_block` before the first sample, from the first
+    sample's ``(1, 7, 4)`` orientations and ``(1, 2)`` stance of :func:`fk_displacement`."""
+    q = jnp.asarray(q0)
+    dtype = q.dtype
+    p = jnp.clip(jnp.asarray(fk_stance0, dtype=dtype), 0.0, 1.0)
+    pts, _, hold = _fk_inputs(skeleton, q, p, contact_softness_m)
+    start = jnp.asarray(start_xy, dtype)
+    fk = _fk_start(pts, hold, floor_z_m, start_xy)
+    return {"fk": fk, "signed": start, "paper": start, "paper_abs": start}
+
+
+def chain_methods_block(
+    skeleton: Skeleton,
+    state: dict[str, Any],
+    q_ext: ArrayLike,
+    fk_stance: ArrayLike,
+    side_ext: ArrayLike,
+    *,
+    contact_softness_m: float = 0.003,
+    flat_ground: bool = True,
+    floor_z_m: ArrayLike = 0.0,
+) -> tuple[dict[str, Any], dict[str, Array]]:
+    """One time block of the chain methods: :func:`fk_displacement` (its pelvis),
+    :func:`signed_displacement` and :func:`paper_displacement` (``"printed"`` and ``"abs"``).
+
+    Args:
+        skeleton: as in the methods.
+        state: from :func:`chain_methods_start` or the block before.
+        q_ext: ``(K + 1, 7, 4)``: the block's ``K`` samples, then the one after it (the
+            planar methods' step at a sample reaches the next; past the trial's end, its last
+            sample repeated).
+        fk_stance: ``(K, 2)`` the anchored chain's stance of the block's samples.
+        side_ext: ``(K + 1,)`` int32 support leg (:func:`support_side` of the planar methods'
+            stance over the whole trial) of the samples of ``q_ext``.
+        contact_softness_m, flat_ground, floor_z_m: as in :func:`fk_displacement`.
+
+    Returns:
+        ``(state, {"fk": (K, 3), "signed", "paper", "paper_abs": (K, 2)})``: consecutive blocks
+        give the whole-array methods' trajectories (to the rounding of the running sums).
+    """
+    q_all = jnp.asarray(q_ext)
+    dtype = q_all.dtype
+    q = q_all[:-1]
+    p = jnp.clip(jnp.asarray(fk_stance, dtype=dtype), 0.0, 1.0)
+    pts, weight, hold = _fk_inputs(skeleton, q, p, contact_softness_m)
+    step = _fk_step(flat_ground, jnp.asarray(floor_z_m, dtype))
+    fk, (pelvis, _) = jax.lax.scan(step, state["fk"], (pts, weight, hold))
+    side = jnp.asarray(side_ext)
+    psi = heading_of(q_all[:, 0])  # (K + 1,)
+    h_signed = _planar_heights(skeleton, q_all, psi)
+    h_paper = _planar_heights(skeleton, q_all, None)
+
+    def integrate(h, sign: float, absolute: bool, pos0):
+        inc = jnp.take_along_axis(h[1:] - h[:-1], side[1:, None], axis=1)[:, 0]  # (K,)
+        inc = sign * inc if sign != 1.0 else inc
+        inc = jnp.abs(inc) if absolute else inc
+        d = jnp.stack([inc * jnp.cos(psi[:-1]), inc * jnp.sin(psi[:-1])], axis=-1)
+        d_before = jnp.concatenate([jnp.zeros((1, 2), d.dtype), d[:-1]], axis=0)
+        pos = pos0[None, :] + jnp.cumsum(d_before, axis=0)
+        return pos, pos[-1] + d[-1]
+
+    signed, s_end = integrate(h_signed, -1.0, False, state["signed"])
+    paper, p_end = integrate(h_paper, 1.0, False, state["paper"])
+    paper_abs, a_end = integrate(h_paper, 1.0, True, state["paper_abs"])
+    new = {"fk": fk, "signed": s_end, "paper": p_end, "paper_abs": a_end}
+    return new, {"fk": pelvis, "signed": signed, "paper": paper, "paper_abs": paper_abs}

@@ -22,17 +22,117 @@ import jax
 import numpy as np
 
 from .._skeleton import Skeleton
-from ._root import apply_knee_zero, chain_support, fit_knee_zero, support_side
+from ._root import (
+    apply_knee_zero,
+    chain_support_block,
+    chain_support_first_side,
+    chain_support_gate,
+    fit_knee_zero,
+    support_side,
+)
 
-__all__ = ["KNEE_ZERO_MAX_DEG", "ChainSupport", "chain_support_knee_zero", "support_contact"]
+__all__ = [
+    "KNEE_ZERO_MAX_DEG",
+    "ChainSupport",
+    "chain_support_blocks",
+    "chain_support_knee_zero",
+    "support_contact",
+    "support_side_blocks",
+]
 
 KNEE_ZERO_MAX_DEG = 10.0
 """Largest standing knee flexion (deg) a floor-fitted knee zero may give before it is refused."""
 
+SCAN_BLOCK = 4096
+"""Samples per call of the blocked support scans (:func:`support_contact`,
+:func:`chain_support_blocks`): the scan state is carried from block to block, so each
+compiles once for every trial length (the last block padded, the padding trimmed)."""
+
 _support_side_jit = jax.jit(support_side)
-_chain_support_jit = eqx.filter_jit(chain_support)
+_chain_support_block_jit = eqx.filter_jit(chain_support_block)
+_first_side_jit = eqx.filter_jit(chain_support_first_side)
+
+
+def _blocks(x: np.ndarray, block: int, fill: Any = None):
+    """``x`` ``(T, ...)`` cut into ``(block, ...)`` pieces along time, the last padded by
+    repeating its last sample (or with ``fill``): yields ``(start, piece)``."""
+    for a in range(0, x.shape[0], block):
+        part = x[a : a + block]
+        m = part.shape[0]
+        if m < block:
+            widths = [(0, block - m)] + [(0, 0)] * (x.ndim - 1)
+            part = (
+                np.pad(part, widths, mode="edge")
+                if fill is None
+                else np.pad(part, widths, constant_values=fill)
+            )
+        yield a, part
+
+
+def chain_support_blocks(
+    skeleton: Skeleton,
+    q_world_segment: np.ndarray,
+    stance: np.ndarray,
+    sampling_rate_hz: float,
+    *,
+    block: int | None = None,
+) -> np.ndarray:
+    """:func:`jaxmocap.displacement.chain_support` (default ``lead_s``, ``still_mps``) run in
+    time blocks of ``block`` samples, as NumPy ``(T, 2)``.
+
+    The hand-over scan is causal; its look-ahead (stance within ``lead_s``) is computed on the
+    whole trial first (:func:`~._root.chain_support_gate`, integers) and each block gets the
+    sample before it for the contact points' velocity, so consecutive blocks give the
+    whole-array result while one compilation serves every trial length.
+    """
+    q = np.asarray(q_world_segment)
+    st = np.asarray(stance) > 0.5
+    t = q.shape[0]
+    if q.ndim != 3 or q.shape[1:] != (7, 4) or st.shape != (t, 2):
+        raise ValueError(
+            f"chain_support: q_world_segment (T, 7, 4) and stance (T, 2) expected, got "
+            f"{q.shape}, {st.shape}"
+        )
+    if not sampling_rate_hz > 0:
+        raise ValueError(f"chain_support: sampling_rate_hz > 0 needed, got {sampling_rate_hz}")
+    rate = float(sampling_rate_hz)
+    block = SCAN_BLOCK if block is None else int(block)
+    gate = chain_support_gate(st, rate)
+    side = _first_side_jit(skeleton, q[:1])
+    last = np.int32(-1)
+    q_prev = q[:1]
+    out = []
+    gates = dict(_blocks(gate, block, False))
+    stances = dict(_blocks(st, block, False))
+    for a, q_blk in _blocks(q, block):
+        q_ext = np.concatenate([q_prev, q_blk])
+        sides, sup = _chain_support_block_jit(
+            skeleton, q_ext, stances[a], gates[a], side, last, rate
+        )
+        m = min(block, t - a)
+        sides = np.asarray(sides)
+        side = last = sides[m - 1]
+        q_prev = q_blk[m - 1 : m]
+        out.append(np.asarray(sup)[:m])
+    return np.concatenate(out)
+
+
 _fit_knee_jit = eqx.filter_jit(fit_knee_zero)
 _apply_knee_jit = eqx.filter_jit(apply_knee_zero)
+
+
+def support_side_blocks(stance: np.ndarray) -> np.ndarray:
+    """:func:`jaxmocap.displacement.support_side` of ``(T, 2)`` stance as NumPy ``(T,)``
+    int32, in blocks of :data:`SCAN_BLOCK` samples with the support leg carried over (one
+    compilation for every trial length; integers, so equal to one scan)."""
+    st = np.asarray(stance) > 0.5
+    sides, prev = [], np.int32(0)
+    for a, part in _blocks(st, SCAN_BLOCK, False):
+        m = min(SCAN_BLOCK, st.shape[0] - a)
+        side_blk = np.asarray(_support_side_jit(part, prev))[:m]
+        prev = side_blk[-1]
+        sides.append(side_blk)
+    return np.concatenate(sides)
 
 
 def support_contact(stance: np.ndarray) -> np.ndarray:
@@ -44,7 +144,7 @@ def support_contact(stance: np.ndarray) -> np.ndarray:
     always carries the body (no flight in walking), and the chain's heel/toe points roll.
     """
     st = np.asarray(stance, dtype=bool)
-    side = np.asarray(_support_side_jit(st))
+    side = support_side_blocks(st)
     onehot = np.stack([side == 0, side == 1], axis=-1)
     return st | onehot
 
@@ -89,7 +189,7 @@ def chain_support_knee_zero(
     """
     q_wg = q_world_segment
     support = pad.trim(
-        _chain_support_jit(skeleton, pad(q_wg), pad(stance, False), float(sampling_rate_hz))
+        chain_support_blocks(skeleton, pad(q_wg), pad(stance, False), float(sampling_rate_hz))
     )
     kz = None
     if knee_zero == "floor":
@@ -110,6 +210,8 @@ def chain_support_knee_zero(
         else:
             q_wg = pad.trim(_apply_knee_jit(skeleton, pad(q_wg), kz))
             support = pad.trim(
-                _chain_support_jit(skeleton, pad(q_wg), pad(stance, False), float(sampling_rate_hz))
+                chain_support_blocks(
+                    skeleton, pad(q_wg), pad(stance, False), float(sampling_rate_hz)
+                )
             )
     return ChainSupport(q_wg, support, kz)

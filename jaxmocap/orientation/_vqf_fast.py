@@ -45,7 +45,7 @@ from ._common import FilterOut, ImuSample, wrap_pi
 from ._vqf_ops import Vec
 from ._vqf_step import _SCALE, LowPass, VqfConfig, VqfState, _mag_reference, _vqf_consts, vqf_init
 
-__all__ = ["vqf_scan_batch_last"]
+__all__ = ["vqf_block_init", "vqf_block_scan", "vqf_scan_batch_last"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -380,12 +380,58 @@ def vqf_scan_batch_last(
         ``(T, B, 4)`` ``q_world_sensor`` (ENU, wxyz, ``w >= 0``), or a :class:`FilterOut` of
         ``(T, B, ...)`` or ``(B, ...)`` arrays.
     """
-    dtype = acc.dtype
+    state = _first_state(config, acc, gyr, mag, dt)
+    return _scan_from(config, state, acc, gyr, mag, dt, outputs)[1]
+
+
+def _first_state(config: VqfConfig, acc: Array, gyr: Array, mag: Array | None, dt: Array):
+    """The flat state of :func:`vqf_init` on sample 0 of ``(T, B, 3)`` samples."""
     n_b = acc.shape[1]
     first = ImuSample(
         acc[0], gyr[0], None if mag is None else mag[0], jnp.broadcast_to(dt[0], (n_b,))
     )
-    state = _flat_state(jax.vmap(vqf_init, in_axes=(None, 0))(config, first))
+    return _flat_state(jax.vmap(vqf_init, in_axes=(None, 0))(config, first))
+
+
+@eqx.filter_jit
+def vqf_block_init(config: VqfConfig, acc: Array, gyr: Array, mag: Array | None, dt: Array):
+    """The packed ``(S, B)`` state that :func:`vqf_block_scan` starts from: :func:`vqf_init`
+    on the first sample of ``(T, B, 3)`` samples (any ``T >= 1``; only sample 0 is read)."""
+    state = _first_state(config, acc[:1], gyr[:1], None if mag is None else mag[:1], dt[:1])
+    return _pack_rows(jax.tree.leaves(state), acc.dtype)
+
+
+@eqx.filter_jit
+def vqf_block_scan(
+    config: VqfConfig, packed: Array, acc: Array, gyr: Array, mag: Array | None, dt: Array
+):
+    """One time block of :func:`vqf_scan_batch_last` (``outputs="q"``): ``(packed, q)``.
+
+    A long recording run as consecutive blocks, each starting from the state the one before
+    returned (the first from :func:`vqf_block_init`), gives the whole-array scan's
+    ``q_world_sensor`` (the same operations in the same order); with blocks of one length it
+    compiles once for any number of samples.
+
+    Args:
+        config: as in :func:`vqf_scan_batch_last`.
+        packed: the ``(S, B)`` state before the block's first sample (one array: its leaves'
+            rows, booleans as 0/1, as the scan carries it).
+        acc, gyr, mag, dt: the block's samples, as in :func:`vqf_scan_batch_last`.
+
+    Returns:
+        The packed state after the block's last sample and the block's ``(T, B, 4)``
+        ``q_world_sensor``.
+    """
+    like = jax.eval_shape(lambda: _first_state(config, acc, gyr, mag, dt))
+    leaves, treedef = jax.tree.flatten(like)
+    state = _unpack_rows(packed, treedef, leaves)
+    state, q = _scan_from(config, state, acc, gyr, mag, dt, "q")
+    return _pack_rows(jax.tree.leaves(state), acc.dtype), q
+
+
+def _scan_from(config: VqfConfig, state: Any, acc, gyr, mag, dt, outputs: str):
+    """The scan of :func:`vqf_scan_batch_last` from the flat ``state``: ``(state, result)``."""
+    dtype = acc.dtype
     kc = _vqf_consts(config, dt, dtype)  # leaves (T,) or (T, B)
     n_t = acc.shape[0]
     # the whole state as one (S, B) array and each step's inputs as one (9, B) and one (K, *B)
@@ -422,7 +468,8 @@ def vqf_scan_batch_last(
 
     carry0 = (_pack_rows(s_leaves, dtype), at(0))
     (s_end, _), ys = lax.scan(step, carry0, jnp.arange(n_t))
-    last = _output(config, _unpack_rows(s_end, s_def, s_like))
+    state_end = _unpack_rows(s_end, s_def, s_like)
+    last = _output(config, state_end)
 
     def pack(out):
         return FilterOut(
@@ -433,12 +480,11 @@ def vqf_scan_batch_last(
         )
 
     if outputs == "last":
-        return pack(last)
+        return state_end, pack(last)
     # ys[t] is the output before sample t: drop the initial state's, append the last
     shifted = jax.tree.map(
         lambda y, z: jnp.concatenate([y[1:], z[None]]), ys, last["q"] if outputs == "q" else last
     )
     if outputs == "q":
-        return jnp.stack(shifted, axis=-1)  # four (T, B) -> (T, B, 4)
-    out = shifted
-    return pack(out)  # lists of (T, B) -> (T, B, 4), (T, B, 3)
+        return state_end, jnp.stack(shifted, axis=-1)  # four (T, B) -> (T, B, 4)
+    return state_end, pack(shifted)  # lists of (T, B) -> (T, B, 4), (T, B, 3)

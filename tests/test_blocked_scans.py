@@ -1,0 +1,237 @@
+"""The causal scans that the cohort runs in fixed time blocks, their state carried from block
+to block (issue 12): the orientation filter (``_bucket.orient_blocks``), the chain's support
+scan (``_support.chain_support_blocks``), the support leg (``_support.support_contact``) and
+the chain methods (``pipeline._chain_methods``).
+Blocks equal the whole-array scan, and trials of different lengths (different length
+buckets) share one compilation of each blocked stage."""
+
+from __future__ import annotations
+
+import logging
+import re
+from collections import Counter
+from contextlib import contextmanager
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxmocap import default_skeleton
+from jaxmocap._bucket import orient_blocks
+from jaxmocap.displacement import _support, chain_support, support_side
+from jaxmocap.orientation import VqfConfig, run_batched
+from jaxmocap.orientation._vqf_fast import vqf_block_init, vqf_block_scan, vqf_scan_batch_last
+
+
+@contextmanager
+def _compiled():
+    """Counts ``Compiling <name>`` log records (``jax_log_compiles``) by name while active."""
+    names: Counter[str] = Counter()
+
+    class _Handler(logging.Handler):
+        def emit(self, record):
+            m = re.search(r"Compiling (\S+)", record.getMessage())
+            if m:
+                names[m.group(1)] += 1
+
+    handler, logger = _Handler(), logging.getLogger("jax")
+    old_level, old_flag = logger.level, jax.config.jax_log_compiles
+    logger.addHandler(handler)
+    logger.setLevel(logging.WARNING)
+    jax.config.update("jax_log_compiles", True)
+    try:
+        yield names
+    finally:
+        jax.config.update("jax_log_compiles", old_flag)
+        logger.removeHandler(handler)
+        logger.setLevel(old_level)
+
+
+def _count(names: Counter, fn: str) -> int:
+    return sum(v for k, v in names.items() if re.search(rf"\b{fn}\b", k))
+
+
+def _imu(rng, t: int, b: int):
+    acc = rng.normal(0, 1.0, (t, b, 3)) + np.array([0.0, 0.0, 9.81])
+    gyr = rng.normal(0, 0.5, (t, b, 3))
+    mag = rng.normal(0, 1.0, (t, b, 3)) + np.array([0.0, 20.0, -40.0])
+    return acc, gyr, mag
+
+
+def _quats(rng, t: int) -> np.ndarray:
+    w = np.cumsum(rng.normal(0, 0.05, (t, 7, 3)), 0)
+    a = np.linalg.norm(w, axis=-1, keepdims=True)
+    return np.concatenate([np.cos(a / 2), np.sin(a / 2) * w / np.maximum(a, 1e-12)], -1)
+
+
+def _stance(rng, t: int) -> np.ndarray:
+    return np.repeat(rng.random((t // 30 + 1, 2)) < 0.5, 30, 0)[:t]
+
+
+@pytest.mark.parametrize("use_mag", [True, False])
+@pytest.mark.parametrize("shared_dt", [True, False])
+def test_vqf_blocks_equal_the_whole_scan(use_mag, shared_dt):
+    """Blocks of 64 samples (the last one padded and trimmed) give the whole-array scan's
+    orientations to float64 rounding, with and without magnetometer, with one interval for
+    all sequences and with each its own."""
+    rng = np.random.default_rng(3)
+    t, b = 333, 3
+    acc, gyr, mag = _imu(rng, t, b)
+    dt = np.full((t, b), 0.01) if shared_dt else rng.uniform(0.009, 0.011, (t, b))
+    cfg = VqfConfig(use_mag=use_mag)
+    m = mag if use_mag else None
+    want = np.asarray(run_batched(cfg, acc, gyr, m, dt))
+    got = orient_blocks(cfg, acc, gyr, m, dt, block=64)
+    assert got.shape == want.shape == (t, b, 4)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-13)
+
+
+def test_vqf_blocks_leave_other_configs_to_the_whole_scan():
+    """Block-rate corrections have no blocked scan: ``None``, the caller runs the whole array."""
+    acc, gyr, mag = _imu(np.random.default_rng(0), 16, 1)
+    assert (
+        orient_blocks(VqfConfig(correction_every=4), acc, gyr, mag, np.full((16, 1), 0.01)) is None
+    )
+
+
+def test_vqf_block_scan_grad_equals_the_whole_scan():
+    """The gradient through two blocks (state handed over) equals the whole scan's."""
+    rng = np.random.default_rng(5)
+    t, b = 80, 2
+    acc, gyr, _ = _imu(rng, t, b)
+    dt = jnp.full((t,), 0.01)
+    cfg = VqfConfig(use_mag=False)
+    w = jnp.asarray(rng.normal(size=(t, b, 4)))
+
+    def whole(g):
+        return jnp.sum(w * vqf_scan_batch_last(cfg, jnp.asarray(acc), g, None, dt, "q"))
+
+    def blocks(g):
+        a = jnp.asarray(acc)
+        s = vqf_block_init(cfg, a[:40], g[:40], None, dt[:40])
+        s, q1 = vqf_block_scan(cfg, s, a[:40], g[:40], None, dt[:40])
+        _, q2 = vqf_block_scan(cfg, s, a[40:], g[40:], None, dt[40:])
+        return jnp.sum(w * jnp.concatenate([q1, q2]))
+
+    g0 = jnp.asarray(gyr)
+    np.testing.assert_allclose(float(blocks(g0)), float(whole(g0)), rtol=1e-13)
+    np.testing.assert_allclose(
+        np.asarray(jax.grad(blocks)(g0)), np.asarray(jax.grad(whole)(g0)), rtol=1e-9, atol=1e-12
+    )
+
+
+@pytest.mark.parametrize("block", [50, 256, 4096])
+def test_chain_support_blocks_equal_the_whole_scan(block):
+    """The chain's support in blocks (look-ahead from the whole trial, the sample before each
+    block for the contact velocity) equals :func:`chain_support` exactly."""
+    rng = np.random.default_rng(block)
+    t = 1000
+    q, st = _quats(rng, t), _stance(rng, t)
+    sk = default_skeleton(1.75)
+    want = np.asarray(chain_support(sk, q, st, 100.0))
+    got = _support.chain_support_blocks(sk, q, st, 100.0, block=block)
+    assert got.dtype == want.dtype and got.shape == (t, 2)
+    np.testing.assert_array_equal(got, want)
+
+
+def test_support_contact_blocks_equal_the_whole_scan(monkeypatch):
+    """The support leg in blocks of 70 samples (carried over) equals one scan."""
+    rng = np.random.default_rng(7)
+    st = _stance(rng, 500)
+    side = np.asarray(jax.jit(support_side)(st))
+    want = st | np.stack([side == 0, side == 1], axis=-1)
+    monkeypatch.setattr(_support, "SCAN_BLOCK", 70)
+    np.testing.assert_array_equal(_support.support_contact(st), want)
+
+
+def test_blocked_stages_compile_once_for_trials_of_several_lengths(monkeypatch):
+    """Trials of three lengths (three length buckets of the cohort) compile each blocked stage
+    once: the orientation block scan, the chain's support block and the support leg."""
+    from jaxmocap import pipeline
+    from jaxmocap.pipeline import bucket_length
+
+    lengths = (300, 650, 1000)
+    assert len({bucket_length(n) for n in lengths}) == 3
+    rng = np.random.default_rng(11)
+    sk = default_skeleton(1.7)
+    monkeypatch.setattr(_support, "SCAN_BLOCK", 136)
+    monkeypatch.setattr(pipeline, "POINTWISE_BLOCK", 136)
+    cfg = VqfConfig(use_mag=False)
+    with _compiled() as names:
+        for n in lengths:
+            acc, gyr, _ = _imu(rng, n, 2)
+            q = orient_blocks(cfg, acc, gyr, None, np.full((n, 2), 0.01), block=136)
+            assert q.shape == (n, 2, 4) and np.isfinite(q).all()
+            qs, st = _quats(rng, n), _stance(rng, n)
+            assert _support.chain_support_blocks(sk, qs, st, 100.0, block=136).shape == (n, 2)
+            assert _support.support_contact(st).shape == (n, 2)
+            chain = pipeline._chain_methods(sk, qs, st.astype(float), st, True)
+            assert chain["fk"].shape == (n, 3)
+    assert _count(names, "vqf_block_scan") == 1, names
+    assert _count(names, "chain_methods_block") == 1, names
+    assert _count(names, "chain_support_block") == 1, names
+    assert _count(names, "support_side") == 1, names
+
+
+@pytest.mark.parametrize("flat_ground", [True, False])
+@pytest.mark.parametrize("block", [100, 999, 4096])
+def test_chain_methods_blocks_equal_the_whole_call(flat_ground, block, monkeypatch):
+    """The chain methods in blocks (state carried over): the anchored chain bit for bit, the
+    planar methods to the rounding of their running sums (restarted at every block)."""
+    from jaxmocap import pipeline
+
+    rng = np.random.default_rng(block)
+    t = 1000
+    q, st = _quats(rng, t), _stance(rng, t)
+    fk_st = np.repeat(rng.random((t // 25 + 1, 2)) < 0.5, 25, 0)[:t].astype(float)
+    sk = default_skeleton(1.75)
+    want = pipeline._chain_methods_jit(sk, q, fk_st, st, flat_ground)
+    monkeypatch.setattr(pipeline, "POINTWISE_BLOCK", block)
+    got = pipeline._chain_methods(sk, q, fk_st, st, flat_ground)
+    assert set(got) == set(want)
+    np.testing.assert_array_equal(got["fk"], np.asarray(want["fk"]))
+    for k in ("signed", "paper", "paper_abs"):
+        assert got[k].shape == (t, 2)
+        np.testing.assert_allclose(got[k], np.asarray(want[k]), rtol=0, atol=1e-13)
+
+
+def test_chain_methods_block_grad_equals_the_whole_call():
+    """Gradients with respect to the orientations through two blocks (state handed over)
+    equal those of the whole-array methods."""
+    from jaxmocap.displacement._root import chain_methods_block, chain_methods_start
+    from jaxmocap.pipeline import _chain_methods_jit
+
+    rng = np.random.default_rng(2)
+    t, k = 60, 30
+    q0, st = _quats(rng, t), _stance(rng, t)
+    fk_st = np.repeat(rng.random((t // 10 + 1, 2)) < 0.5, 10, 0)[:t].astype(float)
+    side = np.asarray(jax.jit(support_side)(st))
+    sk = default_skeleton(1.75)
+    w = {
+        m: jnp.asarray(rng.normal(size=(t, 3 if m == "fk" else 2)))
+        for m in ("fk", "signed", "paper")
+    }
+
+    def loss(out):
+        return sum(jnp.sum(w[m] * out[m]) for m in w)
+
+    def whole(q):
+        return loss(_chain_methods_jit(sk, q, fk_st, st, True))
+
+    def blocks(q):
+        s = chain_methods_start(sk, q[:1], fk_st[:1])
+        q_ext = jnp.concatenate([q, q[-1:]])
+        side_ext = np.concatenate([side, side[-1:]])
+        s, a = chain_methods_block(sk, s, q_ext[: k + 1], fk_st[:k], side_ext[: k + 1])
+        _, b = chain_methods_block(sk, s, q_ext[k:], fk_st[k:], side_ext[k:])
+        return loss({m: jnp.concatenate([a[m], b[m]]) for m in w})
+
+    qj = jnp.asarray(q0)
+    np.testing.assert_allclose(float(blocks(qj)), float(whole(qj)), rtol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(jax.jit(jax.grad(blocks))(qj)),
+        np.asarray(jax.jit(jax.grad(whole))(qj)),
+        rtol=1e-9,
+        atol=1e-11,
+    )
