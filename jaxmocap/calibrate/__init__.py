@@ -16,6 +16,23 @@ Typical use::
 Models and the record schema: :mod:`jaxmocap.calibrate._models`, ``calibration/README.md``.
 """
 
+from ._chain_loss import CHAIN_PARAMETERS as CHAIN_PARAMETERS
+from ._chain_loss import ChainFit as ChainFit
+from ._chain_loss import ChainLossConfig as ChainLossConfig
+from ._chain_loss import ChainParams as ChainParams
+from ._chain_loss import ChainPrior as ChainPrior
+from ._chain_loss import ChainWalk as ChainWalk
+from ._chain_loss import chain_distances as chain_distances
+from ._chain_loss import chain_made_targets as chain_made_targets
+from ._chain_loss import chain_prior as chain_prior
+from ._chain_loss import chain_residuals as chain_residuals
+from ._chain_loss import fit_chain as fit_chain
+from ._chain_loss import fit_chains as fit_chains
+from ._chain_loss import flatten_chain_params as flatten_chain_params
+from ._chain_loss import identifiability_note as identifiability_note
+from ._chain_loss import prepare_chain_walk as prepare_chain_walk
+from ._chain_loss import stack_chain_walks as stack_chain_walks
+from ._chain_loss import unflatten_chain_params as unflatten_chain_params
 from ._ferraris import FERRARIS_SECTIONS as FERRARIS_SECTIONS
 from ._ferraris import FerrarisResult as FerrarisResult
 from ._ferraris import acc_six_pose as acc_six_pose
