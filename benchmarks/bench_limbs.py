@@ -24,8 +24,9 @@ for ``accel+distance``); the evaluation walk's distance error with each set of l
 There is no peer library for this task: the anchor is the stature-ratio default that every
 tool uses (Drillis & Contini in Winter 2009).
 
-Run: ``.venv/bin/python benchmarks/bench_limbs.py`` (``JAXMOCAP_BENCH_LIMBS_N`` subjects,
-default 4; ``JAXMOCAP_BENCH_LIMBS_STEPS`` emcee steps, default 600). Device-agnostic.
+Run: ``.venv/bin/python benchmarks/bench_limbs.py`` (``--subjects``, default 4; ``--steps``
+emcee steps, default 600; the older ``JAXMOCAP_BENCH_LIMBS_N`` and ``JAXMOCAP_BENCH_LIMBS_STEPS``
+still set the defaults). Device-agnostic.
 """
 
 from __future__ import annotations
@@ -51,8 +52,8 @@ SIDECAR_ALIGNMENT = jm.ProcessConfig(alignment=jm.AlignmentConfig(method="sideca
 
 quat_mul = jm.rotations.quat_mul
 
-N = int(os.environ.get("JAXMOCAP_BENCH_LIMBS_N", "4"))
-STEPS = int(os.environ.get("JAXMOCAP_BENCH_LIMBS_STEPS", "600"))
+N = int(os.environ.get("JAXMOCAP_BENCH_LIMBS_N", "4"))  # the default of --subjects
+STEPS = int(os.environ.get("JAXMOCAP_BENCH_LIMBS_STEPS", "600"))  # the default of --steps
 CAL_M, EVAL_M = 20.0, 30.0
 PLACEMENTS = ("pelvis", "thigh_l", "shank_l", "foot_l", "thigh_r", "shank_r", "foot_r")
 LEGS = ("thigh_m[l]", "thigh_m[r]", "shank_m[l]", "shank_m[r]")
@@ -96,7 +97,10 @@ def main(argv=None):
         action="store_true",
         help="rewrite the .md from the results JSON in --out-dir (no run)",
     )
+    ap.add_argument("--subjects", type=int, default=N, help=f"simulated subjects (default {N})")
+    ap.add_argument("--steps", type=int, default=STEPS, help=f"emcee steps (default {STEPS})")
     args = harness.add_common_options(ap).parse_args(argv)
+    n_subjects, steps = args.subjects, args.steps
     stem = "bench_limbs" + harness.results_suffix(args.suffix)
     if args.markdown_only:
         res, env = harness.read_results(args.out_dir / f"{stem}.json")
@@ -105,13 +109,13 @@ def main(argv=None):
         )
         return
     env = harness.environment(extra_modules=("optimistix", "emcee"))
-    skeletons, heights = sim.sample_skeletons(N, seed=11)
+    skeletons, heights = sim.sample_skeletons(n_subjects, seed=11)
     # the gait generator's per-subject cadence/stride/step-width sampler (not re-exported)
     from jaxmocap.sim import sample_gait_params
 
-    gaits = sample_gait_params(N, seed=11)
+    gaits = sample_gait_params(n_subjects, seed=11)
     rows, timings = [], {"fit_first_s": [], "fit_steady_s": [], "emcee_s_per_step": []}
-    for i in range(N):
+    for i in range(n_subjects):
         sk, h = skeletons[i], float(heights[i])
         prior = cal.stature_prior(h)
         subj = {"id": f"sim-{i}", "height_m": h}
@@ -120,7 +124,12 @@ def main(argv=None):
             sk, gaits[i], sim.straight(CAL_M), "mpu6050", seed=100 + i, subject=subj
         )
         tr_eval = sim.simulate_walk(
-            sk, gaits[(i + 1) % N], sim.straight(EVAL_M), "mpu6050", seed=200 + i, subject=subj
+            sk,
+            gaits[(i + 1) % n_subjects],
+            sim.straight(EVAL_M),
+            "mpu6050",
+            seed=200 + i,
+            subject=subj,
         )
         res = {
             "pipeline": (jm.process(tr_cal), jm.process(tr_eval)),
@@ -177,8 +186,8 @@ def main(argv=None):
                 }
                 if like == "accel+distance":
                     t1 = time.perf_counter()
-                    post = cal.sample_limb_lengths(data, prior, fit=fit, n_steps=STEPS, seed=i)
-                    timings["emcee_s_per_step"].append((time.perf_counter() - t1) / STEPS)
+                    post = cal.sample_limb_lengths(data, prior, fit=fit, n_steps=steps, seed=i)
+                    timings["emcee_s_per_step"].append((time.perf_counter() - t1) / steps)
                     pm = np.array([post.mean[n] for n in LEGS])
                     ps = np.array([post.std[n] for n in LEGS])
                     row.update(
@@ -230,8 +239,8 @@ def main(argv=None):
     meta = {
         "jaxmocap": jm.__file__,
         "jaxmocap_commit": os.environ.get("JAXMOCAP_COMMIT") or _git_head(),
-        "n_subjects": N,
-        "emcee_steps": STEPS,
+        "n_subjects": n_subjects,
+        "emcee_steps": steps,
         "calibration_walk_m": CAL_M,
         "evaluation_walk_m": EVAL_M,
         "sensor_preset": "mpu6050",
