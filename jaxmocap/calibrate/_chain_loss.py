@@ -154,6 +154,11 @@ class ChainWalk(eqx.Module):
         dt: ``(T,)`` sample intervals (s).
         valid: ``(T,)`` bool, the trial's own samples.
         q_sensor_segment: ``(7, 4)`` the standing pose's sensor-to-segment rotations.
+        q_process_fix: ``(T, 7, 4)`` what ``process`` turned the segments by after the
+            alignment (heading ties, knee zero), as a world-frame rotation per sample,
+            ``q_world_segment ⊗ (q_world_sensor ⊗ q_sensor_segment)⁻¹`` of its result; held
+            fixed (computed at the default gains), so that at the prior the chain's segments
+            are ``process``'s.
         support: ``(T, 2)`` the chain's support foot (:func:`jaxmocap.displacement.chain_support`
             on the pipeline's hard stance; held fixed).
         skeleton: the base :class:`jaxmocap.Skeleton` (heel and ankle height are taken from
@@ -173,6 +178,7 @@ class ChainWalk(eqx.Module):
     dt: Float[Array, "*batch time"]
     valid: Bool[Array, "*batch time"]
     q_sensor_segment: Float[Array, "*batch 7 4"]
+    q_process_fix: Float[Array, "*batch time 7 4"]
     support: Float[Array, "*batch time 2"]
     skeleton: Skeleton
     sensor_offset_m: Float[Array, "*batch 2 3"]
@@ -338,6 +344,8 @@ def prepare_chain_walk(
     q_ws = np.asarray(result.q_world_sensor)
     q_wg = np.asarray(result.q_world_segment)
     q_sg = np.asarray(quat_normalize(quat_mul(quat_conj(q_ws[0]), q_wg[0])))
+    q_plain = np.asarray(quat_mul(q_ws, np.broadcast_to(q_sg, q_ws.shape)))
+    q_fix = np.asarray(quat_normalize(quat_mul(q_wg, quat_conj(q_plain))))
     rate = float(trial.sampling_rate_hz)
     t = np.asarray(trial.time_s, float)
     n = t.size
@@ -376,6 +384,7 @@ def prepare_chain_walk(
         dt=jnp.asarray(pad(dt)),
         valid=jnp.asarray(np.arange(m) < n),
         q_sensor_segment=jnp.asarray(q_sg),
+        q_process_fix=jnp.asarray(pad(q_fix)),
         support=jnp.asarray(pad(support, 0.0)),
         skeleton=_trial_skeleton(trial),
         sensor_offset_m=jnp.asarray(off),
@@ -510,7 +519,7 @@ def _chain_outputs(params: ChainParams, walk: ChainWalk, config: ChainLossConfig
     q_ws = _orientations(params, walk)  # (T, 7, 4)
     q_corr = quat_exp(params.mounting_rotvec)  # (7, 4)
     q_sg = quat_mul(walk.q_sensor_segment, q_corr)
-    q_wg = quat_mul(q_ws, jnp.broadcast_to(q_sg, q_ws.shape))
+    q_wg = quat_mul(walk.q_process_fix, quat_mul(q_ws, jnp.broadcast_to(q_sg, q_ws.shape)))
     feet = list(_FEET)
     stance_walk = SimpleNamespace(
         acc_feet=walk.acc[:, feet],
