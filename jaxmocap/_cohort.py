@@ -21,15 +21,10 @@ temporary name in the same folder and moved into place (``os.replace``).
 from __future__ import annotations
 
 import contextlib
-import csv
 import dataclasses
-import glob
-import hashlib
 import json
-import math
 import os
 import sys
-import tempfile
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
@@ -38,98 +33,21 @@ from typing import Any
 import numpy as np
 
 from ._atomic import atomic_write_bytes as _atomic_write_bytes
-
-__all__ = [
-    "COHORT_COLUMNS",
-    "CohortResult",
-    "OutputClashError",
-    "TrialSpec",
-    "check_trial",
-    "discover_trials",
-    "process_cohort",
-    "single_output_path",
-    "write_results_safe",
-]
-
-TRIAL_SUFFIXES = (".csv", ".csv.gz", ".parquet")
-DONE_FILE = "done.json"
-
-COHORT_COLUMNS: tuple[str, ...] = (
-    "trial",
-    "subject",
-    "status",
-    "reason",
-    "path",
-    "n_samples",
-    "bucket_samples",
-    "duration_s",
-    "distance_m",
-    "strides",
-    "cadence_steps_min",
-    "stride_length_mean_m",
-    "stride_length_cv",
-    "stance_fraction",
-    "double_support_fraction",
-    "gait_speed_m_s",
-    "stride_time_s",
-    "step_time_s",
-    "step_length_m",
-    "step_width_m",
-    "stance_pct_l",
-    "stance_pct_r",
-    "swing_pct_l",
-    "swing_pct_r",
-    "double_support_pct",
-    "si_step_time_pct",
-    "si_step_length_pct",
-    "si_stance_time_pct",
-    "si_swing_time_pct",
-    "hip_flexion_range_l_deg",
-    "hip_flexion_range_r_deg",
-    "knee_flexion_range_l_deg",
-    "knee_flexion_range_r_deg",
-    "ankle_flexion_range_l_deg",
-    "ankle_flexion_range_r_deg",
-    "n_warnings",
-    "results",
+from ._cohort_inputs import TrialSpec, check_trial, discover_trials, read_spec
+from ._cohort_outputs import (
+    DONE_FILE,
+    cohort_row,
+    config_fingerprint,
+    failed_row,
+    load_done,
+    planned_outputs,
+    refuse_clash,
+    sha256_of,
+    write_results_safe,
+    write_table,
 )
-"""Columns of the cohort table, in order (units in the names; ranges are max − min, degrees;
-``stride_length_cv`` is std/mean of both feet's stride lengths; ``results`` the per-trial table
-relative to the output folder). The gait-lab outcomes come from the summary's ``gait`` block
-(:func:`jaxmocap.gait.gait_outcomes`, definitions there): ``gait_speed_m_s`` is the summary's
-walked-distance speed where the pelvis is tracked, else the mean stride velocity of the feet;
-``stride_time_s``, ``step_time_s``, ``step_length_m`` average the per-side means of the known
-sides; ``si_*_pct`` are symmetry indices 100|L-R|/(0.5(L+R)); empty (null) where unknown."""
 
-
-class OutputClashError(ValueError):
-    """An output path would replace an input file."""
-
-
-@dataclasses.dataclass(frozen=True)
-class TrialSpec:
-    """One trial of a cohort.
-
-    Attributes:
-        path: the trial table (``.csv``, ``.csv.gz``, ``.parquet``).
-        name: unique output name (the file stem, made unique within the cohort).
-        subject: subject id (manifest or sidecar), or ``None``.
-        sidecar: a sidecar JSON to use instead of the one beside the table, or ``None``.
-        subject_record: a JSON/TOML subject record (``id``, ``height_m``,
-            ``segment_lengths_m``) that replaces the sidecar's ``subject``, or ``None``.
-    """
-
-    path: Path
-    name: str
-    subject: str | None = None
-    sidecar: Path | None = None
-    subject_record: Path | None = None
-
-    def inputs(self) -> tuple[Path, ...]:
-        """Every file this trial reads (those that exist), resolved."""
-        out = [self.path, _sidecar_of(self.path)]
-        out += [p for p in (self.sidecar, self.subject_record) if p is not None]
-        return tuple(p.resolve() for p in out if p.exists())
+__all__ = ["CohortResult", "process_cohort"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,468 +88,6 @@ class CohortResult:
     def ok(self) -> bool:
         """``True`` when no trial failed."""
         return self.n_failed == 0
-
-
-# --------------------------------------------------------------------------------------------
-# finding trials
-# --------------------------------------------------------------------------------------------
-
-
-def _is_trial_file(p: Path) -> bool:
-    name = p.name.lower()
-    if not any(name.endswith(s) for s in TRIAL_SUFFIXES):
-        return False
-    stem = name.split(".")[0]
-    return not stem.endswith("_results") and stem != "cohort"
-
-
-def _sidecar_of(path: Path) -> Path:
-    name = path.name
-    for s in TRIAL_SUFFIXES:
-        if name.lower().endswith(s):
-            return path.with_name(name[: -len(s)] + ".json")
-    return path.with_suffix(".json")
-
-
-def _csv_header(path: Path) -> list[str]:
-    import gzip
-
-    opener = gzip.open if path.name.lower().endswith(".gz") else open
-    with opener(path, "rt", newline="") as f:  # type: ignore[operator]
-        return next(csv.reader(f), [])
-
-
-def _is_manifest(p: Path) -> bool:
-    low = p.name.lower()
-    if low.endswith(".json"):
-        try:
-            d = json.loads(p.read_text())
-        except (OSError, ValueError):
-            return False
-        return isinstance(d, list) or (isinstance(d, dict) and "trials" in d)
-    if low.endswith(".csv"):
-        try:
-            head = _csv_header(p)
-        except (OSError, UnicodeDecodeError):
-            return False
-        return "path" in head and "time_s" not in head
-    return False
-
-
-def _read_manifest(p: Path) -> list[dict[str, Any]]:
-    """Rows ``{"path", "subject"?, "sidecar"?, "subject_record"?}``, paths relative to ``p``."""
-    if p.name.lower().endswith(".json"):
-        d = json.loads(p.read_text())
-        rows = d["trials"] if isinstance(d, dict) else d
-        rows = [{"path": r} if isinstance(r, str) else dict(r) for r in rows]
-    else:
-        with open(p, newline="") as f:
-            rows = [dict(r) for r in csv.DictReader(f)]
-    out = []
-    for i, r in enumerate(rows):
-        if not r.get("path"):
-            raise ValueError(f"manifest {p}: row {i + 1} has no 'path'")
-        row: dict[str, Any] = {"subject": (str(r["subject"]) if r.get("subject") else None)}
-        for k in ("path", "sidecar", "subject_record"):
-            v = r.get(k)
-            row[k] = (
-                None if not v else (p.parent / str(v)) if not Path(v).is_absolute() else Path(v)
-            )
-        out.append(row)
-    return out
-
-
-def discover_trials(paths: Iterable[str | os.PathLike]) -> tuple[list[TrialSpec], list[Path]]:
-    """Trials named by files, folders (their trial files, not recursive), glob patterns or
-    manifests (CSV with a ``path`` column, or JSON: a list of paths or of
-    ``{"path", "subject", "sidecar", "subject_record"}``, or ``{"trials": [...]}``).
-
-    Returns:
-        ``(specs, manifests)``: the trials in the order given (duplicates of one resolved file
-        kept once), and the manifest files read (inputs too, never to be overwritten).
-
-    Raises:
-        FileNotFoundError: a path or pattern that names nothing.
-    """
-    rows: list[dict[str, Any]] = []
-    manifests: list[Path] = []
-    for raw in paths:
-        s = str(raw)
-        if any(c in s for c in "*?["):
-            hits = sorted(Path(h) for h in glob.glob(s, recursive=True))
-            hits = [h for h in hits if h.is_file() and _is_trial_file(h)]
-            if not hits:
-                raise FileNotFoundError(f"no trial files match {s!r}")
-            rows += [{"path": h} for h in hits]
-            continue
-        p = Path(s)
-        if p.is_dir():
-            hits = sorted(h for h in p.iterdir() if h.is_file() and _is_trial_file(h))
-            if not hits:
-                raise FileNotFoundError(f"no trial files ({', '.join(TRIAL_SUFFIXES)}) in {p}")
-            rows += [{"path": h} for h in hits]
-        elif p.is_file() and _is_manifest(p):
-            manifests.append(p)
-            rows += _read_manifest(p)
-        elif p.exists() or p.name.lower().endswith(TRIAL_SUFFIXES):
-            rows.append({"path": p})  # a missing trial file fails as that trial, by name
-        else:
-            raise FileNotFoundError(f"{p}: no such file or folder")
-    specs: list[TrialSpec] = []
-    seen: set[Path] = set()
-    used: set[str] = set()
-    for r in rows:
-        path = Path(r["path"])
-        key = path.resolve()
-        if key in seen:
-            continue
-        seen.add(key)
-        base = path.name
-        for suf in TRIAL_SUFFIXES:
-            if base.lower().endswith(suf):
-                base = base[: -len(suf)]
-                break
-        name = base
-        if name in used:
-            name = f"{path.parent.name}__{base}"
-        k = 2
-        while name in used:
-            name = f"{base}_{k}"
-            k += 1
-        used.add(name)
-        specs.append(
-            TrialSpec(
-                path=path,
-                name=name,
-                subject=r.get("subject"),
-                sidecar=r.get("sidecar"),
-                subject_record=r.get("subject_record"),
-            )
-        )
-    return specs, manifests
-
-
-# --------------------------------------------------------------------------------------------
-# reading and checking one trial
-# --------------------------------------------------------------------------------------------
-
-
-def _read_subject_record(path: Path) -> dict[str, Any]:
-    if path.suffix.lower() == ".toml":
-        import tomllib
-
-        d = tomllib.loads(path.read_text())
-    else:
-        d = json.loads(path.read_text())
-    d = d.get("subject", d)
-    if not isinstance(d, dict):
-        raise ValueError(f"subject record {path}: expected a table of subject keys")
-    return d
-
-
-def read_spec(spec: TrialSpec):
-    """``(trial, reader_warnings)`` of one spec: the table, its sidecar (or the spec's), the
-    subject record and id applied. Raises what the reader raises."""
-    from .io import read_trial_with_report
-
-    trial, report = read_trial_with_report(spec.path)
-    if spec.sidecar is not None:
-        meta = json.loads(Path(spec.sidecar).read_text())
-        if not isinstance(meta, dict):
-            raise ValueError(f"sidecar {spec.sidecar}: expected a JSON object")
-        trial = trial.with_meta(**meta)
-    if spec.subject_record is not None:
-        trial = trial.with_meta(subject=_read_subject_record(Path(spec.subject_record)))
-    if spec.subject is not None:
-        subject = dict(trial.meta.get("subject") or {})
-        subject["id"] = spec.subject
-        trial = trial.with_meta(subject=subject)
-    # the file the pipeline's notes name (never written back: results carry no trial meta)
-    trial = trial.with_meta(trial_file=str(spec.path))
-    return trial, [str(w) for w in report.warnings]
-
-
-def check_trial(trial, config, *, require: str = "gait", min_walk_s: float = 2.0) -> None:
-    """Refuse, before any filter runs, a trial that ``config`` cannot process.
-
-    Args:
-        trial: the :class:`~jaxmocap.Trial`.
-        config: :class:`~jaxmocap.pipeline.ProcessConfig`.
-        require: which sensors a trial needs: ``"gait"`` (all seven placements, or both feet:
-            the sets that give stance and a trajectory), ``"seven"`` (all seven) or ``"any"``.
-        min_walk_s: seconds needed after the standing period
-            (``config.alignment.standing_s``).
-
-    Raises:
-        ValueError: naming what is missing.
-    """
-    from ._conventions import PLACEMENTS
-
-    have = set(trial.sensors)
-    feet = {"foot_l", "foot_r"}
-    if require not in ("gait", "seven", "any"):
-        raise ValueError(f"require: 'gait', 'seven' or 'any', got {require!r}")
-    if require == "any":
-        need: set[str] = set()
-    elif require == "gait" and have & set(PLACEMENTS) <= feet:
-        need = feet  # a foot-only trial: stance and each foot's trajectory
-    else:
-        need = set(PLACEMENTS)
-    missing = [p for p in PLACEMENTS if p in need and p not in have]
-    if missing:
-        raise ValueError(
-            f"missing sensor(s) {', '.join(missing)}: the pipeline needs "
-            + ("all seven placements" if need == set(PLACEMENTS) else "both feet")
-            + f" for gait and displacement (the trial has {', '.join(sorted(have)) or 'none'})"
-        )
-    by_reference = config.stance.method == "reference"
-    if by_reference and not all(f"contact_{s}" in trial.reference for s in "lr"):
-        raise ValueError(
-            "--stance reference (StanceConfig.method='reference') needs the ref_contact_l/r "
-            "columns, which this trial does not have"
-        )
-    t = np.asarray(trial.time_s)
-    dur = float(t[-1] - t[0]) if t.size > 1 else 0.0
-    standing_s = float(config.alignment.standing_s)
-    need_s = standing_s + float(min_walk_s)
-    if dur < need_s:
-        raise ValueError(
-            f"too short: {dur:.2f} s ({t.size} samples); needs at least {need_s:g} s "
-            f"({standing_s:g} s standing + {min_walk_s:g} s walking)"
-        )
-
-
-# --------------------------------------------------------------------------------------------
-# safe, atomic writing
-# --------------------------------------------------------------------------------------------
-
-
-def planned_outputs(out: Path, *, plots: bool = True) -> list[Path]:
-    """The files :func:`jaxmocap.pipeline.write_results` writes for table path ``out``."""
-    out = Path(out)
-    if out.suffix not in (".csv", ".parquet"):
-        out = out.with_suffix(".csv")
-    paths = [out, out.with_suffix(".json")]
-    if plots:
-        paths += [out.with_name(out.stem + "_trajectory.png")]
-        paths += [out.with_name(out.stem + "_phases.png")]
-        paths += [out.with_name(out.stem + "_gait_cycles.png")]
-    return paths
-
-
-def _refuse_clash(outputs: Iterable[Path], inputs: Iterable[Path]) -> None:
-    ins = {Path(p).resolve(): Path(p) for p in inputs}
-    for o in outputs:
-        r = Path(o).resolve()
-        if r in ins:
-            raise OutputClashError(
-                f"refusing to write {o}: it is the input file {ins[r]} (resolved {r}); "
-                "choose another --out (a folder, or a name that is not an input's)"
-            )
-
-
-def single_output_path(trial_path: Path, out: str | os.PathLike | None) -> Path:
-    """The results table of one trial: ``TRIAL_results.csv`` beside it by default; inside
-    ``out`` when ``out`` is an existing folder or ends with ``/``; else ``out`` (``.csv``
-    appended when it has neither ``.csv`` nor ``.parquet``)."""
-    trial_path = Path(trial_path)
-    stem = trial_path.name
-    for s in TRIAL_SUFFIXES:
-        if stem.lower().endswith(s):
-            stem = stem[: -len(s)]
-            break
-    if out is None:
-        return trial_path.with_name(stem + "_results.csv")
-    s = os.fspath(out)
-    p = Path(s)
-    if s.endswith(("/", os.sep)) or p.is_dir():
-        return p / (stem + "_results.csv")
-    return p if p.suffix in (".csv", ".parquet") else p.with_name(p.name + ".csv")
-
-
-def write_results_safe(
-    result, out: Path, *, inputs: Iterable[Path], plots: bool = True
-) -> dict[str, Path]:
-    """:func:`jaxmocap.pipeline.write_results`, refusing to replace any of ``inputs`` and
-    writing atomically (into a temporary folder beside ``out``, then ``os.replace``).
-
-    Raises:
-        OutputClashError: an output would replace an input (both paths named).
-    """
-    from .pipeline import write_results
-
-    out = Path(out)
-    if out.suffix not in (".csv", ".parquet"):
-        out = out.with_suffix(".csv")
-    _refuse_clash(planned_outputs(out, plots=plots), inputs)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmpdir = Path(tempfile.mkdtemp(prefix=f".{out.stem}.", dir=out.parent))
-    try:
-        written = write_results(result, tmpdir / out.name, plots=plots)
-        final: dict[str, Path] = {}
-        for key, p in written.items():
-            dest = out.parent / Path(p).name
-            os.replace(p, dest)
-            final[key] = dest
-        return final
-    finally:
-        for p in tmpdir.iterdir():
-            with contextlib.suppress(OSError):
-                p.unlink()
-        with contextlib.suppress(OSError):
-            tmpdir.rmdir()
-
-
-def _write_table(rows: Sequence[Mapping[str, Any]], csv_path: Path, pq_path: Path) -> None:
-    import pyarrow as pa
-    import pyarrow.csv as pacsv
-    import pyarrow.parquet as pq
-
-    cols: dict[str, list[Any]] = {c: [r.get(c) for r in rows] for c in COHORT_COLUMNS}
-    types = {
-        "trial": pa.string(),
-        "subject": pa.string(),
-        "status": pa.string(),
-        "reason": pa.string(),
-        "path": pa.string(),
-        "results": pa.string(),
-        "n_samples": pa.int64(),
-        "bucket_samples": pa.int64(),
-        "strides": pa.int64(),
-        "n_warnings": pa.int64(),
-    }
-    table = pa.table({c: pa.array(v, type=types.get(c, pa.float64())) for c, v in cols.items()})
-    sink = pa.BufferOutputStream()
-    pacsv.write_csv(table, sink)
-    _atomic_write_bytes(csv_path, sink.getvalue().to_pybytes())
-    sink = pa.BufferOutputStream()
-    pq.write_table(table, sink)
-    _atomic_write_bytes(pq_path, sink.getvalue().to_pybytes())
-
-
-# --------------------------------------------------------------------------------------------
-# one row
-# --------------------------------------------------------------------------------------------
-
-
-def _f(x: Any) -> float | None:
-    try:
-        v = float(x)
-    except (TypeError, ValueError):
-        return None
-    return v if math.isfinite(v) else None
-
-
-def cohort_row(spec: TrialSpec, result, n: int, bucket: int, results_rel: str) -> dict[str, Any]:
-    """The cohort row of a processed trial (see :data:`COHORT_COLUMNS`)."""
-    from ._conventions import JOINTS
-
-    s = result.summary
-    subj = spec.subject
-    row: dict[str, Any] = {c: None for c in COHORT_COLUMNS}
-    row.update(
-        trial=spec.name,
-        subject=subj,
-        status="ok",
-        reason="",
-        path=str(spec.path),
-        n_samples=int(n),
-        bucket_samples=int(bucket),
-        duration_s=_f(s.get("duration_s")),
-        cadence_steps_min=_f(s.get("cadence_steps_min")),
-        stance_fraction=_f(s.get("stance_fraction")),
-        double_support_fraction=_f(s.get("double_support_fraction")),
-        n_warnings=len(s.get("warnings", [])),
-        results=results_rel,
-    )
-    if "distance_m" in s:
-        row["distance_m"] = _f(s["distance_m"])
-    else:
-        ds = [s[k] for k in ("foot_l_distance_m", "foot_r_distance_m") if k in s]
-        row["distance_m"] = _f(np.mean(ds)) if ds else None
-    if "strides_l" in s or "strides_r" in s:  # a foot-only trial may have one foot
-        row["strides"] = sum(int(s[k]) for k in ("strides_l", "strides_r") if k in s)
-    lengths = [x for v in (s.get("stride_lengths_m") or {}).values() for x in v]
-    if lengths:
-        a = np.asarray(lengths, float)
-        row["stride_length_mean_m"] = _f(a.mean())
-        row["stride_length_cv"] = _f(a.std() / a.mean()) if a.mean() > 0 else None
-    row.update(_gait_columns(s))
-    if result.joint_angles_deg is not None:
-        ang = np.asarray(result.joint_angles_deg)
-        for j, joint in enumerate(JOINTS):
-            name, side = joint.rsplit("_", 1)
-            row[f"{name}_flexion_range_{side}_deg"] = _f(np.ptp(ang[:, j, 0]))
-    return row
-
-
-def _gait_columns(s: Mapping[str, Any]) -> dict[str, float | None]:
-    """The gait-lab outcome columns of one summary (see :data:`COHORT_COLUMNS`)."""
-    g = s.get("gait") or {}
-    sides = {k: g.get(k) for k in ("l", "r") if g.get(k)}
-
-    def mean_of(key: str) -> float | None:
-        v = [_f(side.get(key)) for side in sides.values()]
-        v = [x for x in v if x is not None]
-        return float(np.mean(v)) if v else None
-
-    si = g.get("symmetry_index_pct") or {}
-    speed = _f(s.get("gait_speed_m_s"))
-    out: dict[str, float | None] = {
-        "gait_speed_m_s": speed if speed is not None else _f(g.get("gait_speed_m_s")),
-        "stride_time_s": mean_of("stride_time_s"),
-        "step_time_s": mean_of("step_time_s"),
-        "step_length_m": mean_of("step_length_m"),
-        "step_width_m": _f(g.get("step_width_m")),
-        "double_support_pct": _f(g.get("double_support_pct")),
-        "si_step_time_pct": _f(si.get("step_time_s")),
-        "si_step_length_pct": _f(si.get("step_length_m")),
-        "si_stance_time_pct": _f(si.get("stance_time_s")),
-        "si_swing_time_pct": _f(si.get("swing_time_s")),
-    }
-    for k in ("l", "r"):
-        side = sides.get(k) or {}
-        out[f"stance_pct_{k}"] = _f(side.get("stance_pct"))
-        out[f"swing_pct_{k}"] = _f(side.get("swing_pct"))
-    return out
-
-
-def _failed_row(spec: TrialSpec, reason: str, status: str = "failed") -> dict[str, Any]:
-    row: dict[str, Any] = {c: None for c in COHORT_COLUMNS}
-    row.update(
-        trial=spec.name, subject=spec.subject, status=status, reason=reason, path=str(spec.path)
-    )
-    return row
-
-
-# --------------------------------------------------------------------------------------------
-# resuming
-# --------------------------------------------------------------------------------------------
-
-
-def _sha256(paths: Iterable[Path]) -> str:
-    h = hashlib.sha256()
-    for p in paths:
-        h.update(str(p.name).encode())
-        with open(p, "rb") as f:
-            for block in iter(lambda: f.read(1 << 20), b""):
-                h.update(block)
-    return h.hexdigest()
-
-
-def config_fingerprint(config, extra: Mapping[str, Any] | None = None) -> str:
-    """A stable hash of a :class:`ProcessConfig` (its ``repr``: every leaf and choice) and of
-    the other options that change results."""
-    text = repr(config) + json.dumps(dict(extra or {}), sort_keys=True, default=str)
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
-
-
-def _load_done(path: Path) -> dict[str, Any]:
-    try:
-        d = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return {}
-    return d.get("trials", {}) if isinstance(d, dict) else {}
 
 
 # --------------------------------------------------------------------------------------------
@@ -804,19 +260,19 @@ def process_cohort(
     fixed = [out_dir / n for n in ("cohort.csv", "cohort.parquet", "cohort.json")]
     fixed += [out_dir / "cohort_report.png", out_dir / DONE_FILE]
     per_trial = [p for s in specs for p in planned_outputs(trials_dir / f"{s.name}.csv")]
-    _refuse_clash(fixed + per_trial, all_inputs)
+    refuse_clash(fixed + per_trial, all_inputs)
     out_dir.mkdir(parents=True, exist_ok=True)
 
     fp = config_fingerprint(config, {"require": require, **dict(fingerprint_extra or {})})
     done_path = out_dir / DONE_FILE
-    done = {} if force else _load_done(done_path)
+    done = {} if force else load_done(done_path)
     rows: dict[str, dict[str, Any]] = {}
     hashes: dict[str, str] = {}
     todo: list[TrialSpec] = []
     n_resumed = 0
     for s in specs:
         try:
-            hashes[s.name] = _sha256(s.inputs()) if s.path.exists() else ""
+            hashes[s.name] = sha256_of(s.inputs()) if s.path.exists() else ""
         except OSError:
             hashes[s.name] = ""
         d = done.get(s.name)
@@ -871,7 +327,7 @@ def process_cohort(
                 preloaded[s.name] = (trial, warns)
                 kept += size
         except Exception as err:  # noqa: BLE001 - the cohort reports, never dies
-            finish(s, _failed_row(s, _reason(err)))
+            finish(s, failed_row(s, _reason(err)))
         finally:
             trial = None
     ready.sort(key=lambda x: (bucket_length(x[0]) if bucket else x[0], x[1].name))
@@ -916,7 +372,7 @@ def process_cohort(
 
     ordered = tuple(rows[s.name] for s in specs)
     paths_out = {"table_csv": out_dir / "cohort.csv", "table_parquet": out_dir / "cohort.parquet"}
-    _write_table(ordered, paths_out["table_csv"], paths_out["table_parquet"])
+    write_table(ordered, paths_out["table_csv"], paths_out["table_parquet"])
     if report:
         try:
             from ._cohort_report import plot_cohort
@@ -1001,7 +457,7 @@ class _ChunkJob:
                     trial = self.prepare(trial)
                 loaded.append((s, trial, warns))
             except Exception as err:  # noqa: BLE001 - the cohort reports, never dies
-                finish(s.name, _failed_row(s, _reason(err)))
+                finish(s.name, failed_row(s, _reason(err)))
         return loaded
 
     def orient(
@@ -1064,7 +520,7 @@ class _ChunkJob:
                 write_results_safe(res, self.out_dir / rel, inputs=self.inputs, plots=self.plots)
                 rows.append((s.name, cohort_row(s, res, trial.n_samples, b, rel)))
             except Exception as err:  # noqa: BLE001 - the cohort reports, never dies
-                rows.append((s.name, _failed_row(s, _reason(err))))
+                rows.append((s.name, failed_row(s, _reason(err))))
         return rows
 
 

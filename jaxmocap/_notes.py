@@ -2,7 +2,7 @@
 
 The pipeline is pure and sees a :class:`~jaxmocap.Trial`, not a file; the file is the trial's
 ``meta["trial_file"]`` (set in memory by the command line's and the cohort's reader,
-``jaxmocap._cohort.read_spec``), else ``meta["source_file"]`` (dataset readers), else
+``jaxmocap._cohort_inputs.read_spec``), else ``meta["source_file"]`` (dataset readers), else
 ``"trial"``.
 """
 

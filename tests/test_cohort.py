@@ -15,7 +15,7 @@ from jaxmocap import (  # noqa: E402
     default_skeleton,
     process_cohort,
 )
-from jaxmocap._cohort import OutputClashError  # noqa: E402
+from jaxmocap._cohort_outputs import OutputClashError  # noqa: E402
 from jaxmocap.cli import main  # noqa: E402
 from jaxmocap.io import read_trial, write_trial  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, bucket_length, process, result_columns  # noqa: E402

@@ -56,8 +56,11 @@ PRIVATE_IMPORTS = {
     "writes results through it instead of a copy",
     "jaxmocap._bucket": "the cohort runner's bucketing (batch width, shared padding, bucketed "
     "orientations), tested and timed apart from process_cohort",
-    "jaxmocap._cohort": "process_cohort's internals (one trial's row, reading one spec, the "
-    "output-clash error, the subject-record reader; monkeypatched to count reads)",
+    "jaxmocap._cohort": "process_cohort's driver, monkeypatched to count the reads it makes",
+    "jaxmocap._cohort_inputs": "the cohort's trial specs, reading one spec and the subject-record "
+    "reader, tested apart from process_cohort",
+    "jaxmocap._cohort_outputs": "one trial's cohort row and the output-clash error, tested apart "
+    "from process_cohort",
     "jaxmocap._commands": "the command line's internals (argv to ProcessConfig, the demo's "
     "errors); its public face is the `jaxmocap` command",
     "jaxmocap._conventions": "the check that jaxmocap.conventions re-exports these constants",

@@ -109,7 +109,8 @@ def _command_line(args: argparse.Namespace) -> list[str]:
 
 
 def run_subject(args: argparse.Namespace) -> int:
-    from .._cohort import TrialSpec, _refuse_clash, read_spec
+    from .._cohort_inputs import TrialSpec, read_spec
+    from .._cohort_outputs import refuse_clash
     from ..calibrate import _subject as subj
     from ..pipeline import bucket_length, process
     from .process import _calibrator, build_config, setup_compilation_cache
@@ -129,7 +130,7 @@ def run_subject(args: argparse.Namespace) -> int:
     inputs += [Path(c) for c in args.calibration]
     if args.fk_error_model is not None:
         inputs.append(args.fk_error_model)
-    _refuse_clash([out], inputs)  # never overwrite an input
+    refuse_clash([out], inputs)  # never overwrite an input
     cfg_kw = {} if args.distance_sd_frac is None else {"distance_sd_frac": args.distance_sd_frac}
     fit_cfg = subj.SubjectFitConfig(stance=args.stance, **cfg_kw)
     fk_model = None

@@ -550,12 +550,12 @@ def _calibrator(paths):
 
 
 def _is_single(paths: list[str]) -> bool:
-    from .._cohort import _is_manifest
+    from .._cohort_inputs import is_manifest
 
     if len(paths) != 1 or any(c in paths[0] for c in "*?["):
         return False
     p = Path(paths[0])
-    return not p.is_dir() and not (p.is_file() and _is_manifest(p))
+    return not p.is_dir() and not (p.is_file() and is_manifest(p))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -567,12 +567,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run_single(args: argparse.Namespace, cfg) -> int:
-    from .._cohort import (
-        TrialSpec,
-        _refuse_clash,
-        check_trial,
+    from .._cohort_inputs import TrialSpec, check_trial, read_spec
+    from .._cohort_outputs import (
         planned_outputs,
-        read_spec,
+        refuse_clash,
         single_output_path,
         write_results_safe,
     )
@@ -582,7 +580,7 @@ def _run_single(args: argparse.Namespace, cfg) -> int:
     spec = TrialSpec(path=trial_path, name=trial_path.stem)
     out = single_output_path(trial_path, args.out)
     inputs = spec.inputs() if trial_path.exists() else ()
-    _refuse_clash(planned_outputs(out, plots=not args.no_plots), inputs)
+    refuse_clash(planned_outputs(out, plots=not args.no_plots), inputs)
     subject = None
     if args.subject is not None:  # read and checked before the trial
         from ..calibrate._subject import read_subject_record

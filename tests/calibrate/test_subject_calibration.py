@@ -153,7 +153,7 @@ def test_record_round_trip_and_apply(walk, fitted, tmp_path):
         _net(res.displacements["zupt"]), abs=0.01
     )
     # the cohort manifest's subject_record reads the record's [subject] table
-    from jaxmocap._cohort import _read_subject_record
+    from jaxmocap._cohort_inputs import _read_subject_record
 
     assert _read_subject_record(path)["segment_lengths_m"] == rec.segment_lengths_m
 

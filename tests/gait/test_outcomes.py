@@ -229,7 +229,8 @@ def test_summary_and_cohort_row_carry_the_outcomes():
     null, existing keys keep their meaning)."""
     from types import SimpleNamespace
 
-    from jaxmocap._cohort import COHORT_COLUMNS, TrialSpec, cohort_row
+    from jaxmocap._cohort_inputs import TrialSpec
+    from jaxmocap._cohort_outputs import COHORT_COLUMNS, cohort_row
     from jaxmocap.pipeline import summary
 
     t, contact, feet, _ = _walk()

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from jaxmocap._cohort import TrialSpec, read_spec
+from jaxmocap._cohort_inputs import TrialSpec, read_spec
 from jaxmocap._notes import masked_samples_note, runs_text
 from jaxmocap.io import read_trial_with_report
 
