@@ -265,7 +265,7 @@ def main(argv=None) -> None:
             }
         for name, f in (("fixed", fixed), ("chain", chain), ("chain+ref", cref)):
             one = _pick(f, i)
-            row["fits"][name]["result"] = calib._subject._result_name(one.result)
+            row["fits"][name]["result"] = calib._subject.result_name(one.result)
             row["fits"][name]["steps"] = int(np.asarray(one.steps))
             row["fits"][name]["singular_values"] = np.asarray(one.singular_values).tolist()
             if name != "fixed":

@@ -490,7 +490,7 @@ def _one(w, prior, cfg, fit_cfg_name, i, true_leg_sides, true_scales, timing_lis
         "chain_too_short": post.chain_too_short,
         "message": post.message,
         "method": post.method,
-        "fit_result": subj._result_name(fit.result),
+        "fit_result": subj.result_name(fit.result),
         "distance_sd_frac": post.distance_sd_frac,
         "fk_model": _describe(cfg),
         "distance_fk_m": post.distance_fk_m.tolist(),

@@ -43,6 +43,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 import numpy as np  # noqa: E402
 import optimistix as optx  # noqa: E402
 
+import jaxmocap.calibrate as calibrate  # noqa: E402
 import jaxmocap.sim as sim  # noqa: E402
 from jaxmocap.calibrate import _subject as subj  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, process  # noqa: E402
@@ -110,9 +111,9 @@ def main(argv=None) -> None:
             t0 = time.perf_counter()
             jax.block_until_ready(subj.fit_subject([w], prior, cfg).params)
             t_steady = time.perf_counter() - t0
-        rec = subj.subject_record(fit, cfg, prior, subject_id=f"sim-{i}", height_m=float(h))
+        rec = calibrate.subject_record(fit, cfg, prior, subject_id=f"sim-{i}", height_m=float(h))
         before = process(ev, ProcessConfig(), bucket=True)
-        ev2, pcfg2 = subj.apply_subject(ev, ProcessConfig(), rec)
+        ev2, pcfg2 = calibrate.apply_subject(ev, ProcessConfig(), rec)
         after = process(ev2, pcfg2, bucket=True)
         true_ts = float(np.mean(np.asarray(sk.thigh_m + sk.shank_m)))
         base = prior.skeleton
@@ -134,7 +135,7 @@ def main(argv=None) -> None:
                 "thigh_plus_shank_identified": bool(np.asarray(fit.thigh_plus_shank_identified)),
                 "singular_values": np.asarray(fit.singular_values).tolist(),
                 "correlation_thigh_shank": float(np.asarray(fit.correlation)[0, 1]),
-                "result": subj._result_name(fit.result),
+                "result": subj.result_name(fit.result),
                 "steps": int(np.asarray(fit.steps)),
                 "cal_fk_prior_m": float(np.asarray(fit.distances_prior_m)[0, 0]),
                 "cal_fk_fit_m": float(np.asarray(fit.distances_fit_m)[0, 0]),
@@ -278,12 +279,12 @@ def kiel(*, env: dict, suffix: str, **out) -> None:
         fit = subj.fit_subject([w], prior, cfg)
         jax.block_until_ready(fit.params)
         dt = time.perf_counter() - t0
-        rec = subj.subject_record(fit, cfg, prior, subject_id="pp002", height_m=height)
+        rec = calibrate.subject_record(fit, cfg, prior, subject_id="pp002", height_m=height)
         for ev_k, ev in trials.items():
             if ev_k == cal_k:
                 continue
             ea, eb, el = win[ev_k]
-            ev2, pcfg2 = subj.apply_subject(ev, pcfg, rec)
+            ev2, pcfg2 = calibrate.apply_subject(ev, pcfg, rec)
             after = process(ev2, pcfg2, bucket=True)
             rows.append(
                 {
@@ -299,7 +300,7 @@ def kiel(*, env: dict, suffix: str, **out) -> None:
                     "params": np.asarray(fit.params).tolist(),
                     "singular_values": np.asarray(fit.singular_values).tolist(),
                     "identified": np.asarray(fit.identified).tolist(),
-                    "result": subj._result_name(fit.result),
+                    "result": subj.result_name(fit.result),
                     "cal_fk_prior_m": float(np.asarray(fit.distances_prior_m)[0, 0]),
                     "cal_fk_fit_m": float(np.asarray(fit.distances_fit_m)[0, 0]),
                     "cal_zupt_m": float(np.asarray(fit.distances_fit_m)[0, 1]),

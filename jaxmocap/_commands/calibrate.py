@@ -112,6 +112,7 @@ def run_subject(args: argparse.Namespace) -> int:
     from .._cohort_inputs import TrialSpec, read_spec
     from .._cohort_outputs import refuse_clash
     from ..calibrate import _subject as subj
+    from ..calibrate import subject_record, write_subject_record
     from ..pipeline import bucket_length, process
     from .process import _calibrator, build_config, setup_compilation_cache
 
@@ -171,7 +172,7 @@ def run_subject(args: argparse.Namespace) -> int:
         base = subj._trial_skeleton(trials[0])
     prior = subj.subject_prior(fit_cfg, height_m=args.height_m, skeleton=base)
     fit = subj.fit_subject(walks, prior, fit_cfg)
-    record = subj.subject_record(
+    record = subject_record(
         fit,
         fit_cfg,
         prior,
@@ -189,7 +190,7 @@ def run_subject(args: argparse.Namespace) -> int:
             "sd_frac": fk_model.sd_frac,
         } | ({} if fk_model.df is None else {"df": fk_model.df})  # TOML has no null
         record = dataclasses.replace(record, provenance=prov)
-    path = subj.write_subject_record(out, record)
+    path = write_subject_record(out, record)
     est = record.estimates
     info = {
         "written": str(path),

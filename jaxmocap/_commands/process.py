@@ -583,7 +583,7 @@ def _run_single(args: argparse.Namespace, cfg) -> int:
     refuse_clash(planned_outputs(out, plots=not args.no_plots), inputs)
     subject = None
     if args.subject is not None:  # read and checked before the trial
-        from ..calibrate._subject import read_subject_record
+        from ..calibrate import read_subject_record
 
         subject = read_subject_record(args.subject)
         _refuse_subject_stance(args, subject)
@@ -596,7 +596,7 @@ def _run_single(args: argparse.Namespace, cfg) -> int:
     if prepare is not None:
         trial = prepare(trial)
     if subject is not None:  # fitted segment lengths into the trial, threshold into cfg
-        from ..calibrate._subject import apply_subject
+        from ..calibrate import apply_subject
 
         trial, cfg = apply_subject(trial, cfg, subject)
     result = process(trial, cfg, bucket=True)

@@ -90,26 +90,26 @@ from ._still import detect_still as detect_still
 from ._still import gyro_bias as gyro_bias
 from ._still import gyro_bias_from_still_start as gyro_bias_from_still_start
 from ._still import still_segments as still_segments
-from ._subject import SUBJECT_RECORD_FORMAT as SUBJECT_RECORD_FORMAT
 from ._subject import CalibrationWalk as CalibrationWalk
 from ._subject import SubjectFit as SubjectFit
 from ._subject import SubjectFitConfig as SubjectFitConfig
 from ._subject import SubjectPrior as SubjectPrior
-from ._subject import SubjectRecord as SubjectRecord
-from ._subject import apply_subject as apply_subject
 from ._subject import fit_subject as fit_subject
 from ._subject import fit_subjects as fit_subjects
 from ._subject import fk_distance_residual as fk_distance_residual
 from ._subject import prepare_walk as prepare_walk
-from ._subject import read_subject_record as read_subject_record
 from ._subject import stack_walks as stack_walks
 from ._subject import subject_prior as subject_prior
-from ._subject import subject_record as subject_record
 from ._subject import subject_residuals as subject_residuals
 from ._subject import walk_distances as walk_distances
-from ._subject import write_subject_record as write_subject_record
 from ._subject_posterior import SubjectPosterior as SubjectPosterior
 from ._subject_posterior import subject_log_posterior as subject_log_posterior
 from ._subject_posterior import subject_posterior as subject_posterior
+from ._subject_record import SUBJECT_RECORD_FORMAT as SUBJECT_RECORD_FORMAT
+from ._subject_record import SubjectRecord as SubjectRecord
+from ._subject_record import apply_subject as apply_subject
+from ._subject_record import read_subject_record as read_subject_record
+from ._subject_record import subject_record as subject_record
+from ._subject_record import write_subject_record as write_subject_record
 
 __all__ = [name for name in dir() if not name.startswith("_")]
