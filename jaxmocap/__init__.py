@@ -31,6 +31,7 @@ from ._kinematics import stack_segments as stack_segments
 from ._kinematics import unstack_segments as unstack_segments
 from ._kinematics import vector_plane_angles as vector_plane_angles
 from ._kinematics import vector_plane_angles_signed as vector_plane_angles_signed
+from ._skeleton import SegmentLengthsWarning as SegmentLengthsWarning
 from ._skeleton import Skeleton as Skeleton
 from ._skeleton import anthropometric_ratios as anthropometric_ratios
 from ._skeleton import default_skeleton as default_skeleton

@@ -73,8 +73,8 @@ PRIVATE_IMPORTS = {
     "jaxmocap._rotations": "rotation kernels tested against each other (Hamilton product, "
     "Shepperd's method, elementary rotations), and the check that jaxmocap.rotations "
     "re-exports the implementation",
-    "jaxmocap._skeleton": "the skeleton module's own tests reach its field list, plausibility "
-    "table and warning class",
+    "jaxmocap._skeleton": "the skeleton module's own tests reach its field list and "
+    "plausibility table",
     "jaxmocap._trial_record": "the provenance record Result and subject records carry, "
     "tested on its own",
     "jaxmocap.calibrate._subject": "the subject fit's traced kernels (_traced, "

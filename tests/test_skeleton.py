@@ -9,6 +9,7 @@ import pytest
 from conftest import REPO
 
 from jaxmocap import (
+    SegmentLengthsWarning,
     Skeleton,
     anthropometric_ratios,
     default_skeleton,
@@ -16,7 +17,7 @@ from jaxmocap import (
     skeleton_to_dict,
     validate_skeleton,
 )
-from jaxmocap._skeleton import SKELETON_FIELDS, SegmentLengthsWarning, plausible_ranges_m
+from jaxmocap._skeleton import SKELETON_FIELDS, plausible_ranges_m
 
 
 def test_packaged_anthropometrics_identical_to_documented_source():
