@@ -48,32 +48,18 @@ import jaxmocap.calibrate as calib  # noqa: E402
 import jaxmocap.sim as sim  # noqa: E402
 from jaxmocap._skeleton import skeleton_to_dict  # noqa: E402
 from jaxmocap.pipeline import ProcessConfig, bucket_length, process  # noqa: E402
-from jaxmocap.sim import straight  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 import _harness as harness  # noqa: E402
+from bench_subject_fit import RATE, _net, _walk  # noqa: E402  (its 50 Hz walks and sidecar)
 
 N = 3
-CAL_M, EVAL_M, RATE = 8.0, 8.0, 50.0
-SIM_ONLY_META = ("sensor_to_segment", "sensor_to_segment_nominal", "sensor_offset_m")
+CAL_M, EVAL_M = 8.0, 8.0
 # the fixed fit's parameters: a like-for-like comparison (with foot and tau_acc added, the
 # distance-only chain fit of one subject ran off to a 6 cm shank in a first run)
 CHAIN_FIT = ("thigh_m", "shank_m", "stance_threshold")
 CHAIN_REF_FIT = (*CHAIN_FIT, "heading_bias_rad")
 NAMES = ("height", "fixed", "chain", "chain+ref")
-
-
-def _walk(sk, h, length, seed):
-    tr = sim.simulate_walk(sk, None, straight(length), "mpu6050", RATE, seed)
-    meta = tr.meta
-    for key in SIM_ONLY_META:
-        meta.pop(key, None)
-    meta["subject"] = {"id": f"sim-{seed}", "height_m": float(h)}
-    return dataclasses.replace(tr, sidecar_json=json.dumps(meta, sort_keys=True))
-
-
-def _net(p: np.ndarray) -> float:
-    return float(np.linalg.norm(p[-1, :2] - p[0, :2]))
 
 
 def _pick(tree, i: int):

@@ -48,18 +48,7 @@ def prior():
     return calib.chain_prior(height_m=HEIGHT)
 
 
-GRAD_NAMES = (
-    "thigh_m",
-    "shank_m",
-    "foot_m",
-    "hip_width_m",
-    "stance_threshold",
-    "log_stance_softness",
-    "heading_bias_rad",
-    "log_tau_acc",
-    "log_tau_mag",
-    "mounting_rotvec",
-)
+GRAD_NAMES = calib.CHAIN_PARAMETERS  # every parameter kind, and any added later
 
 
 def _loss_fn(walk, prior, at):
