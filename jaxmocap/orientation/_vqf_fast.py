@@ -43,7 +43,15 @@ from .._custom_types import Array
 from . import _vqf_ops as ops
 from ._common import FilterOut, ImuSample, wrap_pi
 from ._vqf_ops import Vec
-from ._vqf_step import _SCALE, LowPass, VqfConfig, VqfState, _mag_reference, _vqf_consts, vqf_init
+from ._vqf_step import (
+    _SCALE,
+    LowPass,
+    VqfConfig,
+    VqfState,
+    _mag_disturbance,
+    _vqf_consts,
+    vqf_init,
+)
 
 __all__ = ["vqf_block_init", "vqf_block_scan", "vqf_scan_batch_last"]
 
@@ -264,7 +272,17 @@ def _update(
         new_mag = old_mag
         k = kc["k_mag"]
         if c.mag_rejection:
-            new_mag, k = _mag_disturbance(kc, old_mag, m_e, rest_gyr_mean, k, dt)
+            new_mag, k = _mag_disturbance(
+                kc,
+                old_mag,
+                m_e,
+                rest_gyr_mean,
+                k,
+                dt,
+                lp_step=_lp_step,
+                arcsin=ops.arcsin,
+                pack=list,
+            )
         dis = wrap_pi(ops.safe_atan2(m_e[0], m_e[1]) - delta)
         k = jnp.where(k_mag_init != 0.0, jnp.maximum(k, k_mag_init), k)
         k_next = k_mag_init / (k_mag_init + 1.0)
@@ -307,24 +325,6 @@ def _output(c: VqfConfig, s: dict[str, Any]) -> dict[str, Any]:
         "rest": s["rest"],
         "mag_dist": s["mag_dist"] if c.use_mag else jnp.zeros_like(s["rest"]),
     }
-
-
-def _mag_disturbance(kc, st, m_e: Vec, gyr_lp: Vec, k: Array, dt: Array):
-    """:func:`._vqf_step._mag_disturbance` on the flat state."""
-    dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t, nd_lp = st
-    norm = ops.norm(m_e)
-    dip = -ops.arcsin(jnp.clip(m_e[2] / jnp.where(norm > 0, norm, 1.0), -1.0 + 1e-7, 1.0 - 1e-7))
-    nd = [norm, dip]
-    tau_cur = kc["tau_cur"]
-    nd_lp_new, nd_f = _lp_step(nd_lp, nd, kc["co_cur"], tau_cur, dt)
-    use_lp = tau_cur > 0
-    nd = ops.select(use_lp, nd_f, nd)
-    nd_lp = ops.select(use_lp, nd_lp_new, nd_lp)
-    turning = ops.norm(gyr_lp) >= kc["new_min_gyr"]
-    (dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t), k = _mag_reference(
-        kc, nd[0], nd[1], turning, (dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t), k, dt
-    )
-    return (dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t, nd_lp), k
 
 
 # ---------------------------------------------------------------------------------------------

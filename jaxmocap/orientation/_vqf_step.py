@@ -551,14 +551,31 @@ def _vqf_update(
     return new, out
 
 
-def _mag_disturbance(kc: dict[str, Array], st, m_e: Array, gyr_lp: Array, k: Array, dt: Array):
-    """Norm/dip disturbance detection, new-field acceptance and the resulting heading gain."""
+def _mag_disturbance(
+    kc: dict[str, Array],
+    st,
+    m_e: Array,
+    gyr_lp: Array,
+    k: Array,
+    dt: Array,
+    *,
+    lp_step=None,
+    arcsin=jnp.arcsin,
+    pack=jnp.stack,
+):
+    """Norm/dip disturbance detection, new-field acceptance and the resulting heading gain.
+
+    One definition for both layouts: the one-sample update calls it with its defaults (arrays,
+    XLA's ``arcsin``, the :class:`LowPass` step); the batch-last scan of :mod:`._vqf_fast`
+    passes its own low-pass step on component lists, the polynomial ``arcsin`` and ``list``.
+    """
+    lp_step = _lp_step if lp_step is None else lp_step
     dist, ref_n, ref_d, und_t, rej_t, cand_n, cand_d, cand_t, nd_lp = st
     norm = ops.norm(m_e)
-    dip = -jnp.arcsin(jnp.clip(m_e[2] / jnp.where(norm > 0, norm, 1.0), -1.0 + 1e-7, 1.0 - 1e-7))
-    nd = jnp.stack([norm, dip])
+    dip = -arcsin(jnp.clip(m_e[2] / jnp.where(norm > 0, norm, 1.0), -1.0 + 1e-7, 1.0 - 1e-7))
+    nd = pack([norm, dip])
     tau_cur = kc["tau_cur"]
-    nd_lp_new, nd_f = _lp_step(nd_lp, nd, kc["co_cur"], tau_cur, dt)
+    nd_lp_new, nd_f = lp_step(nd_lp, nd, kc["co_cur"], tau_cur, dt)
     use_lp = tau_cur > 0
     nd = ops.select(use_lp, nd_f, nd)
     nd_lp = ops.select(use_lp, nd_lp_new, nd_lp)
