@@ -46,6 +46,13 @@ from .displacement import (
     smooth_trial,
 )
 from .displacement._foot_ins import foot_ins_trajectories
+from .displacement._fused import (
+    FusedTrajectory,
+    fused_block,
+    fused_block_start,
+    fused_mag_reference,
+    fused_mag_stats,
+)
 from .displacement._root import chain_methods_block, chain_methods_start
 from .displacement._stride_heading import stride_heading_offsets
 from .displacement._summary import displacement_method_summary, summary
@@ -362,6 +369,24 @@ BUCKET_MIN = 256
 """The smallest bucket (samples)."""
 
 
+STANCE_MIN = 1024
+"""The shortest padded length of the stance detectors in a cohort (:func:`stance_length`)."""
+
+
+def stance_length(n: int) -> int:
+    """The length an ``n``-sample trial's stance detection runs at in a cohort: the smallest
+    power of two ``>= max(n, STANCE_MIN)``.
+
+    The detectors look at the whole trial (the adaptive one's stride period and threshold),
+    so they cannot run in time blocks; padded (and masked) to powers of two they compile once
+    per doubling of the trial length instead of once per length bucket, and the masked result
+    does not depend on the padding (it equals the unpadded trial's). Their cost is small
+    beside the filters', so the padding (up to twice the samples) costs little."""
+    if n < 1:
+        raise ValueError(f"stance_length: n >= 1 samples, got {n}")
+    return 1 << (max(int(n), STANCE_MIN) - 1).bit_length()
+
+
 def bucket_length(n: int, ratio: float = BUCKET_RATIO, base: int = BUCKET_MIN) -> int:
     """The length bucket of an ``n``-sample trial: the smallest of ``base, ⌈base·ratio⌉₆₄, ...``
     (each the previous times ``ratio``, rounded up to a multiple of 64 samples) that is ``≥ n``.
@@ -391,12 +416,15 @@ class _Pad:
 
     n: int
     n_pad: int
+    masked: bool = False
 
     @property
     def valid(self) -> np.ndarray | None:
         """``(n_pad,)`` bool, ``True`` on the trial's samples; ``None`` when nothing is padded
-        (the stages then run their unmasked code, exactly as without bucketing)."""
-        if self.n_pad == self.n:
+        and not :attr:`masked` (the stages then run their unmasked code, exactly as without
+        bucketing). ``masked``: the mask even where nothing is padded, so that every trial of
+        one padded length runs the same (masked) compiled code."""
+        if self.n_pad == self.n and not self.masked:
             return None
         return np.arange(self.n_pad) < self.n
 
@@ -471,16 +499,133 @@ class _Request(NamedTuple):
     kwargs: dict
 
 
+FUSED_BLOCK = 1024
+"""Samples per call of the blocked foot INS (:func:`_fused_trials`): one compilation per
+static configuration and batch width serves every trial length."""
+
+_fused_start_jit = eqx.filter_jit(fused_block_start)
+_fused_block_jit = eqx.filter_jit(fused_block)
+_fused_start_vmap = eqx.filter_jit(eqx.filter_vmap(lambda a, k: fused_block_start(*a, **k)))
+_fused_block_vmap = eqx.filter_jit(eqx.filter_vmap(lambda a, k: fused_block(*a, **k)))
+_fused_mag_stats_jit = jax.jit(fused_mag_stats)
+
+# fused_displacement's time-indexed arguments: positions 1-5 (q, acc, gyr, stance, dt) and
+# these keywords; the rest (skeleton, sensor offset, config, floor, start) are per trial
+_FUSED_TIMED_KW = ("q_world_sensor_feet", "mag_feet")
+
+
+def _edge_pad(x: np.ndarray, n: int) -> np.ndarray:
+    """``x`` along axis 0 to ``n`` samples, its last sample repeated."""
+    if x.shape[0] == n:
+        return x
+    return np.concatenate([x, np.repeat(x[-1:], n - x.shape[0], axis=0)])
+
+
+def _fused_trials(reqs: list[_Request]) -> list[FusedTrajectory]:
+    """:func:`~jaxmocap.displacement.fused_displacement` of each request (one static
+    configuration; trials of any lengths) in time blocks of :data:`FUSED_BLOCK` samples, the
+    filter state carried from block to block (:func:`~.displacement._fused.fused_block`),
+    vmapped over the requests where there are several (padded with copies of the last to a
+    power-of-two batch width).
+
+    Every trial is padded at the end to the group's whole number of blocks by repeating its
+    last sample: the filter is causal, so nothing before a trial's end sees its padding. With
+    ``use_mag_heading`` the magnetometer reference (medians over the whole trial) is taken
+    first (:func:`~.displacement._fused.fused_mag_reference`). Equal to the whole-trial call
+    to float64 rounding (the same operations in the same order, compiled in blocks)."""
+    n_req = len(reqs)
+    blk = FUSED_BLOCK
+    lengths = [int(np.shape(r.args[1])[0]) for r in reqs]
+    n_all = -(-max(lengths) // blk) * blk
+    items = []
+    for r, n in zip(reqs, lengths):
+        sk, *timed = r.args
+        kw = dict(r.kwargs)
+        cfg = kw.get("config", FusedConfig())
+        timed = [np.asarray(x) for x in timed]
+        timed[4] = np.broadcast_to(timed[4], (n,))  # dt: scalar or (T,)
+        tkw = {k: kw.pop(k) for k in _FUSED_TIMED_KW if kw.get(k) is not None}
+        tkw = {k: np.asarray(v) for k, v in tkw.items()}
+        if cfg.use_mag_heading:
+            q_sf = tkw.get("q_world_sensor_feet", timed[0][:, [3, 6]])
+            stats = _pointwise(_fused_mag_stats_jit, (timed[1], tkw["mag_feet"], q_sf))
+            ref, off = fused_mag_reference(*stats, timed[3], timed[4], cfg)
+            start_kw = {"mag_ref": ref, "mag_offset": off}
+        else:
+            start_kw = {}
+        timed = [_edge_pad(x, n_all) for x in timed]
+        tkw = {k: _edge_pad(v, n_all) for k, v in tkw.items()}
+        items.append((sk, timed, tkw, kw, start_kw))
+    width = 1 if n_req == 1 else 1 << (n_req - 1).bit_length()
+    items += [items[-1]] * (width - n_req)
+
+    def first(item):
+        sk, timed, tkw, kw, start_kw = item
+        seg = {k: v[:blk] for k, v in tkw.items()}
+        args = (sk, timed[0][:blk], timed[3][:blk], timed[4][:blk])
+        fkw = {k: v for k, v in kw.items() if k in ("config", "sensor_offset_m")}
+        fkw.update({k: v for k, v in kw.items() if k in ("floor_z_m", "start_xy")})
+        return args, {**fkw, **seg, **start_kw}
+
+    def block(item, a):
+        sk, timed, tkw, kw, _ = item
+        seg = {k: v[a : a + blk] for k, v in tkw.items()}
+        args = (sk, *(x[a : a + blk] for x in timed))
+        fkw = {k: v for k, v in kw.items() if k in ("config", "sensor_offset_m")}
+        return args, {**fkw, **seg}
+
+    outs = []
+    if width == 1:
+        args, kw = first(items[0])
+        state = _fused_start_jit(*args, **kw)
+        for a in range(0, n_all, blk):
+            args, kw = block(items[0], a)
+            state, out = _fused_block_jit(args[0], state, *args[1:], **kw)
+            outs.append(jax.tree.map(np.asarray, out))
+        res = [FusedTrajectory(*(np.concatenate([o[k] for o in outs]) for k in range(5)))]
+    else:
+        state = _fused_start_vmap(*_stack_calls([first(it) for it in items]))
+        for a in range(0, n_all, blk):
+            (sk, *rest), kw = _stack_calls([block(it, a) for it in items])
+            state, out = _fused_block_vmap((sk, state, *rest), kw)
+            outs.append(jax.tree.map(np.asarray, out))
+        cat = [np.concatenate([o[k] for o in outs], axis=1) for k in range(5)]
+        res = [FusedTrajectory(*(c[i] for c in cat)) for i in range(n_req)]
+    return [FusedTrajectory(*(x[:n] for x in r)) for r, n in zip(res, lengths)]
+
+
+def _stack_calls(calls: list[tuple[tuple, dict]]) -> tuple[tuple, dict]:
+    """The ``(args, kwargs)`` of several calls of one static structure as one call's, their
+    array leaves stacked along a new leading axis (the other leaves are the first call's)."""
+    leaves0, tree = jax.tree.flatten(calls[0])
+    cols = [jax.tree.flatten(c)[0] for c in calls]
+    stacked = [
+        np.stack([np.asarray(c[k]) for c in cols])
+        if isinstance(leaves0[k], (np.ndarray, jax.Array))
+        else leaves0[k]
+        for k in range(len(leaves0))
+    ]
+    return jax.tree.unflatten(tree, stacked)
+
+
 _BATCHABLE = {fused_displacement: _fused_jit}
+_BLOCKED = {fused_displacement: _fused_trials}
 _VMAPPED: dict[Any, Any] = {}
 
 
 def _request_key(req: _Request):
     """Requests with equal keys can run as one vmapped call: same function, same static
-    configuration (tree structure, non-array leaves) and same array shapes and dtypes."""
+    configuration (tree structure, non-array leaves) and same array shapes and dtypes (for a
+    function run in time blocks, :data:`_BLOCKED`, the shapes apart from the time axis)."""
     leaves, tree = jax.tree.flatten((req.args, req.kwargs))
+    n_time = int(np.shape(req.args[1])[0]) if req.fn in _BLOCKED else None
+
+    def shape(x):
+        sh = np.shape(x)
+        return ("T", *sh[1:]) if n_time is not None and sh[:1] == (n_time,) else sh
+
     sig = tuple(
-        (np.shape(x), np.dtype(x.dtype).str)
+        (shape(x), np.dtype(x.dtype).str)
         if isinstance(x, (np.ndarray, jax.Array))
         else ("value", type(x).__name__, repr(x))
         for x in leaves
@@ -490,7 +635,10 @@ def _request_key(req: _Request):
 
 def _run_batched(reqs: list[_Request]) -> list[Any]:
     """Results of requests that share a :func:`_request_key`, through one vmapped jit (the
-    array leaves stacked along a new leading axis; the others are equal by the key)."""
+    array leaves stacked along a new leading axis; the others are equal by the key), or in
+    time blocks where the function has a blocked runner (:data:`_BLOCKED`)."""
+    if reqs[0].fn in _BLOCKED:
+        return _BLOCKED[reqs[0].fn](reqs)
     if len(reqs) == 1:
         r = reqs[0]
         return [_BATCHABLE[r.fn](*r.args, **r.kwargs)]
@@ -558,8 +706,8 @@ def process_batch(
     q_world_sensors: list[np.ndarray | None] | None = None,
 ) -> list[Result | Exception]:
     """:func:`process` of several trials, their heavy stages (the foot INS) in one vmapped
-    call per group of trials whose padded shapes and static choices agree (with
-    ``bucket=True``, the trials of one :func:`bucket_length`).
+    call per group of trials whose static choices agree (the foot INS runs in time blocks,
+    :func:`_fused_trials`, so trials of any lengths share a call).
 
     Each trial's chain runs as in :func:`process` up to a heavy call; the calls of all trials
     are then grouped and run together, and every chain goes on with its result. The results
@@ -707,7 +855,10 @@ def _process_steps(
 
     # --- gait: zero-velocity stance (foot-flat) drives ZUPT and the support leg; ground
     # contact (initial contact to toe-off, from the foot's sagittal angular rate) is reported
-    zv = _stance(config, trial, rate, warnings, pad)
+    # the detectors look at the whole trial: padded to a power of two (one compilation per
+    # doubling of the length), masked
+    spad = _Pad(t.size, stance_length(t.size), masked=True) if bucket else pad
+    zv = _stance(config, trial, rate, warnings, spad)
     contact = None if zv is None else contact_from_events(trial, zv, rate, warnings)
     # a foot without a sensor has no contact column and there is no phase (it needs both feet)
     by_reference = config.stance.method == "reference"
@@ -754,9 +905,8 @@ def _process_steps(
         q_ws_feet = _pointwise(_quat_mul_jit, (q_wg[:, ifeet],), q_gs_feet[None])
         offsets = record.sensor_offset_m
         off = np.array([offsets.get(f, np.zeros(3)) for f in ("foot_l", "foot_r")], float)
-        # causal filters on padded arrays: stance (and so every ZUPT) is off in the padding
-        fargs = (sk, pad(q_wg), pad(acc[:, ifeet]), pad(gyr[:, ifeet]), pad(zv.astype(float), 0.0))
-        fargs = (*fargs, pad(dt))
+        # the foot INS runs in time blocks (_fused_trials), any trial length: not padded
+        fargs = (sk, q_wg, acc[:, ifeet], gyr[:, ifeet], zv.astype(float), dt)
         mag_feet = None if mag is None else mag[:, ifeet]
         fused_cfg = _foot_heading_config(config, trial, mag_feet is not None, warnings)
         zupt_cfg = dataclasses.replace(
@@ -777,13 +927,13 @@ def _process_steps(
                 fargs,
                 dict(
                     config=zupt_cfg,
-                    q_world_sensor_feet=pad(q_ws_feet),
+                    q_world_sensor_feet=q_ws_feet,
                     sensor_offset_m=off,
                     mag_feet=None,
                 ),
             )
             body = _pointwise(_heading_jit, (q_wg[:, placements.index("pelvis")],))
-            dpsi = stride_heading_offsets(pad.trim(probe.feet_m), zv, body, warnings)
+            dpsi = stride_heading_offsets(probe.feet_m, zv, body, warnings)
             q_yaw = np.stack([np.cos(dpsi / 2), 0 * dpsi, 0 * dpsi, np.sin(dpsi / 2)], -1)
             q_ws_zupt = _pointwise(_normalized_left_mul_jit, (q_ws_feet,), q_yaw[None])
         for name, fcfg, q_feet in (
@@ -797,12 +947,12 @@ def _process_steps(
                 fargs,
                 dict(
                     config=fcfg,
-                    q_world_sensor_feet=pad(q_feet),
+                    q_world_sensor_feet=q_feet,
                     sensor_offset_m=off,
-                    mag_feet=pad(mag_feet) if fcfg.use_mag_heading else None,
+                    mag_feet=mag_feet if fcfg.use_mag_heading else None,
                 ),
             )
-            displacements[name] = pad.trim(fu.pelvis_m)
+            displacements[name] = fu.pelvis_m
         for name in ("signed", "paper", "paper_abs"):
             displacements[name] = pad.trim(chain[name])
         chosen = displacements[dcfg.method]

@@ -1,9 +1,11 @@
 """The causal scans that the cohort runs in fixed time blocks, their state carried from block
 to block (issue 12): the orientation filter (``_bucket.orient_blocks``), the chain's support
-scan (``_support.chain_support_blocks``), the support leg (``_support.support_contact``) and
-the chain methods (``pipeline._chain_methods``).
-Blocks equal the whole-array scan, and trials of different lengths (different length
-buckets) share one compilation of each blocked stage."""
+scan (``_support.chain_support_blocks``), the support leg (``_support.support_contact``), the
+chain methods (``pipeline._chain_methods``) and the foot INS (``pipeline._fused_trials``);
+and the stance detectors, which look at the whole trial, padded to powers of two
+(``pipeline.stance_length``) and masked.
+Blocks equal the whole-array scan, padded stance the unpadded one, and trials of different
+lengths (different length buckets) share one compilation of each stage."""
 
 from __future__ import annotations
 
@@ -12,6 +14,7 @@ import re
 from collections import Counter
 from contextlib import contextmanager
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -19,7 +22,15 @@ import pytest
 
 from jaxmocap import default_skeleton
 from jaxmocap._bucket import orient_blocks
-from jaxmocap.displacement import _support, chain_support, support_side
+from jaxmocap.displacement import (
+    FusedConfig,
+    _support,
+    chain_support,
+    fused_displacement,
+    support_side,
+)
+from jaxmocap.gait import AdaptiveStanceConfig
+from jaxmocap.gait import adaptive_stance as _adaptive_stance
 from jaxmocap.orientation import VqfConfig, run_batched
 from jaxmocap.orientation._vqf_fast import vqf_block_init, vqf_block_scan, vqf_scan_batch_last
 
@@ -235,3 +246,131 @@ def test_chain_methods_block_grad_equals_the_whole_call():
         rtol=1e-9,
         atol=1e-11,
     )
+
+
+def _fused_inputs(rng, t: int):
+    """A foot INS call's arrays for ``t`` samples: segment and foot sensor orientations,
+    foot IMU samples, stance, intervals, magnetometers."""
+    q = _quats(rng, t)
+    acc = rng.normal(0, 1.0, (t, 2, 3)) + np.array([0.0, 0.0, 9.81])
+    gyr = rng.normal(0, 0.5, (t, 2, 3))
+    mag = rng.normal(0, 1.0, (t, 2, 3)) + np.array([0.0, 20.0, -40.0])
+    q_sf = q[:, [3, 6]] + rng.normal(0, 0.01, (t, 2, 4))
+    dt = rng.uniform(0.009, 0.011, t)
+    return q, acc, gyr, _stance(rng, t).astype(float), dt, q_sf, mag
+
+
+_FUSED_CONFIGS = {
+    "chain": FusedConfig(),
+    "zupt": FusedConfig(use_chain=False, use_attitude=False),
+    "mag_start": FusedConfig(
+        use_mag_heading=True, use_attitude=False, mag_heading_reference="start"
+    ),
+}
+
+
+@pytest.mark.parametrize("which", sorted(_FUSED_CONFIGS))
+def test_fused_blocks_equal_the_whole_call(which, monkeypatch):
+    """The foot INS in blocks of 100 samples (state carried over, trials of three lengths
+    vmapped in one call, and one alone) equals the whole-trial ``fused_displacement`` to
+    float64 rounding: with the chain (30 states), without it (two 15-state filters) and with
+    the magnetometer heading (its reference from the whole trial first)."""
+    from jaxmocap import pipeline
+
+    cfg = _FUSED_CONFIGS[which]
+    rng = np.random.default_rng(17)
+    sk = default_skeleton(1.75)
+    monkeypatch.setattr(pipeline, "FUSED_BLOCK", 100)
+    reqs, wants = [], []
+    for t in (333, 250, 401):
+        q, acc, gyr, st, dt, q_sf, mag = _fused_inputs(rng, t)
+        kw = dict(
+            config=cfg,
+            q_world_sensor_feet=q_sf,
+            sensor_offset_m=rng.normal(0, 0.05, (2, 3)),
+            mag_feet=mag if cfg.use_mag_heading else None,
+        )
+        reqs.append(pipeline._Request(fused_displacement, (sk, q, acc, gyr, st, dt), kw))
+        wants.append(eqx.filter_jit(fused_displacement)(sk, q, acc, gyr, st, dt, **kw))
+    assert len({pipeline._request_key(r) for r in reqs}) == 1  # one group: any lengths
+    for got, want in [
+        *zip(pipeline._run_batched(reqs), wants),
+        (pipeline._run_batched(reqs[:1])[0], wants[0]),
+    ]:
+        for g, w in zip(got, want):
+            assert g.shape == w.shape
+            np.testing.assert_allclose(g, np.asarray(w), rtol=0, atol=1e-12)
+
+
+def _cut_walk(rng, t: int):
+    """A foot's IMU samples of a walk-like series (stance and swing of ~1.1 s strides)."""
+    k = np.arange(t)
+    swing = (k % 110) > 60
+    gyr = rng.normal(0, 0.02, (t, 3)) + swing[:, None] * np.array([0.0, 4.0, 0.0])
+    acc = rng.normal(0, 0.05, (t, 3)) + np.array([0.0, 0.0, 9.81])
+    acc += swing[:, None] * rng.normal(0, 3.0, (t, 3))
+    return acc, gyr
+
+
+@pytest.mark.parametrize("n", [700, 727])
+def test_adaptive_stance_padded_equals_unpadded(n):
+    """Padded at the end (by 0, 3 or many samples) and masked, the adaptive detector gives the
+    unpadded series' stance on every sample: the padding counts as beyond the end. (The
+    series of 727 samples ends 7 samples into a swing, which the short-swing filling closes
+    in the unpadded series; before, that filling's erosion saw the padding as swing and the
+    last samples depended on the padding.)"""
+    adaptive_stance = eqx.filter_jit(_adaptive_stance)
+    cfg = AdaptiveStanceConfig()
+    acc, gyr = _cut_walk(np.random.default_rng(n), n)
+    want = np.asarray(adaptive_stance(acc, gyr, 100.0, cfg))
+    assert want.any() and not want.all()
+    for m in (n, n + 3, 2048):
+        pad = [(0, m - n), (0, 0)]
+        got = np.asarray(
+            adaptive_stance(
+                np.pad(acc, pad, mode="edge"),
+                np.pad(gyr, pad, mode="edge"),
+                100.0,
+                cfg,
+                valid=np.arange(m) < n,
+            )
+        )
+        np.testing.assert_array_equal(got[:n], want, err_msg=f"padded to {m}")
+        assert not got[n:].any()
+
+
+def test_stance_and_foot_ins_compile_once_for_trials_of_several_lengths(monkeypatch):
+    """Trials of three lengths in three length buckets: the stance detector (padded to one
+    power of two) and the blocked foot INS (one trial at a time, and two vmapped) compile
+    once each."""
+    from jaxmocap import pipeline
+    from jaxmocap.pipeline import bucket_length, stance_length
+
+    _adaptive_jit = eqx.filter_jit(_adaptive_stance)
+    lengths = (520, 700, 1000)
+    assert len({bucket_length(n) for n in lengths}) == 3
+    assert len({stance_length(n) for n in lengths}) == 1
+    monkeypatch.setattr(pipeline, "FUSED_BLOCK", 128)
+    rng = np.random.default_rng(4)
+    sk = default_skeleton(1.7)
+    cfg = FusedConfig(use_chain=False, use_attitude=False)
+    cfg_adapt = pipeline.ProcessConfig().stance.adaptive
+    with _compiled() as names:
+        reqs = []
+        for n in lengths:
+            acc, gyr = _cut_walk(rng, n)
+            pad = pipeline._Pad(n, stance_length(n), masked=True)
+            st = pad.trim(_adaptive_jit(pad(acc), pad(gyr), 100.0, cfg_adapt, valid=pad.valid))
+            assert st.shape == (n,)
+            q, acc2, gyr2, st2, dt, q_sf, _ = _fused_inputs(rng, n)
+            kw = dict(config=cfg, q_world_sensor_feet=q_sf, sensor_offset_m=np.zeros((2, 3)))
+            reqs.append(pipeline._Request(fused_displacement, (sk, q, acc2, gyr2, st2, dt), kw))
+            (out,) = pipeline._run_batched(reqs[-1:])
+            assert out.pelvis_m.shape == (n, 3)
+        pipeline._run_batched(reqs[:2])
+        pipeline._run_batched(reqs[1:])
+    assert _count(names, "adaptive_stance") == 1, names
+    assert _count(names, "fused_block") == 1, names  # one trial at a time
+    assert _count(names, "fused_block_start") == 1, names
+    # vmapped over two trials: the start and the block, once each
+    assert sum(v for k, v in names.items() if "<lambda>" in k) == 2, names

@@ -46,6 +46,7 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .._custom_types import Array, ArrayLike, Float
 from .._kinematics import forward_kinematics
@@ -61,7 +62,16 @@ from ._zupt import (
     soft_noise,
 )
 
-__all__ = ["FusedConfig", "FusedTrajectory", "fused_displacement", "chain_foot_sensors"]
+__all__ = [
+    "FusedConfig",
+    "FusedTrajectory",
+    "chain_foot_sensors",
+    "fused_block",
+    "fused_block_start",
+    "fused_displacement",
+    "fused_mag_reference",
+    "fused_mag_stats",
+]
 
 FOOT_IDX = (3, 6)  # foot_l, foot_r in PLACEMENTS
 
@@ -168,12 +178,19 @@ def _att_innovation(q_meas: Array, q_nom: Array) -> Array:
     return 2.0 * d[..., 1:]
 
 
+def _norm_dip(acc: Array, mag: Array) -> tuple[Array, Array]:
+    """``(T, 2)`` field norm and dip, the dip from the angle between the accelerometer
+    (gravity at stance) and the field."""
+    norm = jnp.linalg.norm(mag, axis=-1)
+    cos_ = jnp.sum(acc * mag, -1) / (jnp.linalg.norm(acc, axis=-1) * norm + 1e-12)
+    dip = jnp.arcsin(jnp.clip(-cos_, -1.0, 1.0))  # below the horizontal (acc points up)
+    return norm, dip
+
+
 def _mag_reference(acc: Array, mag: Array, w: Array) -> tuple[Array, Array]:
     """Each foot's field norm and dip ``(2,)``, medians over its stance samples (weight > ½),
     the dip from the angle between the accelerometer (gravity at stance) and the field."""
-    norm = jnp.linalg.norm(mag, axis=-1)  # (T, 2)
-    cos_ = jnp.sum(acc * mag, -1) / (jnp.linalg.norm(acc, axis=-1) * norm + 1e-12)
-    dip = jnp.arcsin(jnp.clip(-cos_, -1.0, 1.0))  # below the horizontal (acc points up)
+    norm, dip = _norm_dip(acc, mag)  # (T, 2)
     sel = w > 0.5
     return (
         jnp.nanmedian(jnp.where(sel, norm, jnp.nan), axis=0),
@@ -196,19 +213,31 @@ def _mag_heading(q: Array, m: Array, norm_ref: Array, dip_ref: Array, config: Fu
     return innov, jnp.exp(-0.5 * (k_n**2 + k_d**2))
 
 
-def _scan_feet(config: FusedConfig, n_feet: int, xs, per_foot, dtype, chain: bool = False):
+def _scan_start(config: FusedConfig, n_feet: int, per_foot, dtype):
+    """The filter state at the first sample: ``(pos, vel, q, b_a, b_g, P)`` of ``n_feet``
+    feet (``per_foot`` as in :func:`_scan_feet`)."""
+    p0, q0 = per_foot[0], per_foot[1]
+    P1 = initial_covariance(config.zupt, dtype)
+    P0 = jax.scipy.linalg.block_diag(*([P1] * n_feet))
+    z3 = jnp.zeros((n_feet, 3), dtype)
+    return (p0, z3, q0, z3, z3, P0)
+
+
+def _scan_feet(
+    config: FusedConfig, n_feet: int, xs, per_foot, dtype, chain: bool = False, carry=None
+):
     """The Kalman scan over ``n_feet`` foot INS in one error state (``n_feet * 15``).
 
     ``xs``: ``(acc, gyr, w, s, q_sf, mag, dt)``, time first, feet second (``n_feet`` of them;
     ``s`` is not used without the chain); ``per_foot``: ``(p0 (n, 3), q0 (n, 4), mag norm
     (n,), mag dip (n,), mag heading offset (n,))``; ``chain``: apply the chain's inter-foot
-    measurement (two feet). Returns ``(feet, std, bias)``, each ``(T, n_feet, 3)``."""
+    measurement (two feet); ``carry``: the state to start from (default
+    :func:`_scan_start`: the first sample), so that a trial can run in time blocks. Returns
+    ``(state after the last sample, (feet, std, bias))``, the latter each
+    ``(T, n_feet, 3)``."""
     zc = config.zupt
     p0, q0, mag_norm, mag_dip, offset = per_foot
-    P1 = initial_covariance(zc, dtype)
     n = n_feet * N_ERR
-    P0 = jax.scipy.linalg.block_diag(*([P1] * n_feet))
-    z3 = jnp.zeros((n_feet, 3), dtype)
     eye3 = jnp.eye(3, dtype=dtype)
 
     def sel(i: int, k: int) -> Array:
@@ -276,9 +305,8 @@ def _scan_feet(config: FusedConfig, n_feet: int, xs, per_foot, dtype, chain: boo
         var = jnp.stack([d[N_ERR * i : N_ERR * i + 3] for i in range(n_feet)])
         return (pos, vel, qn, ba, bg, P), (pos, jnp.sqrt(jnp.maximum(var, 0.0)), ba)
 
-    carry0 = (p0, z3, q0, z3, z3, P0)
-    _, out = jax.lax.scan(step, carry0, xs)
-    return out
+    carry0 = _scan_start(config, n_feet, per_foot, dtype) if carry is None else carry
+    return jax.lax.scan(step, carry0, xs)
 
 
 def fused_displacement(
@@ -324,6 +352,46 @@ def fused_displacement(
     Raises:
         ValueError: shapes that do not match (outside ``jit``).
     """
+    q, acc, gyr, w, q_sf, mag, dt = _fused_arrays(
+        q_world_segment, acc_feet, gyr_feet, stance, dt, config, q_world_sensor_feet, mag_feet
+    )
+    dtype = q.dtype
+    if config.use_mag_heading:
+        if not isinstance(mag, jax.core.Tracer):
+            bad = jnp.argwhere(~jnp.all(jnp.isfinite(mag), axis=-1))
+            if bad.size:
+                k, i = (int(v) for v in bad[0])
+                raise ValueError(
+                    f"fused_displacement: mag_feet sample {k} of foot {('left', 'right')[i]} "
+                    "is not finite"
+                )
+        mag_ref = _mag_reference(acc, mag, w)
+        if config.mag_heading_reference == "start":
+            # each foot's field heading through its starting attitude, over the still start:
+            # the INS then takes heading *changes* from its magnetometer and its absolute
+            # heading from the start (the body heading of the alignment, many units averaged)
+            first = _mag_first(dt, config)
+            ang = _mag_angle(q_sf, mag)
+            offset = jnp.arctan2(jnp.sum(first * jnp.sin(ang), 0), jnp.sum(first * jnp.cos(ang), 0))
+        else:
+            offset = jnp.zeros((2,), dtype)
+    else:
+        mag_ref = (jnp.ones((2,), dtype), jnp.zeros((2,), dtype))
+        offset = jnp.zeros((2,), dtype)
+
+    s = chain_foot_sensors(skeleton, q, sensor_offset_m)  # (T, 2, 3)
+    per_foot = _per_foot(skeleton, q[:1], s[0], q_sf[0], mag_ref, offset, floor_z_m, start_xy)
+    xs = (acc, gyr, w, s, q_sf, mag, dt)
+    _, (feet, std, bias) = _scan_trial(config, xs, per_foot, dtype)
+    return _trajectory(feet, std, bias, s)
+
+
+def _fused_arrays(q_world_segment, acc_feet, gyr_feet, stance, dt, config, q_sensor, mag_feet):
+    """The inputs of :func:`fused_displacement` as arrays of ``q``'s dtype, shapes checked:
+    ``(q, acc, gyr, w, q_sf, mag, dt)`` (``w`` the stance clipped to ``[0, 1]``, ``q_sf``
+    the normalised foot sensor orientations, ``mag`` zeros without ``use_mag_heading``,
+    ``dt`` ``(T,)``). Pointwise along time, so a block of samples gives those samples'
+    values."""
     q = jnp.asarray(q_world_segment)
     dtype = q.dtype
     acc = jnp.asarray(acc_feet, dtype)
@@ -339,10 +407,10 @@ def fused_displacement(
             )
     if w.shape != (t, 2):
         raise ValueError(f"fused_displacement: stance must have shape ({t}, 2), got {w.shape}")
-    if q_world_sensor_feet is None:
+    if q_sensor is None:
         q_sf = jnp.stack([q[:, FOOT_IDX[0]], q[:, FOOT_IDX[1]]], axis=1)
     else:
-        q_sf = quat_normalize(jnp.asarray(q_world_sensor_feet, dtype))
+        q_sf = quat_normalize(jnp.asarray(q_sensor, dtype))
         if q_sf.shape != (t, 2, 4):
             raise ValueError(
                 f"fused_displacement: q_world_sensor_feet must have shape ({t}, 2, 4), got "
@@ -357,55 +425,189 @@ def fused_displacement(
             raise ValueError(
                 f"fused_displacement: mag_feet must have shape ({t}, 2, 3), got {mag.shape}"
             )
-        if not isinstance(mag, jax.core.Tracer):
-            bad = jnp.argwhere(~jnp.all(jnp.isfinite(mag), axis=-1))
-            if bad.size:
-                k, i = (int(v) for v in bad[0])
-                raise ValueError(
-                    f"fused_displacement: mag_feet sample {k} of foot {('left', 'right')[i]} "
-                    "is not finite"
-                )
-        mag_ref = _mag_reference(acc, mag, w)
-        if config.mag_heading_reference == "start":
-            # each foot's field heading through its starting attitude, over the still start:
-            # the INS then takes heading *changes* from its magnetometer and its absolute
-            # heading from the start (the body heading of the alignment, many units averaged)
-            t_rel = jnp.cumsum(dt) - dt[0]
-            first = (t_rel <= config.mag_reference_s).astype(dtype)[:, None]  # (T, 1)
-            m_w = quat_rotate(q_sf, mag)  # (T, 2, 3)
-            ang = jnp.arctan2(m_w[..., 0], m_w[..., 1])
-            offset = jnp.arctan2(jnp.sum(first * jnp.sin(ang), 0), jnp.sum(first * jnp.cos(ang), 0))
-        else:
-            offset = jnp.zeros((2,), dtype)
     else:
         mag = jnp.zeros((t, 2, 3), dtype)
-        mag_ref = (jnp.ones((2,), dtype), jnp.zeros((2,), dtype))
-        offset = jnp.zeros((2,), dtype)
+    return q, acc, gyr, w, q_sf, mag, dt
 
-    s = chain_foot_sensors(skeleton, q, sensor_offset_m)  # (T, 2, 3)
-    rel = forward_kinematics(skeleton, q[:1], jnp.zeros((1, 3), dtype))
+
+def _mag_first(dt: Array, config: FusedConfig) -> Array:
+    """``(T, 1)`` 1.0 on the samples of the still start (``mag_reference_s``), else 0."""
+    t_rel = jnp.cumsum(dt) - dt[0]
+    return (t_rel <= config.mag_reference_s).astype(dt.dtype)[:, None]
+
+
+def _mag_angle(q_sf: Array, mag: Array) -> Array:
+    """``(T, 2)`` each foot's field heading in the world through its sensor orientation."""
+    m_w = quat_rotate(q_sf, mag)  # (T, 2, 3)
+    return jnp.arctan2(m_w[..., 0], m_w[..., 1])
+
+
+def _per_foot(skeleton, q0, s0, q_sf0, mag_ref, offset, floor_z_m, start_xy):
+    """The per-foot constants of :func:`_scan_feet` from the first sample: ``(p0 (2, 3), q0
+    (2, 4), mag norm (2,), mag dip (2,), mag heading offset (2,))``; the pelvis starts at
+    ``start_xy`` with its lowest foot point on the floor."""
+    dtype = q0.dtype
+    rel = forward_kinematics(skeleton, q0, jnp.zeros((1, 3), dtype))
     lowest = jnp.min(jnp.stack([rel.heel[0, :, 2], rel.toe[0, :, 2]]))
     start = jnp.asarray(start_xy, dtype)
     floor = jnp.asarray(floor_z_m, dtype)
     pelvis0 = jnp.stack([start[0], start[1], floor - lowest])
-    p0 = pelvis0[None, :] + s[0]  # (2, 3)
-    xs = (acc, gyr, w, s, q_sf, mag, dt)
-    per_foot = (p0, q_sf[0], mag_ref[0], mag_ref[1], offset)
-    if config.use_chain:  # the chain ties the feet: one filter of both (30 error states)
-        feet, std, bias = _scan_feet(config, 2, xs, per_foot, dtype, chain=True)
-    else:
-        # without the chain every measurement is one foot's, P stays block-diagonal: two
-        # 15-state filters (vmapped) give the 30-state one's result at an eighth of the
-        # covariance arithmetic (the cost of every method built on the foot INS alone)
-        def one(xi, pf):
-            xi = (*(x[:, None] for x in xi[:-1]), xi[-1])  # this foot as a filter of one
-            return _scan_feet(config, 1, xi, tuple(v[None] for v in pf), dtype)
+    p0 = pelvis0[None, :] + s0  # (2, 3)
+    return (p0, q_sf0, mag_ref[0], mag_ref[1], offset)
 
-        feet, std, bias = jax.vmap(one, in_axes=((1,) * 6 + (None,), 0), out_axes=1)(xs, per_foot)
-        feet, std, bias = (x[:, :, 0] for x in (feet, std, bias))
-    # pelvis from each foot, inverse-variance weighted on the horizontal position variance
+
+def _scan_trial(config: FusedConfig, xs, per_foot, dtype, carry=None):
+    """Both feet's filter over ``xs`` from ``carry`` (default the first sample's state):
+    ``(state after the last sample, (feet, std, bias))``, each ``(T, 2, 3)``."""
+    if config.use_chain:  # the chain ties the feet: one filter of both (30 error states)
+        return _scan_feet(config, 2, xs, per_foot, dtype, chain=True, carry=carry)
+
+    # without the chain every measurement is one foot's, P stays block-diagonal: two
+    # 15-state filters (vmapped) give the 30-state one's result at an eighth of the
+    # covariance arithmetic (the cost of every method built on the foot INS alone)
+    def one(xi, pf, c):
+        xi = (*(x[:, None] for x in xi[:-1]), xi[-1])  # this foot as a filter of one
+        return _scan_feet(config, 1, xi, tuple(v[None] for v in pf), dtype, carry=c)
+
+    c_axes = None if carry is None else 0
+    state, out = jax.vmap(one, in_axes=((1,) * 6 + (None,), 0, c_axes), out_axes=(0, 1))(
+        xs, per_foot, carry
+    )
+    return state, tuple(x[:, :, 0] for x in out)
+
+
+def _trajectory(feet, std, bias, s) -> FusedTrajectory:
+    """The result from the filter's feet: the pelvis from each foot, inverse-variance weighted
+    on the horizontal position variance (pointwise along time)."""
+    dtype = feet.dtype
     var_h = std[..., 0] ** 2 + std[..., 1] ** 2 + jnp.asarray(1e-8, dtype)  # (T, 2)
     wt = (1.0 / var_h) / jnp.sum(1.0 / var_h, axis=1, keepdims=True)
     pelvis = jnp.sum(wt[..., None] * (feet - s), axis=1)
     resid = (feet[:, 1] - feet[:, 0]) - (s[:, 1] - s[:, 0])
     return FusedTrajectory(pelvis, feet, std, resid, bias)
+
+
+# --------------------------------------------------------------------------------------------
+# the same filter in time blocks (a cohort's trials of every length share one compilation)
+# --------------------------------------------------------------------------------------------
+
+
+def fused_block_start(
+    skeleton: Skeleton,
+    q_world_segment: ArrayLike,
+    stance: ArrayLike,
+    dt: ArrayLike,
+    *,
+    config: FusedConfig = FusedConfig(),
+    q_world_sensor_feet: ArrayLike | None = None,
+    sensor_offset_m: ArrayLike | None = None,
+    mag_feet: ArrayLike | None = None,
+    mag_ref: tuple[ArrayLike, ArrayLike] | None = None,
+    mag_offset: ArrayLike | None = None,
+    floor_z_m: ArrayLike = 0.0,
+    start_xy: ArrayLike | tuple[float, float] = (0.0, 0.0),
+):
+    """The state that :func:`fused_block` starts a trial from: ``(per-foot constants, filter
+    state)``, from the trial's first block of samples (arguments as
+    :func:`fused_displacement`; only the first sample is read) and, with
+    ``config.use_mag_heading``, the trial's magnetometer reference (``mag_ref`` = (norm, dip),
+    each ``(2,)``, and ``mag_offset`` ``(2,)``: see :func:`fused_mag_reference`)."""
+    q, _, _, _, q_sf, _, _ = _fused_arrays(
+        q_world_segment,
+        jnp.zeros(np.shape(q_world_segment)[:1] + (2, 3)),
+        jnp.zeros(np.shape(q_world_segment)[:1] + (2, 3)),
+        stance,
+        dt,
+        config,
+        q_world_sensor_feet,
+        mag_feet,
+    )
+    dtype = q.dtype
+    if config.use_mag_heading:
+        ref = (jnp.asarray(mag_ref[0], dtype), jnp.asarray(mag_ref[1], dtype))
+        off = jnp.asarray(mag_offset, dtype)
+    else:
+        ref = (jnp.ones((2,), dtype), jnp.zeros((2,), dtype))
+        off = jnp.zeros((2,), dtype)
+    s0 = chain_foot_sensors(skeleton, q[:1], sensor_offset_m)[0]
+    per_foot = _per_foot(skeleton, q[:1], s0, q_sf[0], ref, off, floor_z_m, start_xy)
+    if config.use_chain:
+        carry = _scan_start(config, 2, per_foot, dtype)
+    else:
+        carry = jax.vmap(lambda pf: _scan_start(config, 1, tuple(v[None] for v in pf), dtype))(
+            per_foot
+        )
+    return per_foot, carry
+
+
+def fused_block(
+    skeleton: Skeleton,
+    state,
+    q_world_segment: ArrayLike,
+    acc_feet: ArrayLike,
+    gyr_feet: ArrayLike,
+    stance: ArrayLike,
+    dt: ArrayLike,
+    *,
+    config: FusedConfig = FusedConfig(),
+    q_world_sensor_feet: ArrayLike | None = None,
+    sensor_offset_m: ArrayLike | None = None,
+    mag_feet: ArrayLike | None = None,
+):
+    """One time block of :func:`fused_displacement`: ``(state, FusedTrajectory of the
+    block)`` from the state after the previous block (:func:`fused_block_start` for the
+    first). The blocks of a trial, handed their state in order, give the whole-trial
+    filter's result (the same operations in the same order)."""
+    q, acc, gyr, w, q_sf, mag, dt = _fused_arrays(
+        q_world_segment, acc_feet, gyr_feet, stance, dt, config, q_world_sensor_feet, mag_feet
+    )
+    per_foot, carry = state
+    s = chain_foot_sensors(skeleton, q, sensor_offset_m)
+    xs = (acc, gyr, w, s, q_sf, mag, dt)
+    carry, (feet, std, bias) = _scan_trial(config, xs, per_foot, q.dtype, carry=carry)
+    return (per_foot, carry), _trajectory(feet, std, bias, s)
+
+
+def fused_mag_stats(acc_feet: ArrayLike, mag_feet: ArrayLike, q_world_sensor_feet: ArrayLike):
+    """Pointwise inputs of the magnetometer reference: ``(norm, dip, heading)``, each
+    ``(T, 2)`` (field norm, dip below the horizontal, world heading through the sensor
+    orientation); :func:`fused_mag_reference` reduces them over the whole trial."""
+    acc = jnp.asarray(acc_feet)
+    mag = jnp.asarray(mag_feet, acc.dtype)
+    q_sf = quat_normalize(jnp.asarray(q_world_sensor_feet, acc.dtype))
+    norm, dip = _norm_dip(acc, mag)
+    return norm, dip, _mag_angle(q_sf, mag)
+
+
+def fused_mag_reference(
+    norm: np.ndarray,
+    dip: np.ndarray,
+    heading: np.ndarray,
+    stance: np.ndarray,
+    dt: np.ndarray,
+    config: FusedConfig,
+) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
+    """The magnetometer reference of a whole trial from :func:`fused_mag_stats` (NumPy, any
+    length): ``((norm, dip), offset)``, each ``(2,)``, as :func:`fused_displacement` takes
+    them: medians over each foot's stance samples (weight > ½; NaN for a foot never in
+    stance: equal to ``jnp.nanmedian``, the same middle values and halves), and with
+    ``mag_heading_reference="start"`` each foot's mean heading over the still start (to
+    rounding: the sums run in NumPy)."""
+    sel = np.clip(np.asarray(stance, float), 0.0, 1.0) > 0.5
+
+    def med(x):
+        x = np.asarray(x)
+        return np.array(
+            [np.median(x[sel[:, i], i]) if sel[:, i].any() else np.nan for i in range(2)],
+            dtype=x.dtype,
+        )
+
+    ref = (med(norm), med(dip))
+    ang = np.asarray(heading)
+    if config.mag_heading_reference == "start":
+        dt = np.broadcast_to(np.asarray(dt, ang.dtype), ang.shape[:1])
+        first = (np.cumsum(dt) - dt[0] <= config.mag_reference_s).astype(ang.dtype)[:, None]
+        offset = np.arctan2(np.sum(first * np.sin(ang), 0), np.sum(first * np.cos(ang), 0))
+    else:
+        offset = np.zeros((2,), ang.dtype)
+    return ref, offset

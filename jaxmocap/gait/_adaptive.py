@@ -264,20 +264,35 @@ def _log_threshold(log_stat: Array, config: AdaptiveStanceConfig, valid=None) ->
     return jnp.clip(lg, lo, hi)
 
 
-def _one_foot(log_stat, period_s, strength, log_gamma, sampling_rate_hz, config):
-    """Hard stance of one ``(T,)`` series given its fitted period and threshold."""
+def _one_foot(log_stat, period_s, strength, log_gamma, sampling_rate_hz, config, valid=None):
+    """Hard stance of one ``(T,)`` series given its fitted period and threshold.
+
+    ``valid`` (``(T,)`` bool or ``None``): padding at the end counts as beyond the series'
+    end, as in an unpadded series (erosions see it as stance, dilations as swing), so the
+    valid samples' stance does not depend on how much padding follows; padding is ``False``.
+    """
     max_half = int(np.ceil(config.max_period_s * sampling_rate_hz / 2))
+    if valid is None:
+        erode, dilate = _run_min_bool, _run_max_bool
+    else:
+
+        def erode(m, h, mh):
+            return _run_min_bool(m | ~valid, h, mh) & valid
+
+        def dilate(m, h, mh):
+            return _run_max_bool(m & valid, h, mh) & valid
+
     p = period_s * sampling_rate_hz  # samples per stride
     h_step = jnp.round(0.5 * p).astype(jnp.int32)
     h_swing = jnp.round(0.5 * config.min_swing_frac * p).astype(jnp.int32)
     h_stance = jnp.round(0.5 * config.min_stance_frac * p).astype(jnp.int32)
     raw = log_stat < log_gamma
     # opening (remove short stances), then closing (fill short swings)
-    raw = _run_max_bool(_run_min_bool(raw, h_stance, max_half), h_stance, max_half)
-    raw = _run_min_bool(_run_max_bool(raw, h_swing, max_half), h_swing, max_half)
+    raw = dilate(erode(raw, h_stance, max_half), h_stance, max_half)
+    raw = erode(dilate(raw, h_swing, max_half), h_swing, max_half)
     local_min = _run_min(log_stat, h_step, max_half)
     at_min = log_stat <= local_min
-    far = ~_run_max_bool(raw, h_step, max_half)
+    far = ~dilate(raw, h_step, max_half)
     seeds = at_min & far & (strength >= config.min_strength)
     # value of the nearest seed's minimum (inf where none within a quarter stride)
     h_grow = jnp.round(0.25 * p).astype(jnp.int32)
@@ -286,7 +301,7 @@ def _one_foot(log_stat, period_s, strength, log_gamma, sampling_rate_hz, config)
     grown = jnp.isfinite(seed_val) & (log_stat <= seed_val + margin)
     st = raw | grown
     # fill short swings once more (a grown stance split by a bump of the statistic)
-    return _run_min_bool(_run_max_bool(st, h_swing, max_half), h_swing, max_half)
+    return erode(dilate(st, h_swing, max_half), h_swing, max_half)
 
 
 def _prepare(acc, gyr, sampling_rate_hz, config, valid):
@@ -336,8 +351,10 @@ def adaptive_stance_fit(
     lead = log_stat.shape[:-1]
     flat = log_stat.reshape((-1, log_stat.shape[-1]))
 
+    v = None if valid is None else jnp.asarray(valid, dtype=bool)
+
     def one(ls, p, s, g):
-        return _one_foot(ls, p, s, g, sampling_rate_hz, config)
+        return _one_foot(ls, p, s, g, sampling_rate_hz, config, v)
 
     st = jax.vmap(one)(flat, period.reshape(-1), strength.reshape(-1), log_gamma.reshape(-1))
     return AdaptiveStanceFit(
