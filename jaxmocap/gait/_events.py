@@ -99,19 +99,20 @@ def strides(stance, time_s, *, min_duration_s: float = 0.4, max_duration_s: floa
     ic, to = contact_events_np(s)
     ic_idx = np.flatnonzero(ic)
     to_idx = np.flatnonzero(to)
-    starts, ends, toes, durs, fracs = [], [], [], [], []
-    for a, b in zip(ic_idx[:-1], ic_idx[1:]):
-        d = t[b] - t[a]
-        if not (min_duration_s <= d <= max_duration_s):
-            continue
-        inside = to_idx[(to_idx > a) & (to_idx < b)]
-        starts.append(a)
-        ends.append(b)
-        toes.append(int(inside[0]) if inside.size else -1)
-        durs.append(d)
-        fracs.append(float(np.mean(s[a:b])))
+    a, b = ic_idx[:-1], ic_idx[1:]
+    d = t[b] - t[a]
+    keep = (min_duration_s <= d) & (d <= max_duration_s)
+    a, b, d = a[keep], b[keep], d[keep]
+    # the first toe-off after each stride's start, where it comes before the stride's end
+    k = np.searchsorted(to_idx, a, side="right")
+    first = to_idx[np.minimum(k, max(to_idx.size - 1, 0))] if to_idx.size else np.zeros_like(a)
+    toes = np.where((k < to_idx.size) & (first < b), first, -1)
+    # stance share: the count of stance samples over the stride's samples (np.mean's value:
+    # the sum of zeros and ones is exact)
+    cs = np.concatenate([[0], np.cumsum(s, dtype=np.int64)])
+    fracs = (cs[b] - cs[a]).astype(float) / (b - a)
     as_i = lambda x: np.asarray(x, dtype=np.int64)
-    return Strides(as_i(starts), as_i(ends), as_i(toes), np.asarray(durs), np.asarray(fracs))
+    return Strides(as_i(a), as_i(b), as_i(toes), np.asarray(d, float), np.asarray(fracs, float))
 
 
 class GaitSummary(NamedTuple):

@@ -368,7 +368,8 @@ def _steps(i, t, st, keep, fp) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     runs_x, _, xy_x = fp[i]
     runs_o, _, xy_o = fp[o]
     # counted strides of either foot, as [start, end] sample intervals
-    spans = [(a, b) for j in (0, 1) for a, b, k in zip(st[j].start, st[j].end, keep[j]) if k]
+    span_a = np.concatenate([np.asarray(st[j].start)[np.asarray(keep[j], bool)] for j in (0, 1)])
+    span_b = np.concatenate([np.asarray(st[j].end)[np.asarray(keep[j], bool)] for j in (0, 1)])
     times, lengths, widths = [], [], []
     for r, k in enumerate(runs_x):
         if r == 0 and k == 0:  # contact from the first sample: not an IC
@@ -382,7 +383,7 @@ def _steps(i, t, st, keep, fp) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             continue
         if r > 0 and runs_x[r - 1] > j:  # two ICs of this foot in a row: no step
             continue
-        if not any(a <= j and k <= b for a, b in spans):
+        if not np.any((span_a <= j) & (k <= span_b)):
             continue
         p_x, p_o = xy_x[r], xy_o[q]
         if q + 1 < runs_o.size:
