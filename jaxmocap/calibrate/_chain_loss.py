@@ -67,12 +67,12 @@ from .._skeleton import Skeleton
 from ..displacement import FusedConfig, fk_displacement, fused_displacement
 from ._subject import (
     SubjectFitConfig,
+    _hard_support,
     _net,
     _soft_stance,
     _strong_arrays,
     _traced,
     _trial_skeleton,
-    prepare_walk,
     subject_prior,
 )
 
@@ -339,10 +339,11 @@ def prepare_chain_walk(
         )
     if result is None:
         result = process(trial, cfg)
-    # the chain's support foot exactly as prepare_walk (and process) decide it
-    support = np.asarray(prepare_walk(trial, route_length_m, cfg, result=result).support)
     q_ws = np.asarray(result.q_world_sensor)
     q_wg = np.asarray(result.q_world_segment)
+    # the chain's support foot exactly as prepare_walk (and process) decide it (without
+    # prepare_walk's foot-INS heading probe, which the chain loss does not use)
+    support = _hard_support(trial, cfg, q_wg)[3]
     q_sg = np.asarray(quat_normalize(quat_mul(quat_conj(q_ws[0]), q_wg[0])))
     q_plain = np.asarray(quat_mul(q_ws, np.broadcast_to(q_sg, q_ws.shape)))
     q_fix = np.asarray(quat_normalize(quat_mul(q_wg, quat_conj(q_plain))))

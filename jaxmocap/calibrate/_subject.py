@@ -358,7 +358,6 @@ def prepare_walk(
         ValueError: not seven sensors, a non-positive length, ``pad_to < T``.
     """
     from .._conventions import PLACEMENTS
-    from ..gait import adaptive_stance, shoe_stance
     from ..pipeline import ProcessConfig, process
 
     cfg = ProcessConfig() if process_config is None else process_config
@@ -382,18 +381,8 @@ def prepare_walk(
     t = np.asarray(trial.time_s, float)
     n = t.size
     dt = np.diff(t, prepend=t[0] - 1.0 / rate)
-    acc = np.stack([np.asarray(trial.sensors[f].acc) for f in ("foot_l", "foot_r")], 1)
-    gyr = np.stack([np.asarray(trial.sensors[f].gyr) for f in ("foot_l", "foot_r")], 1)
-    zv = []
-    for i in range(2):
-        st = cfg.stance
-        if st.method == "adaptive" and n >= 2 * math.ceil(st.adaptive.max_period_s * rate):
-            zv.append(np.asarray(adaptive_stance(acc[:, i], gyr[:, i], rate, st.adaptive)))
-        else:
-            zv.append(np.asarray(shoe_stance(acc[:, i], gyr[:, i], rate, st.shoe)))
-    zv = np.stack(zv, -1)
+    acc, gyr, zv, support = _hard_support(trial, cfg, q_wg)
     sk = _trial_skeleton(trial)
-    support = np.asarray(chain_support(sk, q_wg, zv, rate))
     offsets = trial_record(trial).sensor_offset_m  # as process() reads the sidecar
     off = np.array([offsets.get(f, np.zeros(3)) for f in ("foot_l", "foot_r")], float)
     q_ws_feet = _turn_feet_like_process(cfg, trial, sk, q_wg, q_ws_feet, acc, gyr, zv, dt, off)
@@ -424,6 +413,27 @@ def prepare_walk(
         route_length_m=jnp.asarray(length),
         sampling_rate_hz=rate,
     )
+
+
+def _hard_support(trial, cfg, q_wg):
+    """The foot sensors' ``acc, gyr`` ``(T, 2, 3)``, the configured hard stance ``(T, 2)``
+    and the chain's support foot ``(T, 2)`` from it, exactly as ``process`` decides them."""
+    from ..gait import adaptive_stance, shoe_stance
+
+    rate = float(trial.sampling_rate_hz)
+    n = int(np.asarray(trial.time_s).size)
+    acc = np.stack([np.asarray(trial.sensors[f].acc) for f in ("foot_l", "foot_r")], 1)
+    gyr = np.stack([np.asarray(trial.sensors[f].gyr) for f in ("foot_l", "foot_r")], 1)
+    zv = []
+    for i in range(2):
+        st = cfg.stance
+        if st.method == "adaptive" and n >= 2 * math.ceil(st.adaptive.max_period_s * rate):
+            zv.append(np.asarray(adaptive_stance(acc[:, i], gyr[:, i], rate, st.adaptive)))
+        else:
+            zv.append(np.asarray(shoe_stance(acc[:, i], gyr[:, i], rate, st.shoe)))
+    zv = np.stack(zv, -1)
+    support = np.asarray(chain_support(_trial_skeleton(trial), q_wg, zv, rate))
+    return acc, gyr, zv, support
 
 
 def _turn_feet_like_process(cfg, trial, sk, q_wg, q_ws_feet, acc, gyr, zv, dt, off):

@@ -4,6 +4,11 @@ Two simulated 4 m straight walks at 50 Hz (about 9 s each, one length: every jit
 compiles once for both): ``"ideal"`` sensors for the fit, ``"mpu6050"`` noise for the
 gradients (on noise-free data the soft stance is saturated: its gradient with respect to the
 threshold is exactly zero, which the fit test checks is reported).
+
+Compilation is most of this module's time with a cold cache, so the derivative and vmap
+tests share two compiled functions (forward-mode derivatives with the residuals, vmapped
+over two points or subjects; the residuals unbatched), and the fit compiles once for both
+of its subjects.
 """
 
 from __future__ import annotations
@@ -51,22 +56,38 @@ def prior():
 GRAD_NAMES = calib.CHAIN_PARAMETERS  # every parameter kind, and any added later
 
 
-def _loss_fn(walk, prior, at):
+@pytest.fixture(scope="module")
+def compiled(prior):
+    """The two compiled functions both tests share (compilation is most of this module's
+    time), over the flat vector ``y`` of every parameter: ``pairs(Y, V, walks)`` -> the
+    residuals ``r(y_k)`` and forward-mode derivatives ``J(y_k) v_k`` at two points at once
+    (vmapped over a leading axis of two: two subjects, or two columns, or the two points of
+    a central difference), and ``single(y, walk)`` -> ``r(y)`` unbatched."""
     cfg = calib.ChainLossConfig()
 
-    def loss(y):
-        p = calib.unflatten_chain_params(y, at, GRAD_NAMES)
-        r = calib.chain_residuals(p, walk, prior, cfg)
-        return 0.5 * jnp.sum(r * r)
+    def residuals(y, walk):
+        p = calib.unflatten_chain_params(y, prior.mean, GRAD_NAMES)
+        return calib.chain_residuals(p, walk, prior, cfg)
 
-    return loss
+    def tangent(y, v, walk):
+        return jax.jvp(lambda x: residuals(x, walk), (y,), (v,))
+
+    pairs = jax.jit(jax.vmap(tangent))
+    return pairs, jax.jit(residuals)
 
 
-def test_gradient_matches_finite_differences(noisy, prior):
-    """d loss / d parameter through filter, stance, kinematics and displacement, for every
-    parameter kind (lengths, hip width, threshold, softness, heading bias, both VQF gains,
-    a mounting correction), against central differences."""
+def _stack(*trees):
+    return jax.tree.map(lambda *a: jnp.stack(a), *trees)
+
+
+def test_derivatives_match_finite_differences(noisy, prior, compiled):
+    """d residuals / d parameter through filter, stance, kinematics and displacement, for
+    every parameter kind (lengths, hip width, threshold, softness, heading bias, both VQF
+    gains, a mounting correction), against central differences: per residual (the Jacobian
+    column LM's jacfwd builds), and for the loss' gradient ``Jᵀ r`` (reverse mode is the
+    transpose of this forward mode)."""
     walk, _ = noisy
+    pairs, _ = compiled
     # the gains off the sample grid: VQF's low-passes start as a running mean over the first
     # tau seconds, so the loss jumps where tau crosses a multiple of dt (at the default
     # tau_acc = 3 s = 150 samples a central difference read 1e5 against a gradient of 69)
@@ -77,39 +98,43 @@ def test_gradient_matches_finite_differences(noisy, prior):
         heading_bias_rad=jnp.asarray(0.05),
         mounting_rotvec=jnp.full((7, 3), 0.01),
     )
-    loss = _loss_fn(walk, prior, at)
-    y = calib.flatten_chain_params(at, GRAD_NAMES)
-    g = np.asarray(jax.jit(jax.grad(loss))(y))
-    f = jax.jit(loss)
+    y = np.asarray(calib.flatten_chain_params(at, GRAD_NAMES))
+    walks = calib.stack_chain_walks([walk, walk])
+    eye = np.eye(y.shape[0])
     # columns: the nine scalars, then mounting_rotvec of the left thigh (x) and right foot (z)
     cols = list(range(9)) + [9 + 1 * 3 + 0, 9 + 6 * 3 + 2]
+    jac = {}
+    for i, j in zip(cols[0::2], cols[1::2] + [cols[0]]):
+        r, t = pairs(jnp.asarray(np.stack([y, y])), jnp.asarray(eye[[i, j]]), walks)
+        jac[i], jac[j] = np.asarray(t[0]), np.asarray(t[1])
+    r0 = np.asarray(r[0])
     h = 1e-5
     for i in cols:
-        e = np.zeros(y.shape[0])
-        e[i] = h
-        fd = (float(f(y + e)) - float(f(y - e))) / (2 * h)
-        assert g[i] == pytest.approx(fd, rel=2e-3, abs=1e-4 * max(1.0, abs(fd))), i
+        pts = jnp.asarray(np.stack([y + h * eye[i], y - h * eye[i]]))
+        rr, _ = pairs(pts, jnp.asarray(eye[[i, i]]), walks)
+        rr = np.asarray(rr)
+        fd = (rr[0] - rr[1]) / (2 * h)
+        scale = max(1.0, float(np.abs(fd).max()))
+        np.testing.assert_allclose(jac[i], fd, rtol=2e-3, atol=1e-4 * scale, err_msg=str(i))
+        g_fd = (0.5 * np.sum(rr[0] ** 2) - 0.5 * np.sum(rr[1] ** 2)) / (2 * h)
+        g = float(jac[i] @ r0)  # d (½‖r‖²) / d y_i
+        assert g == pytest.approx(g_fd, rel=2e-3, abs=1e-4 * max(1.0, abs(g_fd))), i
     moving = [i for i in cols if i != 4]  # the threshold: see the fit test
-    assert np.all(np.abs(g[moving]) > 0), g[cols]
+    assert all(np.abs(jac[i]).max() > 0 for i in moving)
 
 
-def test_jit_and_vmap_equal_single_calls(noisy, prior):
-    """The residuals under jit and vmapped over two subjects equal eager single calls."""
-    walk, _ = noisy
-    cfg = calib.ChainLossConfig()
-    p1 = prior.mean
-    p2 = dataclasses.replace(
-        prior.mean, thigh_m=prior.mean.thigh_m * 1.03, log_tau_acc=prior.mean.log_tau_acc + 0.2
-    )
-    single = [np.asarray(calib.chain_residuals(p, walk, prior, cfg)) for p in (p1, p2)]
-    jitted = np.asarray(jax.jit(calib.chain_residuals)(p1, walk, prior, cfg))
-    np.testing.assert_allclose(jitted, single[0], rtol=1e-9, atol=1e-9)
-    stack = lambda *x: jax.tree.map(lambda *a: jnp.stack(a), *x)  # noqa: E731
-    walks = calib.stack_chain_walks([walk, walk])
-    batched = jax.jit(jax.vmap(calib.chain_residuals, in_axes=(0, 0, 0, None)))(
-        stack(p1, p2), walks, stack(prior, prior), cfg
-    )
-    np.testing.assert_allclose(np.asarray(batched), np.stack(single), rtol=1e-9, atol=1e-9)
+def test_jit_and_vmap_equal_single_calls(noisy, ideal, prior, compiled):
+    """The residuals vmapped over two subjects (the two walks; other lengths and gains for
+    the second) equal unbatched jitted calls."""
+    pairs, single = compiled
+    m = prior.mean
+    other = dataclasses.replace(m, thigh_m=m.thigh_m * 1.03, log_tau_acc=m.log_tau_acc + 0.2)
+    ys = [calib.flatten_chain_params(p, GRAD_NAMES) for p in (m, other)]
+    walks = [noisy[0], ideal[0]]
+    one = [np.asarray(single(y, w)) for y, w in zip(ys, walks)]
+    assert np.max(np.abs(one[1] - one[0])) > 1e-3  # the two subjects differ
+    r, _ = pairs(_stack(*ys), jnp.zeros((2, ys[0].shape[0])), calib.stack_chain_walks(walks))
+    np.testing.assert_allclose(np.asarray(r), np.stack(one), rtol=1e-9, atol=1e-9)
 
 
 def test_fit_recovers_lengths_through_own_orientations(ideal, prior):
