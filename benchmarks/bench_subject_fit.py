@@ -117,6 +117,11 @@ def main(argv=None) -> None:
         after = process(ev2, pcfg2, bucket=True)
         true_ts = float(np.mean(np.asarray(sk.thigh_m + sk.shank_m)))
         base = prior.skeleton
+        lw = np.asarray(fit.leg_combination_weights)  # (sides, 2) on thigh, shank (m)
+
+        def comb(s, lw=lw):
+            return float(np.mean(np.sum(lw * np.stack([s.thigh_m, s.shank_m], -1), -1)))
+
         rows.append(
             {
                 "subject": i,
@@ -133,6 +138,13 @@ def main(argv=None) -> None:
                 "std_err": np.asarray(fit.std_err).tolist(),
                 "identified": np.asarray(fit.identified).tolist(),
                 "thigh_plus_shank_identified": bool(np.asarray(fit.thigh_plus_shank_identified)),
+                "leg_combination_weights": np.mean(lw, 0).tolist(),
+                "leg_information_ratio": np.asarray(fit.leg_information_ratio).tolist(),
+                "leg_combination_identified": bool(np.asarray(fit.leg_combination_identified)),
+                "true_leg_combination_m": comb(sk),
+                "prior_leg_combination_m": comb(base),
+                "fit_leg_combination_m": float(np.mean(np.asarray(fit.leg_combination_m))),
+                "fit_leg_combination_sd_m": float(np.mean(np.asarray(fit.leg_combination_sd_m))),
                 "singular_values": np.asarray(fit.singular_values).tolist(),
                 "correlation_thigh_shank": float(np.asarray(fit.correlation)[0, 1]),
                 "result": subj.result_name(fit.result),
@@ -170,6 +182,8 @@ def main(argv=None) -> None:
 
     err_prior = [1e3 * (r["prior_thigh_plus_shank_m"] - r["true_thigh_plus_shank_m"]) for r in rows]
     err_fit = [1e3 * (r["fit_thigh_plus_shank_m"] - r["true_thigh_plus_shank_m"]) for r in rows]
+    lc_prior = [1e3 * (r["prior_leg_combination_m"] - r["true_leg_combination_m"]) for r in rows]
+    lc_fit = [1e3 * (r["fit_leg_combination_m"] - r["true_leg_combination_m"]) for r in rows]
     fk_b = [pct(r["eval_fk_before_m"], EVAL_M) for r in rows]
     fk_a = [pct(r["eval_fk_after_m"], EVAL_M) for r in rows]
     zu_b = [pct(r["eval_zupt_before_m"], EVAL_M) for r in rows]
@@ -181,6 +195,8 @@ def main(argv=None) -> None:
         "eval_m": EVAL_M,
         "sampling_rate_hz": RATE,
         "thigh_plus_shank_mae_mm": {"prior": mae(err_prior), "fit": mae(err_fit)},
+        "leg_combination_mae_mm": {"prior": mae(lc_prior), "fit": mae(lc_fit)},
+        "leg_combination_identified": sum(r["leg_combination_identified"] for r in rows),
         "eval_fk_error_mae_pct": {"height_lengths": mae(fk_b), "fitted": mae(fk_a)},
         "eval_zupt_error_mae_pct": {"default": mae(zu_b), "fitted": mae(zu_a)},
         "fit_first_s": t_first,
@@ -200,26 +216,39 @@ def main(argv=None) -> None:
         "scales + the adaptive stance threshold fraction), applied by `apply_subject`.",
         "",
         "| subject | height m | thigh+shank true / prior / fit mm (sd) | identified (thigh, "
-        "shank, stance; sum) | singular values | eval fk error: height / fitted | eval zupt "
-        "error: default / fitted | LM |",
-        "|---|---|---|---|---|---|---|---|",
+        "shank, stance; sum) | singular values | combination the walk fixes (data/prior "
+        "information; identified) | its true / prior / fit mm (sd) | eval fk error: height / "
+        "fitted | eval zupt error: default / fitted | LM |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r, fb, fa, zb, za in zip(rows, fk_b, fk_a, zu_b, zu_a):
         ident = ", ".join("y" if x else "n" for x in r["identified"])
         ident += "; " + ("y" if r["thigh_plus_shank_identified"] else "n")
         sv = ", ".join(f"{x:.3g}" for x in r["singular_values"])
+        wt, ws = r["leg_combination_weights"]
+        lc = (
+            f"{wt:.2f} thigh + {ws:.2f} shank ({r['leg_information_ratio'][0]:.2f}; "
+            f"{'y' if r['leg_combination_identified'] else 'n'})"
+        )
+        lc_val = (
+            f"{1e3 * r['true_leg_combination_m']:.1f} / {1e3 * r['prior_leg_combination_m']:.1f}"
+            f" / {1e3 * r['fit_leg_combination_m']:.1f} ({1e3 * r['fit_leg_combination_sd_m']:.1f})"
+        )
         lines.append(
             f"| {r['subject']} | {r['height_m']:.3f} | {1e3 * r['true_thigh_plus_shank_m']:.1f}"
             f" / {1e3 * r['prior_thigh_plus_shank_m']:.1f} / "
             f"{1e3 * r['fit_thigh_plus_shank_m']:.1f} ({1e3 * r['fit_thigh_plus_shank_sd_m']:.1f})"
-            f" | {ident} | {sv} | {fb:+.2f} % / {fa:+.2f} % | {zb:+.2f} % / {za:+.2f} % | "
-            f"{r['result']}, {r['steps']} steps |"
+            f" | {ident} | {sv} | {lc} | {lc_val} | {fb:+.2f} % / {fa:+.2f} % | "
+            f"{zb:+.2f} % / {za:+.2f} % | {r['result']}, {r['steps']} steps |"
         )
     s = summary
     lines += [
         "",
         f"Thigh+shank MAE: prior (height ratios) {s['thigh_plus_shank_mae_mm']['prior']:.1f} mm, "
-        f"fit {s['thigh_plus_shank_mae_mm']['fit']:.1f} mm. Evaluation-walk fk distance MAE: "
+        f"fit {s['thigh_plus_shank_mae_mm']['fit']:.1f} mm. The combination each walk fixes "
+        f"best (weights above; identified for {s['leg_combination_identified']} of {n}): MAE "
+        f"prior {s['leg_combination_mae_mm']['prior']:.1f} mm, fit "
+        f"{s['leg_combination_mae_mm']['fit']:.1f} mm. Evaluation-walk fk distance MAE: "
         f"{s['eval_fk_error_mae_pct']['height_lengths']:.2f} % with height-based lengths, "
         f"{s['eval_fk_error_mae_pct']['fitted']:.2f} % fitted; zupt (the default method, "
         f"independent of leg lengths): {s['eval_zupt_error_mae_pct']['default']:.2f} % / "
@@ -300,6 +329,11 @@ def kiel(*, env: dict, suffix: str, **out) -> None:
                     "params": np.asarray(fit.params).tolist(),
                     "singular_values": np.asarray(fit.singular_values).tolist(),
                     "identified": np.asarray(fit.identified).tolist(),
+                    "leg_combination_weights": np.mean(
+                        np.asarray(fit.leg_combination_weights), 0
+                    ).tolist(),
+                    "leg_information_ratio": np.asarray(fit.leg_information_ratio).tolist(),
+                    "leg_combination_identified": bool(np.asarray(fit.leg_combination_identified)),
                     "result": subj.result_name(fit.result),
                     "cal_fk_prior_m": float(np.asarray(fit.distances_prior_m)[0, 0]),
                     "cal_fk_fit_m": float(np.asarray(fit.distances_fit_m)[0, 0]),
@@ -325,15 +359,21 @@ def kiel(*, env: dict, suffix: str, **out) -> None:
         f"the known length, the sidecar height {height:g} m as prior; evaluation on the other "
         "two walks over their marker windows.",
         "",
-        "| calibration | evaluation | thigh+shank prior / fit mm (sd) | cal fk: prior / fit "
-        "vs known m | eval fk error: height / fitted | eval zupt error | LM |",
-        "|---|---|---|---|---|---|---|",
+        "| calibration | evaluation | thigh+shank prior / fit mm (sd) | combination the walk "
+        "fixes (data/prior information; identified) | cal fk: prior / fit vs known m | eval fk "
+        "error: height / fitted | eval zupt error | LM |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
+        wt, ws = r["leg_combination_weights"]
+        lc = (
+            f"{wt:.2f} thigh + {ws:.2f} shank ({r['leg_information_ratio'][0]:.2f}; "
+            f"{'y' if r['leg_combination_identified'] else 'n'})"
+        )
         lines.append(
             f"| {r['calibration']} | {r['evaluation']} | "
             f"{1e3 * r['thigh_plus_shank_prior_m']:.1f} / {1e3 * r['thigh_plus_shank_fit_m']:.1f}"
-            f" ({1e3 * r['thigh_plus_shank_sd_m']:.1f}) | {r['cal_fk_prior_m']:.2f} / "
+            f" ({1e3 * r['thigh_plus_shank_sd_m']:.1f}) | {lc} | {r['cal_fk_prior_m']:.2f} / "
             f"{r['cal_fk_fit_m']:.2f} vs {r['cal_length_m']:.2f} | "
             f"{pct(r['eval_fk_before_m'], r['eval_length_m']):+.2f} % / "
             f"{pct(r['eval_fk_after_m'], r['eval_length_m']):+.2f} % | "

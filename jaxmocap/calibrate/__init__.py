@@ -97,6 +97,7 @@ from ._subject import SubjectPrior as SubjectPrior
 from ._subject import fit_subject as fit_subject
 from ._subject import fit_subjects as fit_subjects
 from ._subject import fk_distance_residual as fk_distance_residual
+from ._subject import leg_identifiability as leg_identifiability
 from ._subject import prepare_walk as prepare_walk
 from ._subject import stack_walks as stack_walks
 from ._subject import subject_prior as subject_prior

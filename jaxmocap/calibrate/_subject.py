@@ -17,14 +17,19 @@ differentiable. Everything upstream (orientation filter, alignment, the chain's 
 is the pipeline's own output for that trial, computed once by :func:`prepare_walk`; nothing is
 taken from reference columns.
 
-One straight walk fixes only a combination of thigh and shank (their effect on the stride
-differs only through the knee angle): the anthropometric prior (``calibration/
+One straight walk fixes only a combination of thigh and shank, and not their sum: the fk
+distance moves about twice as much with the shank scale as with the thigh scale (the shank
+turns through the larger angle over a stance; ``benchmarks/results/bench_subject_fit.md``
+gives each walk's combination). The anthropometric prior (``calibration/
 anthropometrics.toml``, Winter 2009 ratios, doi:10.1002/9780470549148; between-subject
 spread of the ratios ~3-4 %, Trotter & Gleser 1952, doi:10.1002/ajpa.1330100407) enters as
-regularising residuals, and :class:`SubjectFit` reports what the data identified: the
-singular values and right singular vectors of the whitened data Jacobian, the Gauss–Newton
-posterior covariance ``(JᵀJ)⁻¹`` (priors included) and its correlations, and per parameter
-whether the walks carry more information about it than the prior.
+regularising residuals, and :class:`SubjectFit`
+reports what the data identified: the singular values and right singular vectors of the
+whitened data Jacobian, the Gauss–Newton posterior covariance ``(JᵀJ)⁻¹`` (priors included)
+and its correlations, per parameter whether the walks carry more information about it than
+the prior, and the combination of the two lengths the walks fix best (``leg_combination_*``:
+the generalised eigenvector of the data information against the prior's, with the ratio of
+the two along it) and whether they fix it better than the prior.
 
 Solved with Levenberg–Marquardt (:class:`optimistix.LevenbergMarquardt`), ``throw=False``;
 the optimistix result code is returned. :func:`fit_subjects` maps the same compiled fit over
@@ -61,6 +66,7 @@ __all__ = [
     "fit_subject",
     "fit_subjects",
     "fk_distance_residual",
+    "leg_identifiability",
     "prepare_walk",
     "result_name",
     "stack_walks",
@@ -241,6 +247,16 @@ class SubjectFit(eqx.Module):
             ``thigh_plus_shank_sd_m`` ``(2,)`` its standard error, ``thigh_plus_shank_prior_sd_m``
             its prior sd and ``thigh_plus_shank_identified`` ``()`` bool (the same criterion for
             the sum: what a straight walk can identify).
+        leg_information_ratio: ``(2,)`` data information over prior information along the
+            generalised eigen-directions of the length block (descending): above 1 the walks
+            know that combination of thigh and shank better than the prior does (its
+            posterior variance is ``prior / (1 + ratio)``, below half the prior's).
+        leg_combination_weights: ``(2 sides, 2)`` weights ``(w_thigh, w_shank)`` on the
+            lengths in metres of the best-determined combination, scaled to sum to 2 (so that
+            ``(1, 1)`` would be thigh + shank); ``leg_combination_m`` ``(2,)`` its fitted
+            value per side, ``leg_combination_sd_m`` and ``leg_combination_prior_sd_m`` its
+            posterior and prior sd, ``leg_combination_identified`` ``()`` bool: the largest
+            ``leg_information_ratio`` is above 1 (the same criterion as ``identified``).
         distances_prior_m, distances_fit_m: ``(W, 2)`` (fk, zupt) distances of each walk at
             the prior mean and at the estimate (soft stance).
         route_length_m: ``(W,)``.
@@ -261,6 +277,12 @@ class SubjectFit(eqx.Module):
     thigh_plus_shank_sd_m: Float[Array, "*batch 2"]
     thigh_plus_shank_prior_sd_m: Float[Array, "*batch 2"]
     thigh_plus_shank_identified: Bool[Array, "*batch"]
+    leg_information_ratio: Float[Array, "*batch 2"]
+    leg_combination_weights: Float[Array, "*batch 2 2"]
+    leg_combination_m: Float[Array, "*batch 2"]
+    leg_combination_sd_m: Float[Array, "*batch 2"]
+    leg_combination_prior_sd_m: Float[Array, "*batch 2"]
+    leg_combination_identified: Bool[Array, "*batch"]
     distances_prior_m: Float[Array, "*batch walks 2"]
     distances_fit_m: Float[Array, "*batch walks 2"]
     route_length_m: Float[Array, "*batch walks"]
@@ -634,6 +656,49 @@ def subject_residuals(
     return jnp.concatenate([r, prior.sqrt_info @ (params - prior.mean)])
 
 
+def leg_identifiability(
+    jac_scales: Float[ArrayLike, "n 2"],
+    prior_cov: Float[ArrayLike, "2 2"],
+    lengths_m: Float[ArrayLike, "sides 2"],
+) -> dict[str, Any]:
+    """The combination of thigh and shank that whitened data residuals fix best.
+
+    With ``D = JᵀJ`` the data information about the two scales and ``P`` their prior
+    covariance (``P = L Lᵀ``), the eigenvectors ``e`` of ``Lᵀ D L`` (eigenvalues ``λ``) give
+    the functionals ``a = L⁻ᵀ e`` of the scales whose prior variance is 1 and whose posterior
+    variance (prior and data, linearised) is ``1 / (1 + λ)``: ``λ`` is the data's information
+    about that combination over the prior's, and ``λ > 1`` means the data halve its variance,
+    the criterion of :attr:`SubjectFit.identified`. The thigh + shank sum is such a
+    combination only where the walks see both scales alike.
+
+    Args:
+        jac_scales: ``(n, 2)`` Jacobian of the whitened data residuals with respect to the
+            thigh and shank scales.
+        prior_cov: ``(2, 2)`` prior covariance of the scales.
+        lengths_m: ``(sides, 2)`` base thigh and shank lengths the scales multiply.
+
+    Returns:
+        ``{"ratio": (2,) λ descending, "weights": (sides, 2)`` weights on the lengths in
+        metres of the top combination, summing to 2 per side, ``"sd": f(cov) -> (sides,)``
+        the sd of that combination in metres under a scale covariance ``cov``}``.
+    """
+    jac = jnp.asarray(jac_scales)
+    p = jnp.asarray(prior_cov, jac.dtype)
+    base = jnp.asarray(lengths_m, jac.dtype)
+    chol = jnp.linalg.cholesky(p)
+    lam, vec = jnp.linalg.eigh(chol.T @ (jac.T @ jac) @ chol)  # ascending
+    lam, vec = lam[::-1], vec[:, ::-1]
+    a = jnp.linalg.solve(chol.T, vec[:, 0])  # the top functional of the scales
+    w = a[None, :] / base  # on the lengths: a · s = Σ (a_k / base_k) length_k
+    w = 2.0 * w / jnp.sum(w, -1, keepdims=True)  # sign and scale: weights sum to 2
+
+    def sd(cov):
+        b = w * base  # the combination's coefficients on the scales, per side
+        return jnp.sqrt(jnp.einsum("si,ij,sj->s", b, jnp.asarray(cov, b.dtype), b))
+
+    return {"ratio": jnp.maximum(lam, 0.0), "weights": w, "sd": sd}
+
+
 def _fit_one(walks: CalibrationWalk, prior: SubjectPrior, config: SubjectFitConfig):
     def fn(y, _):
         return subject_residuals(y, walks, prior, config)
@@ -657,6 +722,7 @@ def _fit_one(walks: CalibrationWalk, prior: SubjectPrior, config: SubjectFitConf
     ts = jnp.sum(a * y[None, :2], -1)
     ts_sd = jnp.sqrt(jnp.einsum("si,ij,sj->s", a, cov[:2, :2], a))
     ts_prior = jnp.sqrt(jnp.einsum("si,ij,sj->s", a, prior.covariance[:2, :2], a))
+    leg = leg_identifiability(jac[:n_data, :2], prior.covariance[:2, :2], a)
     _, d0 = _data_residuals(prior.mean, walks, prior.skeleton, config)
     _, d1 = _data_residuals(y, walks, prior.skeleton, config)
     return SubjectFit(
@@ -673,6 +739,12 @@ def _fit_one(walks: CalibrationWalk, prior: SubjectPrior, config: SubjectFitConf
         thigh_plus_shank_sd_m=ts_sd,
         thigh_plus_shank_prior_sd_m=ts_prior,
         thigh_plus_shank_identified=jnp.all(ts_sd < ts_prior * _HALF_VAR),
+        leg_information_ratio=leg["ratio"],
+        leg_combination_weights=leg["weights"],
+        leg_combination_m=jnp.sum(leg["weights"] * a * y[None, :2], -1),
+        leg_combination_sd_m=leg["sd"](cov[:2, :2]),
+        leg_combination_prior_sd_m=leg["sd"](prior.covariance[:2, :2]),
+        leg_combination_identified=leg["ratio"][0] > 1.0,
         distances_prior_m=d0,
         distances_fit_m=d1,
         route_length_m=walks.route_length_m,

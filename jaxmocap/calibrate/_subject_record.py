@@ -72,7 +72,9 @@ class SubjectRecord:
         stance: ``{"detector": "adaptive", "threshold_frac": x}`` or ``{"detector": "shoe",
             "threshold": x}``.
         estimates: per parameter ``{value, std_err, ci90, prior_mean, prior_sd, prior_z,
-            identified}``, plus ``thigh_plus_shank_m`` (per side).
+            identified}``, plus ``thigh_plus_shank_m`` and ``leg_combination_m`` (per side:
+            the combination of thigh and shank the walks fix best, with its weights and the
+            data/prior information ratio).
         identifiability: singular values and vectors of the whitened data Jacobian, the
             posterior correlation, and a sentence saying what the walks fixed.
         fit: solver, optimistix result, steps, weights.
@@ -101,6 +103,9 @@ def _identifiability_note(fit: SubjectFit, prior_mean) -> str:
     ident = [n for n, i in zip(names, np.asarray(fit.identified)) if i]
     if bool(np.asarray(fit.thigh_plus_shank_identified)):
         ident.append("thigh+shank (their sum)")
+    comb = _leg_combination_text(fit)
+    if bool(np.asarray(fit.leg_combination_identified)):
+        ident.append(comb)
     sv = np.asarray(fit.singular_values)
     vt = np.asarray(fit.singular_vectors)
     parts = []
@@ -116,6 +121,11 @@ def _identifiability_note(fit: SubjectFit, prior_mean) -> str:
     strong = vt[0]
     terms = " ".join(f"{c:+.2f}*{n}" for c, n in zip(strong, names) if abs(c) > 0.05)
     parts.append(f"best-determined combination: {terms} (singular value {sv[0]:.3g})")
+    ratio = float(np.asarray(fit.leg_information_ratio)[0])
+    parts.append(
+        f"best-determined length combination: {comb} (data/prior information {ratio:.2f}; "
+        "identified above 1)"
+    )
     rho = float(np.asarray(fit.correlation)[0, 1])
     parts.append(f"posterior correlation thigh/shank {rho:+.2f}")
     z = _prior_z(fit, prior_mean)
@@ -128,6 +138,13 @@ def _identifiability_note(fit: SubjectFit, prior_mean) -> str:
             "distance likely carries a bias the parameters absorb"
         )
     return "; ".join(parts)
+
+
+def _leg_combination_text(fit: SubjectFit) -> str:
+    """``"0.60*thigh + 1.40*shank"``: the weights of the best-determined length combination
+    (mean of the sides)."""
+    w = np.mean(np.asarray(fit.leg_combination_weights, float), 0)
+    return f"{w[0]:.2f}*thigh + {w[1]:.2f}*shank"
 
 
 def _prior_z(fit: SubjectFit, prior_mean) -> np.ndarray:
@@ -183,6 +200,17 @@ def subject_record(
         "ci90": [[float(a - _Z90 * s), float(a + _Z90 * s)] for a, s in zip(ts, ts_sd)],
         "prior_sd": np.asarray(fit.thigh_plus_shank_prior_sd_m, float).tolist(),
         "identified": bool(np.asarray(fit.thigh_plus_shank_identified)),
+    }
+    lc = np.asarray(fit.leg_combination_m, float)
+    lc_sd = np.asarray(fit.leg_combination_sd_m, float)
+    est["leg_combination_m"] = {
+        "weights_thigh_shank": np.asarray(fit.leg_combination_weights, float).tolist(),
+        "value": lc.tolist(),
+        "std_err": lc_sd.tolist(),
+        "ci90": [[float(a - _Z90 * s), float(a + _Z90 * s)] for a, s in zip(lc, lc_sd)],
+        "prior_sd": np.asarray(fit.leg_combination_prior_sd_m, float).tolist(),
+        "information_ratio": np.asarray(fit.leg_information_ratio, float).tolist(),
+        "identified": bool(np.asarray(fit.leg_combination_identified)),
     }
     d0 = np.asarray(fit.distances_prior_m, float)
     d1 = np.asarray(fit.distances_fit_m, float)

@@ -85,6 +85,14 @@ def test_fit_recovers_identified_combination(walk):
     assert bool(np.asarray(fit.thigh_plus_shank_identified))
     assert not bool(np.asarray(fit.identified)[2])
     assert float(np.asarray(fit.std_err)[2]) == pytest.approx(cfg.stance_sd())
+    # the length combination the walk fixes, in metres: identified and recovered to 1 mm;
+    # the shank weighs more than the thigh (it swings through the larger angle)
+    assert bool(np.asarray(fit.leg_combination_identified))
+    w = np.asarray(fit.leg_combination_weights)
+    assert np.all(w[:, 1] > w[:, 0])
+    base = np.stack([np.asarray(prior.skeleton.thigh_m), np.asarray(prior.skeleton.shank_m)], -1)
+    comb_true = np.sum(w * base * np.asarray(y_true)[:2], -1)
+    np.testing.assert_allclose(np.asarray(fit.leg_combination_m), comb_true, atol=1e-3)
 
 
 def test_fit_on_true_route_moves_toward_truth(walk, fitted):
@@ -136,6 +144,17 @@ def test_record_round_trip_and_apply(walk, fitted, tmp_path):
     note = rec.identifiability["note"]  # one walk at 2 %: the ridge, the unseen threshold
     assert "best-determined combination" in note and "+1.00*stance_threshold" in note
     assert rec.estimates["thigh_plus_shank_m"]["identified"] is False
+    # the combination the walk fixes best is recorded with its weights and information
+    # ratio, and called identified exactly where the data beat the prior on it
+    lc = rec.estimates["leg_combination_m"]
+    assert lc["identified"] is (lc["information_ratio"][0] > 1.0)
+    assert all(w_s > w_t for w_t, w_s in lc["weights_thigh_shank"])
+    np.testing.assert_allclose(
+        np.asarray(lc["std_err"]),
+        np.asarray(lc["prior_sd"]) / np.sqrt(1.0 + lc["information_ratio"][0]),
+        rtol=1e-3,
+    )
+    assert "best-determined length combination" in note
     # applied: the trial's lengths and the config's threshold are the record's ...
     trial2, cfg2 = calib.apply_subject(trial, ProcessConfig(), back)
     assert trial2.meta["subject"]["segment_lengths_m"] == rec.segment_lengths_m
