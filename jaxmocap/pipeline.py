@@ -23,6 +23,7 @@ from typing import Any, NamedTuple
 
 import equinox as eqx
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from . import gait as _gait
@@ -503,10 +504,19 @@ FUSED_BLOCK = 1024
 """Samples per call of the blocked foot INS (:func:`_fused_trials`): one compilation per
 static configuration and batch width serves every trial length."""
 
-_fused_start_jit = eqx.filter_jit(fused_block_start)
-_fused_block_jit = eqx.filter_jit(fused_block)
-_fused_start_vmap = eqx.filter_jit(eqx.filter_vmap(lambda a, k: fused_block_start(*a, **k)))
-_fused_block_vmap = eqx.filter_jit(eqx.filter_vmap(lambda a, k: fused_block(*a, **k)))
+
+def _fused_step(sk, state, first, q, acc, gyr, stance, dt, start_kw, kw):
+    """One block of the foot INS (:func:`~.displacement._fused.fused_block`), started afresh
+    (:func:`~.displacement._fused.fused_block_start` from this block's first sample, with
+    ``start_kw``) where ``first`` is true: the first block and the later ones share one
+    compiled function."""
+    fresh = fused_block_start(sk, q, stance, dt, **start_kw, **kw)
+    state = jax.tree.map(lambda a, b: jnp.where(first, a, b), fresh, state)
+    return fused_block(sk, state, q, acc, gyr, stance, dt, **kw)
+
+
+_fused_step_jit = eqx.filter_jit(_fused_step)
+_fused_step_vmap = eqx.filter_jit(eqx.filter_vmap(_fused_step))
 _fused_mag_stats_jit = jax.jit(fused_mag_stats)
 
 # fused_displacement's time-indexed arguments: positions 1-5 (q, acc, gyr, stance, dt) and
@@ -559,36 +569,38 @@ def _fused_trials(reqs: list[_Request]) -> list[FusedTrajectory]:
     width = 1 if n_req == 1 else 1 << (n_req - 1).bit_length()
     items += [items[-1]] * (width - n_req)
 
-    def first(item):
+    def call(item, a):
         sk, timed, tkw, kw, start_kw = item
-        seg = {k: v[:blk] for k, v in tkw.items()}
-        args = (sk, timed[0][:blk], timed[3][:blk], timed[4][:blk])
-        fkw = {k: v for k, v in kw.items() if k in ("config", "sensor_offset_m")}
-        fkw.update({k: v for k, v in kw.items() if k in ("floor_z_m", "start_xy")})
-        return args, {**fkw, **seg, **start_kw}
-
-    def block(item, a):
-        sk, timed, tkw, kw, _ = item
         seg = {k: v[a : a + blk] for k, v in tkw.items()}
-        args = (sk, *(x[a : a + blk] for x in timed))
-        fkw = {k: v for k, v in kw.items() if k in ("config", "sensor_offset_m")}
-        return args, {**fkw, **seg}
+        bkw = {k: v for k, v in kw.items() if k in ("config", "sensor_offset_m")}
+        skw = {k: v for k, v in kw.items() if k in ("floor_z_m", "start_xy")}
+        first = np.asarray(a == 0)
+        return (sk, first, *(x[a : a + blk] for x in timed), {**skw, **start_kw}, {**bkw, **seg})
 
+    def split(args):
+        sk, first, *rest = args
+        return sk, first, rest
+
+    # the state before the first block: any values of the right shapes (replaced there)
+    sk0, first0, rest0 = split(call(items[0], 0))
+    shapes = eqx.filter_eval_shape(
+        lambda *r: fused_block_start(sk0, r[0], r[3], r[4], **r[5], **r[6]), *rest0
+    )
+    state = jax.tree.map(lambda x: np.zeros(x.shape, x.dtype), shapes)
+    if width > 1:
+        state = jax.tree.map(lambda x: np.stack([x] * width), state)
     outs = []
+    for a in range(0, n_all, blk):
+        if width == 1:
+            sk, first, rest = split(call(items[0], a))
+            state, out = _fused_step_jit(sk, state, first, *rest)
+        else:
+            sk, first, rest = split(_stack_calls([((call(it, a)), {}) for it in items])[0])
+            state, out = _fused_step_vmap(sk, state, first, *rest)
+        outs.append(jax.tree.map(np.asarray, out))
     if width == 1:
-        args, kw = first(items[0])
-        state = _fused_start_jit(*args, **kw)
-        for a in range(0, n_all, blk):
-            args, kw = block(items[0], a)
-            state, out = _fused_block_jit(args[0], state, *args[1:], **kw)
-            outs.append(jax.tree.map(np.asarray, out))
         res = [FusedTrajectory(*(np.concatenate([o[k] for o in outs]) for k in range(5)))]
     else:
-        state = _fused_start_vmap(*_stack_calls([first(it) for it in items]))
-        for a in range(0, n_all, blk):
-            (sk, *rest), kw = _stack_calls([block(it, a) for it in items])
-            state, out = _fused_block_vmap((sk, state, *rest), kw)
-            outs.append(jax.tree.map(np.asarray, out))
         cat = [np.concatenate([o[k] for o in outs], axis=1) for k in range(5)]
         res = [FusedTrajectory(*(c[i] for c in cat)) for i in range(n_req)]
     return [FusedTrajectory(*(x[:n] for x in r)) for r, n in zip(res, lengths)]

@@ -370,7 +370,6 @@ def test_stance_and_foot_ins_compile_once_for_trials_of_several_lengths(monkeypa
         pipeline._run_batched(reqs[:2])
         pipeline._run_batched(reqs[1:])
     assert _count(names, "adaptive_stance") == 1, names
-    assert _count(names, "fused_block") == 1, names  # one trial at a time
-    assert _count(names, "fused_block_start") == 1, names
-    # vmapped over two trials: the start and the block, once each
-    assert sum(v for k, v in names.items() if "<lambda>" in k) == 2, names
+    # the first block and the later ones in one function: one trial at a time, and vmapped
+    # over two trials
+    assert _count(names, "_fused_step") == 2, names
