@@ -366,6 +366,7 @@ def diagnose(trial: Trial, sk, res, res_pelvis, cfg) -> dict:
         "heading_err_standing_deg": float(np.rad2deg(np.mean(dpsi[:n_stand]))),
         "pelvis_heading_err_standing_deg": float(np.rad2deg(np.mean(dpsi[:n_stand, 0]))),
         "heading_err_walking_deg": float(np.rad2deg(np.mean(dpsi[walking]))),
+        "pelvis_heading_err_walking_deg": float(np.rad2deg(np.mean(dpsi[walking, 0]))),
         "knee_zero_deg": res.summary.get("knee_zero_deg", float("nan")),
     }
     out = {}
@@ -607,6 +608,15 @@ def main(argv=None) -> None:
         "start that best fits the whole true path (oracle). Path length error: estimated vs "
         "true pelvis path length.",
         "",
+        "The zupt method's raw heading is the body's, not the foot sensors' own: with the "
+        "standing alignment each foot INS is turned so that its strides go the way the pelvis "
+        "segment faces over them (the median over the foot's strides, "
+        "`stride_heading_offsets`; e4edde0, 09b5a17), because a foot unit's own heading "
+        "carries the field of the iron below the floor (the simulator's `mag_disturbance`), "
+        "calibrated or not. Its raw error therefore carries the pelvis segment's heading "
+        "error while walking (the diagnosis below) and the scatter of the stride median; its "
+        "start-aligned and rot columns measure the path itself.",
+        "",
         "| route | config | method | final raw (%) | max raw (%) | final start (%) | "
         "max start (%) | final rot (%) | RMSE raw (m) | RMSE start (m) | heading (deg) | "
         "path length err (%) |",
@@ -633,13 +643,13 @@ def main(argv=None) -> None:
         "`ref_contact` = the simulator's contacts; `stance_support` = zero-velocity stance "
         "hand-over; `chain_support` = touch-down hand-over. Heading columns: estimated minus "
         "true segment heading (mean of the seven segments) in the standing second and while "
-        "walking, the pelvis alone in standing, and the floor-fitted knee zero (nan: the "
-        "default standing zero fits none).",
+        "walking, the pelvis alone in standing and while walking, and the floor-fitted knee "
+        "zero (nan: the default standing zero fits none).",
         "",
         "| config | case | final raw (%) | final start (%) | final rot (%) | path heading (deg) "
         "| path length err (%) | seg heading standing (deg) | pelvis heading standing (deg) "
-        "| seg heading walking (deg) | knee zero (deg) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| seg heading walking (deg) | pelvis heading walking (deg) | knee zero (deg) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for cname in ("9D_full_calibration",):
         for case in sorted({r["case"] for r in diag_rows}):
@@ -656,6 +666,7 @@ def main(argv=None) -> None:
                         "heading_err_standing_deg",
                         "pelvis_heading_err_standing_deg",
                         "heading_err_walking_deg",
+                        "pelvis_heading_err_walking_deg",
                         "knee_zero_deg",
                     )
                 }
@@ -665,7 +676,8 @@ def main(argv=None) -> None:
                     f"{m['heading_offset_deg']:+.2f} | {m['distance_error_pct']:+.2f} | "
                     f"{m['heading_err_standing_deg']:+.2f} | "
                     f"{m['pelvis_heading_err_standing_deg']:+.2f} | "
-                    f"{m['heading_err_walking_deg']:+.2f} | {m['knee_zero_deg']:+.2f} |"
+                    f"{m['heading_err_walking_deg']:+.2f} | "
+                    f"{m['pelvis_heading_err_walking_deg']:+.2f} | {m['knee_zero_deg']:+.2f} |"
                 )
     hi = [v["hard_iron_error_uT"] for c in cal_info for v in c["calibrated"].values()]
     bg = [v["gyr_bias_error_dps"] for c in cal_info for v in c["calibrated"].values()]
