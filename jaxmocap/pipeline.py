@@ -535,8 +535,8 @@ def _fused_trials(reqs: list[_Request]) -> list[FusedTrajectory]:
     """:func:`~jaxmocap.displacement.fused_displacement` of each request (one static
     configuration; trials of any lengths) in time blocks of :data:`FUSED_BLOCK` samples, the
     filter state carried from block to block (:func:`~.displacement._fused.fused_block`),
-    vmapped over the requests where there are several (padded with copies of the last to a
-    power-of-two batch width).
+    vmapped over the requests where there are several (padded with copies of the last to one
+    of a few batch widths, :func:`~jaxmocap._bucket.batch_width`: at most 25 % more).
 
     Every trial is padded at the end to the group's whole number of blocks by repeating its
     last sample: the filter is causal, so nothing before a trial's end sees its padding. With
@@ -566,7 +566,9 @@ def _fused_trials(reqs: list[_Request]) -> list[FusedTrajectory]:
         timed = [_edge_pad(x, n_all) for x in timed]
         tkw = {k: _edge_pad(v, n_all) for k, v in tkw.items()}
         items.append((sk, timed, tkw, kw, start_kw))
-    width = 1 if n_req == 1 else 1 << (n_req - 1).bit_length()
+    from ._bucket import batch_width
+
+    width = batch_width(n_req)
     items += [items[-1]] * (width - n_req)
 
     def call(item, a):
@@ -922,7 +924,7 @@ def _process_steps(
         mag_feet = None if mag is None else mag[:, ifeet]
         fused_cfg = _foot_heading_config(config, trial, mag_feet is not None, warnings)
         zupt_cfg = dataclasses.replace(
-            dcfg.fused, use_chain=False, use_attitude=False, use_mag_heading=False
+            dcfg.fused, zupt=dcfg.zupt, use_chain=False, use_attitude=False, use_mag_heading=False
         )
         q_ws_zupt = q_ws_feet
         wanted = {m for m in ("fused", "zupt") if dcfg.all_methods or dcfg.method == m}
@@ -1011,8 +1013,10 @@ def _process_steps(
 def _foot_heading_config(
     config: ProcessConfig, trial: Trial, has_mag: bool, warnings: list[str]
 ) -> FusedConfig:
-    """The fused method's heading switches from ``config.displacement.foot_heading`` (see
-    :class:`~jaxmocap.displacement.DisplacementConfig`)."""
+    """The fused method's config: ``config.displacement.fused`` with the one foot INS config
+    ``config.displacement.zupt`` and the heading switches from
+    ``config.displacement.foot_heading`` (:class:`~jaxmocap.displacement.DisplacementConfig`)."""
+    fused = dataclasses.replace(config.displacement.fused, zupt=config.displacement.zupt)
     aligned = all(trial_record(trial).mag_aligned.get(f, False) for f in ("foot_l", "foot_r"))
     mode = config.displacement.foot_heading
     if mode == "auto":
@@ -1027,10 +1031,8 @@ def _foot_heading_config(
                 "inertial axes (no calibration record with an alignment applied): the heading "
                 "carries each unit's magnetometer misalignment"
             )
-        return dataclasses.replace(
-            config.displacement.fused, use_mag_heading=True, use_attitude=False
-        )
-    return dataclasses.replace(config.displacement.fused, use_mag_heading=False)
+        return dataclasses.replace(fused, use_mag_heading=True, use_attitude=False)
+    return dataclasses.replace(fused, use_mag_heading=False)
 
 
 # --------------------------------------------------------------------------------------------
