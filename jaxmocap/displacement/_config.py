@@ -4,6 +4,8 @@ reports, how the chain is anchored, and the foot INS parameters (one place for a
 from __future__ import annotations
 
 import equinox as eqx
+import jax
+import numpy as np
 
 from ._fused import FusedConfig
 from ._trial_smoother import TrialSmootherConfig
@@ -12,6 +14,18 @@ from ._zupt import ZuptConfig
 __all__ = ["DISPLACEMENT_METHODS", "DisplacementConfig"]
 
 DISPLACEMENT_METHODS = ("fk", "fused", "zupt", "signed", "paper", "paper_abs")
+
+
+def _is_default_zupt(zupt: ZuptConfig) -> bool:
+    """``zupt`` is :class:`FusedConfig`'s default (a traced config counts as default: the
+    check is for configs a user writes, which are concrete)."""
+    leaves, tree = jax.tree_util.tree_flatten(zupt)
+    if any(isinstance(x, jax.core.Tracer) for x in leaves):
+        return True
+    ref_leaves, ref_tree = jax.tree_util.tree_flatten(FusedConfig().zupt)
+    return tree == ref_tree and all(
+        np.array_equal(np.asarray(a), np.asarray(b)) for a, b in zip(leaves, ref_leaves)
+    )
 
 
 class DisplacementConfig(eqx.Module):
@@ -59,12 +73,20 @@ class DisplacementConfig(eqx.Module):
             both feet's magnetometers were calibrated with an alignment,
             ``calibration[foot]["mag_aligned"]``, as
             :func:`jaxmocap.calibrate.apply_calibration` records it; else ``"filter"``).
-        zupt: the foot INS of a foot-only trial (:class:`ZuptConfig`: noise levels, the
-            level floor, and ``smoother``, the offline Rauch-Tung-Striebel pass).
-        fused: the seven-sensor foot INS methods (:class:`FusedConfig`, its own foot INS
-            parameters in ``fused.zupt``): the ``"fused"`` method as given (its heading
-            switches set from ``foot_heading``), the ``"zupt"`` method with the chain and
-            attitude measurements off.
+        zupt: the foot INS, one config for every path (:class:`ZuptConfig`: noise levels,
+            the level floor, and ``smoother``, the offline Rauch-Tung-Striebel pass of a
+            foot-only trial; the seven-sensor methods are causal). Default: white noise, no
+            bias states. Chosen on real recordings, not the simulator: against the bias-estimating
+            parameters (``acc_bias_std=0.1``, ``gyr_bias_std=0.02``, the seven-sensor default
+            before) it halves PyShoe's 34 foot-only walks' error (rigid RMSE 0.114 against
+            0.236 m) and lowers the Kiel walks' (zupt 0.83 against 0.89 % of the path, fused
+            1.0 against 2.5 %, means of the three) and the simulated walks' (zupt 0.05 against
+            0.74 %) of ``benchmarks/results/bench_real_walks.md``.
+        fused: the chain, attitude and magnetometer measurements of the seven-sensor foot INS
+            methods (:class:`FusedConfig`; its ``zupt`` is replaced by :attr:`zupt`, so a
+            ``fused`` with its own ``zupt`` is refused): the ``"fused"`` method as given (its
+            heading switches set from ``foot_heading``), the ``"zupt"`` method with the chain
+            and attitude measurements off.
         smoother: ``None`` (default: the forward methods' trajectories) or a
             :class:`TrialSmootherConfig`: after the forward methods, the whole-trial smoother
             (:func:`jaxmocap.displacement.smooth_trial`) refines the chosen pelvis trajectory
@@ -101,4 +123,10 @@ class DisplacementConfig(eqx.Module):
             raise ValueError(
                 "DisplacementConfig.foot_heading: 'auto', 'filter' or 'magnetometer', got "
                 f"{self.foot_heading!r}"
+            )
+        if not _is_default_zupt(self.fused.zupt):
+            raise ValueError(
+                "DisplacementConfig.fused.zupt: the foot INS parameters of every displacement "
+                "method are DisplacementConfig.zupt (one config); set those instead "
+                "(--set displacement.zupt.FIELD=VALUE on the command line)"
             )

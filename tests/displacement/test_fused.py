@@ -20,6 +20,7 @@ from jaxmocap import (  # noqa: E402
 from jaxmocap.conventions import PLACEMENTS  # noqa: E402
 from jaxmocap.displacement import (  # noqa: E402
     FusedConfig,
+    ZuptConfig,
     chain_foot_sensors,
     fused_displacement,
 )
@@ -78,7 +79,10 @@ def test_exact_on_noise_free_walk(ideal_walk):
 
 def test_beats_both_inputs_on_noisy_walk(noisy_walk):
     """mpu6050 units (uncalibrated gyro bias, iron) and segment lengths mis-measured by +6 %:
-    the chain alone (c) over-steps, the two INS alone (d) drift in heading; fused beats both."""
+    the chain alone (c) over-steps, the two INS alone (d) drift in heading; fused beats both.
+    With the bias states on (FusedConfig's own foot INS parameters): on these simulated units'
+    gyro biases (uncalibrated) they are what lets the fused filter win; the
+    process default (no bias states) was chosen on real walks, where they cost accuracy."""
     meta = dict(noisy_walk.meta)
     subj = dict(meta["subject"])
     subj["segment_lengths_m"] = {k: 1.06 * v for k, v in subj["segment_lengths_m"].items()}
@@ -92,7 +96,8 @@ def test_beats_both_inputs_on_noisy_walk(noisy_walk):
         reference={k: np.asarray(v) for k, v in noisy_walk.reference.items()},
         meta=meta,
     )
-    res = process(trial, ProcessConfig(displacement=DisplacementConfig(all_methods=True)))
+    dcfg = DisplacementConfig(all_methods=True, zupt=FusedConfig().zupt)
+    res = process(trial, ProcessConfig(displacement=dcfg))
     ref = np.asarray(trial.reference["pelvis_m"])
     err = {k: trajectory_errors(res.displacements[k], ref) for k in ("fk", "zupt", "fused")}
     for metric in ("rmse_rot_m", "final_error_rot_m"):
@@ -318,3 +323,22 @@ def test_magnetometer_heading_needs_mag(ideal_walk):
         fused_displacement(sk, q, acc, gyr, zv, 0.01, config=cfg, mag_feet=bad)
     with pytest.raises(ValueError, match="mag_heading_reference"):
         FusedConfig(mag_heading_reference="south")
+
+
+def test_one_foot_ins_config_reaches_the_seven_sensor_methods(noisy_walk):
+    """``DisplacementConfig.zupt`` is the foot INS of the seven-sensor methods too: changing it
+    changes their trajectories (and a ``fused`` carrying its own ``zupt`` is refused)."""
+    default = process(noisy_walk, ProcessConfig(displacement=DisplacementConfig(all_methods=True)))
+    bias = process(
+        noisy_walk,
+        ProcessConfig(displacement=DisplacementConfig(all_methods=True, zupt=FusedConfig().zupt)),
+    )
+    for method in ("zupt", "fused"):
+        a, b = np.asarray(default.displacements[method]), np.asarray(bias.displacements[method])
+        assert np.all(np.isfinite(a)) and np.all(np.isfinite(b))
+        assert np.max(np.abs(a - b)) > 1e-3, method
+    with pytest.raises(
+        ValueError, match=r"DisplacementConfig\.fused\.zupt.*DisplacementConfig\.zupt"
+    ):
+        DisplacementConfig(fused=FusedConfig(zupt=ZuptConfig(sigma_zupt=0.02)))
+    DisplacementConfig(fused=dataclasses.replace(FusedConfig(), sigma_chain_m=0.05))  # accepted
