@@ -41,6 +41,7 @@ import _foot_common as fc
 import _harness as harness
 import numpy as np
 
+from jaxmocap.displacement import FusedConfig
 from jaxmocap.io.datasets import pyshoe
 
 NAME = "bench_pyshoe"
@@ -54,6 +55,9 @@ INS = {
     "_half_rts": ("RTS smoother + sampling noise c=1/2", fc.ZUPT_SMOOTH),
     "_white_rts": ("RTS smoother, white noise", fc.ZuptConfig(smoother=True)),
     "_white": ("causal ESKF, white noise (before)", fc.ZUPT_WHITE),
+    # FusedConfig's own foot INS: accelerometer and gyroscope bias states (process() no longer
+    # uses them: one ZUPT config, DisplacementConfig.zupt, chosen on the real walks)
+    "_bias": ("causal ESKF, white noise + bias states (FusedConfig's)", FusedConfig().zupt),
 }
 
 
