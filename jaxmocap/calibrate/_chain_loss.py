@@ -64,7 +64,7 @@ import optimistix as optx
 from .._custom_types import Array, Bool, Float, Int
 from .._rotations import quat_conj, quat_exp, quat_mul, quat_normalize
 from .._skeleton import Skeleton
-from ..displacement import FusedConfig, fk_displacement, fused_displacement
+from ..displacement import DisplacementConfig, FusedConfig, fk_displacement, fused_displacement
 from ._subject import (
     SubjectFitConfig,
     _hard_support,
@@ -536,8 +536,12 @@ def _chain_outputs(params: ChainParams, walk: ChainWalk, config: ChainLossConfig
     if config.use_fk:
         out["fk"] = fk_displacement(sk, q_wg, walk.support).pelvis_m
     if config.use_zupt:
-        zcfg = dataclasses.replace(
-            FusedConfig(), use_chain=False, use_attitude=False, use_mag_heading=False
+        zcfg = dataclasses.replace(  # process()'s zupt method: its one foot INS config
+            FusedConfig(),
+            zupt=DisplacementConfig().zupt,
+            use_chain=False,
+            use_attitude=False,
+            use_mag_heading=False,
         )
         out["zupt"] = fused_displacement(
             sk,

@@ -53,7 +53,13 @@ from .._custom_types import Array, ArrayLike, Bool, Float, Int
 from .._rotations import quat_conj, quat_mul
 from .._skeleton import Skeleton, default_skeleton, skeleton_from_dict
 from .._trial_record import trial_record
-from ..displacement import FusedConfig, chain_support, fk_displacement, fused_displacement
+from ..displacement import (
+    DisplacementConfig,
+    FusedConfig,
+    chain_support,
+    fk_displacement,
+    fused_displacement,
+)
 from ..gait import AdaptiveStanceConfig, ShoeConfig, shoe_statistic, stance_probability
 from ..gait._adaptive import _prepare, _run_min
 
@@ -566,18 +572,22 @@ def walk_distances(
 
     ``fk``: :func:`jaxmocap.displacement.fk_displacement` with the thigh and shank of
     ``skeleton`` scaled by ``params[:2]``, on the walk's fixed support foot. ``zupt``: the two
-    foot INS of :func:`jaxmocap.displacement.fused_displacement` (no chain, no attitude: the
-    pipeline's ``"zupt"`` method) with zero-velocity weights from the soft stance at
-    ``params[2]``, placed through the unscaled ``skeleton`` (its lengths move only the
-    pelvis' offset from the feet, the same at the standing start and end). Differentiable
-    in ``params``.
+    foot INS of :func:`jaxmocap.displacement.fused_displacement` (no chain, no attitude, the
+    default ``DisplacementConfig().zupt``: the pipeline's ``"zupt"`` method) with
+    zero-velocity weights from the soft stance at ``params[2]``, placed through the unscaled
+    ``skeleton`` (its lengths move only the pelvis' offset from the feet, the same at the
+    standing start and end). Differentiable in ``params``.
     """
     sk = _scaled_skeleton(skeleton, params[:2])
     fk = fk_displacement(sk, walk.q_world_segment, walk.support)
     w = _soft_stance(walk, params[2], config)
     w = jnp.where(walk.valid[:, None], w, 0.0)
-    zcfg = dataclasses.replace(
-        FusedConfig(), use_chain=False, use_attitude=False, use_mag_heading=False
+    zcfg = dataclasses.replace(  # process()'s zupt method: its one foot INS config
+        FusedConfig(),
+        zupt=DisplacementConfig().zupt,
+        use_chain=False,
+        use_attitude=False,
+        use_mag_heading=False,
     )
     # the zupt branch keeps the base skeleton: its lengths enter only the pelvis' offset from
     # the feet, which cancels between the standing start and end to millimetres, and with it
