@@ -253,7 +253,6 @@ class Result:
 # --------------------------------------------------------------------------------------------
 
 
-_fused_jit = eqx.filter_jit(fused_displacement)
 _phase_jit = jax.jit(_gait.gait_phase)
 _joint_angles_jit = jax.jit(joint_angles)
 _heading_jit = jax.jit(heading_of)
@@ -493,7 +492,7 @@ def _stance(
 
 class _Request(NamedTuple):
     """A heavy jitted call of one trial's chain, which a driver may batch across trials:
-    ``fn(*args, **kwargs)`` (``fn`` un-jitted; :data:`_BATCHABLE` holds its one-trial jit)."""
+    ``fn(*args, **kwargs)`` (``fn`` un-jitted; :data:`_BLOCKED` holds its batched runner)."""
 
     fn: Any
     args: tuple
@@ -622,9 +621,7 @@ def _stack_calls(calls: list[tuple[tuple, dict]]) -> tuple[tuple, dict]:
     return jax.tree.unflatten(tree, stacked)
 
 
-_BATCHABLE = {fused_displacement: _fused_jit}
 _BLOCKED = {fused_displacement: _fused_trials}
-_VMAPPED: dict[Any, Any] = {}
 
 
 def _request_key(req: _Request):
@@ -648,35 +645,12 @@ def _request_key(req: _Request):
 
 
 def _run_batched(reqs: list[_Request]) -> list[Any]:
-    """Results of requests that share a :func:`_request_key`, through one vmapped jit (the
-    array leaves stacked along a new leading axis; the others are equal by the key), or in
-    time blocks where the function has a blocked runner (:data:`_BLOCKED`)."""
-    if reqs[0].fn in _BLOCKED:
-        return _BLOCKED[reqs[0].fn](reqs)
-    if len(reqs) == 1:
-        r = reqs[0]
-        return [_BATCHABLE[r.fn](*r.args, **r.kwargs)]
+    """Results of requests that share a :func:`_request_key`, through the function's runner
+    in time blocks (:data:`_BLOCKED`: one compilation per batch width, any trial lengths)."""
     fn = reqs[0].fn
-    if fn not in _VMAPPED:
-        _VMAPPED[fn] = eqx.filter_jit(eqx.filter_vmap(lambda a, k, fn=fn: fn(*a, **k)))
-    from ._bucket import batch_width
-
-    # padded with copies of the last request (results dropped) to one of a few batch widths,
-    # so that a bucket's chunks of 16 and 15 trials share one compilation
-    n_req = len(reqs)
-    trees = [(r.args, r.kwargs) for r in reqs]
-    trees += [trees[-1]] * (batch_width(n_req) - n_req)
-    leaves0, tree = jax.tree.flatten(trees[0])
-    cols = [jax.tree.flatten(t)[0] for t in trees]
-    stacked = [
-        np.stack([np.asarray(c[k]) for c in cols])
-        if isinstance(leaves0[k], (np.ndarray, jax.Array))
-        else leaves0[k]
-        for k in range(len(leaves0))
-    ]
-    args, kwargs = jax.tree.unflatten(tree, stacked)
-    out = jax.tree.map(np.asarray, _VMAPPED[fn](args, kwargs))
-    return [jax.tree.map(lambda x, i=i: x[i], out) for i in range(n_req)]
+    if fn not in _BLOCKED:
+        raise TypeError(f"_run_batched: no batched runner for {getattr(fn, '__name__', fn)!r}")
+    return _BLOCKED[fn](reqs)
 
 
 def process(
