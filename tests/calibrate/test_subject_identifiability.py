@@ -81,3 +81,38 @@ def test_correlated_prior_and_two_walks():
         "ki,ij,kj->k", cand, prior, cand
     )
     assert 1.0 / (1.0 + float(np.asarray(out["ratio"])[0])) <= ratios.min() + 1e-12
+
+
+def test_jit_vmap_grad_against_scipy():
+    """Under jit and vmap the ratios are SciPy's generalised eigenvalues of (JᵀJ, P⁻¹) and the
+    weights the eager ones; the top ratio's gradient in the Jacobian matches central
+    differences (distinct eigenvalues)."""
+    import jax
+    import jax.numpy as jnp
+    from scipy.linalg import eigh
+
+    prior = np.full((2, 2), 0.053**2) + np.eye(2) * 0.04**2
+    base = np.array([[0.41, 0.43], [0.42, 0.43]])
+    jacs = np.stack([np.array([[10.0, 23.0], [14.0, 19.0]]) * s for s in (0.6, 1.0, 1.7)])
+
+    def top(jac):
+        out = calib.leg_identifiability(jac, prior, base)
+        return out["ratio"], out["weights"]
+
+    ratio_b, weights_b = jax.vmap(jax.jit(top))(jnp.asarray(jacs))
+    for k, jac in enumerate(jacs):
+        want = eigh(jac.T @ jac, np.linalg.inv(prior), eigvals_only=True)[::-1]
+        np.testing.assert_allclose(np.asarray(ratio_b[k]), want, rtol=1e-9)
+        np.testing.assert_allclose(np.asarray(weights_b[k]), np.asarray(top(jac)[1]), rtol=1e-12)
+
+    def f(jac):
+        return top(jac)[0][0]
+
+    g = np.asarray(jax.grad(f)(jnp.asarray(jacs[1])))
+    eps = 1e-6
+    fd = np.zeros_like(jacs[1])
+    for idx in np.ndindex(*jacs[1].shape):
+        d = np.zeros_like(jacs[1])
+        d[idx] = eps
+        fd[idx] = (float(f(jacs[1] + d)) - float(f(jacs[1] - d))) / (2 * eps)
+    np.testing.assert_allclose(g, fd, rtol=1e-6, atol=1e-8)
